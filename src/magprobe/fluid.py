@@ -11,7 +11,8 @@ Wall corrections for a sphere of radius r whose centre is a height h above a pla
 * parallel motion — Faxén's series,
   γ∥/γ0 = 1/(1 − 9/16 ε + 1/8 ε³ − 45/256 ε⁴ − 1/16 ε⁵), ε = r/h;
 * perpendicular motion — Brenner's exact series (1961) or the closed-form
-  approximation of Schäffer, Nørrelykke & Howard (2007), accurate to < 0.1 %.
+  approximation of Schäffer, Nørrelykke & Howard (2007), within 0.1 % of the series
+  for h/r >= 1.1 (0.3 % at h/r = 1.05).
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def brenner_factor(height, radius, terms=200):
 
 
 def perpendicular_factor(height, radius):
-    """γ⊥/γ0, closed form of Schäffer et al. (2007) (< 0.1 % from Brenner's series)."""
+    """γ⊥/γ0, closed form of Schäffer et al. (2007) (< 0.1 % from Brenner for h/r >= 1.1)."""
     h, r = _check_height(height, radius)
     e = r / h
     return 1.0 / (1.0 - 9.0 / 8.0 * e + 0.5 * e**3 - 57.0 / 100.0 * e**4 + e**5 / 5.0

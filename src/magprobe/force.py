@@ -184,7 +184,13 @@ class ForceModel:
         pa = self.check_position(p)
         phi = self.flux(u)
         alpha, ms, a = self._alpha_terms()
-        fa = fk.force_from_flux(pa, self._charges, phi, alpha, ms, a, not self.linear)
+        # compiled kernel over the flattened leading axes (the NumPy kernel
+        # field.force_from_flux is the plain twin; tests check they agree to 1e-12)
+        shape = np.broadcast_shapes(pa.shape[:-1], phi.shape[:-1])
+        pf = np.ascontiguousarray(np.broadcast_to(pa, shape + (3,)).reshape(-1, 3))
+        ff = np.ascontiguousarray(np.broadcast_to(phi, shape + (6,)).reshape(-1, 6))
+        fa = fk.force_batch_compiled(pf, self._charges, ff, alpha, ms, a,
+                                     not self.linear).reshape(shape + (3,))
         return self._out(fa)
 
     def quadratic_form(self, p):
