@@ -38,6 +38,10 @@ def build_parser():
     s.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
     s.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
     s.set_defaults(func=cmd_summary)
+    r = sub.add_parser("run", help="the main job (for now: the physics summary of the actuator)")
+    r.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
+    r.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
+    r.set_defaults(func=cmd_summary)
     return ap
 
 
