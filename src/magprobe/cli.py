@@ -56,6 +56,9 @@ def main(argv=None):
     except CLIError as exc:
         print(f"magprobe: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:          # e.g. `magprobe summary | head`
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("magprobe: interrupted", file=sys.stderr)
         return 130
