@@ -1,0 +1,68 @@
+"""Pieces shared by the seed's experiments: the controller's model, allocators, logs.
+
+The controller never sees the twin's truth: it uses the *nominal* hexapole model
+(nominal K_I, zero bias, linear M-450 bead) in the camera frame {m}, as the seed's
+controllers did, while the twin runs the measured-like K_I, a nonzero charge bias,
+a Langevin bead and hysteretic poles.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import numpy as np
+
+from ..actuator import Actuator
+from ..bead import Bead
+from ..force import ForceModel
+
+ALLOCATORS = ("optimal", "constant")
+
+
+def controller_model(actuator: Actuator | None = None, inputs: str = "current",
+                     bead: Bead | None = None) -> ForceModel:
+    """The model a controller uses: nominal hexapole, linear bead, camera frame {m}."""
+    act = Actuator.hexapole() if actuator is None else actuator
+    return ForceModel(act, Bead.m450() if bead is None else bead, inputs=inputs,
+                      magnetization="linear", frame="measurement")
+
+
+def make_allocator(kind: str, model: ForceModel):
+    """An allocator answering ``solve(p, F_d)`` for the loop.
+
+    ``"optimal"``: the exact minimum-norm allocator, warm-started along the run (a
+    consistent sign branch); ``"constant"``: the seed's constant-constraint baseline.
+    """
+    from ..allocation import ConstantConstraints, OptimalAllocator
+    if kind == "optimal":
+        return OptimalAllocator(model).tracker()
+    if kind == "constant":
+        return ConstantConstraints(model)
+    raise ValueError(f"allocator: expected one of {ALLOCATORS}, got {kind!r}")
+
+
+@contextlib.contextmanager
+def maybe_log(log_dir, name, attrs, seed):
+    """Open a RunLog at ``log_dir/name.h5`` (or yield None when log_dir is None)."""
+    if log_dir is None:
+        yield None
+        return
+    from ..io import RunLog
+    path = Path(log_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    with RunLog.create(path / f"{name}.h5", attrs=attrs, seed=seed) as log:
+        yield log
+
+
+def config_attrs(config, **extra) -> dict:
+    """Every parameter of a run as plain data for the log's attributes."""
+    out = {"twin": config.to_dict() if hasattr(config, "to_dict") else repr(config)}
+    out.update({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in extra.items()})
+    return out
+
+
+def spawn_seeds(seed, n):
+    """``n`` independent integer seeds derived from ``seed`` (reproducible)."""
+    ss = np.random.SeedSequence(seed)
+    return [int(s.generate_state(1)[0]) for s in ss.spawn(n)]

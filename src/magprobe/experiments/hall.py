@@ -1,0 +1,142 @@
+"""Hall sensing under hysteresis: the inner flux loop and trapping offsets (Fig. 4.23–4.26).
+
+Soft-iron remanence leaves flux in the poles at zero current, so a current-driven
+trap carries a force offset and the bead sits off its set-point (a steady error
+ΔF/K_p).  With the Hall inner loop the electronics drive each pole's Hall voltage
+(hence its flux) to the set-point of a Hall-based allocator, which removes the offset.
+
+Protocol of :func:`hall_vs_current_trapping`: degauss, estimate the Hall offsets at
+zero current, magnetize the iron with a current excursion (as an earlier experiment
+would), put the bead at the centre, then trap at a few set-points with current drive;
+repeat from the same magnetized state with the Hall inner loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..control.controllers import PController, stability_limit
+from ..control.loop import run_loop
+from ..control.safety import SafetyMonitor
+from .common import config_attrs, controller_model, make_allocator, maybe_log
+
+SETPOINTS = ((0.0, 0.0, 0.0), (10e-6, 0.0, 0.0), (0.0, -10e-6, 5e-6))
+
+
+def estimate_hall_offsets(plant, duration=0.05):
+    """Mean Hall voltages (6,) V at zero current after a degauss: the sensor offsets."""
+    plant.zero_currents()
+    n = max(1, int(round(duration / plant.camera_period)))
+    vals = []
+    for _ in range(n):
+        plant.advance(plant.camera_period)
+        vals.append(plant.measure().hall_voltages)
+    return np.mean(vals, axis=0)
+
+
+def magnetize(plant, pattern=None, amplitude=2.0, duration=0.05):
+    """Drive a current excursion and return to zero current (leaves remanence)."""
+    if pattern is None:
+        pattern = np.array([1.0, -0.6, 0.8, -0.4, -1.0, 0.5])
+    plant.apply(amplitude * np.asarray(pattern, dtype=float))
+    plant.advance(round(duration / plant.camera_period) * plant.camera_period)
+    plant.zero_currents()
+    plant.advance(round(duration / plant.camera_period) * plant.camera_period)
+
+
+class _OffsetAllocator:
+    """Adds the estimated Hall offsets to the set-points of a Hall-based allocator."""
+
+    def __init__(self, inner, offsets):
+        self.inner = inner
+        self.offsets = np.asarray(offsets, dtype=float)
+        self.model = getattr(inner, "model", None)
+
+    def solve(self, p, f):
+        return np.asarray(self.inner.solve(p, f)) + self.offsets
+
+
+@dataclass
+class HallComparison:
+    """Steady trapping error per set-point with current drive and with the Hall loop (SI)."""
+
+    setpoints: np.ndarray
+    offset_current: np.ndarray         # (k, 3) m, mean error per set-point
+    offset_hall: np.ndarray            # (k, 3) m
+    std_current: np.ndarray            # (k, 3) m
+    std_hall: np.ndarray               # (k, 3) m
+    remanent_flux: np.ndarray          # (6,) Wb after magnetizing
+    full_scale_flux: float             # Wb
+    kp: np.ndarray
+    results: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def mean_offset_nm(self) -> dict:
+        return {"current": float(np.mean(np.linalg.norm(self.offset_current, axis=1)) * 1e9),
+                "hall": float(np.mean(np.linalg.norm(self.offset_hall, axis=1)) * 1e9)}
+
+    def to_dict(self) -> dict:
+        return {"setpoints_m": self.setpoints.tolist(),
+                "offset_current_m": self.offset_current.tolist(),
+                "offset_hall_m": self.offset_hall.tolist(),
+                "std_current_m": self.std_current.tolist(), "std_hall_m": self.std_hall.tolist(),
+                "remanent_flux_Wb": self.remanent_flux.tolist(),
+                "full_scale_flux_Wb": self.full_scale_flux, "kp_N_per_m": self.kp.tolist(),
+                "mean_offset_nm": self.mean_offset_nm}
+
+
+def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle=1.0,
+                             kp_fraction=0.4, seed=0, log_dir=None,
+                             progress=False) -> HallComparison:
+    """Trap at ``setpoints`` with current drive and with the Hall inner loop, after the
+    iron has been magnetized; return the steady errors (means over the last
+    ``dwell − settle`` s of each set-point)."""
+    from ..control import trajectories as tj
+    from ..twin import Plant, TwinConfig
+    config = TwinConfig.seed_1606() if config is None else config
+    if not config.hysteresis:
+        config = config.replace(hysteresis=True)
+    setpoints = np.asarray(setpoints, dtype=float)
+    path = tj.setpoints(setpoints, dwell)
+    offsets, stds, results = {}, {}, {}
+    remanent = None
+    kp = None
+    models = {"current": controller_model(inputs="current"),
+              "hall": controller_model(inputs="hall")}
+    for drive in ("current", "hall"):
+        plant = Plant(config, seed=seed)
+        plant.degauss()
+        hall_offsets = estimate_hall_offsets(plant)
+        magnetize(plant)
+        if remanent is None:
+            remanent = plant.measure().flux.copy()
+        plant.set_position(setpoints[0])
+        kp = kp_fraction * stability_limit(config.true_drag, plant.effective_loop_delay())
+        alloc = make_allocator("optimal", models[drive])
+        if drive == "hall":
+            plant.set_drive("hall")
+            alloc = _OffsetAllocator(alloc, hall_offsets)
+        attrs = config_attrs(config, experiment="hall_vs_current", drive=drive, kp=kp)
+        with maybe_log(log_dir, f"hall_trapping_{drive}", attrs, seed) as log:
+            res = run_loop(plant, PController(kp), alloc, path, path.duration, log=log,
+                           safety=SafetyMonitor(max_radius=60e-6),
+                           max_input=models[drive].input_limit + np.max(np.abs(hall_offsets)),
+                           progress=progress, desc=f"trapping ({drive} drive)")
+        results[drive] = res
+        mean, sd = [], []
+        for i in range(len(setpoints)):
+            w = res.window(i * dwell + settle, (i + 1) * dwell)
+            err = res.tracking_error(true=True)[w]
+            mean.append(err.mean(axis=0) if err.size else np.full(3, np.nan))
+            sd.append(err.std(axis=0) if err.size else np.full(3, np.nan))
+        offsets[drive] = np.array(mean)
+        stds[drive] = np.array(sd)
+    act = config.actuator
+    full_scale = float(act.current_limit * act.mmf_gain * np.max(np.abs(np.diag(
+        act.flux_matrix))))
+    return HallComparison(setpoints=setpoints, offset_current=offsets["current"],
+                          offset_hall=offsets["hall"], std_current=stds["current"],
+                          std_hall=stds["hall"], remanent_flux=remanent,
+                          full_scale_flux=full_scale, kp=np.asarray(kp), results=results)

@@ -1,0 +1,75 @@
+"""PSD calibration of a trapped bead on the twin (Eq. 3.8, Fig. 3.15).
+
+The bead is trapped at the centre with P control for ``duration`` s; the measured
+positions are fitted with :func:`magprobe.calibration.fit_position_psd` and the
+fitted K_p, γ and τ_D are set beside the twin's true values.
+
+For the truth to be well defined the controller here uses the twin's own force
+model (a calibrated controller): then the delivered stiffness equals the commanded
+K_p.  With the nominal model the delivered stiffness differs from the commanded one
+by the model error, which the fit then measures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.controllers import PController, stability_limit
+from ..control.loop import run_loop
+from .common import config_attrs, maybe_log
+
+
+@dataclass
+class PSDRun:
+    """Fit of one trapping run against the twin's truth (SI)."""
+
+    fit: object                 # PSDFit
+    true_stiffness: np.ndarray  # (3,) N/m
+    true_drag: np.ndarray       # (3,) N·s/m
+    true_delay: float           # s
+    positions: np.ndarray       # (n, 3) m
+    rate: float
+
+    def relative_errors(self) -> dict:
+        def val(q):
+            return np.array([float(v.value) for v in q]) if isinstance(q, (list, tuple)) \
+                else np.atleast_1d(np.asarray(getattr(q, "value", q), dtype=float))
+        return {"stiffness": val(self.fit.stiffness) / self.true_stiffness - 1,
+                "drag": val(self.fit.drag) / self.true_drag - 1,
+                "delay": val(self.fit.delay) / self.true_delay - 1}
+
+
+def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
+                        calibrated_controller=True, log_dir=None, progress=False,
+                        **fit_kwargs) -> PSDRun:
+    """Trap, record ``duration`` s at the camera rate and fit the position PSD."""
+    from ..allocation import OptimalAllocator
+    from ..calibration import fit_position_psd
+    from ..force import ForceModel
+    from ..twin import Plant, TwinConfig
+    from .common import controller_model
+    config = TwinConfig.seed_1606() if config is None else config
+    plant = Plant(config, seed=seed)
+    drag = np.asarray(config.true_drag, dtype=float)
+    delay = float(plant.effective_loop_delay())
+    kp = kp_fraction * stability_limit(drag, delay)
+    if calibrated_controller:
+        tm = plant.true_model
+        model = ForceModel(tm.actuator, tm.bead, magnetization="linear", frame="measurement")
+        # the bead is Langevin in the twin; at trapping fields (a|B| < 0.3) the linear
+        # small-field model is within 1 % of it
+    else:
+        model = controller_model()
+    alloc = OptimalAllocator(model).tracker()
+    attrs = config_attrs(config, experiment="psd_calibration", kp=kp)
+    with maybe_log(log_dir, "psd_calibration", attrs, seed) as log:
+        res = run_loop(plant, PController(kp), alloc, np.zeros(3), duration + 0.5, log=log,
+                       progress=progress, desc="PSD trapping run",
+                       max_input=model.input_limit)
+    x = res.position[res.window(0.5)]
+    fit = fit_position_psd(x, config.camera_rate, temperature=config.temperature,
+                           exposure=plant.effective_exposure, **fit_kwargs)
+    return PSDRun(fit=fit, true_stiffness=np.asarray(kp, float), true_drag=drag,
+                  true_delay=delay, positions=x, rate=config.camera_rate)

@@ -1,0 +1,135 @@
+"""Trapping: Brownian standard deviation against K_p at 200 Hz and 1606 Hz (Fig. 3.16–3.17).
+
+A P controller with feedback linearization holds the bead at the centre; the
+standard deviation of the measured position is recorded per axis for a sweep of
+stiffnesses, expressed as fractions of the stability limit πγ/(2τ_D).  The theory
+(Eq. 3.8) gives the optimum for the twin's drag and loop delay.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..calibration.psd import optimal_trapping
+from ..control.controllers import PController, stability_limit
+from ..control.loop import run_loop
+from ..control.safety import SafetyMonitor
+from .common import config_attrs, controller_model, make_allocator, maybe_log, spawn_seeds
+
+#: The seed's minimum Brownian standard deviations (nm, x, y, z), §3.5.
+SEED_STD_NM = {1606: (31.68, 30.65, 27.34), 200: (51.97, 51.55, 36.32)}
+DEFAULT_FRACTIONS = (0.25, 0.35, 0.42, 0.48, 0.55, 0.65, 0.8, 1.15)
+
+
+@dataclass
+class TrappingSweep:
+    """Result of :func:`trapping_sweep` (SI).
+
+    Attributes
+    ----------
+    rate : float, Hz
+    fractions : (k,) K_p as fractions of the stability limit
+    kp : (k, 3) N/m
+    std : (k, 3) m — measured-position std per axis (NaN where the run went unstable)
+    stable : (k,) bool — False where the run escaped/diverged or the std exceeded
+        three times the theory for that K_p
+    drag : (3,) N·s/m; delay : s (the twin's true values)
+    theory_std : (k, 3) m — Eq. 3.8 std for each K_p
+    theory_min_std : (3,) m; theory_opt_kp : (3,) N/m
+    """
+
+    rate: float
+    fractions: np.ndarray
+    kp: np.ndarray
+    std: np.ndarray
+    stable: np.ndarray
+    drag: np.ndarray
+    delay: float
+    theory_std: np.ndarray
+    theory_min_std: np.ndarray
+    theory_opt_kp: np.ndarray
+    stop_reasons: list = field(default_factory=list)
+
+    @property
+    def min_std(self) -> np.ndarray:
+        """Minimum over the stable runs of the std, per axis, m."""
+        return np.nanmin(np.where(self.stable[:, None], self.std, np.nan), axis=0)
+
+    @property
+    def limit_kp(self) -> np.ndarray:
+        return stability_limit(self.drag, self.delay)
+
+    def to_dict(self) -> dict:
+        return {"rate_Hz": self.rate, "fractions": self.fractions.tolist(),
+                "kp_N_per_m": self.kp.tolist(), "std_m": self.std.tolist(),
+                "stable": self.stable.tolist(), "drag_Ns_per_m": self.drag.tolist(),
+                "delay_s": self.delay, "theory_std_m": self.theory_std.tolist(),
+                "theory_min_std_m": self.theory_min_std.tolist(),
+                "min_std_m": self.min_std.tolist(), "stop_reasons": self.stop_reasons}
+
+
+def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, settle=0.5,
+                   seed=0, allocator="optimal", log_dir=None, progress=False) -> TrappingSweep:
+    """Sweep K_p (fractions of πγ/(2τ_D)) and record the Brownian std at the centre.
+
+    Parameters
+    ----------
+    config : TwinConfig, optional
+        Default ``TwinConfig.seed_1606()``.
+    fractions : sequence of float
+        K_p per axis as fractions of the stability limit for the twin's γ and τ_D.
+    duration : float, s
+        Recorded time per K_p (after ``settle`` s).
+    seed : int
+    allocator : {"optimal", "constant"}
+    log_dir : path, optional
+        Write one HDF5 run log per K_p there.
+    """
+    from ..twin import Plant, TwinConfig
+    config = TwinConfig.seed_1606() if config is None else config
+    fractions = np.asarray(fractions, dtype=float)
+    seeds = spawn_seeds(seed, fractions.size)
+    probe = Plant(config, seed=seeds[0])
+    drag = np.asarray(config.true_drag, dtype=float)
+    delay = float(probe.effective_loop_delay())
+    limit = stability_limit(drag, delay)
+    temp = config.temperature
+    kp = fractions[:, None] * limit[None, :]
+    model = controller_model()
+    std = np.full((fractions.size, 3), np.nan)
+    stable = np.zeros(fractions.size, dtype=bool)
+    theory = np.full((fractions.size, 3), np.nan)
+    from ..calibration.psd import closed_loop_variance
+    reasons = []
+    it = range(fractions.size)
+    if progress:
+        from tqdm.auto import tqdm
+        it = tqdm(it, desc=f"trapping {config.camera_rate:.0f} Hz", unit="Kp", leave=False)
+    for i in it:
+        plant = Plant(config, seed=seeds[i])
+        ctl = PController(kp[i])
+        alloc = make_allocator(allocator, model)
+        name = f"trapping_{config.camera_rate:.0f}Hz_kp{i}"
+        attrs = config_attrs(config, experiment="trapping", kp=kp[i], fraction=fractions[i],
+                             allocator=allocator)
+        with maybe_log(log_dir, name, attrs, seeds[i]) as log:
+            res = run_loop(plant, ctl, alloc, np.zeros(3), settle + duration, log=log,
+                           safety=SafetyMonitor(max_radius=20e-6, max_error=3e-6,
+                                                error_samples=50),
+                           max_input=model.input_limit)
+        if fractions[i] < 1.0:
+            theory[i] = np.sqrt(closed_loop_variance(kp[i], drag, delay, temp))
+        reasons.append(res.stop_reason)
+        if res.stopped:
+            continue
+        s = np.std(res.position[res.window(settle)], axis=0)
+        std[i] = s
+        ok = np.all(np.isfinite(theory[i])) and np.all(s < 3 * theory[i])
+        stable[i] = bool(ok)
+    kopt, smin = optimal_trapping(drag, delay, temp)
+    return TrappingSweep(rate=config.camera_rate, fractions=fractions, kp=kp, std=std,
+                         stable=stable, drag=drag, delay=delay, theory_std=theory,
+                         theory_min_std=np.asarray(smin, float),
+                         theory_opt_kp=np.asarray(kopt, float), stop_reasons=reasons)
