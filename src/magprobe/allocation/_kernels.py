@@ -1,0 +1,483 @@
+"""Compiled kernels of the exact minimum-norm allocator (PHYSICS.md §6, Eq. 3.4).
+
+No validation happens here.  Problem (scaled so that max|M| = 1 and |F| = 1):
+
+    minimize |u|²  subject to  uᵀ M_k u = d_k,  k = 1, 2, 3.
+
+Stationary points satisfy the KKT system u = M(λ) u, uᵀ M_k u = d_k with
+M(λ) = Σ λ_k M_k.  The dual problem min_μ λ_max(M_d + μ₁N₁ + μ₂N₂) (M_d = Σ d_k M_k,
+N_i = Σ e_ik M_k for an orthonormal basis e_1, e_2 of d⊥) bounds the largest
+achievable d·F(v) over |v| = 1 from above, hence |u|² from below.  When its
+minimizer is smooth (simple top eigenvalue, zero gradient) the top eigenvector is
+the certified global optimum.  Otherwise (a double top eigenvalue: the semidefinite
+relaxation has rank 2) the global optimum is found by damped Newton on the KKT
+system from starts spread over the top two-dimensional eigenspace, keeping the
+feasible stationary point of least norm.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_GAP_FLOOR = 1e-6       # eigen-gap floor in the dual Hessian (scaled units)
+_CERT_GRAD = 1e-11      # dual gradient below which the top eigenvector is feasible
+_CERT_GAP = 1e-6        # and the top eigenvalue counts as simple
+_KKT_TOL = 1e-13        # KKT residual (scaled units) at which Newton stops
+
+
+@numba.njit(cache=True)
+def eigh6(a_in):
+    """Eigen-decomposition of a symmetric n×n matrix by cyclic Jacobi rotations.
+
+    Returns (w ascending, V with eigenvectors in columns).  Faster than LAPACK for
+    the 6×6 matrices here (no workspace queries), accurate to machine precision.
+    """
+    n = a_in.shape[0]
+    a = a_in.copy()
+    v = np.eye(n)
+    for _sweep in range(30):
+        off = 0.0
+        diag = 0.0
+        for p in range(n):
+            diag += a[p, p] * a[p, p]
+            for q in range(p + 1, n):
+                off += a[p, q] * a[p, q]
+        if off <= 1e-32 * diag or off == 0.0:
+            break
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = a[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+                if theta >= 0.0:
+                    tt = 1.0 / (theta + np.sqrt(1.0 + theta * theta))
+                else:
+                    tt = -1.0 / (-theta + np.sqrt(1.0 + theta * theta))
+                c = 1.0 / np.sqrt(1.0 + tt * tt)
+                sn = tt * c
+                for k in range(n):
+                    akp = a[k, p]
+                    akq = a[k, q]
+                    a[k, p] = c * akp - sn * akq
+                    a[k, q] = sn * akp + c * akq
+                for k in range(n):
+                    apk = a[p, k]
+                    aqk = a[q, k]
+                    a[p, k] = c * apk - sn * aqk
+                    a[q, k] = sn * apk + c * aqk
+                for k in range(n):
+                    vkp = v[k, p]
+                    vkq = v[k, q]
+                    v[k, p] = c * vkp - sn * vkq
+                    v[k, q] = sn * vkp + c * vkq
+    w = np.empty(n)
+    for i in range(n):
+        w[i] = a[i, i]
+    order = np.argsort(w)
+    ws = np.empty(n)
+    vs = np.empty((n, n))
+    for j in range(n):
+        ws[j] = w[order[j]]
+        for k in range(n):
+            vs[k, j] = v[k, order[j]]
+    return ws, vs
+
+
+@numba.njit(cache=True)
+def solve_dense(a_in, b_in):
+    """Solve a x = b (n×n, partial pivoting).  Returns (x, ok)."""
+    n = a_in.shape[0]
+    a = a_in.copy()
+    b = b_in.copy()
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            scale = max(scale, abs(a[i, j]))
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(a[r, c]) > abs(a[piv, c]):
+                piv = r
+        if abs(a[piv, c]) <= 1e-300 + 1e-15 * scale:
+            return b, False
+        if piv != c:
+            for j in range(n):
+                tmp = a[c, j]
+                a[c, j] = a[piv, j]
+                a[piv, j] = tmp
+            tmp = b[c]
+            b[c] = b[piv]
+            b[piv] = tmp
+        for r in range(c + 1, n):
+            fct = a[r, c] / a[c, c]
+            if fct != 0.0:
+                for j in range(c, n):
+                    a[r, j] -= fct * a[c, j]
+                b[r] -= fct * b[c]
+    for c in range(n - 1, -1, -1):
+        acc = b[c]
+        for j in range(c + 1, n):
+            acc -= a[c, j] * b[j]
+        b[c] = acc / a[c, c]
+    return b, True
+
+
+@numba.njit(cache=True)
+def quadratic_form_point(pa, charges, t, alpha, w, out):
+    """M_l (3, 6, 6) at one position p_a (actuation frame, m) into ``out``.
+
+    M_l = Σ_k w_lk α Tᵀ G_k T with G_k = sym(Sᵀ ∂_k S); ``w`` = diag(gain)·R (3, 3)
+    maps actuation-frame force components to the model frame.
+    """
+    s = np.empty((3, 6))
+    ds = np.empty((3, 3, 6))
+    inv4pi = 1.0 / (4.0 * np.pi)
+    for i in range(6):
+        r0 = pa[0] - charges[i, 0]
+        r1 = pa[1] - charges[i, 1]
+        r2 = pa[2] - charges[i, 2]
+        d2 = r0 * r0 + r1 * r1 + r2 * r2
+        inv_d = 1.0 / np.sqrt(d2)
+        i3 = inv_d * inv_d * inv_d * inv4pi
+        i5 = 3.0 * i3 * inv_d * inv_d
+        r = (r0, r1, r2)
+        for a in range(3):
+            s[a, i] = r[a] * i3
+            for b in range(3):
+                ds[a, b, i] = -r[a] * r[b] * i5
+            ds[a, a, i] += i3
+    # G_k[i, j] = 0.5 Σ_a (S_ai dS_akj + S_aj dS_aki)
+    g = np.zeros((3, 6, 6))
+    for k in range(3):
+        for i in range(6):
+            for j in range(6):
+                acc = 0.0
+                for a in range(3):
+                    acc += s[a, i] * ds[a, k, j] + s[a, j] * ds[a, k, i]
+                g[k, i, j] = 0.5 * acc
+    # Tᵀ G_k T
+    tmp = np.empty((6, 6))
+    ga = np.empty((3, 6, 6))
+    for k in range(3):
+        for i in range(6):
+            for b in range(6):
+                acc = 0.0
+                for j in range(6):
+                    acc += g[k, i, j] * t[j, b]
+                tmp[i, b] = acc
+        for a in range(6):
+            for b in range(6):
+                acc = 0.0
+                for i in range(6):
+                    acc += t[i, a] * tmp[i, b]
+                ga[k, a, b] = alpha * acc
+    for l in range(3):
+        for a in range(6):
+            for b in range(6):
+                out[l, a, b] = w[l, 0] * ga[0, a, b] + w[l, 1] * ga[1, a, b] + w[l, 2] * ga[2, a, b]
+
+
+@numba.njit(cache=True)
+def _perp_basis(d):
+    if abs(d[0]) < 0.9:
+        a0, a1, a2 = 1.0, 0.0, 0.0
+    else:
+        a0, a1, a2 = 0.0, 1.0, 0.0
+    e1 = np.empty(3)
+    e1[0] = d[1] * a2 - d[2] * a1
+    e1[1] = d[2] * a0 - d[0] * a2
+    e1[2] = d[0] * a1 - d[1] * a0
+    e1 /= np.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
+    e2 = np.empty(3)
+    e2[0] = d[1] * e1[2] - d[2] * e1[1]
+    e2[1] = d[2] * e1[0] - d[0] * e1[2]
+    e2[2] = d[0] * e1[1] - d[1] * e1[0]
+    return e1, e2
+
+
+@numba.njit(cache=True)
+def _combine(m, c):
+    out = np.zeros((6, 6))
+    for k in range(3):
+        out += c[k] * m[k]
+    return out
+
+
+@numba.njit(cache=True)
+def _dot(a, b):
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
+@numba.njit(cache=True)
+def _matvec(a, x):
+    n = a.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(x.shape[0]):
+            acc += a[i, j] * x[j]
+        out[i] = acc
+    return out
+
+
+@numba.njit(cache=True)
+def _quad(v, a):
+    acc = 0.0
+    for i in range(v.shape[0]):
+        row = 0.0
+        for j in range(v.shape[0]):
+            row += a[i, j] * v[j]
+        acc += v[i] * row
+    return acc
+
+
+@numba.njit(cache=True)
+def dual_newton(m, d, maxit):
+    """Minimize λ_max(M_d + μ·N) over μ ∈ R² (convex).  Returns (μ, w, V, |grad|, e1, e2)."""
+    e1, e2 = _perp_basis(d)
+    md = _combine(m, d)
+    n1 = _combine(m, e1)
+    n2 = _combine(m, e2)
+    mu0 = 0.0
+    mu1 = 0.0
+    w, v = eigh6(md)
+    gnorm = 1.0
+    for _ in range(maxit):
+        lam = w[5]
+        top = v[:, 5]
+        g0 = _quad(top, n1)
+        g1 = _quad(top, n2)
+        gnorm = np.sqrt(g0 * g0 + g1 * g1)
+        if gnorm < 1e-13:
+            break
+        h00 = h01 = h11 = 0.0
+        n1t = _matvec(n1, top)
+        n2t = _matvec(n2, top)
+        for j in range(5):
+            a0 = _dot(v[:, j], n1t)
+            a1 = _dot(v[:, j], n2t)
+            den = max(lam - w[j], _GAP_FLOOR)
+            h00 += 2.0 * a0 * a0 / den
+            h01 += 2.0 * a0 * a1 / den
+            h11 += 2.0 * a1 * a1 / den
+        reg = 1e-12 + 1e-9 * max(abs(h00), abs(h11))
+        h00 += reg
+        h11 += reg
+        det = h00 * h11 - h01 * h01
+        s0 = -(h11 * g0 - h01 * g1) / det
+        s1 = -(-h01 * g0 + h00 * g1) / det
+        slope = g0 * s0 + g1 * s1
+        if slope >= 0.0:            # not a descent direction: use the gradient
+            s0, s1 = -g0, -g1
+            slope = -(g0 * g0 + g1 * g1)
+        t = 1.0
+        accepted = False
+        for _ls in range(6):
+            a = md + (mu0 + t * s0) * n1 + (mu1 + t * s1) * n2
+            w2, v2 = eigh6(a)
+            if w2[5] <= lam + 1e-4 * t * slope:
+                accepted = True
+                break
+            t *= 0.5
+        if not accepted:
+            break
+        mu0 += t * s0
+        mu1 += t * s1
+        w, v = w2, v2
+        if t * np.sqrt(s0 * s0 + s1 * s1) < 1e-15:
+            break
+    lam = w[5]
+    top = v[:, 5]
+    g0 = _quad(top, n1)
+    g1 = _quad(top, n2)
+    gnorm = np.sqrt(g0 * g0 + g1 * g1)
+    mu = np.array([mu0, mu1])
+    return mu, w, v, gnorm, e1, e2
+
+
+@numba.njit(cache=True)
+def _kkt_residual(m, f, u, lam, r):
+    mu = np.empty((3, 6))
+    for k in range(3):
+        mu[k] = _matvec(m[k], u)
+    nr = 0.0
+    for a in range(6):
+        r[a] = u[a] - lam[0] * mu[0, a] - lam[1] * mu[1, a] - lam[2] * mu[2, a]
+        nr += r[a] * r[a]
+    for k in range(3):
+        r[6 + k] = _dot(u, mu[k]) - f[k]
+        nr += r[6 + k] * r[6 + k]
+    return np.sqrt(nr), mu
+
+
+@numba.njit(cache=True)
+def kkt_newton(m, f, u0, lam0, maxit):
+    """Damped Newton on the KKT system; returns (u, λ, residual)."""
+    u = u0.copy()
+    lam = lam0.copy()
+    r = np.empty(9)
+    nr, mu = _kkt_residual(m, f, u, lam, r)
+    jac = np.empty((9, 9))
+    r2 = np.empty(9)
+    for _ in range(maxit):
+        if nr < _KKT_TOL:
+            break
+        ml = _combine(m, lam)
+        for a in range(6):
+            for b in range(6):
+                jac[a, b] = -ml[a, b]
+            jac[a, a] += 1.0
+            for k in range(3):
+                jac[a, 6 + k] = -mu[k, a]
+                jac[6 + k, a] = 2.0 * mu[k, a]
+        for k in range(3):
+            for q in range(3):
+                jac[6 + k, 6 + q] = 0.0
+        step, det_ok = solve_dense(jac, -r)
+        if not det_ok or not np.all(np.isfinite(step)):
+            break
+        t = 1.0
+        ok = False
+        for _ls in range(8):
+            un = u + t * step[:6]
+            ln = lam + t * step[6:]
+            nrn, mun = _kkt_residual(m, f, un, ln, r2)
+            if nrn < (1.0 - 1e-4 * t) * nr:
+                ok = True
+                break
+            t *= 0.5
+        if not ok:
+            break
+        u = un
+        lam = ln
+        nr = nrn
+        mu = mun
+        r[:] = r2
+    return u, lam, nr
+
+
+@numba.njit(cache=True)
+def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
+    """Global minimum-norm u for uᵀM_k u = d_k (scaled, |d| = 1).
+
+    Returns (u, λ, kkt residual, certified, dual bound on |u|²).
+    """
+    mu, w, v, gnorm, e1, e2 = dual_newton(m, d, dual_maxit)
+    lmax = w[5]
+    bound = 1.0 / lmax if lmax > 0.0 else 0.0
+    lam0 = np.empty(3)
+    for k in range(3):
+        lam0[k] = (d[k] + mu[0] * e1[k] + mu[1] * e2[k]) / max(lmax, 1e-300)
+    best_u = np.zeros(6)
+    best_l = np.zeros(3)
+    best_n = np.inf
+    best_r = np.inf
+    certified = False
+    gap = w[5] - w[4]
+    if gnorm < _CERT_GRAD and gap > _CERT_GAP:
+        top = v[:, 5].copy()
+        tv = 0.0
+        for k in range(3):
+            tv += d[k] * _quad(top, m[k])
+        u, lam, res = kkt_newton(m, d, top / np.sqrt(tv), lam0, maxit)
+        if res < 1e-10:
+            nn = _dot(u, u)
+            if nn <= bound * (1.0 + 1e-9):
+                return u, lam, res, True, bound
+            best_u, best_l, best_n, best_r = u, lam, nn, res
+    for ia in range(n_angles):
+        phi = np.pi * ia / n_angles
+        vs = np.cos(phi) * v[:, 5] + np.sin(phi) * v[:, 4]
+        tv = 0.0
+        for k in range(3):
+            tv += d[k] * _quad(vs, m[k])
+        if tv <= 1e-12:
+            continue
+        u, lam, res = kkt_newton(m, d, vs / np.sqrt(tv), lam0, maxit)
+        if res < 1e-10:
+            nn = _dot(u, u)
+            if nn < best_n:
+                best_u, best_l, best_n, best_r = u, lam, nn, res
+    if best_n < np.inf:
+        certified = best_n <= bound * (1.0 + 1e-9)
+    return best_u, best_l, best_r, certified, bound
+
+
+@numba.njit(cache=True)
+def _orient(u, ref, use_ref):
+    """Fix the ± branch: along ``ref`` when given, else largest |u_i| positive."""
+    if use_ref:
+        s = _dot(u, ref)
+    else:
+        imax = 0
+        for i in range(6):
+            if abs(u[i]) > abs(u[imax]) + 1e-12 * abs(u[imax]):
+                imax = i
+        s = u[imax]
+    if s < 0.0:
+        return -u
+    return u
+
+
+@numba.njit(cache=True)
+def solve_batch(pa, f, charges, t, alpha, w, refs, use_ref, n_angles, maxit, dual_maxit):
+    """Batch solve: pa (n, 3) m (actuation frame), f (n, 3) N (model frame).
+
+    Returns u (n, 6), λ (n, 3) (model units, A²/N or V²/N), residual (n,),
+    certified (n,), bound ratio |u|²/bound − 1 (n,).
+    """
+    n = pa.shape[0]
+    uo = np.zeros((n, 6))
+    lo = np.zeros((n, 3))
+    ro = np.zeros(n)
+    co = np.zeros(n, dtype=np.bool_)
+    go = np.zeros(n)
+    mq = np.empty((3, 6, 6))
+    d = np.empty(3)
+    for i in range(n):
+        fn = np.sqrt(f[i, 0] ** 2 + f[i, 1] ** 2 + f[i, 2] ** 2)
+        if fn == 0.0:
+            co[i] = True
+            continue
+        quadratic_form_point(pa[i], charges, t, alpha, w, mq)
+        sc = np.max(np.abs(mq))
+        ms = mq / sc
+        for k in range(3):
+            d[k] = f[i, k] / fn
+        u, lam, res, cert, bound = solve_unit(ms, d, n_angles, maxit, dual_maxit)
+        nn = _dot(u, u)
+        go[i] = nn / bound - 1.0 if bound > 0 else np.inf
+        u = _orient(u, refs[i], use_ref)
+        fac = np.sqrt(fn / sc)
+        for a in range(6):
+            uo[i, a] = u[a] * fac
+        for k in range(3):
+            lo[i, k] = lam[k] / sc
+        ro[i] = res
+        co[i] = cert
+    return uo, lo, ro, co, go
+
+
+@numba.njit(cache=True)
+def solve_warm(pa, f, charges, t, alpha, w, u_prev, lam_prev, maxit):
+    """One point, Newton on the KKT system from the previous solution (local, fast).
+
+    Returns (u, λ, residual); the caller falls back to the global solve when the
+    residual is not small.
+    """
+    mq = np.empty((3, 6, 6))
+    quadratic_form_point(pa, charges, t, alpha, w, mq)
+    sc = np.max(np.abs(mq))
+    ms = mq / sc
+    fn = np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+    d = f / fn
+    fac = np.sqrt(fn / sc)
+    u0 = u_prev / fac
+    lam0 = lam_prev * sc
+    u, lam, res = kkt_newton(ms, d, u0, lam0, maxit)
+    return u * fac, lam / sc, res

@@ -1,0 +1,244 @@
+"""Constant-constraint allocation, the seed's baseline (PHYSICS.md §6, Eq. 2.11–2.17, 3.1–3.3).
+
+The six inputs are written through the pair sums c = (u1+u2, u3+u4, u5+u6) (held
+constant) and the pair differences δ = (u1−u2, u3−u4, u5−u6):
+
+    [u1, u3, u5] = (c + δ)/2,   [u2, u4, u6] = (c − δ)/2,   |u|² = (|c|² + |δ|²)/2.
+
+At the centre of the nominal hexapole the force is exactly linear in δ,
+F = J_δ(c) δ with J_δ(c) = 2κ A(c) (Eq. 2.14).  Off-centre the force is linearized
+jointly in (p, δ) about (0, 0) (Eq. 3.1–3.3):
+
+    F ≈ F_0 + J_δ δ + J_p p,    δ = J_δ⁻¹ (F_d − F_0 − J_p p),
+
+with J_δ = ∂F/∂δ and J_p = ∂F/∂p, the exact first-order terms at p = 0, δ = 0
+(J_p is the stiffness of the trap formed by the constant currents; F_0 = F(0, u(c, 0))
+vanishes for the nominal K_I).  Everything is computed from the given model (any
+frame, currents or Hall inputs), so the linearization is consistent in the model
+frame.  ``exact=True`` instead solves F(p, u(c, δ)) = F_d for δ by Newton.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .._validation import as_array, as_positive
+from ._base import AllocationResult, apply_limit, check_model, prepare, relative_force_error
+
+#: Default constraint direction (pair sums) ∝ (1, 1, −2), normalized.
+C0_DIRECTION = np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)
+#: Force magnitude for which the default c0 scale is chosen, N.
+C0_REFERENCE_FORCE = 10e-12
+
+_D = np.zeros((6, 3))
+for _k in range(3):
+    _D[2 * _k, _k] = 0.5
+    _D[2 * _k + 1, _k] = -0.5
+
+
+def inputs_from_constraints(c, delta):
+    """u (..., 6) from pair sums c (..., 3) and pair differences δ (..., 3)."""
+    c = np.asarray(c, dtype=float)
+    delta = np.asarray(delta, dtype=float)
+    shape = np.broadcast_shapes(c.shape, delta.shape)
+    u = np.empty(shape[:-1] + (6,))
+    u[..., 0::2] = (c + delta) / 2.0
+    u[..., 1::2] = (c - delta) / 2.0
+    return u
+
+
+def _delta_jacobians(model):
+    """J_δ for unit pair sums: (3, 3, 3) with J_δ(c) = Σ_j c_j out[j]."""
+    zero = np.zeros(3)
+    out = np.empty((3, 3, 3))
+    for j in range(3):
+        u0 = inputs_from_constraints(np.eye(3)[j], np.zeros(3))
+        # ∂F/∂u is linear in u, so J_δ is linear in c.
+        out[j] = model.input_jacobian(zero, u0) @ _D
+    return out
+
+
+def default_c0(model) -> np.ndarray:
+    """The default pair sums c0 = s (1, 1, −2)/√6 in the model's input unit.
+
+    The scale s minimizes the mean |u|² of a 10 pN force along the three axes at the
+    centre: |u|² = (s² + |δ₁|²/s²)/2 with δ₁ = J_δ(ĉ)⁻¹ F, so s² = rms |δ₁|.  For the
+    nominal hexapole (currents, M-450, linear bead) this gives s ≈ 0.685 A, i.e.
+    c0 ≈ (0.280, 0.280, −0.559) A.
+    """
+    jd = np.einsum("j,jab->ab", C0_DIRECTION, _delta_jacobians(model))
+    d1 = np.linalg.solve(jd, C0_REFERENCE_FORCE * np.eye(3))          # columns: δ₁ per axis
+    s = np.sqrt(np.sqrt(np.mean(np.sum(d1**2, axis=0))))
+    return s * C0_DIRECTION
+
+
+class ConstantConstraints:
+    """The seed's constant-constraint allocator.
+
+    Parameters
+    ----------
+    model : ForceModel
+        Any force model (the linearization uses its Jacobians at the centre).
+    c0 : array (3,), optional
+        Pair sums (u1+u2, u3+u4, u5+u6), A (or V for a Hall model).  Default:
+        :func:`default_c0` ∝ (1, 1, −2).
+    exact : bool
+        Solve the constant-constraint force equation exactly by Newton instead of
+        the linearized Eq. 3.1–3.3 (default False, the seed's method).
+    limit : float, optional
+        Per-input limit; default ``model.input_limit``.
+    """
+
+    def __init__(self, model, c0=None, exact: bool = False, limit=None):
+        self.model = check_model(model)
+        self.c0 = default_c0(model) if c0 is None else as_array(c0, "c0", shape=(3,))
+        self.exact = bool(exact)
+        self.limit = model.input_limit if limit is None else as_positive(limit, "limit")
+        zero = np.zeros(3)
+        self.u0 = inputs_from_constraints(self.c0, zero)
+        self.f0 = model.force(zero, self.u0)
+        self.j_delta = model.input_jacobian(zero, self.u0) @ _D
+        self.j_p = model.position_jacobian(zero, self.u0)
+        if np.linalg.cond(self.j_delta) > 1e12:
+            raise ValueError(f"c0: J_δ(c0) is singular for c0 = {self.c0.tolist()} (A(c) must "
+                             "be invertible: no two equal pair sums cancelling)")
+        self._jd_inv = np.linalg.inv(self.j_delta)
+
+    def __repr__(self):
+        return f"ConstantConstraints(c0={self.c0.tolist()}, exact={self.exact})"
+
+    def kappa(self) -> float:
+        """κ = F_x(u = e_1)/4 at the centre, N/A² (Eq. 2.14; model frame x)."""
+        return float(self.model.force(np.zeros(3), np.eye(6)[0])[0] / 4.0)
+
+    def _delta(self, pm, f):
+        delta = (f - self.f0 - pm @ self.j_p.T) @ self._jd_inv.T
+        if not self.exact:
+            return delta, np.zeros(len(f), dtype=bool)
+        for _ in range(30):
+            u = inputs_from_constraints(self.c0, delta)
+            r = self.model.force(pm, u) - f
+            if np.all(np.linalg.norm(r, axis=1) <= 1e-13 * np.maximum(
+                    np.linalg.norm(f, axis=1), 1e-15)):
+                break
+            jac = self.model.input_jacobian(pm, u) @ _D
+            delta = delta - np.linalg.solve(jac, r[..., None])[..., 0]
+        u = inputs_from_constraints(self.c0, delta)
+        err = relative_force_error(self.model.force(pm, u), f)
+        return delta, ~(err < 1e-9)
+
+    def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False):
+        """Inputs (..., 6) for the desired force (zero force → zero inputs).
+
+        Parameters
+        ----------
+        p : array (..., 3), m
+        F_d : array (..., 3), N
+        saturate : bool
+            Scale solutions beyond the limit down to it (flagged in the result).
+        full_output : bool
+            Return an :class:`AllocationResult`.
+        """
+        pm, _, f, shape = prepare(self.model, p, F_d)
+        delta, failed = self._delta(pm, f)
+        u = inputs_from_constraints(self.c0, delta)
+        u[~np.any(f != 0, axis=1)] = 0.0
+        u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
+        if not full_output:
+            return u_out.reshape(shape + (6,))
+        fa = self.model.force(pm, u_out)
+
+        def rs(a, tail=()):
+            return a.reshape(shape + tail)
+        return AllocationResult(
+            inputs=rs(u_out, (6,)), force=rs(fa, (3,)), desired=rs(f, (3,)),
+            force_error=rs(relative_force_error(fa, f)), feasible=rs(feasible),
+            saturated=rs(saturated), kkt_residual=rs(np.full(len(f), np.nan)),
+            certified=rs(np.zeros(len(f), dtype=bool)), limit=self.limit,
+            extra={"delta": rs(delta, (3,)), "newton_failed": rs(failed)})
+
+    def solve_detailed(self, p, F_d, *, saturate: bool = False):
+        return self.solve(p, F_d, saturate=saturate, full_output=True)
+
+
+# --------------------------------------------------------------------------- optimal at centre
+
+@dataclass
+class CentreOptimum:
+    """Optimal pair sums at the centre per direction (Eq. 2.16–2.17).
+
+    Attributes
+    ----------
+    c : ndarray (..., 3)
+        Optimal pair sums, A (or V).
+    delta : ndarray (..., 3)
+        Pair differences, A (or V).
+    inputs : ndarray (..., 6)
+        The six inputs.
+    norm : ndarray (...,)
+        |u|, A (or V).
+    """
+
+    c: np.ndarray
+    delta: np.ndarray
+    inputs: np.ndarray
+    norm: np.ndarray
+
+
+def centre_cost(c, force, j_delta_unit):
+    """|u|² = |c|²/2 + |J_δ(c)⁻¹F|²/2 (= |c|²/2 + |A(c)⁻¹F|²/(8κ²) for the nominal K_I)."""
+    jd = np.einsum("j,jab->ab", c, j_delta_unit)
+    try:
+        delta = np.linalg.solve(jd, force)
+    except np.linalg.LinAlgError:
+        return np.inf
+    return 0.5 * (c @ c + delta @ delta)
+
+
+def optimal_at_centre(model, F_d, *, starts: int = 8) -> CentreOptimum:
+    """Optimal constraints c(θ, φ) at the centre (Eq. 2.16–2.17).
+
+    Minimizes |c|²/2 + |J_δ(c)⁻¹ F_d|²/2 over c ∈ R³ (the pair parametrization covers
+    all six inputs, so this is the exact minimum-norm allocation at the centre when
+    the force is linear in δ there, as for the nominal K_I).
+
+    Parameters
+    ----------
+    model : ForceModel
+    F_d : array (..., 3), N
+        Desired forces at the centre (non-zero).
+    starts : int
+        Multi-start count (octants of c, scaled to the force).
+    """
+    model = check_model(model)
+    f = as_array(F_d, "F_d", last_shape=(3,))
+    shape = f.shape[:-1]
+    fl = f.reshape(-1, 3)
+    if np.any(np.linalg.norm(fl, axis=1) == 0):
+        raise ValueError("F_d: expected non-zero forces, got a zero force")
+    jdu = _delta_jacobians(model)
+    signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)])
+    cs, ds = np.empty_like(fl), np.empty_like(fl)
+    for i, fi in enumerate(fl):
+        fn = np.linalg.norm(fi)
+        s0 = np.sqrt(np.linalg.norm(np.linalg.solve(np.einsum("j,jab->ab", C0_DIRECTION, jdu),
+                                                    fi)))
+        best = None
+        for sg in signs[:starts]:
+            x0 = s0 * sg * np.array([1.0, 1.1, 1.2])
+            r = minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, x0,
+                         method="BFGS", options={"gtol": 1e-12})
+            r = minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, r.x,
+                         method="Nelder-Mead",
+                         options={"xatol": 1e-12, "fatol": 1e-16, "maxiter": 4000})
+            if best is None or r.fun < best.fun:
+                best = r
+        cs[i] = best.x
+        ds[i] = np.linalg.solve(np.einsum("j,jab->ab", best.x, jdu), fi)
+    u = inputs_from_constraints(cs, ds)
+    return CentreOptimum(c=cs.reshape(shape + (3,)), delta=ds.reshape(shape + (3,)),
+                         inputs=u.reshape(shape + (6,)),
+                         norm=np.linalg.norm(u, axis=1).reshape(shape))

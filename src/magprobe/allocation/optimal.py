@@ -1,0 +1,221 @@
+"""Exact minimum-norm current allocation anywhere in the workspace (PHYSICS.md §6, Eq. 3.4).
+
+``OptimalAllocator(model).solve(p, F_d)`` returns the global minimizer of |u|²
+subject to F(p, u) = F_d for a linear-bead :class:`~magprobe.ForceModel` (currents
+or Hall set-points).  The algorithm (compiled, :mod:`._kernels`):
+
+1. scale-invariance: u* = √|F_d| · u*_unit(F_d/|F_d|) (Eq. 2.15);
+2. a few Newton steps on the convex dual min_μ λ_max(M_d + μ₁N₁ + μ₂N₂), whose value
+   bounds |u|² from below; a smooth minimizer certifies the top eigenvector as the
+   global optimum;
+3. otherwise (the usual case: a double top eigenvalue), damped Newton on the KKT
+   system (E − Σλ_k M_k)u = 0, uᵀM_k u = F_k from ``n_starts`` points spread over the
+   dual's top two-dimensional eigenspace; the feasible stationary point of least norm
+   is returned.
+
+Validated against multi-start SLSQP (tests, benchmarks/allocation.py).  The ± sign
+(±u give the same force) is fixed by the previous solution when one is given, else
+by making the largest-magnitude input positive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._validation import as_array, as_int, as_positive
+from . import _kernels as kern
+from ._base import (
+    AllocationResult,
+    apply_limit,
+    check_model,
+    frame_map,
+    prepare,
+    relative_force_error,
+)
+
+
+class OptimalAllocator:
+    """Exact (global) minimum-norm inputs for a linear-bead force model.
+
+    Parameters
+    ----------
+    model : ForceModel
+        Linear-bead model (``magnetization="linear"``); any frame, currents or Hall
+        inputs.  For a Langevin bead use :class:`LangevinAllocator`.
+    n_starts : int
+        KKT Newton starts spread over the dual's top eigenspace (default 6).
+    dual_iterations : int
+        Newton steps on the dual problem (default 5).
+    limit : float, optional
+        Per-input limit (A or V); default ``model.input_limit``.
+    """
+
+    def __init__(self, model, n_starts: int = 6, dual_iterations: int = 5, limit=None):
+        model = check_model(model)
+        if not model.linear:
+            raise ValueError("model: expected a linear-bead ForceModel (magnetization='linear'); "
+                             "for a Langevin bead use LangevinAllocator")
+        self.model = model
+        self.n_starts = as_int(n_starts, "n_starts", minimum=1)
+        self.dual_iterations = as_int(dual_iterations, "dual_iterations", minimum=0)
+        self.limit = model.input_limit if limit is None else as_positive(limit, "limit")
+        self._charges = np.ascontiguousarray(model.charges)
+        self._t = np.ascontiguousarray(model.input_to_flux)
+        self._alpha = float(model.bead.susceptibility)
+        self._w = frame_map(model)
+        self._maxit = 30
+
+    def __repr__(self):
+        return f"OptimalAllocator({self.model!r}, n_starts={self.n_starts})"
+
+    # ------------------------------------------------------------------ core
+    def _run(self, pa, f, previous):
+        n = pa.shape[0]
+        if previous is None:
+            refs = np.zeros((n, 6))
+            use_ref = False
+        else:
+            prev = as_array(previous, "previous", last_shape=(6,))
+            refs = np.ascontiguousarray(np.broadcast_to(prev.reshape(-1, 6)
+                                                        if prev.ndim > 1 else prev, (n, 6)))
+            use_ref = True
+        u, lam, res, cert, gap = kern.solve_batch(pa, f, self._charges, self._t, self._alpha,
+                                                  self._w, refs, use_ref, self.n_starts,
+                                                  self._maxit, self.dual_iterations)
+        bad = (np.linalg.norm(f, axis=1) > 0) & ~(res < 1e-10)
+        if np.any(bad):
+            raise FloatingPointError(
+                f"OptimalAllocator: the KKT solve did not converge for {int(bad.sum())} of {n} "
+                "cases (a singular configuration?)")
+        return u, lam, cert, gap
+
+    def solve(self, p, F_d, *, previous=None, saturate: bool = False,
+              full_output: bool = False):
+        """Minimum-norm inputs for the desired force.
+
+        Parameters
+        ----------
+        p : array (..., 3), m
+            Bead positions in the model frame.
+        F_d : array (..., 3), N
+            Desired forces in the model frame (broadcast against ``p``).
+        previous : array (..., 6), optional
+            Previous inputs (A or V); fixes the ± branch so consecutive set-points do
+            not flip sign.
+        saturate : bool
+            Scale solutions beyond the limit down to it (direction kept; flagged).
+        full_output : bool
+            Return an :class:`AllocationResult` instead of the inputs.
+
+        Returns
+        -------
+        inputs : ndarray (..., 6), A or V  (or an AllocationResult)
+        """
+        if full_output:
+            return self.solve_detailed(p, F_d, previous=previous, saturate=saturate)
+        _, pa, f, shape = prepare(self.model, p, F_d)
+        u, _, _, _ = self._run(pa, f, previous)
+        if saturate:
+            u, _, _ = apply_limit(u, self.limit, True)
+        return u.reshape(shape + (6,))
+
+    def solve_detailed(self, p, F_d, *, previous=None, saturate: bool = False):
+        """Like :meth:`solve` but returns an :class:`AllocationResult` (force, errors,
+        KKT residual, multipliers ``extra["lambda"]`` (A²/N or V²/N), feasibility,
+        saturation, certificates and ``extra["dual_gap"]`` = |u|²/bound − 1)."""
+        pm, pa, f, shape = prepare(self.model, p, F_d)
+        u, lam, cert, gap = self._run(pa, f, previous)
+        m = self.model.quadratic_form(pm)                               # (n,3,6,6)
+        mu = np.einsum("nkab,nb->nka", m, u)
+        r = u - np.einsum("nk,nka->na", lam, mu)
+        un = np.linalg.norm(u, axis=1)
+        kkt = np.where(un > 0, np.linalg.norm(r, axis=1) / np.where(un > 0, un, 1.0), 0.0)
+        u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
+        fa = self.model.force(pm, u_out)
+        ferr = relative_force_error(fa, f)
+
+        def rs(a, tail=()):
+            return a.reshape(shape + tail)
+        return AllocationResult(
+            inputs=rs(u_out, (6,)), force=rs(fa, (3,)), desired=rs(f, (3,)),
+            force_error=rs(ferr), feasible=rs(feasible), saturated=rs(saturated),
+            kkt_residual=rs(kkt), certified=rs(cert), limit=self.limit,
+            extra={"lambda": rs(lam, (3,)), "dual_gap": rs(gap),
+                   "unsaturated_inputs": rs(u, (6,))})
+
+    def unit_solution(self, p, directions):
+        """u*_unit (..., 6) for |F| = 1 N along ``directions`` (normalized), A/√N or V/√N."""
+        d = as_array(directions, "directions", last_shape=(3,))
+        nrm = np.linalg.norm(d, axis=-1, keepdims=True)
+        if np.any(nrm == 0):
+            raise ValueError("directions: expected non-zero vectors, got a zero vector")
+        return self.solve(p, d / nrm)
+
+    def tracker(self, mode: str = "global"):
+        """A stateful single-point solver for control loops (see :class:`AllocationTracker`)."""
+        return AllocationTracker(self, mode=mode)
+
+
+class AllocationTracker:
+    """Warm-started single-point allocation along a trajectory.
+
+    Keeps the previous solution so that consecutive set-points stay on one ± branch.
+
+    Parameters
+    ----------
+    allocator : OptimalAllocator
+    mode : {"global", "warm"}
+        ``"global"``: every call runs the global solve, then aligns the sign with the
+        previous solution (always the global optimum).  ``"warm"``: Newton on the KKT
+        system from the previous solution (fastest; follows a local branch
+        continuously and falls back to the global solve when Newton fails or the
+        previous solution is missing; it can stay on a local minimum after the
+        global optimum switched branch).
+    """
+
+    def __init__(self, allocator: OptimalAllocator, mode: str = "global"):
+        if mode not in ("global", "warm"):
+            raise ValueError(f"mode: expected 'global' or 'warm', got {mode!r}")
+        self.allocator = allocator
+        self.mode = mode
+        self.reset()
+
+    def reset(self):
+        """Forget the previous solution."""
+        self._u = None
+        self._lam = None
+
+    @property
+    def previous(self):
+        return None if self._u is None else self._u.copy()
+
+    def solve(self, p, F_d):
+        """Inputs (6,) for one position (3,) m and force (3,) N (model frame)."""
+        a = self.allocator
+        p = np.asarray(p, dtype=float)
+        f = np.asarray(F_d, dtype=float)
+        if p.shape != (3,) or f.shape != (3,):
+            raise ValueError(f"p, F_d: expected shapes (3,) and (3,), got {p.shape} and {f.shape}")
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(f))):
+            raise ValueError("p, F_d: expected finite values, got NaN/inf")
+        pa = a.model.check_position(p)
+        if not np.any(f):
+            self._u = np.zeros(6)
+            self._lam = None
+            return np.zeros(6)
+        if self.mode == "warm" and self._lam is not None and np.any(self._u):
+            u, lam, res = kern.solve_warm(pa, f, a._charges, a._t, a._alpha, a._w,
+                                          self._u, self._lam, a._maxit)
+            if res < 1e-10:
+                if u @ self._u < 0:
+                    u = -u
+                self._u, self._lam = u, lam
+                return u.copy()
+        refs = (self._u if self._u is not None else np.zeros(6)).reshape(1, 6)
+        u, lam, res, _, _ = kern.solve_batch(pa.reshape(1, 3), f.reshape(1, 3), a._charges,
+                                             a._t, a._alpha, a._w, refs, self._u is not None,
+                                             a.n_starts, a._maxit, a.dual_iterations)
+        if not res[0] < 1e-10:
+            raise FloatingPointError("AllocationTracker: the KKT solve did not converge")
+        self._u, self._lam = u[0], lam[0]
+        return u[0].copy()
