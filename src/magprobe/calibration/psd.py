@@ -1,0 +1,647 @@
+"""Position power spectrum of a bead trapped by delayed proportional feedback (PHYSICS.md §8).
+
+Two models of the one-sided position PSD are fitted to a blocked (Welch, boxcar,
+non-overlapping) spectrum by maximum likelihood:
+
+``model="continuous"``
+    Eq. 3.8, the stationary solution of γẋ(t) = −K_p x(t − τ_D) + F_T(t),
+
+        S_c(f) = 4 k_B T γ / |i2πfγ + K_p e^(−i2πfτ_D)|²,
+
+    observed through a camera that averages the position over an exposure of
+    ``exposure``·T (blur |sinc(e f T)|²) and samples at ``rate`` = 1/T, so that the
+    sampled spectrum is aliased: S(f) = Σ_n S_c(f + n·rate)·sinc²(e(f + n·rate)T), plus
+    a white measurement-noise floor 2σ²T.  This is the classic tweezers correction
+    (Berg-Sørensen & Flyvbjerg 2004) applied to the delayed loop.
+
+``model="discrete"`` (default, for camera-rate feedback data)
+    The exact spectrum of the sampled-data loop that a camera-based controller
+    actually runs: frame k is the average of the position over the exposure window
+    [kT − eT, kT] plus white noise (σ), the controller applies F = −K_p·y_k held
+    constant for one period (zero-order hold) after a pure delay, and the bead
+    integrates γẋ = F + F_T exactly.  The loop delay is reported as the same τ_D as in
+    Eq. 3.8 — the delay from the centre of the exposure to the centre of the held
+    force — so the pure delay after the exposure is τ_D − (1 + e)T/2 (a continuous
+    parameter: fractional delays enter through the modified z-transform).  A fast
+    first-order actuator lag τ_a is absorbed in τ_D (phase −ωτ_a; the magnitude error
+    (ωτ_a)²/2 is < 0.4 % at the Nyquist frequency for a 10 kHz amplifier at 1606 Hz).
+    Eq. 3.8 treats the zero-order hold and the in-loop exposure averaging as pure
+    delays; at the optimal gain this biases the fit systematically (fitted to the exact
+    expected spectrum of the twin's loop: K_p −0.8 %, γ +0.5 % at 1606 Hz; K_p −1.9 % at
+    200 Hz), a large part of a 3 % budget.  The discrete model is exact for that loop
+    (bias < 1e-6; tests/test_psd.py), hence the default for camera-rate feedback data.
+
+The discrete model in closed form: with z = e^(iωT), Δm the first difference of the
+exposure-averaged free Brownian motion (an MA(1) sequence, autocovariances R_0, R_1
+below), N(z) = (1 − z⁻¹)·G(z) the differenced pulse transfer function of
+"held force → averaged position" (finite: the pulse response becomes the constant
+T/γ after a few samples),
+
+    S_y(f) = 2T [S_Δm(ω) + σ²|1 − z⁻¹|²] / |1 − z⁻¹ + K_p N(z)|².
+
+Both models are linear in nothing, so the fit is a bounded nonlinear maximum-likelihood
+fit (``scipy.optimize.least_squares`` on the deviance residuals of the Gamma-distributed
+blocked periodogram), started from the best point of a coarse grid.  Standard errors come
+from the Fisher information, i.e. the Jacobian of log S weighted by each bin's degrees
+of freedom.
+
+Theory of the continuous loop (Küchler & Mensch 1992): the stationary variance is
+Var = (k_BT/K_p)(1 + sin aτ)/cos aτ with a = K_p/γ, finite only for K_p < πγ/(2τ);
+its minimum over K_p is at aτ = u* with u* = cos u* (u* = 0.739085…).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import integrate, optimize, signal, stats
+
+from .._validation import as_array, as_choice, as_int, as_positive
+
+BOLTZMANN = 1.380649e-23  # J/K
+
+#: The optimum of (1 + sin u)/(u cos u): the root of u = cos u (the Dottie number).
+U_OPTIMAL = float(optimize.brentq(lambda u: u - math.cos(u), 0.1, 1.5, xtol=1e-15))
+
+_PARAMS = ("stiffness", "drag", "delay", "noise")
+_UNITS = {"stiffness": "N/m", "drag": "N*s/m", "delay": "s", "noise": "m"}
+
+
+# --------------------------------------------------------------------------- theory
+
+
+def closed_loop_variance(stiffness, drag, delay, temperature=295.0):
+    """Stationary position variance of γẋ = −K_p x(t − τ) + F_T (Küchler & Mensch 1992).
+
+    Var = (k_BT/K_p)(1 + sin aτ)/cos aτ, a = K_p/γ; equal to ∫₀^∞ S_P(f) df of Eq. 3.8.
+
+    Parameters
+    ----------
+    stiffness : array_like, N/m
+        Feedback gain K_p (> 0).
+    drag : array_like, N·s/m
+        Drag coefficient γ (> 0).
+    delay : array_like, s
+        Loop delay τ_D (>= 0).
+    temperature : float, K
+
+    Returns
+    -------
+    ndarray or float, m²
+        The variance per axis; ``inf`` where the loop is unstable (K_p ≥ πγ/(2τ)).
+    """
+    k = as_array(stiffness, "stiffness")
+    g = as_array(drag, "drag")
+    tau = as_array(delay, "delay")
+    temp = as_positive(temperature, "temperature")
+    if np.any(k <= 0):
+        raise ValueError(f"stiffness: expected values > 0 N/m, got {k}")
+    if np.any(g <= 0):
+        raise ValueError(f"drag: expected values > 0 N*s/m, got {g}")
+    if np.any(tau < 0):
+        raise ValueError(f"delay: expected values >= 0 s, got {tau}")
+    u = k * tau / g
+    kt = BOLTZMANN * temp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var = np.where(u < 0.5 * np.pi, kt / k * (1.0 + np.sin(u)) / np.cos(u), np.inf)
+    return var[()] if var.ndim == 0 else var
+
+
+def stability_limit(drag, delay):
+    """Largest stable gain of the continuous delayed loop, K_p,max = πγ/(2τ_D), N/m."""
+    g = as_positive(drag, "drag")
+    tau = as_positive(delay, "delay")
+    return 0.5 * np.pi * g / tau
+
+
+def optimal_trapping(drag, delay, temperature=295.0):
+    """Gain that minimizes the Brownian spread of the delayed loop, and that spread.
+
+    Var(K_p) = (k_BT τ/γ)(1 + sin u)/(u cos u) with u = K_pτ/γ; d/du = 0 gives u = cos u,
+    u* = 0.739085…, so K_opt = u*γ/τ and std_min = √(k_BT τ (1 + sin u*)/(γ u*²)).
+
+    Parameters
+    ----------
+    drag : float, N·s/m
+    delay : float, s
+    temperature : float, K
+
+    Returns
+    -------
+    (float, float)
+        Optimal stiffness K_p (N/m) and the minimal standard deviation per axis (m).
+    """
+    g = as_positive(drag, "drag")
+    tau = as_positive(delay, "delay")
+    temp = as_positive(temperature, "temperature")
+    u = U_OPTIMAL
+    k_opt = u * g / tau
+    std = math.sqrt(BOLTZMANN * temp * tau / g * (1.0 + math.sin(u)) / (u * math.cos(u)))
+    return k_opt, std
+
+
+# --------------------------------------------------------------------------- models
+
+
+def psd_continuous(f, stiffness, drag, delay, temperature=295.0):
+    """Eq. 3.8 without sampling effects: one-sided PSD in m²/Hz at frequencies ``f`` (Hz)."""
+    w = 2.0 * np.pi * np.asarray(f, dtype=float)
+    den = 1j * w * drag + stiffness * np.exp(-1j * w * delay)
+    return 4.0 * BOLTZMANN * temperature * drag / np.abs(den) ** 2
+
+
+def _sinc2(x):
+    return np.sinc(x) ** 2
+
+
+def psd_aliased(f, stiffness, drag, delay, rate, temperature=295.0, exposure=0.0,
+                noise=0.0, n_alias=64):
+    """Eq. 3.8 as seen by a sampling camera: blur, aliasing and a white noise floor.
+
+    Parameters
+    ----------
+    f : array_like, Hz
+        Frequencies in (0, rate/2].
+    stiffness, drag, delay : float
+        K_p (N/m), γ (N·s/m), τ_D (s).
+    rate : float, Hz
+        Sampling rate.
+    temperature : float, K
+    exposure : float
+        Exposure time as a fraction of the sample period (0 = instantaneous samples).
+    noise : float, m
+        Rms white measurement noise per sample.
+    n_alias : int
+        Aliases summed on each side (the remainder is added analytically for e = 0).
+
+    Returns
+    -------
+    ndarray, m²/Hz (one-sided)
+    """
+    f = np.asarray(f, dtype=float)
+    n = np.arange(-n_alias, n_alias + 1)
+    fa = f[..., None] + n * rate
+    s = psd_continuous(fa, stiffness, drag, delay, temperature)
+    if exposure > 0:
+        s = s * _sinc2(exposure * fa / rate)
+        out = s.sum(axis=-1)
+    else:
+        out = s.sum(axis=-1)
+        # tail: S_c ≈ 4kT/(γ(2πf)²); Σ_{n>N} 1/(f + n r)² ≈ 1/(r²(N + 1/2 + f/r))
+        c = 4.0 * BOLTZMANN * temperature / (drag * 4.0 * np.pi**2 * rate**2)
+        out = out + c * (1.0 / (n_alias + 0.5 + f / rate) + 1.0 / (n_alias + 0.5 - f / rate))
+    return out + 2.0 * noise**2 / rate
+
+
+def _box_abs(delta, h):
+    """E|Δ + U1 − U2| for U1, U2 uniform on [0, h] (h >= 0)."""
+    a = np.abs(delta)
+    if h <= 0:
+        return a
+    return np.where(a < h, a + (h - np.minimum(a, h)) ** 3 / (3.0 * h * h), a)
+
+
+def _ramp2(t):
+    return np.where(t > 0, 0.5 * t * t, 0.0)
+
+
+def psd_discrete(f, stiffness, drag, delay, rate, temperature=295.0, exposure=1.0, noise=0.0):
+    """Exact PSD of the sampled-data P loop (camera → held force → bead), m²/Hz one-sided.
+
+    The loop: frame y_k = mean of x over [kT − eT, kT] + noise (σ); force −K_p·y_k held on
+    [kT + τ_c, (k + 1)T + τ_c] with τ_c = τ_D − (1 + e)T/2; γẋ = F + F_T.  See the module
+    docstring for the closed form.
+
+    Parameters
+    ----------
+    f : array_like, Hz
+        Frequencies in (0, rate/2].
+    stiffness, drag, delay : float
+        K_p (N/m), γ (N·s/m), τ_D (s, exposure centre → held-force centre).
+    rate : float, Hz
+        Camera and control rate 1/T.
+    temperature : float, K
+    exposure : float
+        Exposure fraction e of the period, 0 <= e <= 1.
+    noise : float, m
+        Rms white measurement noise per frame.
+    """
+    t = 1.0 / rate
+    e = float(exposure)
+    h = e * t
+    dcoef = BOLTZMANN * temperature / drag
+    # thermal: first difference of the exposure-averaged Brownian motion (MA(1))
+    b0, b1, b2 = (float(_box_abs(x, h)) for x in (0.0, t, 2 * t))
+    r0 = -dcoef * (2 * b0 - 2 * b1)
+    r1 = -dcoef * (2 * b1 - b0 - b2)
+    w = 2.0 * np.pi * np.asarray(f, dtype=float) * t
+    zi = np.exp(-1j * w)
+    s_dm = r0 + 2.0 * r1 * np.cos(w)
+    one_m = 1.0 - zi
+    # differenced pulse response of "unit force held for T after τ_c" → averaged position
+    tau_c = delay - 0.5 * (1.0 + e) * t
+    k0 = math.floor(tau_c / t) - 1
+    k1 = math.ceil((tau_c + t + h) / t) + 2
+    k = np.arange(k0, k1 + 1)
+    tk = k * t - tau_c
+    if h > 0:
+        g = (_ramp2(tk) - _ramp2(tk - h) - _ramp2(tk - t) + _ramp2(tk - t - h)) / (h * drag)
+    else:
+        g = (np.maximum(tk, 0.0) - np.maximum(tk - t, 0.0)) / drag
+    nk = np.diff(np.concatenate([[0.0], g]))  # g_k - g_{k-1}; g = 0 before k0
+    npoly = (nk * np.exp(-1j * w[..., None] * k)).sum(axis=-1)
+    den = one_m + stiffness * npoly
+    num = s_dm + noise**2 * np.abs(one_m) ** 2
+    return 2.0 * t * num / np.abs(den) ** 2
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """A fitted value with its standard error and SI unit (scalar or per axis)."""
+
+    value: float | np.ndarray
+    stderr: float | np.ndarray
+    unit: str
+
+    def __float__(self):
+        return float(np.asarray(self.value).item())
+
+    def __repr__(self):
+        return f"Quantity(value={_fmt(self.value)}, stderr={_fmt(self.stderr)}, unit={self.unit!r})"
+
+    def to_dict(self):
+        return {"value": _jsonable(self.value), "stderr": _jsonable(self.stderr),
+                "unit": self.unit}
+
+
+def _fmt(v):
+    v = np.asarray(v)
+    if v.ndim == 0:
+        return f"{float(v):.6g}"
+    return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
+
+
+def _jsonable(v):
+    v = np.asarray(v)
+    return float(v) if v.ndim == 0 else [float(x) for x in v.ravel()]
+
+
+@dataclass
+class PSDFit:
+    """Result of :func:`fit_position_psd`.
+
+    Attributes
+    ----------
+    stiffness, drag, delay : Quantity
+        K_p (N/m), γ (N·s/m), τ_D (s); float values for 1-D input, arrays (n_axes,) otherwise.
+    noise : Quantity
+        Rms white measurement noise per sample (m) (fitted or as given).
+    chi2_reduced, p_value : float or ndarray
+        Goodness of fit per axis: χ² = Σ ν_b (P_b/S_b − 1)² over the fitted bins (ν_b the
+        bin's Gamma shape = segments × bins averaged), divided by (bins − free parameters);
+        p is the upper tail of χ² with that many degrees of freedom.
+    frequency : ndarray (n_bins,), Hz
+        Centres of the fitted (blocked) bins.
+    psd, model_psd : ndarray (n_axes, n_bins), m²/Hz
+        Blocked one-sided spectrum and fitted model averaged over the same bins.
+    """
+
+    stiffness: Quantity
+    drag: Quantity
+    delay: Quantity
+    noise: Quantity
+    chi2_reduced: float | np.ndarray
+    p_value: float | np.ndarray
+    dof: int
+    frequency: np.ndarray
+    psd: np.ndarray
+    model_psd: np.ndarray
+    bin_shape: np.ndarray
+    model: str
+    rate: float
+    temperature: float
+    exposure: float
+    exclude: list = field(default_factory=list)
+    correlation: np.ndarray | None = None
+    success: bool | np.ndarray = True
+
+    @property
+    def n_axes(self):
+        return self.psd.shape[0]
+
+    def report(self):
+        """Human-readable summary (values with standard errors, goodness of fit)."""
+        axes = ["x", "y", "z"] if self.n_axes == 3 else [str(i) for i in range(self.n_axes)]
+        lines = [f"Position PSD fit ({self.model} model, {self.rate:g} Hz, "
+                 f"exposure {self.exposure:g} T, {self.temperature:g} K, "
+                 f"{self.frequency.size} bins)"]
+        scale = {"stiffness": (1e6, "pN/µm"), "drag": (1e9, "nN·s/m"), "delay": (1e3, "ms"),
+                 "noise": (1e9, "nm")}
+        chi = np.atleast_1d(self.chi2_reduced)
+        pv = np.atleast_1d(self.p_value)
+        for i, ax in enumerate(axes):
+            parts = []
+            for name in _PARAMS:
+                q = getattr(self, name)
+                v = np.atleast_1d(q.value)[i] * scale[name][0]
+                s = np.atleast_1d(q.stderr)[i] * scale[name][0]
+                parts.append(f"{name} {v:.4g} ± {s:.2g} {scale[name][1]}")
+            parts.append(f"χ²_red {chi[i]:.3f} (p = {pv[i]:.3g})")
+            lines.append(f"  {ax}: " + ", ".join(parts))
+        if self.exclude:
+            lines.append("  excluded: " + ", ".join(f"{a:g}–{b:g} Hz" for a, b in self.exclude))
+        return "\n".join(lines)
+
+    def to_dict(self):
+        """Plain-JSON dictionary (SI units)."""
+        out = {name: getattr(self, name).to_dict() for name in _PARAMS}
+        out.update({
+            "chi2_reduced": _jsonable(self.chi2_reduced), "p_value": _jsonable(self.p_value),
+            "dof": int(self.dof), "model": self.model, "rate": float(self.rate),
+            "temperature": float(self.temperature), "exposure": float(self.exposure),
+            "exclude": [[float(a), float(b)] for a, b in self.exclude],
+            "n_bins": int(self.frequency.size),
+        })
+        return out
+
+    def to_json(self, path=None, **kwargs):
+        """JSON text of :meth:`to_dict`; also written to ``path`` when given."""
+        text = json.dumps(self.to_dict(), **({"indent": 2} | kwargs))
+        if path is not None:
+            with open(path, "w", encoding="utf-8") as fh:
+                fh.write(text)
+        return text
+
+    def plot(self, fig=None):
+        """Blocked spectrum and fitted model per axis (log–log); returns a Figure.
+
+        Uses the object-oriented matplotlib API (no pyplot state), so it works headless.
+        """
+        from matplotlib.figure import Figure
+
+        n = self.n_axes
+        if fig is None:
+            fig = Figure(figsize=(6.0, 2.4 * n + 0.6), layout="constrained")
+        axs = fig.subplots(n, 1, squeeze=False, sharex=True)[:, 0]
+        names = ["x", "y", "z"] if n == 3 else [str(i) for i in range(n)]
+        for i, ax in enumerate(axs):
+            ax.loglog(self.frequency, self.psd[i], ".", ms=3, color="0.4", label="data")
+            ax.loglog(self.frequency, self.model_psd[i], "-", color="C3", label=self.model)
+            k = np.atleast_1d(self.stiffness.value)[i]
+            g = np.atleast_1d(self.drag.value)[i]
+            tau = np.atleast_1d(self.delay.value)[i]
+            ax.set_ylabel(f"S_{names[i]} (m²/Hz)")
+            ax.set_title(f"K_p = {k * 1e6:.3g} pN/µm, γ = {g:.3g} N·s/m, "
+                         f"τ_D = {tau * 1e3:.3g} ms", fontsize=8)
+            for a, b in self.exclude:
+                ax.axvspan(a, b, color="C0", alpha=0.15, lw=0)
+            ax.legend(fontsize=7, loc="lower left")
+        axs[-1].set_xlabel("frequency (Hz)")
+        return fig
+
+
+# --------------------------------------------------------------------------- fitting
+
+
+def _blocked_spectrum(x, rate, nperseg):
+    """One-sided averaged periodogram (non-overlapping boxcar segments), without DC/Nyquist."""
+    f, p = signal.welch(x, fs=rate, window="boxcar", nperseg=nperseg, noverlap=0,
+                        detrend="constant", scaling="density", axis=0)
+    keep = (f > 0) & (f < 0.5 * rate)
+    return f[keep], p[keep], x.shape[0] // nperseg
+
+
+def _model_fn(model, rate, temperature, exposure):
+    if model == "discrete":
+        def fn(f, k, g, tau, sig):
+            return psd_discrete(f, k, g, tau, rate, temperature, exposure, sig)
+    else:
+        def fn(f, k, g, tau, sig):
+            return psd_aliased(f, k, g, tau, rate, temperature, exposure, sig)
+    return fn
+
+
+def _group(n, size):
+    """Index groups of ``size`` consecutive bins (the last group absorbs the remainder)."""
+    ng = max(1, n // size)
+    edges = np.linspace(0, n, ng + 1).astype(int) if n % size else np.arange(0, n + 1, size)
+    return edges
+
+
+def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, exposure, noise_spec, p0):
+    """Maximum-likelihood fit of one axis; returns (params, cov, chi2, success)."""
+    counts = np.diff(edges)
+
+    def block(v):
+        return np.add.reduceat(v, edges[:-1]) / counts
+
+    pb = block(pdata)
+    nu = shape * counts  # Gamma shape of each blocked bin
+    fit_noise = noise_spec == "fit"
+    noise_fixed = 0.0 if fit_noise else float(noise_spec)
+    kt = BOLTZMANN * temperature
+
+    # parameter vector: log K, log γ, log τ, [σ / σ_scale]
+    var = integrate.trapezoid(pdata, freq)
+    sig_scale = math.sqrt(max(pdata[-max(3, len(pdata) // 20):].mean() * rate / 2.0, 1e-300))
+
+    def unpack(th):
+        k, g, tau = np.exp(th[:3])
+        sig = th[3] * sig_scale if fit_noise else noise_fixed
+        return k, g, tau, sig
+
+    def model_b(th):
+        return block(fn(freq, *unpack(th)))
+
+    def resid(th):
+        s = model_b(th)
+        if not np.all(np.isfinite(s)) or np.any(s <= 0):
+            return np.full(pb.shape, 1e6)
+        x = pb / s
+        d = np.maximum(x - 1.0 - np.log(x), 0.0)
+        return np.sign(x - 1.0) * np.sqrt(2.0 * nu * d)
+
+    if p0 is None:
+        # coarse grid: delay in samples, u = Kτ/γ; γ from the variance equation
+        t = 1.0 / rate
+        best = None
+        for tau in t * np.array([0.6, 1.0, 1.5, 2.2, 3.0, 4.0, 5.5, 7.5, 10.0, 14.0]):
+            for u in (0.15, 0.35, 0.6, 0.9, 1.2, 1.45):
+                h = (1.0 + math.sin(u)) / (u * math.cos(u))
+                g = kt * tau * h / max(var, 1e-300)
+                k = u * g / tau
+                th = [math.log(k), math.log(g), math.log(tau)]
+                if fit_noise:
+                    th.append(0.3)
+                r = resid(np.array(th))
+                c = float(np.dot(r, r))
+                if best is None or c < best[0]:
+                    best = (c, np.array(th))
+        th0 = best[1]
+    else:
+        th0 = [math.log(p0["stiffness"]), math.log(p0["drag"]), math.log(p0["delay"])]
+        if fit_noise:
+            th0.append(p0.get("noise", 0.3 * sig_scale) / sig_scale)
+        th0 = np.array(th0)
+    lo = [-np.inf] * 3 + ([0.0] if fit_noise else [])
+    hi = [np.inf] * 3 + ([np.inf] if fit_noise else [])
+    th0 = np.clip(th0, np.array(lo) + 1e-12, hi)
+    sol = optimize.least_squares(resid, th0, bounds=(lo, hi), method="trf", x_scale="jac",
+                                 xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000)
+    th = sol.x
+    s_best = model_b(th)
+    # Fisher information: J_bi = sqrt(ν_b) ∂ ln S_b / ∂θ_i (central differences)
+    jac = np.empty((pb.size, th.size))
+    for i in range(th.size):
+        step = 1e-5 if i < 3 else 1e-4 * max(abs(th[i]), 1e-2)
+        tp, tm = th.copy(), th.copy()
+        tp[i] += step
+        tm[i] -= step
+        if i == 3 and tm[i] < 0:
+            tm[i] = th[i]
+            jac[:, i] = (np.log(model_b(tp)) - np.log(s_best)) / step
+            continue
+        jac[:, i] = (np.log(model_b(tp)) - np.log(model_b(tm))) / (2 * step)
+    jw = jac * np.sqrt(nu)[:, None]
+    cov_th = np.linalg.pinv(jw.T @ jw)
+    k, g, tau, sig = unpack(th)
+    # to SI: d/dθ of exp(θ) = value; σ = θ σ_scale
+    dvec = np.array([k, g, tau] + ([sig_scale] if fit_noise else []))
+    cov = cov_th * np.outer(dvec, dvec)
+    chi2 = float(np.sum(nu * (pb / s_best - 1.0) ** 2))
+    return (k, g, tau, sig), cov, chi2, pb, s_best, block(freq), bool(sol.success)
+
+
+def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1.0,
+                     noise="fit", exclude=(), fmin=None, fmax=None, segment_length=None,
+                     bins=None, p0=None):
+    """Fit stiffness K_p, drag γ and loop delay τ_D to the position spectrum of a trapped bead.
+
+    Parameters
+    ----------
+    x : array_like (n,) or (n, n_axes), m
+        Measured positions, uniformly sampled; each column is fitted on its own.
+    rate : float, Hz
+        Sampling (camera) rate.
+    temperature : float, K
+    model : {"discrete", "continuous"}
+        ``"discrete"``: exact spectrum of a P loop running at the camera rate (exposure
+        averaging, zero-order hold, fractional delay) — the right model for camera-based
+        feedback.  ``"continuous"``: Eq. 3.8 with exposure blur, aliasing and noise floor
+        (use it for data from a loop much faster than the camera, or point samples of a
+        continuous process).  See the module docstring.
+    exposure : float
+        Camera exposure as a fraction of the sample period, 0 <= e <= 1 (0: point samples).
+    noise : "fit" or float
+        Rms white measurement noise per sample (m): fitted (default) or fixed.
+    exclude : sequence of (f1, f2), Hz
+        Frequency ranges left out of the fit (e.g. ``[(68, 74)]`` for a structural peak).
+    fmin, fmax : float, Hz, optional
+        Fitted band (default: from the first non-DC bin to just below Nyquist).
+    segment_length : int, optional
+        Samples per periodogram block (default: the largest power of two <= n/16, >= 64).
+    bins : int, optional
+        Adjacent frequency bins averaged after blocking (default: ~256 fitted points).
+    p0 : dict, optional
+        Start values {"stiffness", "drag", "delay"[, "noise"]} (SI) instead of the grid.
+
+    Returns
+    -------
+    PSDFit
+    """
+    rate = as_positive(rate, "rate")
+    temperature = as_positive(temperature, "temperature")
+    model = as_choice(model, "model", ("discrete", "continuous"))
+    exposure = float(as_positive(exposure, "exposure", allow_zero=True))
+    if exposure > 1.0:
+        raise ValueError(f"exposure: expected a fraction of the sample period in [0, 1], "
+                         f"got {exposure}")
+    arr = as_array(x, "x")
+    if arr.ndim not in (1, 2):
+        raise ValueError(f"x: expected shape (n,) or (n, n_axes), got {arr.shape}")
+    scalar = arr.ndim == 1
+    data = arr[:, None] if scalar else arr
+    n = data.shape[0]
+    if n < 256:
+        raise ValueError(f"x: expected at least 256 samples, got {n}")
+    if not (isinstance(noise, str) and noise == "fit"):
+        if isinstance(noise, str):
+            raise ValueError(f"noise: expected 'fit' or a float >= 0 (m), got {noise!r}")
+        noise = as_positive(noise, "noise", allow_zero=True)
+    if segment_length is None:
+        nperseg = max(64, 2 ** int(math.floor(math.log2(max(n // 16, 1)))))
+    else:
+        nperseg = as_int(segment_length, "segment_length", minimum=16)
+    if nperseg > n:
+        raise ValueError(f"segment_length: expected <= number of samples {n}, got {nperseg}")
+    excl = []
+    for item in exclude:
+        try:
+            a, b = (float(v) for v in item)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"exclude: expected pairs (f1, f2) in Hz, got {item!r}") from exc
+        if not (np.isfinite(a) and np.isfinite(b) and a < b):
+            raise ValueError(f"exclude: expected f1 < f2 (finite, Hz), got {item!r}")
+        excl.append((a, b))
+    if p0 is not None:
+        for key in ("stiffness", "drag", "delay"):
+            if key not in p0:
+                raise ValueError(f"p0: expected keys stiffness, drag, delay, missing {key!r}")
+            as_positive(p0[key], f"p0[{key!r}]")
+
+    freq, pxx, nseg = _blocked_spectrum(data, rate, nperseg)
+    keep = np.ones(freq.shape, bool)
+    if fmin is not None:
+        keep &= freq >= as_positive(fmin, "fmin", allow_zero=True)
+    if fmax is not None:
+        keep &= freq <= as_positive(fmax, "fmax")
+    for a, b in excl:
+        keep &= ~((freq >= a) & (freq <= b))
+    nfree = 3 + (noise == "fit")
+    if keep.sum() < nfree + 2:
+        raise ValueError(f"exclude/fmin/fmax: only {int(keep.sum())} frequency bins left "
+                         f"to fit, need at least {nfree + 2}")
+    freq, pxx = freq[keep], pxx[keep]
+    if bins is None:
+        bins = max(1, freq.size // 256)
+    bins = as_int(bins, "bins", minimum=1)
+    edges = _group(freq.size, bins)
+    fn = _model_fn(model, rate, temperature, exposure)
+
+    res = [_fit_axis(freq, pxx[:, i], nseg, edges, fn, rate, temperature, exposure, noise, p0)
+           for i in range(data.shape[1])]
+    vals = np.array([r[0] for r in res])
+    errs = np.zeros_like(vals)
+    for i, r in enumerate(res):
+        d = np.sqrt(np.clip(np.diag(r[1]), 0, None))
+        errs[i, :d.size] = d
+    cov = [r[1] for r in res]
+    corr = np.array([c / np.sqrt(np.outer(np.diag(c), np.diag(c)) + 1e-300) for c in cov])
+    nb = edges.size - 1
+    dof = nb - nfree
+    chi2 = np.array([r[2] for r in res])
+    chi2_red = chi2 / dof
+    pval = stats.chi2.sf(chi2, dof)
+
+    def pick(a):
+        return float(a[0]) if scalar else a
+
+    quantities = {}
+    for j, name in enumerate(_PARAMS):
+        v = vals[:, j]
+        quantities[name] = Quantity(pick(v), pick(errs[:, j]), _UNITS[name])
+    return PSDFit(
+        **quantities,
+        chi2_reduced=pick(chi2_red), p_value=pick(pval), dof=int(dof),
+        frequency=res[0][5], psd=np.array([r[3] for r in res]),
+        model_psd=np.array([r[4] for r in res]), bin_shape=nseg * np.diff(edges),
+        model=model, rate=rate, temperature=temperature, exposure=exposure, exclude=excl,
+        correlation=corr[0] if scalar else corr,
+        success=bool(res[0][6]) if scalar else np.array([r[6] for r in res]),
+    )
