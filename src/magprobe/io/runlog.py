@@ -1,0 +1,565 @@
+"""Run log: every control sample written to HDF5 as it happens (SWMR, chunked, flushed).
+
+Schema (``schema = "magprobe-runlog"``, ``schema_version = 1``)::
+
+    /                       attrs: parameters (JSON), seed, magprobe_version, schema,
+                                   schema_version, flag_bits (JSON), flush_every (s),
+                                   complete (False until a clean close)
+    /time                   (n,)    float64, unit "s"
+    /position_measured      (n, 3)  float64, unit "m"
+    /position_true          (n, 3)  m         /position_desired  (n, 3) m
+    /force_desired          (n, 3)  N
+    /current_commanded      (n, 6)  A         /current_actual    (n, 6) A
+    /hall_voltage           (n, 6)  V
+    /flags                  (n,)    int32 bitfield (:class:`Flags`)
+    /<extra>                any extra field declared at creation
+
+Every dataset is chunked and resizable along its first axis and carries ``unit`` and
+``description`` attributes.  Rows are buffered and appended + flushed at least once per
+``flush_every`` seconds of *logged* (simulated) time and on close, in single-writer /
+multiple-reader mode (``libver="latest"``, ``swmr_mode=True``): a crash or ``kill -9``
+leaves a readable file lacking at most the rows since the last flush.
+
+Recorded data can come as CSV with the same names: scalar fields as columns ``name``,
+vector fields as ``name_0, name_1, ...``; optional leading comment lines
+``# units: {json}`` and ``# attrs: {json}`` (written by :meth:`RunData.to_csv`).
+"""
+
+from __future__ import annotations
+
+import csv
+import enum
+import json
+import os
+import re
+from dataclasses import dataclass
+
+import h5py
+import numpy as np
+
+from .._validation import as_positive
+
+SCHEMA = "magprobe-runlog"
+SCHEMA_VERSION = 1
+
+
+class Flags(enum.IntFlag):
+    """Bits of the ``flags`` field."""
+
+    FRAME_DROPPED = 1
+    SATURATED = 2
+    ESCAPED = 4  #: bead escaped the valid region or was lost
+    STOPPED = 8  #: the loop stopped (currents zeroed)
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """Per-sample shape (without the time axis), unit, dtype and description of a field."""
+
+    shape: tuple[int, ...] = ()
+    unit: str = ""
+    dtype: str = "float64"
+    description: str = ""
+
+
+DEFAULT_FIELDS: dict[str, FieldSpec] = {
+    "time": FieldSpec((), "s", description="sample time"),
+    "position_measured": FieldSpec((3,), "m", description="measured bead position"),
+    "position_true": FieldSpec((3,), "m", description="true bead position (twin)"),
+    "position_desired": FieldSpec((3,), "m", description="desired position (trajectory)"),
+    "force_desired": FieldSpec((3,), "N", description="desired force from the controller"),
+    "current_commanded": FieldSpec((6,), "A", description="commanded pole currents"),
+    "current_actual": FieldSpec((6,), "A", description="actual pole currents"),
+    "hall_voltage": FieldSpec((6,), "V", description="Hall sensor voltages"),
+    "flags": FieldSpec((), "", "int32", description="bitfield, see flag_bits"),
+}
+
+
+def _spec(name, value) -> FieldSpec:
+    if isinstance(value, FieldSpec):
+        return value
+    if value is None:
+        if name not in DEFAULT_FIELDS:
+            raise ValueError(f"fields[{name!r}]: expected a FieldSpec or (shape, unit) for a "
+                             f"non-standard field, got None")
+        return DEFAULT_FIELDS[name]
+    if isinstance(value, dict):
+        value = dict(value)
+        value["shape"] = tuple(value.get("shape", ()))
+        return FieldSpec(**value)
+    try:
+        shape, unit, *rest = value
+        shape = (shape,) if isinstance(shape, (int, np.integer)) else tuple(int(s) for s in shape)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"fields[{name!r}]: expected a FieldSpec, dict or (shape, unit"
+                         f"[, dtype]), got {value!r}") from exc
+    return FieldSpec(shape, str(unit), *(str(r) for r in rest))
+
+
+def _jsonable(obj, where="attrs"):
+    """Convert numpy values and containers to plain JSON types (TypeError otherwise)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v, f"{where}[{k!r}]") for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist(), where)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    if hasattr(obj, "to_dict"):
+        return _jsonable(obj.to_dict(), where)
+    raise TypeError(f"{where}: expected JSON-serializable values, got {type(obj).__name__}")
+
+
+def _version():
+    try:
+        from .. import __version__
+    except ImportError:  # pragma: no cover
+        return "unknown"
+    return __version__
+
+
+class RunLog:
+    """Incremental HDF5 writer of control samples; use :meth:`create` as a context manager.
+
+    Examples
+    --------
+    >>> with RunLog.create("run.h5", attrs={"rate": 1606.0}, seed=1) as log:  # doctest: +SKIP
+    ...     log.append(time=0.0, position_measured=p, ...)
+    >>> data = RunLog.load("run.h5")                                          # doctest: +SKIP
+    """
+
+    def __init__(self, file, specs, flush_every, buffer_rows):
+        self._file = file
+        self._specs = specs
+        self.flush_every = flush_every
+        self._cap = buffer_rows
+        self._buf = {k: np.empty((buffer_rows, *s.shape), dtype=s.dtype) for k, s in
+                     specs.items()}
+        self._nbuf = 0
+        self._rows = 0  # rows written to the file
+        self._last_time = -np.inf
+        self._flush_time = None
+        self._closed = False
+        self.path = file.filename
+
+    # ------------------------------------------------------------------ creation
+    @classmethod
+    def create(cls, path, fields=None, attrs=None, seed=None, flush_every=1.0, *,
+               extra_fields=None, buffer_rows=4096, chunk_rows=1024, overwrite=True):
+        """Open a new log for writing.
+
+        Parameters
+        ----------
+        path : str or PathLike
+            HDF5 file to create.
+        fields : dict or sequence of str, optional
+            Fields to log: names of standard fields (:data:`DEFAULT_FIELDS`), or a dict
+            name → FieldSpec / (shape, unit[, dtype]) / None (standard spec).  Default:
+            all standard fields.  ``time`` is always included.
+        attrs : dict, optional
+            Every run parameter; stored as JSON in the root attribute ``parameters``.
+        seed : int, optional
+            Random seed of the run (root attribute ``seed``; -1 when None).
+        flush_every : float, s
+            Append and flush at least this often in logged time (default 1 s).
+        extra_fields : dict, optional
+            Additional fields (e.g. per-experiment scalars) on top of ``fields``.
+        buffer_rows : int
+            Rows buffered in memory between writes (also written when full).
+        chunk_rows : int
+            HDF5 chunk length along the time axis.
+        overwrite : bool
+            Replace an existing file (otherwise raise FileExistsError).
+        """
+        flush_every = as_positive(flush_every, "flush_every")
+        if fields is None:
+            specs = dict(DEFAULT_FIELDS)
+        elif isinstance(fields, dict):
+            specs = {str(k): _spec(k, v) for k, v in fields.items()}
+        else:
+            specs = {str(k): _spec(k, None) for k in fields}
+        for k, v in (extra_fields or {}).items():
+            if k in specs:
+                raise ValueError(f"extra_fields: {k!r} is already a field")
+            specs[str(k)] = _spec(k, v)
+        specs = {"time": DEFAULT_FIELDS["time"], **{k: v for k, v in specs.items()
+                                                     if k != "time"}}
+        for k, s in specs.items():
+            if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", k):
+                raise ValueError(f"fields: expected names of letters, digits and _, got {k!r}")
+            np.dtype(s.dtype)
+        params = json.dumps(_jsonable(attrs or {}), sort_keys=True)
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise TypeError(f"seed: expected an int or None, got {type(seed).__name__}")
+        if not overwrite and os.path.exists(path):
+            raise FileExistsError(f"path: {os.fspath(path)!r} exists (overwrite=False)")
+        f = h5py.File(path, "w", libver="latest")
+        try:
+            f.attrs["schema"] = SCHEMA
+            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["parameters"] = params
+            f.attrs["seed"] = -1 if seed is None else int(seed)
+            f.attrs["magprobe_version"] = _version()
+            f.attrs["flag_bits"] = json.dumps({m.name: int(m.value) for m in Flags})
+            f.attrs["flush_every"] = flush_every
+            f.attrs["complete"] = False
+            for k, s in specs.items():
+                ds = f.create_dataset(k, shape=(0, *s.shape), maxshape=(None, *s.shape),
+                                      chunks=(chunk_rows, *s.shape), dtype=s.dtype,
+                                      track_times=False)
+                ds.attrs["unit"] = s.unit
+                ds.attrs["description"] = s.description
+            f.swmr_mode = True
+        except BaseException:
+            f.close()
+            raise
+        return cls(f, specs, flush_every, int(buffer_rows))
+
+    # ------------------------------------------------------------------ writing
+    @property
+    def fields(self):
+        """Names of the logged fields."""
+        return tuple(self._specs)
+
+    @property
+    def rows_written(self):
+        """Rows already flushed to the file."""
+        return self._rows
+
+    def __len__(self):
+        return self._rows + self._nbuf
+
+    def append(self, **row):
+        """Buffer one sample; every field must be given except ``flags`` (default 0).
+
+        ``time`` must be finite and non-decreasing; other float fields may hold NaN
+        (e.g. a dropped frame, flagged in ``flags``).
+        """
+        self.append_row(row)
+
+    def append_row(self, row):
+        """Buffer one sample given as a dict (see :meth:`append`)."""
+        if self._closed:
+            raise ValueError("RunLog: the log is closed")
+        unknown = set(row) - set(self._specs)
+        if unknown:
+            raise ValueError(f"row: unknown fields {sorted(unknown)}; expected {list(self._specs)}")
+        missing = [k for k in self._specs if k not in row and k != "flags"]
+        if missing:
+            raise ValueError(f"row: missing fields {missing}")
+        t = row["time"]
+        try:
+            t = float(t)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"time: expected a finite number (s), got {t!r}") from exc
+        if not np.isfinite(t):
+            raise ValueError(f"time: expected a finite number (s), got {t}")
+        if t < self._last_time:
+            raise ValueError(f"time: expected non-decreasing times, got {t} after "
+                             f"{self._last_time}")
+        i = self._nbuf
+        for k, s in self._specs.items():
+            if k == "time":
+                continue
+            v = row.get(k, 0)
+            try:
+                a = np.asarray(v, dtype=s.dtype)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{k}: expected numbers of shape {s.shape}, got {v!r}") from exc
+            if a.shape != s.shape:
+                raise ValueError(f"{k}: expected shape {s.shape}, got {a.shape}")
+            self._buf[k][i] = a
+        self._buf["time"][i] = t
+        self._nbuf += 1
+        self._last_time = t
+        if self._flush_time is None:
+            self._flush_time = t
+        if self._nbuf >= self._cap or t - self._flush_time >= self.flush_every:
+            self.flush()
+
+    def extend(self, **columns):
+        """Append many samples at once: arrays with a leading axis of n rows per field."""
+        if self._closed:
+            raise ValueError("RunLog: the log is closed")
+        unknown = set(columns) - set(self._specs)
+        if unknown:
+            raise ValueError(f"columns: unknown fields {sorted(unknown)}")
+        missing = [k for k in self._specs if k not in columns and k != "flags"]
+        if missing:
+            raise ValueError(f"columns: missing fields {missing}")
+        t = np.asarray(columns["time"], dtype=float)
+        if t.ndim != 1:
+            raise ValueError(f"time: expected shape (n,), got {t.shape}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("time: expected finite values, got NaN/inf")
+        if t.size and (np.any(np.diff(t) < 0) or t[0] < self._last_time):
+            raise ValueError("time: expected non-decreasing times")
+        n = t.size
+        cols = {"time": t}
+        for k, s in self._specs.items():
+            if k == "time":
+                continue
+            a = np.asarray(columns.get(k, np.zeros((n, *s.shape))), dtype=s.dtype)
+            if a.shape != (n, *s.shape):
+                raise ValueError(f"{k}: expected shape {(n, *s.shape)}, got {a.shape}")
+            cols[k] = a
+        self.flush()
+        self._write(cols, n)
+        if n:
+            self._last_time = float(t[-1])
+            self._flush_time = float(t[-1])
+
+    def _write(self, cols, n):
+        if n == 0:
+            return
+        for k in self._specs:
+            ds = self._file[k]
+            ds.resize(self._rows + n, axis=0)
+            ds[self._rows:self._rows + n] = cols[k][:n]
+        self._rows += n
+        self._file.flush()
+
+    def flush(self):
+        """Append the buffered rows to the file and flush it (readers see them now)."""
+        if self._closed:
+            return
+        if self._nbuf:
+            self._write(self._buf, self._nbuf)
+            self._nbuf = 0
+        else:
+            self._file.flush()
+        self._flush_time = self._last_time if np.isfinite(self._last_time) else None
+
+    def close(self):
+        """Flush, close, and mark the file complete."""
+        if self._closed:
+            return
+        self.flush()
+        self._file.close()
+        self._closed = True
+        with h5py.File(self.path, "r+", libver="latest") as f:
+            f.attrs["complete"] = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    # ------------------------------------------------------------------ reading
+    @staticmethod
+    def load(path):
+        """Read a log (HDF5 written by RunLog, possibly cut short, or CSV) → :class:`RunData`."""
+        p = os.fspath(path)
+        if p.lower().endswith(".csv"):
+            return load_csv(p)
+        return load_hdf5(p)
+
+
+@dataclass
+class RunData:
+    """A loaded run log: arrays per field (``data.time``, ``data["hall_voltage"]``).
+
+    Attributes
+    ----------
+    data : dict of ndarray
+        Field arrays, first axis = samples.
+    units : dict of str
+        SI unit of each field.
+    attrs : dict
+        Root attributes; ``attrs["parameters"]`` is the parsed parameter dict.
+    """
+
+    data: dict
+    units: dict
+    attrs: dict
+
+    def __getattr__(self, name):
+        data = self.__dict__.get("data", {})
+        if name in data:
+            return data[name]
+        raise AttributeError(name)
+
+    def __getitem__(self, name):
+        return self.data[name]
+
+    def __contains__(self, name):
+        return name in self.data
+
+    def __len__(self):
+        return len(self.data["time"])
+
+    @property
+    def fields(self):
+        return tuple(self.data)
+
+    @property
+    def parameters(self):
+        return self.attrs.get("parameters", {})
+
+    @property
+    def seed(self):
+        s = self.attrs.get("seed", -1)
+        return None if s is None or int(s) < 0 else int(s)
+
+    @property
+    def version(self):
+        return self.attrs.get("magprobe_version")
+
+    @property
+    def complete(self):
+        return bool(self.attrs.get("complete", False))
+
+    @property
+    def flags(self):
+        """The ``flags`` bitfield per sample (zeros if the log has none)."""
+        if "flags" in self.data:
+            return self.data["flags"]
+        return np.zeros(len(self), dtype=np.int32)
+
+    def flagged(self, flag):
+        """Boolean array: samples with ``flag`` (a :class:`Flags` member or int) set."""
+        return (self.flags & int(flag)) != 0
+
+    def to_csv(self, path):
+        """Write the CSV form that :func:`load_csv` reads (units and attrs as comments)."""
+        cols, names = [], []
+        for k, v in self.data.items():
+            v = np.asarray(v)
+            if v.ndim == 1:
+                names.append(k)
+                cols.append(v)
+            else:
+                flat = v.reshape(v.shape[0], -1)
+                for j in range(flat.shape[1]):
+                    names.append(f"{k}_{j}")
+                    cols.append(flat[:, j])
+        with open(path, "w", newline="", encoding="utf-8") as fh:
+            fh.write("# units: " + json.dumps(self.units) + "\n")
+            fh.write("# attrs: " + json.dumps(_jsonable(self.attrs)) + "\n")
+            w = csv.writer(fh)
+            w.writerow(names)
+            for row in zip(*cols, strict=True):
+                w.writerow([repr(int(x)) if isinstance(x, np.integer) else repr(float(x))
+                            for x in row])
+
+
+def _parse_attrs(raw):
+    out = {}
+    for k, v in raw.items():
+        if isinstance(v, bytes):
+            v = v.decode()
+        if isinstance(v, np.generic):
+            v = v.item()
+        if k in ("parameters", "flag_bits") and isinstance(v, str):
+            v = json.loads(v)
+        out[k] = v
+    return out
+
+
+def load_hdf5(path):
+    """Read a RunLog HDF5 file (also one whose writer was killed) → :class:`RunData`."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"path: no such file {path!r}")
+    try:
+        f = h5py.File(path, "r", libver="latest", swmr=True)
+    except OSError:
+        f = h5py.File(path, "r")
+    with f:
+        if f.attrs.get("schema") not in (SCHEMA, SCHEMA.encode()):
+            raise ValueError(f"path: {path!r} is not a magprobe run log (no schema attribute)")
+        data, units = {}, {}
+        n = None
+        for k in f:
+            ds = f[k]
+            if not isinstance(ds, h5py.Dataset):
+                continue
+            arr = ds[()]
+            data[k] = arr
+            units[k] = str(ds.attrs.get("unit", ""))
+            n = arr.shape[0] if n is None else min(n, arr.shape[0])
+        attrs = _parse_attrs(f.attrs)
+    # a kill between resizing two datasets can leave them one write apart: trim
+    if n is not None:
+        data = {k: v[:n] for k, v in data.items()}
+    order = ["time"] + [k for k in DEFAULT_FIELDS if k in data and k != "time"]
+    order += sorted(k for k in data if k not in order)
+    return RunData({k: data[k] for k in order if k in data}, {k: units[k] for k in order
+                                                              if k in units}, attrs)
+
+
+_VEC = re.compile(r"^(.*)_(\d+)$")
+
+
+def load_csv(path):
+    """Read a CSV log (columns ``name`` or ``name_0..name_k``) → :class:`RunData`.
+
+    Units come from a ``# units: {json}`` comment line, else from the standard fields
+    (unknown fields get ""); ``# attrs: {json}`` fills ``attrs``.  ``time`` is required
+    and must be finite and non-decreasing.
+    """
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"path: no such file {path!r}")
+    units, attrs = {}, {}
+    with open(path, encoding="utf-8") as fh:
+        header = None
+        for line in fh:
+            s = line.strip()
+            if not s:
+                continue
+            if s.startswith("#"):
+                body = s[1:].strip()
+                for key, target in (("units:", units), ("attrs:", attrs)):
+                    if body.startswith(key):
+                        try:
+                            target.update(json.loads(body[len(key):]))
+                        except json.JSONDecodeError as exc:
+                            raise ValueError(f"{path}: bad JSON in the {key} line") from exc
+                continue
+            header = next(csv.reader([s]))
+            break
+        if header is None:
+            raise ValueError(f"{path}: no header line with column names")
+        rows = [r for r in csv.reader(fh) if r and not r[0].startswith("#")]
+    header = [h.strip() for h in header]
+    try:
+        table = np.array(rows, dtype=float).reshape(len(rows), len(header))
+    except ValueError as exc:
+        raise ValueError(f"{path}: expected {len(header)} numeric columns in every row") from exc
+    groups: dict[str, list] = {}
+    for j, name in enumerate(header):
+        m = _VEC.match(name)
+        key, idx = (m.group(1), int(m.group(2))) if m else (name, None)
+        groups.setdefault(key, []).append((idx, j))
+    if "time" not in groups:
+        raise ValueError(f"{path}: expected a 'time' column, got {header}")
+    data = {}
+    for key, cols in groups.items():
+        if cols[0][0] is None:
+            arr = table[:, cols[0][1]]
+        else:
+            cols = sorted(cols)
+            if [c[0] for c in cols] != list(range(len(cols))):
+                raise ValueError(f"{path}: columns of {key!r} must be {key}_0..{key}_{len(cols)-1}")
+            arr = table[:, [c[1] for c in cols]]
+        if key == "flags":
+            arr = arr.astype(np.int32)
+        data[key] = arr
+    t = data["time"]
+    if not np.all(np.isfinite(t)):
+        raise ValueError(f"{path}: time: expected finite values, got NaN/inf")
+    if np.any(np.diff(t) < 0):
+        raise ValueError(f"{path}: time: expected non-decreasing times")
+    for k in data:
+        if k not in units:
+            units[k] = DEFAULT_FIELDS[k].unit if k in DEFAULT_FIELDS else ""
+    if "parameters" in attrs and isinstance(attrs["parameters"], str):
+        attrs["parameters"] = json.loads(attrs["parameters"])
+    attrs.setdefault("source", os.fspath(path))
+    return RunData(data, {k: units[k] for k in data}, attrs)

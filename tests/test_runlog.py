@@ -1,0 +1,190 @@
+"""RunLog: incremental SWMR HDF5 writing, loading, CSV import, crash safety."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import magprobe
+from magprobe.io import DEFAULT_FIELDS, Flags, RunLog
+
+
+def make_row(i, rate=1000.0):
+    """Deterministic sample i of a synthetic run."""
+    t = i / rate
+    return dict(
+        time=t,
+        position_measured=np.array([1.0, 2.0, 3.0]) * 1e-9 * i,
+        position_true=np.array([1.1, 2.1, 3.1]) * 1e-9 * i,
+        position_desired=np.array([np.sin(t), np.cos(t), 0.0]) * 1e-6,
+        force_desired=np.full(3, 1e-12 * i),
+        current_commanded=np.arange(6) * 0.01 * np.cos(t),
+        current_actual=np.arange(6) * 0.0099 * np.cos(t),
+        hall_voltage=np.arange(6) * 1e-3 * np.sin(t),
+        flags=int(Flags.SATURATED) if i % 7 == 0 else 0,
+    )
+
+
+def test_write_load_roundtrip(tmp_path):
+    path = tmp_path / "run.h5"
+    params = {"rate": 1606.0, "gains": np.array([1e-5, 1e-5, 2e-5]), "name": "trap",
+              "nested": {"n": np.int64(3)}}
+    rows = [make_row(i) for i in range(2500)]
+    with RunLog.create(path, attrs=params, seed=42, flush_every=0.5,
+                       extra_fields={"stiffness": ((), "N/m")}) as log:
+        for r in rows:
+            log.append(**r, stiffness=1e-5)
+        assert log.rows_written >= 2000  # flushed every 0.5 s of logged time
+    data = RunLog.load(path)
+    assert len(data) == 2500 and data.complete
+    for k in DEFAULT_FIELDS:
+        np.testing.assert_array_equal(data[k], np.array([r[k] for r in rows]))
+    np.testing.assert_array_equal(data.stiffness, np.full(2500, 1e-5))
+    assert data.units["time"] == "s" and data.units["position_measured"] == "m"
+    assert data.units["current_actual"] == "A" and data.units["hall_voltage"] == "V"
+    assert data.units["force_desired"] == "N" and data.units["stiffness"] == "N/m"
+    assert data.parameters == {"rate": 1606.0, "gains": [1e-5, 1e-5, 2e-5], "name": "trap",
+                               "nested": {"n": 3}}
+    assert data.seed == 42 and data.version == magprobe.__version__
+    assert data.flags.dtype == np.int32
+    np.testing.assert_array_equal(data.flagged(Flags.SATURATED), np.arange(2500) % 7 == 0)
+    assert data.attrs["flag_bits"]["ESCAPED"] == int(Flags.ESCAPED)
+    with h5py.File(path, "r") as f:  # the on-disk layout: chunked, resizable, units
+        ds = f["position_measured"]
+        assert ds.chunks is not None and ds.maxshape == (None, 3)
+        assert all("unit" in f[k].attrs for k in f)
+
+
+def test_extend_and_subset_fields(tmp_path):
+    path = tmp_path / "sub.h5"
+    n = 100
+    with RunLog.create(path, fields=["time", "position_measured", "flags"]) as log:
+        log.extend(time=np.arange(n) / 10, position_measured=np.ones((n, 3)))
+        log.append(time=10.0, position_measured=[0, 0, 0], flags=int(Flags.STOPPED))
+    data = RunLog.load(path)
+    assert data.fields == ("time", "position_measured", "flags")
+    assert len(data) == n + 1 and data.flags[-1] == Flags.STOPPED and data.flags[0] == 0
+    assert data.seed is None
+
+
+def test_bad_input(tmp_path):
+    with RunLog.create(tmp_path / "bad.h5") as log:
+        good = make_row(0)
+        with pytest.raises(ValueError, match="position_measured"):
+            log.append(**(good | {"position_measured": [1.0, 2.0]}))
+        with pytest.raises(ValueError, match="current_commanded"):
+            log.append(**(good | {"current_commanded": np.zeros((6, 1))}))
+        with pytest.raises(ValueError, match="time"):
+            log.append(**(good | {"time": np.nan}))
+        with pytest.raises(ValueError, match="missing"):
+            log.append(time=0.0)
+        with pytest.raises(ValueError, match="unknown"):
+            log.append(**good, bogus=1.0)
+        log.append(**make_row(5))
+        with pytest.raises(ValueError, match="non-decreasing"):
+            log.append(**make_row(3))
+        with pytest.raises(ValueError, match="time"):
+            log.extend(**{k: np.array([v]) for k, v in good.items()} | {"time": [np.inf]})
+    assert len(RunLog.load(tmp_path / "bad.h5")) == 1
+    with pytest.raises(TypeError, match="attrs"):
+        RunLog.create(tmp_path / "x.h5", attrs={"f": object()})
+    with pytest.raises(ValueError, match="flush_every"):
+        RunLog.create(tmp_path / "y.h5", flush_every=0)
+    with pytest.raises(FileNotFoundError):
+        RunLog.load(tmp_path / "missing.h5")
+
+
+WRITER = textwrap.dedent("""
+    import sys, time
+    sys.path.insert(0, {tests!r})
+    from test_runlog import make_row
+    from magprobe.io import RunLog
+    log = RunLog.create({path!r}, attrs={{"rate": 1000.0}}, seed=7, flush_every=0.05)
+    i, last = 0, 0
+    while True:
+        log.append(**make_row(i))
+        i += 1
+        if log.rows_written != last:
+            last = log.rows_written
+            print(last, flush=True)
+            time.sleep(0.01)
+""")
+
+
+def test_survives_kill_9(tmp_path):
+    """A writer killed with SIGKILL leaves a readable file with every flushed row."""
+    path = tmp_path / "killed.h5"
+    src = WRITER.format(tests=str(Path(__file__).parent), path=str(path))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).parents[1] / "src"),
+                                         env.get("PYTHONPATH", "")])
+    proc = subprocess.Popen([sys.executable, "-c", src], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    flushed = []
+    try:
+        while len(flushed) < 5:
+            line = proc.stdout.readline()
+            if not line:
+                raise AssertionError("writer died: " + proc.stderr.read())
+            flushed.append(int(line))
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    data = RunLog.load(path)
+    assert not data.complete
+    n = len(data)
+    assert n >= flushed[-1]
+    # flushes came at least every 0.05 s of logged time (51 samples at 1 kHz)
+    assert np.all(np.diff([0] + flushed) <= 51)
+    for k in DEFAULT_FIELDS:
+        np.testing.assert_array_equal(data[k], np.array([make_row(i)[k] for i in range(n)]))
+    assert data.parameters == {"rate": 1000.0} and data.seed == 7
+    assert data.units["position_true"] == "m"
+
+
+def test_csv_roundtrip_and_import(tmp_path):
+    path = tmp_path / "run.h5"
+    with RunLog.create(path, attrs={"rate": 200.0}, seed=3) as log:
+        for i in range(50):
+            log.append(**make_row(i))
+    data = RunLog.load(path)
+    data.to_csv(tmp_path / "run.csv")
+    back = RunLog.load(tmp_path / "run.csv")
+    assert back.fields == data.fields
+    for k in data.fields:
+        np.testing.assert_array_equal(back[k], data[k])
+    assert back.units == data.units and back.parameters == {"rate": 200.0}
+    # a bare recorded CSV: standard names, no metadata
+    (tmp_path / "rec.csv").write_text(
+        "time,position_measured_0,position_measured_1,position_measured_2,temp\n"
+        "0.0,1e-6,2e-6,3e-6,295\n0.005,1.1e-6,2e-6,nan,295\n")
+    rec = RunLog.load(tmp_path / "rec.csv")
+    assert rec.position_measured.shape == (2, 3) and np.isnan(rec.position_measured[1, 2])
+    assert rec.units["position_measured"] == "m" and rec.units["temp"] == ""
+    assert np.all(rec.flags == 0)
+    (tmp_path / "nan.csv").write_text("time,x\n0.0,1\nnan,2\n")
+    with pytest.raises(ValueError, match="time"):
+        RunLog.load(tmp_path / "nan.csv")
+    (tmp_path / "short.csv").write_text("time,x\n0.0,1\n1.0\n")
+    with pytest.raises(ValueError, match="columns"):
+        RunLog.load(tmp_path / "short.csv")
+
+
+def test_parameters_are_json(tmp_path):
+    path = tmp_path / "p.h5"
+    with RunLog.create(path, attrs={"a": 1}, seed=1):
+        pass
+    with h5py.File(path, "r") as f:
+        assert json.loads(f.attrs["parameters"]) == {"a": 1}
+        assert f.attrs["magprobe_version"] == magprobe.__version__
+    assert len(RunLog.load(path)) == 0
