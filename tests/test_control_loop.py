@@ -116,7 +116,7 @@ def test_lost_frames_and_divergence_trip():
     mon = SafetyMonitor(max_error=1e-6, error_samples=3)
     flags = [mon.check(np.zeros(3), np.array([2e-6, 0, 0])) for _ in range(3)]
     assert flags[:2] == [0, 0] and flags[2] & FLAG_DIVERGED
-    assert describe_flags(FLAG_DIVERGED | FLAG_STOPPED) == ["diverged", "stopped"]
+    assert describe_flags(FLAG_DIVERGED | FLAG_STOPPED) == ["stopped", "diverged"]
 
 
 def test_nan_measurement_trips():

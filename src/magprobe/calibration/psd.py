@@ -110,11 +110,22 @@ def closed_loop_variance(stiffness, drag, delay, temperature=295.0):
     return var[()] if var.ndim == 0 else var
 
 
+def _positive_array(value, name, unit):
+    a = as_array(value, name)
+    if np.any(a <= 0):
+        raise ValueError(f"{name}: expected values > 0 {unit}, got {a}")
+    return a
+
+
 def stability_limit(drag, delay):
-    """Largest stable gain of the continuous delayed loop, K_p,max = πγ/(2τ_D), N/m."""
-    g = as_positive(drag, "drag")
+    """Largest stable gain of the continuous delayed loop, K_p,max = πγ/(2τ_D), N/m.
+
+    ``drag`` (N·s/m) may be a scalar or an array (e.g. one per axis); ``delay`` in s.
+    """
+    g = _positive_array(drag, "drag", "N*s/m")
     tau = as_positive(delay, "delay")
-    return 0.5 * np.pi * g / tau
+    out = 0.5 * np.pi * g / tau
+    return out[()] if out.ndim == 0 else out
 
 
 def optimal_trapping(drag, delay, temperature=295.0):
@@ -125,21 +136,24 @@ def optimal_trapping(drag, delay, temperature=295.0):
 
     Parameters
     ----------
-    drag : float, N·s/m
+    drag : float or array, N·s/m (e.g. one per axis)
     delay : float, s
     temperature : float, K
 
     Returns
     -------
-    (float, float)
-        Optimal stiffness K_p (N/m) and the minimal standard deviation per axis (m).
+    (float or array, float or array)
+        Optimal stiffness K_p (N/m) and the minimal standard deviation (m), shaped
+        like ``drag``.
     """
-    g = as_positive(drag, "drag")
+    g = _positive_array(drag, "drag", "N*s/m")
     tau = as_positive(delay, "delay")
     temp = as_positive(temperature, "temperature")
     u = U_OPTIMAL
     k_opt = u * g / tau
-    std = math.sqrt(BOLTZMANN * temp * tau / g * (1.0 + math.sin(u)) / (u * math.cos(u)))
+    std = np.sqrt(BOLTZMANN * temp * tau / g * (1.0 + math.sin(u)) / (u * math.cos(u)))
+    if g.ndim == 0:
+        return float(k_opt), float(std)
     return k_opt, std
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._validation import as_array, as_positive
+from ..calibration.psd import stability_limit  # noqa: F401  (re-exported: the loop's limit)
 
 
 def _gain(value, name, allow_zero=False):
@@ -24,20 +25,6 @@ def _gain(value, name, allow_zero=False):
         rel = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name}: expected gains {rel}, got {g}")
     return np.broadcast_to(g, (3,)).astype(float).copy()
-
-
-def stability_limit(drag, delay):
-    """Largest stable proportional gain K_p = πγ/(2τ_D), N/m (per axis if γ is (3,)).
-
-    Parameters
-    ----------
-    drag : float or array (3,), N·s/m
-    delay : float, s (total loop delay τ_D)
-    """
-    g = as_array(drag, "drag")
-    if np.any(g <= 0):
-        raise ValueError(f"drag: expected > 0, got {g}")
-    return np.pi * g / (2.0 * as_positive(delay, "delay"))
 
 
 class PController:

@@ -34,21 +34,27 @@ from .safety import (
 
 LOG_FIELDS = ("t", "position", "true_position", "desired_position", "desired_force",
               "inputs", "currents", "hall_voltages", "flags")
+#: Run-log field names (magprobe.io schema) for the LoopResult fields.
+LOG_NAMES = {"t": "time", "position": "position_measured", "true_position": "position_true",
+             "desired_position": "position_desired", "desired_force": "force_desired",
+             "inputs": "current_commanded", "currents": "current_actual",
+             "hall_voltages": "hall_voltage", "flags": "flags"}
 
 
 def as_trajectory(trajectory):
-    """Return (position_of_time, reversed_currents) for a trajectory-like object.
+    """Return (position_of_time, sign_of_time) for a trajectory-like object.
 
-    Accepts a callable t -> (3,) m, an object with a ``position(t)`` method (the
-    trajectories of :mod:`magprobe.control.trajectories`), or a fixed set-point (3,) m.
+    Accepts a trajectory of :mod:`magprobe.control.trajectories` (callable, with
+    ``current_sign(t)`` = −1 where every current is to be reversed), any callable
+    t -> (3,) m, or a fixed set-point (3,) m.
     """
-    rev = bool(getattr(trajectory, "reversed_currents", False))
-    if hasattr(trajectory, "position") and callable(trajectory.position):
-        return trajectory.position, rev
     if callable(trajectory):
-        return trajectory, rev
+        sign = getattr(trajectory, "current_sign", None)
+        if sign is None:
+            return trajectory, (lambda t: 1.0)
+        return trajectory, (lambda t: float(sign(t)))
     p = as_array(trajectory, "trajectory", shape=(3,))
-    return (lambda t: p), rev
+    return (lambda t: p), (lambda t: 1.0)
 
 
 @dataclass
@@ -131,12 +137,14 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     trajectory : callable, trajectory object, or (3,) set-point, m
     duration : float, s
     log : object with ``append(**row)``, optional
-        Receives every sample as it happens (e.g. :class:`magprobe.io.RunLog`).
+        Receives every sample as it happens (e.g. :class:`magprobe.io.RunLog`), with
+        the run-log field names of :data:`LOG_NAMES`.  With a Hall-drive allocator
+        ``current_commanded`` holds the Hall set-points (V).
     safety : SafetyMonitor, optional
         Default: ``SafetyMonitor()``; pass ``False`` to disable.
     reverse : bool, optional
         Negate all inputs (the force model predicts the same force); default from the
-        trajectory's ``reversed_currents`` attribute.
+        trajectory's ``current_sign(t)`` (its ``reversed_currents`` passes).
     progress : bool
         Show a tqdm progress bar.
     max_input : float, optional
@@ -145,10 +153,10 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     """
     dt = as_positive(plant.camera_period, "plant.camera_period")
     duration = as_positive(duration, "duration")
-    pos_of_t, rev = as_trajectory(trajectory)
+    pos_of_t, sign_of_t = as_trajectory(trajectory)
     if reverse is not None:
-        rev = bool(reverse)
-    sign = -1.0 if rev else 1.0
+        fixed = -1.0 if reverse else 1.0
+        sign_of_t = lambda t: fixed  # noqa: E731
     if safety is None:
         safety = SafetyMonitor()
     if max_input is None:
@@ -199,7 +207,7 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
                         fl |= FLAG_SATURATED
                     if saturated_flag:
                         controller.saturated = sat
-                    u = sign * u
+                    u = sign_of_t(t) * u
                     plant.apply(u)
             t_arr[k] = t
             buf["position"][k] = m.position
@@ -211,9 +219,11 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
             buf["hall_voltages"][k] = m.hall_voltages
             flags[k] = fl
             if log is not None:
-                log.append(t=t, position=m.position, true_position=m.true_position,
-                           desired_position=pd, desired_force=f_d, inputs=u,
-                           currents=m.currents, hall_voltages=m.hall_voltages, flags=fl)
+                log.append(time=t, position_measured=m.position,
+                           position_true=m.true_position, position_desired=pd,
+                           force_desired=f_d, current_commanded=u,
+                           current_actual=m.currents, hall_voltage=m.hall_voltages,
+                           flags=fl)
             if bar is not None and k % 256 == 0:
                 bar.update(min(256, n - bar.n))
             if stopped:

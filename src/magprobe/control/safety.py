@@ -18,24 +18,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import as_int, as_positive
+from ..io.runlog import Flags
 
-#: Bits of the per-sample ``flags`` field in run logs.
-FLAG_FRAME_DROPPED = 1
-FLAG_SATURATED = 2
-FLAG_ESCAPED = 4
-FLAG_LOST = 8
-FLAG_DIVERGED = 16
-FLAG_STOPPED = 32
-FLAG_INFEASIBLE = 64
-
-FLAG_NAMES = {FLAG_FRAME_DROPPED: "frame_dropped", FLAG_SATURATED: "saturated",
-              FLAG_ESCAPED: "escaped", FLAG_LOST: "lost", FLAG_DIVERGED: "diverged",
-              FLAG_STOPPED: "stopped", FLAG_INFEASIBLE: "infeasible"}
+# Bits of the per-sample ``flags`` field (one definition: :class:`magprobe.io.Flags`).
+FLAG_FRAME_DROPPED = int(Flags.FRAME_DROPPED)
+FLAG_SATURATED = int(Flags.SATURATED)
+FLAG_ESCAPED = int(Flags.ESCAPED)
+FLAG_LOST = int(Flags.LOST)
+FLAG_DIVERGED = int(Flags.DIVERGED)
+FLAG_STOPPED = int(Flags.STOPPED)
+FLAG_INFEASIBLE = int(Flags.INFEASIBLE)
 
 
 def describe_flags(flags: int) -> list[str]:
-    """Names of the bits set in ``flags``."""
-    return [name for bit, name in FLAG_NAMES.items() if int(flags) & bit]
+    """Lower-case names of the bits set in ``flags``, in bit order."""
+    return [m.name.lower() for m in sorted(Flags, key=int) if int(flags) & int(m)]
 
 
 @dataclass

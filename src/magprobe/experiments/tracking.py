@@ -53,25 +53,6 @@ class AllocatorComparison:
                    for k, v in self.extra.items()}}
 
 
-def tracking_path(speed=5e-6, big_diameter=40e-6, small_diameter=10e-6, layer_gap=5e-6,
-                  offsets=None, quick=False):
-    """The seed's 3-D tracking path (Fig. 3.12) as one trajectory (camera frame, m)."""
-    from ..control import trajectories as tj
-    if offsets is None:
-        offsets = [(0, 0, 0), (10e-6, 0, 0), (0, 10e-6, 0), (-10e-6, 0, 0), (0, -10e-6, 0)]
-    if quick:
-        offsets = offsets[:1]
-    pieces = []
-    layers = (-layer_gap, 0.0, layer_gap) if not quick else (0.0,)
-    for z in layers:
-        pieces.append(tj.Circle(diameter=big_diameter, speed=speed, center=(0, 0, z),
-                                plane="xy"))
-    for c in offsets:
-        pieces.append(tj.Circle(diameter=small_diameter, speed=speed, center=c, plane="yz"))
-        pieces.append(tj.Circle(diameter=small_diameter, speed=speed, center=c, plane="xz"))
-    return tj.connect(pieces, speed=speed)
-
-
 def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp=None,
                        seed=0, settle=0.5, name="tracking", log_dir=None,
                        progress=False) -> AllocatorComparison:
@@ -82,7 +63,7 @@ def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp
     seeds = spawn_seeds(seed, 1) * len(allocators)        # same noise for both
     out = AllocatorComparison(name, {}, {}, {}, {})
     duration = float(path.duration)
-    start = np.asarray(path.position(0.0), dtype=float)
+    start = np.asarray(path(0.0), dtype=float)
     for alloc_name, s in zip(allocators, seeds, strict=True):
         plant = Plant(config, seed=s, initial_position=start)
         k = _default_kp(plant) if kp is None else kp
@@ -104,8 +85,15 @@ def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp
 
 def tracking_experiment(config=None, speed=5e-6, seed=0, quick=False, log_dir=None,
                         progress=False) -> AllocatorComparison:
-    """The seed's 3-D circle tracking, optimal vs constant constraints (Fig. 3.12–3.14)."""
-    path = tracking_path(speed=speed, quick=quick)
+    """The seed's 3-D circle tracking, optimal vs constant constraints (Fig. 3.12–3.14).
+
+    ``quick``: 20 µm xy circles and the 10 µm yz/xz circles at the centre only.
+    """
+    from ..control import trajectories as tj
+    if quick:
+        path = tj.tracking_tour(speed=speed, diameter=20e-6, small_centers=[(0, 0, 0)])
+    else:
+        path = tj.tracking_tour(speed=speed)
     return compare_allocators(path, config, seed=seed, name="tracking", log_dir=log_dir,
                               progress=progress)
 
@@ -118,18 +106,19 @@ def stabilization_experiment(config=None, dwell=10.0, analysed=7.0, spacing=10e-
     The last ``analysed`` seconds of each ``dwell`` are used per point.
     """
     from ..control import trajectories as tj
-    grid = tj.StabilizationGrid(spacing=spacing, dwell=dwell, speed=speed, layers=layers,
-                                side=side)
+    grid = tj.stabilization_grid(spacing=spacing, shape=(side, side, layers), dwell=dwell,
+                                 speed=speed)
     comp = compare_allocators(grid, config, seed=seed, name="stabilization", log_dir=log_dir,
                               progress=progress)
+    holds = grid.holds()
     per_point = {}
     for alloc_name, res in comp.results.items():
         stds = []
-        for (t0, t1) in grid.dwell_windows():
+        for (t0, t1, _p, _label) in holds:
             m = res.window(max(t0, t1 - analysed), t1)
             stds.append(np.std(res.position[m], axis=0) if np.any(m) else np.full(3, np.nan))
         per_point[alloc_name] = np.array(stds)
         comp.error_std[alloc_name] = np.nanmean(per_point[alloc_name], axis=0)
-    comp.extra["points"] = np.asarray(grid.points)
+    comp.extra["points"] = np.array([h[2] for h in holds])
     comp.extra["point_std_m"] = {k: v.tolist() for k, v in per_point.items()}
     return comp

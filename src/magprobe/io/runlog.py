@@ -47,9 +47,12 @@ class Flags(enum.IntFlag):
     """Bits of the ``flags`` field."""
 
     FRAME_DROPPED = 1
-    SATURATED = 2
-    ESCAPED = 4  #: bead escaped the valid region or was lost
+    SATURATED = 2  #: the allocation exceeded the input limit and was scaled down
+    ESCAPED = 4  #: the bead left the valid region
     STOPPED = 8  #: the loop stopped (currents zeroed)
+    LOST = 16  #: too many consecutive dropped frames, or a non-finite measurement
+    DIVERGED = 32  #: the tracking error stayed above its limit
+    INFEASIBLE = 64  #: the allocator could not produce the force
 
 
 @dataclass(frozen=True)
