@@ -1,0 +1,624 @@
+"""Pole magnetics of the hexapole twin: coupled poles, rate-dependent hysteresis, degauss.
+
+PHYSICS.md §3 and §9.  The linear (nominal) model is Hopkinson's law
+Φ_lin = T_I I with T_I = (N_c/ℜ_a) K_I (``Actuator.current_to_flux``).  Soft iron adds
+hysteresis, remanence and an eddy-current lag; the twin models each pole as
+
+    x_i   = (T_I I)_i                                   linear flux of pole i, Wb
+    τ ẋe_i = x_i − xe_i                                 eddy-current lag (first order)
+    h_i   = xe_i / Φ_fs,i                               normalised field (1 at full scale)
+    Φ_i   = (1 − w_i) xe_i + w_i Φ_sat,i P_i(h_i)       pole flux, Wb
+
+where Φ_fs,i = (N_c/ℜ_a) |K_I[i, i]| I_lim is the full-scale flux of pole i (its own
+coil at the current limit I_lim, 3 A), Φ_sat,i = ``saturation`` · Φ_fs,i, and P_i is a
+scalar Preisach operator with values in [−1, 1].  The yoke coupling enters through
+T_I (the mmf of every coil reaches every pole), the hysteresis per pole.
+
+Preisach operator
+-----------------
+The hysteron density on the half plane α ≥ β (up/down switching fields) is
+
+    μ(α, β) = f(α) f(−β) + f(β) f(−α),
+
+f a normalised switching-field density centred on the coercive field h_c with width σ
+(Gaussian, the default, or Lorentzian).  Its Everett function is analytic,
+
+    E(α, β) = [F(α) − F(β)] [F(−β) − F(−α)],      F = ∫ f (a CDF),
+
+so one step costs two evaluations of F plus a few multiplications.  The state is the
+usual staircase of dominant reversal points (a bounded stack per pole, ``stack_depth``);
+a monotone input that passes a previous extremum wipes out the closed minor loop
+(return-point memory).  With the stack bottom at negative saturation, the up-switched
+measure S₊ is accumulated per reversal point and P = 2 S₊ − 1.  μ is symmetric under
+(α, β) → (−β, −α), so the ideally demagnetised state has P = 0; :meth:`PoleMagnetics.reset`
+builds it as a fine alternating staircase (an ideal degauss).  If the stack is full
+when a new reversal arrives, the innermost (smallest) minor loop is forgotten.
+
+Defaults (see :class:`HysteresisParams`) give a remanent flux of 3.3 % of full scale
+after a full-scale (±3 A) loop of a pole's own coil, a coercive current of ≈ 0.08 A,
+a largest deviation from the linear model of ≈ 4.7 % of full scale on the major loop
+(the seed saw biased current→Hall curves and a steady trapping offset, §4.4.1), and
+an eddy lag of 30 µs.
+
+Compiled interface (used by the plant's numba loop)
+---------------------------------------------------
+``PoleMagnetics.pack()`` returns ``(mstate, mparams)``, flat float64 arrays, and
+``magnetics_step(mstate, mparams, currents, dt, out_flux)`` advances ``mstate`` in place
+by ``dt`` seconds for coil currents held over the step (zero-order hold; the eddy
+filter is integrated exactly) and writes the six pole fluxes at the end of the step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import numba
+import numpy as np
+
+from .._validation import as_array, as_choice, as_int, as_positive
+
+__all__ = [
+    "HysteresisParams",
+    "PoleMagnetics",
+    "HysteresisLoop",
+    "magnetics_step",
+    "degauss_waveform",
+    "hysteresis_loop",
+]
+
+#: Layout version written into slot 0 of both packed arrays.
+_LAYOUT = 1.0
+# mparams header slots
+_P_MODE, _P_DIST, _P_TAU, _P_DEPTH = 1, 2, 3, 4
+_P_T = 8                      # T_I, 36 entries row-major, Wb/A
+_P_FS = _P_T + 36             # Φ_fs (6), Wb
+_P_INVFS = _P_FS + 6          # 1/Φ_fs (6), 1/Wb
+_P_SAT = _P_INVFS + 6         # Φ_sat (6), Wb
+_P_W = _P_SAT + 6             # weight w (6)
+_P_HC = _P_W + 6              # coercive field h_c (6), normalised
+_P_SIG = _P_HC + 6            # switching width σ (6), normalised
+_P_SIZE = _P_SIG + 6
+# mstate header slots and per-pole block
+_S_DEPTH, _S_OVERFLOW, _S_STEPS, _S_DT, _S_DECAY = 1, 2, 3, 4, 5
+_S_POLES = 8
+_B_N, _B_DIR, _B_U, _B_FU, _B_GU, _B_XE = 0, 1, 2, 3, 4, 5
+_B_STACK = 8                  # then r[D], F(r)[D], F(−r)[D], S₊[D]
+_BOTTOM = -1.0e300            # stack bottom: negative saturation
+_DIST_CODES = {"lorentzian": 0.0, "gaussian": 1.0}
+#: Steps of the alternating staircase that :meth:`PoleMagnetics.reset` builds.
+_DEMAG_STEPS = 24
+_PER_POLE = ("weight", "coercive_field", "switching_width")
+
+
+@numba.njit(cache=True)
+def _pole_block(depth):
+    return _B_STACK + 4 * depth
+
+
+# ====================================================================== parameters
+@dataclass(frozen=True)
+class HysteresisParams:
+    """Parameters of the pole hysteresis (plain fields, TOML-friendly, validated).
+
+    Fields given "per pole" accept one float for all six poles or a sequence of six.
+    Fields in "full-scale units" are fractions of the full-scale flux of the pole
+    (its own coil at the actuator's current limit).
+
+    Parameters
+    ----------
+    weight : float or sequence of 6, default 0.06
+        Fraction w of the pole flux carried by the hysteretic channel, in [0, 1]
+        (w = 0: linear model with the eddy lag only).
+    coercive_field : float or sequence of 6, default 0.05
+        Centre h_c of the switching-field density, full-scale units (≥ 0).
+    switching_width : float or sequence of 6, default 0.2
+        Width σ of the switching-field density (Lorentzian half width or Gaussian
+        standard deviation), full-scale units (> 0).
+    saturation : float, default 1.0
+        Saturation flux of the hysteretic channel Φ_sat / Φ_fs (> 0).  With the
+        defaults the major loop's tips sit on the linear full-scale flux (to 1e-4).
+    distribution : {"gaussian", "lorentzian"}, default "gaussian"
+        Shape of the switching-field density f.  The Lorentzian's heavy tails
+        saturate slowly (tips ~3 % below linear) and degauss less completely.
+    eddy_time_constant : float, default 30e-6
+        Time constant τ of the first-order eddy-current lag on the field, s (≥ 0;
+        0 disables the lag).
+    stack_depth : int, default 128
+        Maximum number of reversal points kept per pole (≥ 2·24 + 8 = 56; the
+        demagnetised start state uses 49).
+
+    Notes
+    -----
+    Measured with the defaults, the measured K_I and a ±3 A 10 Hz loop of one pole's
+    own coil: remanent flux 3.3 % of full scale, coercive current ≈ 0.08 A, largest
+    deviation from the linear model 4.7 % of full scale.
+    """
+
+    weight: float | tuple = 0.06
+    coercive_field: float | tuple = 0.05
+    switching_width: float | tuple = 0.2
+    saturation: float = 1.0
+    distribution: str = "gaussian"
+    eddy_time_constant: float = 30e-6
+    stack_depth: int = 128
+
+    def __post_init__(self):
+        for name in _PER_POLE:
+            value = getattr(self, name)
+            arr = as_array(value, name)
+            if arr.ndim == 0:
+                stored = float(arr)
+            elif arr.shape == (6,):
+                stored = tuple(float(v) for v in arr)
+            else:
+                raise ValueError(f"{name}: expected a float or 6 values (one per pole), "
+                                 f"got shape {arr.shape}")
+            arr = np.broadcast_to(arr, (6,))
+            if name == "weight" and (np.any(arr < 0) or np.any(arr > 1)):
+                raise ValueError(f"weight: expected values in [0, 1], got {value}")
+            if name == "coercive_field" and np.any(arr < 0):
+                raise ValueError(f"coercive_field: expected values >= 0, got {value}")
+            if name == "switching_width" and np.any(arr <= 0):
+                raise ValueError(f"switching_width: expected values > 0, got {value}")
+            object.__setattr__(self, name, stored)
+        object.__setattr__(self, "saturation", as_positive(self.saturation, "saturation"))
+        as_choice(self.distribution, "distribution", _DIST_CODES)
+        object.__setattr__(self, "eddy_time_constant",
+                           as_positive(self.eddy_time_constant, "eddy_time_constant",
+                                       allow_zero=True))
+        depth = as_int(self.stack_depth, "stack_depth", minimum=2 * _DEMAG_STEPS + 8)
+        object.__setattr__(self, "stack_depth", depth)
+
+    def per_pole(self, name: str) -> np.ndarray:
+        """The (6,) array of a per-pole field (``weight``, ``coercive_field``,
+        ``switching_width``)."""
+        if name not in _PER_POLE:
+            raise ValueError(f"name: expected one of {list(_PER_POLE)}, got {name!r}")
+        return np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (6,)).copy()
+
+    @property
+    def is_linear(self) -> bool:
+        """True when the model reduces exactly to Φ = T_I I (w = 0 and τ = 0)."""
+        return bool(np.all(self.per_pole("weight") == 0) and self.eddy_time_constant == 0)
+
+    def replace(self, **changes) -> HysteresisParams:
+        """A copy with some fields changed (validated again)."""
+        data = self.to_dict()
+        unknown = set(changes) - set(data)
+        if unknown:
+            raise ValueError(f"hysteresis: unknown fields {sorted(unknown)}; expected a subset "
+                             f"of {sorted(data)}")
+        data.update(changes)
+        return HysteresisParams(**data)
+
+    def to_dict(self) -> dict:
+        """Plain data (floats, lists, str, int) for TOML."""
+        out = asdict(self)
+        for name in _PER_POLE:
+            if isinstance(out[name], tuple):
+                out[name] = list(out[name])
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> HysteresisParams:
+        """Build from :meth:`to_dict` output; unknown keys raise ``ValueError``."""
+        if not isinstance(data, dict):
+            raise TypeError(f"data: expected a dict, got {type(data).__name__}")
+        allowed = {f.name for f in fields(cls)}
+        unknown = set(data) - allowed
+        if unknown:
+            raise ValueError(f"hysteresis: unknown keys {sorted(unknown)}; expected a subset "
+                             f"of {sorted(allowed)}")
+        return cls(**data)
+
+
+# ====================================================================== compiled core
+@numba.njit(cache=True, inline="always")
+def _cdf(x, hc, sig, dist):
+    """Switching-field CDF F(x) (dimensionless) of the density centred on hc."""
+    z = (x - hc) / sig
+    if dist == 0.0:
+        return 0.5 + math.atan(z) * 0.3183098861837907
+    return 0.5 * math.erfc(-z * 0.7071067811865476)
+
+
+@numba.njit(cache=True)
+def _preisach_update(ms, b, depth, v, hc, sig, dist):
+    """Move pole block ``b`` of ``ms`` to normalised input ``v``; return P(v) in [−1, 1]."""
+    n = int(ms[b + _B_N])
+    d = ms[b + _B_DIR]
+    r0 = b + _B_STACK
+    f0 = r0 + depth
+    g0 = f0 + depth
+    s0 = g0 + depth
+    u = ms[b + _B_U]
+    if v != u:
+        fv = _cdf(v, hc, sig, dist)
+        gv = _cdf(-v, hc, sig, dist)
+        if (d > 0.0 and v < u) or (d < 0.0 and v > u):
+            # reversal at u: push it (forget the innermost loop if the stack is full)
+            if n >= depth:
+                n -= 2
+                ms[_S_OVERFLOW] += 1.0
+            k = n - 1
+            fu = ms[b + _B_FU]
+            gu = ms[b + _B_GU]
+            ms[r0 + n] = u
+            ms[f0 + n] = fu
+            ms[g0 + n] = gu
+            ms[s0 + n] = ms[s0 + k] + d * (fu - ms[f0 + k]) * (ms[g0 + k] - gu)
+            n += 1
+            d = -d
+        # wipe-out: passing the previous extremum of the same kind closes a minor loop
+        if d > 0.0:
+            while n >= 3 and v >= ms[r0 + n - 2]:
+                n -= 2
+        else:
+            while n >= 3 and v <= ms[r0 + n - 2]:
+                n -= 2
+        ms[b + _B_N] = n
+        ms[b + _B_DIR] = d
+        ms[b + _B_U] = v
+        ms[b + _B_FU] = fv
+        ms[b + _B_GU] = gv
+    k = n - 1
+    splus = ms[s0 + k] + d * (ms[b + _B_FU] - ms[f0 + k]) * (ms[g0 + k] - ms[b + _B_GU])
+    return 2.0 * splus - 1.0
+
+
+@numba.njit(cache=True)
+def _linear_flux(mparams, currents, out_flux):
+    t = mparams[_P_T:_P_T + 36].reshape((6, 6))
+    np.dot(t, currents, out_flux)
+
+
+@numba.njit(cache=True)
+def magnetics_step(mstate, mparams, currents, dt, out_flux):
+    """Advance the pole magnetics by ``dt`` and write the six pole fluxes.
+
+    Parameters
+    ----------
+    mstate : ndarray, float64 (state size,)
+        Packed state from :meth:`PoleMagnetics.pack`; updated in place.
+    mparams : ndarray, float64 (params size,)
+        Packed parameters from :meth:`PoleMagnetics.pack`; read only.
+    currents : ndarray, float64 (6,)
+        Coil currents held over the step, A.
+    dt : float
+        Step length, s (> 0; not checked here).
+    out_flux : ndarray, float64 (6,)
+        Receives the pole fluxes Φ at the end of the step, Wb.
+
+    Notes
+    -----
+    In linear mode (``enabled=False`` or zero weight and zero eddy time constant) the
+    result is ``actuator.current_to_flux @ currents`` bit for bit (same BLAS call).
+    """
+    mstate[_S_STEPS] += 1.0
+    if mparams[_P_MODE] == 0.0:
+        _linear_flux(mparams, currents, out_flux)
+        return
+    depth = int(mparams[_P_DEPTH])
+    tau = mparams[_P_TAU]
+    if dt != mstate[_S_DT]:              # cache exp(−dt/τ) for repeated step lengths
+        mstate[_S_DT] = dt
+        mstate[_S_DECAY] = math.exp(-dt / tau) if tau > 0.0 else 0.0
+    a = mstate[_S_DECAY]
+    dist = mparams[_P_DIST]
+    block = _pole_block(depth)
+    for i in range(6):
+        x = 0.0
+        for j in range(6):
+            x += mparams[_P_T + 6 * i + j] * currents[j]
+        b = _S_POLES + i * block
+        xe = x + (mstate[b + _B_XE] - x) * a if tau > 0.0 else x
+        mstate[b + _B_XE] = xe
+        w = mparams[_P_W + i]
+        p = _preisach_update(mstate, b, depth, xe * mparams[_P_INVFS + i],
+                             mparams[_P_HC + i], mparams[_P_SIG + i], dist)
+        out_flux[i] = (1.0 - w) * xe + w * mparams[_P_SAT + i] * p
+
+
+@numba.njit(cache=True)
+def _simulate(mstate, mparams, currents, dt, out):
+    buf = np.empty(6)
+    cur = np.empty(6)
+    for k in range(currents.shape[0]):
+        for j in range(6):
+            cur[j] = currents[k, j]
+        magnetics_step(mstate, mparams, cur, dt, buf)
+        for j in range(6):
+            out[k, j] = buf[j]
+
+
+@numba.njit(cache=True)
+def _set_inputs(mstate, mparams, h_sequence):
+    """Drive every pole's Preisach operator through ``h_sequence`` (normalised), no lag."""
+    depth = int(mparams[_P_DEPTH])
+    dist = mparams[_P_DIST]
+    block = _pole_block(depth)
+    for i in range(6):
+        b = _S_POLES + i * block
+        for v in h_sequence:
+            _preisach_update(mstate, b, depth, v, mparams[_P_HC + i], mparams[_P_SIG + i], dist)
+
+
+# ====================================================================== Python layer
+class PoleMagnetics:
+    """Hysteretic, coupled pole magnetics of an actuator (state + packed arrays).
+
+    Parameters
+    ----------
+    actuator : Actuator
+        The (true) actuator: its ``current_to_flux`` T_I (Wb/A), ``flux_matrix`` and
+        ``current_limit`` (A, the full scale) are used.
+    params : HysteresisParams, optional
+        Hysteresis parameters (defaults documented there).
+    enabled : bool
+        False: Φ = T_I I exactly, no state.
+
+    Notes
+    -----
+    :meth:`pack` returns the live arrays: the plant advances them in place with
+    :func:`magnetics_step` and :meth:`simulate` uses the same state.
+    """
+
+    def __init__(self, actuator, params: HysteresisParams | None = None, enabled: bool = True):
+        from ..actuator import Actuator
+        if not isinstance(actuator, Actuator):
+            raise TypeError(f"actuator: expected an Actuator, got {type(actuator).__name__}")
+        if params is None:
+            params = HysteresisParams()
+        if not isinstance(params, HysteresisParams):
+            raise TypeError(f"params: expected HysteresisParams, got {type(params).__name__}")
+        if not isinstance(enabled, (bool, np.bool_)):
+            raise TypeError(f"enabled: expected a bool, got {type(enabled).__name__}")
+        diag = np.abs(np.diag(actuator.flux_matrix))
+        if np.any(diag <= 0):
+            raise ValueError("actuator: expected a flux matrix with a non-zero diagonal "
+                             f"(the full-scale flux of each pole), got diagonal {diag}")
+        self.actuator = actuator
+        self.params = params
+        self.enabled = bool(enabled)
+        depth = params.stack_depth
+        full_scale = actuator.mmf_gain * diag * actuator.current_limit
+        mp = np.zeros(_P_SIZE)
+        mp[0] = _LAYOUT
+        mp[_P_MODE] = 1.0 if (self.enabled and not params.is_linear) else 0.0
+        mp[_P_DIST] = _DIST_CODES[params.distribution]
+        mp[_P_TAU] = params.eddy_time_constant
+        mp[_P_DEPTH] = depth
+        mp[_P_T:_P_T + 36] = np.ascontiguousarray(actuator.current_to_flux).ravel()
+        mp[_P_FS:_P_FS + 6] = full_scale
+        mp[_P_INVFS:_P_INVFS + 6] = 1.0 / full_scale
+        mp[_P_SAT:_P_SAT + 6] = params.saturation * full_scale
+        mp[_P_W:_P_W + 6] = params.per_pole("weight")
+        mp[_P_HC:_P_HC + 6] = params.per_pole("coercive_field")
+        mp[_P_SIG:_P_SIG + 6] = params.per_pole("switching_width")
+        self._mparams = mp
+        self._mstate = np.zeros(_S_POLES + 6 * _pole_block(depth))
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def full_scale_flux(self) -> np.ndarray:
+        """Φ_fs,i = (N_c/ℜ_a)|K_I[i,i]| I_lim, (6,), Wb."""
+        return self._mparams[_P_FS:_P_FS + 6].copy()
+
+    @property
+    def linear(self) -> bool:
+        """True when :func:`magnetics_step` reduces to Φ = T_I I."""
+        return self._mparams[_P_MODE] == 0.0
+
+    def pack(self) -> tuple[np.ndarray, np.ndarray]:
+        """The live packed ``(mstate, mparams)`` float64 1-D arrays for :func:`magnetics_step`."""
+        return self._mstate, self._mparams
+
+    def reset(self) -> None:
+        """Return to the ideally demagnetised state (zero field, P ≈ 0, no eddy field).
+
+        The demagnetised staircase is built by an alternating input decaying linearly
+        from beyond the switching region to zero in 24 steps, quadratically finer near
+        zero (an ideal degauss).
+        """
+        ms = self._mstate
+        ms[:] = 0.0
+        depth = self.params.stack_depth
+        ms[0] = _LAYOUT
+        ms[_S_DEPTH] = depth
+        block = _pole_block(depth)
+        for i in range(6):
+            b = _S_POLES + i * block
+            ms[b + _B_N] = 1.0
+            ms[b + _B_DIR] = 1.0
+            ms[b + _B_U] = _BOTTOM
+            ms[b + _B_FU] = 0.0
+            ms[b + _B_GU] = 1.0
+            ms[b + _B_STACK] = _BOTTOM               # r[0]
+            ms[b + _B_STACK + depth] = 0.0           # F(r0)
+            ms[b + _B_STACK + 2 * depth] = 1.0       # F(−r0)
+            ms[b + _B_STACK + 3 * depth] = 0.0       # S₊(r0)
+        hc = self.params.per_pole("coercive_field")
+        sig = self.params.per_pole("switching_width")
+        span = float(np.max(hc + 8.0 * sig))
+        # every extremum smaller than the one before (a zig-zag about α = −β)
+        amps = span * (1.0 - np.arange(2 * _DEMAG_STEPS) / (2 * _DEMAG_STEPS)) ** 2
+        seq = np.empty(2 * _DEMAG_STEPS + 1)
+        seq[:-1] = amps * np.where(np.arange(2 * _DEMAG_STEPS) % 2 == 0, 1.0, -1.0)
+        seq[-1] = 0.0
+        _set_inputs(ms, self._mparams, seq)
+        ms[_S_OVERFLOW] = 0.0
+        ms[_S_STEPS] = 0.0
+
+    @property
+    def stack_sizes(self) -> np.ndarray:
+        """Number of reversal points held per pole, (6,) int."""
+        block = _pole_block(self.params.stack_depth)
+        return np.array([int(self._mstate[_S_POLES + i * block + _B_N]) for i in range(6)])
+
+    @property
+    def overflows(self) -> int:
+        """How many times a full stack forgot its innermost minor loop."""
+        return int(self._mstate[_S_OVERFLOW])
+
+    def flux(self) -> np.ndarray:
+        """The pole fluxes (6,) Wb for the present state at the present (lagged) field."""
+        if self.linear:
+            raise ValueError("flux: the linear model has no state; use simulate(currents, dt)")
+        out = np.empty(6)
+        block = _pole_block(self.params.stack_depth)
+        mp = self._mparams
+        for i in range(6):
+            b = _S_POLES + i * block
+            n = int(self._mstate[b + _B_N])
+            k = b + _B_STACK + n - 1
+            depth = self.params.stack_depth
+            splus = (self._mstate[k + 3 * depth] + self._mstate[b + _B_DIR]
+                     * (self._mstate[b + _B_FU] - self._mstate[k + depth])
+                     * (self._mstate[k + 2 * depth] - self._mstate[b + _B_GU]))
+            w = mp[_P_W + i]
+            xe = self._mstate[b + _B_XE]
+            out[i] = (1.0 - w) * xe + w * mp[_P_SAT + i] * (2.0 * splus - 1.0)
+        return out
+
+    # ------------------------------------------------------------------ running
+    def simulate(self, currents, dt) -> np.ndarray:
+        """Run the compiled step over a current history.
+
+        Parameters
+        ----------
+        currents : array (n, 6)
+            Coil currents, A, each held for ``dt``.
+        dt : float
+            Step length, s.
+
+        Returns
+        -------
+        ndarray (n, 6)
+            Pole fluxes at the end of each step, Wb.  The state carries over between calls.
+        """
+        cur = as_array(currents, "currents")
+        if cur.ndim != 2 or cur.shape[1] != 6:
+            raise ValueError(f"currents: expected shape (n, 6), got {cur.shape}")
+        dt = as_positive(dt, "dt")
+        out = np.empty(cur.shape)
+        _simulate(self._mstate, self._mparams, np.ascontiguousarray(cur), dt, out)
+        return out
+
+    def degauss(self, amplitude=None, cycles=40, frequency=100.0, rate=100e3, **kwargs):
+        """Apply :func:`degauss_waveform` (amplitude default: the current limit).
+
+        Returns the flux history (n, 6), Wb.
+        """
+        if amplitude is None:
+            amplitude = self.actuator.current_limit
+        cur = degauss_waveform(amplitude, cycles, frequency, rate, **kwargs)
+        return self.simulate(cur, 1.0 / rate)
+
+
+# ====================================================================== waveforms, loops
+#: Default degauss pattern: opposite poles driven with opposite signs.  A common-mode
+#: current (all coils equal) gives no flux with the nominal K_I (zero row sums).
+DEGAUSS_PATTERN = (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
+
+
+def degauss_waveform(amplitude, cycles=40, frequency=100.0, rate=100e3, decay="linear",
+                     pattern=DEGAUSS_PATTERN, ratio=0.85) -> np.ndarray:
+    """Decaying alternating coil currents that end at zero (a degauss procedure).
+
+    Parameters
+    ----------
+    amplitude : float
+        Initial current amplitude, A (> 0; use the current limit to wipe any history).
+    cycles : int
+        Number of sine periods (≥ 1).
+    frequency : float
+        Sine frequency, Hz (> 0).
+    rate : float
+        Sample rate of the returned currents, Hz (> 2·frequency).
+    decay : {"linear", "exponential"}
+        Envelope: linear to zero, or geometric with ``ratio`` per cycle shifted to end
+        at zero.
+    pattern : sequence of 6
+        Per-coil sign/scale of the common waveform (default: ±1 on opposite poles).
+    ratio : float
+        Amplitude ratio per cycle for ``decay="exponential"`` (0 < ratio < 1).
+
+    Returns
+    -------
+    ndarray (n, 6)
+        Currents, A, sampled at ``rate``; the last row is exactly zero.
+    """
+    amplitude = as_positive(amplitude, "amplitude")
+    cycles = as_int(cycles, "cycles", minimum=1)
+    frequency = as_positive(frequency, "frequency")
+    rate = as_positive(rate, "rate")
+    if rate <= 2.0 * frequency:
+        raise ValueError(f"rate: expected more than 2·frequency = {2 * frequency} Hz, got {rate}")
+    as_choice(decay, "decay", ("linear", "exponential"))
+    pattern = as_array(pattern, "pattern", shape=(6,))
+    ratio = as_positive(ratio, "ratio")
+    if ratio >= 1.0:
+        raise ValueError(f"ratio: expected 0 < ratio < 1, got {ratio}")
+    duration = cycles / frequency
+    n = int(round(duration * rate)) + 1
+    t = np.arange(n) / rate
+    s = np.clip(t / duration, 0.0, 1.0)
+    if decay == "linear":
+        env = 1.0 - s
+    else:
+        floor = ratio ** cycles
+        env = (ratio ** (s * cycles) - floor) / (1.0 - floor)
+    wave = amplitude * env * np.sin(2.0 * np.pi * frequency * t)
+    wave[-1] = 0.0
+    return wave[:, None] * pattern[None, :]
+
+
+@dataclass(frozen=True)
+class HysteresisLoop:
+    """A recorded loop: coil currents, pole fluxes, and the linear-model flux.
+
+    Attributes
+    ----------
+    currents : ndarray (n, 6)
+        Coil currents, A.
+    flux : ndarray (n, 6)
+        Pole fluxes of the hysteretic model, Wb.
+    linear_flux : ndarray (n, 6)
+        T_I I, Wb.
+    equivalent_current : ndarray (n, 6)
+        Per pole, the own-coil current giving the same linear flux,
+        (T_I I)_i / ((N_c/ℜ_a) K_I[i, i]), A — the natural x axis of a pole's loop.
+    """
+
+    currents: np.ndarray
+    flux: np.ndarray
+    linear_flux: np.ndarray
+    equivalent_current: np.ndarray
+
+
+def hysteresis_loop(magnetics: PoleMagnetics, currents, dt, reset=True) -> HysteresisLoop:
+    """Run a current waveform through ``magnetics`` and return the loop for plotting.
+
+    Parameters
+    ----------
+    magnetics : PoleMagnetics
+        The model (its state is advanced).
+    currents : array (n, 6)
+        Coil currents, A.
+    dt : float
+        Step, s.
+    reset : bool
+        Reset to the demagnetised state first.
+    """
+    if not isinstance(magnetics, PoleMagnetics):
+        raise TypeError(f"magnetics: expected PoleMagnetics, got {type(magnetics).__name__}")
+    cur = as_array(currents, "currents")
+    if reset and not magnetics.linear:
+        magnetics.reset()
+    flux = magnetics.simulate(cur, dt)
+    act = magnetics.actuator
+    lin = cur @ act.current_to_flux.T
+    eq = lin / (act.mmf_gain * np.diag(act.flux_matrix))
+    return HysteresisLoop(currents=cur, flux=flux, linear_flux=lin, equivalent_current=eq)
