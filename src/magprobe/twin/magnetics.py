@@ -21,7 +21,7 @@ The hysteron density on the half plane α ≥ β (up/down switching fields) is
     μ(α, β) = f(α) f(−β) + f(β) f(−α),
 
 f a normalised switching-field density centred on the coercive field h_c with width σ
-(Gaussian, the default, or Lorentzian).  Its Everett function is analytic,
+(logistic, the default, Gaussian or Lorentzian).  Its Everett function is analytic,
 
     E(α, β) = [F(α) − F(β)] [F(−β) − F(−α)],      F = ∫ f (a CDF),
 
@@ -36,7 +36,7 @@ when a new reversal arrives, the innermost (smallest) minor loop is forgotten.
 
 Defaults (see :class:`HysteresisParams`) give a remanent flux of 3.3 % of full scale
 after a full-scale (±3 A) loop of a pole's own coil, a coercive current of ≈ 0.08 A,
-a largest deviation from the linear model of ≈ 4.7 % of full scale on the major loop
+a largest deviation from the linear model of ≈ 4.8 % of full scale on the major loop
 (the seed saw biased current→Hall curves and a steady trapping offset, §4.4.1), and
 an eddy lag of 30 µs.
 
@@ -78,14 +78,17 @@ _P_SAT = _P_INVFS + 6         # Φ_sat (6), Wb
 _P_W = _P_SAT + 6             # weight w (6)
 _P_HC = _P_W + 6              # coercive field h_c (6), normalised
 _P_SIG = _P_HC + 6            # switching width σ (6), normalised
-_P_SIZE = _P_SIG + 6
+_P_LINV = _P_SIG + 6          # logistic: 1/s (6), s = σ√3/π
+_P_LEXP = _P_LINV + 6         # logistic: exp(h_c/s) (6)
+_P_SIZE = _P_LEXP + 6
 # mstate header slots and per-pole block
 _S_DEPTH, _S_OVERFLOW, _S_STEPS, _S_DT, _S_DECAY = 1, 2, 3, 4, 5
-_S_POLES = 8
+_S_SCRATCH = 8                # 24 scratch slots used within one step
+_S_POLES = 32
 _B_N, _B_DIR, _B_U, _B_FU, _B_GU, _B_XE = 0, 1, 2, 3, 4, 5
 _B_STACK = 8                  # then r[D], F(r)[D], F(−r)[D], S₊[D]
 _BOTTOM = -1.0e300            # stack bottom: negative saturation
-_DIST_CODES = {"lorentzian": 0.0, "gaussian": 1.0}
+_DIST_CODES = {"lorentzian": 0.0, "gaussian": 1.0, "logistic": 2.0}
 #: Steps of the alternating staircase that :meth:`PoleMagnetics.reset` builds.
 _DEMAG_STEPS = 24
 _PER_POLE = ("weight", "coercive_field", "switching_width")
@@ -118,8 +121,11 @@ class HysteresisParams:
     saturation : float, default 1.0
         Saturation flux of the hysteretic channel Φ_sat / Φ_fs (> 0).  With the
         defaults the major loop's tips sit on the linear full-scale flux (to 1e-4).
-    distribution : {"gaussian", "lorentzian"}, default "gaussian"
-        Shape of the switching-field density f.  The Lorentzian's heavy tails
+    distribution : {"logistic", "gaussian", "lorentzian"}, default "logistic"
+        Shape of the switching-field density f (σ is its standard deviation for
+        "logistic" and "gaussian", its half width for "lorentzian").  The logistic
+        density (exponential tails, F = 1/(1 + e^(−(x−h_c)/s)), s = σ√3/π) costs one
+        exp per pole-step and behaves like the Gaussian; the Lorentzian's heavy tails
         saturate slowly (tips ~3 % below linear) and degauss less completely.
     eddy_time_constant : float, default 30e-6
         Time constant τ of the first-order eddy-current lag on the field, s (≥ 0;
@@ -132,14 +138,14 @@ class HysteresisParams:
     -----
     Measured with the defaults, the measured K_I and a ±3 A 10 Hz loop of one pole's
     own coil: remanent flux 3.3 % of full scale, coercive current ≈ 0.08 A, largest
-    deviation from the linear model 4.7 % of full scale.
+    deviation from the linear model 4.8 % of full scale.
     """
 
     weight: float | tuple = 0.06
     coercive_field: float | tuple = 0.05
     switching_width: float | tuple = 0.2
     saturation: float = 1.0
-    distribution: str = "gaussian"
+    distribution: str = "logistic"
     eddy_time_constant: float = 30e-6
     stack_depth: int = 128
 
@@ -215,17 +221,27 @@ class HysteresisParams:
 
 # ====================================================================== compiled core
 @numba.njit(cache=True, inline="always")
-def _cdf(x, hc, sig, dist):
-    """Switching-field CDF F(x) (dimensionless) of the density centred on hc."""
-    z = (x - hc) / sig
+def _cdf_pair(v, mparams, i, dist):
+    """(F(v), F(−v)) of pole i's switching-field CDF (centre h_c, width σ; dimensionless)."""
+    if dist == 2.0:
+        # logistic with standard deviation σ: one exp serves both values
+        e = math.exp(v * mparams[_P_LINV + i])
+        c = mparams[_P_LEXP + i]
+        return 1.0 / (1.0 + c / e), 1.0 / (1.0 + c * e)
+    hc = mparams[_P_HC + i]
+    sig = mparams[_P_SIG + i]
     if dist == 0.0:
-        return 0.5 + math.atan(z) * 0.3183098861837907
-    return 0.5 * math.erfc(-z * 0.7071067811865476)
+        return (0.5 + math.atan((v - hc) / sig) * 0.3183098861837907,
+                0.5 + math.atan((-v - hc) / sig) * 0.3183098861837907)
+    return (0.5 * math.erfc((hc - v) / sig * 0.7071067811865476),
+            0.5 * math.erfc((hc + v) / sig * 0.7071067811865476))
 
 
-@numba.njit(cache=True)
-def _preisach_update(ms, b, depth, v, hc, sig, dist):
-    """Move pole block ``b`` of ``ms`` to normalised input ``v``; return P(v) in [−1, 1]."""
+@numba.njit(cache=True, inline="always")
+def _preisach_update(ms, b, depth, v, fv, gv):
+    """Move the pole in block ``b`` of ``ms`` to normalised input ``v``; return P(v) ∈ [−1, 1].
+
+    ``fv, gv`` are F(v) and F(−v) (from :func:`_cdf_pair`)."""
     n = int(ms[b + _B_N])
     d = ms[b + _B_DIR]
     r0 = b + _B_STACK
@@ -234,8 +250,6 @@ def _preisach_update(ms, b, depth, v, hc, sig, dist):
     s0 = g0 + depth
     u = ms[b + _B_U]
     if v != u:
-        fv = _cdf(v, hc, sig, dist)
-        gv = _cdf(-v, hc, sig, dist)
         if (d > 0.0 and v < u) or (d < 0.0 and v > u):
             # reversal at u: push it (forget the innermost loop if the stack is full)
             if n >= depth:
@@ -307,17 +321,28 @@ def magnetics_step(mstate, mparams, currents, dt, out_flux):
     a = mstate[_S_DECAY]
     dist = mparams[_P_DIST]
     block = _pole_block(depth)
+    sc = _S_SCRATCH
+    # three passes over the poles, so that the six special-function evaluations
+    # pipeline instead of forming one long dependency chain
     for i in range(6):
+        o = _P_T + 6 * i
         x = 0.0
         for j in range(6):
-            x += mparams[_P_T + 6 * i + j] * currents[j]
+            x += mparams[o + j] * currents[j]
         b = _S_POLES + i * block
         xe = x + (mstate[b + _B_XE] - x) * a if tau > 0.0 else x
         mstate[b + _B_XE] = xe
+        mstate[sc + i] = xe * mparams[_P_INVFS + i]
+    for i in range(6):
+        fv, gv = _cdf_pair(mstate[sc + i], mparams, i, dist)
+        mstate[sc + 6 + i] = fv
+        mstate[sc + 12 + i] = gv
+    for i in range(6):
+        b = _S_POLES + i * block
+        p = _preisach_update(mstate, b, depth, mstate[sc + i], mstate[sc + 6 + i],
+                             mstate[sc + 12 + i])
         w = mparams[_P_W + i]
-        p = _preisach_update(mstate, b, depth, xe * mparams[_P_INVFS + i],
-                             mparams[_P_HC + i], mparams[_P_SIG + i], dist)
-        out_flux[i] = (1.0 - w) * xe + w * mparams[_P_SAT + i] * p
+        out_flux[i] = (1.0 - w) * mstate[b + _B_XE] + w * mparams[_P_SAT + i] * p
 
 
 @numba.njit(cache=True)
@@ -341,7 +366,8 @@ def _set_inputs(mstate, mparams, h_sequence):
     for i in range(6):
         b = _S_POLES + i * block
         for v in h_sequence:
-            _preisach_update(mstate, b, depth, v, mparams[_P_HC + i], mparams[_P_SIG + i], dist)
+            fv, gv = _cdf_pair(v, mparams, i, dist)
+            _preisach_update(mstate, b, depth, v, fv, gv)
 
 
 # ====================================================================== Python layer
@@ -396,6 +422,9 @@ class PoleMagnetics:
         mp[_P_W:_P_W + 6] = params.per_pole("weight")
         mp[_P_HC:_P_HC + 6] = params.per_pole("coercive_field")
         mp[_P_SIG:_P_SIG + 6] = params.per_pole("switching_width")
+        scale = mp[_P_SIG:_P_SIG + 6] * np.sqrt(3.0) / np.pi
+        mp[_P_LINV:_P_LINV + 6] = 1.0 / scale
+        mp[_P_LEXP:_P_LEXP + 6] = np.exp(mp[_P_HC:_P_HC + 6] / scale)
         self._mparams = mp
         self._mstate = np.zeros(_S_POLES + 6 * _pole_block(depth))
         self.reset()
