@@ -32,7 +32,9 @@ a monotone input that passes a previous extremum wipes out the closed minor loop
 measure S₊ is accumulated per reversal point and P = 2 S₊ − 1.  μ is symmetric under
 (α, β) → (−β, −α), so the ideally demagnetised state has P = 0; :meth:`PoleMagnetics.reset`
 builds it as a fine alternating staircase (an ideal degauss).  If the stack is full
-when a new reversal arrives, the innermost (smallest) minor loop is forgotten.
+when a new reversal arrives, the stored reversal pair of smallest amplitude is
+forgotten; the output stays continuous and exact, and differs from a deep stack only
+while a later input re-enters that forgotten minor loop.
 
 Defaults (see :class:`HysteresisParams`) give a remanent flux of 3.3 % of full scale
 after a full-scale (±3 A) loop of a pole's own coil, a coercive current of ≈ 0.08 A,
@@ -237,6 +239,30 @@ def _cdf_pair(v, mparams, i, dist):
             0.5 * math.erfc((hc + v) / sig * 0.7071067811865476))
 
 
+@numba.njit(cache=True)
+def _forget_pair(ms, r0, depth, n):
+    """Forget one stored reversal pair (r_j, r_j+1), 1 ≤ j ≤ n−3; return the new n.
+
+    Forgetting the pair can only matter while a later input re-enters the rectangle
+    [r_j−1, r_j+1] × [r_j, r_j+2] of the Preisach plane; the pair whose rectangle is
+    smallest is chosen.  The cumulative S₊ of the other points are exact and kept, so
+    the output stays continuous, and it is exact again once the input passes the
+    forgotten loop's outer extremum.
+    """
+    best = 1
+    area = math.inf
+    for j in range(1, n - 2):
+        a = abs(ms[r0 + j + 1] - ms[r0 + j - 1]) * abs(ms[r0 + j + 2] - ms[r0 + j])
+        if a < area:
+            area = a
+            best = j
+    for q in range(4):
+        base = r0 + q * depth
+        for j in range(best, n - 2):
+            ms[base + j] = ms[base + j + 2]
+    return n - 2
+
+
 @numba.njit(cache=True, inline="always")
 def _preisach_update(ms, b, depth, v, fv, gv):
     """Move the pole in block ``b`` of ``ms`` to normalised input ``v``; return P(v) ∈ [−1, 1].
@@ -251,9 +277,9 @@ def _preisach_update(ms, b, depth, v, fv, gv):
     u = ms[b + _B_U]
     if v != u:
         if (d > 0.0 and v < u) or (d < 0.0 and v > u):
-            # reversal at u: push it (forget the innermost loop if the stack is full)
+            # reversal at u: push it (if the stack is full, forget one stored minor loop)
             if n >= depth:
-                n -= 2
+                n = _forget_pair(ms, r0, depth, n)
                 ms[_S_OVERFLOW] += 1.0
             k = n - 1
             fu = ms[b + _B_FU]
@@ -488,7 +514,7 @@ class PoleMagnetics:
 
     @property
     def overflows(self) -> int:
-        """How many times a full stack forgot its innermost minor loop."""
+        """How many times a full stack forgot a stored minor loop."""
         return int(self._mstate[_S_OVERFLOW])
 
     def flux(self) -> np.ndarray:
