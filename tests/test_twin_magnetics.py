@@ -89,9 +89,9 @@ def test_reversing_all_currents_gives_different_flux(actuator):
     pattern = rng.uniform(-1.0, 1.0, 6)
     wave = sine(1.5, 20.0, 2.0, pattern)
     history = own_coil_loop(1)
-    a, b = PoleMagnetics(actuator), PoleMagnetics(actuator)
+    a = PoleMagnetics(actuator)
     a.simulate(history, DT)
-    b.simulate(history, DT)
+    b = a.copy()
     fa = a.simulate(wave, DT)
     fb = b.simulate(-wave, DT)
     fs = a.full_scale_flux
@@ -420,6 +420,9 @@ def test_pack_contract_and_user_loop(actuator):
     pm.reset()
     np.testing.assert_array_equal(pm.simulate(cur, DT), res)      # same arrays, same state
     assert np.all(np.isfinite(res))
+    # absurd fields (hundreds of full scales) stay finite, saturated at ±Φ_sat
+    big = pm.simulate(np.full((3, 6), 1e4) * [1, -1, 1, -1, 1, -1], DT)
+    assert np.all(np.isfinite(big))
 
 
 def test_stack_overflow_forgets_a_loop_without_jumps(actuator):

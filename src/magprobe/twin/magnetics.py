@@ -227,9 +227,10 @@ def _cdf_pair(v, mparams, i, dist):
     """(F(v), F(−v)) of pole i's switching-field CDF (centre h_c, width σ; dimensionless)."""
     if dist == 2.0:
         # logistic with standard deviation σ: one exp serves both values
-        e = math.exp(v * mparams[_P_LINV + i])
+        z = min(max(v * mparams[_P_LINV + i], -700.0), 700.0)   # e finite and > 0
+        e = math.exp(z)
         c = mparams[_P_LEXP + i]
-        return 1.0 / (1.0 + c / e), 1.0 / (1.0 + c * e)
+        return e / (e + c), 1.0 / (1.0 + c * e)
     hc = mparams[_P_HC + i]
     sig = mparams[_P_SIG + i]
     if dist == 0.0:
@@ -535,6 +536,16 @@ class PoleMagnetics:
             w = mp[_P_W + i]
             xe = self._mstate[b + _B_XE]
             out[i] = (1.0 - w) * xe + w * mp[_P_SAT + i] * (2.0 * splus - 1.0)
+        return out
+
+    def copy(self) -> PoleMagnetics:
+        """An independent copy with the same parameters and the same present state."""
+        out = PoleMagnetics.__new__(PoleMagnetics)
+        out.actuator = self.actuator
+        out.params = self.params
+        out.enabled = self.enabled
+        out._mparams = self._mparams.copy()
+        out._mstate = self._mstate.copy()
         return out
 
     # ------------------------------------------------------------------ running
