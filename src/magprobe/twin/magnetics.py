@@ -36,8 +36,9 @@ when a new reversal arrives, the stored reversal pair of smallest amplitude is
 forgotten; the output stays continuous and exact, and differs from a deep stack only
 while a later input re-enters that forgotten minor loop.
 
-Defaults (see :class:`HysteresisParams`) give a remanent flux of 3.3 % of full scale
-after a full-scale (±3 A) loop of a pole's own coil, a coercive current of ≈ 0.08 A,
+Defaults (see :class:`HysteresisParams`) give a remanent flux of 3.2–3.3 % of full
+scale after a full-scale (±3 A, 10 Hz) loop of a pole's own coil (the ring neighbours
+keep −2 %), a coercive current of ≈ 0.08 A at 10 Hz (0.13 A at 100 Hz: eddy lag),
 a largest deviation from the linear model of ≈ 4.8 % of full scale on the major loop
 (the seed saw biased current→Hall curves and a steady trapping offset, §4.4.1), and
 an eddy lag of 30 µs.
@@ -139,8 +140,10 @@ class HysteresisParams:
     Notes
     -----
     Measured with the defaults, the measured K_I and a ±3 A 10 Hz loop of one pole's
-    own coil: remanent flux 3.3 % of full scale, coercive current ≈ 0.08 A, largest
-    deviation from the linear model 4.8 % of full scale.
+    own coil: remanent flux 3.2–3.3 % of full scale, coercive current ≈ 0.08 A, largest
+    deviation from the linear model 4.8 % of full scale; incremental gain on 0.5 A
+    steps 0.94–1.09 of the linear gain.  The default degauss leaves < 0.1 % of the
+    remanence.
     """
 
     weight: float | tuple = 0.06
