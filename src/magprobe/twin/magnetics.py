@@ -32,9 +32,9 @@ a monotone input that passes a previous extremum wipes out the closed minor loop
 measure S₊ is accumulated per reversal point and P = 2 S₊ − 1.  μ is symmetric under
 (α, β) → (−β, −α), so the ideally demagnetised state has P = 0; :meth:`PoleMagnetics.reset`
 builds it as a fine alternating staircase (an ideal degauss).  If the stack is full
-when a new reversal arrives, the stored reversal pair of smallest amplitude is
-forgotten; the output stays continuous and exact, and differs from a deep stack only
-while a later input re-enters that forgotten minor loop.
+when a new reversal arrives, one stored reversal pair is forgotten (the one whose
+Preisach-plane rectangle is smallest); the output stays continuous and exact, and
+differs from a deep stack only while a later input re-enters that forgotten loop.
 
 Defaults (see :class:`HysteresisParams`) give a remanent flux of 3.2–3.3 % of full
 scale after a full-scale (±3 A, 10 Hz) loop of a pole's own coil (the ring neighbours
