@@ -550,6 +550,7 @@ class Plant:
         self._set_gains(kp, ki)
         self.set_external_force(None)
         self._true_model = None
+        self._kernel = advance_kernel
 
     # ------------------------------------------------------------------ properties
     @property
@@ -757,7 +758,7 @@ class Plant:
         else:
             self._ip[I_WAVE] = 1
             wave_arr = np.ascontiguousarray(wave)
-        advance_kernel(k, self._fs, self._fp, self._ip, js, self._tmat, self._tinv,
+        self._kernel(k, self._fs, self._fp, self._ip, js, self._tmat, self._tinv,
                        self._charges, self._rot, drags, self._steps, self._hmap,
                        self._mstate, self._mparams, self._thermal.buf, self._camn.buf,
                        self._halln.buf, self._dropu.buf, self._ring, self._ring_ok, wave_arr)
