@@ -91,8 +91,9 @@ class TwinConfig:
     temperature : float
         K.
     drag : array (3,) or None
-        Drag per camera axis {m}, N·s/m; None: from ``fluid`` and ``height``
-        (Faxén parallel, Schäffer/Brenner perpendicular).
+        Drag per camera axis {m}, N·s/m; None (``"fluid"`` in TOML): from ``fluid``
+        and ``height`` (Faxén parallel, Schäffer/Brenner perpendicular), fixed at the
+        configured height.
     fluid : Fluid
         Used when drag is None.
     height : float or None
@@ -303,6 +304,8 @@ class TwinConfig:
             if f.name in self._auto:
                 continue
             v = getattr(self, f.name)
+            if f.name == "drag" and v is None:
+                v = "fluid"               # TOML has no null: drag from fluid and height
             if v is None:
                 continue
             if f.name == "actuator":
@@ -331,6 +334,8 @@ class TwinConfig:
             raise ValueError(f"twin: unknown keys {sorted(unknown)}; expected a subset of "
                              f"{sorted(allowed)}")
         data = dict(data)
+        if data.get("drag") == "fluid":
+            data["drag"] = None
         if "actuator" in data:
             data["actuator"] = Actuator.from_dict(data["actuator"])
         if "bead" in data:
