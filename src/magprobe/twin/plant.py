@@ -430,6 +430,7 @@ class _Stream:
         self.chunk = chunk
         self.buf = np.zeros((0, cols)) if cols else np.zeros(0)
         self.ptr = 0
+        self.size = 0
 
     def _draw(self, n):
         out = np.empty(n * max(self.cols, 1))
@@ -446,6 +447,7 @@ class _Stream:
             self.buf = np.concatenate([self.buf[self.ptr:], self._draw(max(n - have,
                                                                             self.chunk))])
             self.ptr = 0
+            self.size = self.buf.shape[0]
 
 
 _CHUNK_INNER = 1 << 16
@@ -551,6 +553,9 @@ class Plant:
         self.set_external_force(None)
         self._true_model = None
         self._kernel = advance_kernel
+        self._fast = cfg.mode == "fast"
+        self._delay = cfg.camera_delay_samples
+        self._last_dt, self._last_n = None, 0
 
     # ------------------------------------------------------------------ properties
     @property
@@ -656,13 +661,24 @@ class Plant:
         self._ip[I_HALL] = 1 if mode == "hall" else 0
 
     def apply(self, u) -> None:
-        """Hold inputs u (6,) until the next apply: currents (A) or Hall voltages (V)."""
-        u = as_array(u, "u", shape=(6,))
+        """Hold inputs u (6,) until the next apply: currents (A) or Hall voltages (V).
+
+        Currents beyond ±amplifier_limit saturate; with ``dac_bits`` they are quantized.
+        """
+        try:
+            u = np.array(u, dtype=float)
+        except (TypeError, ValueError):
+            u = as_array(u, "u", shape=(6,))            # raises with the standard message
+        if u.shape != (6,) or not np.isfinite(u).all():
+            u = as_array(u, "u", shape=(6,))            # raises with the standard message
+        fs = self._fs
         if self._drive == "current":
             lim = self._fp[P_LIM]
-            u = np.clip(el.quantize_array(u, self._fp[P_DAC]), -lim, lim)
-            self._fs[S_FSP:S_FSP + 6] = self._tmat @ u
-        self._fs[S_SP:S_SP + 6] = u
+            if self._fp[P_DAC] > 0:
+                u = el.quantize_array(u, self._fp[P_DAC])
+            np.clip(u, -lim, lim, out=u)
+            fs[S_FSP:S_FSP + 6] = self._tmat @ u
+        fs[S_SP:S_SP + 6] = u
 
     def zero_currents(self) -> None:
         """Safety stop: current drive with zero set-points, immediately."""
@@ -682,6 +698,9 @@ class Plant:
         self._steps = np.ascontiguousarray(pk.steps)
         self._hmap = np.ascontiguousarray(pk.hmap)
         self._ext_callable = pk.callable_
+        m = self._m
+        self._frame_chunk = m if pk.callable_ is not None else \
+            m * max(1, (_CHUNK_INNER * (self._bsz if self._cfg.mode == "fast" else 1)) // m)
         self._fs[S_FHELD:S_FHELD + 3] = 0.0
         self._fs[S_CH] = -1.0          # stiffness changed: recompute OU coefficients
 
@@ -705,26 +724,24 @@ class Plant:
 
     # ------------------------------------------------------------------ stepping
     def _n_inner(self, dt) -> int:
+        if dt == self._last_dt:
+            return self._last_n
         dt = as_positive(dt, "dt")
         ratio = dt / self._dt
         n = int(round(ratio))
         if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
             raise ValueError(f"dt: expected a positive integer multiple of the inner period "
                              f"{self._dt:.6g} s, got {dt} s ({ratio:.6g} periods)")
+        self._last_dt, self._last_n = dt, n
         return n
 
     def _run(self, n: int, wave=None) -> None:
         """Advance n inner steps, in chunks aligned to whole frames."""
-        js = self._js
-        m = self._m
-        bsz = self._bsz
-        frame_chunk = m if self._ext_callable is not None else \
-            m * max(1, (_CHUNK_INNER * (bsz if self._ip[I_FAST] else 1)) // m)
+        fc = self._frame_chunk
         done = 0
         while done < n:
-            n0 = int(js[J_N])
-            stop = min(n0 + (n - done), (n0 // frame_chunk + 1) * frame_chunk)
-            k = stop - n0
+            n0 = int(self._js[J_N])
+            k = min(n - done, (n0 // fc + 1) * fc - n0)
             self._run_chunk(n0, k, None if wave is None else wave[done:done + k])
             done += k
 
@@ -735,11 +752,20 @@ class Plant:
         n1 = n0 + k
         pieces = n1 // bsz - n0 // bsz + (1 if n1 % bsz else 0)
         frames = n1 // m - n0 // m
-        hall_rows = k if self._ip[I_FAST] == 0 else pieces
-        for stream, cnt, ptr in ((self._thermal, pieces, J_PT), (self._halln, hall_rows, J_PH),
-                                 (self._camn, frames, J_PC), (self._dropu, frames, J_PD)):
-            stream.ensure(cnt)
-            js[ptr] = stream.ptr
+        hall_rows = pieces if self._fast else k
+        th, hl, cm, dr = self._thermal, self._halln, self._camn, self._dropu
+        if th.ptr + pieces > th.size:
+            th.ensure(pieces)
+        if hl.ptr + hall_rows > hl.size:
+            hl.ensure(hall_rows)
+        if cm.ptr + frames > cm.size:
+            cm.ensure(frames)
+        if dr.ptr + frames > dr.size:
+            dr.ensure(frames)
+        js[J_PT] = th.ptr
+        js[J_PH] = hl.ptr
+        js[J_PC] = cm.ptr
+        js[J_PD] = dr.ptr
         f0 = n0 // m
         if self._drag_schedule is None:
             drags = self._drags_const
@@ -753,29 +779,33 @@ class Plant:
                           "external force", shape=(3,))
             self._fs[S_FHELD:S_FHELD + 3] = fe
         if wave is None:
-            self._ip[I_WAVE] = 0
             wave_arr = self._no_wave
         else:
             self._ip[I_WAVE] = 1
             wave_arr = np.ascontiguousarray(wave)
         self._kernel(k, self._fs, self._fp, self._ip, js, self._tmat, self._tinv,
-                       self._charges, self._rot, drags, self._steps, self._hmap,
-                       self._mstate, self._mparams, self._thermal.buf, self._camn.buf,
-                       self._halln.buf, self._dropu.buf, self._ring, self._ring_ok, wave_arr)
-        self._ip[I_WAVE] = 0
-        self._thermal.ptr = int(js[J_PT])
-        self._halln.ptr = int(js[J_PH])
-        self._camn.ptr = int(js[J_PC])
-        self._dropu.ptr = int(js[J_PD])
+                     self._charges, self._rot, drags, self._steps, self._hmap,
+                     self._mstate, self._mparams, th.buf, cm.buf, hl.buf, dr.buf,
+                     self._ring, self._ring_ok, wave_arr)
+        if wave is not None:
+            self._ip[I_WAVE] = 0
+        th.ptr = int(js[J_PT])
+        hl.ptr = int(js[J_PH])
+        cm.ptr = int(js[J_PC])
+        dr.ptr = int(js[J_PD])
+        if js[J_STATUS]:
+            self._raise_status()
+
+    def _raise_status(self):
+        js = self._js
         status = int(js[J_STATUS])
+        js[J_STATUS] = 0
         if status == STATUS_LEFT_REGION:
-            js[J_STATUS] = 0
             raise RuntimeError(f"the bead left the valid region |p| <= "
                                f"{self._cfg.actuator.valid_radius} m at t = {self.t:.6f} s "
                                f"(position {self._fs[S_P:S_P + 3]} m)")
-        if status == STATUS_NONFINITE:
-            js[J_STATUS] = 0
-            check_finite_result(self._fs[S_P:S_P + 3], "Plant.advance (bead position)")
+        check_finite_result(self._fs[S_P:S_P + 3], "Plant.advance (bead position)")
+        raise FloatingPointError("Plant.advance: the computation produced non-finite values")
 
     def advance(self, dt) -> None:
         """Advance by dt (s), a positive integer multiple of the inner period."""
@@ -795,15 +825,14 @@ class Plant:
 
     def measure(self) -> Measurement:
         """The instruments' readings now (see :class:`Measurement`)."""
-        fs = self._fs
+        fs = self._fs.copy()
         nfr = int(self._js[J_NFR])
-        pos, ok = cam.delivered(nfr, self._cfg.camera_delay_samples, self._ring, self._ring_ok,
-                                self._p0)
+        pos, ok = cam.delivered(nfr, self._delay, self._ring, self._ring_ok, self._p0)
         return Measurement(
-            t=self.t, frame_index=nfr, frame_ok=ok, position=pos,
-            hall_voltages=fs[S_HV:S_HV + 6].copy(), currents=fs[S_I:S_I + 6].copy(),
-            emf=fs[S_EMF:S_EMF + 6].copy(), true_position=fs[S_P:S_P + 3].copy(),
-            flux=fs[S_FLUX:S_FLUX + 6].copy(), force=fs[S_FLAST:S_FLAST + 3].copy())
+            t=int(self._js[J_N]) * self._dt, frame_index=nfr, frame_ok=ok,
+            position=pos, hall_voltages=fs[S_HV:S_HV + 6], currents=fs[S_I:S_I + 6],
+            emf=fs[S_EMF:S_EMF + 6], true_position=fs[S_P:S_P + 3],
+            flux=fs[S_FLUX:S_FLUX + 6], force=fs[S_FLAST:S_FLAST + 3])
 
     def degauss(self, **kwargs) -> None:
         """Decaying alternating currents through the amplifiers, then zero set-points.
