@@ -8,7 +8,7 @@ import pytest
 from magprobe.actuator import Actuator
 from magprobe.fluid import Fluid
 from magprobe.force import ForceModel
-from magprobe.twin import Plant, StepForce, TwinConfig
+from magprobe.twin import HysteresisParams, Plant, StepForce, TwinConfig
 from magprobe.twin.reference import ReferencePlant
 
 FIELDS = ("position", "hall_voltages", "currents", "emf", "true_position", "flux", "force")
@@ -205,3 +205,7 @@ def test_toml_round_trip(tmp_path):
     assert back.inner_rate == cfg.inner_rate
     with pytest.raises(ValueError, match="unknown"):
         TwinConfig.from_dict({"camera_rat": 10.0})
+    hp = HysteresisParams(weight=0.05, eddy_time_constant=20e-6)
+    cfg2 = TwinConfig.seed_1606(hysteresis_params=hp, mode="full")
+    back2 = TwinConfig.load(cfg2.save(tmp_path / "twin2.toml"))
+    assert back2.hysteresis_params == hp and back2.hysteresis

@@ -85,7 +85,7 @@ STATUS_OK, STATUS_LEFT_REGION, STATUS_NONFINITE = 0, 1, 2
 
 
 # ----------------------------------------------------------------------------- kernel
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, thermal, ring,
                 ring_ok, camn, dropu, pa, bb, ff, fc):
     """One bead step of k inner steps under the force of the mean flux ``fbar``."""
@@ -195,7 +195,7 @@ def _fast_coefs(h, tau_a, tau_h, taucl, out):
         out[6 + 3 * i] = _cascade_factor(tc, tau_h, h, e, eh)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hmap,
                    mstate, mparams, thermal, camn, halln, dropu, ring, ring_ok, wave):
     """Advance the twin by ``n`` inner steps (state arrays updated in place)."""
