@@ -1,9 +1,16 @@
-"""The ``magprobe`` command (argparse: stdlib, subcommands, no extra dependency)."""
+"""The ``magprobe`` command (argparse: stdlib, subcommands, no extra dependency).
+
+    magprobe run        the seed's experiments on the digital twin -> magprobe-report/
+    magprobe simulate   one closed-loop run on the twin -> an HDF5 run log
+    magprobe psd LOG    fit the position PSD of a recorded run (HDF5 or CSV)
+    magprobe summary    field and force at the centre per unit coil current
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from . import __version__
 
@@ -29,19 +36,165 @@ def cmd_summary(args):
     return 0
 
 
+def cmd_run(args):
+    from .experiments.pipeline import STAGES, run_all
+    if args.config is not None:
+        _load_actuator(args.config)                 # validate before any work
+    stages = None
+    if args.stages:
+        stages = [s.strip() for s in args.stages.split(",") if s.strip()]
+        bad = [s for s in stages if s not in STAGES]
+        if bad:
+            raise CLIError(f"--stages: unknown stage(s) {bad}; choose from {list(STAGES)}")
+    metrics = run_all(out=args.out, seed=args.seed, quick=args.quick,
+                      actuator_path=args.config, stages=stages, workers=args.workers)
+    out = Path(args.out)
+    print(f"wrote {out / 'index.html'} and {out / 'metrics.json'} "
+          f"({metrics['run.seconds']['value']:.0f} s)")
+    for key in ("trapping.std_nm_1606", "trapping.theory_std_nm_1606", "trapping.std_nm_200",
+                "tracking.error_std_nm_optimal", "tracking.error_std_nm_constant",
+                "psd.max_relative_error", "hall.steady_error_nm_current_drive",
+                "hall.steady_error_nm_hall_loop"):
+        if key in metrics:
+            m = metrics[key]
+            seed = f"   (seed: {m['seed']})" if "seed" in m else ""
+            print(f"  {key:38s} {m['value']} {m['unit']}{seed}")
+    return 0
+
+
+def cmd_simulate(args):
+    import numpy as np
+
+    from .control import trajectories as tj
+    from .control.controllers import PController, stability_limit
+    from .control.loop import run_loop
+    from .experiments.common import config_attrs, controller_model, make_allocator, maybe_log
+    from .twin import Plant, TwinConfig
+    cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
+    if args.twin_config:
+        try:
+            cfg = TwinConfig.load(args.twin_config)
+        except (ValueError, TypeError, OSError) as exc:
+            raise CLIError(f"--twin-config: {exc}") from exc
+    if args.duration <= 0:
+        raise CLIError(f"--duration: expected a positive number of seconds, got {args.duration}")
+    plant = Plant(cfg, seed=args.seed)
+    kp = args.kp_fraction * stability_limit(cfg.true_drag, plant.effective_loop_delay())
+    inputs = "hall" if args.drive == "hall" else "current"
+    model = controller_model(inputs=inputs)
+    if args.drive == "hall":
+        plant.set_drive("hall")
+    if args.trajectory == "hold":
+        traj = np.zeros(3)
+    elif args.trajectory == "circle":
+        traj = tj.circle((0, 0, 0), 20e-6, 5e-6, "xy", approach_from=(0, 0, 0))
+    else:
+        traj = tj.tracking_tour(speed=5e-6)
+    out = Path(args.out)
+    attrs = config_attrs(cfg, experiment="simulate", kp=kp, drive=args.drive,
+                         trajectory=args.trajectory, allocator=args.allocator)
+    with maybe_log(out.parent, out.stem, attrs, args.seed) as log:
+        res = run_loop(plant, PController(kp), make_allocator(args.allocator, model), traj,
+                       args.duration, log=log, progress=True, desc="simulate",
+                       max_input=model.input_limit)
+    std = res.error_std(min(0.5, args.duration / 2)) * 1e9
+    print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std "
+          f"{np.round(std, 2).tolist()} nm" + (f"; stopped: {res.stop_reason}"
+                                               if res.stopped else ""))
+    return 0
+
+
+def cmd_psd(args):
+    import numpy as np
+
+    from .calibration import fit_position_psd
+    from .io import RunLog, load_csv
+    path = Path(args.log)
+    if not path.is_file():
+        raise CLIError(f"LOG: no such file: {path}")
+    try:
+        data = load_csv(path) if path.suffix.lower() == ".csv" else RunLog.load(path)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
+    if "position_measured" not in data:
+        raise CLIError(f"LOG: {path} has no 'position_measured' field")
+    t = np.asarray(data["time"], dtype=float)
+    x = np.asarray(data["position_measured"], dtype=float)
+    keep = t >= args.skip
+    t, x = t[keep], x[keep]
+    if t.size < 256:
+        raise CLIError(f"LOG: expected at least 256 samples after --skip, got {t.size}")
+    rate = args.rate or 1.0 / float(np.median(np.diff(t)))
+    exclude = []
+    for item in args.exclude or []:
+        try:
+            lo, hi = (float(v) for v in item.split(":"))
+        except ValueError as exc:
+            raise CLIError(f"--exclude: expected F1:F2 in Hz, got {item!r}") from exc
+        exclude.append((lo, hi))
+    try:
+        fit = fit_position_psd(x, rate, temperature=args.temperature, exclude=exclude or None,
+                               model=args.model)
+    except ValueError as exc:
+        raise CLIError(f"psd: {exc}") from exc
+    print(fit.report())
+    if args.json:
+        Path(args.json).write_text(fit.to_json())
+    if args.plot:
+        fit.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
+        print(f"wrote {args.plot}")
+    return 0
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="magprobe", description="Multipole magnetic tweezers: "
                                  "models, allocation, digital twin, control, calibration.")
     ap.add_argument("--version", action="version", version=f"magprobe {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-    s = sub.add_parser("summary", help="field and force at the centre per unit coil current")
-    s.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
-    s.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
-    s.set_defaults(func=cmd_summary)
-    r = sub.add_parser("run", help="the main job (for now: the physics summary of the actuator)")
-    r.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
-    r.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
-    r.set_defaults(func=cmd_summary)
+
+    r = sub.add_parser("run", help="run the seed's experiments on the digital twin "
+                                   "and write the report (the main job)")
+    r.add_argument("--out", default="magprobe-report", help="output folder "
+                                                            "(default magprobe-report)")
+    r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    r.add_argument("--quick", action="store_true", help="short runs (CI smoke test)")
+    r.add_argument("--config", metavar="ACTUATOR.toml",
+                   help="actuator description (TOML) for the twin and the models")
+    r.add_argument("--stages", help="comma-separated subset of stages to run")
+    r.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: min(2, cores))")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("simulate", help="one closed-loop run on the twin -> HDF5 run log")
+    s.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
+                   help="camera preset, Hz (default 1606)")
+    s.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
+    s.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
+    s.add_argument("--kp-fraction", type=float, default=0.48,
+                   help="K_p as a fraction of the stability limit πγ/(2τ_D) (default 0.48)")
+    s.add_argument("--trajectory", choices=("hold", "circle", "tour"), default="hold")
+    s.add_argument("--allocator", choices=("optimal", "constant"), default="optimal")
+    s.add_argument("--drive", choices=("current", "hall"), default="current")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", default="run.h5", help="run log to write (default run.h5)")
+    s.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("psd", help="fit the position PSD of a run log (HDF5 or CSV)")
+    p.add_argument("log", metavar="LOG", help="run log (.h5 from magprobe, or .csv)")
+    p.add_argument("--rate", type=float, help="sampling rate, Hz (default: from the times)")
+    p.add_argument("--skip", type=float, default=0.5, help="skip the first seconds (0.5)")
+    p.add_argument("--temperature", type=float, default=295.0, help="K (default 295)")
+    p.add_argument("--exclude", action="append", metavar="F1:F2",
+                   help="exclude a frequency band, Hz (repeatable), e.g. 70:73")
+    p.add_argument("--model", choices=("discrete", "continuous"), default="discrete")
+    p.add_argument("--json", metavar="FILE", help="write the fit as JSON")
+    p.add_argument("--plot", metavar="FILE.png", help="save the spectrum and fit")
+    p.set_defaults(func=cmd_psd)
+
+    m = sub.add_parser("summary", help="field and force at the centre per unit coil current")
+    m.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
+    m.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
+    m.set_defaults(func=cmd_summary)
     return ap
 
 

@@ -60,7 +60,8 @@ def write_report(out_dir, title, metrics: dict, sections: list, intro="") -> Pat
     metrics : dict
         Flat ``key -> {"value", "unit", "seed"?, "true"?, "stderr"?, "note"?}``.
     sections : list of dict
-        ``{"title", "text", "figures": [(Figure, caption), ...]}``.
+        ``{"title", "text", "figures": [(Figure, caption), ...]}``; pre-rendered
+        images may come as ``"images": [(data_uri, caption), ...]``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -82,8 +83,9 @@ def write_report(out_dir, title, metrics: dict, sections: list, intro="") -> Pat
         parts.append(f"<h2>{html.escape(sec['title'])}</h2>")
         if sec.get("text"):
             parts.append(f"<p>{sec['text']}</p>")
-        for fig, caption in sec.get("figures", []):
-            uri = figure_to_data_uri(fig)
+        images = list(sec.get("images", []))
+        images += [(figure_to_data_uri(f), c) for f, c in sec.get("figures", [])]
+        for uri, caption in images:
             parts.append(f"<figure><img src='{uri}' alt='{html.escape(caption)}'>"
                          f"<figcaption>{html.escape(caption)}</figcaption></figure>")
     parts.append("</body></html>")
