@@ -46,6 +46,14 @@ def magnetize(plant, pattern=None, amplitude=2.0, duration=0.05):
     plant.advance(round(duration / plant.camera_period) * plant.camera_period)
 
 
+def place_bead(plant, p):
+    """Put the bead at ``p`` (m, {m}) and let the camera pipeline catch up with it."""
+    frames = int(plant.config.camera_delay_samples) + 2
+    plant.set_position(p)
+    plant.advance(frames * plant.camera_period)
+    plant.set_position(p)
+
+
 class _OffsetAllocator:
     """Adds the estimated Hall offsets to the set-points of a Hall-based allocator."""
 
@@ -112,7 +120,7 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
         magnetize(plant)
         if remanent is None:
             remanent = plant.measure().flux.copy()
-        plant.set_position(setpoints[0])
+        place_bead(plant, setpoints[0])
         kp = kp_fraction * stability_limit(config.true_drag, plant.effective_loop_delay())
         alloc = make_allocator("optimal", models[drive])
         if drive == "hall":
