@@ -255,6 +255,31 @@ def test_partial_exposure_and_low_gain():
     assert _rel(fit.delay, tau) < 0.03, fit.report()
 
 
+def test_noise_comparable_to_motion_and_fixed_drag():
+    """Glycerol (γ = 8.5e-6 N·s/m): thermal spread ≈ 2 nm, noise 0.6–1.2 nm per frame.
+
+    Statistical: relative standard errors ≈ 1.2 % (K_p, γ), 0.4 % (τ_D), 0.4 % (σ); 5 %
+    bound on K_p, γ (> 4 σ), 3 % on τ_D and the noise.
+    """
+    rate, gamma = 1606.0, 8.5e-6
+    tau = camera_loop_delay(rate)
+    k = U_OPTIMAL * gamma / tau
+    noise = np.array([0.6e-9, 0.6e-9, 1.2e-9])
+    y = simulate_camera_loop(k, gamma, rate, 60.0, seed=7, noise=tuple(noise))
+    fit = fit_position_psd(y, rate)
+    assert np.all(_rel(fit.stiffness, k) < 0.05) and np.all(_rel(fit.drag, gamma) < 0.05)
+    assert np.all(_rel(fit.delay, tau) < 0.03) and np.all(_rel(fit.noise, noise) < 0.03)
+    fixed = fit_position_psd(y, rate, fixed={"drag": gamma})
+    np.testing.assert_array_equal(fixed.drag.value, gamma)
+    np.testing.assert_array_equal(fixed.drag.stderr, 0.0)
+    assert np.all(fixed.stiffness.stderr < fit.stiffness.stderr)
+    assert np.all(_rel(fixed.stiffness, k) < 0.03), fixed.report()
+    with pytest.raises(ValueError, match="fixed"):
+        fit_position_psd(y, rate, fixed={"mass": 1.0})
+    with pytest.raises(ValueError, match="fixed"):
+        fit_position_psd(y, rate, fixed={"drag": [1.0, 2.0]})
+
+
 def test_recovers_continuous_model_data():
     """Point samples of Eq. 3.8's process, fitted with model="continuous", exposure=0."""
     rate, gamma = 1606.0, 3.71e-8
@@ -288,7 +313,7 @@ def test_model_bias_on_the_expected_camera_loop_spectrum(rate, gamma, frames):
     errs = {}
     for model in ("discrete", "continuous"):
         fn = _model_fn(model, rate, 295.0, 1.0)
-        (kk, g, t, _), *_ = _fit_axis(f, p, 20, edges, fn, rate, 295.0, 1.0, "fit", None)
+        (kk, g, t, _), *_ = _fit_axis(f, p, 20, edges, fn, rate, 295.0, {}, None)
         errs[model] = np.abs([kk / k - 1, g / gamma - 1, t / tau - 1])
     assert np.all(errs["discrete"] < 1e-6), errs
     assert np.all(errs["continuous"] < 0.03), errs

@@ -158,7 +158,7 @@ def _sinc2(x):
 
 
 def psd_aliased(f, stiffness, drag, delay, rate, temperature=295.0, exposure=0.0,
-                noise=0.0, n_alias=64):
+                noise=0.0, n_alias=16):
     """Eq. 3.8 as seen by a sampling camera: blur, aliasing and a white noise floor.
 
     Parameters
@@ -175,7 +175,8 @@ def psd_aliased(f, stiffness, drag, delay, rate, temperature=295.0, exposure=0.0
     noise : float, m
         Rms white measurement noise per sample.
     n_alias : int
-        Aliases summed on each side (the remainder is added analytically for e = 0).
+        Aliases summed on each side (the remainder is added analytically for e = 0);
+        16 keeps the relative error below 2e-5.
 
     Returns
     -------
@@ -434,8 +435,13 @@ def _group(n, size):
     return edges
 
 
-def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, exposure, noise_spec, p0):
-    """Maximum-likelihood fit of one axis; returns (params, cov, chi2, success)."""
+def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, fixed, p0):
+    """Maximum-likelihood fit of one axis.
+
+    ``fixed`` maps parameter names to SI values held fixed.  Returns
+    (values (4,), cov (4, 4) with zeros for fixed parameters, chi², blocked data,
+    blocked model, blocked frequencies, success).
+    """
     counts = np.diff(edges)
 
     def block(v):
@@ -443,84 +449,108 @@ def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, exposure, noise_
 
     pb = block(pdata)
     nu = shape * counts  # Gamma shape of each blocked bin
-    fit_noise = noise_spec == "fit"
-    noise_fixed = 0.0 if fit_noise else float(noise_spec)
     kt = BOLTZMANN * temperature
-
-    # parameter vector: log K, log γ, log τ, [σ / σ_scale]
+    t = 1.0 / rate
     var = integrate.trapezoid(pdata, freq)
+    # rms a white noise would need to make the whole high-frequency floor
     sig_scale = math.sqrt(max(pdata[-max(3, len(pdata) // 20):].mean() * rate / 2.0, 1e-300))
+    free = np.array([name not in fixed for name in _PARAMS])
+
+    # full parameter vector θ = (ln K, ln γ, ln τ, σ/σ_scale)
+    def to_theta(k, g, tau, sig):
+        return np.array([math.log(k), math.log(g), math.log(tau), sig / sig_scale])
+
+    base = to_theta(*(fixed.get(n, 1.0) for n in _PARAMS[:3]), fixed.get("noise", 0.0))
+
+    def full(tf):
+        th = base.copy()
+        th[free] = tf
+        return th
 
     def unpack(th):
-        k, g, tau = np.exp(th[:3])
-        sig = th[3] * sig_scale if fit_noise else noise_fixed
-        return k, g, tau, sig
+        return math.exp(th[0]), math.exp(th[1]), math.exp(th[2]), th[3] * sig_scale
 
     def model_b(th):
         return block(fn(freq, *unpack(th)))
 
-    def resid(th):
-        s = model_b(th)
+    def resid(tf):
+        s = model_b(full(tf))
         if not np.all(np.isfinite(s)) or np.any(s <= 0):
             return np.full(pb.shape, 1e6)
         x = pb / s
         d = np.maximum(x - 1.0 - np.log(x), 0.0)
         return np.sign(x - 1.0) * np.sqrt(2.0 * nu * d)
 
-    if p0 is None:
-        # coarse grid: delay in samples, u = Kτ/γ; γ from the variance equation
-        t = 1.0 / rate
-        best = None
+    def cost(tf):
+        r = resid(tf)
+        return float(np.dot(r, r))
+
+    lo = np.array([-np.inf, -np.inf, math.log(0.05 * t), 0.0])[free]
+    hi = np.array([np.inf, np.inf, math.log(1e3 * t), np.inf])[free]
+
+    starts = []
+    if p0 is not None:
+        starts.append(to_theta(p0["stiffness"], p0["drag"], p0["delay"],
+                               p0.get("noise", 0.3 * sig_scale))[free])
+    else:
+        # coarse grid: delay in samples, u = Kτ/γ, noise share of the high-frequency floor;
+        # γ from the variance equation (Küchler & Mensch) after removing the noise
+        grid = []
         for tau in t * np.array([0.6, 1.0, 1.5, 2.2, 3.0, 4.0, 5.5, 7.5, 10.0, 14.0]):
             for u in (0.15, 0.35, 0.6, 0.9, 1.2, 1.45):
-                h = (1.0 + math.sin(u)) / (u * math.cos(u))
-                g = kt * tau * h / max(var, 1e-300)
-                k = u * g / tau
-                th = [math.log(k), math.log(g), math.log(tau)]
-                if fit_noise:
-                    th.append(0.3)
-                r = resid(np.array(th))
-                c = float(np.dot(r, r))
-                if best is None or c < best[0]:
-                    best = (c, np.array(th))
-        th0 = best[1]
-    else:
-        th0 = [math.log(p0["stiffness"]), math.log(p0["drag"]), math.log(p0["delay"])]
-        if fit_noise:
-            th0.append(p0.get("noise", 0.3 * sig_scale) / sig_scale)
-        th0 = np.array(th0)
-    lo = [-np.inf] * 3 + ([0.0] if fit_noise else [])
-    hi = [np.inf] * 3 + ([np.inf] if fit_noise else [])
-    th0 = np.clip(th0, np.array(lo) + 1e-12, hi)
-    sol = optimize.least_squares(resid, th0, bounds=(lo, hi), method="trf", x_scale="jac",
-                                 xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000)
-    th = sol.x
+                for fn_ in ((0.05, 0.3, 0.6, 0.85) if "noise" not in fixed else (None,)):
+                    sig = fixed.get("noise", 0.0) if fn_ is None else fn_ * sig_scale
+                    v = max(var - sig**2, 0.05 * var)
+                    h = (1.0 + math.sin(u)) / (u * math.cos(u))
+                    g = fixed.get("drag", kt * tau * h / max(v, 1e-300))
+                    tau_ = fixed.get("delay", tau)
+                    k = fixed.get("stiffness", u * g / tau_)
+                    th = to_theta(k, g, tau_, sig)[free]
+                    grid.append((cost(np.clip(th, lo + 1e-12, hi)), tuple(th)))
+        grid.sort(key=lambda c: c[0])
+        seen = []
+        for _, th in grid:
+            if all(np.max(np.abs(np.array(th) - np.array(o))) > 1e-9 for o in seen):
+                seen.append(th)
+            if len(seen) == 4:
+                break
+        starts = [np.array(th) for th in seen]
+    best = None
+    for th0 in starts:
+        th0 = np.clip(th0, lo + 1e-12, hi)
+        sol = optimize.least_squares(resid, th0, bounds=(lo, hi), method="trf",
+                                     x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                                     max_nfev=2000)
+        if best is None or sol.cost < best.cost:
+            best = sol
+    th = full(best.x)
     s_best = model_b(th)
     # Fisher information: J_bi = sqrt(ν_b) ∂ ln S_b / ∂θ_i (central differences)
-    jac = np.empty((pb.size, th.size))
-    for i in range(th.size):
+    idx = np.flatnonzero(free)
+    jac = np.empty((pb.size, idx.size))
+    for col, i in enumerate(idx):
         step = 1e-5 if i < 3 else 1e-4 * max(abs(th[i]), 1e-2)
         tp, tm = th.copy(), th.copy()
         tp[i] += step
         tm[i] -= step
         if i == 3 and tm[i] < 0:
-            tm[i] = th[i]
-            jac[:, i] = (np.log(model_b(tp)) - np.log(s_best)) / step
-            continue
-        jac[:, i] = (np.log(model_b(tp)) - np.log(model_b(tm))) / (2 * step)
+            jac[:, col] = (np.log(model_b(tp)) - np.log(s_best)) / step
+        else:
+            jac[:, col] = (np.log(model_b(tp)) - np.log(model_b(tm))) / (2 * step)
     jw = jac * np.sqrt(nu)[:, None]
-    cov_th = np.linalg.pinv(jw.T @ jw)
-    k, g, tau, sig = unpack(th)
-    # to SI: d/dθ of exp(θ) = value; σ = θ σ_scale
-    dvec = np.array([k, g, tau] + ([sig_scale] if fit_noise else []))
-    cov = cov_th * np.outer(dvec, dvec)
+    cov_free = np.linalg.pinv(jw.T @ jw)
+    vals = np.array([fixed.get(n, v) for n, v in zip(_PARAMS, unpack(th), strict=True)])
+    # to SI: d exp(θ)/dθ = value; σ = θ σ_scale
+    dvec = np.array([vals[0], vals[1], vals[2], sig_scale])[idx]
+    cov = np.zeros((4, 4))
+    cov[np.ix_(idx, idx)] = cov_free * np.outer(dvec, dvec)
     chi2 = float(np.sum(nu * (pb / s_best - 1.0) ** 2))
-    return (k, g, tau, sig), cov, chi2, pb, s_best, block(freq), bool(sol.success)
+    return vals, cov, chi2, pb, s_best, block(freq), bool(best.success)
 
 
 def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1.0,
                      noise="fit", exclude=(), fmin=None, fmax=None, segment_length=None,
-                     bins=None, p0=None):
+                     bins=None, p0=None, fixed=None):
     """Fit stiffness K_p, drag γ and loop delay τ_D to the position spectrum of a trapped bead.
 
     Parameters
@@ -550,6 +580,10 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
         Adjacent frequency bins averaged after blocking (default: ~256 fitted points).
     p0 : dict, optional
         Start values {"stiffness", "drag", "delay"[, "noise"]} (SI) instead of the grid.
+    fixed : dict, optional
+        Parameters held at known values instead of fitted, e.g. ``{"drag": 3.71e-8}``
+        (SI; a float or one value per axis).  ``noise=σ`` is the same as
+        ``fixed={"noise": σ}``.  Fixed parameters get a standard error of 0.
 
     Returns
     -------
@@ -589,6 +623,22 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
         if not (np.isfinite(a) and np.isfinite(b) and a < b):
             raise ValueError(f"exclude: expected f1 < f2 (finite, Hz), got {item!r}")
         excl.append((a, b))
+    n_axes = data.shape[1]
+    fixed_axes = [{} for _ in range(n_axes)]
+    for key, val in (fixed or {}).items():
+        if key not in _PARAMS:
+            raise ValueError(f"fixed: expected keys among {list(_PARAMS)}, got {key!r}")
+        v = np.broadcast_to(as_array(val, f"fixed[{key!r}]"), (n_axes,)) \
+            if np.ndim(val) == 0 or np.size(val) == n_axes else None
+        if v is None:
+            raise ValueError(f"fixed[{key!r}]: expected a float or {n_axes} values, "
+                             f"got shape {np.shape(val)}")
+        for i in range(n_axes):
+            fixed_axes[i][key] = as_positive(v[i], f"fixed[{key!r}]",
+                                             allow_zero=key == "noise")
+    if noise != "fit":
+        for fa in fixed_axes:
+            fa["noise"] = noise
     if p0 is not None:
         for key in ("stiffness", "drag", "delay"):
             if key not in p0:
@@ -603,7 +653,9 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
         keep &= freq <= as_positive(fmax, "fmax")
     for a, b in excl:
         keep &= ~((freq >= a) & (freq <= b))
-    nfree = 3 + (noise == "fit")
+    nfree = 4 - len(fixed_axes[0])
+    if nfree < 1:
+        raise ValueError("fixed: expected at least one free parameter, got all four fixed")
     if keep.sum() < nfree + 2:
         raise ValueError(f"exclude/fmin/fmax: only {int(keep.sum())} frequency bins left "
                          f"to fit, need at least {nfree + 2}")
@@ -614,13 +666,10 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
     edges = _group(freq.size, bins)
     fn = _model_fn(model, rate, temperature, exposure)
 
-    res = [_fit_axis(freq, pxx[:, i], nseg, edges, fn, rate, temperature, exposure, noise, p0)
-           for i in range(data.shape[1])]
+    res = [_fit_axis(freq, pxx[:, i], nseg, edges, fn, rate, temperature, fixed_axes[i], p0)
+           for i in range(n_axes)]
     vals = np.array([r[0] for r in res])
-    errs = np.zeros_like(vals)
-    for i, r in enumerate(res):
-        d = np.sqrt(np.clip(np.diag(r[1]), 0, None))
-        errs[i, :d.size] = d
+    errs = np.array([np.sqrt(np.clip(np.diag(r[1]), 0, None)) for r in res])
     cov = [r[1] for r in res]
     corr = np.array([c / np.sqrt(np.outer(np.diag(c), np.diag(c)) + 1e-300) for c in cov])
     nb = edges.size - 1
