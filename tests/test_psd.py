@@ -29,6 +29,7 @@ matplotlib.use("Agg")
 from magprobe.calibration import (  # noqa: E402
     PSDFit,
     closed_loop_variance,
+    fit_log_psd,
     fit_position_psd,
     optimal_trapping,
     psd_aliased,
@@ -372,3 +373,30 @@ def test_bad_input():
         fit_position_psd(x, 1000.0, exclude=[(1, 1000)])
     with pytest.raises(ValueError, match="noise"):
         fit_position_psd(x, 1000.0, noise="guess")
+
+
+def test_fit_from_run_log(tmp_path):
+    """The same fit through a RunLog file (positions relative to the set-point)."""
+    from magprobe.io import RunLog
+
+    rate, gamma = 1606.0, 3.71e-8
+    tau = camera_loop_delay(rate)
+    k = U_OPTIMAL * gamma / tau
+    y = simulate_camera_loop(k, gamma, rate, 20.0, seed=8)
+    n = y.shape[0]
+    setpoint = np.array([1e-6, -2e-6, 5e-6])
+    path = tmp_path / "trap.h5"
+    with RunLog.create(path, fields=["time", "position_measured", "position_desired"],
+                       attrs={"rate": rate}) as log:
+        log.extend(time=np.arange(n) / rate, position_measured=y + setpoint,
+                   position_desired=np.broadcast_to(setpoint, (n, 3)))
+    data = RunLog.load(path)
+    fit = fit_log_psd(data)
+    direct = fit_position_psd(y, rate)
+    np.testing.assert_allclose(fit.stiffness.value, direct.stiffness.value, rtol=1e-6)
+    half = fit_log_psd(data, start=0.0, stop=10.0)
+    assert half.frequency.size < fit.frequency.size or half.bin_shape[0] < fit.bin_shape[0]
+    data.data["position_measured"][100, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        fit_log_psd(data)
+    assert fit_log_psd(data, start=1.0).stiffness.value.shape == (3,)

@@ -4,6 +4,7 @@ from .psd import (
     PSDFit,
     Quantity,
     closed_loop_variance,
+    fit_log_psd,
     fit_position_psd,
     optimal_trapping,
     psd_aliased,
@@ -13,6 +14,6 @@ from .psd import (
 )
 
 __all__ = [
-    "PSDFit", "Quantity", "closed_loop_variance", "fit_position_psd", "optimal_trapping",
-    "psd_aliased", "psd_continuous", "psd_discrete", "stability_limit",
+    "PSDFit", "Quantity", "closed_loop_variance", "fit_log_psd", "fit_position_psd",
+    "optimal_trapping", "psd_aliased", "psd_continuous", "psd_discrete", "stability_limit",
 ]

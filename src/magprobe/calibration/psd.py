@@ -694,3 +694,45 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
         correlation=corr[0] if scalar else corr,
         success=bool(res[0][6]) if scalar else np.array([r[6] for r in res]),
     )
+
+
+def fit_log_psd(log, *, field="position_measured", subtract="position_desired", rate=None,
+                start=None, stop=None, **kwargs):
+    """:func:`fit_position_psd` on a run log (a :class:`magprobe.io.RunData` or a mapping).
+
+    Parameters
+    ----------
+    log : RunData or mapping
+        Needs ``time`` (s) and ``field`` (n, 3) (m); ``subtract`` (the set-point, m) is
+        removed when present (pass None to keep the raw positions).
+    rate : float, Hz, optional
+        Sampling rate; default 1/median(Δt), which must be uniform to 0.1 %.
+    start, stop : float, s, optional
+        Time window to fit (e.g. one dwell of the stabilization grid).
+    **kwargs
+        Passed on to :func:`fit_position_psd` (``model``, ``exposure``, ``exclude``...).
+    """
+    t = as_array(log["time"], "time")
+    x = as_array(log[field], field, finite=False)
+    if subtract is not None and subtract in log:
+        x = x - as_array(log[subtract], subtract, finite=False)
+    sel = np.ones(t.shape, bool)
+    if start is not None:
+        sel &= t >= float(start)
+    if stop is not None:
+        sel &= t <= float(stop)
+    t, x = t[sel], x[sel]
+    if t.size < 2:
+        raise ValueError(f"start/stop: expected at least 2 samples in the window, got {t.size}")
+    if not np.all(np.isfinite(x)):
+        bad = int(np.sum(~np.all(np.isfinite(x.reshape(x.shape[0], -1)), axis=1)))
+        raise ValueError(f"{field}: {bad} samples are NaN (dropped frames?); the spectrum needs "
+                         f"uniform samples — choose a window without them (start/stop)")
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    if rate is None:
+        if med <= 0 or np.max(np.abs(dt - med)) > 1e-3 * med:
+            raise ValueError("time: expected uniform sampling (within 0.1 %) to infer the rate; "
+                             "pass rate=")
+        rate = 1.0 / med
+    return fit_position_psd(x, rate, **kwargs)
