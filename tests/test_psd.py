@@ -113,8 +113,12 @@ def _dde(z, k_p, drag, dt, nd, sub, kt):
     return x[sub::sub]
 
 
-def simulate_continuous(k_p, drag, delay, rate, duration, *, sub=32, seed=0, burn_in=2000):
-    """Point samples at ``rate`` of γẋ = −K_p x(t−τ) + F_T (fine-grid Euler, force held dt).
+def simulate_continuous(k_p, drag, delay, rate, duration, *, sub=32, seed=0, burn_in=2000,
+                        exposure=0.0):
+    """Samples at ``rate`` of γẋ = −K_p x(t−τ) + F_T (fine-grid Euler, force held dt).
+
+    ``exposure`` > 0 averages the fine grid over the last e·T of each period (a camera
+    whose exposure does not feed back: the loop runs on the fine grid).
 
     The held force over dt adds dt/2 of delay, so the grid delay is τ − dt/2 (rounded to dt).
     """
@@ -122,7 +126,12 @@ def simulate_continuous(k_p, drag, delay, rate, duration, *, sub=32, seed=0, bur
     nd = int(round(delay / dt - 0.5))
     rng = np.random.default_rng(seed)
     n = (int(round(duration * rate)) + burn_in) * sub
-    x = _dde(rng.standard_normal(n), k_p, drag, dt, nd, sub, KT)
+    x = _dde(rng.standard_normal(n), k_p, drag, dt, nd, 1, KT)
+    if exposure > 0:  # camera average over the last e·T of each period
+        m = int(round(exposure * sub))
+        x = x[: x.size // sub * sub].reshape(-1, sub)[:, sub - m:].mean(axis=1)
+    else:
+        x = x[sub - 1::sub]
     return x[burn_in:], (nd + 0.5) * dt
 
 
@@ -291,6 +300,20 @@ def test_recovers_continuous_model_data():
     assert _rel(fit.drag, gamma) < 0.03, fit.report()
     assert _rel(fit.delay, tau) < 0.03, fit.report()
     assert fit.noise.value == 0.0 and fit.noise.stderr == 0.0
+
+
+def test_recovers_continuous_model_data_with_exposure_blur():
+    """Same process seen by a camera averaging over the whole period (sinc² blur)."""
+    rate, gamma = 1606.0, 3.71e-8
+    k = 0.7 * gamma / 2.9e-3
+    x, tau = simulate_continuous(k, gamma, 2.9e-3, rate, 60.0, seed=9, exposure=1.0)
+    fit = fit_position_psd(x, rate, model="continuous", exposure=1.0)
+    for q, true in ((fit.stiffness, k), (fit.drag, gamma), (fit.delay, tau)):
+        assert _rel(q, true) < 0.03, fit.report()
+    assert fit.p_value > 1e-3
+    # ignoring the blur biases the fit (γ by > 5 %)
+    naive = fit_position_psd(x, rate, model="continuous", exposure=0.0)
+    assert _rel(naive.drag, gamma) > 0.05, naive.report()
 
 
 @pytest.mark.parametrize("rate, gamma, frames", [(1606.0, 3.71e-8, 3), (200.0, 5.51e-8, 2)])

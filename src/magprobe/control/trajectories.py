@@ -23,6 +23,7 @@ windows (e.g. the 75 grid points of Fig. 3.8) for the analysis of each point.
 
 from __future__ import annotations
 
+import bisect
 import copy
 import dataclasses
 import math
@@ -256,6 +257,7 @@ class Sequence(Trajectory):
         durs = np.array([s.duration for s in flat])
         object.__setattr__(self, "segments", tuple(flat))
         object.__setattr__(self, "starts", np.concatenate([[0.0], np.cumsum(durs)[:-1]]))
+        object.__setattr__(self, "_starts_list", self.starts.tolist())
         object.__setattr__(self, "duration", float(durs.sum()))
         object.__setattr__(self, "reversed_currents", bool(reversed_currents))
         object.__setattr__(self, "label", label)
@@ -265,6 +267,11 @@ class Sequence(Trajectory):
                        len(self.segments) - 1)
 
     def _eval(self, t, what):
+        if t.ndim == 0:  # fast path for the per-sample loop
+            k = bisect.bisect_right(self._starts_list, float(t)) - 1
+            k = min(max(k, 0), len(self.segments) - 1)
+            seg = self.segments[k]
+            return getattr(seg, what)(np.clip(t - self.starts[k], 0.0, seg.duration))
         idx = self._index(t)
         out = np.empty(t.shape + (3,))
         for k in np.unique(idx):

@@ -267,13 +267,18 @@ class RunLog:
             if k == "time":
                 continue
             v = row.get(k, 0)
+            if type(v) is not np.ndarray:
+                try:
+                    v = np.asarray(v, dtype=s.dtype)
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"{k}: expected numbers of shape {s.shape}, "
+                                     f"got {v!r}") from exc
+            if v.shape != s.shape:
+                raise ValueError(f"{k}: expected shape {s.shape}, got {v.shape}")
             try:
-                a = np.asarray(v, dtype=s.dtype)
+                self._buf[k][i] = v
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"{k}: expected numbers of shape {s.shape}, got {v!r}") from exc
-            if a.shape != s.shape:
-                raise ValueError(f"{k}: expected shape {s.shape}, got {a.shape}")
-            self._buf[k][i] = a
         self._buf["time"][i] = t
         self._nbuf += 1
         self._last_time = t
