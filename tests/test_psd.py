@@ -322,24 +322,25 @@ def test_model_bias_on_the_expected_camera_loop_spectrum(rate, gamma, frames):
 
     Both models are fitted to the exact expected spectrum of the camera loop (the
     discrete model at the true parameters; that this is the simulator's spectrum is
-    checked by the recovery tests).  The discrete fit returns the truth to 1e-6; Eq. 3.8
+    checked by the recovery tests).  The discrete fit returns the truth to ~1e-6 (the
+    model's bin averages are 6-node Gauss–Legendre means, the data's raw means); Eq. 3.8
     with aliasing and blur stays within 3 % but is biased (≈ 0.8 % in K_p at 1606 Hz,
     ≈ 2 % at 200 Hz), which would use up most of the 3 % budget.
     """
-    from magprobe.calibration.psd import _fit_axis, _group, _model_fn
+    from magprobe.calibration.psd import _Binning, _fit_axis, _model_fn
 
     tau = camera_loop_delay(rate, frames)
     k = U_OPTIMAL * gamma / tau
     nper = 4096 if rate > 1000 else 512
     f = np.fft.rfftfreq(nper, 1 / rate)[1:-1]
     p = psd_discrete(f, k, gamma, tau, rate, exposure=1.0, noise=0.6e-9)
-    edges = _group(f.size, max(1, f.size // 256))
+    binning = _Binning(f, f[1] - f[0], max(1, f.size // 256))
     errs = {}
     for model in ("discrete", "continuous"):
         fn = _model_fn(model, rate, 295.0, 1.0)
-        (kk, g, t, _), *_ = _fit_axis(f, p, 20, edges, fn, rate, 295.0, {}, None)
+        (kk, g, t, _), *_ = _fit_axis(f, p, 20, binning, fn, rate, 295.0, {}, None)
         errs[model] = np.abs([kk / k - 1, g / gamma - 1, t / tau - 1])
-    assert np.all(errs["discrete"] < 1e-6), errs
+    assert np.all(errs["discrete"] < 2e-5), errs  # Gauss–Legendre bin averages: ~1e-6
     assert np.all(errs["continuous"] < 0.03), errs
     assert errs["continuous"].max() > 10 * errs["discrete"].max() + 1e-3, errs
 

@@ -414,7 +414,7 @@ def _blocked_spectrum(x, rate, nperseg):
     """One-sided averaged periodogram (non-overlapping boxcar segments), without DC/Nyquist."""
     f, p = signal.welch(x, fs=rate, window="boxcar", nperseg=nperseg, noverlap=0,
                         detrend="constant", scaling="density", axis=0)
-    keep = (f > 0) & (f < 0.5 * rate)
+    keep = slice(1, (nperseg + 1) // 2)  # drop DC and (even nperseg) the Nyquist bin
     return f[keep], p[keep], x.shape[0] // nperseg
 
 
@@ -428,27 +428,59 @@ def _model_fn(model, rate, temperature, exposure):
     return fn
 
 
-def _group(n, size):
-    """Index groups of ``size`` consecutive bins (the last group absorbs the remainder)."""
-    ng = max(1, n // size)
-    edges = np.linspace(0, n, ng + 1).astype(int) if n % size else np.arange(0, n + 1, size)
-    return edges
+class _Binning:
+    """Frequency blocking: groups of adjacent raw bins, and how to average a model over them.
+
+    Groups never span an excluded gap.  A group of m raw bins is averaged exactly when
+    m <= ``nodes``; otherwise its model average is the ``nodes``-point Gauss–Legendre mean
+    over the group's band [f_first − df/2, f_last + df/2] (the midpoint-rule limit of the
+    raw-bin average), which keeps the model cost independent of the record length.
+    """
+
+    def __init__(self, freq, df, size, nodes=6):
+        breaks = np.flatnonzero(np.diff(freq) > 1.5 * df) + 1
+        bounds = np.concatenate([[0], breaks, [freq.size]])
+        edges = [0]
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+            ng = max(1, int(round((hi - lo) / size)))
+            edges += list(np.linspace(lo, hi, ng + 1).astype(int)[1:])
+        self.edges = np.array(edges)
+        self.counts = np.diff(self.edges)
+        xg, wg = np.polynomial.legendre.leggauss(nodes)
+        fe, we, start = [], [], []
+        for i0, i1 in zip(self.edges[:-1], self.edges[1:], strict=True):
+            start.append(sum(len(v) for v in fe))
+            m = i1 - i0
+            if m <= nodes:
+                fe.append(freq[i0:i1])
+                we.append(np.full(m, 1.0 / m))
+            else:
+                a, b = freq[i0] - 0.5 * df, freq[i1 - 1] + 0.5 * df
+                fe.append(0.5 * (a + b) + 0.5 * (b - a) * xg)
+                we.append(0.5 * wg)
+        self.f_eval = np.concatenate(fe)
+        self.w_eval = np.concatenate(we)
+        self.start = np.array(start)
+        self.centre = self.block(freq)
+
+    def block(self, v):
+        """Average raw-bin values ``v`` over each group."""
+        return np.add.reduceat(v, self.edges[:-1]) / self.counts
+
+    def model(self, fn, *params):
+        """Group averages of the model ``fn(f, *params)``."""
+        return np.add.reduceat(self.w_eval * fn(self.f_eval, *params), self.start)
 
 
-def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, fixed, p0):
+def _fit_axis(freq, pdata, shape, binning, fn, rate, temperature, fixed, p0):
     """Maximum-likelihood fit of one axis.
 
     ``fixed`` maps parameter names to SI values held fixed.  Returns
     (values (4,), cov (4, 4) with zeros for fixed parameters, chi², blocked data,
     blocked model, blocked frequencies, success).
     """
-    counts = np.diff(edges)
-
-    def block(v):
-        return np.add.reduceat(v, edges[:-1]) / counts
-
-    pb = block(pdata)
-    nu = shape * counts  # Gamma shape of each blocked bin
+    pb = binning.block(pdata)
+    nu = shape * binning.counts  # Gamma shape of each blocked bin
     kt = BOLTZMANN * temperature
     t = 1.0 / rate
     var = integrate.trapezoid(pdata, freq)
@@ -456,9 +488,9 @@ def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, fixed, p0):
     sig_scale = math.sqrt(max(pdata[-max(3, len(pdata) // 20):].mean() * rate / 2.0, 1e-300))
     free = np.array([name not in fixed for name in _PARAMS])
 
-    # full parameter vector θ = (ln K, ln γ, ln τ, σ/σ_scale)
+    # full parameter vector θ = (ln K, ln γ, ln τ, (σ/σ_scale)²)
     def to_theta(k, g, tau, sig):
-        return np.array([math.log(k), math.log(g), math.log(tau), sig / sig_scale])
+        return np.array([math.log(k), math.log(g), math.log(tau), (sig / sig_scale) ** 2])
 
     base = to_theta(*(fixed.get(n, 1.0) for n in _PARAMS[:3]), fixed.get("noise", 0.0))
 
@@ -468,13 +500,13 @@ def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, fixed, p0):
         return th
 
     def unpack(th):
-        return math.exp(th[0]), math.exp(th[1]), math.exp(th[2]), th[3] * sig_scale
+        return math.exp(th[0]), math.exp(th[1]), math.exp(th[2]), math.sqrt(th[3]) * sig_scale
 
     def model_b(th):
-        return block(fn(freq, *unpack(th)))
+        return binning.model(fn, *unpack(th))
 
-    def resid(tf):
-        s = model_b(full(tf))
+    def resid(tf, coarse=False):
+        s = fn(binning.centre, *unpack(full(tf))) if coarse else model_b(full(tf))
         if not np.all(np.isfinite(s)) or np.any(s <= 0):
             return np.full(pb.shape, 1e6)
         x = pb / s
@@ -482,7 +514,7 @@ def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, fixed, p0):
         return np.sign(x - 1.0) * np.sqrt(2.0 * nu * d)
 
     def cost(tf):
-        r = resid(tf)
+        r = resid(tf, coarse=True)
         return float(np.dot(r, r))
 
     lo = np.array([-np.inf, -np.inf, math.log(0.05 * t), 0.0])[free]
@@ -540,12 +572,18 @@ def _fit_axis(freq, pdata, shape, edges, fn, rate, temperature, fixed, p0):
     jw = jac * np.sqrt(nu)[:, None]
     cov_free = np.linalg.pinv(jw.T @ jw)
     vals = np.array([fixed.get(n, v) for n, v in zip(_PARAMS, unpack(th), strict=True)])
-    # to SI: d exp(θ)/dθ = value; σ = θ σ_scale
-    dvec = np.array([vals[0], vals[1], vals[2], sig_scale])[idx]
+    # to SI: d exp(θ)/dθ = value; σ = σ_scale √θ₃, dσ/dθ₃ = σ_scale / (2√θ₃).  At the
+    # bound θ₃ = 0 that diverges; there the scale σ_scale·√(stderr θ₃) is reported.
+    v3 = max(th[3], 0.0)
+    se3 = math.sqrt(max(cov_free[-1, -1], 0.0)) if free[3] else 0.0
+    d3 = sig_scale / (2.0 * math.sqrt(v3)) if v3 > 0 else 0.0
+    if free[3] and (v3 <= 0 or d3 * se3 > sig_scale * math.sqrt(se3)):
+        d3 = sig_scale * math.sqrt(se3) / max(se3, 1e-300)
+    dvec = np.array([vals[0], vals[1], vals[2], d3])[idx]
     cov = np.zeros((4, 4))
     cov[np.ix_(idx, idx)] = cov_free * np.outer(dvec, dvec)
     chi2 = float(np.sum(nu * (pb / s_best - 1.0) ** 2))
-    return vals, cov, chi2, pb, s_best, block(freq), bool(best.success)
+    return vals, cov, chi2, pb, s_best, binning.centre, bool(best.success)
 
 
 def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1.0,
@@ -575,9 +613,14 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
     fmin, fmax : float, Hz, optional
         Fitted band (default: from the first non-DC bin to just below Nyquist).
     segment_length : int, optional
-        Samples per periodogram block (default: the largest power of two <= n/16, >= 64).
+        Samples per periodogram segment (boxcar, no overlap).  Default n // 4 (n when
+        n < 4096): long segments keep the rectangular window's leakage next to a sharp
+        resonance small (with 4096-sample segments at K_p = 1.5γ/τ the flanks read 4 %
+        high and K_p, γ came out 3 % low; with n/4 of 60 s at 1606 Hz it is < 0.5 %).
+        Resolution is then traded for degrees of freedom by ``bins``.
     bins : int, optional
-        Adjacent frequency bins averaged after blocking (default: ~256 fitted points).
+        Adjacent frequency bins averaged after the periodogram (default: ~300 fitted
+        points); each fitted point is Gamma distributed with shape segments × bins.
     p0 : dict, optional
         Start values {"stiffness", "drag", "delay"[, "noise"]} (SI) instead of the grid.
     fixed : dict, optional
@@ -609,7 +652,7 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
             raise ValueError(f"noise: expected 'fit' or a float >= 0 (m), got {noise!r}")
         noise = as_positive(noise, "noise", allow_zero=True)
     if segment_length is None:
-        nperseg = max(64, 2 ** int(math.floor(math.log2(max(n // 16, 1)))))
+        nperseg = n // 4 if n >= 4096 else n
     else:
         nperseg = as_int(segment_length, "segment_length", minimum=16)
     if nperseg > n:
@@ -661,18 +704,18 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
                          f"to fit, need at least {nfree + 2}")
     freq, pxx = freq[keep], pxx[keep]
     if bins is None:
-        bins = max(1, freq.size // 256)
+        bins = max(1, freq.size // 300)
     bins = as_int(bins, "bins", minimum=1)
-    edges = _group(freq.size, bins)
+    binning = _Binning(freq, rate / nperseg, bins)
     fn = _model_fn(model, rate, temperature, exposure)
 
-    res = [_fit_axis(freq, pxx[:, i], nseg, edges, fn, rate, temperature, fixed_axes[i], p0)
+    res = [_fit_axis(freq, pxx[:, i], nseg, binning, fn, rate, temperature, fixed_axes[i], p0)
            for i in range(n_axes)]
     vals = np.array([r[0] for r in res])
     errs = np.array([np.sqrt(np.clip(np.diag(r[1]), 0, None)) for r in res])
     cov = [r[1] for r in res]
     corr = np.array([c / np.sqrt(np.outer(np.diag(c), np.diag(c)) + 1e-300) for c in cov])
-    nb = edges.size - 1
+    nb = binning.counts.size
     dof = nb - nfree
     chi2 = np.array([r[2] for r in res])
     chi2_red = chi2 / dof
@@ -689,7 +732,7 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
         **quantities,
         chi2_reduced=pick(chi2_red), p_value=pick(pval), dof=int(dof),
         frequency=res[0][5], psd=np.array([r[3] for r in res]),
-        model_psd=np.array([r[4] for r in res]), bin_shape=nseg * np.diff(edges),
+        model_psd=np.array([r[4] for r in res]), bin_shape=nseg * binning.counts,
         model=model, rate=rate, temperature=temperature, exposure=exposure, exclude=excl,
         correlation=corr[0] if scalar else corr,
         success=bool(res[0][6]) if scalar else np.array([r[6] for r in res]),
