@@ -29,7 +29,7 @@ non-overlapping) spectrum by maximum likelihood:
     delays; at the optimal gain this biases the fit systematically (fitted to the exact
     expected spectrum of the twin's loop: K_p −0.8 %, γ +0.5 % at 1606 Hz; K_p −1.9 % at
     200 Hz), a large part of a 3 % budget.  The discrete model is exact for that loop
-    (bias < 1e-6; tests/test_psd.py), hence the default for camera-rate feedback data.
+    (bias ~1e-6; tests/test_psd.py), hence the default for camera-rate feedback data.
 
 The discrete model in closed form: with z = e^(iωT), Δm the first difference of the
 exposure-averaged free Brownian motion (an MA(1) sequence, autocovariances R_0, R_1
@@ -39,11 +39,19 @@ T/γ after a few samples),
 
     S_y(f) = 2T [S_Δm(ω) + σ²|1 − z⁻¹|²] / |1 − z⁻¹ + K_p N(z)|².
 
-Both models are linear in nothing, so the fit is a bounded nonlinear maximum-likelihood
-fit (``scipy.optimize.least_squares`` on the deviance residuals of the Gamma-distributed
-blocked periodogram), started from the best point of a coarse grid.  Standard errors come
-from the Fisher information, i.e. the Jacobian of log S weighted by each bin's degrees
-of freedom.
+Fitting.  The spectrum is the average of non-overlapping boxcar periodograms
+(``scipy.signal.welch``; four segments of n/4 samples by default, long enough that the
+window's leakage is negligible even next to a sharp resonance), with DC and Nyquist
+dropped and ``bins`` adjacent bins averaged into each fitted point, which is then Gamma
+distributed with shape ν = segments × bins.  The model is averaged over the same bins
+(Gauss–Legendre means) — not just evaluated at their centres.  K_p, γ, τ_D (and σ) are
+fitted by maximum likelihood: ``scipy.optimize.least_squares`` on the deviance
+residuals r = sign(x − 1)·√(2ν(x − 1 − ln x)), x = P/S, whose sum of squares is twice
+the negative Whittle log-likelihood, in log parameters, from the best few points of a
+coarse grid (delay, u = K_pτ/γ, noise share; γ from the Küchler–Mensch variance).
+Standard errors come from the Fisher information J^T J with J = √ν ∂ln S/∂θ (the
+Jacobian of the log model); goodness of fit is χ² = Σ ν (P/S − 1)² with
+bins − free-parameters degrees of freedom.
 
 Theory of the continuous loop (Küchler & Mensch 1992): the stationary variance is
 Var = (k_BT/K_p)(1 + sin aτ)/cos aτ with a = K_p/γ, finite only for K_p < πγ/(2τ);
@@ -302,7 +310,9 @@ class PSDFit:
     stiffness, drag, delay : Quantity
         K_p (N/m), γ (N·s/m), τ_D (s); float values for 1-D input, arrays (n_axes,) otherwise.
     noise : Quantity
-        Rms white measurement noise per sample (m) (fitted or as given).
+        Rms white measurement noise per sample (m), fitted or as given (stderr 0).  The
+        fit parameter is σ²; when σ sits at its bound 0 the reported stderr is the
+        square root of the stderr of σ² (a scale, not a Gaussian error).
     chi2_reduced, p_value : float or ndarray
         Goodness of fit per axis: χ² = Σ ν_b (P_b/S_b − 1)² over the fitted bins (ν_b the
         bin's Gamma shape = segments × bins averaged), divided by (bins − free parameters);
