@@ -255,10 +255,11 @@ def test_recovers_camera_loop_at_200hz():
 
 
 def test_partial_exposure_and_low_gain():
+    """e = 0.4, K_p = 0.4γ/τ, 3 min: stderr ≈ 0.8 % (K_p), 3 % is a 3.7 σ bound."""
     rate, gamma = 1606.0, 3.71e-8
     tau = camera_loop_delay(rate, exposure=0.4)
     k = 0.4 * gamma / tau
-    y = simulate_camera_loop(k, gamma, rate, 60.0, exposure=0.4, seed=3, noise=(1e-9,))
+    y = simulate_camera_loop(k, gamma, rate, 180.0, exposure=0.4, seed=3, noise=(1e-9,))
     fit = fit_position_psd(y[:, 0], rate, exposure=0.4)
     assert isinstance(fit.stiffness.value, float)
     assert _rel(fit.stiffness, k) < 0.03 and _rel(fit.drag, gamma) < 0.03
@@ -291,7 +292,10 @@ def test_noise_comparable_to_motion_and_fixed_drag():
 
 
 def test_recovers_continuous_model_data():
-    """Point samples of Eq. 3.8's process, fitted with model="continuous", exposure=0."""
+    """Point samples of Eq. 3.8's process, fitted with model="continuous", exposure=0.
+
+    Statistical: stderr ≈ 0.9 % (K_p), 0.5 % (γ, τ_D); 3 % is a ≥ 3 σ bound.
+    """
     rate, gamma = 1606.0, 3.71e-8
     k = 0.7 * gamma / 2.9e-3
     x, tau = simulate_continuous(k, gamma, 2.9e-3, rate, 60.0, seed=4)
@@ -303,7 +307,10 @@ def test_recovers_continuous_model_data():
 
 
 def test_recovers_continuous_model_data_with_exposure_blur():
-    """Same process seen by a camera averaging over the whole period (sinc² blur)."""
+    """Same process seen by a camera averaging over the whole period (sinc² blur).
+
+    Statistical: stderr ≈ 1.05 % (K_p), 0.7 % (γ), 0.5 % (τ_D); 3 % is a ≥ 2.9 σ bound.
+    """
     rate, gamma = 1606.0, 3.71e-8
     k = 0.7 * gamma / 2.9e-3
     x, tau = simulate_continuous(k, gamma, 2.9e-3, rate, 60.0, seed=9, exposure=1.0)
@@ -346,7 +353,10 @@ def test_model_bias_on_the_expected_camera_loop_spectrum(rate, gamma, frames):
 
 
 def test_excluded_structural_peak():
-    """A 71 Hz vibration in the measurement spoils the fit unless its band is excluded."""
+    """A 71 Hz vibration in the measurement spoils the fit unless its band is excluded.
+
+    Statistical: stderr ≈ 1 % (K_p), 0.7 % (γ), 0.4 % (τ_D); 3 % is a ≥ 3 σ bound.
+    """
     rate, gamma = 1606.0, 3.71e-8
     tau = camera_loop_delay(rate)
     k = U_OPTIMAL * gamma / tau

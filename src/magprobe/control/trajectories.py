@@ -234,7 +234,7 @@ class Circle(Trajectory):
 
 @dataclasses.dataclass(frozen=True, init=False, eq=False)
 class Sequence(Trajectory):
-    """Concatenation of trajectories, played one after the other (nested ones flattened).
+    """Concatenation of trajectories, played one after the other (sequences may nest).
 
     Jumps between pieces are allowed (step set-points); :meth:`max_jump` reports them.
     The sequence's own ``reversed_currents`` flips the sign of every piece.
