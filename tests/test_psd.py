@@ -384,6 +384,8 @@ def test_result_object_report_json_plot(tmp_path):
     d = json.loads(fit.to_json(tmp_path / "fit.json"))
     assert d["delay"]["unit"] == "s" and len(d["stiffness"]["value"]) == 3
     assert json.loads((tmp_path / "fit.json").read_text()) == d
+    full = fit.to_dict(spectrum=True)
+    assert len(full["spectrum"]["psd"]) == 3 and np.shape(full["correlation"]) == (3, 4, 4)
     fig = fit.plot()
     assert len(fig.axes) == 3
     fig.savefig(tmp_path / "psd.png")
@@ -434,3 +436,44 @@ def test_fit_from_run_log(tmp_path):
     with pytest.raises(ValueError, match="NaN"):
         fit_log_psd(data)
     assert fit_log_psd(data, start=1.0).stiffness.value.shape == (3,)
+
+
+@pytest.mark.parametrize("rate, gamma, frames", [(1606.0, 3.71e-8, 3), (200.0, 5.51e-8, 2)])
+def test_camera_loop_optimum_close_to_eq_3_8_theory(rate, gamma, frames):
+    """The sampled loop's best measured spread is within 3 % of the Eq. 3.8 optimum.
+
+    Deterministic (integral of the exact discrete spectrum, minimized over K_p): the
+    exposure-averaged frames read ≈ 1.8 % (1606 Hz) and ≈ 2.6 % (200 Hz) below
+    √(k_BTτ(1 + sin u*)/(γu*²)), at a gain within 3 % of u*γ/τ_D.
+    """
+    from scipy import optimize
+
+    tau = camera_loop_delay(rate, frames)
+    f = np.linspace(0, rate / 2, 40001)[1:]
+    k_opt, s_opt = optimal_trapping(gamma, tau)
+
+    def std(k):
+        return np.sqrt(integrate.trapezoid(psd_discrete(f, k, gamma, tau, rate), f))
+
+    res = optimize.minimize_scalar(std, bounds=(0.5 * k_opt, 1.5 * k_opt), method="bounded",
+                                   options={"xatol": 1e-4 * k_opt})
+    assert res.fun == pytest.approx(s_opt, rel=0.03)
+    assert res.x == pytest.approx(k_opt, rel=0.03)
+
+
+@pytest.mark.slow
+def test_recovery_over_many_seeds():
+    """Acceptance margin: 10 seeds × 3 axes of 60 s at 1606 Hz, all within 3 %.
+
+    Statistical: per-parameter stderr ≤ 1 %, so each of the 90 checks fails with
+    probability ≲ 0.3 %; the largest error seen in development was 2.6 %.
+    """
+    rate, gamma = 1606.0, 3.71e-8
+    tau = camera_loop_delay(rate)
+    k = U_OPTIMAL * gamma / tau
+    worst = 0.0
+    for seed in range(100, 110):
+        fit = fit_position_psd(simulate_camera_loop(k, gamma, rate, 60.0, seed=seed), rate)
+        for q, true in ((fit.stiffness, k), (fit.drag, gamma), (fit.delay, tau)):
+            worst = max(worst, float(np.max(_rel(q, true))))
+    assert worst < 0.03

@@ -369,9 +369,15 @@ class PSDFit:
             lines.append("  excluded: " + ", ".join(f"{a:g}–{b:g} Hz" for a, b in self.exclude))
         return "\n".join(lines)
 
-    def to_dict(self):
-        """Plain-JSON dictionary (SI units)."""
+    def to_dict(self, spectrum=False):
+        """Plain-JSON dictionary (SI units); ``spectrum=True`` adds the fitted bins."""
         out = {name: getattr(self, name).to_dict() for name in _PARAMS}
+        if spectrum:
+            out["spectrum"] = {"frequency": self.frequency.tolist(), "psd": self.psd.tolist(),
+                               "model_psd": self.model_psd.tolist(),
+                               "bin_shape": self.bin_shape.tolist()}
+        if self.correlation is not None:
+            out["correlation"] = np.asarray(self.correlation).tolist()
         out.update({
             "chi2_reduced": _jsonable(self.chi2_reduced), "p_value": _jsonable(self.p_value),
             "dof": int(self.dof), "model": self.model, "rate": float(self.rate),
@@ -381,9 +387,9 @@ class PSDFit:
         })
         return out
 
-    def to_json(self, path=None, **kwargs):
+    def to_json(self, path=None, spectrum=False, **kwargs):
         """JSON text of :meth:`to_dict`; also written to ``path`` when given."""
-        text = json.dumps(self.to_dict(), **({"indent": 2} | kwargs))
+        text = json.dumps(self.to_dict(spectrum), **({"indent": 2} | kwargs))
         if path is not None:
             with open(path, "w", encoding="utf-8") as fh:
                 fh.write(text)
