@@ -181,3 +181,14 @@ def test_bad_input():
         point_to_point([[0, 0, 0]], 1e-6)
     with pytest.raises(ValueError, match="dwell"):
         stabilization_grid(dwell=0.0)
+
+
+def test_to_dict_is_json():
+    import json
+
+    tr = repeat_reversed(tracking_tour())
+    d = json.loads(json.dumps(tr.to_dict()))
+    assert d["type"] == "Sequence" and d["duration"] == pytest.approx(tr.duration)
+    assert d["segments"][1]["reversed_currents"] is True
+    circ = d["segments"][0]["segments"][2]
+    assert circ["type"] == "Circle" and circ["plane"] == "xy" and circ["radius"] == 20e-6

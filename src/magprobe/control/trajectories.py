@@ -35,6 +35,16 @@ from .._validation import as_array, as_choice, as_int, as_positive
 _PLANES = {"xy": (0, 1), "yz": (1, 2), "xz": (0, 2)}
 
 
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return v
+
+
 def _point(p, name):
     return as_array(p, name, shape=(3,)).copy()
 
@@ -99,6 +109,20 @@ class Trajectory:
     def holds(self):
         """Dwell windows: list of (t_start, t_end, position, label) for every Hold."""
         return [(0.0, self.duration, self.start, self.label)] if isinstance(self, Hold) else []
+
+    def to_dict(self):
+        """JSON-able description (type, duration and defining parameters, SI units)."""
+        out = {"type": type(self).__name__, "duration": float(self.duration),
+               "reversed_currents": bool(self.reversed_currents)}
+        if self.label is not None:
+            out["label"] = _plain(self.label)
+        for f in dataclasses.fields(self):
+            if f.name in out or f.name in ("starts", "segments", "label"):
+                continue
+            out[f.name] = _plain(getattr(self, f.name))
+        if isinstance(self, Sequence):
+            out["segments"] = [s.to_dict() for s in self.segments]
+        return out
 
     def then(self, *others):
         """This trajectory followed by ``others`` (a :class:`Sequence`)."""
