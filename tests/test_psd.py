@@ -29,6 +29,7 @@ matplotlib.use("Agg")
 from magprobe.calibration import (  # noqa: E402
     PSDFit,
     closed_loop_variance,
+    fit_log_psd,
     fit_position_psd,
     optimal_trapping,
     psd_aliased,
@@ -112,8 +113,12 @@ def _dde(z, k_p, drag, dt, nd, sub, kt):
     return x[sub::sub]
 
 
-def simulate_continuous(k_p, drag, delay, rate, duration, *, sub=32, seed=0, burn_in=2000):
-    """Point samples at ``rate`` of γẋ = −K_p x(t−τ) + F_T (fine-grid Euler, force held dt).
+def simulate_continuous(k_p, drag, delay, rate, duration, *, sub=32, seed=0, burn_in=2000,
+                        exposure=0.0):
+    """Samples at ``rate`` of γẋ = −K_p x(t−τ) + F_T (fine-grid Euler, force held dt).
+
+    ``exposure`` > 0 averages the fine grid over the last e·T of each period (a camera
+    whose exposure does not feed back: the loop runs on the fine grid).
 
     The held force over dt adds dt/2 of delay, so the grid delay is τ − dt/2 (rounded to dt).
     """
@@ -121,7 +126,12 @@ def simulate_continuous(k_p, drag, delay, rate, duration, *, sub=32, seed=0, bur
     nd = int(round(delay / dt - 0.5))
     rng = np.random.default_rng(seed)
     n = (int(round(duration * rate)) + burn_in) * sub
-    x = _dde(rng.standard_normal(n), k_p, drag, dt, nd, sub, KT)
+    x = _dde(rng.standard_normal(n), k_p, drag, dt, nd, 1, KT)
+    if exposure > 0:  # camera average over the last e·T of each period
+        m = int(round(exposure * sub))
+        x = x[: x.size // sub * sub].reshape(-1, sub)[:, sub - m:].mean(axis=1)
+    else:
+        x = x[sub - 1::sub]
     return x[burn_in:], (nd + 0.5) * dt
 
 
@@ -245,18 +255,47 @@ def test_recovers_camera_loop_at_200hz():
 
 
 def test_partial_exposure_and_low_gain():
+    """e = 0.4, K_p = 0.4γ/τ, 3 min: stderr ≈ 0.8 % (K_p), 3 % is a 3.7 σ bound."""
     rate, gamma = 1606.0, 3.71e-8
     tau = camera_loop_delay(rate, exposure=0.4)
     k = 0.4 * gamma / tau
-    y = simulate_camera_loop(k, gamma, rate, 60.0, exposure=0.4, seed=3, noise=(1e-9,))
+    y = simulate_camera_loop(k, gamma, rate, 180.0, exposure=0.4, seed=3, noise=(1e-9,))
     fit = fit_position_psd(y[:, 0], rate, exposure=0.4)
     assert isinstance(fit.stiffness.value, float)
     assert _rel(fit.stiffness, k) < 0.03 and _rel(fit.drag, gamma) < 0.03
     assert _rel(fit.delay, tau) < 0.03, fit.report()
 
 
+def test_noise_comparable_to_motion_and_fixed_drag():
+    """Glycerol (γ = 8.5e-6 N·s/m): thermal spread ≈ 2 nm, noise 0.6–1.2 nm per frame.
+
+    Statistical: relative standard errors ≈ 1.2 % (K_p, γ), 0.4 % (τ_D), 0.4 % (σ); 5 %
+    bound on K_p, γ (> 4 σ), 3 % on τ_D and the noise.
+    """
+    rate, gamma = 1606.0, 8.5e-6
+    tau = camera_loop_delay(rate)
+    k = U_OPTIMAL * gamma / tau
+    noise = np.array([0.6e-9, 0.6e-9, 1.2e-9])
+    y = simulate_camera_loop(k, gamma, rate, 60.0, seed=7, noise=tuple(noise))
+    fit = fit_position_psd(y, rate)
+    assert np.all(_rel(fit.stiffness, k) < 0.05) and np.all(_rel(fit.drag, gamma) < 0.05)
+    assert np.all(_rel(fit.delay, tau) < 0.03) and np.all(_rel(fit.noise, noise) < 0.03)
+    fixed = fit_position_psd(y, rate, fixed={"drag": gamma})
+    np.testing.assert_array_equal(fixed.drag.value, gamma)
+    np.testing.assert_array_equal(fixed.drag.stderr, 0.0)
+    assert np.all(fixed.stiffness.stderr < fit.stiffness.stderr)
+    assert np.all(_rel(fixed.stiffness, k) < 0.03), fixed.report()
+    with pytest.raises(ValueError, match="fixed"):
+        fit_position_psd(y, rate, fixed={"mass": 1.0})
+    with pytest.raises(ValueError, match="fixed"):
+        fit_position_psd(y, rate, fixed={"drag": [1.0, 2.0]})
+
+
 def test_recovers_continuous_model_data():
-    """Point samples of Eq. 3.8's process, fitted with model="continuous", exposure=0."""
+    """Point samples of Eq. 3.8's process, fitted with model="continuous", exposure=0.
+
+    Statistical: stderr ≈ 0.9 % (K_p), 0.5 % (γ, τ_D); 3 % is a ≥ 3 σ bound.
+    """
     rate, gamma = 1606.0, 3.71e-8
     k = 0.7 * gamma / 2.9e-3
     x, tau = simulate_continuous(k, gamma, 2.9e-3, rate, 60.0, seed=4)
@@ -267,36 +306,57 @@ def test_recovers_continuous_model_data():
     assert fit.noise.value == 0.0 and fit.noise.stderr == 0.0
 
 
+def test_recovers_continuous_model_data_with_exposure_blur():
+    """Same process seen by a camera averaging over the whole period (sinc² blur).
+
+    Statistical: stderr ≈ 1.05 % (K_p), 0.7 % (γ), 0.5 % (τ_D); 3 % is a ≥ 2.9 σ bound.
+    """
+    rate, gamma = 1606.0, 3.71e-8
+    k = 0.7 * gamma / 2.9e-3
+    x, tau = simulate_continuous(k, gamma, 2.9e-3, rate, 60.0, seed=9, exposure=1.0)
+    fit = fit_position_psd(x, rate, model="continuous", exposure=1.0)
+    for q, true in ((fit.stiffness, k), (fit.drag, gamma), (fit.delay, tau)):
+        assert _rel(q, true) < 0.03, fit.report()
+    assert fit.p_value > 1e-3
+    # ignoring the blur biases the fit (γ by > 5 %)
+    naive = fit_position_psd(x, rate, model="continuous", exposure=0.0)
+    assert _rel(naive.drag, gamma) > 0.05, naive.report()
+
+
 @pytest.mark.parametrize("rate, gamma, frames", [(1606.0, 3.71e-8, 3), (200.0, 5.51e-8, 2)])
 def test_model_bias_on_the_expected_camera_loop_spectrum(rate, gamma, frames):
     """Why "discrete" is the default: systematic error of each model, free of noise.
 
     Both models are fitted to the exact expected spectrum of the camera loop (the
     discrete model at the true parameters; that this is the simulator's spectrum is
-    checked by the recovery tests).  The discrete fit returns the truth to 1e-6; Eq. 3.8
+    checked by the recovery tests).  The discrete fit returns the truth to ~1e-6 (the
+    model's bin averages are 6-node Gauss–Legendre means, the data's raw means); Eq. 3.8
     with aliasing and blur stays within 3 % but is biased (≈ 0.8 % in K_p at 1606 Hz,
     ≈ 2 % at 200 Hz), which would use up most of the 3 % budget.
     """
-    from magprobe.calibration.psd import _fit_axis, _group, _model_fn
+    from magprobe.calibration.psd import _Binning, _fit_axis, _model_fn
 
     tau = camera_loop_delay(rate, frames)
     k = U_OPTIMAL * gamma / tau
     nper = 4096 if rate > 1000 else 512
     f = np.fft.rfftfreq(nper, 1 / rate)[1:-1]
     p = psd_discrete(f, k, gamma, tau, rate, exposure=1.0, noise=0.6e-9)
-    edges = _group(f.size, max(1, f.size // 256))
+    binning = _Binning(f, f[1] - f[0], max(1, f.size // 256))
     errs = {}
     for model in ("discrete", "continuous"):
         fn = _model_fn(model, rate, 295.0, 1.0)
-        (kk, g, t, _), *_ = _fit_axis(f, p, 20, edges, fn, rate, 295.0, 1.0, "fit", None)
+        (kk, g, t, _), *_ = _fit_axis(f, p, 20, binning, fn, rate, 295.0, {}, None)
         errs[model] = np.abs([kk / k - 1, g / gamma - 1, t / tau - 1])
-    assert np.all(errs["discrete"] < 1e-6), errs
+    assert np.all(errs["discrete"] < 2e-5), errs  # Gauss–Legendre bin averages: ~1e-6
     assert np.all(errs["continuous"] < 0.03), errs
     assert errs["continuous"].max() > 10 * errs["discrete"].max() + 1e-3, errs
 
 
 def test_excluded_structural_peak():
-    """A 71 Hz vibration in the measurement spoils the fit unless its band is excluded."""
+    """A 71 Hz vibration in the measurement spoils the fit unless its band is excluded.
+
+    Statistical: stderr ≈ 1 % (K_p), 0.7 % (γ), 0.4 % (τ_D); 3 % is a ≥ 3 σ bound.
+    """
     rate, gamma = 1606.0, 3.71e-8
     tau = camera_loop_delay(rate)
     k = U_OPTIMAL * gamma / tau
@@ -324,6 +384,8 @@ def test_result_object_report_json_plot(tmp_path):
     d = json.loads(fit.to_json(tmp_path / "fit.json"))
     assert d["delay"]["unit"] == "s" and len(d["stiffness"]["value"]) == 3
     assert json.loads((tmp_path / "fit.json").read_text()) == d
+    full = fit.to_dict(spectrum=True)
+    assert len(full["spectrum"]["psd"]) == 3 and np.shape(full["correlation"]) == (3, 4, 4)
     fig = fit.plot()
     assert len(fig.axes) == 3
     fig.savefig(tmp_path / "psd.png")
@@ -347,3 +409,71 @@ def test_bad_input():
         fit_position_psd(x, 1000.0, exclude=[(1, 1000)])
     with pytest.raises(ValueError, match="noise"):
         fit_position_psd(x, 1000.0, noise="guess")
+
+
+def test_fit_from_run_log(tmp_path):
+    """The same fit through a RunLog file (positions relative to the set-point)."""
+    from magprobe.io import RunLog
+
+    rate, gamma = 1606.0, 3.71e-8
+    tau = camera_loop_delay(rate)
+    k = U_OPTIMAL * gamma / tau
+    y = simulate_camera_loop(k, gamma, rate, 20.0, seed=8)
+    n = y.shape[0]
+    setpoint = np.array([1e-6, -2e-6, 5e-6])
+    path = tmp_path / "trap.h5"
+    with RunLog.create(path, fields=["time", "position_measured", "position_desired"],
+                       attrs={"rate": rate}) as log:
+        log.extend(time=np.arange(n) / rate, position_measured=y + setpoint,
+                   position_desired=np.broadcast_to(setpoint, (n, 3)))
+    data = RunLog.load(path)
+    fit = fit_log_psd(data)
+    direct = fit_position_psd(y, rate)
+    np.testing.assert_allclose(fit.stiffness.value, direct.stiffness.value, rtol=1e-6)
+    half = fit_log_psd(data, start=0.0, stop=10.0)
+    assert half.frequency.size < fit.frequency.size or half.bin_shape[0] < fit.bin_shape[0]
+    data.data["position_measured"][100, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        fit_log_psd(data)
+    assert fit_log_psd(data, start=1.0).stiffness.value.shape == (3,)
+
+
+@pytest.mark.parametrize("rate, gamma, frames", [(1606.0, 3.71e-8, 3), (200.0, 5.51e-8, 2)])
+def test_camera_loop_optimum_close_to_eq_3_8_theory(rate, gamma, frames):
+    """The sampled loop's best measured spread is within 3 % of the Eq. 3.8 optimum.
+
+    Deterministic (integral of the exact discrete spectrum, minimized over K_p): the
+    exposure-averaged frames read ≈ 1.8 % (1606 Hz) and ≈ 2.6 % (200 Hz) below
+    √(k_BTτ(1 + sin u*)/(γu*²)), at a gain within 3 % of u*γ/τ_D.
+    """
+    from scipy import optimize
+
+    tau = camera_loop_delay(rate, frames)
+    f = np.linspace(0, rate / 2, 40001)[1:]
+    k_opt, s_opt = optimal_trapping(gamma, tau)
+
+    def std(k):
+        return np.sqrt(integrate.trapezoid(psd_discrete(f, k, gamma, tau, rate), f))
+
+    res = optimize.minimize_scalar(std, bounds=(0.5 * k_opt, 1.5 * k_opt), method="bounded",
+                                   options={"xatol": 1e-4 * k_opt})
+    assert res.fun == pytest.approx(s_opt, rel=0.03)
+    assert res.x == pytest.approx(k_opt, rel=0.03)
+
+
+@pytest.mark.slow
+def test_recovery_over_many_seeds():
+    """Acceptance margin: 10 seeds × 3 axes of 60 s at 1606 Hz, all within 3 %.
+
+    Statistical: per-parameter stderr ≤ 1 %, so each of the 90 checks fails with
+    probability ≲ 0.3 %; the largest error seen in development was 2.6 %.
+    """
+    rate, gamma = 1606.0, 3.71e-8
+    tau = camera_loop_delay(rate)
+    k = U_OPTIMAL * gamma / tau
+    worst = 0.0
+    for seed in range(100, 110):
+        fit = fit_position_psd(simulate_camera_loop(k, gamma, rate, 60.0, seed=seed), rate)
+        for q, true in ((fit.stiffness, k), (fit.drag, gamma), (fit.delay, tau)):
+            worst = max(worst, float(np.max(_rel(q, true))))
+    assert worst < 0.03

@@ -23,6 +23,7 @@ windows (e.g. the 75 grid points of Fig. 3.8) for the analysis of each point.
 
 from __future__ import annotations
 
+import bisect
 import copy
 import dataclasses
 import math
@@ -32,6 +33,16 @@ import numpy as np
 from .._validation import as_array, as_choice, as_int, as_positive
 
 _PLANES = {"xy": (0, 1), "yz": (1, 2), "xz": (0, 2)}
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return v
 
 
 def _point(p, name):
@@ -98,6 +109,20 @@ class Trajectory:
     def holds(self):
         """Dwell windows: list of (t_start, t_end, position, label) for every Hold."""
         return [(0.0, self.duration, self.start, self.label)] if isinstance(self, Hold) else []
+
+    def to_dict(self):
+        """JSON-able description (type, duration and defining parameters, SI units)."""
+        out = {"type": type(self).__name__, "duration": float(self.duration),
+               "reversed_currents": bool(self.reversed_currents)}
+        if self.label is not None:
+            out["label"] = _plain(self.label)
+        for f in dataclasses.fields(self):
+            if f.name in out or f.name in ("starts", "segments", "label"):
+                continue
+            out[f.name] = _plain(getattr(self, f.name))
+        if isinstance(self, Sequence):
+            out["segments"] = [s.to_dict() for s in self.segments]
+        return out
 
     def then(self, *others):
         """This trajectory followed by ``others`` (a :class:`Sequence`)."""
@@ -233,7 +258,7 @@ class Circle(Trajectory):
 
 @dataclasses.dataclass(frozen=True, init=False, eq=False)
 class Sequence(Trajectory):
-    """Concatenation of trajectories, played one after the other (nested ones flattened).
+    """Concatenation of trajectories, played one after the other (sequences may nest).
 
     Jumps between pieces are allowed (step set-points); :meth:`max_jump` reports them.
     The sequence's own ``reversed_currents`` flips the sign of every piece.
@@ -256,6 +281,7 @@ class Sequence(Trajectory):
         durs = np.array([s.duration for s in flat])
         object.__setattr__(self, "segments", tuple(flat))
         object.__setattr__(self, "starts", np.concatenate([[0.0], np.cumsum(durs)[:-1]]))
+        object.__setattr__(self, "_starts_list", self.starts.tolist())
         object.__setattr__(self, "duration", float(durs.sum()))
         object.__setattr__(self, "reversed_currents", bool(reversed_currents))
         object.__setattr__(self, "label", label)
@@ -265,6 +291,11 @@ class Sequence(Trajectory):
                        len(self.segments) - 1)
 
     def _eval(self, t, what):
+        if t.ndim == 0:  # fast path for the per-sample loop
+            k = bisect.bisect_right(self._starts_list, float(t)) - 1
+            k = min(max(k, 0), len(self.segments) - 1)
+            seg = self.segments[k]
+            return getattr(seg, what)(np.clip(t - self.starts[k], 0.0, seg.duration))
         idx = self._index(t)
         out = np.empty(t.shape + (3,))
         for k in np.unique(idx):
