@@ -481,3 +481,119 @@ def solve_warm(pa, f, charges, t, alpha, w, u_prev, lam_prev, maxit):
     lam0 = lam_prev * sc
     u, lam, res = kkt_newton(ms, d, u0, lam0, maxit)
     return u * fac, lam / sc, res
+
+
+@numba.njit(cache=True)
+def global_unit(pa, d, charges, t, alpha, w, n_angles, maxit, dual_maxit):
+    """Global unit solution (|F| = 1 N along d) at pa (actuation frame)."""
+    mq = np.empty((3, 6, 6))
+    quadratic_form_point(pa, charges, t, alpha, w, mq)
+    sc = np.max(np.abs(mq))
+    u, lam, res, cert, bound = solve_unit(mq / sc, d, n_angles, maxit, dual_maxit)
+    return u / np.sqrt(sc)
+
+
+@numba.njit(cache=True)
+def _march(p0, d0, p1, d1, u, lam, charges, t, alpha, w, nsteps, maxit):
+    """Continue a unit solution (|F| = 1 N) from (p0, d0) to (p1, d1) in nsteps Newton
+    continuation steps.  Returns (u, λ, ok)."""
+    ps = np.empty(3)
+    ds = np.empty(3)
+    for s in range(1, nsteps + 1):
+        a = s / nsteps
+        nd = 0.0
+        for k in range(3):
+            ps[k] = p0[k] + a * (p1[k] - p0[k])
+            ds[k] = d0[k] + a * (d1[k] - d0[k])
+            nd += ds[k] * ds[k]
+        nd = np.sqrt(nd)
+        if nd < 1e-6:
+            return u, lam, False
+        for k in range(3):
+            ds[k] /= nd
+        un, ln, res = solve_warm(ps, ds, charges, t, alpha, w, u, lam, maxit)
+        if not res < 1e-10 or _dot(un, u) <= 0.0:
+            return u, lam, False
+        u = un
+        lam = ln
+    return u, lam, True
+
+
+@numba.njit(cache=True)
+def fit_cells(dirs, u_nodes, lam_nodes, xs, half, fitmap, charges, t, alpha, w, nsteps,
+              maxit, n_angles, dual_maxit):
+    """Branch-consistent per-cell fits of the compact model.
+
+    dirs (nt, np, 3) orientation vectors; u_nodes, lam_nodes (nt, np, 6/3) the global
+    unit solutions at the centre (|F| = 1 N); xs (npos, 3) scaled positions; fitmap
+    (nb, npos) linear map from values to coefficients.  Where continuation fails the
+    global solution (sign-aligned) is used instead (counted in the second output).
+    Returns coef (nt-1, np, 4, 6, nb) and the number of fallbacks.
+    """
+    nt = dirs.shape[0]
+    nph = dirs.shape[1]
+    npos = xs.shape[0]
+    nb = fitmap.shape[0]
+    coef = np.zeros((nt - 1, nph, 4, 6, nb))
+    zero = np.zeros(3)
+    vals = np.empty((npos, 6))
+    fails = 0
+    pos = np.empty(3)
+    ucs = np.empty((4, 6))
+    lcs = np.empty((4, 3))
+    oks = np.zeros(4, dtype=np.bool_)
+    for i in range(nt - 1):
+        for j in range(nph):
+            j1 = (j + 1) % nph
+            # pick a reference corner from which all four corners continue at the centre
+            for ref in range(4):
+                ir = i + (ref & 1)
+                jr = j if ref < 2 else j1
+                alls = True
+                for c in range(4):
+                    ik = i + (c & 1)
+                    jk = j if c < 2 else j1
+                    uc, lc, ok = _march(zero, dirs[ir, jr], zero, dirs[ik, jk],
+                                        u_nodes[ir, jr].copy(), lam_nodes[ir, jr].copy(),
+                                        charges, t, alpha, w, nsteps, maxit)
+                    if not ok:
+                        uc = u_nodes[ik, jk].copy()
+                        lc = lam_nodes[ik, jk].copy()
+                        if _dot(uc, u_nodes[ir, jr]) < 0.0:
+                            uc = -uc
+                        alls = False
+                    ucs[c] = uc
+                    lcs[c] = lc
+                    oks[c] = ok
+                if alls:
+                    break
+            # keep the table's sign: the cell follows node (i, j)'s sign
+            if _dot(ucs[0], u_nodes[i, j]) < 0.0:
+                for c in range(4):
+                    for a in range(6):
+                        ucs[c, a] = -ucs[c, a]
+            for c in range(4):
+                ik = i + (c & 1)
+                jk = j if c < 2 else j1
+                uc = ucs[c].copy()
+                for q in range(npos):
+                    for k in range(3):
+                        pos[k] = xs[q, k] * half
+                    up, lp, okp = _march(zero, dirs[ik, jk], pos, dirs[ik, jk], uc.copy(),
+                                         lcs[c].copy(), charges, t, alpha, w, nsteps, maxit)
+                    if not (oks[c] and okp):
+                        fails += 1
+                        if not okp:
+                            up = global_unit(pos, dirs[ik, jk], charges, t, alpha, w, n_angles,
+                                             maxit, dual_maxit)
+                            if _dot(up, uc) < 0.0:
+                                up = -up
+                    for a in range(6):
+                        vals[q, a] = up[a]
+                for a in range(6):
+                    for b in range(nb):
+                        acc = 0.0
+                        for q in range(npos):
+                            acc += fitmap[b, q] * vals[q, a]
+                        coef[i, j, c, a, b] = acc
+    return coef, fails

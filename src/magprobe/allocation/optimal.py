@@ -43,14 +43,14 @@ class OptimalAllocator:
         Linear-bead model (``magnetization="linear"``); any frame, currents or Hall
         inputs.  For a Langevin bead use :class:`LangevinAllocator`.
     n_starts : int
-        KKT Newton starts spread over the dual's top eigenspace (default 6).
+        KKT Newton starts spread over the dual's top eigenspace (default 8).
     dual_iterations : int
         Newton steps on the dual problem (default 5).
     limit : float, optional
         Per-input limit (A or V); default ``model.input_limit``.
     """
 
-    def __init__(self, model, n_starts: int = 6, dual_iterations: int = 5, limit=None):
+    def __init__(self, model, n_starts: int = 8, dual_iterations: int = 5, limit=None):
         model = check_model(model)
         if not model.linear:
             raise ValueError("model: expected a linear-bead ForceModel (magnetization='linear'); "

@@ -1,0 +1,406 @@
+"""Compact real-time allocation (PHYSICS.md §6, Eq. 3.5–3.6).
+
+Per force orientation r̂(θ, φ) = [cosθ cosφ, cosθ sinφ, sinθ] on a grid, each unit
+input (the exact minimum-norm solution for |F| = 1 N) is fitted over a cube as a
+polynomial in the position; with the quadratic basis this is exactly the seed's
+I_i ≈ P̄ᵀ C_i(θ, φ) P̄, P̄ = [x, y, z, 1] (10 coefficients per input), either as the
+second-order Taylor expansion at the centre (Eq. 3.5, ``method="taylor"``) or by
+least squares over a grid in the cube (Eq. 3.6, ``method="ls"``).  A cubic basis
+(20 coefficients) is available as the richer option.
+
+Evaluation: bilinear interpolation of the coefficients between the four
+surrounding orientations, each corner's ± branch aligned with the first corner's
+(by the sign of the dot product of their centre solutions), then
+u = √|F| · Σ_b coef_b · basis_b(p/h) with h the cube half-width.  Positions outside
+the fitted cube raise ``ValueError`` (``outside="raise"``, default) or are solved by
+the exact :class:`OptimalAllocator` (``outside="exact"``).  The same evaluation is
+written as a self-contained C99 file by :meth:`CompactAllocator.to_c`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from .._validation import as_array, as_choice, as_int, as_positive
+from ._base import AllocationResult, apply_limit, check_model, prepare, relative_force_error
+from . import _kernels as kern
+from .optimal import OptimalAllocator
+
+#: Monomials of the scaled position (x, y, z) = p/h per basis (exponent triples).
+BASES = {
+    "quadratic": [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (2, 0, 0), (0, 2, 0), (0, 0, 2),
+                  (1, 1, 0), (1, 0, 1), (0, 1, 1)],
+}
+BASES["cubic"] = BASES["quadratic"] + [(3, 0, 0), (0, 3, 0), (0, 0, 3), (2, 1, 0), (2, 0, 1),
+                                       (1, 2, 0), (0, 2, 1), (1, 0, 2), (0, 1, 2), (1, 1, 1)]
+
+
+def orientation_grid(n_theta: int, n_phi: int):
+    """θ (n_theta,) from −π/2 to π/2 inclusive and φ (n_phi,) from −π (periodic), rad."""
+    theta = np.linspace(-np.pi / 2, np.pi / 2, n_theta)
+    phi = -np.pi + 2 * np.pi * np.arange(n_phi) / n_phi
+    return theta, phi
+
+
+def orientation_vectors(theta, phi):
+    """r̂(θ, φ) = [cosθ cosφ, cosθ sinφ, sinθ] (Fig. 2.7), broadcast, shape (..., 3)."""
+    theta, phi = np.broadcast_arrays(np.asarray(theta, float), np.asarray(phi, float))
+    return np.stack([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), np.sin(theta)], -1)
+
+
+def basis_matrix(x, basis: str):
+    """Monomials (..., n_basis) of scaled positions x (..., 3)."""
+    ex = np.array(BASES[basis])
+    return np.prod(x[..., None, :] ** ex, axis=-1)
+
+
+@numba.njit(cache=True)
+def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, out):
+    """Evaluate the compact model: p (n,3) m, f (n,3) N -> out (n,6).  Returns the count
+    of entries outside the cube (left as NaN; the wrapper raises or falls back).
+
+    coef (n_theta-1, n_phi, 4, 6, nb): per orientation cell, the coefficients of its four
+    corners (00, 10, 01, 11 in (θ, φ)), all on one continuous branch.
+    """
+    n = p.shape[0]
+    nb = exps.shape[0]
+    dth = np.pi / (n_theta - 1)
+    dph = 2.0 * np.pi / n_phi
+    outside = 0
+    xb = np.empty(nb)
+    for k in range(n):
+        x = p[k, 0] / half
+        y = p[k, 1] / half
+        z = p[k, 2] / half
+        if abs(x) > 1.0 or abs(y) > 1.0 or abs(z) > 1.0:
+            outside += 1
+            for a in range(6):
+                out[k, a] = np.nan
+            continue
+        fn = np.sqrt(f[k, 0] * f[k, 0] + f[k, 1] * f[k, 1] + f[k, 2] * f[k, 2])
+        if fn == 0.0:
+            for a in range(6):
+                out[k, a] = 0.0
+            continue
+        sz = f[k, 2] / fn
+        if sz > 1.0:
+            sz = 1.0
+        elif sz < -1.0:
+            sz = -1.0
+        th = np.arcsin(sz)
+        ph = np.arctan2(f[k, 1], f[k, 0])
+        ti = (th + 0.5 * np.pi) / dth
+        i0 = int(np.floor(ti))
+        if i0 > n_theta - 2:
+            i0 = n_theta - 2
+        if i0 < 0:
+            i0 = 0
+        wt = ti - i0
+        tj = (ph + np.pi) / dph
+        jf = np.floor(tj)
+        wp = tj - jf
+        j0 = int(jf) % n_phi
+        w0 = (1.0 - wt) * (1.0 - wp)
+        w1 = wt * (1.0 - wp)
+        w2 = (1.0 - wt) * wp
+        w3 = wt * wp
+        for b in range(nb):
+            v = 1.0
+            for q in range(exps[b, 0]):
+                v *= x
+            for q in range(exps[b, 1]):
+                v *= y
+            for q in range(exps[b, 2]):
+                v *= z
+            xb[b] = v
+        sf = np.sqrt(fn)
+        for a in range(6):
+            acc = 0.0
+            for b in range(nb):
+                acc += (w0 * coef[i0, j0, 0, a, b] + w1 * coef[i0, j0, 1, a, b]
+                        + w2 * coef[i0, j0, 2, a, b] + w3 * coef[i0, j0, 3, a, b]) * xb[b]
+            out[k, a] = sf * acc
+    return outside
+
+
+class CompactAllocator:
+    """Fitted real-time inverse model (see the module docstring).
+
+    Build with :meth:`fit` or :meth:`load`.
+
+    Attributes
+    ----------
+    coef : ndarray (n_theta - 1, n_phi, 4, 6, n_basis)
+        Per orientation cell (θ_i..θ_i+1, φ_j..φ_j+1) and corner (00, 10, 01, 11), the
+        coefficients of each unit input, A/√N (or V/√N), per monomial of the scaled
+        position p/h.  The four corners of a cell lie on one continuous solution
+        branch (continued from corner 00 by Newton), so the interpolation never mixes
+        branches or signs; across cells the table follows the global optimum.
+    half_width : float
+        Half-width h of the fitted cube, m.
+    basis : {"quadratic", "cubic"}
+    method : {"ls", "taylor"}
+    """
+
+    def __init__(self, coef, half_width, basis="quadratic", method="ls", limit=3.0,
+                 meta=None, model=None, outside="raise"):
+        self.coef = np.ascontiguousarray(as_array(coef, "coef"))
+        self.basis = as_choice(basis, "basis", set(BASES))
+        nb = len(BASES[self.basis])
+        if self.coef.ndim != 5 or self.coef.shape[2:] != (4, 6, nb):
+            raise ValueError(f"coef: expected shape (n_theta-1, n_phi, 4, 6, {nb}), "
+                             f"got {self.coef.shape}")
+        self.half_width = as_positive(half_width, "half_width")
+        self.method = as_choice(method, "method", {"ls", "taylor"})
+        self.limit = as_positive(limit, "limit")
+        self.meta = dict(meta or {})
+        self.outside = as_choice(outside, "outside", {"raise", "exact"})
+        self.model = model
+        self._exact = None
+        if self.outside == "exact":
+            if model is None:
+                raise ValueError("model: outside='exact' needs the ForceModel for the fallback")
+            self._exact = OptimalAllocator(model)
+        self._exps = np.ascontiguousarray(np.array(BASES[self.basis], dtype=np.int64))
+
+    @property
+    def n_theta(self) -> int:
+        return self.coef.shape[0] + 1
+
+    @property
+    def n_phi(self) -> int:
+        return self.coef.shape[1]
+
+    def __repr__(self):
+        return (f"CompactAllocator(method={self.method!r}, basis={self.basis!r}, "
+                f"grid={self.n_theta}x{self.n_phi}, half_width={self.half_width * 1e6:.1f} µm)")
+
+    # ------------------------------------------------------------------ fitting
+    @classmethod
+    def fit(cls, model, *, half_width: float = 45e-6, n_theta: int = 37, n_phi: int = 72,
+            n_grid: int = 7, method: str = "ls", basis: str = "quadratic",
+            taylor_step: float = 1e-6, outside: str = "raise", allocator=None):
+        """Fit the compact model to the exact minimum-norm solutions.
+
+        Parameters
+        ----------
+        model : ForceModel
+            Linear-bead model (the one the exact solver uses).
+        half_width : float
+            Half-width of the cube, m (45 µm: the seed's 90 µm cube).
+        n_theta, n_phi : int
+            Orientation grid (θ including both poles; φ periodic).
+        n_grid : int
+            Positions per axis of the least-squares grid (method "ls").
+        method : {"ls", "taylor"}
+            Eq. 3.6 (least squares over the cube) or Eq. 3.5 (Taylor at the centre,
+            by central differences of the exact solution with ``taylor_step`` m).
+        basis : {"quadratic", "cubic"}
+            P̄ᵀCP̄ (10 terms) or the full cubic (20 terms).
+        outside : {"raise", "exact"}
+            What :meth:`solve` does outside the cube.
+        allocator : OptimalAllocator, optional
+            The exact solver (default ``OptimalAllocator(model)``).
+        """
+        model = check_model(model)
+        h = as_positive(half_width, "half_width")
+        n_theta = as_int(n_theta, "n_theta", minimum=3)
+        n_phi = as_int(n_phi, "n_phi", minimum=4)
+        method = as_choice(method, "method", {"ls", "taylor"})
+        basis = as_choice(basis, "basis", set(BASES))
+        model.check_position(np.array([h, h, h]), "half_width")
+        exact = OptimalAllocator(model) if allocator is None else allocator
+        theta, phi = orientation_grid(n_theta, n_phi)
+        if method == "ls":
+            n_grid = as_int(n_grid, "n_grid", minimum=3)
+            g = np.linspace(-1.0, 1.0, n_grid)
+            xs = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+            design = basis_matrix(xs, basis)
+            if design.shape[0] < design.shape[1]:
+                raise ValueError(f"n_grid: {n_grid}³ points are too few for the {basis} basis")
+            fitmap = np.linalg.pinv(design)                      # (nb, npos)
+        else:
+            step = as_positive(taylor_step, "taylor_step") / h
+            xs = _taylor_stencil(step)
+            eye = np.eye(len(xs))[:, :, None] * np.ones(6)       # (npos(values), npos, 6)
+            fitmap = _taylor_coefficients(eye, step, basis)[:, 0, :].T
+        dirs = orientation_vectors(theta[:, None], phi[None, :])      # (nt, np, 3)
+        res = exact.solve_detailed(np.zeros(3), dirs)                  # |F| = 1 N
+        u_nodes = np.array(res.inputs)
+        lam_nodes = np.ascontiguousarray(res.extra["lambda"])
+        # sign continuity along φ and from row to row (the cells continue branches anyway)
+        for i in range(n_theta):
+            if i > 0 and u_nodes[i, 0] @ u_nodes[i - 1, 0] < 0:
+                u_nodes[i, 0] *= -1
+            for j in range(1, n_phi):
+                if u_nodes[i, j] @ u_nodes[i, j - 1] < 0:
+                    u_nodes[i, j] *= -1
+        pa_ok = model.check_position(xs * h)                         # noqa: F841 (validates)
+        coef, fails = kern.fit_cells(
+            np.ascontiguousarray(dirs), np.ascontiguousarray(u_nodes), lam_nodes,
+            np.ascontiguousarray(xs), h, np.ascontiguousarray(fitmap), exact._charges,
+            exact._t, exact._alpha, exact._w, 3, exact._maxit, exact.n_starts,
+            exact.dual_iterations)
+        nb = len(BASES[basis])
+        if method == "taylor" and nb > 10:
+            coef[..., 10:] = 0.0
+        meta = {"n_grid": n_grid if method == "ls" else None, "taylor_step": taylor_step,
+                "continuation_fallbacks": int(fails),
+                "input_unit": model.input_unit, "frame": model.frame,
+                "inputs": model.inputs, "model": repr(model)}
+        return cls(coef, h, basis=basis, method=method, limit=exact.limit, meta=meta,
+                   model=model, outside=outside)
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, p, F_d):
+        """Raw evaluation without validation: p (n,3) m, F_d (n,3) N (C-contiguous float64)
+        -> inputs (n, 6) and the count of points outside the cube (NaN rows)."""
+        out = np.empty((p.shape[0], 6))
+        n_out = _eval_kernel(p, F_d, self.coef, self._exps, self.half_width,
+                             self.n_theta, self.n_phi, out)
+        return out, n_out
+
+    def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False):
+        """Inputs (..., 6) for forces F_d (..., 3) N at positions p (..., 3) m (model frame).
+
+        Raises ``ValueError`` for positions outside the fitted cube unless the
+        allocator was built with ``outside="exact"``.
+        """
+        p = as_array(p, "p", last_shape=(3,))
+        f = as_array(F_d, "F_d", last_shape=(3,))
+        shape = np.broadcast_shapes(p.shape[:-1], f.shape[:-1])
+        pl = np.ascontiguousarray(np.broadcast_to(p, shape + (3,)).reshape(-1, 3))
+        fl = np.ascontiguousarray(np.broadcast_to(f, shape + (3,)).reshape(-1, 3))
+        u, n_out = self.evaluate(pl, fl)
+        if n_out:
+            bad = np.any(np.abs(pl) > self.half_width, axis=1)
+            if self._exact is None:
+                worst = np.max(np.abs(pl[bad])) * 1e6
+                raise ValueError(f"p: expected positions inside the fitted cube |p_i| <= "
+                                 f"{self.half_width * 1e6:.1f} µm, got {n_out} outside "
+                                 f"(max |p_i| = {worst:.1f} µm)")
+            u[bad] = self._exact.solve(pl[bad], fl[bad])
+        u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
+        if not full_output:
+            return u_out.reshape(shape + (6,))
+        if self.model is None:
+            raise ValueError("full_output: needs the ForceModel (pass model= to load())")
+        pm, _, _, _ = prepare(self.model, pl, fl)
+        fa = self.model.force(pm, u_out)
+
+        def rs(a, tail=()):
+            return a.reshape(shape + tail)
+        n = len(fl)
+        return AllocationResult(
+            inputs=rs(u_out, (6,)), force=rs(fa, (3,)), desired=rs(fl, (3,)),
+            force_error=rs(relative_force_error(fa, fl)), feasible=rs(feasible),
+            saturated=rs(saturated), kkt_residual=rs(np.full(n, np.nan)),
+            certified=rs(np.zeros(n, dtype=bool)), limit=self.limit)
+
+    def c_matrices(self):
+        """The quadratic model as symmetric 4×4 matrices C_i with u_i = P̄ᵀ C_i P̄ per unit
+        force, P̄ = [x, y, z, 1] in m: shape (n_theta-1, n_phi, 4, 6, 4, 4) (quadratic basis
+        only; per cell and corner)."""
+        if self.basis != "quadratic":
+            raise ValueError("basis: c_matrices needs the quadratic basis, got 'cubic'")
+        h = self.half_width
+        c = self.coef
+        out = np.zeros(c.shape[:4] + (4, 4))
+        out[..., 3, 3] = c[..., 0]
+        for k in range(3):
+            out[..., k, 3] = out[..., 3, k] = c[..., 1 + k] / (2 * h)
+            out[..., k, k] = c[..., 4 + k] / h**2
+        for idx, (a, b) in zip((7, 8, 9), ((0, 1), (0, 2), (1, 2)), strict=True):
+            out[..., a, b] = out[..., b, a] = c[..., idx] / (2 * h**2)
+        return out
+
+    def force_errors(self, model=None, n: int = 20000, seed: int = 0, magnitude: float = 10e-12):
+        """Relative force errors |F(p, u) − F_d|/|F_d| at n random (p in the cube,
+        direction) cases; returns a dict (worst, p99, median, mean) and the errors."""
+        model = self.model if model is None else check_model(model)
+        if model is None:
+            raise ValueError("model: needed to evaluate force errors")
+        rng = np.random.default_rng(seed)
+        p = rng.uniform(-self.half_width, self.half_width, (n, 3))
+        d = rng.normal(size=(n, 3))
+        f = magnitude * d / np.linalg.norm(d, axis=1, keepdims=True)
+        u = self.solve(p, f)
+        err = relative_force_error(model.force(p, u), f)
+        stats = {"worst": float(err.max()), "p99": float(np.quantile(err, 0.99)),
+                 "median": float(np.median(err)), "mean": float(err.mean()), "n": n}
+        return stats, err
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path) -> Path:
+        """Write the table as .npz (coefficients + JSON metadata)."""
+        path = Path(path)
+        meta = {"half_width": self.half_width, "basis": self.basis, "method": self.method,
+                "limit": self.limit, "meta": self.meta, "format": "magprobe-compact-1"}
+        np.savez(path, coef=self.coef, meta=np.array(json.dumps(meta)))
+        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+
+    @classmethod
+    def load(cls, path, model=None, outside: str = "raise") -> CompactAllocator:
+        """Read a table written by :meth:`save` (pass ``model`` for full_output or
+        ``outside="exact"``)."""
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"path: expected an existing .npz file, got {str(path)!r}")
+        with np.load(path, allow_pickle=False) as z:
+            coef = z["coef"]
+            meta = json.loads(str(z["meta"]))
+        if meta.get("format") != "magprobe-compact-1":
+            raise ValueError(f"path: not a magprobe compact table ({path})")
+        return cls(coef, meta["half_width"], basis=meta["basis"], method=meta["method"],
+                   limit=meta["limit"], meta=meta["meta"], model=model, outside=outside)
+
+    def to_c(self, directory, name: str = "magprobe_compact") -> tuple[Path, Path]:
+        """Write ``<name>.h`` and ``<name>.c`` (C99, self-contained, needs only <math.h>).
+
+        API: ``int <name>_solve(const double p[3], const double f[3], double u[6])``
+        returns 0 on success, 1 outside the cube (u unchanged), 2 for non-finite input;
+        ``int <name>_solve_batch(int n, const double *p, const double *f, double *u)``
+        returns the number of failures.  Units as in Python (m, N, A or V).
+        """
+        from ._cgen import write_c
+        return write_c(self, Path(directory), name)
+
+
+def _taylor_stencil(step):
+    """Scaled positions for central differences: centre, ±e_k, ±e_k±e_l (k < l)."""
+    pts = [np.zeros(3)]
+    e = np.eye(3)
+    for k in range(3):
+        pts += [step * e[k], -step * e[k]]
+    for k in range(3):
+        for m in range(k + 1, 3):
+            for sk in (1, -1):
+                for sm in (1, -1):
+                    pts.append(step * (sk * e[k] + sm * e[m]))
+    return np.array(pts)
+
+
+def _taylor_coefficients(u, step, basis):
+    """Second-order Taylor coefficients (scaled coordinates) from the stencil values
+    u (m, 19, 6); cubic terms are zero (Taylor to second order)."""
+    nb = len(BASES[basis])
+    c = np.zeros(u.shape[:1] + (6, nb))
+    u0 = u[:, 0]
+    c[:, :, 0] = u0
+    for k in range(3):
+        up, um = u[:, 1 + 2 * k], u[:, 2 + 2 * k]
+        c[:, :, 1 + k] = (up - um) / (2 * step)
+        c[:, :, 4 + k] = (up - 2 * u0 + um) / (2 * step**2)
+    idx = 7
+    base = 7
+    for _k in range(3):
+        for _m in range(_k + 1, 3):
+            pp, pm, mp_, mm = (u[:, base + q] for q in range(4))
+            c[:, :, idx] = (pp - pm - mp_ + mm) / (4 * step**2)
+            idx += 1
+            base += 4
+    return c
