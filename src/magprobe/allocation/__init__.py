@@ -2,12 +2,17 @@
 
 Every allocator answers ``solve(p, F_d) -> inputs (..., 6)`` (currents for a
 current model, Hall set-points for a Hall model), with p (..., 3) in m and
-F_d (..., 3) in N in the model's frame.
+F_d (..., 3) in N in the model's frame; ``solve(..., full_output=True)`` (or
+``solve_detailed``) returns an :class:`AllocationResult`.
 """
 
 from ._base import AllocationResult
+from .compact import CompactAllocator
 from .constant import CentreOptimum, ConstantConstraints, default_c0, optimal_at_centre
+from .envelope import force_envelope, infinity_norm_envelope
+from .langevin import LangevinAllocator
 from .optimal import AllocationTracker, OptimalAllocator
 
-__all__ = ["AllocationResult", "AllocationTracker", "CentreOptimum", "ConstantConstraints",
-           "OptimalAllocator", "default_c0", "optimal_at_centre"]
+__all__ = ["AllocationResult", "AllocationTracker", "CentreOptimum", "CompactAllocator",
+           "ConstantConstraints", "LangevinAllocator", "OptimalAllocator", "default_c0",
+           "force_envelope", "infinity_norm_envelope", "optimal_at_centre"]

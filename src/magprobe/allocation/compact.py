@@ -26,8 +26,8 @@ import numba
 import numpy as np
 
 from .._validation import as_array, as_choice, as_int, as_positive
-from ._base import AllocationResult, apply_limit, check_model, prepare, relative_force_error
 from . import _kernels as kern
+from ._base import AllocationResult, apply_limit, check_model, prepare, relative_force_error
 from .optimal import OptimalAllocator
 
 #: Monomials of the scaled position (x, y, z) = p/h per basis (exponent triples).
@@ -110,11 +110,11 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, out):
         w3 = wt * wp
         for b in range(nb):
             v = 1.0
-            for q in range(exps[b, 0]):
+            for _q in range(exps[b, 0]):
                 v *= x
-            for q in range(exps[b, 1]):
+            for _q in range(exps[b, 1]):
                 v *= y
-            for q in range(exps[b, 2]):
+            for _q in range(exps[b, 2]):
                 v *= z
             xb[b] = v
         sf = np.sqrt(fn)

@@ -1,0 +1,114 @@
+"""CompactAllocator (Eq. 3.5–3.6): fit, evaluation, persistence, C export."""
+
+import ctypes
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+import magprobe as mp
+from magprobe.allocation import CompactAllocator, OptimalAllocator
+from magprobe.allocation.compact import orientation_vectors
+
+
+@pytest.fixture(scope="module")
+def model():
+    return mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
+
+
+@pytest.fixture(scope="module")
+def coarse(model):
+    return CompactAllocator.fit(model, n_theta=7, n_phi=12, n_grid=3)
+
+
+def cube_cases(n, seed, h=45e-6):
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-h, h, (n, 3))
+    d = rng.normal(size=(n, 3))
+    return p, 10e-12 * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_node_direction_matches_c_matrices(model, coarse):
+    # at a grid orientation the interpolation weight sits on corner 00 of one cell
+    th, ph = np.pi / 6, -np.pi / 3          # θ index 4, φ index 4 of the 7x12 grid
+    d = orientation_vectors(th, ph)
+    p = np.array([10e-6, -20e-6, 5e-6])
+    u = coarse.solve(p, 4e-12 * d)
+    c = coarse.c_matrices()[4, 4, 0]                    # (6, 4, 4)
+    pbar = np.append(p, 1.0)
+    np.testing.assert_allclose(u, 2e-6 * np.einsum("i,aij,j->a", pbar, c, pbar), rtol=1e-10)
+    # at the centre it reproduces the exact solution there (LS on a grid through 0 is
+    # not exact, but the Taylor form is)
+    tay = CompactAllocator.fit(model, n_theta=7, n_phi=12, method="taylor")
+    ex = OptimalAllocator(model).solve(np.zeros(3), 4e-12 * d)
+    ut = tay.solve(np.zeros(3), 4e-12 * d)
+    np.testing.assert_allclose(np.abs(ut), np.abs(ex), rtol=1e-9, atol=1e-12)
+
+
+def test_accuracy_improves_with_grid(model, coarse):
+    """Force errors over the cube shrink with a finer orientation grid; LS beats Taylor
+    in the corners (the seed's Fig. 3.3 observation).  Statistical: 3000 seeded cases."""
+    finer = CompactAllocator.fit(model, n_theta=13, n_phi=24, n_grid=4)
+    s1, _ = coarse.force_errors(n=3000, seed=1)
+    s2, _ = finer.force_errors(n=3000, seed=1)
+    assert s2["p99"] < s1["p99"] and s2["median"] < s1["median"]
+    tay = CompactAllocator.fit(model, n_theta=13, n_phi=24, method="taylor")
+    st, _ = tay.force_errors(n=3000, seed=1)
+    assert s2["worst"] < st["worst"]
+    # √|F| scaling is exact
+    p, f = cube_cases(50, seed=2)
+    np.testing.assert_allclose(finer.solve(p, 9 * f), 3 * finer.solve(p, f), rtol=1e-12)
+
+
+def test_save_load_roundtrip(tmp_path, model, coarse):
+    path = coarse.save(tmp_path / "table.npz")
+    back = CompactAllocator.load(path, model=model)
+    p, f = cube_cases(100, seed=3)
+    np.testing.assert_array_equal(back.solve(p, f), coarse.solve(p, f))
+    assert back.basis == coarse.basis and back.method == coarse.method
+    with pytest.raises(ValueError, match="path"):
+        CompactAllocator.load(tmp_path / "missing.npz")
+
+
+def test_outside_cube_and_bad_input(model, coarse):
+    with pytest.raises(ValueError, match="fitted cube"):
+        coarse.solve([50e-6, 0, 0], [1e-12, 0, 0])
+    fb = CompactAllocator(coarse.coef, coarse.half_width, model=model, outside="exact")
+    u = fb.solve(np.array([[50e-6, 0, 0], [0, 0, 0]]), [1e-11, 0, 0])
+    np.testing.assert_allclose(u[0], OptimalAllocator(model).solve([50e-6, 0, 0], [1e-11, 0, 0]))
+    assert np.all(coarse.solve(np.zeros(3), np.zeros(3)) == 0)
+    with pytest.raises(ValueError, match="F_d"):
+        coarse.solve(np.zeros(3), [np.nan, 0, 0])
+    with pytest.raises(ValueError, match="coef"):
+        CompactAllocator(np.zeros((3, 3, 6, 10)), 45e-6)
+    res = coarse.solve(np.zeros(3), [0, 0, 3e-9], saturate=True, full_output=True)
+    assert res.saturated.item() and np.max(np.abs(res.inputs)) == pytest.approx(3.0)
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+@pytest.mark.parametrize("basis", ["quadratic", "cubic"])
+def test_c_export_matches_python(tmp_path, model, basis):
+    comp = CompactAllocator.fit(model, n_theta=5, n_phi=8, n_grid=4, basis=basis)
+    h, c = comp.to_c(tmp_path, name="mpc")
+    lib = tmp_path / "libmpc.so"
+    subprocess.run(["cc", "-std=c99", "-O2", "-Wall", "-Werror", "-pedantic", "-shared", "-fPIC",
+                    "-o", str(lib), str(c), "-lm"], check=True, capture_output=True)
+    so = ctypes.CDLL(str(lib))
+    p, f = cube_cases(2000, seed=4)
+    f[0] = 0.0
+    f[1] = [0, 0, 1e-11]                      # a pole of the orientation grid
+    f[2] = [-1e-11, 0, 0]                     # φ = π, the seam
+    out = np.zeros((len(p), 6))
+    dp = ctypes.POINTER(ctypes.c_double)
+    bad = so.mpc_solve_batch(len(p), np.ascontiguousarray(p).ctypes.data_as(dp),
+                             np.ascontiguousarray(f).ctypes.data_as(dp), out.ctypes.data_as(dp))
+    assert bad == 0
+    ref = comp.solve(p, f)
+    scale = np.max(np.abs(ref), axis=1, keepdims=True)
+    assert np.all(np.abs(out - ref) <= 1e-9 * np.maximum(scale, 1e-300))
+    one = np.zeros(6)
+    assert so.mpc_solve(np.array([60e-6, 0, 0]).ctypes.data_as(dp), f[3].ctypes.data_as(dp),
+                        one.ctypes.data_as(dp)) == 1
+    assert so.mpc_solve(np.array([np.nan, 0, 0]).ctypes.data_as(dp), f[3].ctypes.data_as(dp),
+                        one.ctypes.data_as(dp)) == 2
