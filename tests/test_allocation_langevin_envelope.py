@@ -64,3 +64,20 @@ def test_envelopes(model):
         np.testing.assert_allclose(force_envelope(opt, p, d, 1.5), fo / 4, rtol=1e-12)
     with pytest.raises(ValueError, match="directions"):
         force_envelope(opt, np.zeros(3), [0, 0, 0], 3.0)
+
+
+def test_figures(model):
+    from matplotlib.figure import Figure
+
+    from magprobe.allocation import (
+        CompactAllocator,
+        fig_currents_vs_orientation,
+        fig_envelopes,
+        fig_force_error_vs_radius,
+    )
+    f1 = fig_currents_vs_orientation(model, n=9)
+    comp = CompactAllocator.fit(model, n_theta=5, n_phi=8, n_grid=3)
+    f2 = fig_force_error_vs_radius({"LS": comp}, model, n=500, bins=4)
+    f3 = fig_envelopes(model, positions=[np.zeros(3)], limits=[3.0], n_directions=8, starts=1)
+    for f in (f1, f2, f3):
+        assert isinstance(f, Figure) and f.axes

@@ -10,9 +10,11 @@ from ._base import AllocationResult
 from .compact import CompactAllocator
 from .constant import CentreOptimum, ConstantConstraints, default_c0, optimal_at_centre
 from .envelope import force_envelope, infinity_norm_envelope
+from .figures import fig_currents_vs_orientation, fig_envelopes, fig_force_error_vs_radius
 from .langevin import LangevinAllocator
 from .optimal import AllocationTracker, OptimalAllocator
 
 __all__ = ["AllocationResult", "AllocationTracker", "CentreOptimum", "CompactAllocator",
            "ConstantConstraints", "LangevinAllocator", "OptimalAllocator", "default_c0",
+           "fig_currents_vs_orientation", "fig_envelopes", "fig_force_error_vs_radius",
            "force_envelope", "infinity_norm_envelope", "optimal_at_centre"]
