@@ -1,19 +1,51 @@
 """magprobe — multipole magnetic tweezers: models, allocation, a digital twin, control,
-calibration and force sensing for the hexapole magnetic probe."""
+calibration and force sensing for the hexapole magnetic probe.
+
+Public names (see DESIGN.md)::
+
+    Actuator, Bead, Fluid, ForceModel                      descriptions and force models
+    OptimalAllocator, ConstantConstraints, CompactAllocator,
+    LangevinAllocator, force_envelope                       current allocation
+    Plant, TwinConfig                                       the digital twin
+    PController, PIController, run_loop                     closed-loop control
+    fit_position_psd, fit_field_map                         calibration
+    RunLog                                                  run logs (HDF5)
+"""
 
 from importlib.metadata import PackageNotFoundError, version
-
-from .actuator import Actuator, measurement_rotation, nominal_flux_matrix, parametric_flux_matrix
-from .bead import Bead
-from .fluid import Fluid
-from .force import ForceModel, ParameterVector
 
 try:
     __version__ = version("magprobe")
 except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+src"
 
+from .actuator import (  # noqa: E402
+    Actuator,
+    measurement_rotation,
+    nominal_flux_matrix,
+    parametric_flux_matrix,
+)
+from .allocation import (  # noqa: E402
+    CompactAllocator,
+    ConstantConstraints,
+    LangevinAllocator,
+    OptimalAllocator,
+    force_envelope,
+)
+from .bead import Bead  # noqa: E402
+from .calibration import fit_position_psd  # noqa: E402
+from .calibration.fieldmap import fit_field_map  # noqa: E402
+from .control.controllers import PController, PIController  # noqa: E402
+from .control.loop import run_loop  # noqa: E402
+from .fluid import Fluid  # noqa: E402
+from .force import ForceModel, ParameterVector  # noqa: E402
+from .io import RunLog  # noqa: E402
+from .twin import Plant, TwinConfig  # noqa: E402
+
 __all__ = [
-    "Actuator", "Bead", "Fluid", "ForceModel", "ParameterVector",
-    "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "__version__",
+    "Actuator", "Bead", "CompactAllocator", "ConstantConstraints", "Fluid", "ForceModel",
+    "LangevinAllocator", "OptimalAllocator", "PController", "PIController", "ParameterVector",
+    "Plant", "RunLog", "TwinConfig", "__version__", "fit_field_map", "fit_position_psd",
+    "force_envelope", "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix",
+    "run_loop",
 ]

@@ -33,8 +33,9 @@ class TrappingSweep:
     fractions : (k,) K_p as fractions of the stability limit
     kp : (k, 3) N/m
     std : (k, 3) m — measured-position std per axis (NaN where the run went unstable)
-    stable : (k,) bool — False where the run escaped/diverged or the std exceeded
-        three times the theory for that K_p
+    stable : (k,) bool — False where the run escaped/diverged, or where on some axis
+        the std exceeded three times the Eq. 3.8 value for that K_p (beyond the limit,
+        where Eq. 3.8 has no stationary value: three times the optimum)
     drag : (3,) N·s/m; delay : s (the twin's true values)
     theory_std : (k, 3) m — Eq. 3.8 std for each K_p
     theory_min_std : (3,) m; theory_opt_kp : (3,) N/m
@@ -102,6 +103,7 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
     stable = np.zeros(fractions.size, dtype=bool)
     theory = np.full((fractions.size, 3), np.nan)
     from ..calibration.psd import closed_loop_variance
+    kopt, smin = optimal_trapping(drag, delay, temp)
     reasons = []
     it = range(fractions.size)
     if progress:
@@ -126,9 +128,8 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
             continue
         s = np.std(res.position[res.window(settle)], axis=0)
         std[i] = s
-        ok = np.all(np.isfinite(theory[i])) and np.all(s < 3 * theory[i])
-        stable[i] = bool(ok)
-    kopt, smin = optimal_trapping(drag, delay, temp)
+        ref = np.where(np.isfinite(theory[i]), theory[i], smin)
+        stable[i] = bool(np.all(s < 3 * ref))
     return TrappingSweep(rate=config.camera_rate, fractions=fractions, kp=kp, std=std,
                          stable=stable, drag=drag, delay=delay, theory_std=theory,
                          theory_min_std=np.asarray(smin, float),

@@ -1,0 +1,82 @@
+"""Acceptance checks of the closed-loop issue, on the digital twin (seeded).
+
+Statistical tolerances: the std of a trapped position estimated from T seconds has a
+relative standard error of about sqrt(τ_c/T) with τ_c = γ/K_p ≈ 3.4 ms at the 1606 Hz
+optimum (≈ 2 % for 10 s, 1.2 % for 20 s), well inside the 10 % bands below.
+"""
+
+import numpy as np
+import pytest
+
+from magprobe.experiments.hall import hall_vs_current_trapping
+from magprobe.experiments.psd_run import psd_calibration_run
+from magprobe.experiments.tracking import compare_allocators
+from magprobe.experiments.trapping import trapping_sweep
+from magprobe.twin import TwinConfig
+
+NEAR_OPTIMUM = (0.40, 0.47, 0.55)       # fractions of the stability limit (optimum ≈ 0.47)
+
+
+@pytest.fixture(scope="module")
+def sweep_1606():
+    return trapping_sweep(TwinConfig.seed_1606(), fractions=NEAR_OPTIMUM, duration=10.0,
+                          seed=1)
+
+
+@pytest.fixture(scope="module")
+def sweep_200():
+    return trapping_sweep(TwinConfig.seed_200(), fractions=NEAR_OPTIMUM, duration=40.0,
+                          seed=2)
+
+
+def test_trapping_1606_minimum_within_10_percent_of_theory(sweep_1606):
+    sw = sweep_1606
+    assert np.all(sw.stable)
+    rel = sw.min_std / sw.theory_min_std - 1
+    assert np.all(np.abs(rel) < 0.10), rel
+
+
+def test_trapping_200_worse_by_the_theory_ratio(sweep_1606, sweep_200):
+    ratio = sweep_200.min_std / sweep_1606.min_std
+    theory = sweep_200.theory_min_std / sweep_1606.theory_min_std
+    assert np.all(np.abs(ratio / theory - 1) < 0.10), (ratio, theory)
+    assert np.all(ratio > 1.3)
+
+
+def test_kp_beyond_the_stability_limit_goes_unstable():
+    """K_p sweep across πγ/(2τ_D): below it the bead is trapped at the Brownian spread;
+    above it the delayed loop oscillates (bounded on the twin by the saturating bead)."""
+    sw = trapping_sweep(TwinConfig.seed_1606(), fractions=(0.9, 1.3), duration=3.0, seed=3)
+    assert sw.stable[0] and not sw.stable[1]
+    growth = sw.std[1] / sw.std[0]
+    assert np.all(growth[:2] > 5), growth          # x and y oscillate
+
+
+def test_psd_fit_recovers_twin_parameters_within_3_percent():
+    run = psd_calibration_run(TwinConfig.seed_1606(), duration=60.0, seed=4)
+    rel = run.relative_errors()
+    for name, err in rel.items():
+        assert np.all(np.abs(err) < 0.03), (name, err)
+
+
+def test_optimal_allocation_uses_less_current_and_tracks_closer():
+    """Short tracking path; the optimal allocator needs less current on every sample and
+    the constant-constraint baseline carries a large steady force offset on the twin."""
+    from magprobe.control import trajectories as tj
+    path = tj.circle((0, 0, 0), 10e-6, 5e-6, "xy", approach_from=(0, 0, 0))
+    comp = compare_allocators(path, TwinConfig.seed_1606().replace(mode="fast"), seed=5)
+    assert comp.current_norm["optimal"] < 0.6 * comp.current_norm["constant"]
+    rms = {k: np.sqrt(np.mean(r.tracking_error()[r.window(0.5)] ** 2, axis=0))
+           for k, r in comp.results.items()}
+    assert np.all(rms["optimal"] < rms["constant"]), rms
+
+
+def test_hall_inner_loop_removes_the_remanence_offset():
+    comp = hall_vs_current_trapping(TwinConfig.seed_1606(), dwell=2.5, seed=6)
+    off_c = np.linalg.norm(comp.offset_current, axis=1)
+    off_h = np.linalg.norm(comp.offset_hall, axis=1)
+    # standard error of a 1.5 s mean of a ~50 nm, τ_c ≈ 4 ms process ≈ 3 nm per axis
+    assert np.mean(off_c) > 10e-9
+    assert np.mean(off_h) < 0.3 * np.mean(off_c), (off_c, off_h)
+    rem = np.max(np.abs(comp.remanent_flux)) / comp.full_scale_flux
+    assert 0.005 < rem < 0.1
