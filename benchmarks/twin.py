@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 
@@ -33,18 +34,19 @@ def _setup(cls, cfg):
     return plant
 
 
-def _rate(cls, cfg, sim_seconds, repeats=3):
-    """Best simulated-seconds per wall-second over ``repeats`` runs (after a warm-up)."""
+def _rate(cls, cfg, sim_seconds, repeats=5):
+    """(best, median) simulated-seconds per wall-second over ``repeats`` runs of
+    sim_seconds/repeats each (after a warm-up)."""
     plant = _setup(cls, cfg)
     plant.step()                                           # compile / warm up
-    frames = max(1, int(round(sim_seconds * cfg.camera_rate)))
-    best = 0.0
+    frames = max(1, int(round(sim_seconds * cfg.camera_rate / repeats)))
+    rates = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         plant.advance(frames * plant.camera_period)
         wall = time.perf_counter() - t0
-        best = max(best, frames * plant.camera_period / wall)
-    return best
+        rates.append(frames * plant.camera_period / wall)
+    return max(rates), float(np.median(rates))
 
 
 def _loop_rate(cfg, frames):
@@ -71,12 +73,13 @@ def main(argv=None):
              ("full_inner_loop_hysteresis", full, 20.0, 0.1 if q else 1.0,
               0.0012 if q else 0.006))
     for name, cfg, target, sim_c, sim_ref in cases:
-        compiled = _rate(Plant, cfg, sim_c)
-        reference = _rate(ReferencePlant, cfg, sim_ref, repeats=1)
+        compiled, compiled_median = _rate(Plant, cfg, sim_c)
+        reference, _ = _rate(ReferencePlant, cfg, sim_ref, repeats=1)
         out[name] = {
             "mode": cfg.mode, "hysteresis": cfg.hysteresis, "camera_rate_hz": cfg.camera_rate,
             "inner_rate_hz": cfg.inner_rate, "simulated_s": sim_c,
-            "compiled": compiled, "baseline": "plain-Python reference (ReferencePlant)",
+            "compiled": compiled, "compiled_median": compiled_median,
+            "baseline": "plain-Python reference (ReferencePlant)",
             "baseline_value": reference, "ratio_vs_baseline": compiled / reference,
             "target": target, "meets_target": bool(compiled >= target),
         }
@@ -85,6 +88,10 @@ def main(argv=None):
         "fast": _loop_rate(fast, 300 if q else 3000),
         "full": _loop_rate(full, 100 if q else 1000),
     }
+    try:
+        out["load_average_1min"] = os.getloadavg()[0]
+    except OSError:  # pragma: no cover
+        pass
     print(json.dumps(out, indent=2))
     return out
 

@@ -36,7 +36,7 @@ def finish_frame(frame, state, expo_off, last_off, window_time, params, sigma_of
     compiled loop).
     """
     cap = ring.shape[0]
-    slot = frame % cap
+    slot = frame - (frame // cap) * cap if frame >= cap else frame
     ok = drop_u >= p_drop
     inv_w = 1.0 / window_time
     for a in range(3):

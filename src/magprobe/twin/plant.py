@@ -157,11 +157,15 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
     if js[J_POSF] == m:
         js[J_POSF] = 0
         pc = js[J_PC]
-        pd = js[J_PD]
+        if fp[P_PDROP] > 0.0:          # the drop stream is only consumed when drops can occur
+            pd = js[J_PD]
+            u_drop = dropu[pd]
+            js[J_PD] = pd + 1
+        else:
+            u_drop = 1.0
         cam.finish_frame(js[J_NFR], fs, S_EXPO, S_LAST, fp[P_WINT], fp, P_CAMSIG, camn, pc,
-                         dropu[pd], fp[P_PDROP], ring, ring_ok)
+                         u_drop, fp[P_PDROP], ring, ring_ok)
         js[J_PC] = pc + 1
-        js[J_PD] = pd + 1
         js[J_NFR] += 1
         period = m * dt
         for a in range(3):
@@ -760,8 +764,9 @@ class Plant:
             hl.ensure(hall_rows)
         if cm.ptr + frames > cm.size:
             cm.ensure(frames)
-        if dr.ptr + frames > dr.size:
-            dr.ensure(frames)
+        drops = frames if self._fp[P_PDROP] > 0 else 0
+        if dr.ptr + drops > dr.size:
+            dr.ensure(drops)
         js[J_PT] = th.ptr
         js[J_PH] = hl.ptr
         js[J_PC] = cm.ptr
