@@ -135,23 +135,60 @@ def test_constant_and_step_force_drift():
     assert np.all(np.abs(drift) > 8 * sd)
 
 
-def test_surface_contact_rest_height():
-    """Pushed down by 1 pN onto a flat surface at z0: rests at z0 + r + F/k_c."""
+def _boltzmann_contact(force, kc):
+    """Mean and std of z (relative to the contact point) for U = F z + kc z²/2 (z < 0)."""
+    z = np.linspace(-300e-9, 300e-9, 600001)
+    u = force * z + np.where(z < 0, 0.5 * kc * z**2, 0.0)
+    w = np.exp(-(u - u.min()) / KT)
+    w /= w.sum()
+    mean = float((w * z).sum())
+    return mean, float(np.sqrt((w * (z - mean) ** 2).sum()))
+
+
+@pytest.mark.parametrize("mode", ["fast", "full"])
+def test_surface_contact_boltzmann(mode):
+    """Pushed down by 1 pN onto a flat penalty surface (k_c = 1e-4 N/m): the height
+    distribution is Boltzmann's for U = F z + k_c z²/2 below contact (mean ≈ 0.3 nm
+    above −F/k_c, std ≈ 6.8 nm).  3 000 frames with correlation time ≈ 1 frame:
+    standard error of the mean ≈ 0.2 nm; tolerances 1.2 nm and 12 % on the std."""
     r = 2.25e-6
     z0 = -3e-6
     kc = 1e-4
-    plant = Plant(_fast(), seed=24, initial_position=(0, 0, z0 + r + 0.2e-6))
+    cfg = TwinConfig.seed_1606(mode=mode, camera_noise=np.zeros(3), hysteresis=False)
+    plant = Plant(cfg, seed=24, initial_position=(0, 0, z0 + r + 0.2e-6))
     plant.set_external_force(SurfaceContact.flat(z0, stiffness=kc) +
                              ConstantForce([0, 0, -1e-12]))
-    x = _record(plant, 3000)[500:]
-    assert x[:, 2].mean() == pytest.approx(z0 + r - 1e-12 / kc, abs=2e-9)
+    z = _record(plant, 3300)[300:, 2] - (z0 + r)
+    mean, std = _boltzmann_contact(1e-12, kc)
+    assert z.mean() == pytest.approx(mean, abs=1.2e-9)
+    assert z.std() == pytest.approx(std, rel=0.12)
+
+
+def test_stiff_surface_contact_is_stable():
+    """k_c = 1e-2 N/m (k_c·T/γ ≈ 100 per camera frame): the linearized contact step
+    keeps the bead within a few nm of the surface instead of blowing up."""
+    r, z0, kc = 2.25e-6, -3e-6, 1e-2
+    plant = Plant(_fast(), seed=25, initial_position=(0, 0, z0 + r + 0.05e-6))
+    plant.set_external_force(SurfaceContact.flat(z0, stiffness=kc) +
+                             ConstantForce([0, 0, -1e-12]))
+    z = _record(plant, 2000)[200:, 2] - (z0 + r)
+    assert np.all(np.abs(z) < 30e-9) and abs(z.mean()) < 10e-9
+
+
+def test_contact_force_kernel():
+    r, kc = 2.25e-6, 1e-4
     # the penalty force points along the normal of a tilted surface
     hm = np.array([[0.0, 0.0], [1e-6, 1e-6]])          # slope +1 along x
     out = np.empty(3)
-    contact_force(np.array([0.5e-6, 0.0, 0.4e-6 + r]), hm, 0.0, 0.0, 1e-6, 1e-6, kc, r, out)
-    assert out[0] < 0 and out[2] > 0 and out[0] == pytest.approx(-out[2], rel=1e-12)
-    contact_force(np.array([0.5e-6, 0.0, 5e-6]), hm, 0.0, 0.0, 1e-6, 1e-6, kc, r, out)
-    assert np.all(out == 0)
+    flag, *normal = contact_force(np.array([0.5e-6, 0.0, 0.4e-6 + r]), hm, 0.0, 0.0, 1e-6,
+                                  1e-6, kc, r, out)
+    assert flag == 1.0 and out[0] < 0 and out[2] > 0
+    assert out[0] == pytest.approx(-out[2], rel=1e-12)
+    np.testing.assert_allclose(normal[:3], [-1 / math.sqrt(2), 0.0, 1 / math.sqrt(2)])
+    assert normal[3] < 0
+    flag, *_ = contact_force(np.array([0.5e-6, 0.0, 5e-6]), hm, 0.0, 0.0, 1e-6, 1e-6, kc, r,
+                             out)
+    assert flag == 0.0 and np.all(out == 0)
 
 
 def test_callable_external_force_is_held_per_frame():

@@ -8,7 +8,7 @@ import pytest
 from magprobe.actuator import Actuator
 from magprobe.fluid import Fluid
 from magprobe.force import ForceModel
-from magprobe.twin import HysteresisParams, Plant, StepForce, TwinConfig
+from magprobe.twin import HysteresisParams, Plant, StepForce, SurfaceContact, TwinConfig
 from magprobe.twin.reference import ReferencePlant
 
 FIELDS = ("position", "hall_voltages", "currents", "emf", "true_position", "flux", "force")
@@ -53,8 +53,9 @@ def test_independent_of_how_advance_is_split(mode):
 def test_compiled_matches_plain_python_reference(mode):
     cfg = TwinConfig.seed_1606(mode=mode, frame_drop_probability=0.2)
     a, b = Plant(cfg, seed=9), ReferencePlant(cfg, seed=9)
-    a.set_external_force(StepForce([1e-13, 0, 0], 2e-3))
-    b.set_external_force(StepForce([1e-13, 0, 0], 2e-3))
+    f = StepForce([1e-13, 0, 0], 2e-3) + SurfaceContact.flat(-2.25e-6 - 0.5e-9, 1e-4)
+    a.set_external_force(f)
+    b.set_external_force(f)
     n = 6 if mode == "full" else 40
     ra, rb = _run(a, n), _run(b, n)
     np.testing.assert_allclose(ra, rb, rtol=1e-12, atol=1e-24)

@@ -125,6 +125,9 @@ def contact_force(p, hmap, x0, y0, dx, dy, stiffness, radius, out):
     ``hmap`` (nx, ny) holds H (m) at x0 + i dx, y0 + j dy (bilinear, clamped at the
     edges).  When the gap g = n·(p − (x, y, H)) − radius along the surface normal n
     (n_z > 0) is negative, the force is −stiffness · g · n; else zero.
+
+    Returns (in_contact (1.0 or 0.0), n_x, n_y, n_z, g): the plant uses stiffness·n_a²
+    as the local contact stiffness of axis a in its exact OU step.
     """
     nx = hmap.shape[0]
     ny = hmap.shape[1]
@@ -163,10 +166,11 @@ def contact_force(p, hmap, x0, y0, dx, dy, stiffness, radius, out):
         out[0] = -stiffness * gap * n0
         out[1] = -stiffness * gap * n1
         out[2] = -stiffness * gap * n2
-    else:
-        out[0] = 0.0
-        out[1] = 0.0
-        out[2] = 0.0
+        return (1.0, n0, n1, n2, gap)
+    out[0] = 0.0
+    out[1] = 0.0
+    out[2] = 0.0
+    return (0.0, n0, n1, n2, gap)
 
 
 # ---------------------------------------------------------------------------- drag

@@ -68,7 +68,9 @@ S_P, S_I, S_FLUX, S_HF, S_HV, S_EMF, S_XI, S_FSUM = 0, 3, 9, 15, 21, 27, 33, 39
 S_EXPO, S_FACC, S_FLAST, S_SP, S_FHELD, S_CDRAG, S_CH, S_COEF, S_LAST = \
     45, 48, 51, 54, 60, 63, 66, 67, 82
 S_FSP = 85          # T_I · current set-point (fast mode), Wb
-S_SIZE = 91
+# contact-step OU coefficients and their cache keys (stiffness, h, drag)
+S_CK, S_COEFC, S_CHC, S_CDRAGC = 91, 94, 109, 110
+S_SIZE = 113
 # float params
 P_DT, P_TAUA, P_TAUH, P_LIM, P_DAC, P_KT, P_NM, P_MS, P_LA, P_ALPHA = range(10)
 P_CAMSIG, P_PDROP, P_HSIG, P_DH, P_OFF, P_KP, P_KI, P_TAUCL = 10, 13, 14, 15, 21, 27, 33, 39
@@ -108,15 +110,6 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
         js[J_STATUS] = STATUS_LEFT_REGION if r2 == r2 else STATUS_NONFINITE
         return
     force_point(pa, charges, fbar, fp[P_ALPHA], fp[P_MS], fp[P_LA], ip[I_LANG] != 0, bb, ff)
-    if ip[I_CONTACT] != 0:
-        for a in range(3):
-            fc[a] = fs[S_P + a]
-        contact_force(fc, hmap, fp[P_CPAR], fp[P_CPAR + 1], fp[P_CPAR + 2],
-                      fp[P_CPAR + 3], fp[P_CPAR + 4], fp[P_CPAR + 5], fc)
-    else:
-        fc[0] = 0.0
-        fc[1] = 0.0
-        fc[2] = 0.0
     di = js[J_NFR] - js[J_DRAG0]
     if di < 0:
         di = 0
@@ -131,25 +124,76 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
                             fs[S_COEF + 5 * a:S_COEF + 5 * a + 5])
             fs[S_CDRAG + a] = drags[di, a]
         fs[S_CH] = h
+    frozen = ip[I_FROZEN] != 0
+    # free step (magnetic + held external forces, spring exact)
     for a in range(3):
         fmag = 0.0
         for b in range(3):
             fmag += rot[a, b] * ff[b]
-        fext = fp[P_FCONST + a] + fs[S_FHELD + a] + fc[a]
+        bb[a] = fmag                      # magnetic force in {m}
+    for a in range(3):
+        fmag = bb[a]
+        fext = fp[P_FCONST + a] + fs[S_FHELD + a]
         for q in range(steps.shape[0]):
             if t0 >= steps[q, 0]:
                 fext += steps[q, 1 + a]
         p0 = fs[S_P + a]
-        if ip[I_FROZEN] != 0:
-            p1 = p0
-            pbar = p0
+        ftot = fmag + fext - fp[P_KSPR + a] * (p0 - fp[P_ANCH + a])
+        fc[a] = ftot                      # total force at p0 without the contact
+        if frozen:
+            pa[a] = p0
+            ff[a] = p0
         else:
-            p1, pbar = ou_step(p0, fmag + fext, fp[P_KSPR + a], fp[P_ANCH + a], fs,
-                               S_COEF + 5 * a, thermal[pt, 2 * a], thermal[pt, 2 * a + 1])
-        fs[S_P + a] = p1
-        fs[S_FACC + a] += fmag * h
+            p1, pbar = ou_step(p0, ftot, 0.0, 0.0, fs, S_COEF + 5 * a, thermal[pt, 2 * a],
+                               thermal[pt, 2 * a + 1])
+            pa[a] = p1                    # pa, ff reused: end position and step average
+            ff[a] = pbar
+    if ip[I_CONTACT] != 0 and not frozen:
+        # contact: if the bead touches the surface at the start, or would at the end of
+        # the free step, redo the step with the penalty force linearized at the start
+        # (local stiffness kc·n_a² per axis, integrated exactly by the OU step; the
+        # linear extension keeps stiff contacts stable at any step length)
+        kc = fp[P_CPAR + 4]
+        p_start = np.empty(3)
+        f_c = np.empty(3)
+        for a in range(3):
+            p_start[a] = fs[S_P + a]
+        c0, n0_, n1_, n2_, gap0 = contact_force(p_start, hmap, fp[P_CPAR], fp[P_CPAR + 1],
+                                                fp[P_CPAR + 2], fp[P_CPAR + 3], kc,
+                                                fp[P_CPAR + 5], f_c)
+        use = c0 > 0.0
+        if not use:
+            c1, _, _, _, _ = contact_force(pa, hmap, fp[P_CPAR], fp[P_CPAR + 1], fp[P_CPAR + 2],
+                                           fp[P_CPAR + 3], kc, fp[P_CPAR + 5], f_c)
+            use = c1 > 0.0
+        if use:
+            kk0 = fp[P_KSPR] + kc * n0_ * n0_
+            kk1 = fp[P_KSPR + 1] + kc * n1_ * n1_
+            kk2 = fp[P_KSPR + 2] + kc * n2_ * n2_
+            if h != fs[S_CHC] or kk0 != fs[S_CK] or kk1 != fs[S_CK + 1] or \
+                    kk2 != fs[S_CK + 2] or drags[di, 0] != fs[S_CDRAGC] or \
+                    drags[di, 1] != fs[S_CDRAGC + 1] or drags[di, 2] != fs[S_CDRAGC + 2]:
+                fs[S_CK] = kk0
+                fs[S_CK + 1] = kk1
+                fs[S_CK + 2] = kk2
+                for a in range(3):
+                    ou_coefficients(drags[di, a], fs[S_CK + a], h, fp[P_KT],
+                                    fs[S_COEFC + 5 * a:S_COEFC + 5 * a + 5])
+                    fs[S_CDRAGC + a] = drags[di, a]
+                fs[S_CHC] = h
+            f_c[0] = -kc * gap0 * n0_
+            f_c[1] = -kc * gap0 * n1_
+            f_c[2] = -kc * gap0 * n2_
+            for a in range(3):
+                p1, pbar = ou_step(p_start[a], fc[a] + f_c[a], 0.0, 0.0, fs, S_COEFC + 5 * a,
+                                   thermal[pt, 2 * a], thermal[pt, 2 * a + 1])
+                pa[a] = p1
+                ff[a] = pbar
+    for a in range(3):
+        fs[S_P + a] = pa[a]
+        fs[S_FACC + a] += bb[a] * h
         if in_window:
-            fs[S_EXPO + a] += pbar * h
+            fs[S_EXPO + a] += ff[a] * h
     js[J_PT] = pt + 1
     if not (math.isfinite(fs[S_P]) and math.isfinite(fs[S_P + 1]) and math.isfinite(fs[S_P + 2])):
         js[J_STATUS] = STATUS_NONFINITE
