@@ -132,3 +132,23 @@ def test_electronics_kernels():
     assert a == pytest.approx(b, rel=1e-6)
     kp, ki = default_hall_gains(TwinConfig().actuator, 0.3e-3)
     assert np.all(kp == 0) and np.all(ki > 0)
+
+
+def test_hall_drive_removes_remanence_error():
+    """After a current excursion the poles keep remanent flux at zero current; the Hall
+    loop driving every sensor to its zero-flux reading (the offsets) removes it."""
+    cfg = TwinConfig.seed_1606(hall_noise=0.0)
+    plant = Plant(cfg, seed=7)
+    plant.apply([2.5, 0, -2.0, 0, 1.5, 0])
+    plant.advance(10 * plant.camera_period)
+    plant.apply(np.zeros(6))
+    plant.advance(10 * plant.camera_period)
+    remanent = np.abs(plant.measure().flux).max()
+    full_scale = plant.magnetics.full_scale_flux.max()
+    assert remanent > 0.005 * full_scale
+    plant.set_drive("hall")
+    plant.apply(cfg.hall_offsets)
+    plant.advance(10 * plant.camera_period)
+    m = plant.measure()
+    assert np.abs(m.flux).max() < 1e-3 * remanent
+    assert np.abs(m.currents).max() > 0.01          # currents now cancel the remanence
