@@ -907,3 +907,34 @@ class Plant:
         finally:
             self._ip[I_FROZEN] = 0
         self._fs[S_SP:S_SP + 6] = 0.0
+
+
+# ----------------------------------------------------------------------------- cache guard
+def _guard_stale_cache() -> None:
+    """Flush the on-disk numba cache of the stepping kernel when a module it calls changed.
+
+    numba invalidates a cached function only when its own source file changes; the
+    kernel inlines/links code from field.py, dynamics.py, electronics.py, camera.py and
+    magnetics.py, so a digest of those files is kept next to the cache.
+    """
+    import hashlib
+    from pathlib import Path
+
+    from .. import field as _field
+    from . import dynamics as _dyn
+    try:
+        from . import magnetics as _mag
+        mods = (_field, _dyn, el, cam, _mag)
+    except ImportError:  # pragma: no cover
+        mods = (_field, _dyn, el, cam)
+    try:
+        digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
+        stamp = Path(advance_kernel._cache._cache_path) / "plant_kernel_deps.sha256"
+        if not stamp.is_file() or stamp.read_text() != digest:
+            advance_kernel._cache.flush()
+            stamp.write_text(digest)
+    except Exception:  # noqa: BLE001 - never fail the import over the cache
+        pass
+
+
+_guard_stale_cache()
