@@ -1,6 +1,21 @@
-"""The digital twin of the hexapole (PHYSICS.md §7–9): bead dynamics, pole magnetics,
-amplifiers, Hall sensors, measurement coils, camera; one ``Plant`` with
-``apply`` / ``advance`` / ``measure``."""
+"""The digital twin of the hexapole (PHYSICS.md §7–9).
+
+One :class:`Plant` exposes the interface a hardware backend would implement::
+
+    plant = Plant(TwinConfig.seed_1606(), seed=0)     # or seed_200(), mode="fast"
+    for k in range(n):
+        m = plant.measure()            # camera position (delayed, noisy), Hall, currents, EMF
+        plant.apply(u)                 # coil currents (A) or, after set_drive("hall"), V
+        plant.advance(plant.camera_period)
+
+Its truth differs from a controller's nominal model: measured K_I, a nonzero charge
+bias, a Langevin bead, hysteretic poles with an eddy lag (full mode), amplifier lag and
+saturation, Hall offsets and noise, a delayed exposure-averaged camera.  Modules:
+``config`` (TwinConfig), ``dynamics`` (exact OU bead steps, forces, drag schedules),
+``electronics`` (amplifier, Hall sensors, PI), ``camera``, ``magnetics`` (pole
+hysteresis), ``plant`` (the compiled multi-rate loop), ``reference`` (the same model
+as plain Python).
+"""
 
 from .config import TwinConfig, default_inner_rate, default_true_actuator
 from .dynamics import (
