@@ -70,3 +70,15 @@ def test_frame_index_and_time():
         m = plant.step()
         assert m.frame_index == k
         assert m.t == pytest.approx(k / 200.0, rel=1e-12)
+
+
+def test_fast_mode_exposure_substeps():
+    """Fast mode picks bead sub-steps that represent the exposure fraction."""
+    for e, expected in ((1.0, 1.0), (0.5, 0.5)):
+        plant = Plant(TwinConfig.seed_1606(mode="fast", exposure=e), seed=0)
+        assert plant.effective_exposure == pytest.approx(expected)
+    plant = Plant(TwinConfig.seed_1606(mode="fast", exposure=0.3), seed=0)
+    assert abs(plant.effective_exposure - 0.3) <= 0.02
+    T = plant.camera_period
+    assert plant.effective_loop_delay() == pytest.approx(
+        (3 + plant.effective_exposure / 2 + 0.5) * T + 1 / (2 * np.pi * 10e3))

@@ -55,10 +55,6 @@ def _default_bead_block(n_inner: int, max_block: int = 8) -> int:
     return max(b for b in range(1, max_block + 1) if n_inner % b == 0)
 
 
-_AUTO_FIELDS = ("inner_rate", "camera_delay_samples", "bead_block", "hysteresis",
-                "amplifier_limit")
-
-
 @dataclass(frozen=True)
 class TwinConfig:
     """All parameters of the digital twin (SI units).
@@ -86,8 +82,10 @@ class TwinConfig:
     bead_block : int, optional
         Inner steps per bead step in full mode (the block-averaged flux drives a held
         force); must divide inner_rate/camera_rate (default: largest divisor <= 8).
-    fast_substeps : int
-        Bead steps per camera frame in fast mode; must divide inner_rate/camera_rate.
+    fast_substeps : int, optional
+        Bead steps per camera frame in fast mode; must divide inner_rate/camera_rate
+        (default 1 for full exposure, else the smallest divisor that represents the
+        exposure fraction to within 0.02).
     temperature : float
         K.
     drag : array (3,) or None
@@ -133,7 +131,7 @@ class TwinConfig:
     inner_rate: float | None = None
     mode: str = "full"
     bead_block: int | None = None
-    fast_substeps: int = 1
+    fast_substeps: int | None = None
     temperature: float = 295.0
     drag: np.ndarray | None = field(default_factory=lambda: np.array(SEED_DRAG_1606))
     fluid: Fluid = field(default_factory=Fluid.water)
@@ -191,6 +189,12 @@ class TwinConfig:
             raise ValueError(f"bead_block: expected a divisor of inner_rate/camera_rate "
                              f"({n_inner}), got {bb}")
         s(self, "bead_block", bb)
+        if self.fast_substeps is None:
+            auto.add("fast_substeps")
+            divisors = [d for d in range(1, n_inner + 1) if n_inner % d == 0]
+            s(self, "fast_substeps", next(
+                (d for d in divisors if abs(max(1, round(ex * d)) / d - ex) <= 0.02),
+                divisors[-1]))
         fs = as_int(self.fast_substeps, "fast_substeps", minimum=1)
         if n_inner % fs:
             raise ValueError(f"fast_substeps: expected a divisor of inner_rate/camera_rate "
