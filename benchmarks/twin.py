@@ -35,18 +35,22 @@ def _setup(cls, cfg):
 
 
 def _rate(cls, cfg, sim_seconds, repeats=5):
-    """(best, median) simulated-seconds per wall-second over ``repeats`` runs of
+    """(best, median) simulated-seconds per wall-second and the median per CPU-second
+    (process time; robust to other jobs sharing the cores) over ``repeats`` runs of
     sim_seconds/repeats each (after a warm-up)."""
     plant = _setup(cls, cfg)
     plant.step()                                           # compile / warm up
     frames = max(1, int(round(sim_seconds * cfg.camera_rate / repeats)))
-    rates = []
+    rates, cpu_rates = [], []
     for _ in range(repeats):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         plant.advance(frames * plant.camera_period)
         wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
         rates.append(frames * plant.camera_period / wall)
-    return max(rates), float(np.median(rates))
+        cpu_rates.append(frames * plant.camera_period / max(cpu, 1e-9))
+    return max(rates), float(np.median(rates)), float(np.median(cpu_rates))
 
 
 def _loop_rate(cfg, frames):
@@ -73,12 +77,13 @@ def main(argv=None):
              ("full_inner_loop_hysteresis", full, 20.0, 0.1 if q else 1.0,
               0.0012 if q else 0.006))
     for name, cfg, target, sim_c, sim_ref in cases:
-        compiled, compiled_median = _rate(Plant, cfg, sim_c)
-        reference, _ = _rate(ReferencePlant, cfg, sim_ref, repeats=1)
+        compiled, compiled_median, compiled_cpu = _rate(Plant, cfg, sim_c)
+        reference, _, reference_cpu = _rate(ReferencePlant, cfg, sim_ref, repeats=1)
         out[name] = {
             "mode": cfg.mode, "hysteresis": cfg.hysteresis, "camera_rate_hz": cfg.camera_rate,
             "inner_rate_hz": cfg.inner_rate, "simulated_s": sim_c,
             "compiled": compiled, "compiled_median": compiled_median,
+            "compiled_per_cpu_s": compiled_cpu, "baseline_per_cpu_s": reference_cpu,
             "baseline": "plain-Python reference (ReferencePlant)",
             "baseline_value": reference, "ratio_vs_baseline": compiled / reference,
             "target": target, "meets_target": bool(compiled >= target),
