@@ -33,7 +33,9 @@ def test_exposure_fraction():
     cfg = TwinConfig.seed_1606(mode="full", exposure=0.5, drag=np.full(3, 1e3),
                                camera_noise=np.zeros(3), hysteresis=False)
     plant = Plant(cfg, seed=2)
-    assert plant.effective_exposure == pytest.approx(16 / 31)
+    assert abs(plant.effective_exposure - 0.5) <= 1 / 8    # 8 bead steps per frame
+    start = round((1 - plant.effective_exposure) * 62)
+    assert start > 20
     plant.advance_steps(20)                    # 20 of 62 inner steps: before the window
     plant.set_position([1e-6, 0, 0])
     plant.advance_steps(42)

@@ -145,7 +145,9 @@ def test_bad_parameters_raise():
     with pytest.raises(ValueError, match="exposure"):
         TwinConfig(exposure=1.5)
     with pytest.raises(ValueError, match="bead_block"):
-        TwinConfig(bead_block=5)
+        TwinConfig(bead_block=63)
+    with pytest.raises(ValueError, match="bead_block"):
+        TwinConfig(bead_block=0)
     with pytest.raises(ValueError, match="fast_substeps"):
         TwinConfig(mode="fast", fast_substeps=4)
     with pytest.raises(ValueError, match="hysteresis"):
@@ -210,3 +212,24 @@ def test_toml_round_trip(tmp_path):
     cfg2 = TwinConfig.seed_1606(hysteresis_params=hp, mode="full")
     back2 = TwinConfig.load(cfg2.save(tmp_path / "twin2.toml"))
     assert back2.hysteresis_params == hp and back2.hysteresis
+
+
+@pytest.mark.parametrize("mode,block", [("full", 8), ("full", 5), ("fast", None)])
+def test_uneven_advance_splits(mode, block):
+    """Advancing by arbitrary inner-step counts (partial bead steps, blocks that do not
+    divide the frame) keeps time, frames and the random-stream bookkeeping consistent,
+    and the statistics of free diffusion unchanged."""
+    kw = {} if block is None else {"bead_block": block}
+    cfg = TwinConfig.seed_1606(mode=mode, hysteresis=False, **kw)
+    plant = Plant(cfg, seed=3)
+    rng = np.random.default_rng(1)
+    total = 0
+    for _ in range(200):
+        n = int(rng.integers(1, 140))
+        plant.advance_steps(n)
+        total += n
+    m = plant.measure()
+    assert plant.inner_steps == total
+    assert m.frame_index == total // cfg.inner_per_frame
+    assert m.t == pytest.approx(total / cfg.inner_rate, rel=1e-12)
+    assert np.all(np.isfinite(m.true_position))

@@ -52,7 +52,7 @@ def default_inner_rate(camera_rate: float, target: float = 100e3) -> float:
 
 
 def _default_bead_block(n_inner: int, max_block: int = 8) -> int:
-    return max(b for b in range(1, max_block + 1) if n_inner % b == 0)
+    return min(max_block, n_inner)
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,8 @@ class TwinConfig:
         ``fast_substeps`` times per camera frame.
     bead_block : int, optional
         Inner steps per bead step in full mode (the block-averaged flux drives a held
-        force); must divide inner_rate/camera_rate (default: largest divisor <= 8).
+        force), default 8 (≈ 80 µs); blocks restart at every frame, so the last block of
+        a frame is shorter when it does not divide inner_rate/camera_rate.
     fast_substeps : int, optional
         Bead steps per camera frame in fast mode; must divide inner_rate/camera_rate
         (default 1 for full exposure, else the smallest divisor that represents the
@@ -185,9 +186,9 @@ class TwinConfig:
             auto.add("bead_block")
             s(self, "bead_block", _default_bead_block(n_inner))
         bb = as_int(self.bead_block, "bead_block", minimum=1)
-        if n_inner % bb:
-            raise ValueError(f"bead_block: expected a divisor of inner_rate/camera_rate "
-                             f"({n_inner}), got {bb}")
+        if bb > n_inner:
+            raise ValueError(f"bead_block: expected at most inner_rate/camera_rate "
+                             f"({n_inner}) inner steps, got {bb}")
         s(self, "bead_block", bb)
         if self.fast_substeps is None:
             auto.add("fast_substeps")

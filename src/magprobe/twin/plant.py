@@ -96,7 +96,6 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
     n0 = js[J_N] - k
     t0 = n0 * dt
     m = ip[I_M]
-    bsz = ip[I_B]
     pos0 = js[J_POSF] - k          # inner steps into the frame at the step's start
     # magnetic force at the step's start position (in {a}, then to {m})
     r2 = 0.0
@@ -116,7 +115,7 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
     if di > drags.shape[0] - 1:
         di = drags.shape[0] - 1
     pt = js[J_PT]
-    in_window = pos0 >= m - ip[I_W] * bsz
+    in_window = pos0 >= ip[I_W]
     if h != fs[S_CH] or drags[di, 0] != fs[S_CDRAG] or drags[di, 1] != fs[S_CDRAG + 1] \
             or drags[di, 2] != fs[S_CDRAG + 2]:
         for a in range(3):
@@ -249,6 +248,7 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
     """Advance the twin by ``n`` inner steps (state arrays updated in place)."""
     dt = fp[P_DT]
     bsz = ip[I_B]
+    m = ip[I_M]
     pa = np.empty(3)
     bb = np.empty(3)
     ff = np.empty(3)
@@ -306,8 +306,9 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
             js[J_POSF] += 1
             js[J_BLK] += 1
             acc += 1
-            if js[J_BLK] == bsz or j == n - 1:
-                if js[J_BLK] == bsz:
+            end_blk = js[J_BLK] == bsz or js[J_POSF] == m
+            if end_blk or j == n - 1:
+                if end_blk:
                     js[J_BLK] = 0
                 k = acc
                 acc = 0
@@ -334,6 +335,8 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
     _fast_coefs(bsz * dt, tau_a, tau_h, fp[P_TAUCL:P_TAUCL + 6], cfull)
     while remaining > 0:
         k = bsz - js[J_BLK]
+        if k > m - js[J_POSF]:
+            k = m - js[J_POSF]
         if k > remaining:
             k = remaining
         h = k * dt
@@ -402,7 +405,7 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
         js[J_N] += k
         js[J_POSF] += k
         js[J_BLK] += k
-        if js[J_BLK] == bsz:
+        if js[J_BLK] == bsz or js[J_POSF] == m:
             js[J_BLK] = 0
         remaining -= k
         _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, thermal, ring,
@@ -513,7 +516,8 @@ class Plant:
     initial_position : array (3,), m in {m}
     """
 
-    def __init__(self, config: TwinConfig | None = None, seed=0, initial_position=(0.0, 0.0, 0.0)):
+    def __init__(self, config: TwinConfig | None = None, seed=0,
+                 initial_position=(0.0, 0.0, 0.0)):
         cfg = TwinConfig.seed_1606() if config is None else config
         if not isinstance(cfg, TwinConfig):
             raise TypeError(f"config: expected a TwinConfig, got {type(cfg).__name__}")
@@ -534,9 +538,11 @@ class Plant:
         m = cfg.inner_per_frame
         self._m = m
         self._bsz = m // cfg.fast_substeps if cfg.mode == "fast" else cfg.bead_block
-        nblk = m // self._bsz
-        self._w = cam.exposure_blocks(cfg.exposure, nblk)
-        self._exposure_eff = self._w / nblk
+        nblk = -(-m // self._bsz)                     # bead steps per frame
+        self._pieces_per_frame = nblk
+        w = cam.exposure_blocks(cfg.exposure, nblk)
+        self._window_start = (nblk - w) * self._bsz   # inner steps into the frame
+        self._exposure_eff = (m - self._window_start) / m
         dt = cfg.inner_period
         self._dt = dt
         self._tmat = np.ascontiguousarray(act.current_to_flux)
@@ -579,12 +585,12 @@ class Plant:
         fp[P_DH:P_DH + 6] = act.hall_gains
         fp[P_OFF:P_OFF + 6] = cfg.hall_offsets
         fp[P_VALID] = act.valid_radius
-        fp[P_WINT] = self._w * self._bsz * dt
+        fp[P_WINT] = (m - self._window_start) * dt
         self._fp = fp
         ip = np.zeros(I_SIZE, dtype=np.int64)
         ip[I_M] = m
         ip[I_B] = self._bsz
-        ip[I_W] = self._w
+        ip[I_W] = self._window_start
         ip[I_D] = cfg.camera_delay_samples
         ip[I_FAST] = 1 if cfg.mode == "fast" else 0
         ip[I_HYST] = 1 if (cfg.hysteresis and HAVE_MAGNETICS) else 0
@@ -798,7 +804,12 @@ class Plant:
         m = self._m
         bsz = self._bsz
         n1 = n0 + k
-        pieces = n1 // bsz - n0 // bsz + (1 if n1 % bsz else 0)
+        ppf = self._pieces_per_frame
+        # bead-step boundaries: every bsz inner steps from each frame start, and frame ends
+        c1 = (n1 // m) * ppf + (n1 % m) // bsz
+        c0 = (n0 // m) * ppf + (n0 % m) // bsz
+        r1 = n1 % m
+        pieces = c1 - c0 + (0 if (r1 == 0 or r1 % bsz == 0) else 1)
         frames = n1 // m - n0 // m
         hall_rows = pieces if self._fast else k
         th, hl, cm, dr = self._thermal, self._halln, self._camn, self._dropu
@@ -838,6 +849,10 @@ class Plant:
                      self._ring, self._ring_ok, wave_arr)
         if wave is not None:
             self._ip[I_WAVE] = 0
+        if (js[J_PT] - th.ptr != pieces or js[J_PH] - hl.ptr != hall_rows
+                or js[J_PC] - cm.ptr != frames or js[J_PD] - dr.ptr != drops) \
+                and not js[J_STATUS]:      # pragma: no cover - an internal consistency check
+            raise RuntimeError("Plant: random-stream bookkeeping mismatch (a twin bug)")
         th.ptr = int(js[J_PT])
         hl.ptr = int(js[J_PH])
         cm.ptr = int(js[J_PC])
