@@ -68,7 +68,9 @@ S_P, S_I, S_FLUX, S_HF, S_HV, S_EMF, S_XI, S_FSUM = 0, 3, 9, 15, 21, 27, 33, 39
 S_EXPO, S_FACC, S_FLAST, S_SP, S_FHELD, S_CDRAG, S_CH, S_COEF, S_LAST = \
     45, 48, 51, 54, 60, 63, 66, 67, 82
 S_FSP = 85          # T_I · current set-point (fast mode), Wb
-S_SIZE = 91
+# contact-step OU coefficients and their cache keys (stiffness, h, drag)
+S_CK, S_COEFC, S_CHC, S_CDRAGC = 91, 94, 109, 110
+S_SIZE = 113
 # float params
 P_DT, P_TAUA, P_TAUH, P_LIM, P_DAC, P_KT, P_NM, P_MS, P_LA, P_ALPHA = range(10)
 P_CAMSIG, P_PDROP, P_HSIG, P_DH, P_OFF, P_KP, P_KI, P_TAUCL = 10, 13, 14, 15, 21, 27, 33, 39
@@ -94,7 +96,6 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
     n0 = js[J_N] - k
     t0 = n0 * dt
     m = ip[I_M]
-    bsz = ip[I_B]
     pos0 = js[J_POSF] - k          # inner steps into the frame at the step's start
     # magnetic force at the step's start position (in {a}, then to {m})
     r2 = 0.0
@@ -108,22 +109,13 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
         js[J_STATUS] = STATUS_LEFT_REGION if r2 == r2 else STATUS_NONFINITE
         return
     force_point(pa, charges, fbar, fp[P_ALPHA], fp[P_MS], fp[P_LA], ip[I_LANG] != 0, bb, ff)
-    if ip[I_CONTACT] != 0:
-        for a in range(3):
-            fc[a] = fs[S_P + a]
-        contact_force(fc, hmap, fp[P_CPAR], fp[P_CPAR + 1], fp[P_CPAR + 2],
-                      fp[P_CPAR + 3], fp[P_CPAR + 4], fp[P_CPAR + 5], fc)
-    else:
-        fc[0] = 0.0
-        fc[1] = 0.0
-        fc[2] = 0.0
     di = js[J_NFR] - js[J_DRAG0]
     if di < 0:
         di = 0
     if di > drags.shape[0] - 1:
         di = drags.shape[0] - 1
     pt = js[J_PT]
-    in_window = pos0 >= m - ip[I_W] * bsz
+    in_window = pos0 >= ip[I_W]
     if h != fs[S_CH] or drags[di, 0] != fs[S_CDRAG] or drags[di, 1] != fs[S_CDRAG + 1] \
             or drags[di, 2] != fs[S_CDRAG + 2]:
         for a in range(3):
@@ -131,25 +123,76 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
                             fs[S_COEF + 5 * a:S_COEF + 5 * a + 5])
             fs[S_CDRAG + a] = drags[di, a]
         fs[S_CH] = h
+    frozen = ip[I_FROZEN] != 0
+    # free step (magnetic + held external forces, spring exact)
     for a in range(3):
         fmag = 0.0
         for b in range(3):
             fmag += rot[a, b] * ff[b]
-        fext = fp[P_FCONST + a] + fs[S_FHELD + a] + fc[a]
+        bb[a] = fmag                      # magnetic force in {m}
+    for a in range(3):
+        fmag = bb[a]
+        fext = fp[P_FCONST + a] + fs[S_FHELD + a]
         for q in range(steps.shape[0]):
             if t0 >= steps[q, 0]:
                 fext += steps[q, 1 + a]
         p0 = fs[S_P + a]
-        if ip[I_FROZEN] != 0:
-            p1 = p0
-            pbar = p0
+        ftot = fmag + fext - fp[P_KSPR + a] * (p0 - fp[P_ANCH + a])
+        fc[a] = ftot                      # total force at p0 without the contact
+        if frozen:
+            pa[a] = p0
+            ff[a] = p0
         else:
-            p1, pbar = ou_step(p0, fmag + fext, fp[P_KSPR + a], fp[P_ANCH + a], fs,
-                               S_COEF + 5 * a, thermal[pt, 2 * a], thermal[pt, 2 * a + 1])
-        fs[S_P + a] = p1
-        fs[S_FACC + a] += fmag * h
+            p1, pbar = ou_step(p0, ftot, 0.0, 0.0, fs, S_COEF + 5 * a, thermal[pt, 2 * a],
+                               thermal[pt, 2 * a + 1])
+            pa[a] = p1                    # pa, ff reused: end position and step average
+            ff[a] = pbar
+    if ip[I_CONTACT] != 0 and not frozen:
+        # contact: if the bead touches the surface at the start, or would at the end of
+        # the free step, redo the step with the penalty force linearized at the start
+        # (local stiffness kc·n_a² per axis, integrated exactly by the OU step; the
+        # linear extension keeps stiff contacts stable at any step length)
+        kc = fp[P_CPAR + 4]
+        p_start = np.empty(3)
+        f_c = np.empty(3)
+        for a in range(3):
+            p_start[a] = fs[S_P + a]
+        c0, n0_, n1_, n2_, gap0 = contact_force(p_start, hmap, fp[P_CPAR], fp[P_CPAR + 1],
+                                                fp[P_CPAR + 2], fp[P_CPAR + 3], kc,
+                                                fp[P_CPAR + 5], f_c)
+        use = c0 > 0.0
+        if not use:
+            c1, _, _, _, _ = contact_force(pa, hmap, fp[P_CPAR], fp[P_CPAR + 1], fp[P_CPAR + 2],
+                                           fp[P_CPAR + 3], kc, fp[P_CPAR + 5], f_c)
+            use = c1 > 0.0
+        if use:
+            kk0 = fp[P_KSPR] + kc * n0_ * n0_
+            kk1 = fp[P_KSPR + 1] + kc * n1_ * n1_
+            kk2 = fp[P_KSPR + 2] + kc * n2_ * n2_
+            if h != fs[S_CHC] or kk0 != fs[S_CK] or kk1 != fs[S_CK + 1] or \
+                    kk2 != fs[S_CK + 2] or drags[di, 0] != fs[S_CDRAGC] or \
+                    drags[di, 1] != fs[S_CDRAGC + 1] or drags[di, 2] != fs[S_CDRAGC + 2]:
+                fs[S_CK] = kk0
+                fs[S_CK + 1] = kk1
+                fs[S_CK + 2] = kk2
+                for a in range(3):
+                    ou_coefficients(drags[di, a], fs[S_CK + a], h, fp[P_KT],
+                                    fs[S_COEFC + 5 * a:S_COEFC + 5 * a + 5])
+                    fs[S_CDRAGC + a] = drags[di, a]
+                fs[S_CHC] = h
+            f_c[0] = -kc * gap0 * n0_
+            f_c[1] = -kc * gap0 * n1_
+            f_c[2] = -kc * gap0 * n2_
+            for a in range(3):
+                p1, pbar = ou_step(p_start[a], fc[a] + f_c[a], 0.0, 0.0, fs, S_COEFC + 5 * a,
+                                   thermal[pt, 2 * a], thermal[pt, 2 * a + 1])
+                pa[a] = p1
+                ff[a] = pbar
+    for a in range(3):
+        fs[S_P + a] = pa[a]
+        fs[S_FACC + a] += bb[a] * h
         if in_window:
-            fs[S_EXPO + a] += pbar * h
+            fs[S_EXPO + a] += ff[a] * h
     js[J_PT] = pt + 1
     if not (math.isfinite(fs[S_P]) and math.isfinite(fs[S_P + 1]) and math.isfinite(fs[S_P + 2])):
         js[J_STATUS] = STATUS_NONFINITE
@@ -157,11 +200,15 @@ def _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, therm
     if js[J_POSF] == m:
         js[J_POSF] = 0
         pc = js[J_PC]
-        pd = js[J_PD]
+        if fp[P_PDROP] > 0.0:          # the drop stream is only consumed when drops can occur
+            pd = js[J_PD]
+            u_drop = dropu[pd]
+            js[J_PD] = pd + 1
+        else:
+            u_drop = 1.0
         cam.finish_frame(js[J_NFR], fs, S_EXPO, S_LAST, fp[P_WINT], fp, P_CAMSIG, camn, pc,
-                         dropu[pd], fp[P_PDROP], ring, ring_ok)
+                         u_drop, fp[P_PDROP], ring, ring_ok)
         js[J_PC] = pc + 1
-        js[J_PD] = pd + 1
         js[J_NFR] += 1
         period = m * dt
         for a in range(3):
@@ -201,6 +248,7 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
     """Advance the twin by ``n`` inner steps (state arrays updated in place)."""
     dt = fp[P_DT]
     bsz = ip[I_B]
+    m = ip[I_M]
     pa = np.empty(3)
     bb = np.empty(3)
     ff = np.empty(3)
@@ -258,8 +306,9 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
             js[J_POSF] += 1
             js[J_BLK] += 1
             acc += 1
-            if js[J_BLK] == bsz or j == n - 1:
-                if js[J_BLK] == bsz:
+            end_blk = js[J_BLK] == bsz or js[J_POSF] == m
+            if end_blk or j == n - 1:
+                if end_blk:
                     js[J_BLK] = 0
                 k = acc
                 acc = 0
@@ -286,6 +335,8 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
     _fast_coefs(bsz * dt, tau_a, tau_h, fp[P_TAUCL:P_TAUCL + 6], cfull)
     while remaining > 0:
         k = bsz - js[J_BLK]
+        if k > m - js[J_POSF]:
+            k = m - js[J_POSF]
         if k > remaining:
             k = remaining
         h = k * dt
@@ -354,7 +405,7 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
         js[J_N] += k
         js[J_POSF] += k
         js[J_BLK] += k
-        if js[J_BLK] == bsz:
+        if js[J_BLK] == bsz or js[J_POSF] == m:
             js[J_BLK] = 0
         remaining -= k
         _bead_piece(k, fbar, fs, fp, ip, js, charges, rot, drags, steps, hmap, thermal, ring,
@@ -465,7 +516,8 @@ class Plant:
     initial_position : array (3,), m in {m}
     """
 
-    def __init__(self, config: TwinConfig | None = None, seed=0, initial_position=(0.0, 0.0, 0.0)):
+    def __init__(self, config: TwinConfig | None = None, seed=0,
+                 initial_position=(0.0, 0.0, 0.0)):
         cfg = TwinConfig.seed_1606() if config is None else config
         if not isinstance(cfg, TwinConfig):
             raise TypeError(f"config: expected a TwinConfig, got {type(cfg).__name__}")
@@ -486,9 +538,11 @@ class Plant:
         m = cfg.inner_per_frame
         self._m = m
         self._bsz = m // cfg.fast_substeps if cfg.mode == "fast" else cfg.bead_block
-        nblk = m // self._bsz
-        self._w = cam.exposure_blocks(cfg.exposure, nblk)
-        self._exposure_eff = self._w / nblk
+        nblk = -(-m // self._bsz)                     # bead steps per frame
+        self._pieces_per_frame = nblk
+        w = cam.exposure_blocks(cfg.exposure, nblk)
+        self._window_start = (nblk - w) * self._bsz   # inner steps into the frame
+        self._exposure_eff = (m - self._window_start) / m
         dt = cfg.inner_period
         self._dt = dt
         self._tmat = np.ascontiguousarray(act.current_to_flux)
@@ -531,12 +585,12 @@ class Plant:
         fp[P_DH:P_DH + 6] = act.hall_gains
         fp[P_OFF:P_OFF + 6] = cfg.hall_offsets
         fp[P_VALID] = act.valid_radius
-        fp[P_WINT] = self._w * self._bsz * dt
+        fp[P_WINT] = (m - self._window_start) * dt
         self._fp = fp
         ip = np.zeros(I_SIZE, dtype=np.int64)
         ip[I_M] = m
         ip[I_B] = self._bsz
-        ip[I_W] = self._w
+        ip[I_W] = self._window_start
         ip[I_D] = cfg.camera_delay_samples
         ip[I_FAST] = 1 if cfg.mode == "fast" else 0
         ip[I_HYST] = 1 if (cfg.hysteresis and HAVE_MAGNETICS) else 0
@@ -750,7 +804,12 @@ class Plant:
         m = self._m
         bsz = self._bsz
         n1 = n0 + k
-        pieces = n1 // bsz - n0 // bsz + (1 if n1 % bsz else 0)
+        ppf = self._pieces_per_frame
+        # bead-step boundaries: every bsz inner steps from each frame start, and frame ends
+        c1 = (n1 // m) * ppf + (n1 % m) // bsz
+        c0 = (n0 // m) * ppf + (n0 % m) // bsz
+        r1 = n1 % m
+        pieces = c1 - c0 + (0 if (r1 == 0 or r1 % bsz == 0) else 1)
         frames = n1 // m - n0 // m
         hall_rows = pieces if self._fast else k
         th, hl, cm, dr = self._thermal, self._halln, self._camn, self._dropu
@@ -760,8 +819,9 @@ class Plant:
             hl.ensure(hall_rows)
         if cm.ptr + frames > cm.size:
             cm.ensure(frames)
-        if dr.ptr + frames > dr.size:
-            dr.ensure(frames)
+        drops = frames if self._fp[P_PDROP] > 0 else 0
+        if dr.ptr + drops > dr.size:
+            dr.ensure(drops)
         js[J_PT] = th.ptr
         js[J_PH] = hl.ptr
         js[J_PC] = cm.ptr
@@ -789,6 +849,10 @@ class Plant:
                      self._ring, self._ring_ok, wave_arr)
         if wave is not None:
             self._ip[I_WAVE] = 0
+        if (js[J_PT] - th.ptr != pieces or js[J_PH] - hl.ptr != hall_rows
+                or js[J_PC] - cm.ptr != frames or js[J_PD] - dr.ptr != drops) \
+                and not js[J_STATUS]:      # pragma: no cover - an internal consistency check
+            raise RuntimeError("Plant: random-stream bookkeeping mismatch (a twin bug)")
         th.ptr = int(js[J_PT])
         hl.ptr = int(js[J_PH])
         cm.ptr = int(js[J_PC])
@@ -858,3 +922,34 @@ class Plant:
         finally:
             self._ip[I_FROZEN] = 0
         self._fs[S_SP:S_SP + 6] = 0.0
+
+
+# ----------------------------------------------------------------------------- cache guard
+def _guard_stale_cache() -> None:
+    """Flush the on-disk numba cache of the stepping kernel when a module it calls changed.
+
+    numba invalidates a cached function only when its own source file changes; the
+    kernel inlines/links code from field.py, dynamics.py, electronics.py, camera.py and
+    magnetics.py, so a digest of those files is kept next to the cache.
+    """
+    import hashlib
+    from pathlib import Path
+
+    from .. import field as _field
+    from . import dynamics as _dyn
+    try:
+        from . import magnetics as _mag
+        mods = (_field, _dyn, el, cam, _mag)
+    except ImportError:  # pragma: no cover
+        mods = (_field, _dyn, el, cam)
+    try:
+        digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
+        stamp = Path(advance_kernel._cache._cache_path) / "plant_kernel_deps.sha256"
+        if not stamp.is_file() or stamp.read_text() != digest:
+            advance_kernel._cache.flush()
+            stamp.write_text(digest)
+    except Exception:  # noqa: BLE001 - never fail the import over the cache
+        pass
+
+
+_guard_stale_cache()
