@@ -105,7 +105,8 @@ def test_effective_loop_delay():
         T = cfg.camera_period
         tau_a = 1 / (2 * math.pi * cfg.amplifier_bandwidth)
         eddy = cfg.hysteresis and plant.magnetics.params.eddy_time_constant or 0.0
-        expected = (cfg.camera_delay_samples + 0.5 + 0.5) * T + tau_a + eddy
+        expected = (cfg.camera_delay_samples + plant.effective_exposure / 2 + 0.5) * T \
+            + tau_a + eddy
         assert plant.effective_loop_delay() == pytest.approx(expected, rel=1e-12)
     assert 2.4e-3 < Plant(TwinConfig.seed_1606()).effective_loop_delay() < 2.7e-3
 

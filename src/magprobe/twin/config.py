@@ -260,8 +260,15 @@ class TwinConfig:
 
     @classmethod
     def seed_200(cls, **overrides) -> TwinConfig:
-        """The PC setup: 200 Hz camera, 2-frame delay, drags 5.51e-8/1.31e-7."""
-        kw = dict(camera_rate=200.0, camera_delay_samples=2, drag=np.array(SEED_DRAG_200))
+        """The PC setup: 200 Hz camera, 2-frame delay, drags 5.51e-8/1.31e-7.
+
+        The exposure is short (0.2 of the 5 ms frame): the seed calibrated τ_D = 12 ms,
+        2.4 samples, which it explains as 2 samples of measurement delay plus 0.5 of
+        zero-order hold; a full-frame exposure would add another half sample (15 ms).
+        With 0.2 the twin's τ_D is 13.05 ms.
+        """
+        kw = dict(camera_rate=200.0, camera_delay_samples=2, exposure=0.2,
+                  drag=np.array(SEED_DRAG_200))
         kw.update(overrides)
         return cls(**kw)
 
