@@ -80,3 +80,15 @@ def test_hall_inner_loop_removes_the_remanence_offset():
     assert np.mean(off_h) < 0.3 * np.mean(off_c), (off_c, off_h)
     rem = np.max(np.abs(comp.remanent_flux)) / comp.full_scale_flux
     assert 0.005 < rem < 0.1
+
+
+def test_hall_inner_loop_step_response():
+    """Rise time of the Hall inner loop ≈ 0.3 ms (seed 0.32 ms), small overshoot, and the
+    rise-time helper is exact on a first-order response."""
+    from magprobe.experiments.hall import hall_step_response, rise_time
+    r = hall_step_response(TwinConfig.seed_1606(), seed=7)
+    assert np.all((r.rise_time > 0.1e-3) & (r.rise_time < 0.5e-3)), r.rise_time
+    assert np.all(r.overshoot < 0.2)
+    t = np.linspace(0, 5e-3, 5001)
+    tau = 0.2e-3
+    assert rise_time(t, 1 - np.exp(-t / tau), 1.0) == pytest.approx(tau * np.log(9), rel=1e-4)

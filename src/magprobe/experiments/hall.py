@@ -148,3 +148,74 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
                           offset_hall=offsets["hall"], std_current=stds["current"],
                           std_hall=stds["hall"], remanent_flux=remanent,
                           full_scale_flux=full_scale, kp=np.asarray(kp), results=results)
+
+
+@dataclass
+class StepResponse:
+    """Hall-voltage step responses of the inner loop, sampled at the inner rate (SI)."""
+
+    t: np.ndarray              # (n,) s from the step
+    hall: np.ndarray           # (n, 6) V, offsets removed
+    setpoint: np.ndarray       # (6,) V, the step size per pole
+    rise_time: np.ndarray      # (6,) s, 10–90 % (NaN for poles without a step)
+    overshoot: np.ndarray      # (6,) fraction
+
+    def to_dict(self) -> dict:
+        return {"rise_time_s": self.rise_time.tolist(), "overshoot": self.overshoot.tolist(),
+                "setpoint_V": self.setpoint.tolist()}
+
+
+def rise_time(t, y, final):
+    """10–90 % rise time (s) of a response ``y`` toward ``final`` (linear interpolation)."""
+    y = np.asarray(y, dtype=float) / final
+    out = []
+    for level in (0.1, 0.9):
+        k = int(np.argmax(y >= level))
+        if y[k] < level:
+            return np.nan
+        if k == 0:
+            out.append(t[0])
+            continue
+        f = (level - y[k - 1]) / (y[k] - y[k - 1])
+        out.append(t[k - 1] + f * (t[k] - t[k - 1]))
+    return out[1] - out[0]
+
+
+def hall_step_response(config=None, step=None, duration=3e-3, seed=0) -> StepResponse:
+    """Step every pole's Hall set-point at once and record the inner loop (Fig. 4.24).
+
+    Parameters
+    ----------
+    step : array (6,), V
+        Set-point steps (default: the Hall voltage of 0.5 A in each coil).
+    duration : float, s
+        Recorded time after the step.
+    """
+    from ..twin import Plant, TwinConfig
+    config = TwinConfig.seed_1606() if config is None else config
+    plant = Plant(config, seed=seed)
+    plant.degauss()
+    offsets = estimate_hall_offsets(plant, duration=0.01)
+    if step is None:
+        act = config.actuator
+        step = 0.5 * act.mmf_gain * np.abs(np.diag(act.flux_matrix)) / act.hall_gains
+        step = step * np.array([1, -1, 1, -1, 1, -1])
+    step = np.asarray(step, dtype=float)
+    plant.set_drive("hall")
+    plant.apply(offsets)
+    plant.advance(plant.camera_period)
+    plant.apply(offsets + step)
+    n = int(round(duration / plant.inner_period))
+    hall = np.empty((n + 1, 6))
+    hall[0] = plant.measure().hall_voltages - offsets
+    for k in range(1, n + 1):
+        plant.advance_steps(1)
+        hall[k] = plant.measure().hall_voltages - offsets
+    t = np.arange(n + 1) * plant.inner_period
+    # average over the last 20 % for the settled value, robust to sensor noise
+    tail = hall[int(0.8 * n):].mean(axis=0)
+    rt = np.array([rise_time(t, hall[:, i], tail[i]) if step[i] else np.nan
+                   for i in range(6)])
+    over = np.array([np.max(hall[:, i] / tail[i]) - 1 if step[i] else np.nan
+                     for i in range(6)])
+    return StepResponse(t=t, hall=hall, setpoint=step, rise_time=rt, overshoot=over)

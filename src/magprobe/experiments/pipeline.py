@@ -103,7 +103,7 @@ def stage_models(ctx: RunContext):
 def _trapping(ctx: RunContext, rate):
     from .trapping import SEED_STD_NM, trapping_sweep
     dur = 6.0 if ctx.quick else 20.0
-    fr = (0.3, 0.48, 0.65, 1.15) if ctx.quick else None
+    fr = (0.3, 0.48, 0.65, 1.3) if ctx.quick else None
     kw = {} if fr is None else {"fractions": fr}
     sw = trapping_sweep(ctx.twin(rate), duration=dur, seed=ctx.seed + rate,
                         log_dir=ctx.log_dir, progress=ctx.progress, **kw)
@@ -218,8 +218,9 @@ def stage_stabilization(ctx: RunContext):
 
 
 def stage_hall(ctx: RunContext):
-    from ..report.figures import hall_figure
-    from .hall import hall_vs_current_trapping
+    from ..report.figures import hall_figure, hall_step_figure
+    from .hall import hall_step_response, hall_vs_current_trapping
+    step = hall_step_response(ctx.twin(1606), seed=ctx.seed + 19)
     comp = hall_vs_current_trapping(ctx.twin(1606), dwell=2.0 if ctx.quick else 3.0,
                                     seed=ctx.seed + 17, log_dir=ctx.log_dir,
                                     progress=ctx.progress)
@@ -231,9 +232,13 @@ def stage_hall(ctx: RunContext):
                                                       "after magnetizing the iron"),
         "hall.steady_error_nm_hall_loop": _m(round(off["hall"], 2), "nm"),
         "hall.remanence_fraction_of_full_scale": _m(round(rem, 4), ""),
+        "hall.rise_time_ms": _m(np.round(step.rise_time * 1e3, 3).tolist(), "ms", seed=0.32,
+                                note="10–90 %, per pole, all set-points stepped at once"),
     }
     return metrics, {"title": "Hall inner loop under hysteresis (Fig. 4.23–4.26)",
-                     "figures": [(hall_figure(comp), "Trapping error with current drive and "
+                     "figures": [(hall_step_figure(step), "Step responses of the Hall inner "
+                                                          "loop"),
+                                 (hall_figure(comp), "Trapping error with current drive and "
                                                      "with the Hall inner loop")],
                      "text": "Remanence biases the current-driven trap; driving the Hall "
                              "voltages removes the offset."}

@@ -20,7 +20,7 @@ from .common import config_attrs, controller_model, make_allocator, maybe_log, s
 
 #: The seed's minimum Brownian standard deviations (nm, x, y, z), §3.5.
 SEED_STD_NM = {1606: (31.68, 30.65, 27.34), 200: (51.97, 51.55, 36.32)}
-DEFAULT_FRACTIONS = (0.25, 0.35, 0.42, 0.48, 0.55, 0.65, 0.8, 1.15)
+DEFAULT_FRACTIONS = (0.25, 0.35, 0.42, 0.48, 0.55, 0.65, 0.8, 1.3)
 
 
 @dataclass

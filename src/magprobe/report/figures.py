@@ -120,3 +120,20 @@ def hall_figure(comparison):
     axs[1].legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def hall_step_figure(response):
+    """Hall-voltage step responses of the inner loop, normalized (Fig. 4.24)."""
+    fig, ax = plt.subplots(figsize=(5.2, 3.6))
+    for i in range(6):
+        if response.setpoint[i]:
+            ax.plot(response.t * 1e3, response.hall[:, i] / response.setpoint[i], lw=1,
+                    label=f"P{i + 1}: {response.rise_time[i] * 1e3:.2f} ms")
+    ax.axhline(0.1, color="k", lw=0.5, ls=":")
+    ax.axhline(0.9, color="k", lw=0.5, ls=":")
+    ax.set_xlabel("t after the step (ms)")
+    ax.set_ylabel("V_H / step")
+    ax.set_title("Hall inner loop: 10–90 % rise times (seed ≈ 0.32 ms)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
