@@ -6,12 +6,12 @@ flux gains in Wb/V, currents in A.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from ._toml import read_table, write_table
 from ._validation import as_array, as_positive
 
 #: Pole unit directions in the actuation frame {a}: P1 +x, P2 −x, P3 +y, P4 −y, P5 +z, P6 −z.
@@ -268,21 +268,11 @@ class Actuator:
 
     def save(self, path) -> Path:
         """Write the actuator as TOML (SI units: m, A/Wb, Wb/V, A)."""
-        import tomli_w
-        path = Path(path)
         header = ("# magprobe actuator (SI units: rho, bias, tip_distance, valid_radius in m;\n"
                   "# reluctance in A/Wb; hall_gains in Wb/V; current_limit in A)\n")
-        path.write_text(header + tomli_w.dumps({"actuator": self.to_dict()}))
-        return path
+        return write_table(path, "actuator", self.to_dict(), header)
 
     @classmethod
     def load(cls, path) -> Actuator:
         """Read an actuator from a TOML file with an ``[actuator]`` table (or top-level keys)."""
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"path: expected an existing TOML file, got {str(path)!r}")
-        try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"path: {path} is not valid TOML ({exc})") from exc
-        return cls.from_dict(data.get("actuator", data))
+        return cls.from_dict(read_table(path, "actuator"))

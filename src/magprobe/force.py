@@ -207,6 +207,12 @@ class ForceModel:
         return m * self.gain[:, None, None]
 
     # ------------------------------------------------------------------ Jacobians
+    def _langevin_factors(self, b):
+        """g(|B|) = m_s L(a|B|)/|B| and h(|B|) = g'(|B|)/|B| for the Langevin bead."""
+        ms, a = self.bead.saturation_moment, self.bead.langevin_a
+        x = a * np.sqrt(np.einsum("...a,...a->...", b, b))
+        return ms * a * fk.langevin_ratio(x), ms * a**3 * fk.langevin_ratio_slope(x)
+
     def _state(self, pa, u):
         phi = u @ self._input_to_flux.T
         s = fk.distribution_matrix(pa, self._charges)
@@ -224,13 +230,10 @@ class ForceModel:
         t = self._input_to_flux
         # d(JB)/dΦ = J S + (dS · B); both (...,3,6)
         djb = np.einsum("...ab,...bi->...ai", jac, s) + np.einsum("...abi,...b->...ai", ds, b)
-        alpha, ms, a = self._alpha_terms()
         if self.linear:
-            dfa = alpha * djb
+            dfa = self.bead.susceptibility * djb
         else:
-            bm = np.sqrt(np.einsum("...a,...a->...", b, b))
-            gfac = ms * a * fk.langevin_ratio(a * bm)
-            hfac = ms * a**3 * fk.langevin_ratio_slope(a * bm)     # g'(|B|)/|B|
+            gfac, hfac = self._langevin_factors(b)
             db = s                                                  # dB/dΦ (...,3,6)
             dfa = (gfac[..., None, None] * djb
                    + hfac[..., None, None] * jb[..., :, None]
@@ -247,13 +250,10 @@ class ForceModel:
         hess = fk.field_hessian(pa, self._charges, phi)             # (...,a,b,c)
         # ∂(J B)_k/∂p_l = Σ_a H_akl B_a + Σ_a J_ak J_al
         djb = np.einsum("...akl,...a->...kl", hess, b) + np.einsum("...ak,...al->...kl", jac, jac)
-        alpha, ms, a = self._alpha_terms()
         if self.linear:
-            dfa = alpha * djb
+            dfa = self.bead.susceptibility * djb
         else:
-            bm = np.sqrt(np.einsum("...a,...a->...", b, b))
-            gfac = ms * a * fk.langevin_ratio(a * bm)
-            hfac = ms * a**3 * fk.langevin_ratio_slope(a * bm)
+            gfac, hfac = self._langevin_factors(b)
             # d|B|/dp_l · g'(|B|) = hfac · (J B)_l
             dfa = gfac[..., None, None] * djb + hfac[..., None, None] * jb[..., :, None] * \
                 jb[..., None, :]

@@ -6,12 +6,12 @@ Every number defaults to the seed setup (PHYSICS.md §7–9); see :class:`TwinCo
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .._toml import read_table, write_table
 from .._validation import as_array, as_choice, as_int, as_positive, integer_ratio
 from ..actuator import Actuator
 from ..bead import Bead
@@ -362,20 +362,10 @@ class TwinConfig:
 
     def save(self, path) -> Path:
         """Write the configuration as TOML (SI units) under a ``[twin]`` table."""
-        import tomli_w
-        path = Path(path)
-        header = ("# magprobe digital-twin configuration (SI units: Hz, s, m, K, N·s/m, A, V)\n")
-        path.write_text(header + tomli_w.dumps({"twin": self.to_dict()}))
-        return path
+        header = "# magprobe digital-twin configuration (SI units: Hz, s, m, K, N·s/m, A, V)\n"
+        return write_table(path, "twin", self.to_dict(), header)
 
     @classmethod
     def load(cls, path) -> TwinConfig:
         """Read a configuration written by :meth:`save` (missing keys take defaults)."""
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"path: expected an existing TOML file, got {str(path)!r}")
-        try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"path: {path} is not valid TOML ({exc})") from exc
-        return cls.from_dict(data.get("twin", data))
+        return cls.from_dict(read_table(path, "twin"))
