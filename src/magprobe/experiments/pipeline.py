@@ -81,19 +81,16 @@ def stage_models(ctx: RunContext):
                                        note="optimal at the centre (PHYSICS.md §6)"),
         "allocation.norm_A_10pN_111": _m(float(np.linalg.norm(i_d)), "A", seed=0.685),
     }
-    figures = []
-    try:
-        from ..allocation import figures as afig
-        for name, caption in (("centre_comparison_figure",
-                               "Currents per force orientation at the centre: optimal vs "
-                               "constant constraints (Fig. 2.8/2.9)"),
-                              ("envelope_figure",
-                               "Force envelopes under the current limit (Fig. 2.21/3.6)")):
-            fn = getattr(afig, name, None)
-            if fn is not None:
-                figures.append((fn(model), caption))
-    except ImportError:
-        pass
+    from ..allocation import fig_currents_vs_orientation, fig_envelopes
+    figures = [
+        (fig_currents_vs_orientation(model), "Currents per force orientation at the centre "
+                                             "(10 pN): optimal vs constant constraints "
+                                             "(Fig. 2.8/2.9)"),
+        (fig_envelopes(model, n_directions=24 if ctx.quick else 72,
+                       infinity=not ctx.quick),
+         "Force envelopes under the current limit at 0, 20, 40 µm, 3 A and 1.5 A: "
+         "constant constraints, 2-norm optimal, ∞-norm optimal (Fig. 2.21/3.6)"),
+    ]
     return metrics, {"title": "Models and allocation", "figures": figures,
                      "text": "Point-charge field model of the hexapole (ρ = 900 µm), "
                              "current-based force model and the exact minimum-norm "
