@@ -83,3 +83,16 @@ def test_optimal_at_centre_matches_exact(model):
     # constant constraints cost more than the optimum
     cc = np.linalg.norm(ConstantConstraints(model).solve(np.zeros(3), f), axis=1)
     assert np.all(cc >= opt.norm * (1 - 1e-9))
+
+
+def test_hall_model(model):
+    hall = model.with_(inputs="hall")
+    cc = ConstantConstraints(hall)                 # default c0 in volts, scaled for 10 pN
+    assert 0.05 < np.linalg.norm(cc.c0) < hall.input_limit
+    ex = ConstantConstraints(hall, exact=True)
+    p = np.array([[0, 0, 0], [15e-6, -10e-6, 5e-6]])
+    f = np.array([[5e-12, -3e-12, 8e-12], [-6e-12, 2e-12, 1e-12]])
+    res = ex.solve(p, f, full_output=True)
+    assert np.max(res.force_error) <= 1e-9
+    lin = cc.solve(p, f, full_output=True)
+    assert np.all(lin.force_error < 0.2)           # linearization: close, not exact

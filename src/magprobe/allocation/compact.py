@@ -183,7 +183,8 @@ class CompactAllocator:
     @classmethod
     def fit(cls, model, *, half_width: float = 45e-6, n_theta: int = 37, n_phi: int = 72,
             n_grid: int = 7, method: str = "ls", basis: str = "quadratic",
-            taylor_step: float = 1e-6, outside: str = "raise", allocator=None):
+            taylor_step: float = 1e-6, outside: str = "raise", allocator=None,
+            continuation_steps: int = 3):
         """Fit the compact model to the exact minimum-norm solutions.
 
         Parameters
@@ -205,6 +206,10 @@ class CompactAllocator:
             What :meth:`solve` does outside the cube.
         allocator : OptimalAllocator, optional
             The exact solver (default ``OptimalAllocator(model)``).
+        continuation_steps : int
+            Newton continuation steps from the centre (and from the cell's reference
+            orientation) to each fitted point; where continuation fails the global
+            solution is used (counted in ``meta["continuation_fallbacks"]``).
         """
         model = check_model(model)
         h = as_positive(half_width, "half_width")
@@ -243,7 +248,9 @@ class CompactAllocator:
         coef, fails = kern.fit_cells(
             np.ascontiguousarray(dirs), np.ascontiguousarray(u_nodes), lam_nodes,
             np.ascontiguousarray(xs), h, np.ascontiguousarray(fitmap), exact._charges,
-            exact._t, exact._alpha, exact._w, 3, exact._maxit, exact.n_starts,
+            exact._t, exact._alpha, exact._w, as_int(continuation_steps, "continuation_steps",
+                                                     minimum=1),
+            exact._maxit, exact.n_starts,
             exact.dual_iterations)
         nb = len(BASES[basis])
         if method == "taylor" and nb > 10:

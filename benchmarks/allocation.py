@@ -1,0 +1,207 @@
+"""Allocation benchmark: exact allocator vs scipy SLSQP, warm-started loop latency,
+compact model throughput (Python/numba and generated C).  Prints JSON.
+
+    PYTHONPATH=src python benchmarks/allocation.py [--quick] [--cases N] [--table T.npz]
+
+Baselines (same cases, same run): ``scipy.optimize.minimize(method="SLSQP")`` from one
+random start (what a user would reach for) and from 8 random starts (what it takes
+to find the global minimum).  "global" = the case's norm is within 1e-6 relative of
+the best norm any method found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+import magprobe as mp
+from magprobe.allocation import CompactAllocator, OptimalAllocator
+
+DRIVER = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "mpc.h"
+int main(int argc, char **argv) {
+    int n = atoi(argv[1]), reps = atoi(argv[2]), k, r, bad = 0;
+    double *p = malloc(sizeof(double) * 3 * n), *f = malloc(sizeof(double) * 3 * n);
+    double *u = malloc(sizeof(double) * 6 * n), acc = 0.0;
+    struct timespec t0, t1;
+    srand(1);
+    for (k = 0; k < 3 * n; ++k) {
+        p[k] = 40e-6 * (2.0 * rand() / RAND_MAX - 1.0);
+        f[k] = 1e-11 * (2.0 * rand() / RAND_MAX - 1.0);
+    }
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    for (r = 0; r < reps; ++r) { bad += mpc_solve_batch(n, p, f, u); acc += u[r % (6 * n)]; }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    printf("%.6f %d %g\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec))
+           / ((double)n * reps), bad, acc);
+    return 0;
+}
+"""
+
+
+def slsqp(m, f, x0):
+    fs = np.linalg.norm(f)
+    r = minimize(lambda u: (u @ u, 2 * u), x0, jac=True, method="SLSQP",
+                 constraints=[{"type": "eq",
+                               "fun": lambda u: (np.einsum("a,kab,b->k", u, m, u) - f) / fs,
+                               "jac": lambda u: 2 * np.einsum("kab,b->ka", m, u) / fs}],
+                 options={"ftol": 1e-14, "maxiter": 500})
+    return r.x
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small run (100 cases, small table)")
+    ap.add_argument("--cases", type=int, default=None, help="cases (default 1000; quick 100)")
+    ap.add_argument("--table", default=None, help="a saved CompactAllocator table (.npz)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    n = args.cases or (100 if args.quick else 1000)
+    rng = np.random.default_rng(args.seed)
+    model = mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
+    p = rng.uniform(-45e-6, 45e-6, (n, 3))
+    d = rng.normal(size=(n, 3))
+    f = 10e-12 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    m = model.quadratic_form(p)
+    out = {"cases": n, "seed": args.seed}
+
+    # ---------------------------------------------------------------- exact allocator
+    alloc = OptimalAllocator(model)
+    alloc.solve(p[:2], f[:2])                                      # compile / load cache
+    t0 = time.perf_counter()
+    res = alloc.solve_detailed(p, f)
+    t_detail = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    u_ex = alloc.solve(p, f)
+    t_batch = time.perf_counter() - t0
+    lat = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        alloc.solve(p[i], f[i])
+        lat.append(time.perf_counter() - t0)
+    ferr_ex = np.linalg.norm(model.force(p, u_ex) - f, axis=1) / 10e-12
+
+    # ---------------------------------------------------------------- SLSQP
+    u1 = np.empty((n, 6))
+    lat_s = []
+    for i in range(n):
+        x0 = rng.normal(size=6)
+        t0 = time.perf_counter()
+        u1[i] = slsqp(m[i], f[i], x0)
+        lat_s.append(time.perf_counter() - t0)
+    ferr_s = np.linalg.norm(model.force(p, u1) - f, axis=1) / 10e-12
+    n_multi = min(n, 200 if not args.quick else 50)
+    t0 = time.perf_counter()
+    best_multi = np.full(n, np.inf)
+    for i in range(n_multi):
+        for _ in range(8):
+            x = slsqp(m[i], f[i], rng.normal(size=6))
+            e = np.linalg.norm(np.einsum("a,kab,b->k", x, m[i], x) - f[i]) / 10e-12
+            if e < 1e-7:
+                best_multi[i] = min(best_multi[i], x @ x)
+    t_multi = (time.perf_counter() - t0) / n_multi
+    n_ex = np.sum(u_ex**2, axis=1)
+    n_s = np.where(ferr_s < 1e-6, np.sum(u1**2, axis=1), np.inf)
+    best = np.minimum(np.minimum(n_ex, n_s), best_multi)
+    glob_ex = np.abs(n_ex - best) <= 1e-6 * best
+    glob_s = np.abs(n_s - best) <= 1e-6 * best
+    out["exact"] = {
+        "solves_per_s_batch": n / t_batch, "solves_per_s_detailed": n / t_detail,
+        "median_latency_us_single_call": 1e6 * float(np.median(lat)),
+        "worst_force_error": float(ferr_ex.max()),
+        "worst_kkt_residual": float(res.kkt_residual.max()),
+        "certified_fraction": float(np.mean(res.certified)),
+        "global_minimum_rate": float(np.mean(glob_ex)),
+    }
+    out["slsqp_single_start"] = {
+        "solves_per_s": n / float(np.sum(lat_s)),
+        "median_latency_us": 1e6 * float(np.median(lat_s)),
+        "worst_force_error": float(ferr_s.max()),
+        "converged_rate": float(np.mean(ferr_s < 1e-6)),
+        "global_minimum_rate": float(np.mean(glob_s)),
+    }
+    out["slsqp_8_starts"] = {"cases": n_multi, "median_latency_us_per_case": 1e6 * t_multi,
+                             "global_minimum_rate": float(np.mean(
+                                 np.abs(best_multi[:n_multi] - best[:n_multi])
+                                 <= 1e-6 * best[:n_multi]))}
+    out["speedup_vs_slsqp_single_batch"] = out["exact"]["solves_per_s_batch"] / \
+        out["slsqp_single_start"]["solves_per_s"]
+    out["speedup_vs_slsqp_single_single_call"] = out["slsqp_single_start"][
+        "median_latency_us"] / out["exact"]["median_latency_us_single_call"]
+    out["speedup_vs_slsqp_8_starts_batch"] = (1e6 * t_multi) / (1e6 * t_batch / n)
+
+    # ---------------------------------------------------------------- in-loop (warm)
+    steps = 2000 if not args.quick else 300
+    t = np.arange(steps) / 1606.0
+    pt = np.stack([20e-6 * np.cos(2 * np.pi * 0.5 * t), 20e-6 * np.sin(2 * np.pi * 0.5 * t),
+                   2e-6 * np.sin(2 * np.pi * t)], 1)
+    ft = 10e-12 * np.stack([np.cos(3 * t), np.sin(3 * t), 0.5 + 0 * t], 1)
+    for mode in ("warm", "global"):
+        trk = alloc.tracker(mode)
+        trk.solve(pt[0], ft[0])
+        trk.solve(pt[1], ft[1])
+        trk.reset()
+        ls, us = [], []
+        for i in range(steps):
+            t0 = time.perf_counter()
+            us.append(trk.solve(pt[i], ft[i]))
+            ls.append(time.perf_counter() - t0)
+        us = np.array(us)
+        out[f"tracker_{mode}"] = {
+            "median_latency_us": 1e6 * float(np.median(ls[1:])),
+            "p99_latency_us": 1e6 * float(np.quantile(ls[1:], 0.99)),
+            "sign_flips": int(np.sum(np.sum(us[1:] * us[:-1], axis=1) < 0)),
+            "worst_force_error": float(np.max(np.linalg.norm(model.force(pt, us) - ft, axis=1))
+                                       / 10e-12)}
+
+    # ---------------------------------------------------------------- compact
+    if args.table:
+        comp = CompactAllocator.load(args.table, model=model)
+    else:
+        grid = (7, 12, 3) if args.quick else (19, 36, 5)
+        t0 = time.perf_counter()
+        comp = CompactAllocator.fit(model, n_theta=grid[0], n_phi=grid[1], n_grid=grid[2])
+        out["compact_fit_s"] = time.perf_counter() - t0
+    nn = 200_000 if args.quick else 2_000_000
+    pc = np.ascontiguousarray(rng.uniform(-40e-6, 40e-6, (nn, 3)))
+    fc = np.ascontiguousarray(rng.normal(size=(nn, 3)) * 1e-11)
+    comp.evaluate(pc[:10], fc[:10])
+    t0 = time.perf_counter()
+    comp.evaluate(pc, fc)
+    t_c = time.perf_counter() - t0
+    stats, _ = comp.force_errors(n=5000 if args.quick else 20000, seed=1)
+    out["compact"] = {"table": repr(comp), "evaluations_per_s": nn / t_c,
+                      "force_error": stats}
+    if shutil.which("cc"):
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            comp.to_c(tmp, name="mpc")
+            (tmp / "driver.c").write_text(DRIVER)
+            subprocess.run(["cc", "-std=c99", "-O2", "-o", str(tmp / "bench"),
+                            str(tmp / "driver.c"), str(tmp / "mpc.c"), "-lm"], check=True)
+            line = subprocess.run([str(tmp / "bench"), "10000", "100" if not args.quick else "10"],
+                                  check=True, capture_output=True, text=True).stdout.split()
+            out["compact_c"] = {"ns_per_evaluation": float(line[0]), "compiler": "cc -O2"}
+    out["targets"] = {
+        "speedup_vs_slsqp>=1000": out["speedup_vs_slsqp_single_batch"] >= 1000,
+        "warm_latency_us<=50": out["tracker_warm"]["median_latency_us"] <= 50,
+        "compact_evals_per_s>=1e6": out["compact"]["evaluations_per_s"] >= 1e6,
+    }
+    print(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main()
