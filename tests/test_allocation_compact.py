@@ -87,7 +87,7 @@ def test_outside_cube_and_bad_input(model, coarse):
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
-@pytest.mark.parametrize("basis", ["quadratic", "cubic"])
+@pytest.mark.parametrize("basis", ["quadratic", "quartic"])
 def test_c_export_matches_python(tmp_path, model, basis):
     comp = CompactAllocator.fit(model, n_theta=5, n_phi=8, n_grid=4, basis=basis)
     h, c = comp.to_c(tmp_path, name="mpc")

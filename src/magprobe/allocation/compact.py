@@ -5,8 +5,8 @@ input (the exact minimum-norm solution for |F| = 1 N) is fitted over a cube as a
 polynomial in the position; with the quadratic basis this is exactly the seed's
 I_i ≈ P̄ᵀ C_i(θ, φ) P̄, P̄ = [x, y, z, 1] (10 coefficients per input), either as the
 second-order Taylor expansion at the centre (Eq. 3.5, ``method="taylor"``) or by
-least squares over a grid in the cube (Eq. 3.6, ``method="ls"``).  A cubic basis
-(20 coefficients) is available as the richer option.
+least squares over a grid in the cube (Eq. 3.6, ``method="ls"``).  Cubic (20) and
+quartic (35 coefficients) bases are the richer options.
 
 Evaluation: bilinear interpolation of the coefficients between the four
 surrounding orientations, each corner's ± branch aligned with the first corner's
@@ -37,6 +37,8 @@ BASES = {
 }
 BASES["cubic"] = BASES["quadratic"] + [(3, 0, 0), (0, 3, 0), (0, 0, 3), (2, 1, 0), (2, 0, 1),
                                        (1, 2, 0), (0, 2, 1), (1, 0, 2), (0, 1, 2), (1, 1, 1)]
+BASES["quartic"] = BASES["cubic"] + [(i, j, 4 - i - j) for i in range(4, -1, -1)
+                                     for j in range(4 - i, -1, -1)]
 
 
 def orientation_grid(n_theta: int, n_phi: int):
@@ -142,7 +144,7 @@ class CompactAllocator:
         branches or signs; across cells the table follows the global optimum.
     half_width : float
         Half-width h of the fitted cube, m.
-    basis : {"quadratic", "cubic"}
+    basis : {"quadratic", "cubic", "quartic"}
     method : {"ls", "taylor"}
     """
 
@@ -200,8 +202,8 @@ class CompactAllocator:
         method : {"ls", "taylor"}
             Eq. 3.6 (least squares over the cube) or Eq. 3.5 (Taylor at the centre,
             by central differences of the exact solution with ``taylor_step`` m).
-        basis : {"quadratic", "cubic"}
-            P̄ᵀCP̄ (10 terms) or the full cubic (20 terms).
+        basis : {"quadratic", "cubic", "quartic"}
+            P̄ᵀCP̄ (10 terms), the full cubic (20) or quartic (35) polynomial.
         outside : {"raise", "exact"}
             What :meth:`solve` does outside the cube.
         allocator : OptimalAllocator, optional
