@@ -53,6 +53,8 @@ def test_accuracy_improves_with_grid(model, coarse):
     s1, _ = coarse.force_errors(n=3000, seed=1)
     s2, _ = finer.force_errors(n=3000, seed=1)
     assert s2["p99"] < s1["p99"] and s2["median"] < s1["median"]
+    s3, _ = finer.force_errors(n=3000, seed=1, refine=2)
+    assert s3["median"] < s2["median"] / 10
     tay = CompactAllocator.fit(model, n_theta=13, n_phi=24, method="taylor")
     st, _ = tay.force_errors(n=3000, seed=1)
     assert s2["worst"] < st["worst"]

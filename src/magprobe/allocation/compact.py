@@ -273,26 +273,33 @@ class CompactAllocator:
                              self.n_theta, self.n_phi, out)
         return out, n_out
 
-    def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False):
+    def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False,
+              refine: int = 0):
         """Inputs (..., 6) for forces F_d (..., 3) N at positions p (..., 3) m (model frame).
 
         Raises ``ValueError`` for positions outside the fitted cube unless the
         allocator was built with ``outside="exact"``.
+
+        ``refine=k`` (Python only; needs the model) runs k fixed-point corrections
+        F_c ← F_c + (F_d − F(p, u(F_c))) with the forward model: the median force error
+        drops by ~30× per step; the worst cases (near orientations where the optimum
+        switches branch) are not improved.
         """
         p = as_array(p, "p", last_shape=(3,))
         f = as_array(F_d, "F_d", last_shape=(3,))
         shape = np.broadcast_shapes(p.shape[:-1], f.shape[:-1])
         pl = np.ascontiguousarray(np.broadcast_to(p, shape + (3,)).reshape(-1, 3))
         fl = np.ascontiguousarray(np.broadcast_to(f, shape + (3,)).reshape(-1, 3))
-        u, n_out = self.evaluate(pl, fl)
-        if n_out:
-            bad = np.any(np.abs(pl) > self.half_width, axis=1)
-            if self._exact is None:
-                worst = np.max(np.abs(pl[bad])) * 1e6
-                raise ValueError(f"p: expected positions inside the fitted cube |p_i| <= "
-                                 f"{self.half_width * 1e6:.1f} µm, got {n_out} outside "
-                                 f"(max |p_i| = {worst:.1f} µm)")
-            u[bad] = self._exact.solve(pl[bad], fl[bad])
+        refine = as_int(refine, "refine", minimum=0)
+        if refine and self.model is None:
+            raise ValueError("refine: needs the ForceModel (pass model= to load())")
+        u = self._solve_flat(pl, fl)
+        if refine:
+            pm, _, _, _ = prepare(self.model, pl, fl)
+            fc = fl.copy()
+            for _ in range(refine):
+                fc = fc + (fl - self.model.force(pm, u))
+                u = self._solve_flat(pl, np.ascontiguousarray(fc))
         u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
         if not full_output:
             return u_out.reshape(shape + (6,))
@@ -309,6 +316,18 @@ class CompactAllocator:
             force_error=rs(relative_force_error(fa, fl)), feasible=rs(feasible),
             saturated=rs(saturated), kkt_residual=rs(np.full(n, np.nan)),
             certified=rs(np.zeros(n, dtype=bool)), limit=self.limit)
+
+    def _solve_flat(self, pl, fl):
+        u, n_out = self.evaluate(pl, fl)
+        if n_out:
+            bad = np.any(np.abs(pl) > self.half_width, axis=1)
+            if self._exact is None:
+                worst = np.max(np.abs(pl[bad])) * 1e6
+                raise ValueError(f"p: expected positions inside the fitted cube |p_i| <= "
+                                 f"{self.half_width * 1e6:.1f} µm, got {n_out} outside "
+                                 f"(max |p_i| = {worst:.1f} µm)")
+            u[bad] = self._exact.solve(pl[bad], fl[bad])
+        return u
 
     def c_matrices(self):
         """The quadratic model as symmetric 4×4 matrices C_i with u_i = P̄ᵀ C_i P̄ per unit
@@ -327,7 +346,8 @@ class CompactAllocator:
             out[..., a, b] = out[..., b, a] = c[..., idx] / (2 * h**2)
         return out
 
-    def force_errors(self, model=None, n: int = 20000, seed: int = 0, magnitude: float = 10e-12):
+    def force_errors(self, model=None, n: int = 20000, seed: int = 0, magnitude: float = 10e-12,
+                     refine: int = 0):
         """Relative force errors |F(p, u) − F_d|/|F_d| at n random (p in the cube,
         direction) cases; returns a dict (worst, p99, median, mean) and the errors."""
         model = self.model if model is None else check_model(model)
@@ -337,7 +357,7 @@ class CompactAllocator:
         p = rng.uniform(-self.half_width, self.half_width, (n, 3))
         d = rng.normal(size=(n, 3))
         f = magnitude * d / np.linalg.norm(d, axis=1, keepdims=True)
-        u = self.solve(p, f)
+        u = self.solve(p, f, refine=refine)
         err = relative_force_error(model.force(p, u), f)
         stats = {"worst": float(err.max()), "p99": float(np.quantile(err, 0.99)),
                  "median": float(np.median(err)), "mean": float(err.mean()), "n": n}
