@@ -114,3 +114,16 @@ def test_c_export_matches_python(tmp_path, model, basis):
                         one.ctypes.data_as(dp)) == 1
     assert so.mpc_solve(np.array([np.nan, 0, 0]).ctypes.data_as(dp), f[3].ctypes.data_as(dp),
                         one.ctypes.data_as(dp)) == 2
+
+
+def test_measurement_frame_fit(model):
+    """The compact model of a measurement-frame model: positions and forces in {m}."""
+    mm = model.with_(frame="measurement")
+    comp = CompactAllocator.fit(mm, n_theta=7, n_phi=12, method="taylor")
+    th, ph = np.pi / 6, -np.pi / 3
+    d = orientation_vectors(th, ph) * 1e-11
+    for r in (0.0, 3e-6):
+        p = np.array([r, -r, 0.5 * r])
+        u = comp.solve(p, d)
+        err = np.linalg.norm(mm.force(p, u) - d) / 1e-11
+        assert err < 1e-4, (r, err)

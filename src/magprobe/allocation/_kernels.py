@@ -520,13 +520,14 @@ def _march(p0, d0, p1, d1, u, lam, charges, t, alpha, w, nsteps, maxit):
 
 
 @numba.njit(cache=True)
-def fit_cells(dirs, u_nodes, lam_nodes, xs, half, fitmap, charges, t, alpha, w, nsteps,
+def fit_cells(dirs, u_nodes, lam_nodes, xs, half, rot, fitmap, charges, t, alpha, w, nsteps,
               maxit, n_angles, dual_maxit):
     """Branch-consistent per-cell fits of the compact model.
 
     dirs (nt, np, 3) orientation vectors; u_nodes, lam_nodes (nt, np, 6/3) the global
     unit solutions at the centre (|F| = 1 N); xs (npos, 3) scaled positions; fitmap
-    (nb, npos) linear map from values to coefficients.  Where continuation fails the
+    (nb, npos) linear map from values to coefficients; ``rot`` (3, 3) maps model-frame
+    positions to the actuation frame (p_a = p_m @ rot).  Where continuation fails the
     global solution (sign-aligned) is used instead (counted in the second output).
     Returns coef (nt-1, np, 4, 6, nb) and the number of fallbacks.
     """
@@ -578,7 +579,8 @@ def fit_cells(dirs, u_nodes, lam_nodes, xs, half, fitmap, charges, t, alpha, w, 
                 uc = ucs[c].copy()
                 for q in range(npos):
                     for k in range(3):
-                        pos[k] = xs[q, k] * half
+                        pos[k] = half * (xs[q, 0] * rot[0, k] + xs[q, 1] * rot[1, k]
+                                         + xs[q, 2] * rot[2, k])
                     up, lp, okp = _march(zero, dirs[ik, jk], pos, dirs[ik, jk], uc.copy(),
                                          lcs[c].copy(), charges, t, alpha, w, nsteps, maxit)
                     if not (oks[c] and okp):

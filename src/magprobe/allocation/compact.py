@@ -221,6 +221,8 @@ class CompactAllocator:
         basis = as_choice(basis, "basis", set(BASES))
         model.check_position(np.array([h, h, h]), "half_width")
         exact = OptimalAllocator(model) if allocator is None else allocator
+        if not isinstance(exact, OptimalAllocator) or exact.model is not model:
+            raise TypeError("allocator: expected an OptimalAllocator of the same model")
         theta, phi = orientation_grid(n_theta, n_phi)
         if method == "ls":
             n_grid = as_int(n_grid, "n_grid", minimum=3)
@@ -246,10 +248,12 @@ class CompactAllocator:
             for j in range(1, n_phi):
                 if u_nodes[i, j] @ u_nodes[i, j - 1] < 0:
                     u_nodes[i, j] *= -1
-        pa_ok = model.check_position(xs * h)                         # noqa: F841 (validates)
+        model.check_position(xs * h, "half_width")
+        rot = np.ascontiguousarray(model.actuator.rotation if model.frame == "measurement"
+                                   else np.eye(3))
         coef, fails = kern.fit_cells(
             np.ascontiguousarray(dirs), np.ascontiguousarray(u_nodes), lam_nodes,
-            np.ascontiguousarray(xs), h, np.ascontiguousarray(fitmap), exact._charges,
+            np.ascontiguousarray(xs), h, rot, np.ascontiguousarray(fitmap), exact._charges,
             exact._t, exact._alpha, exact._w, as_int(continuation_steps, "continuation_steps",
                                                      minimum=1),
             exact._maxit, exact.n_starts,
