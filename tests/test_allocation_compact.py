@@ -53,6 +53,8 @@ def test_accuracy_improves_with_grid(model, coarse):
     s1, _ = coarse.force_errors(n=3000, seed=1)
     s2, _ = finer.force_errors(n=3000, seed=1)
     assert s2["p99"] < s1["p99"] and s2["median"] < s1["median"]
+    s3, _ = finer.force_errors(n=3000, seed=1, refine=2)
+    assert s3["median"] < s2["median"] / 10
     tay = CompactAllocator.fit(model, n_theta=13, n_phi=24, method="taylor")
     st, _ = tay.force_errors(n=3000, seed=1)
     assert s2["worst"] < st["worst"]
@@ -87,7 +89,7 @@ def test_outside_cube_and_bad_input(model, coarse):
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
-@pytest.mark.parametrize("basis", ["quadratic", "cubic"])
+@pytest.mark.parametrize("basis", ["quadratic", "quartic"])
 def test_c_export_matches_python(tmp_path, model, basis):
     comp = CompactAllocator.fit(model, n_theta=5, n_phi=8, n_grid=4, basis=basis)
     h, c = comp.to_c(tmp_path, name="mpc")
@@ -112,3 +114,16 @@ def test_c_export_matches_python(tmp_path, model, basis):
                         one.ctypes.data_as(dp)) == 1
     assert so.mpc_solve(np.array([np.nan, 0, 0]).ctypes.data_as(dp), f[3].ctypes.data_as(dp),
                         one.ctypes.data_as(dp)) == 2
+
+
+def test_measurement_frame_fit(model):
+    """The compact model of a measurement-frame model: positions and forces in {m}."""
+    mm = model.with_(frame="measurement")
+    comp = CompactAllocator.fit(mm, n_theta=7, n_phi=12, method="taylor")
+    th, ph = np.pi / 6, -np.pi / 3
+    d = orientation_vectors(th, ph) * 1e-11
+    for r in (0.0, 3e-6):
+        p = np.array([r, -r, 0.5 * r])
+        u = comp.solve(p, d)
+        err = np.linalg.norm(mm.force(p, u) - d) / 1e-11
+        assert err < 1e-4, (r, err)

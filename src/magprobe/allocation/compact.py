@@ -5,8 +5,8 @@ input (the exact minimum-norm solution for |F| = 1 N) is fitted over a cube as a
 polynomial in the position; with the quadratic basis this is exactly the seed's
 I_i ≈ P̄ᵀ C_i(θ, φ) P̄, P̄ = [x, y, z, 1] (10 coefficients per input), either as the
 second-order Taylor expansion at the centre (Eq. 3.5, ``method="taylor"``) or by
-least squares over a grid in the cube (Eq. 3.6, ``method="ls"``).  A cubic basis
-(20 coefficients) is available as the richer option.
+least squares over a grid in the cube (Eq. 3.6, ``method="ls"``).  Cubic (20) and
+quartic (35 coefficients) bases are the richer options.
 
 Evaluation: bilinear interpolation of the coefficients between the four
 surrounding orientations, each corner's ± branch aligned with the first corner's
@@ -37,6 +37,8 @@ BASES = {
 }
 BASES["cubic"] = BASES["quadratic"] + [(3, 0, 0), (0, 3, 0), (0, 0, 3), (2, 1, 0), (2, 0, 1),
                                        (1, 2, 0), (0, 2, 1), (1, 0, 2), (0, 1, 2), (1, 1, 1)]
+BASES["quartic"] = BASES["cubic"] + [(i, j, 4 - i - j) for i in range(4, -1, -1)
+                                     for j in range(4 - i, -1, -1)]
 
 
 def orientation_grid(n_theta: int, n_phi: int):
@@ -142,7 +144,7 @@ class CompactAllocator:
         branches or signs; across cells the table follows the global optimum.
     half_width : float
         Half-width h of the fitted cube, m.
-    basis : {"quadratic", "cubic"}
+    basis : {"quadratic", "cubic", "quartic"}
     method : {"ls", "taylor"}
     """
 
@@ -183,7 +185,8 @@ class CompactAllocator:
     @classmethod
     def fit(cls, model, *, half_width: float = 45e-6, n_theta: int = 37, n_phi: int = 72,
             n_grid: int = 7, method: str = "ls", basis: str = "quadratic",
-            taylor_step: float = 1e-6, outside: str = "raise", allocator=None):
+            taylor_step: float = 1e-6, outside: str = "raise", allocator=None,
+            continuation_steps: int = 3):
         """Fit the compact model to the exact minimum-norm solutions.
 
         Parameters
@@ -199,12 +202,16 @@ class CompactAllocator:
         method : {"ls", "taylor"}
             Eq. 3.6 (least squares over the cube) or Eq. 3.5 (Taylor at the centre,
             by central differences of the exact solution with ``taylor_step`` m).
-        basis : {"quadratic", "cubic"}
-            P̄ᵀCP̄ (10 terms) or the full cubic (20 terms).
+        basis : {"quadratic", "cubic", "quartic"}
+            P̄ᵀCP̄ (10 terms), the full cubic (20) or quartic (35) polynomial.
         outside : {"raise", "exact"}
             What :meth:`solve` does outside the cube.
         allocator : OptimalAllocator, optional
             The exact solver (default ``OptimalAllocator(model)``).
+        continuation_steps : int
+            Newton continuation steps from the centre (and from the cell's reference
+            orientation) to each fitted point; where continuation fails the global
+            solution is used (counted in ``meta["continuation_fallbacks"]``).
         """
         model = check_model(model)
         h = as_positive(half_width, "half_width")
@@ -214,6 +221,8 @@ class CompactAllocator:
         basis = as_choice(basis, "basis", set(BASES))
         model.check_position(np.array([h, h, h]), "half_width")
         exact = OptimalAllocator(model) if allocator is None else allocator
+        if not isinstance(exact, OptimalAllocator) or exact.model is not model:
+            raise TypeError("allocator: expected an OptimalAllocator of the same model")
         theta, phi = orientation_grid(n_theta, n_phi)
         if method == "ls":
             n_grid = as_int(n_grid, "n_grid", minimum=3)
@@ -239,11 +248,15 @@ class CompactAllocator:
             for j in range(1, n_phi):
                 if u_nodes[i, j] @ u_nodes[i, j - 1] < 0:
                     u_nodes[i, j] *= -1
-        pa_ok = model.check_position(xs * h)                         # noqa: F841 (validates)
+        model.check_position(xs * h, "half_width")
+        rot = np.ascontiguousarray(model.actuator.rotation if model.frame == "measurement"
+                                   else np.eye(3))
         coef, fails = kern.fit_cells(
             np.ascontiguousarray(dirs), np.ascontiguousarray(u_nodes), lam_nodes,
-            np.ascontiguousarray(xs), h, np.ascontiguousarray(fitmap), exact._charges,
-            exact._t, exact._alpha, exact._w, 3, exact._maxit, exact.n_starts,
+            np.ascontiguousarray(xs), h, rot, np.ascontiguousarray(fitmap), exact._charges,
+            exact._t, exact._alpha, exact._w, as_int(continuation_steps, "continuation_steps",
+                                                     minimum=1),
+            exact._maxit, exact.n_starts,
             exact.dual_iterations)
         nb = len(BASES[basis])
         if method == "taylor" and nb > 10:
@@ -264,26 +277,33 @@ class CompactAllocator:
                              self.n_theta, self.n_phi, out)
         return out, n_out
 
-    def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False):
+    def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False,
+              refine: int = 0):
         """Inputs (..., 6) for forces F_d (..., 3) N at positions p (..., 3) m (model frame).
 
         Raises ``ValueError`` for positions outside the fitted cube unless the
         allocator was built with ``outside="exact"``.
+
+        ``refine=k`` (Python only; needs the model) runs k fixed-point corrections
+        F_c ← F_c + (F_d − F(p, u(F_c))) with the forward model: the median force error
+        drops by ~30× per step; the worst cases (near orientations where the optimum
+        switches branch) are not improved.
         """
         p = as_array(p, "p", last_shape=(3,))
         f = as_array(F_d, "F_d", last_shape=(3,))
         shape = np.broadcast_shapes(p.shape[:-1], f.shape[:-1])
         pl = np.ascontiguousarray(np.broadcast_to(p, shape + (3,)).reshape(-1, 3))
         fl = np.ascontiguousarray(np.broadcast_to(f, shape + (3,)).reshape(-1, 3))
-        u, n_out = self.evaluate(pl, fl)
-        if n_out:
-            bad = np.any(np.abs(pl) > self.half_width, axis=1)
-            if self._exact is None:
-                worst = np.max(np.abs(pl[bad])) * 1e6
-                raise ValueError(f"p: expected positions inside the fitted cube |p_i| <= "
-                                 f"{self.half_width * 1e6:.1f} µm, got {n_out} outside "
-                                 f"(max |p_i| = {worst:.1f} µm)")
-            u[bad] = self._exact.solve(pl[bad], fl[bad])
+        refine = as_int(refine, "refine", minimum=0)
+        if refine and self.model is None:
+            raise ValueError("refine: needs the ForceModel (pass model= to load())")
+        u = self._solve_flat(pl, fl)
+        if refine:
+            pm, _, _, _ = prepare(self.model, pl, fl)
+            fc = fl.copy()
+            for _ in range(refine):
+                fc = fc + (fl - self.model.force(pm, u))
+                u = self._solve_flat(pl, np.ascontiguousarray(fc))
         u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
         if not full_output:
             return u_out.reshape(shape + (6,))
@@ -300,6 +320,18 @@ class CompactAllocator:
             force_error=rs(relative_force_error(fa, fl)), feasible=rs(feasible),
             saturated=rs(saturated), kkt_residual=rs(np.full(n, np.nan)),
             certified=rs(np.zeros(n, dtype=bool)), limit=self.limit)
+
+    def _solve_flat(self, pl, fl):
+        u, n_out = self.evaluate(pl, fl)
+        if n_out:
+            bad = np.any(np.abs(pl) > self.half_width, axis=1)
+            if self._exact is None:
+                worst = np.max(np.abs(pl[bad])) * 1e6
+                raise ValueError(f"p: expected positions inside the fitted cube |p_i| <= "
+                                 f"{self.half_width * 1e6:.1f} µm, got {n_out} outside "
+                                 f"(max |p_i| = {worst:.1f} µm)")
+            u[bad] = self._exact.solve(pl[bad], fl[bad])
+        return u
 
     def c_matrices(self):
         """The quadratic model as symmetric 4×4 matrices C_i with u_i = P̄ᵀ C_i P̄ per unit
@@ -318,7 +350,8 @@ class CompactAllocator:
             out[..., a, b] = out[..., b, a] = c[..., idx] / (2 * h**2)
         return out
 
-    def force_errors(self, model=None, n: int = 20000, seed: int = 0, magnitude: float = 10e-12):
+    def force_errors(self, model=None, n: int = 20000, seed: int = 0, magnitude: float = 10e-12,
+                     refine: int = 0):
         """Relative force errors |F(p, u) − F_d|/|F_d| at n random (p in the cube,
         direction) cases; returns a dict (worst, p99, median, mean) and the errors."""
         model = self.model if model is None else check_model(model)
@@ -328,7 +361,7 @@ class CompactAllocator:
         p = rng.uniform(-self.half_width, self.half_width, (n, 3))
         d = rng.normal(size=(n, 3))
         f = magnitude * d / np.linalg.norm(d, axis=1, keepdims=True)
-        u = self.solve(p, f)
+        u = self.solve(p, f, refine=refine)
         err = relative_force_error(model.force(p, u), f)
         stats = {"worst": float(err.max()), "p99": float(np.quantile(err, 0.99)),
                  "median": float(np.median(err)), "mean": float(err.mean()), "n": n}
