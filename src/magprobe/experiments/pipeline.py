@@ -243,6 +243,9 @@ def stage_hall(ctx: RunContext):
 
 STAGES = {"models": stage_models, "trapping": stage_trapping, "psd": stage_psd,
           "tracking": stage_tracking, "stabilization": stage_stabilization, "hall": stage_hall}
+#: Submission order for the process pool: longest stages first, so that two workers
+#: finish at about the same time (the report keeps the order of STAGES).
+_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "psd", "hall", "models")
 
 
 def _run_stage(name, ctx):
@@ -280,7 +283,8 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     with tqdm(total=len(names), desc="magprobe run", unit="stage") as bar:
         if workers > 1 and len(names) > 1:
             with ProcessPoolExecutor(max_workers=workers) as pool:
-                futs = {pool.submit(_run_stage, n, ctx): n for n in names}
+                order = sorted(names, key=lambda n: _LONGEST_FIRST.index(n))
+                futs = {pool.submit(_run_stage, n, ctx): n for n in order}
                 for fut in as_completed(futs):
                     name, metrics, section, dt = fut.result()
                     results[name] = (metrics, section, dt)
