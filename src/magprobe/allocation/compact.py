@@ -15,6 +15,12 @@ u = √|F| · Σ_b coef_b · basis_b(p/h) with h the cube half-width.  Positions
 the fitted cube raise ``ValueError`` (``outside="raise"``, default) or are solved by
 the exact :class:`OptimalAllocator` (``outside="exact"``).  The same evaluation is
 written as a self-contained C99 file by :meth:`CompactAllocator.to_c`.
+
+Accuracy (nominal hexapole, 10 pN, 90 µm cube): the LS form keeps the 99th-percentile
+force error near 1–2 % on a 5° orientation grid and under 1 % on a 2.5° grid with a
+cubic or quartic basis; the worst cases (a few %) sit at orientations where the
+global optimum switches branch, where the continued branch folds inside the cube.
+The Taylor form is accurate near the centre (error ∝ r³) and diverges in the corners.
 """
 
 from __future__ import annotations
