@@ -5,9 +5,11 @@ positions are fitted with :func:`magprobe.calibration.fit_position_psd` and the
 fitted K_p, γ and τ_D are set beside the twin's true values.
 
 For the truth to be well defined the controller here uses the twin's own force
-model (a calibrated controller): then the delivered stiffness equals the commanded
-K_p.  With the nominal model the delivered stiffness differs from the commanded one
-by the model error, which the fit then measures.
+model, Langevin bead included (a calibrated controller), and the poles are run
+without hysteresis: then the delivered stiffness equals the commanded K_p.  With the
+nominal model, or with hysteresis (whose minor loops lower the incremental gain by a
+few %), the delivered stiffness differs from the commanded one and the fit measures
+that instead.
 """
 
 from __future__ import annotations
@@ -19,6 +21,21 @@ import numpy as np
 from ..control.controllers import PController, stability_limit
 from ..control.loop import run_loop
 from .common import config_attrs, maybe_log
+
+
+class _SignTracked:
+    """Keeps consecutive allocations on one ± branch (``previous=`` of the allocator)."""
+
+    def __init__(self, allocator):
+        self.allocator = allocator
+        self.model = allocator.model
+        self._prev = None
+
+    def solve(self, p, f):
+        u = self.allocator.solve(p, f, previous=self._prev)
+        if np.any(u):
+            self._prev = u
+        return u
 
 
 @dataclass
@@ -45,24 +62,26 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
                         calibrated_controller=True, log_dir=None, progress=False,
                         **fit_kwargs) -> PSDRun:
     """Trap, record ``duration`` s at the camera rate and fit the position PSD."""
-    from ..allocation import OptimalAllocator
+    from ..allocation import LangevinAllocator, OptimalAllocator
     from ..calibration import fit_position_psd
     from ..force import ForceModel
     from ..twin import Plant, TwinConfig
     from .common import controller_model
     config = TwinConfig.seed_1606() if config is None else config
+    if calibrated_controller:
+        config = config.replace(hysteresis=False)
     plant = Plant(config, seed=seed)
     drag = np.asarray(config.true_drag, dtype=float)
     delay = float(plant.effective_loop_delay())
     kp = kp_fraction * stability_limit(drag, delay)
     if calibrated_controller:
         tm = plant.true_model
-        model = ForceModel(tm.actuator, tm.bead, magnetization="linear", frame="measurement")
-        # the bead is Langevin in the twin; at trapping fields (a|B| < 0.3) the linear
-        # small-field model is within 1 % of it
+        model = ForceModel(tm.actuator, tm.bead, magnetization=config.magnetization,
+                           frame="measurement")
     else:
         model = controller_model()
-    alloc = OptimalAllocator(model).tracker()
+    alloc = OptimalAllocator(model).tracker() if model.linear else \
+        _SignTracked(LangevinAllocator(model))
     attrs = config_attrs(config, experiment="psd_calibration", kp=kp)
     with maybe_log(log_dir, "psd_calibration", attrs, seed) as log:
         res = run_loop(plant, PController(kp), alloc, np.zeros(3), duration + 0.5, log=log,
