@@ -104,10 +104,16 @@ def hall_figure(comparison):
     fig, axs = plt.subplots(1, 2, figsize=(11, 3.8))
     for name, c in (("current", "tab:red"), ("hall", "tab:blue")):
         r = comparison.results[name]
-        axs[0].plot(r.t, np.linalg.norm(r.tracking_error(), axis=1) * 1e9, color=c, lw=0.4,
-                    label=f"{name} drive")
+        e = r.tracking_error() * 1e9
+        # a 1 s moving average shows the steady offset under the Brownian motion
+        k = max(1, int(round(r.rate)))
+        smooth = np.array([np.convolve(e[:, a], np.ones(k) / k, mode="same") for a in range(3)]).T
+        axs[0].plot(r.t, np.linalg.norm(smooth, axis=1), color=c, lw=1,
+                    label=f"{name} drive (1 s average)")
+    axs[0].set_ylim(0, 60)
     axs[0].set_xlabel("t (s)")
-    axs[0].set_ylabel("|P − P_d| (nm)")
+    axs[0].set_ylabel("|mean P − P_d| (nm)")
+    axs[0].set_title("set-point changes every dwell (transients clipped)", fontsize=8)
     axs[0].legend(fontsize=7)
     k = np.arange(len(comparison.setpoints))
     w = 0.35
