@@ -89,6 +89,27 @@ class AllocationResult:
     limit: float
     extra: dict = field(default_factory=dict)
 
+    @classmethod
+    def build(cls, model, pm, inputs, desired, feasible, saturated, limit, shape, *,
+              kkt_residual=None, certified=None, extra=None):
+        """Assemble a result from flat (n, ·) arrays: evaluates the achieved force with
+        ``model`` at positions ``pm`` and reshapes everything to ``shape``."""
+        n = len(desired)
+        fa = model.force(pm, inputs)
+
+        def rs(a, tail=()):
+            return np.asarray(a).reshape(shape + tail)
+        kkt = np.full(n, np.nan) if kkt_residual is None else kkt_residual
+        cert = np.zeros(n, dtype=bool) if certified is None else certified
+        out_extra = {}
+        for k, v in (extra or {}).items():
+            v = np.asarray(v)
+            out_extra[k] = rs(v, v.shape[1:])
+        return cls(inputs=rs(inputs, (6,)), force=rs(fa, (3,)), desired=rs(desired, (3,)),
+                   force_error=rs(relative_force_error(fa, desired)), feasible=rs(feasible),
+                   saturated=rs(saturated), kkt_residual=rs(kkt), certified=rs(cert),
+                   limit=limit, extra=out_extra)
+
     def summary(self) -> dict:
         """Scalar summary (JSON-friendly)."""
         ferr = np.asarray(self.force_error)

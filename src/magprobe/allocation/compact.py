@@ -316,16 +316,8 @@ class CompactAllocator:
         if self.model is None:
             raise ValueError("full_output: needs the ForceModel (pass model= to load())")
         pm, _, _, _ = prepare(self.model, pl, fl)
-        fa = self.model.force(pm, u_out)
-
-        def rs(a, tail=()):
-            return a.reshape(shape + tail)
-        n = len(fl)
-        return AllocationResult(
-            inputs=rs(u_out, (6,)), force=rs(fa, (3,)), desired=rs(fl, (3,)),
-            force_error=rs(relative_force_error(fa, fl)), feasible=rs(feasible),
-            saturated=rs(saturated), kkt_residual=rs(np.full(n, np.nan)),
-            certified=rs(np.zeros(n, dtype=bool)), limit=self.limit)
+        return AllocationResult.build(self.model, pm, u_out, fl, feasible, saturated,
+                                      self.limit, shape)
 
     def _solve_flat(self, pl, fl):
         u, n_out = self.evaluate(pl, fl)

@@ -149,16 +149,9 @@ class ConstantConstraints:
         u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
         if not full_output:
             return u_out.reshape(shape + (6,))
-        fa = self.model.force(pm, u_out)
-
-        def rs(a, tail=()):
-            return a.reshape(shape + tail)
-        return AllocationResult(
-            inputs=rs(u_out, (6,)), force=rs(fa, (3,)), desired=rs(f, (3,)),
-            force_error=rs(relative_force_error(fa, f)), feasible=rs(feasible),
-            saturated=rs(saturated), kkt_residual=rs(np.full(len(f), np.nan)),
-            certified=rs(np.zeros(len(f), dtype=bool)), limit=self.limit,
-            extra={"delta": rs(delta, (3,)), "newton_failed": rs(failed)})
+        return AllocationResult.build(self.model, pm, u_out, f, feasible, saturated,
+                                      self.limit, shape,
+                                      extra={"delta": delta, "newton_failed": failed})
 
     def solve_detailed(self, p, F_d, *, saturate: bool = False):
         return self.solve(p, F_d, saturate=saturate, full_output=True)

@@ -19,7 +19,7 @@ import numpy as np
 
 from .._validation import as_positive
 from ..field import langevin
-from ._base import AllocationResult, apply_limit, check_model, prepare, relative_force_error
+from ._base import AllocationResult, apply_limit, check_model, prepare
 from .optimal import OptimalAllocator
 
 
@@ -100,17 +100,8 @@ class LangevinAllocator:
         u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
         if not full_output:
             return u_out.reshape(shape + (6,))
-        fa = self.model.force(pm, u_out)
-
-        def rs(a, tail=()):
-            return a.reshape(shape + tail)
-        n = len(f)
-        return AllocationResult(
-            inputs=rs(u_out, (6,)), force=rs(fa, (3,)), desired=rs(f, (3,)),
-            force_error=rs(relative_force_error(fa, f)), feasible=rs(feasible),
-            saturated=rs(saturated), kkt_residual=rs(np.full(n, np.nan)),
-            certified=rs(np.zeros(n, dtype=bool)), limit=self.limit,
-            extra={"linear_inputs": rs(u1, (6,))})
+        return AllocationResult.build(self.model, pm, u_out, f, feasible, saturated,
+                                      self.limit, shape, extra={"linear_inputs": u1})
 
     def solve_detailed(self, p, F_d, **kw):
         return self.solve(p, F_d, full_output=True, **kw)

@@ -30,7 +30,6 @@ from ._base import (
     check_model,
     frame_map,
     prepare,
-    relative_force_error,
 )
 
 
@@ -131,17 +130,10 @@ class OptimalAllocator:
         un = np.linalg.norm(u, axis=1)
         kkt = np.where(un > 0, np.linalg.norm(r, axis=1) / np.where(un > 0, un, 1.0), 0.0)
         u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
-        fa = self.model.force(pm, u_out)
-        ferr = relative_force_error(fa, f)
-
-        def rs(a, tail=()):
-            return a.reshape(shape + tail)
-        return AllocationResult(
-            inputs=rs(u_out, (6,)), force=rs(fa, (3,)), desired=rs(f, (3,)),
-            force_error=rs(ferr), feasible=rs(feasible), saturated=rs(saturated),
-            kkt_residual=rs(kkt), certified=rs(cert), limit=self.limit,
-            extra={"lambda": rs(lam, (3,)), "dual_gap": rs(gap),
-                   "unsaturated_inputs": rs(u, (6,))})
+        return AllocationResult.build(
+            self.model, pm, u_out, f, feasible, saturated, self.limit, shape,
+            kkt_residual=kkt, certified=cert,
+            extra={"lambda": lam, "dual_gap": gap, "unsaturated_inputs": u})
 
     def unit_solution(self, p, directions):
         """u*_unit (..., 6) for |F| = 1 N along ``directions`` (normalized), A/√N or V/√N."""
