@@ -245,16 +245,21 @@ class RunLog:
         """
         self.append_row(row)
 
-    def append_row(self, row):
-        """Buffer one sample given as a dict (see :meth:`append`)."""
+    def _check_fields(self, names, what):
+        """Raise unless the log is open and ``names`` are its fields (flags optional)."""
         if self._closed:
             raise ValueError("RunLog: the log is closed")
-        unknown = set(row) - set(self._specs)
+        unknown = set(names) - set(self._specs)
         if unknown:
-            raise ValueError(f"row: unknown fields {sorted(unknown)}; expected {list(self._specs)}")
-        missing = [k for k in self._specs if k not in row and k != "flags"]
+            raise ValueError(f"{what}: unknown fields {sorted(unknown)}; expected "
+                             f"{list(self._specs)}")
+        missing = [k for k in self._specs if k not in names and k != "flags"]
         if missing:
-            raise ValueError(f"row: missing fields {missing}")
+            raise ValueError(f"{what}: missing fields {missing}")
+
+    def append_row(self, row):
+        """Buffer one sample given as a dict (see :meth:`append`)."""
+        self._check_fields(row, "row")
         t = row["time"]
         try:
             t = float(t)
@@ -292,14 +297,7 @@ class RunLog:
 
     def extend(self, **columns):
         """Append many samples at once: arrays with a leading axis of n rows per field."""
-        if self._closed:
-            raise ValueError("RunLog: the log is closed")
-        unknown = set(columns) - set(self._specs)
-        if unknown:
-            raise ValueError(f"columns: unknown fields {sorted(unknown)}")
-        missing = [k for k in self._specs if k not in columns and k != "flags"]
-        if missing:
-            raise ValueError(f"columns: missing fields {missing}")
+        self._check_fields(columns, "columns")
         t = np.asarray(columns["time"], dtype=float)
         if t.ndim != 1:
             raise ValueError(f"time: expected shape (n,), got {t.shape}")
