@@ -181,9 +181,17 @@ def stage_tracking(ctx: RunContext):
                                log_dir=ctx.log_dir, progress=ctx.progress)
     metrics = {}
     for k in ("optimal", "constant"):
-        metrics[f"tracking.error_std_nm_{k}"] = _m(_nm(comp.error_std[k]), "nm",
+        std, mean = np.asarray(comp.error_std[k]), np.asarray(comp.error_mean[k])
+        metrics[f"tracking.error_std_nm_{k}"] = _m(_nm(std), "nm",
                                                    seed=list(SEED_TRACKING_STD_NM[k]),
-                                                   note="per axis, true position")
+                                                   note="per axis, true position, about "
+                                                        "the mean error")
+        metrics[f"tracking.error_rms_nm_{k}"] = _m(_nm(np.sqrt(std**2 + mean**2)), "nm",
+                                                   seed=list(SEED_TRACKING_STD_NM[k]),
+                                                   note="per axis, about the desired path "
+                                                        "(steady offsets included)")
+        metrics[f"tracking.error_mean_nm_{k}"] = _m(_nm(mean), "nm",
+                                                    note="steady offset per axis")
         metrics[f"tracking.current_norm_A_{k}"] = _m(round(comp.current_norm[k], 4), "A",
                                                      note="mean |I| over the path")
     return metrics, {"title": "3-D tracking: optimal vs constant constraints (Fig. 3.12–3.14)",
