@@ -51,6 +51,8 @@ def test_bad_options_are_one_line_errors(capsys, tmp_path):
     assert "unknown stage" in capsys.readouterr().err
     assert main(["simulate", "--duration", "-1", "--out", str(tmp_path / "x.h5")]) == 2
     assert "--duration" in capsys.readouterr().err
+    assert main(["simulate", "--duration", "0.1", "--out", str(tmp_path / "x.txt")]) == 2
+    assert "--out" in capsys.readouterr().err
     r = subprocess.run([sys.executable, "-m", "magprobe.cli", "run", "--seed", "abc"],
                        capture_output=True, text=True, check=False)
     assert r.returncode == 2 and "Traceback" not in r.stderr

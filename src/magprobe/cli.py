@@ -92,6 +92,9 @@ def cmd_simulate(args):
     else:
         traj = tj.tracking_tour(speed=5e-6)
     out = Path(args.out)
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise CLIError(f"--out: expected an HDF5 file name ending in .h5, got {args.out!r}")
+    out = out.with_suffix(".h5")
     attrs = config_attrs(cfg, experiment="simulate", kp=kp, drive=args.drive,
                          trajectory=args.trajectory, allocator=args.allocator)
     with maybe_log(out.parent, out.stem, attrs, args.seed) as log:

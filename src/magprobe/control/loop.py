@@ -19,7 +19,7 @@ The plant is anything with ``measure()``, ``apply(u)``, ``advance(dt)``,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,8 +32,6 @@ from .safety import (
     SafetyMonitor,
 )
 
-LOG_FIELDS = ("t", "position", "true_position", "desired_position", "desired_force",
-              "inputs", "currents", "hall_voltages", "flags")
 #: Run-log field names (magprobe.io schema) for the LoopResult fields.
 LOG_NAMES = {"t": "time", "position": "position_measured", "true_position": "position_true",
              "desired_position": "position_desired", "desired_force": "force_desired",
@@ -88,7 +86,6 @@ class LoopResult:
     rate: float
     stopped: bool = False
     stop_reason: str = ""
-    info: dict = field(default_factory=dict)
 
     def __len__(self):
         return self.t.size
@@ -118,10 +115,6 @@ class LoopResult:
         m = self.window(start, stop)
         return float(np.mean(np.linalg.norm(self.currents[m], axis=1)))
 
-    def as_rows(self):
-        """Dict of arrays keyed like :data:`LOG_FIELDS`."""
-        return {k: getattr(self, k) for k in LOG_FIELDS}
-
 
 def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, safety=None,
              reverse=None, progress=False, desc="loop", max_input=None) -> LoopResult:
@@ -136,7 +129,7 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
         Built on a model in the plant's position frame (the twin's camera frame {m}).
     trajectory : callable, trajectory object, or (3,) set-point, m
     duration : float, s
-    log : object with ``append(**row)``, optional
+    log : object with ``append_row(row: dict)``, optional
         Receives every sample as it happens (e.g. :class:`magprobe.io.RunLog`), with
         the run-log field names of :data:`LOG_NAMES`.  With a Hall-drive allocator
         ``current_commanded`` holds the Hall set-points (V).
@@ -219,11 +212,8 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
             buf["hall_voltages"][k] = m.hall_voltages
             flags[k] = fl
             if log is not None:
-                log.append(time=t, position_measured=m.position,
-                           position_true=m.true_position, position_desired=pd,
-                           force_desired=f_d, current_commanded=u,
-                           current_actual=m.currents, hall_voltage=m.hall_voltages,
-                           flags=fl)
+                log.append_row({LOG_NAMES[key]: v[k] for key, v in buf.items()}
+                               | {"time": t, "flags": fl})
             if bar is not None and k % 256 == 0:
                 bar.update(min(256, n - bar.n))
             if stopped:

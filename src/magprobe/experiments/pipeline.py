@@ -104,6 +104,7 @@ def _trapping(ctx: RunContext, rate):
     kw = {} if fr is None else {"fractions": fr}
     sw = trapping_sweep(ctx.twin(rate), duration=dur, seed=ctx.seed + rate,
                         log_dir=ctx.log_dir, progress=ctx.progress, **kw)
+    above = sw.fractions > 1.0
     metrics = {
         f"trapping.std_nm_{rate}": _m(_nm(sw.min_std), "nm", seed=list(SEED_STD_NM[rate]),
                                       note="per axis (x, y, z of the camera), minimum over "
@@ -114,8 +115,8 @@ def _trapping(ctx: RunContext, rate):
                                         seed=2.9 if rate == 1606 else 12.0,
                                         note="twin's effective loop delay τ_D"),
         f"trapping.unstable_above_limit_{rate}": _m(
-            bool(not np.any(sw.stable[sw.fractions > 1.0])), "",
-            note="every K_p above πγ/(2τ_D) went unstable"),
+            bool(not np.any(sw.stable[above])) if np.any(above) else None, "",
+            note="every K_p above πγ/(2τ_D) went unstable (None: none was tried)"),
     }
     return sw, metrics
 
@@ -152,12 +153,10 @@ def stage_psd(ctx: RunContext):
     rel = run.relative_errors()
 
     def vals(q):
-        return [float(v.value) for v in q] if isinstance(q, (list, tuple)) else \
-            np.atleast_1d(getattr(q, "value", q)).tolist()
+        return np.atleast_1d(q.value).tolist()
 
     def errs(q):
-        return [float(v.stderr) for v in q] if isinstance(q, (list, tuple)) else \
-            np.atleast_1d(getattr(q, "stderr", np.nan)).tolist()
+        return np.atleast_1d(q.stderr).tolist()
 
     metrics = {
         "psd.stiffness": _m(vals(fit.stiffness), "N/m", true=run.true_stiffness.tolist(),

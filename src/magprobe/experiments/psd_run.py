@@ -50,12 +50,11 @@ class PSDRun:
     rate: float
 
     def relative_errors(self) -> dict:
-        def val(q):
-            return np.array([float(v.value) for v in q]) if isinstance(q, (list, tuple)) \
-                else np.atleast_1d(np.asarray(getattr(q, "value", q), dtype=float))
-        return {"stiffness": val(self.fit.stiffness) / self.true_stiffness - 1,
-                "drag": val(self.fit.drag) / self.true_drag - 1,
-                "delay": val(self.fit.delay) / self.true_delay - 1}
+        """fit/true − 1 per axis for stiffness, drag and delay."""
+        fit = self.fit
+        return {"stiffness": np.atleast_1d(fit.stiffness.value) / self.true_stiffness - 1,
+                "drag": np.atleast_1d(fit.drag.value) / self.true_drag - 1,
+                "delay": np.atleast_1d(fit.delay.value) / self.true_delay - 1}
 
 
 def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,

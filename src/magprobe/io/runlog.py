@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
-from .._validation import as_positive
+from .._validation import as_finite, as_positive
 
 SCHEMA = "magprobe-runlog"
 SCHEMA_VERSION = 1
@@ -260,13 +260,7 @@ class RunLog:
     def append_row(self, row):
         """Buffer one sample given as a dict (see :meth:`append`)."""
         self._check_fields(row, "row")
-        t = row["time"]
-        try:
-            t = float(t)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"time: expected a finite number (s), got {t!r}") from exc
-        if not np.isfinite(t):
-            raise ValueError(f"time: expected a finite number (s), got {t}")
+        t = as_finite(row["time"], "time")
         if t < self._last_time:
             raise ValueError(f"time: expected non-decreasing times, got {t} after "
                              f"{self._last_time}")
