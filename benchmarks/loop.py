@@ -19,12 +19,12 @@ from _util import emit
 from magprobe.control.controllers import PController, stability_limit
 from magprobe.control.loop import run_loop
 from magprobe.experiments.common import controller_model, make_allocator
-from magprobe.twin import Plant, TwinConfig
+from magprobe.twin import Twin, TwinConfig
 
 
 def one(mode, allocator, seconds):
     cfg = TwinConfig.seed_1606().replace(mode=mode)
-    plant = Plant(cfg, seed=0)
+    plant = Twin(cfg, seed=0)
     kp = 0.47 * stability_limit(cfg.true_drag, plant.effective_loop_delay())
     model = controller_model()
     alloc = make_allocator(allocator, model)

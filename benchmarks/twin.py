@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from magprobe.twin import Plant, SpringForce, TwinConfig
+from magprobe.twin import SpringForce, Twin, TwinConfig
 from magprobe.twin.reference import ReferencePlant
 
 U = np.array([0.10, -0.05, 0.08, -0.02, 0.06, -0.12])   # A, a typical trapping set
@@ -54,7 +54,7 @@ def _rate(cls, cfg, sim_seconds, repeats=5):
 
 
 def _loop_rate(cfg, frames):
-    plant = _setup(Plant, cfg)
+    plant = _setup(Twin, cfg)
     plant.step()
     t0 = time.perf_counter()
     for _ in range(frames):
@@ -77,7 +77,7 @@ def main(argv=None):
              ("full_inner_loop_hysteresis", full, 20.0, 0.1 if q else 1.0,
               0.0012 if q else 0.006))
     for name, cfg, target, sim_c, sim_ref in cases:
-        compiled, compiled_median, compiled_cpu = _rate(Plant, cfg, sim_c)
+        compiled, compiled_median, compiled_cpu = _rate(Twin, cfg, sim_c)
         reference, _, reference_cpu = _rate(ReferencePlant, cfg, sim_ref, repeats=1)
         out[name] = {
             "mode": cfg.mode, "hysteresis": cfg.hysteresis, "camera_rate_hz": cfg.camera_rate,

@@ -10,10 +10,10 @@ from magprobe.twin import (
     ConstantForce,
     DragRamp,
     DragSteps,
-    Plant,
     SpringForce,
     StepForce,
     SurfaceContact,
+    Twin,
     TwinConfig,
 )
 from magprobe.twin.dynamics import contact_force, ou_coefficients
@@ -62,7 +62,7 @@ def test_ou_coefficients_brownian_limit_and_continuity():
 def test_free_diffusion_step_variance_and_msd_slope():
     """Per-frame variance 2k_BTΔt/γ and MSD slope 2D; 20 000 frames per axis give a
     relative standard error sqrt(2/N) = 1 % for the variance; tolerance 5 % (5σ)."""
-    plant = Plant(_fast(), seed=11)
+    plant = Twin(_fast(), seed=11)
     n = 20000
     x = _record(plant, n)
     dt = plant.camera_period
@@ -79,7 +79,7 @@ def test_free_diffusion_step_variance_and_msd_slope():
 def test_free_diffusion_full_mode():
     """Same variance with the 100 kHz inner loop (bead sub-steps of 2 inner steps):
     2 000 frames, standard error 3.2 %, tolerance 15 % (about 4.7σ)."""
-    plant = Plant(TwinConfig.seed_1606(camera_noise=np.zeros(3)), seed=12)
+    plant = Twin(TwinConfig.seed_1606(camera_noise=np.zeros(3)), seed=12)
     x = _record(plant, 2000)
     dx = np.diff(x, axis=0)
     np.testing.assert_allclose(dx.var(axis=0), 2 * KT * plant.camera_period / plant.config.drag,
@@ -89,7 +89,7 @@ def test_free_diffusion_full_mode():
 def test_camera_sees_exposure_averaged_diffusion():
     """Full-frame exposure: increments of frame averages have variance 2DT(1 − 1/3)
     (motion blur); 20 000 frames, tolerance 5 %."""
-    plant = Plant(_fast(), seed=13)
+    plant = Twin(_fast(), seed=13)
     pos = np.array([plant.step().position for _ in range(20000)])
     d = KT / plant.config.drag
     var = np.diff(pos[10:], axis=0).var(axis=0)
@@ -101,7 +101,7 @@ def test_fixed_stiffness_trap_variance():
     """A spring (no magnetics) of K = 1e-5 N/m: variance k_BT/K.  30 000 frames with a
     correlation time γ/K ≈ 4–6 frames: standard error ≈ 2.5 %, tolerance 10 %."""
     k = 1e-5
-    plant = Plant(_fast(), seed=21)
+    plant = Twin(_fast(), seed=21)
     plant.set_external_force(SpringForce(k))
     x = _record(plant, 30000)[200:]
     np.testing.assert_allclose(x.var(axis=0), KT / k, rtol=0.10)
@@ -111,7 +111,7 @@ def test_fixed_stiffness_trap_variance():
 def test_spring_anchor_and_constant_force_offset():
     """Mean position of a spring trap with an anchor and a constant force: a + F/K."""
     k, anchor, f = 2e-5, np.array([1e-6, -2e-6, 0.5e-6]), np.array([2e-13, 0.0, -1e-13])
-    plant = Plant(_fast(), seed=22, initial_position=anchor)
+    plant = Twin(_fast(), seed=22, initial_position=anchor)
     plant.set_external_force(SpringForce(k, anchor) + ConstantForce(f))
     x = _record(plant, 20000)[200:]
     sem = math.sqrt(KT / k) * 0.05          # generous: correlated samples
@@ -121,7 +121,7 @@ def test_spring_anchor_and_constant_force_offset():
 # ------------------------------------------------------------------ forces
 def test_constant_and_step_force_drift():
     f = np.array([1e-12, -0.5e-12, 2e-12])
-    plant = Plant(_fast(), seed=23)
+    plant = Twin(_fast(), seed=23)
     t_on = 200 * plant.camera_period
     plant.set_external_force(StepForce(f, t_on))
     x = _record(plant, 1200)
@@ -155,7 +155,7 @@ def test_surface_contact_boltzmann(mode):
     z0 = -3e-6
     kc = 1e-4
     cfg = TwinConfig.seed_1606(mode=mode, camera_noise=np.zeros(3), hysteresis=False)
-    plant = Plant(cfg, seed=24, initial_position=(0, 0, z0 + r + 0.2e-6))
+    plant = Twin(cfg, seed=24, initial_position=(0, 0, z0 + r + 0.2e-6))
     plant.set_external_force(SurfaceContact.flat(z0, stiffness=kc) +
                              ConstantForce([0, 0, -1e-12]))
     z = _record(plant, 3300)[300:, 2] - (z0 + r)
@@ -168,7 +168,7 @@ def test_stiff_surface_contact_is_stable():
     """k_c = 1e-2 N/m (k_c·T/γ ≈ 100 per camera frame): the linearized contact step
     keeps the bead within a few nm of the surface instead of blowing up."""
     r, z0, kc = 2.25e-6, -3e-6, 1e-2
-    plant = Plant(_fast(), seed=25, initial_position=(0, 0, z0 + r + 0.05e-6))
+    plant = Twin(_fast(), seed=25, initial_position=(0, 0, z0 + r + 0.05e-6))
     plant.set_external_force(SurfaceContact.flat(z0, stiffness=kc) +
                              ConstantForce([0, 0, -1e-12]))
     z = _record(plant, 2000)[200:, 2] - (z0 + r)
@@ -192,7 +192,7 @@ def test_contact_force_kernel():
 
 
 def test_callable_external_force_is_held_per_frame():
-    plant = Plant(_fast(), seed=25)
+    plant = Twin(_fast(), seed=25)
     calls = []
 
     def f(t, p):
@@ -232,7 +232,7 @@ def test_drag_from_fluid_and_height():
 
 def test_drag_schedule_changes_diffusion():
     """Drag ×4 after t1: per-frame variance drops 4×; 6 000 frames per half (tol. 10 %)."""
-    plant = Plant(_fast(), seed=26)
+    plant = Twin(_fast(), seed=26)
     base = plant.config.drag
     n = 6000
     t1 = n * plant.camera_period

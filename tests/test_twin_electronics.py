@@ -5,13 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from magprobe.twin import Plant, TwinConfig
+from magprobe.twin import Twin, TwinConfig
 from magprobe.twin.electronics import cascade_end, default_hall_gains, pi_step
 
 
 def test_amplifier_first_order_and_saturation():
     cfg = TwinConfig.seed_1606(hysteresis=False)
-    plant = Plant(cfg, seed=1)
+    plant = Twin(cfg, seed=1)
     tau = 1 / (2 * np.pi * cfg.amplifier_bandwidth)
     n = int(round(tau / plant.inner_period))
     plant.apply([1.0, 0, 0, 0, 0, 0])
@@ -24,7 +24,7 @@ def test_amplifier_first_order_and_saturation():
 
 
 def test_dac_quantization():
-    plant = Plant(TwinConfig.seed_1606(mode="fast", dac_bits=8), seed=1)
+    plant = Twin(TwinConfig.seed_1606(mode="fast", dac_bits=8), seed=1)
     step = 2 * 3.0 / 256
     plant.apply([0.1234, -0.5, 0.0101, 0, 0, 0])
     plant.advance(20 * plant.camera_period)
@@ -37,7 +37,7 @@ def test_dac_quantization():
 def test_hall_reading_proportional_to_flux(mode):
     """V_H − offset = Φ/d_H within the Hall noise (σ = 1 mV; 4σ bound per sample)."""
     cfg = TwinConfig.seed_1606(mode=mode)
-    plant = Plant(cfg, seed=2)
+    plant = Twin(cfg, seed=2)
     rng = np.random.default_rng(0)
     res = []
     for _ in range(40):
@@ -53,7 +53,7 @@ def test_hall_reading_proportional_to_flux(mode):
 
 
 def test_measurement_coil_emf_integrates_to_flux_change():
-    plant = Plant(TwinConfig.seed_1606(hysteresis=True), seed=3)
+    plant = Twin(TwinConfig.seed_1606(hysteresis=True), seed=3)
     dt = plant.inner_period
     n_m = plant.config.measurement_coil_turns
     phi0 = plant.measure().flux
@@ -71,7 +71,7 @@ def test_hall_drive_rise_time_and_tracking(hysteresis):
     """Default gains: 10–90 % rise of a pole's Hall voltage ≈ 0.3 ms (linear poles:
     0.25–0.4 ms; hysteretic poles respond faster: 0.15–0.4 ms), zero steady error."""
     cfg = TwinConfig.seed_1606(hysteresis=hysteresis, hall_noise=0.0)
-    plant = Plant(cfg, seed=4)
+    plant = Twin(cfg, seed=4)
     plant.set_drive("hall")
     v0 = plant.measure().hall_voltages
     target = v0.copy()
@@ -92,7 +92,7 @@ def test_hall_drive_anti_windup():
     """An unreachable set-point saturates the amplifier; once it is lowered the loop
     recovers within ~1 ms instead of unwinding a huge integrator."""
     cfg = TwinConfig.seed_1606(hysteresis=False, hall_noise=0.0)
-    plant = Plant(cfg, seed=5)
+    plant = Twin(cfg, seed=5)
     plant.set_drive("hall")
     v0 = plant.measure().hall_voltages
     high = v0.copy()
@@ -108,7 +108,7 @@ def test_hall_drive_anti_windup():
 
 
 def test_fast_mode_hall_drive_settles():
-    plant = Plant(TwinConfig.seed_1606(mode="fast", hall_noise=0.0), seed=6)
+    plant = Twin(TwinConfig.seed_1606(mode="fast", hall_noise=0.0), seed=6)
     plant.set_drive("hall")
     target = plant.config.hall_offsets + np.array([0.3, -0.1, 0.0, 0.05, 0.0, 0.0])
     plant.apply(target)
@@ -138,7 +138,7 @@ def test_hall_drive_removes_remanence_error():
     """After a current excursion the poles keep remanent flux at zero current; the Hall
     loop driving every sensor to its zero-flux reading (the offsets) removes it."""
     cfg = TwinConfig.seed_1606(hall_noise=0.0)
-    plant = Plant(cfg, seed=7)
+    plant = Twin(cfg, seed=7)
     plant.apply([2.5, 0, -2.0, 0, 1.5, 0])
     plant.advance(10 * plant.camera_period)
     plant.apply(np.zeros(6))

@@ -8,7 +8,7 @@ import pytest
 from magprobe.actuator import Actuator
 from magprobe.fluid import Fluid
 from magprobe.force import ForceModel
-from magprobe.twin import HysteresisParams, Plant, StepForce, SurfaceContact, TwinConfig
+from magprobe.twin import HysteresisParams, StepForce, SurfaceContact, Twin, TwinConfig
 from magprobe.twin.reference import ReferencePlant
 
 FIELDS = ("position", "hall_voltages", "currents", "emf", "true_position", "flux", "force")
@@ -28,10 +28,10 @@ def _run(plant, n_frames=30, seed=0):
 @pytest.mark.parametrize("mode", ["fast", "full"])
 def test_same_seed_identical_arrays(mode):
     cfg = TwinConfig.seed_1606(mode=mode, frame_drop_probability=0.1)
-    a = _run(Plant(cfg, seed=42))
-    b = _run(Plant(cfg, seed=42))
+    a = _run(Twin(cfg, seed=42))
+    b = _run(Twin(cfg, seed=42))
     np.testing.assert_array_equal(a, b)
-    c = _run(Plant(cfg, seed=43))
+    c = _run(Twin(cfg, seed=43))
     assert not np.array_equal(a, c)
 
 
@@ -39,7 +39,7 @@ def test_same_seed_identical_arrays(mode):
 def test_independent_of_how_advance_is_split(mode):
     """advance(10 T) and ten advance(T) give the same bytes (whole bead sub-steps)."""
     cfg = TwinConfig.seed_1606(mode=mode)
-    a, b = Plant(cfg, seed=7), Plant(cfg, seed=7)
+    a, b = Twin(cfg, seed=7), Twin(cfg, seed=7)
     for q in (a, b):
         q.apply([0.1, -0.05, 0.02, 0.0, 0.03, -0.1])
     a.advance(10 * a.camera_period)
@@ -52,7 +52,7 @@ def test_independent_of_how_advance_is_split(mode):
 @pytest.mark.parametrize("mode", ["fast", "full"])
 def test_compiled_matches_plain_python_reference(mode):
     cfg = TwinConfig.seed_1606(mode=mode, frame_drop_probability=0.2)
-    a, b = Plant(cfg, seed=9), ReferencePlant(cfg, seed=9)
+    a, b = Twin(cfg, seed=9), ReferencePlant(cfg, seed=9)
     f = StepForce([1e-13, 0, 0], 2e-3) + SurfaceContact.flat(-2.25e-6 - 0.5e-9, 1e-4)
     a.set_external_force(f)
     b.set_external_force(f)
@@ -69,7 +69,7 @@ def test_true_force_matches_true_model():
     """Constant currents, settled: the twin's force is the TRUE model's (measured K_I,
     nonzero bias, Langevin bead), not the nominal one."""
     cfg = TwinConfig.seed_1606(mode="fast", drag=np.full(3, 1e3), camera_noise=np.zeros(3))
-    plant = Plant(cfg, seed=1)
+    plant = Twin(cfg, seed=1)
     u = np.array([0.5, -0.2, 0.3, 0.1, -0.4, 0.2])
     plant.apply(u)
     plant.advance(3 * plant.camera_period)
@@ -89,7 +89,7 @@ def test_fast_and_full_modes_agree_without_hysteresis():
     u = np.array([0.3, 0.0, -0.2, 0.1, 0.0, 0.25])
     out = []
     for mode, hyst in (("fast", False), ("full", False)):
-        plant = Plant(cfg.replace(mode=mode, hysteresis=hyst), seed=2)
+        plant = Twin(cfg.replace(mode=mode, hysteresis=hyst), seed=2)
         plant.apply(u)
         for _ in range(4):
             m = plant.step()
@@ -101,18 +101,18 @@ def test_fast_and_full_modes_agree_without_hysteresis():
 
 def test_effective_loop_delay():
     for cfg in (TwinConfig.seed_1606(), TwinConfig.seed_200(mode="fast")):
-        plant = Plant(cfg, seed=0)
+        plant = Twin(cfg, seed=0)
         T = cfg.camera_period
         tau_a = 1 / (2 * math.pi * cfg.amplifier_bandwidth)
         eddy = cfg.hysteresis and plant.magnetics.params.eddy_time_constant or 0.0
         expected = (cfg.camera_delay_samples + plant.effective_exposure / 2 + 0.5) * T \
             + tau_a + eddy
         assert plant.effective_loop_delay() == pytest.approx(expected, rel=1e-12)
-    assert 2.4e-3 < Plant(TwinConfig.seed_1606()).effective_loop_delay() < 2.7e-3
+    assert 2.4e-3 < Twin(TwinConfig.seed_1606()).effective_loop_delay() < 2.7e-3
 
 
 def test_degauss_removes_remanence():
-    plant = Plant(TwinConfig.seed_1606(), seed=3)
+    plant = Twin(TwinConfig.seed_1606(), seed=3)
     plant.apply([3.0, 0, 0, 0, 0, 0])
     plant.advance(5 * plant.camera_period)
     plant.apply(np.zeros(6))
@@ -157,7 +157,7 @@ def test_bad_parameters_raise():
         TwinConfig(frame_drop_probability=1.0)
     with pytest.raises(ValueError, match="mode"):
         TwinConfig(mode="turbo")
-    plant = Plant(TwinConfig.seed_1606(mode="fast"))
+    plant = Twin(TwinConfig.seed_1606(mode="fast"))
     with pytest.raises(ValueError, match="dt"):
         plant.advance(1e-3)                       # not a multiple of 1/inner_rate
     with pytest.raises(ValueError, match="dt"):
@@ -173,13 +173,13 @@ def test_bad_parameters_raise():
     with pytest.raises(ValueError, match="ki"):
         plant.set_drive("hall", ki=-1.0)
     with pytest.raises(ValueError, match="initial_position"):
-        Plant(initial_position=(1e-3, 0, 0))
+        Twin(initial_position=(1e-3, 0, 0))
     with pytest.raises(TypeError, match="f"):
         plant.set_external_force(3.0)
 
 
 def test_leaving_valid_region_is_reported():
-    plant = Plant(TwinConfig.seed_1606(mode="fast"), seed=0, initial_position=(0, 0, 240e-6))
+    plant = Twin(TwinConfig.seed_1606(mode="fast"), seed=0, initial_position=(0, 0, 240e-6))
     plant.apply([3.0, 0, 0, 0, 0, 0])
     with pytest.raises(RuntimeError, match="valid region"):
         plant.advance(2000 * plant.camera_period)
@@ -222,7 +222,7 @@ def test_uneven_advance_splits(mode, block):
     and the statistics of free diffusion unchanged."""
     kw = {} if block is None else {"bead_block": block}
     cfg = TwinConfig.seed_1606(mode=mode, hysteresis=False, **kw)
-    plant = Plant(cfg, seed=3)
+    plant = Twin(cfg, seed=3)
     rng = np.random.default_rng(1)
     total = 0
     for _ in range(200):

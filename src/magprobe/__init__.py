@@ -6,7 +6,8 @@ Public names (see DESIGN.md)::
     Actuator, Bead, Fluid, ForceModel                      descriptions and force models
     OptimalAllocator, ConstantConstraints, CompactAllocator,
     LangevinAllocator, force_envelope                       current allocation
-    Plant, TwinConfig                                       the digital twin
+    Plant, Measurement, Observer                            the plant contract
+    Twin, TwinConfig                                        the digital twin
     PController, PIController, run_loop                     closed-loop control
     fit_position_psd, fit_field_map                         calibration
     RunLog                                                  run logs (HDF5)
@@ -36,16 +37,17 @@ from .bead import Bead  # noqa: E402
 from .calibration import fit_position_psd  # noqa: E402
 from .calibration.fieldmap import fit_field_map  # noqa: E402
 from .control.controllers import PController, PIController  # noqa: E402
-from .control.loop import run_loop  # noqa: E402
+from .control.loop import loop_fields, run_loop  # noqa: E402
 from .fluid import Fluid  # noqa: E402
 from .force import ForceModel, ParameterVector  # noqa: E402
 from .io import RunLog  # noqa: E402
-from .twin import Plant, TwinConfig  # noqa: E402
+from .plant import Measurement, Observer, Plant  # noqa: E402
+from .twin import Twin, TwinConfig  # noqa: E402
 
 __all__ = [
     "Actuator", "Bead", "CompactAllocator", "ConstantConstraints", "Fluid", "ForceModel",
-    "LangevinAllocator", "OptimalAllocator", "PController", "PIController", "ParameterVector",
-    "Plant", "RunLog", "TwinConfig", "__version__", "fit_field_map", "fit_position_psd",
+    "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator", "PController", "PIController", "ParameterVector",
+    "Plant", "RunLog", "Twin", "TwinConfig", "__version__", "fit_field_map", "fit_position_psd",
     "force_envelope", "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix",
-    "run_loop",
+    "loop_fields", "run_loop",
 ]

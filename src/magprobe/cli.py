@@ -70,7 +70,7 @@ def cmd_simulate(args):
     from .control.controllers import PController, stability_limit
     from .control.loop import run_loop
     from .experiments.common import config_attrs, controller_model, make_allocator, maybe_log
-    from .twin import Plant, TwinConfig
+    from .twin import Twin, TwinConfig
     cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
     if args.twin_config:
         try:
@@ -79,7 +79,7 @@ def cmd_simulate(args):
             raise CLIError(f"--twin-config: {exc}") from exc
     if args.duration <= 0:
         raise CLIError(f"--duration: expected a positive number of seconds, got {args.duration}")
-    plant = Plant(cfg, seed=args.seed)
+    plant = Twin(cfg, seed=args.seed)
     kp = args.kp_fraction * stability_limit(cfg.true_drag, plant.effective_loop_delay())
     inputs = "hall" if args.drive == "hall" else "current"
     model = controller_model(inputs=inputs)

@@ -21,7 +21,6 @@ import numba
 import numpy as np
 
 FOUR_PI = 4.0 * np.pi
-MU0 = 4e-7 * np.pi
 _EYE3 = np.eye(3)
 
 

@@ -22,8 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import as_array, as_positive
-
-BOLTZMANN = 1.380649e-23  # J/K
+from .constants import BOLTZMANN  #  J/K
 
 
 def water_viscosity(temperature=295.0):

@@ -68,8 +68,8 @@ import numpy as np
 from scipy import integrate, optimize, signal, stats
 
 from .._validation import as_array, as_choice, as_int, as_positive
-
-BOLTZMANN = 1.380649e-23  # J/K
+from ..constants import BOLTZMANN  # J/K
+from ..results import FitResult, Quantity
 
 #: The optimum of (1 + sin u)/(u cos u): the root of u = cos u (the Dottie number).
 U_OPTIMAL = float(optimize.brentq(lambda u: u - math.cos(u), 0.1, 1.5, xtol=1e-15))
@@ -284,25 +284,6 @@ def psd_discrete(f, stiffness, drag, delay, rate, temperature=295.0, exposure=1.
 # --------------------------------------------------------------------------- results
 
 
-@dataclass(frozen=True)
-class Quantity:
-    """A fitted value with its standard error and SI unit (scalar or per axis)."""
-
-    value: float | np.ndarray
-    stderr: float | np.ndarray
-    unit: str
-
-    def __float__(self):
-        return float(np.asarray(self.value).item())
-
-    def __repr__(self):
-        return f"Quantity(value={_fmt(self.value)}, stderr={_fmt(self.stderr)}, unit={self.unit!r})"
-
-    def to_dict(self):
-        return {"value": _jsonable(self.value), "stderr": _jsonable(self.stderr),
-                "unit": self.unit}
-
-
 def _fmt(v):
     v = np.asarray(v)
     if v.ndim == 0:
@@ -316,7 +297,7 @@ def _jsonable(v):
 
 
 @dataclass
-class PSDFit:
+class PSDFit(FitResult):
     """Result of :func:`fit_position_psd`.
 
     Attributes

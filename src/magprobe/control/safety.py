@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import as_int, as_positive
-from ..io.runlog import Flags
+from ..schema import Flags, describe_flags  # noqa: F401
 
-# Bits of the per-sample ``flags`` field (one definition: :class:`magprobe.io.Flags`).
+# Bits of the per-sample ``flags`` field (one definition: :class:`magprobe.schema.Flags`).
 FLAG_FRAME_DROPPED = int(Flags.FRAME_DROPPED)
 FLAG_SATURATED = int(Flags.SATURATED)
 FLAG_ESCAPED = int(Flags.ESCAPED)
@@ -28,11 +28,6 @@ FLAG_LOST = int(Flags.LOST)
 FLAG_DIVERGED = int(Flags.DIVERGED)
 FLAG_STOPPED = int(Flags.STOPPED)
 FLAG_INFEASIBLE = int(Flags.INFEASIBLE)
-
-
-def describe_flags(flags: int) -> list[str]:
-    """Lower-case names of the bits set in ``flags``, in bit order."""
-    return [m.name.lower() for m in sorted(Flags, key=int) if int(flags) & int(m)]
 
 
 @dataclass

@@ -102,7 +102,7 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
     iron has been magnetized; return the steady errors (means over the last
     ``dwell − settle`` s of each set-point)."""
     from ..control import trajectories as tj
-    from ..twin import Plant, TwinConfig
+    from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
     if not config.hysteresis:
         config = config.replace(hysteresis=True)
@@ -114,7 +114,7 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
     models = {"current": controller_model(inputs="current"),
               "hall": controller_model(inputs="hall")}
     for drive in ("current", "hall"):
-        plant = Plant(config, seed=seed)
+        plant = Twin(config, seed=seed)
         plant.degauss()
         hall_offsets = estimate_hall_offsets(plant)
         magnetize(plant)
@@ -191,9 +191,9 @@ def hall_step_response(config=None, step=None, duration=3e-3, seed=0) -> StepRes
     duration : float, s
         Recorded time after the step.
     """
-    from ..twin import Plant, TwinConfig
+    from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
-    plant = Plant(config, seed=seed)
+    plant = Twin(config, seed=seed)
     plant.degauss()
     offsets = estimate_hall_offsets(plant, duration=0.01)
     if step is None:

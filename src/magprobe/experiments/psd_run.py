@@ -64,12 +64,12 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
     from ..allocation import LangevinAllocator, OptimalAllocator
     from ..calibration import fit_position_psd
     from ..force import ForceModel
-    from ..twin import Plant, TwinConfig
+    from ..twin import Twin, TwinConfig
     from .common import controller_model
     config = TwinConfig.seed_1606() if config is None else config
     if calibrated_controller:
         config = config.replace(hysteresis=False)
-    plant = Plant(config, seed=seed)
+    plant = Twin(config, seed=seed)
     drag = np.asarray(config.true_drag, dtype=float)
     delay = float(plant.effective_loop_delay())
     kp = kp_fraction * stability_limit(drag, delay)

@@ -57,7 +57,7 @@ def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp
                        seed=0, settle=0.5, name="tracking", log_dir=None,
                        progress=False) -> AllocatorComparison:
     """Run ``path`` once per allocator on identically seeded twins and compare them."""
-    from ..twin import Plant, TwinConfig
+    from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
     model = controller_model()
     seeds = spawn_seeds(seed, 1) * len(allocators)        # same noise for both
@@ -65,7 +65,7 @@ def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp
     duration = float(path.duration)
     start = np.asarray(path(0.0), dtype=float)
     for alloc_name, s in zip(allocators, seeds, strict=True):
-        plant = Plant(config, seed=s, initial_position=start)
+        plant = Twin(config, seed=s, initial_position=start)
         k = _default_kp(plant) if kp is None else kp
         alloc = make_allocator(alloc_name, model)
         attrs = config_attrs(config, experiment=name, allocator=alloc_name, kp=k)

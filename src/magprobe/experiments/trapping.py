@@ -88,11 +88,11 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
     log_dir : path, optional
         Write one HDF5 run log per K_p there.
     """
-    from ..twin import Plant, TwinConfig
+    from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
     fractions = np.asarray(fractions, dtype=float)
     seeds = spawn_seeds(seed, fractions.size)
-    probe = Plant(config, seed=seeds[0])
+    probe = Twin(config, seed=seeds[0])
     drag = np.asarray(config.true_drag, dtype=float)
     delay = float(probe.effective_loop_delay())
     limit = stability_limit(drag, delay)
@@ -110,7 +110,7 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
         from tqdm.auto import tqdm
         it = tqdm(it, desc=f"trapping {config.camera_rate:.0f} Hz", unit="Kp", leave=False)
     for i in it:
-        plant = Plant(config, seed=seeds[i])
+        plant = Twin(config, seed=seeds[i])
         ctl = PController(kp[i])
         alloc = make_allocator(allocator, model)
         name = f"trapping_{config.camera_rate:.0f}Hz_kp{i}"

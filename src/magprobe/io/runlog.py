@@ -28,7 +28,6 @@ vector fields as ``name_0, name_1, ...``; optional leading comment lines
 from __future__ import annotations
 
 import csv
-import enum
 import json
 import os
 import re
@@ -38,44 +37,11 @@ import h5py
 import numpy as np
 
 from .._validation import as_finite, as_positive
+from ..results import to_jsonable
+from ..schema import DEFAULT_FIELDS, FieldSpec, Flags, default_fields  # noqa: F401
 
 SCHEMA = "magprobe-runlog"
 SCHEMA_VERSION = 1
-
-
-class Flags(enum.IntFlag):
-    """Bits of the ``flags`` field."""
-
-    FRAME_DROPPED = 1
-    SATURATED = 2  #: the allocation exceeded the input limit and was scaled down
-    ESCAPED = 4  #: the bead left the valid region
-    STOPPED = 8  #: the loop stopped (currents zeroed)
-    LOST = 16  #: too many consecutive dropped frames, or a non-finite measurement
-    DIVERGED = 32  #: the tracking error stayed above its limit
-    INFEASIBLE = 64  #: the allocator could not produce the force
-
-
-@dataclass(frozen=True)
-class FieldSpec:
-    """Per-sample shape (without the time axis), unit, dtype and description of a field."""
-
-    shape: tuple[int, ...] = ()
-    unit: str = ""
-    dtype: str = "float64"
-    description: str = ""
-
-
-DEFAULT_FIELDS: dict[str, FieldSpec] = {
-    "time": FieldSpec((), "s", description="sample time"),
-    "position_measured": FieldSpec((3,), "m", description="measured bead position"),
-    "position_true": FieldSpec((3,), "m", description="true bead position (twin)"),
-    "position_desired": FieldSpec((3,), "m", description="desired position (trajectory)"),
-    "force_desired": FieldSpec((3,), "N", description="desired force from the controller"),
-    "current_commanded": FieldSpec((6,), "A", description="commanded pole currents"),
-    "current_actual": FieldSpec((6,), "A", description="actual pole currents"),
-    "hall_voltage": FieldSpec((6,), "V", description="Hall sensor voltages"),
-    "flags": FieldSpec((), "", "int32", description="bitfield, see flag_bits"),
-}
 
 
 def _spec(name, value) -> FieldSpec:
@@ -100,22 +66,7 @@ def _spec(name, value) -> FieldSpec:
 
 
 def _jsonable(obj, where="attrs"):
-    """Convert numpy values and containers to plain JSON types (TypeError otherwise)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v, f"{where}[{k!r}]") for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v, f"{where}[{i}]") for i, v in enumerate(obj)]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist(), where)
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if obj is None or isinstance(obj, (bool, int, float, str)):
-        return obj
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    if hasattr(obj, "to_dict"):
-        return _jsonable(obj.to_dict(), where)
-    raise TypeError(f"{where}: expected JSON-serializable values, got {type(obj).__name__}")
+    return to_jsonable(obj, where)
 
 
 def _version():

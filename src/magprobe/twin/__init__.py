@@ -1,8 +1,8 @@
 """The digital twin of the hexapole (PHYSICS.md §7–9).
 
-One :class:`Plant` exposes the interface a hardware backend would implement::
+One :class:`Twin` implements the plant contract (:class:`magprobe.plant.Plant`)::
 
-    plant = Plant(TwinConfig.seed_1606(), seed=0)     # or seed_200(), mode="fast"
+    plant = Twin(TwinConfig.seed_1606(), seed=0)     # or seed_200(), mode="fast"
     for k in range(n):
         m = plant.measure()            # camera position (delayed, noisy), Hall, currents, EMF
         plant.apply(u)                 # coil currents (A) or, after set_drive("hall"), V
@@ -17,6 +17,7 @@ hysteresis), ``plant`` (the compiled multi-rate loop), ``reference`` (the same m
 as plain Python).
 """
 
+from ..plant import Measurement
 from .config import TwinConfig, default_inner_rate, default_true_actuator
 from .dynamics import (
     ConstantForce,
@@ -29,10 +30,10 @@ from .dynamics import (
     SurfaceContact,
 )
 from .magnetics import HysteresisParams, PoleMagnetics, degauss_waveform
-from .plant import Measurement, Plant
+from .plant import Twin
 
 __all__ = [
     "ConstantForce", "DragRamp", "DragSteps", "ExternalForce", "ForceSum", "HysteresisParams",
-    "Measurement", "Plant", "PoleMagnetics", "SpringForce", "StepForce", "SurfaceContact",
-    "TwinConfig", "default_inner_rate", "default_true_actuator", "degauss_waveform",
+    "Measurement", "PoleMagnetics", "SpringForce", "StepForce", "SurfaceContact",
+    "Twin", "TwinConfig", "default_inner_rate", "default_true_actuator", "degauss_waveform",
 ]

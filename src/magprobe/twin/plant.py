@@ -25,15 +25,16 @@ random streams (thermal, camera noise, Hall noise, frame drops) are spawned from
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numba
 import numpy as np
 
 from .._validation import as_array, as_choice, as_positive, check_finite_result
+from ..constants import BOLTZMANN
 from ..field import force_point
-from ..fluid import BOLTZMANN
 from ..force import ForceModel
+from ..plant import Measurement, Truth
+from ..schema import Flags
 from . import camera as cam
 from . import electronics as el
 from .config import TwinConfig
@@ -415,48 +416,6 @@ def advance_kernel(n, fs, fp, ip, js, tmat, tinv, charges, rot, drags, steps, hm
 
 
 # ----------------------------------------------------------------------------- Python
-@dataclass(frozen=True)
-class Measurement:
-    """What the twin's instruments report at time t (all SI).
-
-    Attributes
-    ----------
-    t : float
-        Time, s.
-    frame_index : int
-        Camera frames completed so far (t = frame_index · T at a frame boundary).
-    frame_ok : bool
-        False when the delivered frame was dropped (``position`` then repeats the
-        last delivered frame).
-    position : ndarray (3,)
-        Tracked position in {m}, m: the exposure average of the frame that ended
-        ``camera_delay_samples`` periods ago, plus noise.
-    hall_voltages : ndarray (6,)
-        Latest Hall ADC sample, V.
-    currents : ndarray (6,)
-        Amplifier output currents, A.
-    emf : ndarray (6,)
-        Measurement-coil EMFs, V.
-    true_position : ndarray (3,)
-        True bead position in {m}, m.
-    flux : ndarray (6,)
-        True pole fluxes, Wb.
-    force : ndarray (3,)
-        True magnetic force in {m}, N, averaged over the last completed frame.
-    """
-
-    t: float
-    frame_index: int
-    frame_ok: bool
-    position: np.ndarray
-    hall_voltages: np.ndarray
-    currents: np.ndarray
-    emf: np.ndarray
-    true_position: np.ndarray
-    flux: np.ndarray
-    force: np.ndarray
-
-
 @numba.njit(cache=True)
 def _fill_normal(rng, out):
     """Standard normals from ``rng`` (the same values as ``rng.standard_normal``)."""
@@ -504,8 +463,8 @@ class _Stream:
 _CHUNK_INNER = 1 << 16
 
 
-class Plant:
-    """The digital twin of the hexapole (the interface a hardware backend implements).
+class Twin:
+    """The digital twin of the hexapole; implements :class:`magprobe.plant.Plant`.
 
     Parameters
     ----------
@@ -625,6 +584,11 @@ class Plant:
     def inner_steps(self) -> int:
         """Inner steps simulated so far."""
         return int(self._js[J_N])
+
+    @property
+    def n_poles(self) -> int:
+        """Number of poles (length of the input vector)."""
+        return int(self._cfg.actuator.n_poles) if hasattr(self._cfg.actuator, "n_poles") else 6
 
     @property
     def camera_period(self) -> float:
@@ -893,10 +857,12 @@ class Plant:
         nfr = int(self._js[J_NFR])
         pos, ok = cam.delivered(nfr, self._delay, self._ring, self._ring_ok, self._p0)
         return Measurement(
-            t=int(self._js[J_N]) * self._dt, frame_index=nfr, frame_ok=ok,
+            t=int(self._js[J_N]) * self._dt, frame_index=nfr,
+            flags=0 if ok else int(Flags.FRAME_DROPPED),
             position=pos, hall_voltages=fs[S_HV:S_HV + 6], currents=fs[S_I:S_I + 6],
-            emf=fs[S_EMF:S_EMF + 6], true_position=fs[S_P:S_P + 3],
-            flux=fs[S_FLUX:S_FLUX + 6], force=fs[S_FLAST:S_FLAST + 3])
+            emf=fs[S_EMF:S_EMF + 6],
+            truth=Truth(position=fs[S_P:S_P + 3], flux=fs[S_FLUX:S_FLUX + 6],
+                        force=fs[S_FLAST:S_FLAST + 3]))
 
     def degauss(self, **kwargs) -> None:
         """Decaying alternating currents through the amplifiers, then zero set-points.

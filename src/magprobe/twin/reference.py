@@ -1,7 +1,7 @@
 """Plain-Python reference of the twin: the same model with every compiled kernel replaced
 by its interpreted source (``Dispatcher.py_func``), for tests and benchmarks.
 
-``ReferencePlant`` behaves exactly like :class:`~magprobe.twin.plant.Plant` (same
+``ReferencePlant`` behaves exactly like :class:`~magprobe.twin.plant.Twin` (same
 state layout, same random streams) but runs the stepping loop, the bead steps, the
 electronics, the camera, the force kernel and the pole magnetics as interpreted
 Python.  Results agree with the compiled plant to rounding (see the tests).
@@ -14,7 +14,7 @@ import types
 import numba
 from numba.core.registry import CPUDispatcher
 
-from .plant import Plant, advance_kernel
+from .plant import Twin, advance_kernel
 
 _MEMO: dict = {}
 
@@ -42,8 +42,8 @@ def pure_python(func):
     return new
 
 
-class ReferencePlant(Plant):
-    """:class:`Plant` stepped by the interpreted model (slow; same results)."""
+class ReferencePlant(Twin):
+    """:class:`Twin` stepped by the interpreted model (slow; same results)."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
