@@ -46,8 +46,8 @@ from .twin import Twin, TwinConfig  # noqa: E402
 
 __all__ = [
     "Actuator", "Bead", "CompactAllocator", "ConstantConstraints", "Fluid", "ForceModel",
-    "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator", "PController", "PIController", "ParameterVector",
-    "Plant", "RunLog", "Twin", "TwinConfig", "__version__", "fit_field_map", "fit_position_psd",
-    "force_envelope", "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix",
-    "loop_fields", "run_loop",
+    "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator", "PController",
+    "PIController", "ParameterVector", "Plant", "RunLog", "Twin", "TwinConfig", "__version__",
+    "fit_field_map", "fit_position_psd", "force_envelope", "loop_fields",
+    "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "run_loop",
 ]

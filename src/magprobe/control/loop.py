@@ -284,7 +284,7 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
             buf["currents"][k] = m.currents
             buf["hall_voltages"][k] = m.hall_voltages
             flags[k] = fl
-            for ob, specs in zip(observers, ob_specs):
+            for ob, specs in zip(observers, ob_specs, strict=True):
                 out = ob.observe(m, u, np.asarray(model_force(m.position, u), dtype=float))
                 for name in specs:
                     extras[name][k] = out[name]
