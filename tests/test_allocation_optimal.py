@@ -47,7 +47,7 @@ def slsqp_best(m, f, rng, starts=8):
 
 
 def test_reference_values(model, alloc):
-    # coil 1 alone at 1 A: ≈ +30 pN along x at the centre (PHYSICS.md §5)
+    # coil 1 alone at 1 A: ≈ +30 pN along x at the centre (docs/physics.md §5)
     f1 = model.force(np.zeros(3), np.eye(6)[0])
     assert 29e-12 < f1[0] < 31e-12 and abs(f1[1]) < 1e-20 and abs(f1[2]) < 1e-20
     u = alloc.solve(np.zeros(3), [10e-12, 0, 0])

@@ -1,4 +1,4 @@
-"""Position-PSD fit and the delayed-loop theory (PHYSICS.md §8, Eq. 3.8).
+"""Position-PSD fit and the delayed-loop theory (docs/physics.md §8, Eq. 3.8).
 
 The recovery tests use two small seeded simulators written here, independent of the
 fit's spectral formulas:

@@ -1,4 +1,4 @@
-"""Pole magnetics of the twin: hysteresis behaviours (issue 4, item 2; PHYSICS.md §3, §9).
+"""Pole magnetics of the twin: hysteresis behaviours (issue 4, item 2; docs/physics.md §3, §9).
 
 Numbers asserted here are physical bands for the documented defaults, not recorded
 outputs: remanence a few % of full scale, degauss below 5 % of the remanence before it,

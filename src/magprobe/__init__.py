@@ -1,7 +1,7 @@
 """magprobe — multipole magnetic tweezers: models, allocation, a digital twin, control,
 calibration and force sensing for the hexapole magnetic probe.
 
-Public names (see DESIGN.md)::
+Public names (see docs/architecture.md)::
 
     Actuator, Bead, Fluid, ForceModel                      descriptions and force models
     OptimalAllocator, ConstantConstraints, CompactAllocator,

@@ -1,4 +1,4 @@
-"""The superparamagnetic bead (PHYSICS.md §4)."""
+"""The superparamagnetic bead (docs/physics.md §4)."""
 
 from __future__ import annotations
 

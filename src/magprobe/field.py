@@ -1,4 +1,4 @@
-"""Vectorized kernels for the field of magnetic point charges (PHYSICS.md §2, §5).
+"""Vectorized kernels for the field of magnetic point charges (docs/physics.md §2, §5).
 
 No validation happens here: these are the inner kernels that the validated layer
 (:mod:`magprobe.force`) and the compiled loops call.  Every function broadcasts

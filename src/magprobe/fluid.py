@@ -1,4 +1,4 @@
-"""Fluids and drag: viscosity, Stokes drag, wall corrections (PHYSICS.md §7).
+"""Fluids and drag: viscosity, Stokes drag, wall corrections (docs/physics.md §7).
 
 Viscosity correlations:
 

@@ -1,4 +1,4 @@
-"""The validated force model (PHYSICS.md §3, §5).
+"""The validated force model (docs/physics.md §3, §5).
 
 ``ForceModel`` maps inputs u (coil currents in A, or Hall voltages in V) to pole
 fluxes Φ = T u (T = (N_c/ℜ_a) K_I or D_H), fluxes to the field of the point
@@ -317,7 +317,7 @@ class ForceModel:
                 bias[i, j] = v
             elif n == "a":
                 # keep the small-field susceptibility m_s a/3 when only a changes? No:
-                # a is the Langevin slope at fixed m_s (PHYSICS.md §4).
+                # a is the Langevin slope at fixed m_s (docs/physics.md §4).
                 a = v
             else:
                 raise ValueError(f"names: unknown parameter {n!r}")

@@ -1,4 +1,4 @@
-"""Current allocation (inverse force models, PHYSICS.md §6).
+"""Current allocation (inverse force models, docs/physics.md §6).
 
 Every allocator answers ``solve(p, F_d) -> inputs (..., 6)`` (currents for a
 current model, Hall set-points for a Hall model), with p (..., 3) in m and

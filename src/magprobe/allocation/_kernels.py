@@ -1,4 +1,4 @@
-"""Compiled kernels of the exact minimum-norm allocator (PHYSICS.md §6, Eq. 3.4).
+"""Compiled kernels of the exact minimum-norm allocator (docs/physics.md §6, Eq. 3.4).
 
 No validation happens here.  Problem (scaled so that max|M| = 1 and |F| = 1):
 

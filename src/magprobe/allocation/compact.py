@@ -1,4 +1,4 @@
-"""Compact real-time allocation (PHYSICS.md §6, Eq. 3.5–3.6).
+"""Compact real-time allocation (docs/physics.md §6, Eq. 3.5–3.6).
 
 Per force orientation r̂(θ, φ) = [cosθ cosφ, cosθ sinφ, sinθ] on a grid, each unit
 input (the exact minimum-norm solution for |F| = 1 N) is fitted over a cube as a

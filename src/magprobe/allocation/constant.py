@@ -1,4 +1,4 @@
-"""Constant-constraint allocation, the seed's baseline (PHYSICS.md §6, Eq. 2.11–2.17, 3.1–3.3).
+"""Constant-constraint allocation, the seed's baseline (docs/physics.md §6, Eq. 2.11–2.17, 3.1–3.3).
 
 The six inputs are written through the pair sums c = (u1+u2, u3+u4, u5+u6) (held
 constant) and the pair differences δ = (u1−u2, u3−u4, u5−u6):

@@ -1,4 +1,4 @@
-"""Force envelopes under the input limit (PHYSICS.md §6, §2.6, §3.3).
+"""Force envelopes under the input limit (docs/physics.md §6, §2.6, §3.3).
 
 ``force_envelope(allocator, p, directions, limit)`` gives, per direction, the largest
 force magnitude whose allocation stays within |u_i| <= limit.  For allocators whose

@@ -1,4 +1,4 @@
-"""Langevin-aware allocation (PHYSICS.md §6, Eq. 4.19–4.20).
+"""Langevin-aware allocation (docs/physics.md §6, Eq. 4.19–4.20).
 
 For a Langevin bead the force along the ray s·u is
 

@@ -1,4 +1,4 @@
-"""Exact minimum-norm current allocation anywhere in the workspace (PHYSICS.md §6, Eq. 3.4).
+"""Exact minimum-norm current allocation anywhere in the workspace (docs/physics.md §6, Eq. 3.4).
 
 ``OptimalAllocator(model).solve(p, F_d)`` returns the global minimizer of |u|²
 subject to F(p, u) = F_d for a linear-bead :class:`~magprobe.ForceModel` (currents

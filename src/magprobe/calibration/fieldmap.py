@@ -1,4 +1,4 @@
-"""Field-map fit of the point-charge model (PHYSICS.md §2, seed §2.2.3 / Fig. 2.6).
+"""Field-map fit of the point-charge model (docs/physics.md §2, seed §2.2.3 / Fig. 2.6).
 
 Given measured or simulated field vectors B at points p for several coil-current
 sets I, fit the effective charge distance ρ, the flux per ampere-turn (equivalently

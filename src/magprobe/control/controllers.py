@@ -1,4 +1,4 @@
-"""Position controllers with feedback linearization (PHYSICS.md §8, seed Fig. 3.7).
+"""Position controllers with feedback linearization (docs/physics.md §8; Long 2016, Fig. 3.7).
 
 The controller turns the position error into a desired force F_d; an allocator
 (any object with ``solve(p, F_d) -> inputs``) turns F_d into coil currents or Hall

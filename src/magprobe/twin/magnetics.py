@@ -1,6 +1,6 @@
 """Pole magnetics of the hexapole twin: coupled poles, rate-dependent hysteresis, degauss.
 
-PHYSICS.md §3 and §9.  The linear (nominal) model is Hopkinson's law
+docs/physics.md §3 and §9.  The linear (nominal) model is Hopkinson's law
 Φ_lin = T_I I with T_I = (N_c/ℜ_a) K_I (``Actuator.current_to_flux``).  Soft iron adds
 hysteresis, remanence and an eddy-current lag; the twin models each pole as
 
