@@ -21,7 +21,7 @@ HEXAPOLE_DIRECTIONS = np.array([
     [0.0, 0.0, 1.0], [0.0, 0.0, -1.0],
 ])
 
-#: Yoke ring order (1-based pole numbers) read off the measured coupling (docs/physics.md §1).
+#: Yoke ring order (1-based pole numbers) read off the measured coupling (PHYSICS.md §1).
 RING_ORDER = (1, 4, 6, 2, 3, 5)
 #: Lower (1, 3, 6) and upper (2, 4, 5) poles, 1-based.
 LOWER_POLES = (1, 3, 6)

@@ -1,4 +1,4 @@
-"""The digital twin of the hexapole (docs/physics.md §7–9).
+"""The digital twin of the hexapole (PHYSICS.md §7–9).
 
 One :class:`Twin` implements the plant contract (:class:`magprobe.plant.Plant`)::
 

@@ -1,6 +1,6 @@
 """Configuration of the digital twin (seed defaults, TOML round trip, validation).
 
-Every number defaults to the seed setup (docs/physics.md §7–9); see :class:`TwinConfig`.
+Every number defaults to the seed setup (PHYSICS.md §7–9); see :class:`TwinConfig`.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ DEFAULT_TRUE_BIAS = 1e-6 * np.array([
 #: Default Hall-sensor offsets, V (a few mV, as for uncalibrated EQ-730L sensors).
 DEFAULT_HALL_OFFSETS = 1e-3 * np.array([2.0, -1.5, 1.0, -2.5, 0.5, 1.5])
 
-#: Seed drags, N·s/m in {m} (docs/physics.md §7).
+#: Seed drags, N·s/m in {m} (PHYSICS.md §7).
 SEED_DRAG_1606 = (3.71e-8, 3.71e-8, 6.43e-8)
 SEED_DRAG_200 = (5.51e-8, 5.51e-8, 1.31e-7)
 
