@@ -88,7 +88,10 @@ def test_field_table_equals_default_fields():
 
 
 def test_toml_examples_load(tmp_path):
+    import inspect
+
     from magprobe import Actuator, TwinConfig
+    sectioned = "camera" in inspect.signature(TwinConfig).parameters
     text = (DOCS / "formats.md").read_text(encoding="utf-8")
     blocks = re.findall(r"```toml\n(.*?)```", text, flags=re.S)
     kinds = []
@@ -99,11 +102,19 @@ def test_toml_examples_load(tmp_path):
             act = Actuator.load(path)
             assert act.flux_matrix_kind == "measured" and act.current_limit == 2.0
             kinds.append("actuator")
-        elif "[twin]" in block:
+        elif "[twin]" in block:                       # flat keys: every version reads them
             cfg = TwinConfig.load(path)
-            assert cfg.camera_rate == 200.0 and cfg.mode == "fast" and cfg.drag is None
-            kinds.append("twin")
-    assert sorted(kinds) == ["actuator", "twin"]
+            assert cfg.camera_rate == 200.0 and cfg.mode == "fast"
+            assert cfg.true_drag.tolist() == [5.51e-8, 5.51e-8, 1.31e-7]
+            kinds.append("twin-flat")
+        elif "[twin." in block:
+            kinds.append("twin-sections")
+            if not sectioned:
+                continue                              # a TwinConfig without sections
+            cfg = TwinConfig.load(path)
+            assert cfg.camera_rate == 200.0 and cfg.mode == "fast"
+            assert cfg.camera_delay_samples == 2 and cfg.height == 5e-6
+    assert sorted(kinds) == ["actuator", "twin-flat", "twin-sections"]
 
 
 def test_readme_layout_names_every_public_module_and_package():
