@@ -1,0 +1,119 @@
+"""Drag from the Allan variance of the force-free residual motion.
+
+tweezepy (Lansdorp & Saleh's approach) fits the Allan variance of a tethered bead's
+positions to the model of its motion; the model parameters then carry the drag with
+error bars that account for the correlated samples.  Here the bead is steered, so
+the motion caused by the modelled magnetic force is removed first:
+
+    r[k] = x_m[k] − Σ_{j<=k} τ_s F_model[j−1−d] / γ̂[j−1]
+
+leaving free diffusion (D = k_BT/γ), white measurement noise σ_v and the slow motion
+of an external force.  The overlapping Allan variance of r over windows of m
+samples (τ = m τ_s) is, for these three parts,
+
+    σ²(m) = D τ_s (2m² + 1)/(3m) + b/m + c m²
+
+(b = σ_v² plus the exposure-blur correction, c from a drift), linear in (D, b, c): a
+weighted least-squares fit separates diffusion from noise, so — unlike the thermal
+variance of Eq. 5.11–5.12 — the measurement noise does not bias γ = k_BT/D.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._validation import as_array, as_int, as_positive
+from ..constants import BOLTZMANN, ROOM_TEMPERATURE
+from ..results import Quantity
+
+
+def allan_variance(x, m) -> np.ndarray:
+    """Overlapping Allan variance of ``x`` (n,) or (n, A) for window lengths ``m`` (samples).
+
+    Returns (len(m),) or (len(m), A), in the unit of x squared.
+    """
+    x = as_array(x, "x")
+    x2 = x.reshape(x.shape[0], -1)
+    m = np.atleast_1d(np.asarray(m, dtype=int))
+    n = x2.shape[0]
+    if np.any(m < 1) or np.any(3 * m > n):
+        raise ValueError(f"m: expected window lengths in [1, n/3 = {n // 3}], got {m}")
+    c = np.vstack([np.zeros((1, x2.shape[1])), np.cumsum(x2, axis=0)])
+    out = np.empty((m.size, x2.shape[1]))
+    for i, w in enumerate(m):
+        means = (c[w:] - c[:-w]) / w                    # window means starting at each k
+        dif = means[w:] - means[:-w]
+        out[i] = 0.5 * np.mean(dif**2, axis=0)
+    return out.reshape((m.size,) + x.shape[1:])
+
+
+def residual_motion(positions, model_forces, drag, rate, delay) -> np.ndarray:
+    """x_m minus the motion of the modelled magnetic force (see the module docstring).
+
+    positions, model_forces : (n,) or (n, A), m and N; drag : scalar, (A,) or the
+    per-sample estimate (n, A), N·s/m; rate : Hz; delay : samples.  NaN positions are
+    filled by holding the previous residual.
+    """
+    x = as_array(positions, "positions", finite=False)
+    f = as_array(model_forces, "model_forces")
+    if f.shape != x.shape:
+        raise ValueError(f"model_forces: expected shape {x.shape}, got {f.shape}")
+    d = as_int(delay, "delay", minimum=0)
+    tau = 1.0 / as_positive(rate, "rate")
+    g = np.broadcast_to(as_array(drag, "drag"), x.shape).astype(float)
+    if np.any(g <= 0):
+        raise ValueError("drag: expected positive values (N·s/m)")
+    step = np.zeros_like(x)
+    step[d + 1:] = tau * f[: x.shape[0] - d - 1] / g[d: x.shape[0] - 1]
+    r = x - np.cumsum(step, axis=0)
+    if np.any(np.isnan(r)):
+        r2 = r.reshape(r.shape[0], -1)
+        for a in range(r2.shape[1]):
+            col = r2[:, a]
+            ok = np.isfinite(col)
+            idx = np.where(ok, np.arange(col.size), 0)
+            np.maximum.accumulate(idx, out=idx)
+            r2[:, a] = col[idx]
+        r = r2.reshape(r.shape)
+    return r
+
+
+def allan_drag(residual, rate, temperature=ROOM_TEMPERATURE, *, max_window=None,
+               n_windows=24) -> Quantity:
+    """Drag γ = k_BT/D, N·s/m, from the Allan variance of a residual trajectory.
+
+    Parameters
+    ----------
+    residual : (n,) or (n, A), m — e.g. :func:`residual_motion`
+    rate : float, Hz
+    temperature : float, K
+    max_window : int, samples — longest window (default n/10)
+    n_windows : int — log-spaced window lengths from 1 to ``max_window``
+
+    Returns a Quantity (per axis for 2-D input) whose stderr comes from the weighted
+    fit (weights: the Allan variance's relative error ≈ √(2/(n/m))).
+    """
+    r = as_array(residual, "residual")
+    n = r.shape[0]
+    rate = as_positive(rate, "rate")
+    top = n // 10 if max_window is None else as_int(max_window, "max_window", minimum=2)
+    m = np.unique(np.round(np.logspace(0, np.log10(max(top, 2)), n_windows)).astype(int))
+    av = allan_variance(r, m).reshape(m.size, -1)
+    tau = 1.0 / rate
+    design = np.column_stack([tau * (2 * m**2 + 1) / (3 * m), 1.0 / m, m.astype(float)**2])
+    rel = np.sqrt(2.0 * m / n)                              # relative error of each point
+    kt = BOLTZMANN * as_positive(temperature, "temperature")
+    g, se = np.empty(av.shape[1]), np.empty(av.shape[1])
+    for a in range(av.shape[1]):
+        w = 1.0 / (rel * av[:, a])
+        coef, *_ = np.linalg.lstsq(design * w[:, None], av[:, a] * w, rcond=None)
+        cov = np.linalg.inv((design * w[:, None]).T @ (design * w[:, None]))
+        dcoef = coef[0]
+        g[a] = kt / dcoef if dcoef > 0 else np.nan
+        se[a] = kt * np.sqrt(cov[0, 0]) / dcoef**2 if dcoef > 0 else np.nan
+    if r.ndim == 1:
+        return Quantity(float(g[0]), float(se[0]), "N*s/m")
+    return Quantity(g, se, "N*s/m")
+
+
+__all__ = ["allan_drag", "allan_variance", "residual_motion"]
