@@ -3,6 +3,7 @@
     magprobe run        the seed's experiments on the digital twin -> magprobe-report/
     magprobe simulate   one closed-loop run on the twin -> an HDF5 run log
     magprobe psd LOG    fit the position PSD of a recorded run (HDF5 or CSV)
+    magprobe estimate LOG  external force and drag of a recorded run (joint Kalman)
     magprobe summary    field and force at the centre per unit coil current
 """
 
@@ -150,6 +151,52 @@ def cmd_psd(args):
     return 0
 
 
+def cmd_estimate(args):
+    import numpy as np
+
+    from .estimation import delay_samples, estimate_force_and_drag
+    from .io import RunLog, load_csv
+    path = Path(args.log)
+    if not path.is_file():
+        raise CLIError(f"LOG: no such file: {path}")
+    try:
+        data = load_csv(path) if path.suffix.lower() == ".csv" else RunLog.load(path)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
+    if "position_measured" not in data or len(data) < 256:
+        raise CLIError(f"LOG: {path} needs a 'position_measured' field and >= 256 samples")
+    t = np.asarray(data["time"], dtype=float)
+    rate = args.rate or 1.0 / float(np.median(np.diff(t)))
+    delay, drag = args.delay, args.drag
+    if delay is None or drag is None:          # from a PSD fit of the same positions
+        from .calibration import fit_position_psd
+        x = np.asarray(data["position_measured"], dtype=float)
+        try:
+            fit = fit_position_psd(x[t >= t[0] + 0.5], rate, temperature=args.temperature)
+        except ValueError as exc:
+            raise CLIError(f"estimate: PSD fit for the delay/drag failed ({exc}); give "
+                           f"--delay and --drag") from exc
+        if delay is None:
+            delay = delay_samples(float(np.mean(fit.delay.value)), rate)
+        if drag is None:
+            drag = np.atleast_1d(fit.drag.value)
+        print(f"from the PSD fit: delay {delay:.3g} samples, drag "
+              f"{np.round(np.atleast_1d(drag), 12).tolist()} N*s/m")
+    try:
+        est = estimate_force_and_drag(data, rate=rate, delay=delay, drag=drag,
+                                      temperature=args.temperature, noise=args.noise,
+                                      exposure=args.exposure, adaptive=args.adaptive)
+    except (ValueError, TypeError) as exc:
+        raise CLIError(f"estimate: {exc}") from exc
+    print(est.report())
+    if args.json:
+        est.to_json(args.json)
+    if args.plot:
+        est.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
+        print(f"wrote {args.plot}")
+    return 0
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="magprobe", description="Multipole magnetic tweezers: "
                                  "models, allocation, digital twin, control, calibration.")
@@ -194,6 +241,22 @@ def build_parser():
     p.add_argument("--json", metavar="FILE", help="write the fit as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="save the spectrum and fit")
     p.set_defaults(func=cmd_psd)
+
+    e = sub.add_parser("estimate", help="external force and drag of a run log (joint Kalman "
+                                        "estimator, offline)")
+    e.add_argument("log", metavar="LOG", help="run log (.h5 from magprobe, or .csv)")
+    e.add_argument("--delay", type=float, help="loop delay, samples (default: PSD fit)")
+    e.add_argument("--drag", type=float, help="initial drag, N*s/m (default: PSD fit)")
+    e.add_argument("--noise", type=float, default=0.0, help="camera noise rms, m (0)")
+    e.add_argument("--exposure", type=float, default=1.0,
+                   help="camera exposure fraction (1)")
+    e.add_argument("--adaptive", type=float, default=0.0,
+                   help="innovation-adaptive q_E factor in (0, 1); 0: fixed Q")
+    e.add_argument("--rate", type=float, help="sampling rate, Hz (default: from the times)")
+    e.add_argument("--temperature", type=float, default=295.0, help="K (default 295)")
+    e.add_argument("--json", metavar="FILE", help="write the estimate summary as JSON")
+    e.add_argument("--plot", metavar="FILE.png", help="save force and drag against time")
+    e.set_defaults(func=cmd_estimate)
 
     m = sub.add_parser("summary", help="field and force at the centre per unit coil current")
     m.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")

@@ -144,10 +144,10 @@ def test_bad_input_raises_clear_errors():
     bad[10, 1] = np.nan
     with pytest.raises(ValueError, match="model_forces: expected finite"):
         estimate_force_and_drag(x, bad, RATE, D, drag=G_WATER)
-    with pytest.raises(ValueError, match="delay: expected an integer >= 0"):
+    with pytest.raises(ValueError, match="delay: expected a number of samples >= 0"):
         estimate_force_and_drag(x, f, RATE, -1, drag=G_WATER)
-    with pytest.raises(ValueError, match="delay: expected an integer"):
-        estimate_force_and_drag(x, f, RATE, 2.5, drag=G_WATER)
+    with pytest.raises(TypeError, match="delay: expected a number of samples"):
+        estimate_force_and_drag(x, f, RATE, "3", drag=G_WATER)
     with pytest.raises(ValueError, match="delay: expected the loop delay"):
         estimate_force_and_drag(x, f, RATE, None, drag=G_WATER)
     with pytest.raises(ValueError, match="drag: expected values > 0"):
@@ -168,7 +168,26 @@ def test_bad_input_raises_clear_errors():
 
 
 def test_delay_samples_from_a_psd_loop_delay():
-    # τ_D = (c + 1/2 ZOH) samples → d = c; the twin's (3 + 1/2 exposure + 1/2 ZOH) → 4
-    assert delay_samples(3.5 / RATE, RATE) == 3
-    assert delay_samples(4.03 / RATE, RATE) == 4
-    assert delay_samples(0.0, RATE) == 0
+    # τ_D = (c + 1/2 ZOH) samples → d = c; the twin's (3 + 1/2 exposure + 1/2 ZOH) → 3.5
+    assert delay_samples(3.5 / RATE, RATE) == pytest.approx(3.0)
+    assert delay_samples(4.0 / RATE, RATE) == pytest.approx(3.5)
+    assert delay_samples(4.03 / RATE, RATE, integer=True) == 4
+    assert delay_samples(0.0, RATE) == 0.0
+
+
+def test_fractional_delay_matches_an_interpolated_model_force():
+    """delay d + 1/2 is the integer-delay filter fed with (F[k] + F[k−1])/2."""
+    run = simulate_trap(3.0, RATE, G_WATER, delay=D, noise=NOISE, seed=4)
+    f = run.model_force
+    half = f.copy()
+    half[1:] = 0.5 * (f[1:] + f[:-1])
+    x = run.position.copy()
+    x[D + 1] = np.nan          # both filters then start updating at the same sample
+    a = estimate_force_and_drag(x, f, RATE, D + 0.5, drag=G_WATER)
+    b = estimate_force_and_drag(x, half, RATE, D, drag=G_WATER)
+    k = D + 3
+    np.testing.assert_allclose(a.force[k:], b.force[k:], rtol=1e-9, atol=1e-25)
+    est = JointEstimator(RATE, D + 0.5, G_WATER)
+    online = np.array([est.update(x[i], f[i])[:, kn.O_FORCE].copy()
+                       for i in range(200)])
+    np.testing.assert_allclose(online, a.force[:200], rtol=1e-12)

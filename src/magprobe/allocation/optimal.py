@@ -181,6 +181,11 @@ class AllocationTracker:
     def previous(self):
         return None if self._u is None else self._u.copy()
 
+    @property
+    def model(self):
+        """The allocator's force model (the loop computes the model force with it)."""
+        return self.allocator.model
+
     def solve(self, p, F_d):
         """Inputs (6,) for one position (3,) m and force (3,) N (model frame)."""
         a = self.allocator

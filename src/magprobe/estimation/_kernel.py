@@ -5,7 +5,7 @@ One axis, one sample (the seed's Eq. 5.7–5.10, 5.11)::
     X = [Δx_E[k], Δx_E[k−1], θ],  θ = 1/γ
     Φ = [[1+β, −β, 0], [1, 0, 0], [0, 0, 1]],   Q = diag(q_E, 0, q_θ)
     O[k] = x_m[k] − x_m[k−1] = H[k] X + Δx_T[k] + v[k] − v[k−1]
-    H[k] = [1, 0, τ_s F̂_MT[k−1−d]]
+    H[k] = [1, 0, τ_s F̂_MT[k−1−d]]   (fractional delay d + w: τ_s((1−w)F̂[k−1−d] + wF̂[k−2−d]))
     R[k] = 2 k_B T τ_s c_e θ̂[k|k−1] + 2 σ_v²        (thermal step + noise increments)
 
 with c_e = 1 − e/3 the exposure factor of the thermal increment (e the camera
@@ -14,7 +14,8 @@ the Joseph form.  A sample without a position (NaN) or without its delayed model
 force gets the time update only; the increment after a missing position only
 re-anchors.  Beside the filter the kernel keeps the seed's recursive thermal variance
 of the innovations (Eq. 5.11, forgetting factor λ) and, when ``alpha > 0``, adapts
-q_E from the innovations (Akhlaghi et al. 2017: q_E ← max(q_E0, α q_E + (1−α)(K_0 y)²)).
+q_E from the innovations (Akhlaghi et al. 2017: q_E ← α q_E + (1−α)(K_0 y)², kept within
+[q_E0, q_max]; the rule is neutral at q_E0, so without the ceiling it can drift up).
 
 Per-axis parameters ``par`` (see the ``P_*`` offsets) and state ``aux`` (``A_*``)
 are plain float arrays so that the online object and the batch path run exactly the
@@ -27,8 +28,8 @@ import numpy as np
 from numba import njit
 
 # parameters per axis
-P_TAU, P_KT2, P_RN, P_BETA, P_QE0, P_QTH, P_THFLOOR, P_LAM, P_ALPHA = range(9)
-N_PAR = 9
+P_TAU, P_KT2, P_RN, P_BETA, P_QE0, P_QTH, P_THFLOOR, P_LAM, P_ALPHA, P_W, P_QMAX = range(11)
+N_PAR = 11
 # state per axis besides X, P
 A_QE, A_SIGT2, A_PREV = range(3)
 N_AUX = 3
@@ -122,7 +123,8 @@ def _sample(X, P, par, aux, pos, fdel, have_f, K, W, out):
         al = par[P_ALPHA]
         if al > 0.0:
             ky = K[0] * y
-            aux[A_QE] = max(par[P_QE0], al * aux[A_QE] + (1.0 - al) * ky * ky)
+            aux[A_QE] = min(par[P_QMAX],
+                            max(par[P_QE0], al * aux[A_QE] + (1.0 - al) * ky * ky))
     aux[A_PREV] = pos
     _outputs(X, P, tau, y, s, par[P_KT2] / aux[A_SIGT2], out)
 
@@ -148,7 +150,7 @@ def online_step(pos, force, X, P, par, aux, ring, counter, out):
     """One loop sample for every axis (the online path).
 
     pos (A,) m (NaN: no frame), force (A,) N model force of this sample, X (A, 3),
-    P (A, 3, 3), par (A, N_PAR), aux (A, N_AUX), ring (A, d + 2) past model forces,
+    P (A, 3, 3), par (A, N_PAR), aux (A, N_AUX), ring (A, d + 3) past model forces,
     counter (2,) int [k, d], out (A, N_OUT).
     """
     k = counter[0]
@@ -165,8 +167,12 @@ def online_step(pos, force, X, P, par, aux, ring, counter, out):
     else:
         j = k - 1 - d
         for a in range(n_ax):
-            fdel = ring[a, j % L] if j >= 0 else 0.0
-            _sample(X[a], P[a], par[a], aux[a], pos[a], fdel, j >= 0, K, W, out[a])
+            w = par[a, P_W]
+            have = j >= 1 if w > 0.0 else j >= 0
+            fdel = 0.0
+            if have:
+                fdel = (1.0 - w) * ring[a, j % L] + w * ring[a, (j - 1) % L]
+            _sample(X[a], P[a], par[a], aux[a], pos[a], fdel, have, K, W, out[a])
     for a in range(n_ax):
         ring[a, k % L] = force[a]
     counter[0] = k + 1
@@ -176,7 +182,7 @@ def online_step(pos, force, X, P, par, aux, ring, counter, out):
 def batch_filter(pos, force, d, X, P, par, aux, out):
     """The same filter over whole arrays (the offline path).
 
-    pos (n, A) m, force (n, A) N, d delay samples, X/P/par/aux as for
+    pos (n, A) m, force (n, A) N, d whole delay samples (fraction in par), X/P/par/aux as for
     :func:`online_step` (updated in place to the final state), out (n, A, N_OUT).
     """
     n = pos.shape[0]
@@ -193,5 +199,9 @@ def batch_filter(pos, force, d, X, P, par, aux, out):
                          par[a, P_KT2] / aux[a, A_SIGT2], out[0, a])
                 continue
             j = k - 1 - d
-            fdel = force[j, a] if j >= 0 else 0.0
-            _sample(Xa, Pa, par[a], aux[a], pos[k, a], fdel, j >= 0, K, W, out[k, a])
+            w = par[a, P_W]
+            have = j >= 1 if w > 0.0 else j >= 0
+            fdel = 0.0
+            if have:
+                fdel = (1.0 - w) * force[j, a] + w * force[j - 1, a]
+            _sample(Xa, Pa, par[a], aux[a], pos[k, a], fdel, have, K, W, out[k, a])

@@ -58,13 +58,16 @@ def residual_motion(positions, model_forces, drag, rate, delay) -> np.ndarray:
     f = as_array(model_forces, "model_forces")
     if f.shape != x.shape:
         raise ValueError(f"model_forces: expected shape {x.shape}, got {f.shape}")
-    d = as_int(delay, "delay", minimum=0)
+    dl = as_positive(delay, "delay", allow_zero=True)
+    d, w = int(np.floor(dl)), dl - np.floor(dl)
     tau = 1.0 / as_positive(rate, "rate")
     g = np.broadcast_to(as_array(drag, "drag"), x.shape).astype(float)
     if np.any(g <= 0):
         raise ValueError("drag: expected positive values (N·s/m)")
+    fd = f.copy()                                    # F at k − 1 − d, interpolated
+    fd[1:] = (1 - w) * f[1:] + w * f[:-1]
     step = np.zeros_like(x)
-    step[d + 1:] = tau * f[: x.shape[0] - d - 1] / g[d: x.shape[0] - 1]
+    step[d + 1:] = tau * fd[: x.shape[0] - d - 1] / g[d: x.shape[0] - 1]
     r = x - np.cumsum(step, axis=0)
     if np.any(np.isnan(r)):
         r2 = r.reshape(r.shape[0], -1)

@@ -44,6 +44,7 @@ DEFAULT_BETA = 0.0
 DEFAULT_FORCE_BANDWIDTH = 4.4     # Hz, the seed's measured force bandwidth
 DEFAULT_DRAG_WALK = 0.5           # relative random walk of 1/γ per √s
 DEFAULT_FORGETTING = 0.998        # λ of the thermal-variance recursion (Eq. 5.11)
+ADAPTIVE_CEILING = 25.0           # adaptive q_E stays <= 25 q_E0 (gain up to ~5x)
 
 
 def _per_axis(value, name, n_axes, positive=True, allow_zero=False):
@@ -68,9 +69,14 @@ def filter_setup(rate, delay, drag, temperature=ROOM_TEMPERATURE, *, n_axes=3, n
     record (for results and logs).
     """
     rate = as_positive(rate, "rate")
-    if isinstance(delay, (float, np.floating)) and not float(delay).is_integer():
-        raise ValueError(f"delay: expected an integer number of samples, got {delay}")
-    d = as_int(delay, "delay", minimum=0)
+    if isinstance(delay, bool) or not isinstance(delay, (int, float, np.integer, np.floating)):
+        raise TypeError(f"delay: expected a number of samples (int, or float for a "
+                        f"fractional delay), got {type(delay).__name__}")
+    delay = float(delay)
+    if not np.isfinite(delay) or delay < 0:
+        raise ValueError(f"delay: expected a number of samples >= 0, got {delay}")
+    d = int(np.floor(delay))
+    w = delay - d
     n_axes = as_int(n_axes, "n_axes", minimum=1)
     temperature = as_positive(temperature, "temperature")
     gamma0 = _per_axis(drag, "drag", n_axes)
@@ -114,6 +120,8 @@ def filter_setup(rate, delay, drag, temperature=ROOM_TEMPERATURE, *, n_axes=3, n
     par[:, kn.P_THFLOOR] = 1e-3 * theta0
     par[:, kn.P_LAM] = lam
     par[:, kn.P_ALPHA] = alpha
+    par[:, kn.P_W] = w
+    par[:, kn.P_QMAX] = ADAPTIVE_CEILING * qe
     aux = np.zeros((n_axes, kn.N_AUX))
     aux[:, kn.A_QE] = qe
     aux[:, kn.A_SIGT2] = r0
@@ -124,7 +132,7 @@ def filter_setup(rate, delay, drag, temperature=ROOM_TEMPERATURE, *, n_axes=3, n
     P = np.zeros((n_axes, 3, 3))
     P[:, 0, 0] = P[:, 1, 1] = (tau * theta0 * fu) ** 2
     P[:, 2, 2] = (du * theta0) ** 2
-    settings = dict(rate=rate, delay=d, drag=gamma0, temperature=temperature, noise=sig,
+    settings = dict(rate=rate, delay=d + w, drag=gamma0, temperature=temperature, noise=sig,
                     exposure=exposure, beta=beta, force_bandwidth=bw, drag_walk=walk,
                     forgetting=lam, adaptive=alpha, initial_force=f0,
                     force_uncertainty=fu, drag_uncertainty=du, q_E=qe, q_theta=qth)
@@ -138,10 +146,12 @@ class JointEstimator:
     ----------
     rate : float, Hz
         Sample (camera) rate; τ_s = 1/rate.
-    delay : int, samples (>= 0)
+    delay : int or float, samples (>= 0)
         d in ``F_model[k−1−d]``: the loop delay from the force input to the measured
-        position, from a PSD fit (``round(τ_D·rate − 1/2)``: τ_D includes the
-        zero-order hold's half sample) or stated.
+        position, stated or from a PSD fit (:func:`delay_samples`).  A fractional
+        delay d + w (0 < w < 1) uses ``(1 − w) F_model[k−1−d] + w F_model[k−2−d]``
+        (e.g. 3.5 for a 3-frame camera delay with full-frame exposure, whose
+        averaged increments weigh two force samples equally).
     drag : float or array (n_axes,), N·s/m
         Initial drag γ₀ (e.g. from a PSD fit); the filter tracks γ from there.
     temperature : float, K
@@ -195,7 +205,7 @@ class JointEstimator:
         self.n_axes = X.shape[0]
         self._init = (X.copy(), P.copy(), aux.copy())
         self._X, self._P, self._par, self._aux = X, P, par, aux
-        self._ring = np.zeros((self.n_axes, d + 2))
+        self._ring = np.zeros((self.n_axes, d + 3))
         self._counter = np.array([0, d], dtype=np.int64)
         self._out = np.zeros((self.n_axes, kn.N_OUT))
         if not isinstance(name, str) or not name.isidentifier():
@@ -323,13 +333,14 @@ class JointEstimator:
                 f"{n}_model_force": f.copy()}
 
 
-def delay_samples(loop_delay, rate) -> int:
-    """Integer ``delay`` for the estimator from a loop delay τ_D (s) that includes the
-    zero-order hold's half sample (as a PSD fit reports it): round(τ_D·rate − 1/2),
-    halves rounded up, i.e. floor(τ_D·rate)."""
+def delay_samples(loop_delay, rate, integer=False):
+    """``delay`` for the estimator from a loop delay τ_D (s) that includes the
+    zero-order hold's half sample (as a PSD fit reports it): τ_D·rate − 1/2 samples
+    (clipped at 0); ``integer=True`` rounds it (halves up)."""
     loop_delay = as_positive(loop_delay, "loop_delay", allow_zero=True)
     rate = as_positive(rate, "rate")
-    return int(np.floor(loop_delay * rate + 1e-9))
+    d = max(0.0, loop_delay * rate - 0.5)
+    return int(np.floor(d + 0.5 + 1e-9)) if integer else float(d)
 
 
 __all__ = ["DEFAULT_BETA", "DEFAULT_DRAG_WALK", "DEFAULT_FORCE_BANDWIDTH",

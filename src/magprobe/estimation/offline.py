@@ -190,8 +190,8 @@ def estimate_force_and_drag(positions, model_forces=None, rate=None, delay=None,
         an observer's ``*_model_force`` field, else ``force_desired``.
     rate : float, Hz
         Sample rate (a run log: from its time stamps unless given).
-    delay : int, samples (required)
-        Loop delay d of the dynamics
+    delay : int or float, samples (required)
+        Loop delay d of the dynamics (a fraction interpolates, see JointEstimator)
         ``x[k] − x[k−1] = τ_s (F_model[k−1−d] + F_ext[k−1]) / γ + thermal step``.
     temperature : float, K
     drag : float or (n_axes,), N·s/m, optional

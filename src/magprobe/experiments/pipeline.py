@@ -250,11 +250,18 @@ def stage_hall(ctx: RunContext):
                              "voltages removes the offset."}
 
 
+def stage_estimation(ctx: RunContext):
+    from .stage_estimation import stage_estimation as run
+    return run(ctx)
+
+
 STAGES = {"models": stage_models, "trapping": stage_trapping, "psd": stage_psd,
-          "tracking": stage_tracking, "stabilization": stage_stabilization, "hall": stage_hall}
+          "tracking": stage_tracking, "stabilization": stage_stabilization, "hall": stage_hall,
+          "estimation": stage_estimation}
 #: Submission order for the process pool: longest stages first, so that two workers
 #: finish at about the same time (the report keeps the order of STAGES).
-_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "psd", "hall", "models")
+_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "estimation", "psd", "hall",
+                  "models")
 
 
 def _run_stage(name, ctx):

@@ -1,0 +1,331 @@
+"""The seed's force-sensing studies (§5.3–5.4) on the digital twin.
+
+Every run traps the bead at the centre with P control (the nominal model and the
+optimal allocator, as the seed's controller) and runs :class:`JointEstimator`
+online as a loop observer.  The estimator sees only what a user has: measured
+positions, a calibrated force model of the inputs (the calibration work's model
+stands in as the twin's own actuator and bead; with hysteresis off the current-based
+one is exact), the camera noise and exposure, and the loop delay ``d`` from
+:meth:`magprobe.twin.Twin.effective_loop_delay` (the τ_D a PSD fit returns).  The
+twin's truth (drag schedule, external force) is used only to score.
+
+* :func:`drag_step_study` — drag stepping every ``period`` s (water or glycerol);
+  the Kalman drag, the thermal-variance drag (Eq. 5.11–5.12) and the Allan drag.
+* :func:`force_drag_step_study` — drag change and a 1 pN external step at once;
+  :func:`first_order_bandwidth` of both responses, the force noise against the
+  thermal limit √(4k_BTγB), NIS consistency, and the adaptive variant on the
+  same data.
+* :func:`hall_vs_current_study` — hysteretic poles: Hall-based vs current-based
+  model inside the estimator on the same steered run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..constants import BOLTZMANN
+from .allan import allan_drag, residual_motion
+from .joint import JointEstimator, delay_samples
+from .offline import estimate_force_and_drag, nis_in_band_fraction
+
+#: The seed's estimation bandwidths (§5.3.3), Hz.
+SEED_FORCE_BANDWIDTH = 4.42
+SEED_DRAG_BANDWIDTH = 1.0
+GLYCEROL_DRAG = 8.5e-6
+
+
+@dataclass
+class StudyRun:
+    """One twin run with the estimator online (SI; arrays (n, 3) unless noted)."""
+
+    t: np.ndarray                  # (n,) s
+    position: np.ndarray           # measured, NaN where the frame was dropped
+    model_force: np.ndarray        # fed to the estimator, N
+    force: np.ndarray              # Kalman F̂_E, N
+    drag: np.ndarray               # Kalman γ̂, N·s/m
+    thermal_drag: np.ndarray       # Eq. 5.11–5.12, N·s/m
+    nis: np.ndarray
+    true_drag: np.ndarray          # twin's schedule, N·s/m
+    true_force: np.ndarray         # twin's external force, N
+    rate: float
+    delay: int
+    temperature: float
+    estimator: JointEstimator
+    extras: dict = field(default_factory=dict)
+
+
+def _estimator_model(config, inputs="current"):
+    from ..force import ForceModel
+    return ForceModel(config.actuator, config.bead, inputs=inputs,
+                      magnetization=config.magnetization, frame="measurement")
+
+
+def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=0,
+             kp_fraction=0.6, trajectory=None, estimators=None, progress=False):
+    """Trap (or steer) on the twin for ``duration`` s with estimators as observers.
+
+    ``drag_schedule``: a :class:`magprobe.twin.dynamics.DragSteps` (or None);
+    ``external_force``: a twin force spec; ``estimators``: dict name → keyword
+    arguments of :class:`JointEstimator` (default: one current-model estimator).
+    Returns (StudyRun of the first estimator, LoopResult).
+    """
+    from ..control.controllers import PController, stability_limit
+    from ..control.loop import run_loop
+    from ..experiments.common import controller_model, make_allocator
+    from ..twin import Twin
+    from ..twin.dynamics import evaluate_drag_schedule
+    plant = Twin(config, seed=seed)
+    if drag_schedule is not None:
+        plant.set_drag_schedule(drag_schedule)
+    if external_force is not None:
+        plant.set_external_force(external_force)
+    rate = config.camera_rate
+    tau_d = plant.effective_loop_delay()
+    d = delay_samples(tau_d, rate)
+    g0 = np.asarray(config.true_drag, dtype=float)
+    base = dict(rate=rate, delay=d, drag=g0, temperature=config.temperature,
+                noise=config.camera_noise, exposure=plant.effective_exposure,
+                model=_estimator_model(config))
+    specs = estimators or {"kalman": {}}
+    obs = [JointEstimator(**(base | kw | {"name": name})) for name, kw in specs.items()]
+    kp = kp_fraction * stability_limit(g0, tau_d)
+    traj = np.zeros(3) if trajectory is None else trajectory
+    res = run_loop(plant, PController(kp), make_allocator("optimal", controller_model()),
+                   traj, duration, observers=obs, progress=progress, desc="estimator study")
+    t = res.t
+    dropped = (res.flags & 1) != 0
+    x = res.position.copy()
+    x[dropped] = np.nan
+    true_drag = (evaluate_drag_schedule(drag_schedule, t) if drag_schedule is not None
+                 else np.broadcast_to(g0, (t.size, 3)).copy())
+    fe = np.zeros((t.size, 3))
+    if external_force is not None:
+        fe = np.array([external_force(tt, p) for tt, p in zip(t, res.true_position,
+                                                              strict=True)])
+    name = obs[0].name
+    ex = res.extras
+    run = StudyRun(t=t, position=x, model_force=ex[f"{name}_model_force"],
+                   force=ex[f"{name}_force"], drag=ex[f"{name}_drag"],
+                   thermal_drag=ex[f"{name}_thermal_drag"], nis=ex[f"{name}_nis"],
+                   true_drag=true_drag, true_force=fe, rate=rate, delay=d,
+                   temperature=config.temperature, estimator=obs[0], extras=ex)
+    return run, res
+
+
+# ----------------------------------------------------------------------------- fits
+
+def first_order_bandwidth(t, y, t0, window) -> tuple[float, float]:
+    """Bandwidth (Hz) and time constant (s) of y's response to a step at t0.
+
+    Fits y = a + b (1 − exp(−(t − t0)/τ)) on [t0 − window/4, t0 + window] (y before
+    t0 is ``a``); B = 1/(2πτ), the seed's "method of evaluating a 1st order system".
+    """
+    from scipy.optimize import curve_fit
+    m = (t >= t0 - window / 4) & (t <= t0 + window) & np.isfinite(y)
+    tt, yy = t[m] - t0, y[m]
+
+    def f(s, a, b, tau):
+        return a + b * np.where(s > 0, 1 - np.exp(-np.maximum(s, 0) / tau), 0.0)
+
+    pre, post = yy[tt < 0].mean(), yy[tt > window / 2].mean()
+    scale = abs(post - pre) or 1.0          # fit in units of the step (tolerances)
+    p, _ = curve_fit(f, tt, (yy - pre) / scale, p0=(0.0, np.sign(post - pre), window / 6),
+                     bounds=([-np.inf, -np.inf, 1e-4], [np.inf, np.inf, 10 * window]))
+    return float(1 / (2 * np.pi * p[2])), float(p[2])
+
+
+def thermal_limit(drag, bandwidth, temperature) -> np.ndarray:
+    """√(4 k_B T γ B), N: the thermal force noise in a bandwidth B (Hz)."""
+    return np.sqrt(4 * BOLTZMANN * temperature * np.asarray(drag) * bandwidth)
+
+
+def _drag_estimates(run, start):
+    """Kalman, thermal-variance and Allan drag over t >= start (per axis)."""
+    m = run.t >= start
+    res = residual_motion(run.position, run.model_force, run.drag, run.rate, run.delay)
+    allan = allan_drag(res[m], run.rate, run.temperature, max_window=64)
+    return {"kalman": np.nanmean(run.drag[m], axis=0),
+            "thermal": np.nanmean(run.thermal_drag[m], axis=0),
+            "allan": np.asarray(allan.value), "true": run.true_drag[m].mean(axis=0)}
+
+
+# ----------------------------------------------------------------------------- studies
+
+@dataclass
+class DragStepStudy:
+    """Drag stepping every ``period`` s; per-step estimates relative to the truth."""
+
+    run: StudyRun
+    liquid: str
+    period: float
+    factors: np.ndarray
+    relative: dict                  # estimator -> (n_steps, 3) estimate/true − 1
+
+    def plot(self):
+        from .figures import drag_steps_figure
+        return drag_steps_figure(self)
+
+
+def drag_step_study(config, *, liquid="water", period=10.0, factors=(1.0, 2.0, 1.5),
+                    settle=0.5, seed=0, noise=None, progress=False) -> DragStepStudy:
+    """The seed's §5.3.1–5.3.2: drag × ``factors`` every ``period`` s, no external force.
+
+    ``liquid``: "water" (the config's drag) or "glycerol" (8.5e-6 N·s/m);
+    ``noise``: camera noise override (m; 0 for the seed's Fig. 5.6).  Each step is
+    scored over its last ``period − settle`` s (the Allan fit needs the window).
+    """
+    from ..twin.dynamics import DragSteps
+    if liquid == "glycerol":
+        config = config.replace(drag=np.full(3, GLYCEROL_DRAG))
+    elif liquid != "water":
+        raise ValueError(f"liquid: expected 'water' or 'glycerol', got {liquid!r}")
+    if noise is not None:
+        config = config.replace(camera_noise=np.broadcast_to(noise, (3,)).astype(float))
+    g0 = np.asarray(config.true_drag)
+    factors = np.asarray(factors, dtype=float)
+    sched = DragSteps.every(period, factors[:, None] * g0[None, :])
+    run, _ = twin_run(config, period * factors.size, drag_schedule=sched, seed=seed,
+                      progress=progress)
+    rel = {k: [] for k in ("kalman", "thermal", "allan")}
+    for i in range(factors.size):
+        sub = _window_run(run, i * period + settle, (i + 1) * period)
+        est = _drag_estimates(sub, sub.t[0])
+        for k in rel:
+            rel[k].append(est[k] / est["true"] - 1)
+    return DragStepStudy(run=run, liquid=liquid, period=period, factors=factors,
+                         relative={k: np.array(v) for k, v in rel.items()})
+
+
+def _window_run(run, start, stop):
+    m = (run.t >= start) & (run.t < stop)
+    kw = {k: getattr(run, k)[m] for k in ("t", "position", "model_force", "force", "drag",
+                                          "thermal_drag", "nis", "true_drag", "true_force")}
+    return StudyRun(**kw, rate=run.rate, delay=run.delay, temperature=run.temperature,
+                    estimator=run.estimator)
+
+
+@dataclass
+class ForceDragStudy:
+    """Simultaneous drag change and external-force step (the seed's §5.3.3, Fig. 5.7)."""
+
+    run: StudyRun
+    step_time: float
+    force_step: float
+    force_bandwidth: float          # Hz, first-order fit (mean of the axes' responses)
+    drag_bandwidth: float           # Hz
+    force_step_error: np.ndarray    # (3,) N, mean after settling − true step
+    drag_rel_error: np.ndarray      # (3,), mean after settling / true − 1
+    force_noise: np.ndarray         # (3,) N, std of F̂_E before the step
+    noise_to_thermal_limit: np.ndarray   # (3,)
+    nis_in_band_fraction: np.ndarray     # (3,)
+    adaptive: dict                  # bandwidth, noise ratio and NIS of the adaptive variant
+
+    def plot(self):
+        from .figures import force_drag_figure
+        return force_drag_figure(self)
+
+
+def _step_scores(t, force, drag, true_drag, step_time, force_step, settle_force, settle_drag,
+                 temperature, pre_start):
+    mf = np.nanmean(force, axis=1)
+    bw_f, _ = first_order_bandwidth(t, mf, step_time, 2.0)
+    rel = drag / true_drag
+    bw_d, _ = first_order_bandwidth(t, np.nanmean(rel, axis=1), step_time, 6.0)
+    after = t >= step_time + settle_force
+    after_d = t >= step_time + settle_drag
+    before = (t >= pre_start) & (t < step_time)
+    err = np.nanmean(force[after], axis=0) - force_step
+    drag_err = np.nanmean(rel[after_d], axis=0) - 1
+    noise = np.nanstd(force[before], axis=0)
+    ratio = noise / thermal_limit(true_drag[before].mean(axis=0), bw_f, temperature)
+    return bw_f, bw_d, err, drag_err, noise, ratio
+
+
+def force_drag_step_study(config, *, duration=20.0, step_time=10.0, force_step=1e-12,
+                          drag_factor=1.5, seed=0, adaptive=0.98,
+                          progress=False) -> ForceDragStudy:
+    """Drag × ``drag_factor`` and a ``force_step`` (N, every axis) at ``step_time``.
+
+    Bandwidths: first-order fits of the axis-mean force response and of the
+    axis-mean relative drag response.  The adaptive variant (innovation-based q_E,
+    factor ``adaptive``) runs offline on the same logged positions and model forces.
+    """
+    from ..twin.dynamics import DragSteps, StepForce
+    g0 = np.asarray(config.true_drag)
+    sched = DragSteps(np.array([0.0, step_time]), np.vstack([g0, drag_factor * g0]))
+    fe = StepForce(np.full(3, force_step), step_time)
+    run, _ = twin_run(config, duration, drag_schedule=sched, external_force=fe, seed=seed,
+                      progress=progress)
+    settle_f, settle_d = 1.0, 3.0
+    pre = max(1.0, step_time - 6.0)
+    bw_f, bw_d, err, derr, noise, ratio = _step_scores(
+        run.t, run.force, run.drag, run.true_drag, step_time, force_step, settle_f,
+        settle_d, run.temperature, pre)
+    nis = nis_in_band_fraction(run.nis[run.t >= pre], window=100)
+    st = run.estimator.settings
+    tuning = {k: st[k] for k in ("noise", "exposure", "beta", "force_bandwidth",
+                                 "drag_walk", "forgetting")}
+    ad = estimate_force_and_drag(run.position, run.model_force, run.rate, run.delay,
+                                 run.temperature, drag=st["drag"], adaptive=adaptive,
+                                 **tuning)
+    a_bw_f, a_bw_d, a_err, a_derr, a_noise, a_ratio = _step_scores(
+        run.t, ad.force, ad.drag, run.true_drag, step_time, force_step, settle_f, settle_d,
+        run.temperature, pre)
+    adaptive_out = {"factor": adaptive, "force_bandwidth": a_bw_f, "drag_bandwidth": a_bw_d,
+                    "force_noise": a_noise, "noise_to_thermal_limit": a_ratio,
+                    "bandwidth_gain": a_bw_f / bw_f, "noise_paid": a_noise / noise,
+                    "force_step_error": a_err,
+                    "nis_in_band_fraction": nis_in_band_fraction(ad.nis[ad.t >= pre], 100),
+                    "force": ad.force}
+    return ForceDragStudy(run=run, step_time=step_time, force_step=force_step,
+                          force_bandwidth=bw_f, drag_bandwidth=bw_d, force_step_error=err,
+                          drag_rel_error=derr, force_noise=noise,
+                          noise_to_thermal_limit=ratio, nis_in_band_fraction=nis,
+                          adaptive=adaptive_out)
+
+
+@dataclass
+class HallCurrentStudy:
+    """Hall-based vs current-based model inside the estimator, hysteretic poles."""
+
+    run: StudyRun
+    drag_rel: dict                 # model -> (3,) mean γ̂/γ − 1 after settling
+    force_rms: dict                # model -> (3,) rms F̂_E, N (true F_E = 0)
+    extras: dict
+
+    def plot(self):
+        from .figures import hall_current_figure
+        return hall_current_figure(self)
+
+
+def hall_vs_current_study(config, *, duration=8.0, settle=2.0, seed=0, diameter=20e-6,
+                          speed=10e-6, progress=False) -> HallCurrentStudy:
+    """Steer a circle on the hysteretic twin; two estimators on the same samples.
+
+    "hall": Hall-input model of the true actuator on ``hall_voltages − offsets``
+    (offsets as measured with the coils off); "current": current-input model of the
+    same actuator on the measured currents (it cannot see the iron's hysteresis).
+    """
+    from ..control.trajectories import circle
+    cfg = config.replace(mode="full", hysteresis=True)
+    traj = circle(np.zeros(3), diameter, speed, "xy", turns=10.0,
+                  approach_from=np.zeros(3))
+    specs = {"hall": {"model": _estimator_model(cfg, "hall"),
+                      "hall_offsets": cfg.hall_offsets},
+             "current": {"model": _estimator_model(cfg, "current")}}
+    run, res = twin_run(cfg, duration, seed=seed, trajectory=traj, estimators=specs,
+                        progress=progress)
+    m = run.t >= settle
+    g = run.true_drag[m].mean(axis=0)
+    ex = res.extras
+    drag_rel = {k: np.nanmean(ex[f"{k}_drag"][m], axis=0) / g - 1 for k in specs}
+    force_rms = {k: np.sqrt(np.nanmean(ex[f"{k}_force"][m] ** 2, axis=0)) for k in specs}
+    return HallCurrentStudy(run=run, drag_rel=drag_rel, force_rms=force_rms, extras=ex)
+
+
+__all__ = ["DragStepStudy", "ForceDragStudy", "GLYCEROL_DRAG", "HallCurrentStudy",
+           "SEED_DRAG_BANDWIDTH", "SEED_FORCE_BANDWIDTH", "StudyRun", "drag_step_study",
+           "first_order_bandwidth", "force_drag_step_study", "hall_vs_current_study",
+           "thermal_limit", "twin_run"]

@@ -1,0 +1,86 @@
+"""The ``estimation`` stage of ``magprobe run``: the seed's Chapter 5 studies on the twin."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _r(a, nd=4):
+    return np.round(np.asarray(a, dtype=float), nd).tolist()
+
+
+def stage_estimation(ctx):
+    """Joint Kalman force/drag estimation: bandwidths, errors, thermal limit, NIS."""
+    from ..estimation import studies as st
+    from .pipeline import _m
+    quick = ctx.quick
+    fast = ctx.twin(1606).replace(mode="fast")
+    dur, t_step = (10.0, 5.0) if quick else (20.0, 10.0)
+    period = 2.5 if quick else 10.0
+    fd = st.force_drag_step_study(fast, duration=dur, step_time=t_step, seed=ctx.seed + 31)
+    water = st.drag_step_study(fast, liquid="water", period=period, seed=ctx.seed + 32)
+    gly = st.drag_step_study(fast, liquid="glycerol", period=period, seed=ctx.seed + 33)
+    gly0 = st.drag_step_study(fast, liquid="glycerol", period=period, noise=0.0,
+                              seed=ctx.seed + 34)
+    hc = st.hall_vs_current_study(ctx.twin(1606), duration=3.0 if quick else 8.0,
+                                  settle=1.0 if quick else 2.0, seed=ctx.seed + 35)
+    ad = fd.adaptive
+
+    def mean_rel(study, k):
+        return _r(np.mean(study.relative[k], axis=0), 3)
+
+    metrics = {
+        "estimation.drag_rel_error": _m(_r(fd.drag_rel_error, 4), "",
+                                        note="Kalman γ̂/γ − 1 per axis, ≥ 3 s after the "
+                                             "drag step (calibrated current model)"),
+        "estimation.force_step_error_pN": _m(_r(fd.force_step_error * 1e12), "pN",
+                                             note="mean F̂_E − 1 pN per axis, ≥ 1 s after "
+                                                  "the step; seed: free-moving F̂_E < 0.2 pN"),
+        "estimation.force_bandwidth_Hz": _m(round(fd.force_bandwidth, 3), "Hz",
+                                            seed=st.SEED_FORCE_BANDWIDTH,
+                                            note="first-order fit of the axis-mean step "
+                                                 "response"),
+        "estimation.drag_bandwidth_Hz": _m(round(fd.drag_bandwidth, 3), "Hz",
+                                           seed=st.SEED_DRAG_BANDWIDTH),
+        "estimation.noise_to_thermal_limit": _m(_r(fd.noise_to_thermal_limit, 3), "",
+                                                note="std of F̂_E before the step over "
+                                                     "√(4k_BTγB), B the force bandwidth; "
+                                                     "goal ≤ 1.5"),
+        "estimation.nis_in_band_fraction": _m(_r(fd.nis_in_band_fraction, 3), "",
+                                              note="100-sample blocks whose mean NIS is "
+                                                   "in its 95 % χ² band (0.95 if "
+                                                   "consistent)"),
+        "estimation.adaptive_bandwidth_gain": _m(round(ad["bandwidth_gain"], 3), "",
+                                                 note=f"adaptive q_E (α = {ad['factor']}) "
+                                                      "force bandwidth / fixed"),
+        "estimation.adaptive_noise_paid": _m(_r(ad["noise_paid"], 3), "",
+                                             note="force-noise std adaptive / fixed"),
+        "estimation.water_drag_rel": _m({k: mean_rel(water, k) for k in water.relative},
+                                        "", note="mean over the drag steps of est/true − 1"),
+        "estimation.glycerol_drag_rel": _m({k: mean_rel(gly, k) for k in gly.relative}, "",
+                                           note="thermal variance biased low (seed)"),
+        "estimation.glycerol_no_noise_drag_rel": _m({k: mean_rel(gly0, k)
+                                                     for k in gly0.relative}, "",
+                                                    note="zero camera noise: unbiased"),
+        "estimation.hall_vs_current_drag_rel": _m({k: _r(v, 3) for k, v in hc.drag_rel.items()},
+                                                  "", note="hysteretic poles, steered "
+                                                           "circle; the current model "
+                                                           "biases γ (seed)"),
+    }
+    figures = [
+        (fd.plot(), "Simultaneous drag change and 1 pN external-force step (Fig. 5.7), fixed "
+                    "and adaptive process noise"),
+        (water.plot(), "Drag steps in water: Kalman and thermal-variance drag (Fig. 5.2–5.3)"),
+        (gly.plot(), "Drag steps in glycerol: the thermal-variance drag is biased low by the "
+                     "camera noise (Fig. 5.4–5.5)"),
+        (gly0.plot(), "Glycerol without camera noise: both unbiased (Fig. 5.6)"),
+        (hc.plot(), "Hall-based vs current-based model inside the estimator (Fig. 5.10)"),
+    ]
+    text = ("The joint state–parameter Kalman estimator runs online in the loop as an "
+            "observer (state [Δx_E[k], Δx_E[k−1], 1/γ], Joseph form, R from the thermal "
+            "step and the camera noise). It uses the twin's actuator and bead as a "
+            "stand-in for a calibrated model, measured currents or Hall voltages, the "
+            "camera noise and exposure, and the delay from the loop's τ_D; the twin's "
+            "truth only scores.")
+    return metrics, {"title": "Force sensing: joint Kalman estimator (Ch. 5)",
+                     "figures": figures, "text": text}
