@@ -10,6 +10,7 @@ Public names (see DESIGN.md)::
     Twin, TwinConfig                                        the digital twin
     PController, PIController, run_loop                     closed-loop control
     fit_position_psd, fit_field_map                         calibration
+    JointEstimator, estimate_force_and_drag                 force sensing (Kalman)
     RunLog                                                  run logs (HDF5)
 """
 
@@ -38,6 +39,7 @@ from .calibration import fit_position_psd  # noqa: E402
 from .calibration.fieldmap import fit_field_map  # noqa: E402
 from .control.controllers import PController, PIController  # noqa: E402
 from .control.loop import loop_fields, run_loop  # noqa: E402
+from .estimation import JointEstimator, estimate_force_and_drag  # noqa: E402
 from .fluid import Fluid  # noqa: E402
 from .force import ForceModel, ParameterVector  # noqa: E402
 from .io import RunLog  # noqa: E402
@@ -46,8 +48,8 @@ from .twin import Twin, TwinConfig  # noqa: E402
 
 __all__ = [
     "Actuator", "Bead", "CompactAllocator", "ConstantConstraints", "Fluid", "ForceModel",
-    "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator", "PController",
+    "JointEstimator", "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator", "PController",
     "PIController", "ParameterVector", "Plant", "RunLog", "Twin", "TwinConfig", "__version__",
-    "fit_field_map", "fit_position_psd", "force_envelope", "loop_fields",
+    "estimate_force_and_drag", "fit_field_map", "fit_position_psd", "force_envelope", "loop_fields",
     "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "run_loop",
 ]

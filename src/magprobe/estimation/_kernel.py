@@ -145,20 +145,49 @@ def _outputs(X, P, tau, y, s, tdrag, out):
     out[O_TDRAG] = tdrag
 
 
-@njit(cache=True)
-def online_step(pos, force, X, P, par, aux, ring, counter, out):
-    """One loop sample for every axis (the online path).
+def packed_layout(n_axes, ring_len):
+    """Offsets of X, P, par, aux, ring, counter, out in the online object's one buffer."""
+    sizes = (("X", 3 * n_axes), ("P", 9 * n_axes), ("par", N_PAR * n_axes),
+             ("aux", N_AUX * n_axes), ("ring", ring_len * n_axes), ("counter", 2),
+             ("out", N_OUT * n_axes))
+    out, o = {}, 0
+    for name, size in sizes:
+        out[name] = (o, o + size)
+        o += size
+    return out, o
 
-    pos (A,) m (NaN: no frame), force (A,) N model force of this sample, X (A, 3),
-    P (A, 3, 3), par (A, N_PAR), aux (A, N_AUX), ring (A, d + 3) past model forces,
-    counter (2,) int [k, d], out (A, N_OUT).
+
+@njit(cache=True)
+def online_step(pos, force, buf, n_ax, L):
+    """One loop sample for every axis (the online path); returns 1 if ``force`` is not
+    finite (nothing is changed then), else 0.
+
+    pos (A,) m (NaN: no frame), force (A,) N model force of this sample; ``buf`` holds,
+    in the order of :func:`packed_layout`, X (A, 3), P (A, 3, 3), par (A, N_PAR),
+    aux (A, N_AUX), ring (A, L) past model forces, counter [k, d] and out (A, N_OUT).
+    One buffer keeps the per-call dispatch short.
     """
-    k = counter[0]
-    d = counter[1]
-    L = ring.shape[1]
+    for a in range(n_ax):
+        if not np.isfinite(force[a]):
+            return 1
+    o = 0
+    X = buf[o:o + 3 * n_ax].reshape((n_ax, 3))
+    o += 3 * n_ax
+    P = buf[o:o + 9 * n_ax].reshape((n_ax, 3, 3))
+    o += 9 * n_ax
+    par = buf[o:o + N_PAR * n_ax].reshape((n_ax, N_PAR))
+    o += N_PAR * n_ax
+    aux = buf[o:o + N_AUX * n_ax].reshape((n_ax, N_AUX))
+    o += N_AUX * n_ax
+    ring = buf[o:o + L * n_ax].reshape((n_ax, L))
+    o += L * n_ax
+    k = int(buf[o])
+    d = int(buf[o + 1])
+    kpos = o
+    o += 2
+    out = buf[o:o + N_OUT * n_ax].reshape((n_ax, N_OUT))
     K = np.empty(3)
     W = np.empty((2, 3, 3))
-    n_ax = X.shape[0]
     if k == 0:
         for a in range(n_ax):
             aux[a, A_PREV] = pos[a]
@@ -175,7 +204,8 @@ def online_step(pos, force, X, P, par, aux, ring, counter, out):
             _sample(X[a], P[a], par[a], aux[a], pos[a], fdel, have, K, W, out[a])
     for a in range(n_ax):
         ring[a, k % L] = force[a]
-    counter[0] = k + 1
+    buf[kpos] = k + 1
+    return 0
 
 
 @njit(cache=True)

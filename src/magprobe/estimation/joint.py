@@ -203,11 +203,21 @@ class JointEstimator:
         self.settings = settings
         self.delay = d
         self.n_axes = X.shape[0]
-        self._init = (X.copy(), P.copy(), aux.copy())
-        self._X, self._P, self._par, self._aux = X, P, par, aux
-        self._ring = np.zeros((self.n_axes, d + 3))
-        self._counter = np.array([0, d], dtype=np.int64)
-        self._out = np.zeros((self.n_axes, kn.N_OUT))
+        n = self.n_axes
+        self._L = d + 3
+        lay, size = kn.packed_layout(n, self._L)
+        self._buf = np.zeros(size)
+
+        def view(name, shape):
+            a, b = lay[name]
+            return self._buf[a:b].reshape(shape)
+        self._X, self._P = view("X", (n, 3)), view("P", (n, 3, 3))
+        self._par, self._aux = view("par", (n, kn.N_PAR)), view("aux", (n, kn.N_AUX))
+        self._ring, self._counter = view("ring", (n, self._L)), view("counter", (2,))
+        self._out = view("out", (n, kn.N_OUT))
+        self._X[:], self._P[:], self._par[:], self._aux[:] = X, P, par, aux
+        self._counter[:] = (0, d)
+        self._init = self._buf.copy()
         if not isinstance(name, str) or not name.isidentifier():
             raise ValueError(f"name: expected an identifier-like prefix, got {name!r}")
         self.name = name
@@ -246,12 +256,7 @@ class JointEstimator:
     # ------------------------------------------------------------------ online
     def reset(self) -> None:
         """Back to the initial state."""
-        X, P, aux = self._init
-        self._X[:] = X
-        self._P[:] = P
-        self._aux[:] = aux
-        self._ring[:] = 0.0
-        self._counter[0] = 0
+        self._buf[:] = self._init
 
     def update(self, position, model_force) -> np.ndarray:
         """Process one sample; returns the outputs (n_axes, 8) (a view, overwritten next call).
@@ -266,17 +271,15 @@ class JointEstimator:
         Columns of the result: force (N), drag (N·s/m), force variance (N²), drag
         variance, innovation (m), innovation variance S (m²), NIS, thermal drag.
         """
-        pos = position if (type(position) is np.ndarray and position.dtype == np.float64) \
-            else np.asarray(position, dtype=float)
-        f = model_force if (type(model_force) is np.ndarray
-                            and model_force.dtype == np.float64) \
-            else np.asarray(model_force, dtype=float)
-        if pos.shape != (self.n_axes,):
-            pos = as_array(pos, "position", shape=(self.n_axes,), finite=False)
-        if f.shape != (self.n_axes,) or not np.isfinite(f).all():
-            as_array(f, "model_force", shape=(self.n_axes,))
-        kn.online_step(pos, f, self._X, self._P, self._par, self._aux, self._ring,
-                       self._counter, self._out)
+        n = self.n_axes
+        pos = position
+        if type(pos) is not np.ndarray or pos.dtype != np.float64 or pos.shape != (n,):
+            pos = as_array(position, "position", shape=(n,), finite=False)
+        f = model_force
+        if type(f) is not np.ndarray or f.dtype != np.float64 or f.shape != (n,):
+            f = as_array(model_force, "model_force", shape=(n,), finite=False)
+        if kn.online_step(pos, f, self._buf, n, self._L):
+            as_array(f, "model_force", shape=(n,))          # raises, naming the argument
         return self._out
 
     @property
