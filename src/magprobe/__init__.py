@@ -48,8 +48,9 @@ from .twin import Twin, TwinConfig  # noqa: E402
 
 __all__ = [
     "Actuator", "Bead", "CompactAllocator", "ConstantConstraints", "Fluid", "ForceModel",
-    "JointEstimator", "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator", "PController",
-    "PIController", "ParameterVector", "Plant", "RunLog", "Twin", "TwinConfig", "__version__",
-    "estimate_force_and_drag", "fit_field_map", "fit_position_psd", "force_envelope", "loop_fields",
-    "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "run_loop",
+    "JointEstimator", "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator",
+    "PController", "PIController", "ParameterVector", "Plant", "RunLog", "Twin", "TwinConfig",
+    "__version__", "estimate_force_and_drag", "fit_field_map", "fit_position_psd",
+    "force_envelope", "loop_fields", "measurement_rotation", "nominal_flux_matrix",
+    "parametric_flux_matrix", "run_loop",
 ]

@@ -50,7 +50,7 @@ def drag_steps_figure(study):
                      r.true_force[:, :1], r.true_drag[:, :1])
     ax_g.set_yscale("log")
     ax_g.set_xlabel("time (s)")
-    noise = r.estimator.settings["noise"]
+    noise = r.settings["noise"]
     ax_f.set_title(f"{study.liquid}, drag steps every {study.period:g} s, camera noise "
                    f"{np.round(np.asarray(noise) * 1e9, 2).tolist()} nm (x shown)")
     return fig

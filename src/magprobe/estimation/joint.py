@@ -25,6 +25,15 @@ Defaults of the process noise (documented tuning, not fitted):
   reported by :func:`magprobe.estimation.studies.bandwidths`.
 * ``q_θ = (drag_walk · θ₀)² τ_s``: a relative random walk of 1/γ per √s.
 
+Closed-loop bias of γ̂.  In a trap the model force is fed back from past positions,
+so it is correlated with past thermal steps; the random-walk model of F_E lets the
+filter assign the slow part of the magnetically driven motion to Δx_E, and γ̂ comes
+out low.  Measured on :func:`magprobe.estimation.simulate_trap` data (no modelling
+error, 4.4 Hz force bandwidth, 3-sample delay, 30 s): γ̂/γ − 1 ≈ −22 %, −8 %, −2 %,
++2 % at K_p = 0.1, 0.3, 0.6, 0.9 of the stability limit πγ/(2τ_D); it shrinks with a
+lower ``force_bandwidth`` (−2 % at 0.5 Hz, K_p = 0.3).  F̂_E is not affected (the
+mean motion balance fixes it whatever γ̂ is).
+
 Reference: F. Long, "Three-Dimensional Motion Control and Dynamic Force Sensing of a
 Magnetically Propelled Micro Particle Using a Hexapole Magnetic Actuator", PhD
 dissertation, The Ohio State University, 2016, Chapter 5.

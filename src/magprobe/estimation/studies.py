@@ -1,8 +1,10 @@
 """The seed's force-sensing studies (§5.3–5.4) on the digital twin.
 
 Every run traps the bead at the centre with P control (the nominal model and the
-optimal allocator, as the seed's controller) and runs :class:`JointEstimator`
-online as a loop observer.  The estimator sees only what a user has: measured
+optimal allocator, as the seed's controller) and runs the :class:`JointEstimator`
+filter over the recorded samples (the compiled batch path, identical to the online
+observer; ``twin_run(online=True)`` runs it in the loop).  The estimator sees only
+what a user has: measured
 positions, a calibrated force model of the inputs (the calibration work's model
 stands in as the twin's own actuator and bead; with hysteresis off the current-based
 one is exact), the camera noise and exposure, and the loop delay ``d`` from
@@ -52,7 +54,7 @@ class StudyRun:
     rate: float
     delay: int
     temperature: float
-    estimator: JointEstimator
+    settings: dict                 # the estimator's parameters
     extras: dict = field(default_factory=dict)
 
 
@@ -62,13 +64,30 @@ def _estimator_model(config, inputs="current"):
                       magnetization=config.magnetization, frame="measurement")
 
 
+def _model_forces(model, res, hall_offsets=None):
+    """Model forces (n, 3) N of a Hall- or current-input model for a loop's samples."""
+    if model.inputs == "hall":
+        u = res.hall_voltages - (0.0 if hall_offsets is None else np.asarray(hall_offsets))
+    else:
+        u = res.currents
+    return model.force(res.position, u)
+
+
 def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=0,
-             kp_fraction=0.6, trajectory=None, estimators=None, progress=False):
-    """Trap (or steer) on the twin for ``duration`` s with estimators as observers.
+             kp_fraction=0.6, trajectory=None, estimators=None, allocator="optimal",
+             online=False, progress=False):
+    """Trap (or steer) on the twin for ``duration`` s and run the estimators.
 
     ``drag_schedule``: a :class:`magprobe.twin.dynamics.DragSteps` (or None);
     ``external_force``: a twin force spec; ``estimators``: dict name → keyword
-    arguments of :class:`JointEstimator` (default: one current-model estimator).
+    arguments of :class:`JointEstimator` (default: one estimator on a current-input
+    model of the measured currents); ``allocator``: "optimal" or "constant".  K_p is
+    ``kp_fraction`` of the stability limit for the initial drag (the joint filter's γ̂
+    has a closed-loop bias that grows as the trap softens: see
+    :mod:`magprobe.estimation.joint`).  ``online=True`` runs the estimators as loop
+    observers; the default runs the same filter over the recorded samples with the
+    compiled batch path afterwards (the same numbers to 1e-12, see the tests; it
+    saves the per-sample model-force call in the loop).
     Returns (StudyRun of the first estimator, LoopResult).
     """
     from ..control.controllers import PController, stability_limit
@@ -88,16 +107,32 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
     base = dict(rate=rate, delay=d, drag=g0, temperature=config.temperature,
                 noise=config.camera_noise, exposure=plant.effective_exposure,
                 model=_estimator_model(config))
-    specs = estimators or {"kalman": {}}
-    obs = [JointEstimator(**(base | kw | {"name": name})) for name, kw in specs.items()]
+    specs = {name: base | kw for name, kw in (estimators or {"kalman": {}}).items()}
+    obs = [JointEstimator(**(kw | {"name": name})) for name, kw in specs.items()]
     kp = kp_fraction * stability_limit(g0, tau_d)
     traj = np.zeros(3) if trajectory is None else trajectory
-    res = run_loop(plant, PController(kp), make_allocator("optimal", controller_model()),
-                   traj, duration, observers=obs, progress=progress, desc="estimator study")
+    res = run_loop(plant, PController(kp), make_allocator(allocator, controller_model()),
+                   traj, duration, observers=obs if online else (), progress=progress,
+                   desc="estimator study")
+    if res.stopped:
+        raise RuntimeError(f"twin_run: the loop stopped at t = {res.t[-1]:.3f} s "
+                           f"({res.stop_reason})")
     t = res.t
     dropped = (res.flags & 1) != 0
     x = res.position.copy()
     x[dropped] = np.nan
+    ex = dict(res.extras)
+    if not online:
+        for name, kw in specs.items():
+            f = _model_forces(kw["model"], res, kw.get("hall_offsets"))
+            tuning = {k: v for k, v in kw.items()
+                      if k not in ("model", "hall_offsets", "rate", "delay", "drag",
+                                   "temperature")}
+            est = estimate_force_and_drag(x, f, rate, d, config.temperature, drag=g0,
+                                          **tuning)
+            ex.update({f"{name}_force": est.force, f"{name}_drag": est.drag,
+                       f"{name}_thermal_drag": est.thermal_drag, f"{name}_nis": est.nis,
+                       f"{name}_model_force": f})
     true_drag = (evaluate_drag_schedule(drag_schedule, t) if drag_schedule is not None
                  else np.broadcast_to(g0, (t.size, 3)).copy())
     fe = np.zeros((t.size, 3))
@@ -105,19 +140,19 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
         fe = np.array([external_force(tt, p) for tt, p in zip(t, res.true_position,
                                                               strict=True)])
     name = obs[0].name
-    ex = res.extras
     run = StudyRun(t=t, position=x, model_force=ex[f"{name}_model_force"],
                    force=ex[f"{name}_force"], drag=ex[f"{name}_drag"],
                    thermal_drag=ex[f"{name}_thermal_drag"], nis=ex[f"{name}_nis"],
                    true_drag=true_drag, true_force=fe, rate=rate, delay=d,
-                   temperature=config.temperature, estimator=obs[0], extras=ex)
+                   temperature=config.temperature, settings=obs[0].settings, extras=ex)
     return run, res
 
 
 # ----------------------------------------------------------------------------- fits
 
-def first_order_bandwidth(t, y, t0, window) -> tuple[float, float]:
-    """Bandwidth (Hz) and time constant (s) of y's response to a step at t0.
+def first_order_bandwidth(t, y, t0, window) -> tuple[float, float, float]:
+    """Bandwidth (Hz), time constant (s) and the bandwidth's stderr (Hz) of y's
+    response to a step at t0.
 
     Fits y = a + b (1 − exp(−(t − t0)/τ)) on [t0 − window/4, t0 + window] (y before
     t0 is ``a``); B = 1/(2πτ), the seed's "method of evaluating a 1st order system".
@@ -131,9 +166,10 @@ def first_order_bandwidth(t, y, t0, window) -> tuple[float, float]:
 
     pre, post = yy[tt < 0].mean(), yy[tt > window / 2].mean()
     scale = abs(post - pre) or 1.0          # fit in units of the step (tolerances)
-    p, _ = curve_fit(f, tt, (yy - pre) / scale, p0=(0.0, np.sign(post - pre), window / 6),
-                     bounds=([-np.inf, -np.inf, 1e-4], [np.inf, np.inf, 10 * window]))
-    return float(1 / (2 * np.pi * p[2])), float(p[2])
+    p, cov = curve_fit(f, tt, (yy - pre) / scale, p0=(0.0, np.sign(post - pre), window / 6),
+                       bounds=([-np.inf, -np.inf, 1e-4], [np.inf, np.inf, 10 * window]))
+    bw = 1 / (2 * np.pi * p[2])
+    return float(bw), float(p[2]), float(bw * np.sqrt(cov[2, 2]) / p[2])
 
 
 def thermal_limit(drag, bandwidth, temperature) -> np.ndarray:
@@ -203,7 +239,7 @@ def _window_run(run, start, stop):
     kw = {k: getattr(run, k)[m] for k in ("t", "position", "model_force", "force", "drag",
                                           "thermal_drag", "nis", "true_drag", "true_force")}
     return StudyRun(**kw, rate=run.rate, delay=run.delay, temperature=run.temperature,
-                    estimator=run.estimator)
+                    settings=run.settings)
 
 
 @dataclass
@@ -215,6 +251,7 @@ class ForceDragStudy:
     force_step: float
     force_bandwidth: float          # Hz, first-order fit (mean of the axes' responses)
     drag_bandwidth: float           # Hz
+    bandwidth_stderr: tuple         # (force, drag) Hz, from the fits
     force_step_error: np.ndarray    # (3,) N, mean after settling − true step
     drag_rel_error: np.ndarray      # (3,), mean after settling / true − 1
     force_noise: np.ndarray         # (3,) N, std of F̂_E before the step
@@ -230,9 +267,10 @@ class ForceDragStudy:
 def _step_scores(t, force, drag, true_drag, step_time, force_step, settle_force, settle_drag,
                  temperature, pre_start):
     mf = np.nanmean(force, axis=1)
-    bw_f, _ = first_order_bandwidth(t, mf, step_time, 2.0)
+    bw_f, _, se_f = first_order_bandwidth(t, mf, step_time, 2.0)
     rel = drag / true_drag
-    bw_d, _ = first_order_bandwidth(t, np.nanmean(rel, axis=1), step_time, 6.0)
+    bw_d, _, se_d = first_order_bandwidth(t, np.nanmean(rel, axis=1), step_time,
+                                          min(6.0, t[-1] - step_time))
     after = t >= step_time + settle_force
     after_d = t >= step_time + settle_drag
     before = (t >= pre_start) & (t < step_time)
@@ -240,7 +278,7 @@ def _step_scores(t, force, drag, true_drag, step_time, force_step, settle_force,
     drag_err = np.nanmean(rel[after_d], axis=0) - 1
     noise = np.nanstd(force[before], axis=0)
     ratio = noise / thermal_limit(true_drag[before].mean(axis=0), bw_f, temperature)
-    return bw_f, bw_d, err, drag_err, noise, ratio
+    return (bw_f, se_f), (bw_d, se_d), err, drag_err, noise, ratio
 
 
 def force_drag_step_study(config, *, duration=20.0, step_time=10.0, force_step=1e-12,
@@ -260,11 +298,11 @@ def force_drag_step_study(config, *, duration=20.0, step_time=10.0, force_step=1
                       progress=progress)
     settle_f, settle_d = 1.0, 3.0
     pre = max(1.0, step_time - 6.0)
-    bw_f, bw_d, err, derr, noise, ratio = _step_scores(
+    (bw_f, se_f), (bw_d, se_d), err, derr, noise, ratio = _step_scores(
         run.t, run.force, run.drag, run.true_drag, step_time, force_step, settle_f,
         settle_d, run.temperature, pre)
     nis = nis_in_band_fraction(run.nis[run.t >= pre], window=100)
-    st = run.estimator.settings
+    st = run.settings
     tuning = {k: st[k] for k in ("noise", "exposure", "beta", "force_bandwidth",
                                  "drag_walk", "forgetting")}
     ad = estimate_force_and_drag(run.position, run.model_force, run.rate, run.delay,
@@ -273,6 +311,7 @@ def force_drag_step_study(config, *, duration=20.0, step_time=10.0, force_step=1
     a_bw_f, a_bw_d, a_err, a_derr, a_noise, a_ratio = _step_scores(
         run.t, ad.force, ad.drag, run.true_drag, step_time, force_step, settle_f, settle_d,
         run.temperature, pre)
+    a_bw_f, a_bw_d = a_bw_f[0], a_bw_d[0]
     adaptive_out = {"factor": adaptive, "force_bandwidth": a_bw_f, "drag_bandwidth": a_bw_d,
                     "force_noise": a_noise, "noise_to_thermal_limit": a_ratio,
                     "bandwidth_gain": a_bw_f / bw_f, "noise_paid": a_noise / noise,
@@ -280,7 +319,8 @@ def force_drag_step_study(config, *, duration=20.0, step_time=10.0, force_step=1
                     "nis_in_band_fraction": nis_in_band_fraction(ad.nis[ad.t >= pre], 100),
                     "force": ad.force}
     return ForceDragStudy(run=run, step_time=step_time, force_step=force_step,
-                          force_bandwidth=bw_f, drag_bandwidth=bw_d, force_step_error=err,
+                          force_bandwidth=bw_f, drag_bandwidth=bw_d,
+                          bandwidth_stderr=(se_f, se_d), force_step_error=err,
                           drag_rel_error=derr, force_noise=noise,
                           noise_to_thermal_limit=ratio, nis_in_band_fraction=nis,
                           adaptive=adaptive_out)
@@ -319,7 +359,7 @@ def hall_vs_current_study(config, *, duration=8.0, settle=2.0, seed=0, diameter=
                         progress=progress)
     m = run.t >= settle
     g = run.true_drag[m].mean(axis=0)
-    ex = res.extras
+    ex = run.extras
     drag_rel = {k: np.nanmean(ex[f"{k}_drag"][m], axis=0) / g - 1 for k in specs}
     force_rms = {k: np.sqrt(np.nanmean(ex[f"{k}_force"][m] ** 2, axis=0)) for k in specs}
     return HallCurrentStudy(run=run, drag_rel=drag_rel, force_rms=force_rms, extras=ex)

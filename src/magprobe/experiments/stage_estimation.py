@@ -15,8 +15,9 @@ def stage_estimation(ctx):
     from .pipeline import _m
     quick = ctx.quick
     fast = ctx.twin(1606).replace(mode="fast")
-    dur, t_step = (10.0, 5.0) if quick else (20.0, 10.0)
-    period = 2.5 if quick else 10.0
+    # quick: shorter runs than the seed's (steps at 4 s, drag steps every 2 s)
+    dur, t_step = (8.0, 4.0) if quick else (20.0, 10.0)
+    period = 2.0 if quick else 10.0
     fd = st.force_drag_step_study(fast, duration=dur, step_time=t_step, seed=ctx.seed + 31)
     water = st.drag_step_study(fast, liquid="water", period=period, seed=ctx.seed + 32)
     gly = st.drag_step_study(fast, liquid="glycerol", period=period, seed=ctx.seed + 33)
@@ -38,10 +39,14 @@ def stage_estimation(ctx):
                                                   "the step; seed: free-moving F̂_E < 0.2 pN"),
         "estimation.force_bandwidth_Hz": _m(round(fd.force_bandwidth, 3), "Hz",
                                             seed=st.SEED_FORCE_BANDWIDTH,
+                                            stderr=round(fd.bandwidth_stderr[0], 3),
                                             note="first-order fit of the axis-mean step "
                                                  "response"),
         "estimation.drag_bandwidth_Hz": _m(round(fd.drag_bandwidth, 3), "Hz",
-                                           seed=st.SEED_DRAG_BANDWIDTH),
+                                           seed=st.SEED_DRAG_BANDWIDTH,
+                                           stderr=round(fd.bandwidth_stderr[1], 3),
+                                           note="first-order fit of the axis-mean γ̂/γ "
+                                                "after the 1.5× drag step"),
         "estimation.noise_to_thermal_limit": _m(_r(fd.noise_to_thermal_limit, 3), "",
                                                 note="std of F̂_E before the step over "
                                                      "√(4k_BTγB), B the force bandwidth; "
