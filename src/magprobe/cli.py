@@ -30,6 +30,17 @@ def _load_actuator(path):
         raise CLIError(f"--config: {exc}") from exc
 
 
+def _read_log(path):
+    """A run log (HDF5 or CSV) → RunData, or a one-line CLIError."""
+    from .io import RunLog, load_csv
+    if not path.is_file():
+        raise CLIError(f"LOG: no such file: {path}")
+    try:
+        return load_csv(path) if path.suffix.lower() == ".csv" else RunLog.load(path)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
+
+
 def cmd_summary(args):
     from .summary import centre_table, format_centre_table
     act = _load_actuator(args.config)
@@ -113,14 +124,8 @@ def cmd_psd(args):
     import numpy as np
 
     from .calibration import fit_position_psd
-    from .io import RunLog, load_csv
     path = Path(args.log)
-    if not path.is_file():
-        raise CLIError(f"LOG: no such file: {path}")
-    try:
-        data = load_csv(path) if path.suffix.lower() == ".csv" else RunLog.load(path)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
+    data = _read_log(path)
     if "position_measured" not in data:
         raise CLIError(f"LOG: {path} has no 'position_measured' field")
     t = np.asarray(data["time"], dtype=float)
@@ -155,14 +160,8 @@ def cmd_estimate(args):
     import numpy as np
 
     from .estimation import delay_samples, estimate_force_and_drag
-    from .io import RunLog, load_csv
     path = Path(args.log)
-    if not path.is_file():
-        raise CLIError(f"LOG: no such file: {path}")
-    try:
-        data = load_csv(path) if path.suffix.lower() == ".csv" else RunLog.load(path)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
+    data = _read_log(path)
     if "position_measured" not in data or len(data) < 256:
         raise CLIError(f"LOG: {path} needs a 'position_measured' field and >= 256 samples")
     t = np.asarray(data["time"], dtype=float)

@@ -198,6 +198,8 @@ class DragStepStudy:
     period: float
     factors: np.ndarray
     relative: dict                  # estimator -> (n_steps, 3) estimate/true − 1
+    bandwidth: float = np.nan       # Hz, first-order fit of the Kalman drag at step 1
+    bandwidth_stderr: float = np.nan
 
     def plot(self):
         from .figures import drag_steps_figure
@@ -207,6 +209,9 @@ class DragStepStudy:
 def drag_step_study(config, *, liquid="water", period=10.0, factors=(1.0, 2.0, 1.5),
                     settle=0.5, seed=0, noise=None, progress=False) -> DragStepStudy:
     """The seed's §5.3.1–5.3.2: drag × ``factors`` every ``period`` s, no external force.
+
+    The drag bandwidth is the first-order fit of the axis-mean γ̂/γ response to the
+    first step (at ``period``).
 
     ``liquid``: "water" (the config's drag) or "glycerol" (8.5e-6 N·s/m);
     ``noise``: camera noise override (m; 0 for the seed's Fig. 5.6).  Each step is
@@ -230,8 +235,13 @@ def drag_step_study(config, *, liquid="water", period=10.0, factors=(1.0, 2.0, 1
         est = _drag_estimates(sub, sub.t[0])
         for k in rel:
             rel[k].append(est[k] / est["true"] - 1)
+    bw = se = np.nan
+    if factors.size > 1:
+        rel_drag = np.nanmean(run.drag / run.true_drag[0], axis=1)   # steps 1 → factor
+        bw, _, se = first_order_bandwidth(run.t, rel_drag, period, 0.9 * period)
     return DragStepStudy(run=run, liquid=liquid, period=period, factors=factors,
-                         relative={k: np.array(v) for k, v in rel.items()})
+                         relative={k: np.array(v) for k, v in rel.items()},
+                         bandwidth=bw, bandwidth_stderr=se)
 
 
 def _window_run(run, start, stop):
@@ -269,8 +279,8 @@ def _step_scores(t, force, drag, true_drag, step_time, force_step, settle_force,
     mf = np.nanmean(force, axis=1)
     bw_f, _, se_f = first_order_bandwidth(t, mf, step_time, 2.0)
     rel = drag / true_drag
-    bw_d, _, se_d = first_order_bandwidth(t, np.nanmean(rel, axis=1), step_time,
-                                          min(6.0, t[-1] - step_time))
+    bw_d, _, se_d = first_order_bandwidth(t, np.nanmean(drag / true_drag[0], axis=1),
+                                          step_time, min(6.0, t[-1] - step_time))
     after = t >= step_time + settle_force
     after_d = t >= step_time + settle_drag
     before = (t >= pre_start) & (t < step_time)

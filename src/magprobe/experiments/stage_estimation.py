@@ -42,11 +42,15 @@ def stage_estimation(ctx):
                                             stderr=round(fd.bandwidth_stderr[0], 3),
                                             note="first-order fit of the axis-mean step "
                                                  "response"),
-        "estimation.drag_bandwidth_Hz": _m(round(fd.drag_bandwidth, 3), "Hz",
+        "estimation.drag_bandwidth_Hz": _m(round(water.bandwidth, 3), "Hz",
                                            seed=st.SEED_DRAG_BANDWIDTH,
-                                           stderr=round(fd.bandwidth_stderr[1], 3),
+                                           stderr=round(water.bandwidth_stderr, 3),
                                            note="first-order fit of the axis-mean γ̂/γ "
-                                                "after the 1.5× drag step"),
+                                                "after the first 2× drag step in water"),
+        "estimation.drag_bandwidth_Hz_with_force_step": _m(
+            round(fd.drag_bandwidth, 3), "Hz", stderr=round(fd.bandwidth_stderr[1], 3),
+            note="drag 1.5× and 1 pN at once: the force step first reads as a drag "
+                 "change, the fit is slower"),
         "estimation.noise_to_thermal_limit": _m(_r(fd.noise_to_thermal_limit, 3), "",
                                                 note="std of F̂_E before the step over "
                                                      "√(4k_BTγB), B the force bandwidth; "

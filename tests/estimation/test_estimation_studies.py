@@ -1,0 +1,31 @@
+"""The seed's Chapter 5 studies on the twin (slow): the behaviour the seed reports."""
+
+import numpy as np
+import pytest
+
+from magprobe.estimation import studies as st
+from magprobe.twin import TwinConfig
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def fast():
+    return TwinConfig.seed_1606(mode="fast")
+
+
+def test_glycerol_thermal_variance_biased_low_unless_noise_free(fast):
+    noisy = st.drag_step_study(fast, liquid="glycerol", period=3.0, seed=1)
+    clean = st.drag_step_study(fast, liquid="glycerol", period=3.0, noise=0.0, seed=1)
+    assert np.all(noisy.relative["thermal"] < -0.5)          # the seed's Fig. 5.5
+    assert np.all(np.abs(clean.relative["thermal"]) < 0.1)   # Fig. 5.6
+    assert np.all(np.abs(noisy.relative["kalman"]) < 0.15)   # Fig. 5.4
+    assert np.all(np.abs(noisy.relative["allan"]) < 0.2)
+
+
+def test_force_step_and_bandwidth_with_a_simultaneous_drag_change(fast):
+    s = st.force_drag_step_study(fast, duration=10.0, step_time=5.0, seed=2)
+    assert np.all(np.abs(s.force_step_error) < 0.1e-12)
+    assert 2.0 < s.force_bandwidth < 10.0                     # seed: 4.42 Hz
+    assert np.all(s.noise_to_thermal_limit < 1.5)             # the goal
+    assert s.adaptive["bandwidth_gain"] > 1.0
