@@ -191,3 +191,16 @@ def test_fractional_delay_matches_an_interpolated_model_force():
     online = np.array([est.update(x[i], f[i])[:, kn.O_FORCE].copy()
                        for i in range(200)])
     np.testing.assert_allclose(online, a.force[:200], rtol=1e-12)
+
+
+def test_result_report_json_and_figure(step_run, tmp_path):
+    run = step_run
+    est = estimate_force_and_drag(run.position[:3000], run.model_force[:3000], RATE, D,
+                                  drag=G_WATER, noise=NOISE)
+    assert "Joint Kalman" in est.report()
+    text = est.to_json(tmp_path / "est.json")
+    assert '"nis_in_band_fraction"' in text and (tmp_path / "est.json").is_file()
+    fig = est.plot(true_force=run.external_force[:3000], true_drag=run.drag[:3000])
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert "external force (pN)" in labels and "drag (N·s/m)" in labels
+    assert fig.axes[-1].get_xlabel() == "time (s)"

@@ -22,7 +22,7 @@ Defaults of the process noise (documented tuning, not fitted):
 * ``q_E``: from ``force_bandwidth`` B (Hz) with the random-walk formula
   ``q_E = R₀ K²/(1 − K)``, ``K = 1 − exp(−2π B τ_s)``, R₀ the initial R; this is the
   exact steady-state bandwidth for β = 0, and with β > 0 the measured one is
-  reported by :func:`magprobe.estimation.studies.bandwidths`.
+  measured by :func:`magprobe.estimation.studies.force_drag_step_study`.
 * ``q_θ = (drag_walk · θ₀)² τ_s``: a relative random walk of 1/γ per √s.
 
 Closed-loop bias of γ̂.  In a trap the model force is fed back from past positions,

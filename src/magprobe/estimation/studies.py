@@ -306,7 +306,7 @@ def force_drag_step_study(config, *, duration=20.0, step_time=10.0, force_step=1
     fe = StepForce(np.full(3, force_step), step_time)
     run, _ = twin_run(config, duration, drag_schedule=sched, external_force=fe, seed=seed,
                       progress=progress)
-    settle_f, settle_d = 1.0, 3.0
+    settle_f, settle_d = 1.0, min(3.0, (duration - step_time) / 2)
     pre = max(1.0, step_time - 6.0)
     (bw_f, se_f), (bw_d, se_d), err, derr, noise, ratio = _step_scores(
         run.t, run.force, run.drag, run.true_drag, step_time, force_step, settle_f,

@@ -15,16 +15,16 @@ def stage_estimation(ctx):
     from .pipeline import _m
     quick = ctx.quick
     fast = ctx.twin(1606).replace(mode="fast")
-    # quick: shorter runs than the seed's (steps at 4 s, drag steps every 2 s)
-    dur, t_step = (8.0, 4.0) if quick else (20.0, 10.0)
-    period = 2.0 if quick else 10.0
+    # quick: shorter runs than the seed's (steps at 3 s, drag steps every 1.5 s)
+    dur, t_step = (6.0, 3.0) if quick else (20.0, 10.0)
+    period = 1.5 if quick else 10.0
     fd = st.force_drag_step_study(fast, duration=dur, step_time=t_step, seed=ctx.seed + 31)
     water = st.drag_step_study(fast, liquid="water", period=period, seed=ctx.seed + 32)
     gly = st.drag_step_study(fast, liquid="glycerol", period=period, seed=ctx.seed + 33)
     gly0 = st.drag_step_study(fast, liquid="glycerol", period=period, noise=0.0,
                               seed=ctx.seed + 34)
-    hc = st.hall_vs_current_study(ctx.twin(1606), duration=3.0 if quick else 8.0,
-                                  settle=1.0 if quick else 2.0, seed=ctx.seed + 35)
+    hc = st.hall_vs_current_study(ctx.twin(1606), duration=2.0 if quick else 8.0,
+                                  settle=0.5 if quick else 2.0, seed=ctx.seed + 35)
     ad = fd.adaptive
 
     def mean_rel(study, k):
@@ -47,10 +47,6 @@ def stage_estimation(ctx):
                                            stderr=round(water.bandwidth_stderr, 3),
                                            note="first-order fit of the axis-mean γ̂/γ "
                                                 "after the first 2× drag step in water"),
-        "estimation.drag_bandwidth_Hz_with_force_step": _m(
-            round(fd.drag_bandwidth, 3), "Hz", stderr=round(fd.bandwidth_stderr[1], 3),
-            note="drag 1.5× and 1 pN at once: the force step first reads as a drag "
-                 "change, the fit is slower"),
         "estimation.noise_to_thermal_limit": _m(_r(fd.noise_to_thermal_limit, 3), "",
                                                 note="std of F̂_E before the step over "
                                                      "√(4k_BTγB), B the force bandwidth; "
