@@ -119,4 +119,28 @@ def allan_drag(residual, rate, temperature=ROOM_TEMPERATURE, *, max_window=None,
     return Quantity(g, se, "N*s/m")
 
 
-__all__ = ["allan_drag", "allan_variance", "residual_motion"]
+def allan_drag_of_motion(positions, model_forces, rate, delay, drag0,
+                         temperature=ROOM_TEMPERATURE, *, iterations=6, max_window=64,
+                         skip=0) -> Quantity:
+    """Allan drag of a steered bead, self-consistent in the drag used to remove the
+    magnetic motion.
+
+    The residual :func:`residual_motion` depends on the drag: a drag too low removes
+    too much of the (restoring) magnetic motion, the residual then diffuses less and
+    the Allan drag comes out high, and the other way round.  Starting from ``drag0``
+    (scalar or per axis, e.g. the Kalman estimate), γ ← allan_drag(residual(γ)) is
+    iterated ``iterations`` times; it does not inherit the start value's bias.
+    ``skip`` leading samples are left out of the fit (not of the residual).
+    """
+    g = np.atleast_1d(as_array(drag0, "drag0")).astype(float)
+    q = None
+    for _ in range(as_int(iterations, "iterations", minimum=1)):
+        r = residual_motion(positions, model_forces, g if np.ndim(positions) > 1 else g[0],
+                            rate, delay)
+        q = allan_drag(r[skip:], rate, temperature, max_window=max_window)
+        new = np.atleast_1d(q.value)
+        g = np.where(np.isfinite(new) & (new > 0), new, g)
+    return q
+
+
+__all__ = ["allan_drag", "allan_drag_of_motion", "allan_variance", "residual_motion"]

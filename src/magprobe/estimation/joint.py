@@ -190,7 +190,10 @@ class JointEstimator:
         Used by :meth:`observe` to compute the model force from the measurement:
         a Hall-input model from ``measurement.hall_voltages − hall_offsets``, a
         current-input model from ``measurement.currents``.  None: the loop's
-        ``model_force`` (the controller model for the applied inputs).
+        ``model_force`` (the controller model for the applied inputs).  ``delay``
+        always counts from the applied inputs; measured currents and Hall voltages at
+        sample k report the inputs applied at k − 1, so with a ``model`` the filter
+        runs with ``delay − 1`` (:func:`measured_input_delay`).
     hall_offsets : array (n_poles,), V, optional
         Hall zero offsets subtracted before a Hall-input model (a user measures them
         with the coils off).
@@ -204,6 +207,8 @@ class JointEstimator:
                  forgetting=DEFAULT_FORGETTING, adaptive=0.0, initial_force=0.0,
                  force_uncertainty=5e-12, drag_uncertainty=0.5, model=None,
                  hall_offsets=None, name="kalman"):
+        if model is not None:
+            delay = measured_input_delay(delay)
         d, X, P, par, aux, settings = filter_setup(
             rate, delay, drag, temperature, n_axes=n_axes, noise=noise, exposure=exposure,
             beta=beta, force_bandwidth=force_bandwidth, drag_walk=drag_walk,
@@ -345,6 +350,16 @@ class JointEstimator:
                 f"{n}_model_force": f.copy()}
 
 
+def measured_input_delay(delay):
+    """The filter's delay for model forces of *measured* inputs (currents or Hall
+    voltages read at sample k reflect the inputs applied at k − 1): ``delay − 1``."""
+    d = as_positive(delay, "delay", allow_zero=True)
+    if d < 1:
+        raise ValueError(f"delay: expected >= 1 sample with a model of measured inputs "
+                         f"(they lag the applied inputs by one sample), got {d}")
+    return int(d) - 1 if float(d).is_integer() else d - 1.0
+
+
 def delay_samples(loop_delay, rate, integer=False):
     """``delay`` for the estimator from a loop delay τ_D (s) that includes the
     zero-order hold's half sample (as a PSD fit reports it): τ_D·rate − 1/2 samples
@@ -356,4 +371,5 @@ def delay_samples(loop_delay, rate, integer=False):
 
 
 __all__ = ["DEFAULT_BETA", "DEFAULT_DRAG_WALK", "DEFAULT_FORCE_BANDWIDTH",
-           "DEFAULT_FORGETTING", "JointEstimator", "delay_samples", "filter_setup"]
+           "DEFAULT_FORGETTING", "JointEstimator", "delay_samples", "filter_setup",
+           "measured_input_delay"]

@@ -16,7 +16,7 @@ from ..constants import BOLTZMANN, ROOM_TEMPERATURE
 from ..results import FitResult, Quantity, format_value
 from ..schema import Flags
 from . import _kernel as kn
-from .joint import filter_setup
+from .joint import filter_setup, measured_input_delay
 
 
 def nis_band(window: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -197,6 +197,8 @@ def estimate_force_and_drag(positions, model_forces=None, rate=None, delay=None,
     drag : float or (n_axes,), N·s/m, optional
         Initial drag; default from the thermal variance of the increments.
     model : magprobe.ForceModel, optional (run logs only)
+        Its forces come from measured inputs, so the filter runs with ``delay − 1``
+        (``delay`` counts from the applied inputs, as for the loop's model force).
     hall_offsets : array (n_poles,), V, optional
     **tuning
         ``noise``, ``exposure``, ``beta``, ``force_bandwidth``, ``drag_walk``,
@@ -223,6 +225,8 @@ def estimate_force_and_drag(positions, model_forces=None, rate=None, delay=None,
     else:
         t, x, f, log_rate = _from_log(positions, model, hall_offsets)
         rate = log_rate if rate is None else as_positive(rate, "rate")
+        if model is not None:          # measured inputs lag the applied ones by a sample
+            delay = measured_input_delay(delay)
     if x.ndim not in (1, 2) or x.shape[0] < 2:
         raise ValueError(f"positions: expected shape (n,) or (n, n_axes) with n >= 2, got "
                          f"{x.shape}")

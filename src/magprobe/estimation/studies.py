@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..constants import BOLTZMANN
-from .allan import allan_drag, residual_motion
-from .joint import JointEstimator, delay_samples
+from .allan import allan_drag_of_motion
+from .joint import JointEstimator, delay_samples, measured_input_delay
 from .offline import estimate_force_and_drag, nis_in_band_fraction
 
 #: The seed's estimation bandwidths (§5.3.3), Hz.
@@ -128,8 +128,8 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
             tuning = {k: v for k, v in kw.items()
                       if k not in ("model", "hall_offsets", "rate", "delay", "drag",
                                    "temperature")}
-            est = estimate_force_and_drag(x, f, rate, d, config.temperature, drag=g0,
-                                          **tuning)
+            est = estimate_force_and_drag(x, f, rate, measured_input_delay(d),
+                                          config.temperature, drag=g0, **tuning)
             ex.update({f"{name}_force": est.force, f"{name}_drag": est.drag,
                        f"{name}_thermal_drag": est.thermal_drag, f"{name}_nis": est.nis,
                        f"{name}_model_force": f})
@@ -143,7 +143,8 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
     run = StudyRun(t=t, position=x, model_force=ex[f"{name}_model_force"],
                    force=ex[f"{name}_force"], drag=ex[f"{name}_drag"],
                    thermal_drag=ex[f"{name}_thermal_drag"], nis=ex[f"{name}_nis"],
-                   true_drag=true_drag, true_force=fe, rate=rate, delay=d,
+                   true_drag=true_drag, true_force=fe, rate=rate,
+                   delay=obs[0].settings["delay"],
                    temperature=config.temperature, settings=obs[0].settings, extras=ex)
     return run, res
 
@@ -180,8 +181,9 @@ def thermal_limit(drag, bandwidth, temperature) -> np.ndarray:
 def _drag_estimates(run, start):
     """Kalman, thermal-variance and Allan drag over t >= start (per axis)."""
     m = run.t >= start
-    res = residual_motion(run.position, run.model_force, run.drag, run.rate, run.delay)
-    allan = allan_drag(res[m], run.rate, run.temperature, max_window=64)
+    allan = allan_drag_of_motion(run.position, run.model_force, run.rate, run.delay,
+                                 np.nanmean(run.drag[m], axis=0), run.temperature,
+                                 skip=int(np.argmax(m)))
     return {"kalman": np.nanmean(run.drag[m], axis=0),
             "thermal": np.nanmean(run.thermal_drag[m], axis=0),
             "allan": np.asarray(allan.value), "true": run.true_drag[m].mean(axis=0)}
