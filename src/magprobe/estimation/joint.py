@@ -24,6 +24,10 @@ Defaults of the process noise (documented tuning, not fitted):
   exact steady-state bandwidth for β = 0, and with β > 0 the measured one is
   measured by :func:`magprobe.estimation.studies.force_drag_step_study`.
 * ``q_θ = (drag_walk · θ₀)² τ_s``: a relative random walk of 1/γ per √s.
+* β = 0 (F_E a random walk).  The seed's β close to 1 (F_E an integrated AR(1))
+  follows steps faster but noisier: on synthetic 1606 Hz water data with the same
+  q_E, β = 0.9 gave a 14 Hz step response with 0.14 pN noise (1.6× the thermal
+  limit at that bandwidth), β = 0 gave 5–6 Hz at 0.055 pN (≈ 1.0×).
 
 Closed-loop bias of γ̂.  In a trap the model force is fed back from past positions,
 so it is correlated with past thermal steps; the random-walk model of F_E lets the
