@@ -117,7 +117,7 @@ class ForceDragEstimate(FitResult):
         s = self.summary()
         st = self.settings
         lines = [f"Joint Kalman force/drag estimate: {self.t.size} samples at "
-                 f"{st['rate']:.6g} Hz, delay {st['delay']} samples",
+                 f"{st['rate']:.6g} Hz, delay {st['delay']:.4g} samples",
                  f"  mean force (2nd half)      {format_value(s['force'].value * 1e12, 4)} pN",
                  f"  mean drag (2nd half)       {format_value(s['drag'].value, 4)} N*s/m",
                  f"  thermal-variance drag      {format_value(s['thermal_drag'].value, 4)} "
