@@ -149,7 +149,7 @@ def packed_layout(n_axes, ring_len):
     """Offsets of X, P, par, aux, ring, counter, out in the online object's one buffer."""
     sizes = (("X", 3 * n_axes), ("P", 9 * n_axes), ("par", N_PAR * n_axes),
              ("aux", N_AUX * n_axes), ("ring", ring_len * n_axes), ("counter", 2),
-             ("out", N_OUT * n_axes))
+             ("out", N_OUT * n_axes), ("work", 21))
     out, o = {}, 0
     for name, size in sizes:
         out[name] = (o, o + size)
@@ -164,8 +164,8 @@ def online_step(pos, force, buf, n_ax, L):
 
     pos (A,) m (NaN: no frame), force (A,) N model force of this sample; ``buf`` holds,
     in the order of :func:`packed_layout`, X (A, 3), P (A, 3, 3), par (A, N_PAR),
-    aux (A, N_AUX), ring (A, L) past model forces, counter [k, d] and out (A, N_OUT).
-    One buffer keeps the per-call dispatch short.
+    aux (A, N_AUX), ring (A, L) past model forces, counter [k, d], out (A, N_OUT) and
+    21 scratch values.  One buffer keeps the per-call dispatch short.
     """
     for a in range(n_ax):
         if not np.isfinite(force[a]):
@@ -186,8 +186,9 @@ def online_step(pos, force, buf, n_ax, L):
     kpos = o
     o += 2
     out = buf[o:o + N_OUT * n_ax].reshape((n_ax, N_OUT))
-    K = np.empty(3)
-    W = np.empty((2, 3, 3))
+    o += N_OUT * n_ax
+    K = buf[o:o + 3]                          # scratch: no allocation per call
+    W = buf[o + 3:o + 21].reshape((2, 3, 3))
     if k == 0:
         for a in range(n_ax):
             aux[a, A_PREV] = pos[a]
