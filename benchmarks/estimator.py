@@ -9,7 +9,8 @@ form) is stepped by
 * the compiled batch path :func:`magprobe.estimation.estimate_force_and_drag`.
 
 Targets: batch ≥ 50× filterpy per axis-step; online update ≤ 5 µs (1606 Hz loop).
-Timings are best of several repeats (other jobs may share the cores).
+Timings are best of several repeats (other jobs may share the cores); the online
+update is also given in process CPU time, which other jobs disturb less.
 
 Usage: python benchmarks/estimator.py [--quick]   (prints JSON)
 """
@@ -57,14 +58,15 @@ def online_steps(x, f, n, n_axes):
     xs = np.ascontiguousarray(np.repeat(x[:n, None], n_axes, axis=1))
     fs = np.ascontiguousarray(np.repeat(f[:n, None], n_axes, axis=1))
     est.update(xs[0], fs[0])                       # compile / warm up
-    best = np.inf
+    best = best_cpu = np.inf
     for _ in range(3):
         est.reset()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for k in range(n):
             est.update(xs[k], fs[k])
         best = min(best, (time.perf_counter() - t0) / n)
-    return best
+        best_cpu = min(best_cpu, (time.process_time() - c0) / n)
+    return best, best_cpu
 
 
 def main():
@@ -76,8 +78,8 @@ def main():
     run = simulate_trap(n_batch / RATE, RATE, G, delay=D, noise=0.6e-9, n_axes=1, seed=1)
     x, f = run.position[:, 0], run.model_force[:, 0]
     t_fp = min(filterpy_steps(x, f, n_fp) for _ in range(2))
-    t_on1 = online_steps(x, f, n_fp, 1)
-    t_on3 = online_steps(x, f, n_fp, 3)
+    t_on1, c_on1 = online_steps(x, f, n_fp, 1)
+    t_on3, c_on3 = online_steps(x, f, n_fp, 3)
     estimate_force_and_drag(x[:100], f[:100], RATE, D, drag=G)          # compile
     t_b = best_time(lambda: estimate_force_and_drag(x, f, RATE, D, drag=G, noise=0.6e-9),
                     repeat=3) / x.size
@@ -91,6 +93,8 @@ def main():
         "filterpy_us_per_step": t_fp * 1e6,
         "online_us_per_update_1_axis": t_on1 * 1e6,
         "online_us_per_update_3_axes": t_on3 * 1e6,
+        "online_cpu_us_per_update_1_axis": c_on1 * 1e6,
+        "online_cpu_us_per_update_3_axes": c_on3 * 1e6,
         "batch_us_per_axis_step": t_b * 1e6,
         "batch_us_per_axis_step_3_axes": t_b3 * 1e6,
         "updates_per_second": {"filterpy": 1 / t_fp, "online_1_axis": 1 / t_on1,
@@ -102,6 +106,7 @@ def main():
         "target_online_us": 5.0,
         "batch_target_met": bool(t_fp / t_b >= 50.0),
         "online_target_met": bool(t_on3 * 1e6 <= 5.0),
+        "online_target_met_cpu_time": bool(c_on3 * 1e6 <= 5.0),
     }
     emit("estimator", res)
 
