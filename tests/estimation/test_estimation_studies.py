@@ -34,3 +34,11 @@ def test_force_step_and_bandwidth_with_a_simultaneous_drag_change(fast):
     assert 2.0 < s.force_bandwidth < 10.0                     # seed: 4.42 Hz
     assert np.all(s.noise_to_thermal_limit < 1.5)             # the goal
     assert s.adaptive["bandwidth_gain"] > 1.0
+
+
+def test_current_model_biases_drag_on_magnetized_iron_hall_model_does_not():
+    hc = st.hall_vs_current_study(TwinConfig.seed_1606(), duration=4.0, settle=1.0, seed=3)
+    # the seed's Fig. 5.10: γ̂ with the current-based model is off, with the Hall one not
+    assert np.max(np.abs(hc.drag_rel["current"])) > 2 * np.max(np.abs(hc.drag_rel["hall"]))
+    assert np.all(np.abs(hc.drag_rel["hall"]) < 0.1)
+    assert np.all(hc.force_rms["hall"] < 0.2e-12)             # seed: free F̂_E < 0.2 pN

@@ -75,7 +75,7 @@ def _model_forces(model, res, hall_offsets=None):
 
 def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=0,
              kp_fraction=0.6, trajectory=None, estimators=None, allocator="optimal",
-             online=False, progress=False):
+             online=False, prepare=None, progress=False):
     """Trap (or steer) on the twin for ``duration`` s and run the estimators.
 
     ``drag_schedule``: a :class:`magprobe.twin.dynamics.DragSteps` (or None);
@@ -87,7 +87,9 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
     :mod:`magprobe.estimation.joint`).  ``online=True`` runs the estimators as loop
     observers; the default runs the same filter over the recorded samples with the
     compiled batch path afterwards (the same numbers to 1e-12, see the tests; it
-    saves the per-sample model-force call in the loop).
+    saves the per-sample model-force call in the loop).  ``prepare(plant) -> dict``
+    runs on the fresh twin before the loop (e.g. measure Hall offsets, magnetize the
+    iron); the dict it returns updates every estimator's keyword arguments.
     Returns (StudyRun of the first estimator, LoopResult).
     """
     from ..control.controllers import PController, stability_limit
@@ -107,7 +109,12 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
     base = dict(rate=rate, delay=d, drag=g0, temperature=config.temperature,
                 noise=config.camera_noise, exposure=plant.effective_exposure,
                 model=_estimator_model(config))
+    extra = prepare(plant) if prepare is not None else None
     specs = {name: base | kw for name, kw in (estimators or {"kalman": {}}).items()}
+    if extra:
+        specs = {name: kw | {k: v for k, v in extra.items()
+                             if k != "hall_offsets" or kw["model"].inputs == "hall"}
+                 for name, kw in specs.items()}
     obs = [JointEstimator(**(kw | {"name": name})) for name, kw in specs.items()]
     kp = kp_fraction * stability_limit(g0, tau_d)
     traj = np.zeros(3) if trajectory is None else trajectory
@@ -353,22 +360,33 @@ class HallCurrentStudy:
 
 
 def hall_vs_current_study(config, *, duration=8.0, settle=2.0, seed=0, diameter=20e-6,
-                          speed=10e-6, progress=False) -> HallCurrentStudy:
+                          speed=10e-6, magnetize=True, progress=False) -> HallCurrentStudy:
     """Steer a circle on the hysteretic twin; two estimators on the same samples.
 
     "hall": Hall-input model of the true actuator on ``hall_voltages − offsets``
-    (offsets as measured with the coils off); "current": current-input model of the
-    same actuator on the measured currents (it cannot see the iron's hysteresis).
+    (offsets measured at zero current after a degauss, as a user would); "current":
+    current-input model of the same actuator on the measured currents (it cannot see
+    the iron's hysteresis).  ``magnetize``: drive a current excursion before the run
+    (remanence, as in the seed's experiments between calibrations).
     """
     from ..control.trajectories import circle
     cfg = config.replace(mode="full", hysteresis=True)
     traj = circle(np.zeros(3), diameter, speed, "xy", turns=10.0,
                   approach_from=np.zeros(3))
-    specs = {"hall": {"model": _estimator_model(cfg, "hall"),
-                      "hall_offsets": cfg.hall_offsets},
+    specs = {"hall": {"model": _estimator_model(cfg, "hall")},
              "current": {"model": _estimator_model(cfg, "current")}}
+
+    def prepare(plant):
+        from ..experiments import hall as hx
+        plant.degauss()
+        offsets = hx.estimate_hall_offsets(plant)
+        if magnetize:
+            hx.magnetize(plant)
+        hx.place_bead(plant, np.zeros(3))
+        return {"hall_offsets": offsets}
+
     run, res = twin_run(cfg, duration, seed=seed, trajectory=traj, estimators=specs,
-                        progress=progress)
+                        prepare=prepare, progress=progress)
     m = run.t >= settle
     g = run.true_drag[m].mean(axis=0)
     ex = run.extras

@@ -23,8 +23,8 @@ def stage_estimation(ctx):
     gly = st.drag_step_study(fast, liquid="glycerol", period=period, seed=ctx.seed + 33)
     gly0 = st.drag_step_study(fast, liquid="glycerol", period=period, noise=0.0,
                               seed=ctx.seed + 34)
-    hc = st.hall_vs_current_study(ctx.twin(1606), duration=2.0 if quick else 8.0,
-                                  settle=0.5 if quick else 2.0, seed=ctx.seed + 35)
+    hc = st.hall_vs_current_study(ctx.twin(1606), duration=3.0 if quick else 8.0,
+                                  settle=1.0 if quick else 2.0, seed=ctx.seed + 35)
     ad = fd.adaptive
 
     def mean_rel(study, k):
@@ -68,9 +68,13 @@ def stage_estimation(ctx):
                                                      for k in gly0.relative}, "",
                                                     note="zero camera noise: unbiased"),
         "estimation.hall_vs_current_drag_rel": _m({k: _r(v, 3) for k, v in hc.drag_rel.items()},
-                                                  "", note="hysteretic poles, steered "
-                                                           "circle; the current model "
-                                                           "biases γ (seed)"),
+                                                  "", note="magnetized hysteretic poles, "
+                                                           "steered circle; the current "
+                                                           "model biases γ (seed)"),
+        "estimation.hall_vs_current_force_rms_pN": _m(
+            {k: _r(v * 1e12, 3) for k, v in hc.force_rms.items()}, "pN",
+            note="rms F̂_E of the free bead (true F_E = 0); seed: < 0.2 pN with the Hall "
+                 "model"),
     }
     figures = [
         (fd.plot(), "Simultaneous drag change and 1 pN external-force step (Fig. 5.7), fixed "
