@@ -1,7 +1,17 @@
 """The actuator description: poles, charges, bias, flux matrix, Hall gains, frames, limits.
 
-PHYSICS.md §1–3.  Everything is SI: distances in m, reluctance in A/Wb, Hall
-flux gains in Wb/V, currents in A.
+An actuator has ``n_poles`` poles (n ≥ 2); every array is shaped by n.  Three presets:
+
+* :meth:`Actuator.hexapole` — the seed's six poles along ±x, ±y, ±z (Rodríguez, "Three-
+  dimensional motion control and dynamic force sensing of a magnetically propelled
+  micro particle using a hexapole magnetic actuator", Ohio State University, 2016,
+  ch. 2 and 4);
+* :meth:`Actuator.octupole` — eight poles at the cube corners ρ(±1, ±1, ±1)/√3;
+* :meth:`Actuator.quadrupole` — four poles in the x–y plane (±x, ±y): a planar
+  actuator that cannot push along z at the centre.
+
+Everything is SI: distances in m, reluctance in A/Wb, Hall flux gains in Wb/V,
+currents in A.
 """
 
 from __future__ import annotations
@@ -12,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ._toml import read_table, write_table
-from ._validation import as_array, as_positive
+from ._validation import as_array, as_choice, as_int, as_positive
 
 #: Pole unit directions in the actuation frame {a}: P1 +x, P2 −x, P3 +y, P4 −y, P5 +z, P6 −z.
 HEXAPOLE_DIRECTIONS = np.array([
@@ -20,6 +30,23 @@ HEXAPOLE_DIRECTIONS = np.array([
     [0.0, 1.0, 0.0], [0.0, -1.0, 0.0],
     [0.0, 0.0, 1.0], [0.0, 0.0, -1.0],
 ])
+
+#: Octupole pole directions (cube corners): antipodal pairs (P1, P2), (P3, P4), (P5, P6),
+#: (P7, P8) like the hexapole's; the odd poles form one tetrahedron, the even the other.
+#: Upper layer (z > 0): P1, P4, P6, P7; lower layer: P2, P3, P5, P8.
+OCTUPOLE_DIRECTIONS = np.array([
+    [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0],
+    [1.0, -1.0, -1.0], [-1.0, 1.0, 1.0],
+    [-1.0, 1.0, -1.0], [1.0, -1.0, 1.0],
+    [-1.0, -1.0, 1.0], [1.0, 1.0, -1.0],
+]) / np.sqrt(3.0)
+
+#: Quadrupole pole directions: P1 +x, P2 −x, P3 +y, P4 −y (all in the x–y plane).
+QUADRUPOLE_DIRECTIONS = HEXAPOLE_DIRECTIONS[:4].copy()
+
+#: Hall flux gain of the octupole and quadrupole presets, Wb/V, every pole: as for the
+#: hexapole's defaults, about 2 V on a sensor at the 3 A current limit.
+UNIFORM_HALL_GAIN = 1.50e-7
 
 #: Yoke ring order (1-based pole numbers) read off the measured coupling (PHYSICS.md §1).
 RING_ORDER = (1, 4, 6, 2, 3, 5)
@@ -43,7 +70,11 @@ DEFAULT_HALL_GAINS = np.array([1.50e-7, 1.45e-7, 1.55e-7, 1.48e-7, 1.52e-7, 1.47
 
 
 def nominal_flux_matrix(n: int = 6) -> np.ndarray:
-    """Nominal K_I = E − 11ᵀ/n (Eq. 2.8): 5/6 on the diagonal, −1/6 off it."""
+    """Nominal K_I = E − 11ᵀ/n (Eq. 2.8 for n = 6: 5/6 on the diagonal, −1/6 off it).
+
+    Every coil's flux returns equally through the other n − 1 poles (zero total charge).
+    """
+    n = as_int(n, "n", minimum=2)
     return np.eye(n) - np.full((n, n), 1.0 / n)
 
 
@@ -88,36 +119,52 @@ def measurement_rotation() -> np.ndarray:
     return np.vstack([x, y, z])
 
 
-def _as_flux_matrix(flux_matrix) -> tuple[np.ndarray, str]:
+def _as_flux_matrix(flux_matrix, n: int = 6) -> tuple[np.ndarray, str]:
+    """K_I (n, n) and its kind from a name ("nominal"; "measured" for n = 6) or an array."""
     if isinstance(flux_matrix, str):
         if flux_matrix == "nominal":
-            return nominal_flux_matrix(), "nominal"
-        if flux_matrix == "measured":
+            return nominal_flux_matrix(n), "nominal"
+        if flux_matrix == "measured" and n == 6:
             return MEASURED_FLUX_MATRIX.copy(), "measured"
-        raise ValueError(
-            f"flux_matrix: expected 'nominal', 'measured' or a 6x6 array, got {flux_matrix!r}")
-    return as_array(flux_matrix, "flux_matrix", shape=(6, 6)), "custom"
+        names = "'nominal', 'measured'" if n == 6 else "'nominal'"
+        raise ValueError(f"flux_matrix: expected {names} or a {n}x{n} array for {n} poles, "
+                         f"got {flux_matrix!r}")
+    return as_array(flux_matrix, "flux_matrix", shape=(n, n)), "custom"
+
+
+def _n_of(directions) -> int:
+    """Number of poles of a directions array (n, 3)."""
+    d = as_array(directions, "directions", last_shape=(3,))
+    if d.ndim != 2 or d.shape[0] < 2:
+        raise ValueError(f"directions: expected shape (n, 3) with n >= 2 poles, got {d.shape}")
+    return d.shape[0]
 
 
 @dataclass(frozen=True)
 class Actuator:
-    """A six-pole actuator described by effective magnetic point charges.
+    """An n-pole actuator described by effective magnetic point charges.
+
+    The number of poles n is the number of rows of ``directions``
+    (:attr:`n_poles`); every other per-pole array must match it.  The defaults are
+    the seed's hexapole; ``bias``, ``flux_matrix`` and ``hall_gains`` left at
+    ``None`` take the defaults for n (zero bias, nominal K_I = E − 11ᵀ/n, Hall gains
+    of the hexapole for n = 6 and :data:`UNIFORM_HALL_GAIN` otherwise).
 
     Parameters
     ----------
-    directions : array (6, 3)
-        Unit pole directions in the actuation frame.
+    directions : array (n, 3)
+        Unit pole directions in the actuation frame (normalized on construction).
     rho : float
         Effective charge distance from the centre, m (900 µm for the hexapole).
-    bias : array (6, 3)
+    bias : array (n, 3), optional
         Per-charge bias vectors b_i, m (charges at ρ u_i + b_i).
     turns : int
         Actuation-coil turns N_c.
     reluctance : float
         Air reluctance ℜ_a, A/Wb.
-    flux_matrix : array (6, 6)
+    flux_matrix : array (n, n), optional
         Flux distribution matrix K_I (column j: flux in each pole per unit coil-j mmf).
-    hall_gains : array (6,)
+    hall_gains : array (n,), optional
         Hall flux gains d_Hi, Wb/V (Φ_i = d_Hi V_Hi).
     current_limit : float
         Per-coil current limit, A.
@@ -135,11 +182,11 @@ class Actuator:
 
     directions: np.ndarray = field(default_factory=lambda: HEXAPOLE_DIRECTIONS.copy())
     rho: float = 900e-6
-    bias: np.ndarray = field(default_factory=lambda: np.zeros((6, 3)))
+    bias: np.ndarray | None = None
     turns: float = 70.0
     reluctance: float = 6.3e8
-    flux_matrix: np.ndarray = field(default_factory=nominal_flux_matrix)
-    hall_gains: np.ndarray = field(default_factory=lambda: DEFAULT_HALL_GAINS.copy())
+    flux_matrix: np.ndarray | None = None
+    hall_gains: np.ndarray | None = None
     current_limit: float = 3.0
     rotation: np.ndarray = field(default_factory=measurement_rotation)
     tip_distance: float = 500e-6
@@ -147,20 +194,25 @@ class Actuator:
     flux_matrix_kind: str = "nominal"
 
     def __post_init__(self):
-        d = as_array(self.directions, "directions", shape=(6, 3))
+        n = _n_of(self.directions)
+        d = as_array(self.directions, "directions", shape=(n, 3))
         norms = np.linalg.norm(d, axis=1)
         if np.any(norms < 1e-12):
-            raise ValueError("directions: expected six non-zero vectors, got a zero row")
+            raise ValueError(f"directions: expected {n} non-zero vectors, got a zero row")
         object.__setattr__(self, "directions", d / norms[:, None])
         object.__setattr__(self, "rho", as_positive(self.rho, "rho"))
-        object.__setattr__(self, "bias", as_array(self.bias, "bias", shape=(6, 3)))
+        bias = np.zeros((n, 3)) if self.bias is None else self.bias
+        object.__setattr__(self, "bias", as_array(bias, "bias", shape=(n, 3)))
         object.__setattr__(self, "turns", as_positive(self.turns, "turns"))
         object.__setattr__(self, "reluctance", as_positive(self.reluctance, "reluctance"))
-        object.__setattr__(self, "flux_matrix",
-                           as_array(self.flux_matrix, "flux_matrix", shape=(6, 6)))
-        hg = as_array(self.hall_gains, "hall_gains", shape=(6,))
+        k = nominal_flux_matrix(n) if self.flux_matrix is None else self.flux_matrix
+        object.__setattr__(self, "flux_matrix", as_array(k, "flux_matrix", shape=(n, n)))
+        hg = self.hall_gains
+        if hg is None:
+            hg = DEFAULT_HALL_GAINS.copy() if n == 6 else np.full(n, UNIFORM_HALL_GAIN)
+        hg = as_array(hg, "hall_gains", shape=(n,))
         if np.any(hg <= 0):
-            raise ValueError(f"hall_gains: expected six positive gains (Wb/V), got {hg}")
+            raise ValueError(f"hall_gains: expected {n} positive gains (Wb/V), got {hg}")
         object.__setattr__(self, "hall_gains", hg)
         object.__setattr__(self, "current_limit",
                            as_positive(self.current_limit, "current_limit"))
@@ -194,24 +246,91 @@ class Actuator:
         **kwargs
             Any other field of :class:`Actuator`.
         """
-        k, kind = _as_flux_matrix(flux_matrix)
+        return cls._preset(HEXAPOLE_DIRECTIONS, flux_matrix, bias, kwargs)
+
+    @classmethod
+    def octupole(cls, flux_matrix="nominal", bias=None, **kwargs) -> Actuator:
+        """Eight poles at the cube corners, charges at ρ(±1, ±1, ±1)/√3.
+
+        Same magnetics as the hexapole: ρ = 900 µm, 70 turns, ℜ_a = 6.3e8 A/Wb, 3 A per
+        coil, tips at 500 µm, nominal K_I = E − 11ᵀ/8.  Pole order:
+        :data:`OCTUPOLE_DIRECTIONS` (antipodal pairs P1/P2 … P7/P8).  Hall gains:
+        :data:`UNIFORM_HALL_GAIN` on every pole (~1.9 V at 3 A in an isolated pole).
+
+        Measurement frame: the identity, {m} = {a}.  The optical axis z_m is the cube
+        axis z_a, so the poles form two horizontal layers of four (upper P1, P4, P6, P7
+        at z = +ρ/√3), the octupole's analogue of the hexapole's two layers of three;
+        x_m bisects the upper poles P1 and P6.
+
+        Parameters
+        ----------
+        flux_matrix : {"nominal"} or array (8, 8)
+        bias : array (8, 3), optional
+            Charge bias vectors, m (default zero).
+        **kwargs
+            Any other field of :class:`Actuator`.
+        """
+        kwargs.setdefault("rotation", np.eye(3))
+        return cls._preset(OCTUPOLE_DIRECTIONS, flux_matrix, bias, kwargs)
+
+    @classmethod
+    def quadrupole(cls, flux_matrix="nominal", bias=None, **kwargs) -> Actuator:
+        """Four poles in the x–y plane: P1 +x, P2 −x, P3 +y, P4 −y (charges at ρ).
+
+        Same magnetics as the hexapole (ρ = 900 µm, 70 turns, ℜ_a = 6.3e8 A/Wb, 3 A,
+        tips at 500 µm), nominal K_I = E − 11ᵀ/4, Hall gains :data:`UNIFORM_HALL_GAIN`.
+        Measurement frame: the identity (the optical axis is the normal z of the pole
+        plane).  All charges lie in the plane z = 0, so by mirror symmetry F_z = 0 in
+        that plane for every current: a quadrupole cannot push along z at the centre,
+        and the allocators report such forces as infeasible.
+
+        Parameters
+        ----------
+        flux_matrix : {"nominal"} or array (4, 4)
+        bias : array (4, 3), optional
+            Charge bias vectors, m (default zero).
+        **kwargs
+            Any other field of :class:`Actuator`.
+        """
+        kwargs.setdefault("rotation", np.eye(3))
+        return cls._preset(QUADRUPOLE_DIRECTIONS, flux_matrix, bias, kwargs)
+
+    @classmethod
+    def preset(cls, name: str, **kwargs) -> Actuator:
+        """The preset ``name`` ("hexapole", "octupole" or "quadrupole") with overrides."""
+        as_choice(name, "preset", set(PRESETS))
+        return getattr(cls, name)(**kwargs)
+
+    @classmethod
+    def _preset(cls, directions, flux_matrix, bias, kwargs) -> Actuator:
+        n = _n_of(kwargs.get("directions", directions))
+        k, kind = _as_flux_matrix(flux_matrix, n)
         kind = kwargs.pop("flux_matrix_kind", kind)
-        if bias is None:
-            bias = np.zeros((6, 3))
+        kwargs.setdefault("directions", directions.copy())
         return cls(flux_matrix=k, bias=bias, flux_matrix_kind=kind, **kwargs)
 
     def replace(self, **changes) -> Actuator:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again).
+
+        Changing ``directions`` to another number of poles needs the per-pole arrays
+        (``bias``, ``flux_matrix``, ``hall_gains``) too, or ``None`` for their defaults.
+        """
         if "flux_matrix" in changes:
-            k, kind = _as_flux_matrix(changes["flux_matrix"])
+            n = _n_of(changes.get("directions", self.directions))
+            k, kind = _as_flux_matrix(changes["flux_matrix"], n)
             changes["flux_matrix"] = k
             changes.setdefault("flux_matrix_kind", kind)
         return replace(self, **changes)
 
     # ------------------------------------------------------------------ derived
     @property
+    def n_poles(self) -> int:
+        """Number of poles n (rows of ``directions``)."""
+        return self.directions.shape[0]
+
+    @property
     def charges(self) -> np.ndarray:
-        """Charge positions c_i = ρ u_i + b_i, (6, 3), m."""
+        """Charge positions c_i = ρ u_i + b_i, (n, 3), m."""
         return self.rho * self.directions + self.bias
 
     @property
@@ -221,12 +340,12 @@ class Actuator:
 
     @property
     def current_to_flux(self) -> np.ndarray:
-        """T_I = (N_c/ℜ_a) K_I, (6, 6), Wb/A: Φ = T_I I."""
+        """T_I = (N_c/ℜ_a) K_I, (n, n), Wb/A: Φ = T_I I."""
         return self.mmf_gain * self.flux_matrix
 
     @property
     def hall_to_flux(self) -> np.ndarray:
-        """D_H = diag(d_H), (6, 6), Wb/V: Φ = D_H V_H."""
+        """D_H = diag(d_H), (n, n), Wb/V: Φ = D_H V_H."""
         return np.diag(self.hall_gains)
 
     def to_measurement(self, v):
@@ -239,9 +358,9 @@ class Actuator:
 
     # ------------------------------------------------------------------ TOML
     def to_dict(self) -> dict:
-        """Plain-data form (lists of floats) with units in the key comments of to_toml."""
+        """Plain-data form (lists of floats); ``n_poles`` is informational (checked on load)."""
         return {
-            "rho": self.rho, "turns": self.turns, "reluctance": self.reluctance,
+            "n_poles": self.n_poles, "rho": self.rho, "turns": self.turns, "reluctance": self.reluctance,
             "current_limit": self.current_limit, "tip_distance": self.tip_distance,
             "valid_radius": self.valid_radius, "flux_matrix_kind": self.flux_matrix_kind,
             "directions": self.directions.tolist(), "bias": self.bias.tolist(),
@@ -251,24 +370,37 @@ class Actuator:
 
     @classmethod
     def from_dict(cls, data: dict) -> Actuator:
-        """Build from :meth:`to_dict` output; unknown keys raise ``ValueError``."""
+        """Build from :meth:`to_dict` output; unknown keys raise ``ValueError``.
+
+        Besides the fields, two keys are understood: ``preset`` (``"hexapole"``,
+        ``"octupole"`` or ``"quadrupole"``: start from that preset, the other keys
+        override it) and ``n_poles`` (checked against the result).  Without ``preset``
+        the preset with the same number of poles as ``n_poles`` (or as ``directions``)
+        is the base, and the hexapole when none has that number.
+        """
         if not isinstance(data, dict):
             raise TypeError(f"data: expected a dict, got {type(data).__name__}")
-        allowed = set(cls.__dataclass_fields__)
+        allowed = set(cls.__dataclass_fields__) | {"preset", "n_poles"}
         unknown = set(data) - allowed
         if unknown:
             raise ValueError(f"actuator: unknown keys {sorted(unknown)}; expected a subset of "
                              f"{sorted(allowed)}")
         data = dict(data)
-        if isinstance(data.get("flux_matrix"), str):
-            k, kind = _as_flux_matrix(data["flux_matrix"])
-            data["flux_matrix"] = k
-            data.setdefault("flux_matrix_kind", kind)
-        return cls(**data)
+        n_expected = data.pop("n_poles", None)
+        n_hint = (as_int(n_expected, "n_poles") if n_expected is not None
+                  else _n_of(data["directions"]) if "directions" in data else 6)
+        name = as_choice(data.pop("preset", _PRESET_BY_N.get(n_hint, "hexapole")), "preset",
+                         set(PRESETS))
+        flux = data.pop("flux_matrix", "nominal")
+        out = cls.preset(name, flux_matrix=flux, **data)
+        if n_expected is not None and as_int(n_expected, "n_poles") != out.n_poles:
+            raise ValueError(f"n_poles: the file says {n_expected}, but its arrays describe "
+                             f"{out.n_poles} poles")
+        return out
 
     def save(self, path) -> Path:
         """Write the actuator as TOML (SI units: m, A/Wb, Wb/V, A)."""
-        header = ("# magprobe actuator (SI units: rho, bias, tip_distance, valid_radius in m;\n"
+        header = (f"# magprobe actuator, {self.n_poles} poles (SI units: rho, bias, tip_distance, valid_radius in m;\n"
                   "# reluctance in A/Wb; hall_gains in Wb/V; current_limit in A)\n")
         return write_table(path, "actuator", self.to_dict(), header)
 
@@ -276,3 +408,8 @@ class Actuator:
     def load(cls, path) -> Actuator:
         """Read an actuator from a TOML file with an ``[actuator]`` table (or top-level keys)."""
         return cls.from_dict(read_table(path, "actuator"))
+
+
+#: Names accepted by :meth:`Actuator.preset` and the ``preset`` key of an actuator TOML.
+PRESETS = ("hexapole", "octupole", "quadrupole")
+_PRESET_BY_N = {6: "hexapole", 8: "octupole", 4: "quadrupole"}
