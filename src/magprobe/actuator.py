@@ -360,7 +360,8 @@ class Actuator:
     def to_dict(self) -> dict:
         """Plain-data form (lists of floats); ``n_poles`` is informational (checked on load)."""
         return {
-            "n_poles": self.n_poles, "rho": self.rho, "turns": self.turns, "reluctance": self.reluctance,
+            "n_poles": self.n_poles, "rho": self.rho, "turns": self.turns,
+            "reluctance": self.reluctance,
             "current_limit": self.current_limit, "tip_distance": self.tip_distance,
             "valid_radius": self.valid_radius, "flux_matrix_kind": self.flux_matrix_kind,
             "directions": self.directions.tolist(), "bias": self.bias.tolist(),
@@ -400,7 +401,8 @@ class Actuator:
 
     def save(self, path) -> Path:
         """Write the actuator as TOML (SI units: m, A/Wb, Wb/V, A)."""
-        header = (f"# magprobe actuator, {self.n_poles} poles (SI units: rho, bias, tip_distance, valid_radius in m;\n"
+        header = (f"# magprobe actuator, {self.n_poles} poles (SI units: rho, bias, "
+                  "tip_distance, valid_radius in m;\n"
                   "# reluctance in A/Wb; hall_gains in Wb/V; current_limit in A)\n")
         return write_table(path, "actuator", self.to_dict(), header)
 
