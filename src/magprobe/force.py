@@ -9,7 +9,8 @@ charges, and the field to the force on a linear or Langevin bead:
 
 with g the calibratable force gain (1 = the physical model; a scalar or one per
 axis of the model's frame).  Positions and forces are in the actuation frame {a}
-or, with ``frame="measurement"``, in the camera frame {m} (p_m = R p_a).
+or, with ``frame="measurement"``, in the camera frame {m} (p_m = R p_a).  Inputs have
+one entry per pole: n = ``actuator.n_poles`` (:attr:`ForceModel.n_poles`).
 """
 
 from __future__ import annotations
@@ -93,13 +94,18 @@ class ForceModel:
                 f"gain={self.gain.tolist()})")
 
     @property
+    def n_poles(self) -> int:
+        """Number of poles n = number of inputs (currents or Hall voltages)."""
+        return self.actuator.n_poles
+
+    @property
     def charges(self) -> np.ndarray:
-        """Charge positions (6, 3) in the actuation frame, m."""
+        """Charge positions (n, 3) in the actuation frame, m."""
         return self._charges
 
     @property
     def input_to_flux(self) -> np.ndarray:
-        """T (6, 6) with Φ = T u; Wb/A (currents) or Wb/V (Hall voltages)."""
+        """T (n, n) with Φ = T u; Wb/A (currents) or Wb/V (Hall voltages)."""
         return self._input_to_flux
 
     @property
@@ -143,7 +149,13 @@ class ForceModel:
         return pa
 
     def check_inputs(self, u, name: str = "u") -> np.ndarray:
-        return as_array(u, name, last_shape=(6,))
+        """Validate inputs (..., n): one current (A) or Hall voltage (V) per pole."""
+        return as_array(u, name, last_shape=(self.n_poles,))
+
+    def to_model_frame(self, pa):
+        """Positions or vectors (..., 3) from the actuation frame {a} to the model frame."""
+        pa = np.asarray(pa, dtype=float)
+        return pa @ self._rot.T if self.frame == "measurement" else pa
 
     def _out(self, fa):
         """Rotate (..., 3) vectors from {a} to the model frame and apply the gain."""
@@ -152,7 +164,7 @@ class ForceModel:
 
     # ------------------------------------------------------------------ forward model
     def flux(self, u):
-        """Pole fluxes Φ (..., 6), Wb, for inputs u (..., 6)."""
+        """Pole fluxes Φ (..., n), Wb, for inputs u (..., n)."""
         u = self.check_inputs(u)
         return u @ self._input_to_flux.T
 
@@ -179,7 +191,7 @@ class ForceModel:
         Parameters
         ----------
         p : array (..., 3), m
-        u : array (..., 6), A (currents) or V (Hall voltages)
+        u : array (..., n), A (currents) or V (Hall voltages)
         """
         pa = self.check_position(p)
         phi = self.flux(u)
@@ -188,18 +200,19 @@ class ForceModel:
         # field.force_from_flux is the plain twin; tests check they agree to 1e-12)
         shape = np.broadcast_shapes(pa.shape[:-1], phi.shape[:-1])
         pf = np.ascontiguousarray(np.broadcast_to(pa, shape + (3,)).reshape(-1, 3))
-        ff = np.ascontiguousarray(np.broadcast_to(phi, shape + (6,)).reshape(-1, 6))
+        n = self.n_poles
+        ff = np.ascontiguousarray(np.broadcast_to(phi, shape + (n,)).reshape(-1, n))
         fa = fk.force_batch_compiled(pf, self._charges, ff, alpha, ms, a,
                                      not self.linear).reshape(shape + (3,))
         return self._out(fa)
 
     def quadratic_form(self, p):
-        """M_k (..., 3, 6, 6) with F_k = uᵀ M_k u for the linear bead (model frame, gain in).
+        """M_k (..., 3, n, n) with F_k = uᵀ M_k u for the linear bead (model frame, gain in).
 
         For a Langevin model this is the small-field (linear) quadratic form.
         """
         pa = self.check_position(p)
-        g = fk.flux_gradient_matrices(pa, self._charges)                 # (...,3,6,6)
+        g = fk.flux_gradient_matrices(pa, self._charges)                 # (...,3,n,n)
         t = self._input_to_flux
         m = self.bead.susceptibility * np.einsum("ia,...kij,jb->...kab", t, g, t)
         if self.frame == "measurement":
@@ -223,18 +236,18 @@ class ForceModel:
         return phi, s, ds, b, jac, jb
 
     def input_jacobian(self, p, u):
-        """∂F/∂u (..., 3, 6), N/A or N/V, analytic."""
+        """∂F/∂u (..., 3, n), N/A or N/V, analytic."""
         pa = self.check_position(p)
         u = self.check_inputs(u)
         phi, s, ds, b, jac, jb = self._state(pa, u)
         t = self._input_to_flux
-        # d(JB)/dΦ = J S + (dS · B); both (...,3,6)
+        # d(JB)/dΦ = J S + (dS · B); both (...,3,n)
         djb = np.einsum("...ab,...bi->...ai", jac, s) + np.einsum("...abi,...b->...ai", ds, b)
         if self.linear:
             dfa = self.bead.susceptibility * djb
         else:
             gfac, hfac = self._langevin_factors(b)
-            db = s                                                  # dB/dΦ (...,3,6)
+            db = s                                                  # dB/dΦ (...,3,n)
             dfa = (gfac[..., None, None] * djb
                    + hfac[..., None, None] * jb[..., :, None]
                    * np.einsum("...a,...ai->...i", b, db)[..., None, :])
@@ -267,10 +280,11 @@ class ForceModel:
         Parameters
         ----------
         which : sequence of {"gain", "flux", "bias", "langevin_a"}
-            ``gain``: gain_x, gain_y, gain_z; ``flux``: the 36 entries K[i,j] of K_I
-            (current model) or the six d_H[i] (Hall model, Wb/V); ``bias``: the 18
+            ``gain``: gain_x, gain_y, gain_z; ``flux``: the n² entries K[i,j] of K_I
+            (current model) or the n d_H[i] (Hall model, Wb/V); ``bias``: the 3n
             entries b[i,j], m; ``langevin_a``: a, 1/T (Langevin model only).
         """
+        n = self.n_poles
         names, values = [], []
         for w in which:
             as_choice(w, "which", {"gain", "flux", "bias", "langevin_a"})
@@ -279,13 +293,13 @@ class ForceModel:
                 values += list(self.gain)
             elif w == "flux" and self.inputs == "current":
                 k = self.actuator.flux_matrix
-                names += [f"K[{i},{j}]" for i in range(6) for j in range(6)]
+                names += [f"K[{i},{j}]" for i in range(n) for j in range(n)]
                 values += list(k.ravel())
             elif w == "flux":
-                names += [f"d_H[{i}]" for i in range(6)]
+                names += [f"d_H[{i}]" for i in range(n)]
                 values += list(self.actuator.hall_gains)
             elif w == "bias":
-                names += [f"b[{i},{j}]" for i in range(6) for j in range(3)]
+                names += [f"b[{i},{j}]" for i in range(n) for j in range(3)]
                 values += list(self.actuator.bias.ravel())
             elif w == "langevin_a" and not self.linear:
                 names.append("a")

@@ -55,7 +55,7 @@ class AllocationResult:
 
     Attributes
     ----------
-    inputs : ndarray (..., 6)
+    inputs : ndarray (..., n)
         Currents (A) or Hall set-points (V); after saturation when ``saturate=True``.
     force : ndarray (..., 3)
         Force the model produces with ``inputs``, N (model frame).
@@ -105,7 +105,8 @@ class AllocationResult:
         for k, v in (extra or {}).items():
             v = np.asarray(v)
             out_extra[k] = rs(v, v.shape[1:])
-        return cls(inputs=rs(inputs, (6,)), force=rs(fa, (3,)), desired=rs(desired, (3,)),
+        return cls(inputs=rs(inputs, np.shape(inputs)[1:]), force=rs(fa, (3,)),
+                   desired=rs(desired, (3,)),
                    force_error=rs(relative_force_error(fa, desired)), feasible=rs(feasible),
                    saturated=rs(saturated), kkt_residual=rs(kkt), certified=rs(cert),
                    limit=limit, extra=out_extra)

@@ -13,6 +13,9 @@ the certified global optimum.  Otherwise (a double top eigenvalue: the semidefin
 relaxation has rank 2) the global optimum is found by damped Newton on the KKT
 system from starts spread over the top two-dimensional eigenspace, keeping the
 feasible stationary point of least norm.
+
+Every kernel takes the number of inputs n from its arrays (``t`` is (n, n), ``m`` is
+(3, n, n)), so one compiled code serves the quadrupole, the hexapole and the octupole.
 """
 
 from __future__ import annotations
@@ -27,11 +30,11 @@ _KKT_TOL = 1e-13        # KKT residual (scaled units) at which Newton stops
 
 
 @numba.njit(cache=True)
-def eigh6(a_in):
+def eigh_small(a_in):
     """Eigen-decomposition of a symmetric n×n matrix by cyclic Jacobi rotations.
 
     Returns (w ascending, V with eigenvectors in columns).  Faster than LAPACK for
-    the 6×6 matrices here (no workspace queries), accurate to machine precision.
+    the small (4–8) matrices here (no workspace queries), accurate to machine precision.
     """
     n = a_in.shape[0]
     a = a_in.copy()
@@ -126,15 +129,17 @@ def solve_dense(a_in, b_in):
 
 @numba.njit(cache=True)
 def quadratic_form_point(pa, charges, t, alpha, w, out):
-    """M_l (3, 6, 6) at one position p_a (actuation frame, m) into ``out``.
+    """M_l (3, n, n) at one position p_a (actuation frame, m) into ``out``.
 
     M_l = Σ_k w_lk α Tᵀ G_k T with G_k = sym(Sᵀ ∂_k S); ``w`` = diag(gain)·R (3, 3)
-    maps actuation-frame force components to the model frame.
+    maps actuation-frame force components to the model frame; ``t`` (n, n) maps
+    inputs to pole fluxes, ``charges`` (n, 3) m.
     """
-    s = np.empty((3, 6))
-    ds = np.empty((3, 3, 6))
+    n = t.shape[0]
+    s = np.empty((3, n))
+    ds = np.empty((3, 3, n))
     inv4pi = 1.0 / (4.0 * np.pi)
-    for i in range(6):
+    for i in range(n):
         r0 = pa[0] - charges[i, 0]
         r1 = pa[1] - charges[i, 1]
         r2 = pa[2] - charges[i, 2]
@@ -149,33 +154,33 @@ def quadratic_form_point(pa, charges, t, alpha, w, out):
                 ds[a, b, i] = -r[a] * r[b] * i5
             ds[a, a, i] += i3
     # G_k[i, j] = 0.5 Σ_a (S_ai dS_akj + S_aj dS_aki)
-    g = np.zeros((3, 6, 6))
+    g = np.zeros((3, n, n))
     for k in range(3):
-        for i in range(6):
-            for j in range(6):
+        for i in range(n):
+            for j in range(n):
                 acc = 0.0
                 for a in range(3):
                     acc += s[a, i] * ds[a, k, j] + s[a, j] * ds[a, k, i]
                 g[k, i, j] = 0.5 * acc
     # Tᵀ G_k T
-    tmp = np.empty((6, 6))
-    ga = np.empty((3, 6, 6))
+    tmp = np.empty((n, n))
+    ga = np.empty((3, n, n))
     for k in range(3):
-        for i in range(6):
-            for b in range(6):
+        for i in range(n):
+            for b in range(n):
                 acc = 0.0
-                for j in range(6):
+                for j in range(n):
                     acc += g[k, i, j] * t[j, b]
                 tmp[i, b] = acc
-        for a in range(6):
-            for b in range(6):
+        for a in range(n):
+            for b in range(n):
                 acc = 0.0
-                for i in range(6):
+                for i in range(n):
                     acc += t[i, a] * tmp[i, b]
                 ga[k, a, b] = alpha * acc
     for l in range(3):
-        for a in range(6):
-            for b in range(6):
+        for a in range(n):
+            for b in range(n):
                 out[l, a, b] = w[l, 0] * ga[0, a, b] + w[l, 1] * ga[1, a, b] + w[l, 2] * ga[2, a, b]
 
 
@@ -199,7 +204,7 @@ def _perp_basis(d):
 
 @numba.njit(cache=True)
 def _combine(m, c):
-    out = np.zeros((6, 6))
+    out = np.zeros(m.shape[1:])
     for k in range(3):
         out += c[k] * m[k]
     return out
@@ -243,13 +248,14 @@ def dual_newton(m, d, maxit):
     md = _combine(m, d)
     n1 = _combine(m, e1)
     n2 = _combine(m, e2)
+    n = md.shape[0]
     mu0 = 0.0
     mu1 = 0.0
-    w, v = eigh6(md)
+    w, v = eigh_small(md)
     gnorm = 1.0
     for _ in range(maxit):
-        lam = w[5]
-        top = v[:, 5]
+        lam = w[n - 1]
+        top = v[:, n - 1]
         g0 = _quad(top, n1)
         g1 = _quad(top, n2)
         gnorm = np.sqrt(g0 * g0 + g1 * g1)
@@ -258,7 +264,7 @@ def dual_newton(m, d, maxit):
         h00 = h01 = h11 = 0.0
         n1t = _matvec(n1, top)
         n2t = _matvec(n2, top)
-        for j in range(5):
+        for j in range(n - 1):
             a0 = _dot(v[:, j], n1t)
             a1 = _dot(v[:, j], n2t)
             den = max(lam - w[j], _GAP_FLOOR)
@@ -279,8 +285,8 @@ def dual_newton(m, d, maxit):
         accepted = False
         for _ls in range(6):
             a = md + (mu0 + t * s0) * n1 + (mu1 + t * s1) * n2
-            w2, v2 = eigh6(a)
-            if w2[5] <= lam + 1e-4 * t * slope:
+            w2, v2 = eigh_small(a)
+            if w2[n - 1] <= lam + 1e-4 * t * slope:
                 accepted = True
                 break
             t *= 0.5
@@ -291,8 +297,8 @@ def dual_newton(m, d, maxit):
         w, v = w2, v2
         if t * np.sqrt(s0 * s0 + s1 * s1) < 1e-15:
             break
-    lam = w[5]
-    top = v[:, 5]
+    lam = w[n - 1]
+    top = v[:, n - 1]
     g0 = _quad(top, n1)
     g1 = _quad(top, n2)
     gnorm = np.sqrt(g0 * g0 + g1 * g1)
@@ -302,50 +308,52 @@ def dual_newton(m, d, maxit):
 
 @numba.njit(cache=True)
 def _kkt_residual(m, f, u, lam, r):
-    mu = np.empty((3, 6))
+    n = u.shape[0]
+    mu = np.empty((3, n))
     for k in range(3):
         mu[k] = _matvec(m[k], u)
     nr = 0.0
-    for a in range(6):
+    for a in range(n):
         r[a] = u[a] - lam[0] * mu[0, a] - lam[1] * mu[1, a] - lam[2] * mu[2, a]
         nr += r[a] * r[a]
     for k in range(3):
-        r[6 + k] = _dot(u, mu[k]) - f[k]
-        nr += r[6 + k] * r[6 + k]
+        r[n + k] = _dot(u, mu[k]) - f[k]
+        nr += r[n + k] * r[n + k]
     return np.sqrt(nr), mu
 
 
 @numba.njit(cache=True)
 def kkt_newton(m, f, u0, lam0, maxit):
     """Damped Newton on the KKT system; returns (u, λ, residual)."""
+    n = u0.shape[0]
     u = u0.copy()
     lam = lam0.copy()
-    r = np.empty(9)
+    r = np.empty(n + 3)
     nr, mu = _kkt_residual(m, f, u, lam, r)
-    jac = np.empty((9, 9))
-    r2 = np.empty(9)
+    jac = np.empty((n + 3, n + 3))
+    r2 = np.empty(n + 3)
     for _ in range(maxit):
         if nr < _KKT_TOL:
             break
         ml = _combine(m, lam)
-        for a in range(6):
-            for b in range(6):
+        for a in range(n):
+            for b in range(n):
                 jac[a, b] = -ml[a, b]
             jac[a, a] += 1.0
             for k in range(3):
-                jac[a, 6 + k] = -mu[k, a]
-                jac[6 + k, a] = 2.0 * mu[k, a]
+                jac[a, n + k] = -mu[k, a]
+                jac[n + k, a] = 2.0 * mu[k, a]
         for k in range(3):
             for q in range(3):
-                jac[6 + k, 6 + q] = 0.0
+                jac[n + k, n + q] = 0.0
         step, det_ok = solve_dense(jac, -r)
         if not det_ok or not np.all(np.isfinite(step)):
             break
         t = 1.0
         ok = False
         for _ls in range(8):
-            un = u + t * step[:6]
-            ln = lam + t * step[6:]
+            un = u + t * step[:n]
+            ln = lam + t * step[n:]
             nrn, mun = _kkt_residual(m, f, un, ln, r2)
             if nrn < (1.0 - 1e-4 * t) * nr:
                 ok = True
@@ -367,20 +375,21 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
 
     Returns (u, λ, kkt residual, certified, dual bound on |u|²).
     """
+    n = m.shape[1]
     mu, w, v, gnorm, e1, e2 = dual_newton(m, d, dual_maxit)
-    lmax = w[5]
+    lmax = w[n - 1]
     bound = 1.0 / lmax if lmax > 0.0 else 0.0
     lam0 = np.empty(3)
     for k in range(3):
         lam0[k] = (d[k] + mu[0] * e1[k] + mu[1] * e2[k]) / max(lmax, 1e-300)
-    best_u = np.zeros(6)
+    best_u = np.zeros(n)
     best_l = np.zeros(3)
     best_n = np.inf
     best_r = np.inf
     certified = False
-    gap = w[5] - w[4]
+    gap = w[n - 1] - w[n - 2]
     if gnorm < _CERT_GRAD and gap > _CERT_GAP:
-        top = v[:, 5].copy()
+        top = v[:, n - 1].copy()
         tv = 0.0
         for k in range(3):
             tv += d[k] * _quad(top, m[k])
@@ -392,7 +401,7 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
             best_u, best_l, best_n, best_r = u, lam, nn, res
     for ia in range(n_angles):
         phi = np.pi * ia / n_angles
-        vs = np.cos(phi) * v[:, 5] + np.sin(phi) * v[:, 4]
+        vs = np.cos(phi) * v[:, n - 1] + np.sin(phi) * v[:, n - 2]
         tv = 0.0
         for k in range(3):
             tv += d[k] * _quad(vs, m[k])
@@ -403,6 +412,24 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
             nn = _dot(u, u)
             if nn < best_n:
                 best_u, best_l, best_n, best_r = u, lam, nn, res
+    if best_n == np.inf:
+        # no start in the top eigenspace converged (seen with four poles off their
+        # plane): widen the starts to every pair of eigenvectors (failure path only)
+        for i in range(n):
+            for j in range(i + 1, n):
+                for ia in range(n_angles):
+                    phi = np.pi * ia / n_angles
+                    vs = np.cos(phi) * v[:, i] + np.sin(phi) * v[:, j]
+                    tv = 0.0
+                    for k in range(3):
+                        tv += d[k] * _quad(vs, m[k])
+                    if tv <= 1e-12:
+                        continue
+                    u, lam, res = kkt_newton(m, d, vs / np.sqrt(tv), lam0, maxit)
+                    if res < 1e-10:
+                        nn = _dot(u, u)
+                        if nn < best_n:
+                            best_u, best_l, best_n, best_r = u, lam, nn, res
     if best_n < np.inf:
         certified = best_n <= bound * (1.0 + 1e-9)
     return best_u, best_l, best_r, certified, bound
@@ -415,7 +442,7 @@ def _orient(u, ref, use_ref):
         s = _dot(u, ref)
     else:
         imax = 0
-        for i in range(6):
+        for i in range(u.shape[0]):
             if abs(u[i]) > abs(u[imax]) + 1e-12 * abs(u[imax]):
                 imax = i
         s = u[imax]
@@ -428,16 +455,17 @@ def _orient(u, ref, use_ref):
 def solve_batch(pa, f, charges, t, alpha, w, refs, use_ref, n_angles, maxit, dual_maxit):
     """Batch solve: pa (n, 3) m (actuation frame), f (n, 3) N (model frame).
 
-    Returns u (n, 6), λ (n, 3) (model units, A²/N or V²/N), residual (n,),
-    certified (n,), bound ratio |u|²/bound − 1 (n,).
+    Returns u (n, n_in), λ (n, 3) (model units, A²/N or V²/N), residual (n,),
+    certified (n,), bound ratio |u|²/bound − 1 (n,), with n_in = t.shape[1] inputs.
     """
     n = pa.shape[0]
-    uo = np.zeros((n, 6))
+    nu = t.shape[1]
+    uo = np.zeros((n, nu))
     lo = np.zeros((n, 3))
     ro = np.zeros(n)
     co = np.zeros(n, dtype=np.bool_)
     go = np.zeros(n)
-    mq = np.empty((3, 6, 6))
+    mq = np.empty((3, nu, nu))
     d = np.empty(3)
     for i in range(n):
         fn = np.sqrt(f[i, 0] ** 2 + f[i, 1] ** 2 + f[i, 2] ** 2)
@@ -454,7 +482,7 @@ def solve_batch(pa, f, charges, t, alpha, w, refs, use_ref, n_angles, maxit, dua
         go[i] = nn / bound - 1.0 if bound > 0 else np.inf
         u = _orient(u, refs[i], use_ref)
         fac = np.sqrt(fn / sc)
-        for a in range(6):
+        for a in range(nu):
             uo[i, a] = u[a] * fac
         for k in range(3):
             lo[i, k] = lam[k] / sc
@@ -470,7 +498,7 @@ def solve_warm(pa, f, charges, t, alpha, w, u_prev, lam_prev, maxit):
     Returns (u, λ, residual); the caller falls back to the global solve when the
     residual is not small.
     """
-    mq = np.empty((3, 6, 6))
+    mq = np.empty((3, t.shape[1], t.shape[1]))
     quadratic_form_point(pa, charges, t, alpha, w, mq)
     sc = np.max(np.abs(mq))
     ms = mq / sc
@@ -486,7 +514,7 @@ def solve_warm(pa, f, charges, t, alpha, w, u_prev, lam_prev, maxit):
 @numba.njit(cache=True)
 def global_unit(pa, d, charges, t, alpha, w, n_angles, maxit, dual_maxit):
     """Global unit solution (|F| = 1 N along d) at pa (actuation frame)."""
-    mq = np.empty((3, 6, 6))
+    mq = np.empty((3, t.shape[1], t.shape[1]))
     quadratic_form_point(pa, charges, t, alpha, w, mq)
     sc = np.max(np.abs(mq))
     u, lam, res, cert, bound = solve_unit(mq / sc, d, n_angles, maxit, dual_maxit)
@@ -524,23 +552,24 @@ def fit_cells(dirs, u_nodes, lam_nodes, xs, half, rot, fitmap, charges, t, alpha
               maxit, n_angles, dual_maxit):
     """Branch-consistent per-cell fits of the compact model.
 
-    dirs (nt, np, 3) orientation vectors; u_nodes, lam_nodes (nt, np, 6/3) the global
+    dirs (nt, np, 3) orientation vectors; u_nodes, lam_nodes (nt, np, n/3) the global
     unit solutions at the centre (|F| = 1 N); xs (npos, 3) scaled positions; fitmap
     (nb, npos) linear map from values to coefficients; ``rot`` (3, 3) maps model-frame
     positions to the actuation frame (p_a = p_m @ rot).  Where continuation fails the
     global solution (sign-aligned) is used instead (counted in the second output).
-    Returns coef (nt-1, np, 4, 6, nb) and the number of fallbacks.
+    Returns coef (nt-1, np, 4, n, nb) and the number of fallbacks.
     """
     nt = dirs.shape[0]
     nph = dirs.shape[1]
     npos = xs.shape[0]
     nb = fitmap.shape[0]
-    coef = np.zeros((nt - 1, nph, 4, 6, nb))
+    nu = u_nodes.shape[2]
+    coef = np.zeros((nt - 1, nph, 4, nu, nb))
     zero = np.zeros(3)
-    vals = np.empty((npos, 6))
+    vals = np.empty((npos, nu))
     fails = 0
     pos = np.empty(3)
-    ucs = np.empty((4, 6))
+    ucs = np.empty((4, nu))
     lcs = np.empty((4, 3))
     oks = np.zeros(4, dtype=np.bool_)
     for i in range(nt - 1):
@@ -571,7 +600,7 @@ def fit_cells(dirs, u_nodes, lam_nodes, xs, half, rot, fitmap, charges, t, alpha
             # keep the table's sign: the cell follows node (i, j)'s sign
             if _dot(ucs[0], u_nodes[i, j]) < 0.0:
                 for c in range(4):
-                    for a in range(6):
+                    for a in range(nu):
                         ucs[c, a] = -ucs[c, a]
             for c in range(4):
                 ik = i + (c & 1)
@@ -590,9 +619,9 @@ def fit_cells(dirs, u_nodes, lam_nodes, xs, half, rot, fitmap, charges, t, alpha
                                              maxit, dual_maxit)
                             if _dot(up, uc) < 0.0:
                                 up = -up
-                    for a in range(6):
+                    for a in range(nu):
                         vals[q, a] = up[a]
-                for a in range(6):
+                for a in range(nu):
                     for b in range(nb):
                         acc = 0.0
                         for q in range(npos):

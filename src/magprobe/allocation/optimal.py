@@ -16,6 +16,16 @@ or Hall set-points).  The algorithm (compiled, :mod:`._kernels`):
 Validated against multi-start SLSQP (tests, benchmarks/allocation.py).  The ± sign
 (±u give the same force) is fixed by the previous solution when one is given, else
 by making the largest-magnitude input positive.
+
+Unreachable forces.  If some weights c with c·F_d > 0 make Σ c_k M_k negative
+semidefinite, no input produces F_d (c·F(u) ≤ 0 for every u): the dual value
+min_{c·d = 1} λ_max(Σ c_k M_k) is ≤ 0.  A quadrupole (poles in one plane) has M_z = 0 in
+that plane, so any force with a z component is unreachable there (and off the plane
+only forces toward it are, or nearly: pushing away needs thousands of amperes).  When
+the KKT solve fails, the allocator computes this dual value; if it is ≤ 0, or its
+bound |u|² ≥ |F_d|/(s·value) (s = max|M|) exceeds (10·limit)²·n, it raises
+:class:`UnreachableForceError` (a ``ValueError``: the control loop flags the sample
+INFEASIBLE and stops) instead of returning a wrong answer.
 """
 
 from __future__ import annotations
@@ -31,6 +41,44 @@ from ._base import (
     frame_map,
     prepare,
 )
+
+#: A failed case counts as unreachable when the dual bound on the least |u| exceeds
+#: this multiple of the input limit times √n.
+UNREACHABLE_FACTOR = 10.0
+
+
+class UnreachableForceError(ValueError):
+    """No inputs of the actuator produce the requested force at that position."""
+
+
+def dual_value(m, d) -> float:
+    """min over c with c·d = 1 of λ_max(Σ_k c_k M_k) for one scaled form m (3, n, n).
+
+    Convex in the two free coordinates of c; minimized by Nelder–Mead (scipy) from
+    c = d and from c along each axis that d has a component on.  Its inverse bounds the
+    least |u|² with uᵀM_k u = d_k from below; ≤ 0 means no u reaches d.
+    """
+    from scipy.optimize import minimize
+    d = np.asarray(d, dtype=float) / np.linalg.norm(d)
+    e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+
+    def top(mu):
+        c = d + mu[0] * e1 + mu[1] * e2
+        return np.linalg.eigvalsh(np.einsum("k,kab->ab", c, m))[-1]
+
+    best = top(np.zeros(2))
+    for k in range(3):
+        if abs(d[k]) > 1e-12:                 # c = e_k/d_k satisfies c·d = 1
+            ck = np.eye(3)[k] / d[k]
+            starts = np.array([ck @ e1, ck @ e2])
+            r = minimize(top, starts, method="Nelder-Mead",
+                         options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 2000})
+            best = min(best, float(r.fun), top(starts))
+    r = minimize(top, np.zeros(2), method="Nelder-Mead",
+                 options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 2000})
+    return float(min(best, r.fun))
 
 
 class OptimalAllocator:
@@ -70,23 +118,60 @@ class OptimalAllocator:
     # ------------------------------------------------------------------ core
     def _run(self, pa, f, previous):
         n = pa.shape[0]
+        k = self.model.n_poles
         if previous is None:
-            refs = np.zeros((n, 6))
+            refs = np.zeros((n, k))
             use_ref = False
         else:
-            prev = as_array(previous, "previous", last_shape=(6,))
-            refs = np.ascontiguousarray(np.broadcast_to(prev.reshape(-1, 6)
-                                                        if prev.ndim > 1 else prev, (n, 6)))
+            prev = as_array(previous, "previous", last_shape=(k,))
+            refs = np.ascontiguousarray(np.broadcast_to(prev.reshape(-1, k)
+                                                        if prev.ndim > 1 else prev, (n, k)))
             use_ref = True
         u, lam, res, cert, gap = kern.solve_batch(pa, f, self._charges, self._t, self._alpha,
                                                   self._w, refs, use_ref, self.n_starts,
                                                   self._maxit, self.dual_iterations)
         bad = (np.linalg.norm(f, axis=1) > 0) & ~(res < 1e-10)
         if np.any(bad):
-            raise FloatingPointError(
-                f"OptimalAllocator: the KKT solve did not converge for {int(bad.sum())} of {n} "
-                "cases (a singular configuration?)")
+            self._raise_failed(pa[bad], f[bad], n)
         return u, lam, cert, gap
+
+    def quadratic_form_actuation(self, pa) -> np.ndarray:
+        """M (3, n, n) at one actuation-frame position pa (3,) m (model frame forces)."""
+        k = self.model.n_poles
+        out = np.empty((3, k, k))
+        kern.quadratic_form_point(np.ascontiguousarray(pa, dtype=float), self._charges,
+                                  self._t, self._alpha, self._w, out)
+        return out
+
+    def _raise_failed(self, pa, f, n):
+        """Raise UnreachableForceError when a failed case is unreachable, else
+        FloatingPointError (a KKT solve that did not converge)."""
+        k = self.model.n_poles
+        for pi, fi in zip(pa, f, strict=True):
+            m = self.quadratic_form_actuation(pi)
+            sc = np.max(np.abs(m))
+            dual = dual_value(m / sc, fi) if sc > 0 else 0.0
+            fn = np.linalg.norm(fi)
+            u2 = fn / (sc * dual) if dual > 0 else np.inf
+            if u2 > k * (UNREACHABLE_FACTOR * self.limit) ** 2:
+                pm = self.model.to_model_frame(pi)
+                why = ("no inputs give a force with this direction there" if dual <= 0 else
+                       f"it needs |u| >= {np.sqrt(u2):.3g} {self.model.input_unit}, the "
+                       f"limit is {self.limit:.3g} {self.model.input_unit} per pole")
+                if self._planar():
+                    why += ("; the poles lie in one plane, so forces out of it cannot be "
+                            "produced in that plane and only forces toward it off the plane")
+                raise UnreachableForceError(
+                    f"F_d: {len(f)} of {n} forces are not reachable with this {k}-pole "
+                    f"actuator, e.g. F_d = {np.round(fi * 1e12, 3).tolist()} pN at p = "
+                    f"{np.round(pm * 1e6, 2).tolist()} µm ({why})")
+        raise FloatingPointError(
+            f"OptimalAllocator: the KKT solve did not converge for {len(f)} of {n} "
+            "cases (a singular configuration?)")
+
+    def _planar(self) -> bool:
+        c = self._charges - self._charges.mean(axis=0)
+        return bool(np.linalg.svd(c, compute_uv=False)[-1] <= 1e-9 * np.max(np.abs(c)))
 
     def solve(self, p, F_d, *, previous=None, saturate: bool = False,
               full_output: bool = False):
@@ -98,7 +183,7 @@ class OptimalAllocator:
             Bead positions in the model frame.
         F_d : array (..., 3), N
             Desired forces in the model frame (broadcast against ``p``).
-        previous : array (..., 6), optional
+        previous : array (..., n), optional
             Previous inputs (A or V); fixes the ± branch so consecutive set-points do
             not flip sign.
         saturate : bool
@@ -108,7 +193,7 @@ class OptimalAllocator:
 
         Returns
         -------
-        inputs : ndarray (..., 6), A or V  (or an AllocationResult)
+        inputs : ndarray (..., n), A or V  (or an AllocationResult)
         """
         if full_output:
             return self.solve_detailed(p, F_d, previous=previous, saturate=saturate)
@@ -116,7 +201,7 @@ class OptimalAllocator:
         u, _, _, _ = self._run(pa, f, previous)
         if saturate:
             u, _, _ = apply_limit(u, self.limit, True)
-        return u.reshape(shape + (6,))
+        return u.reshape(shape + (self.model.n_poles,))
 
     def solve_detailed(self, p, F_d, *, previous=None, saturate: bool = False):
         """Like :meth:`solve` but returns an :class:`AllocationResult` (force, errors,
@@ -124,7 +209,7 @@ class OptimalAllocator:
         saturation, certificates and ``extra["dual_gap"]`` = |u|²/bound − 1)."""
         pm, pa, f, shape = prepare(self.model, p, F_d)
         u, lam, cert, gap = self._run(pa, f, previous)
-        m = self.model.quadratic_form(pm)                               # (n,3,6,6)
+        m = self.model.quadratic_form(pm)                               # (N,3,n,n)
         mu = np.einsum("nkab,nb->nka", m, u)
         r = u - np.einsum("nk,nka->na", lam, mu)
         un = np.linalg.norm(u, axis=1)
@@ -136,7 +221,7 @@ class OptimalAllocator:
             extra={"lambda": lam, "dual_gap": gap, "unsaturated_inputs": u})
 
     def unit_solution(self, p, directions):
-        """u*_unit (..., 6) for |F| = 1 N along ``directions`` (normalized), A/√N or V/√N."""
+        """u*_unit (..., n) for |F| = 1 N along ``directions`` (normalized), A/√N or V/√N."""
         d = as_array(directions, "directions", last_shape=(3,))
         nrm = np.linalg.norm(d, axis=-1, keepdims=True)
         if np.any(nrm == 0):
@@ -182,7 +267,7 @@ class AllocationTracker:
         return None if self._u is None else self._u.copy()
 
     def solve(self, p, F_d):
-        """Inputs (6,) for one position (3,) m and force (3,) N (model frame)."""
+        """Inputs (n,) for one position (3,) m and force (3,) N (model frame)."""
         a = self.allocator
         p = np.asarray(p, dtype=float)
         f = np.asarray(F_d, dtype=float)
@@ -191,10 +276,11 @@ class AllocationTracker:
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(f))):
             raise ValueError("p, F_d: expected finite values, got NaN/inf")
         pa = a.model.check_position(p)
+        k = a.model.n_poles
         if not np.any(f):
-            self._u = np.zeros(6)
+            self._u = np.zeros(k)
             self._lam = None
-            return np.zeros(6)
+            return np.zeros(k)
         if self.mode == "warm" and self._lam is not None and np.any(self._u):
             u, lam, res = kern.solve_warm(pa, f, a._charges, a._t, a._alpha, a._w,
                                           self._u, self._lam, a._maxit)
@@ -203,11 +289,11 @@ class AllocationTracker:
                     u = -u
                 self._u, self._lam = u, lam
                 return u.copy()
-        refs = (self._u if self._u is not None else np.zeros(6)).reshape(1, 6)
+        refs = (self._u if self._u is not None else np.zeros(k)).reshape(1, k)
         u, lam, res, _, _ = kern.solve_batch(pa.reshape(1, 3), f.reshape(1, 3), a._charges,
                                              a._t, a._alpha, a._w, refs, self._u is not None,
                                              a.n_starts, a._maxit, a.dual_iterations)
         if not res[0] < 1e-10:
-            raise FloatingPointError("AllocationTracker: the KKT solve did not converge")
+            a._raise_failed(pa.reshape(1, 3), f.reshape(1, 3), 1)
         self._u, self._lam = u[0], lam[0]
         return u[0].copy()
