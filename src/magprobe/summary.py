@@ -19,8 +19,8 @@ def centre_table(actuator: Actuator | None = None, bead: Bead | None = None,
     lin = ForceModel(act, bead, magnetization="linear")
     lan = ForceModel(act, bead, magnetization="langevin")
     rows = []
-    for j in range(6):
-        u = np.zeros(6)
+    for j in range(act.n_poles):
+        u = np.zeros(act.n_poles)
         u[j] = current
         b = lin.field(np.zeros(3), u)
         rows.append({

@@ -12,9 +12,10 @@ from .constant import CentreOptimum, ConstantConstraints, default_c0, optimal_at
 from .envelope import force_envelope, infinity_norm_envelope
 from .figures import fig_currents_vs_orientation, fig_envelopes, fig_force_error_vs_radius
 from .langevin import LangevinAllocator
-from .optimal import AllocationTracker, OptimalAllocator
+from .optimal import AllocationTracker, OptimalAllocator, UnreachableForceError
 
 __all__ = ["AllocationResult", "AllocationTracker", "CentreOptimum", "CompactAllocator",
            "ConstantConstraints", "LangevinAllocator", "OptimalAllocator", "default_c0",
            "fig_currents_vs_orientation", "fig_envelopes", "fig_force_error_vs_radius",
-           "force_envelope", "infinity_norm_envelope", "optimal_at_centre"]
+           "UnreachableForceError", "force_envelope", "infinity_norm_envelope",
+           "optimal_at_centre"]

@@ -20,13 +20,13 @@ _HEADER = """\
 extern "C" {{
 #endif
 
-#define {upper}_N_INPUTS 6
+#define {upper}_N_INPUTS {nu}
 #define {upper}_HALF_WIDTH {h:.17g}
 
 /* 0: ok; 1: p outside the fitted cube (u untouched); 2: non-finite input. */
-int {name}_solve(const double p[3], const double f[3], double u[6]);
+int {name}_solve(const double p[3], const double f[3], double u[{nu}]);
 
-/* n points, row-major p (n x 3), f (n x 3), u (n x 6); returns the number of failures. */
+/* n points, row-major p (n x 3), f (n x 3), u (n x {nu}); returns the number of failures. */
 int {name}_solve_batch(int n, const double *p, const double *f, double *u);
 
 #ifdef __cplusplus
@@ -43,15 +43,16 @@ _SOURCE = """\
 #define NT {nt}
 #define NP {np_}
 #define NB {nb}
+#define NU {nu}
 static const double HALF = {h:.17g};
 static const int EXPS[NB][3] = {{{exps}}};
-static const double COEF[(NT - 1) * NP * 4 * 6 * NB] = {{
+static const double COEF[(NT - 1) * NP * 4 * NU * NB] = {{
 {table}
 }};
 
-#define C(i, j, c, a, b) COEF[(((((i) * NP + (j)) * 4 + (c)) * 6 + (a)) * NB) + (b)]
+#define C(i, j, c, a, b) COEF[(((((i) * NP + (j)) * 4 + (c)) * NU + (a)) * NB) + (b)]
 
-int {name}_solve(const double p[3], const double f[3], double u[6])
+int {name}_solve(const double p[3], const double f[3], double u[NU])
 {{
     const double pi = 3.14159265358979323846;
     double x, y, z, fn, sz, th, ph, ti, tj, jf, wt, wp;
@@ -66,7 +67,7 @@ int {name}_solve(const double p[3], const double f[3], double u[6])
     if (fabs(x) > 1.0 || fabs(y) > 1.0 || fabs(z) > 1.0) return 1;
     fn = sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]);
     if (fn == 0.0) {{
-        for (a = 0; a < 6; ++a) u[a] = 0.0;
+        for (a = 0; a < NU; ++a) u[a] = 0.0;
         return 0;
     }}
     sz = f[2] / fn;
@@ -95,7 +96,7 @@ int {name}_solve(const double p[3], const double f[3], double u[6])
         xb[b] = v;
     }}
     sf = sqrt(fn);
-    for (a = 0; a < 6; ++a) {{
+    for (a = 0; a < NU; ++a) {{
         double acc = 0.0;
         for (b = 0; b < NB; ++b)
             acc += (w0 * C(i0, j0, 0, a, b) + w1 * C(i0, j0, 1, a, b)
@@ -109,7 +110,7 @@ int {name}_solve_batch(int n, const double *p, const double *f, double *u)
 {{
     int k, bad = 0;
     for (k = 0; k < n; ++k)
-        if ({name}_solve(p + 3 * k, f + 3 * k, u + 6 * k) != 0) ++bad;
+        if ({name}_solve(p + 3 * k, f + 3 * k, u + NU * k) != 0) ++bad;
     return bad;
 }}
 """
@@ -127,6 +128,7 @@ def write_c(compact, directory: Path, name: str):
         lines.append("    " + ", ".join(f"{v:.17g}" for v in vals[k:k + 4]) + ",")
     exps = ", ".join("{%d, %d, %d}" % tuple(e) for e in compact._exps)
     fmt = dict(name=name, upper=name.upper(), guard=name.upper() + "_H", nt=nt, np_=np_, nb=nb,
+               nu=compact.n_poles,
                h=compact.half_width, method=compact.method, basis=compact.basis,
                frame=compact.meta.get("frame", "?"), unit=compact.meta.get("input_unit", "A"),
                exps=exps, table="\n".join(lines))

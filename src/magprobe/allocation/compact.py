@@ -68,13 +68,14 @@ def basis_matrix(x, basis: str):
 
 @numba.njit(cache=True)
 def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, out):
-    """Evaluate the compact model: p (n,3) m, f (n,3) N -> out (n,6).  Returns the count
-    of entries outside the cube (left as NaN; the wrapper raises or falls back).
+    """Evaluate the compact model: p (n,3) m, f (n,3) N -> out (n, n_in).  Returns the
+    count of entries outside the cube (left as NaN; the wrapper raises or falls back).
 
-    coef (n_theta-1, n_phi, 4, 6, nb): per orientation cell, the coefficients of its four
-    corners (00, 10, 01, 11 in (θ, φ)), all on one continuous branch.
+    coef (n_theta-1, n_phi, 4, n_in, nb): per orientation cell, the coefficients of its
+    four corners (00, 10, 01, 11 in (θ, φ)), all on one continuous branch.
     """
     n = p.shape[0]
+    nu = coef.shape[3]
     nb = exps.shape[0]
     dth = np.pi / (n_theta - 1)
     dph = 2.0 * np.pi / n_phi
@@ -86,12 +87,12 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, out):
         z = p[k, 2] / half
         if abs(x) > 1.0 or abs(y) > 1.0 or abs(z) > 1.0:
             outside += 1
-            for a in range(6):
+            for a in range(nu):
                 out[k, a] = np.nan
             continue
         fn = np.sqrt(f[k, 0] * f[k, 0] + f[k, 1] * f[k, 1] + f[k, 2] * f[k, 2])
         if fn == 0.0:
-            for a in range(6):
+            for a in range(nu):
                 out[k, a] = 0.0
             continue
         sz = f[k, 2] / fn
@@ -126,7 +127,7 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, out):
                 v *= z
             xb[b] = v
         sf = np.sqrt(fn)
-        for a in range(6):
+        for a in range(nu):
             acc = 0.0
             for b in range(nb):
                 acc += (w0 * coef[i0, j0, 0, a, b] + w1 * coef[i0, j0, 1, a, b]
@@ -142,7 +143,7 @@ class CompactAllocator:
 
     Attributes
     ----------
-    coef : ndarray (n_theta - 1, n_phi, 4, 6, n_basis)
+    coef : ndarray (n_theta - 1, n_phi, 4, n, n_basis)
         Per orientation cell (θ_i..θ_i+1, φ_j..φ_j+1) and corner (00, 10, 01, 11), the
         coefficients of each unit input, A/√N (or V/√N), per monomial of the scaled
         position p/h.  The four corners of a cell lie on one continuous solution
@@ -159,9 +160,13 @@ class CompactAllocator:
         self.coef = np.ascontiguousarray(as_array(coef, "coef"))
         self.basis = as_choice(basis, "basis", set(BASES))
         nb = len(BASES[self.basis])
-        if self.coef.ndim != 5 or self.coef.shape[2:] != (4, 6, nb):
-            raise ValueError(f"coef: expected shape (n_theta-1, n_phi, 4, 6, {nb}), "
+        if (self.coef.ndim != 5 or self.coef.shape[2] != 4 or self.coef.shape[3] < 2
+                or self.coef.shape[4] != nb):
+            raise ValueError(f"coef: expected shape (n_theta-1, n_phi, 4, n_inputs, {nb}), "
                              f"got {self.coef.shape}")
+        if model is not None and model.n_poles != self.coef.shape[3]:
+            raise ValueError(f"model: expected a {self.coef.shape[3]}-pole model for this "
+                             f"table, got {model.n_poles} poles")
         self.half_width = as_positive(half_width, "half_width")
         self.method = as_choice(method, "method", {"ls", "taylor"})
         self.limit = as_positive(limit, "limit")
@@ -174,6 +179,11 @@ class CompactAllocator:
                 raise ValueError("model: outside='exact' needs the ForceModel for the fallback")
             self._exact = OptimalAllocator(model)
         self._exps = np.ascontiguousarray(np.array(BASES[self.basis], dtype=np.int64))
+
+    @property
+    def n_poles(self) -> int:
+        """Number of inputs n of the table."""
+        return self.coef.shape[3]
 
     @property
     def n_theta(self) -> int:
@@ -241,7 +251,7 @@ class CompactAllocator:
         else:
             step = as_positive(taylor_step, "taylor_step") / h
             xs = _taylor_stencil(step)
-            eye = np.eye(len(xs))[:, :, None] * np.ones(6)       # (npos(values), npos, 6)
+            eye = np.eye(len(xs))[:, :, None] * np.ones(model.n_poles)   # (npos, npos, n)
             fitmap = _taylor_coefficients(eye, step, basis)[:, 0, :].T
         dirs = orientation_vectors(theta[:, None], phi[None, :])      # (nt, np, 3)
         res = exact.solve_detailed(np.zeros(3), dirs)                  # |F| = 1 N
@@ -277,15 +287,15 @@ class CompactAllocator:
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, p, F_d):
         """Raw evaluation without validation: p (n,3) m, F_d (n,3) N (C-contiguous float64)
-        -> inputs (n, 6) and the count of points outside the cube (NaN rows)."""
-        out = np.empty((p.shape[0], 6))
+        -> inputs (n, n_in) and the count of points outside the cube (NaN rows)."""
+        out = np.empty((p.shape[0], self.n_poles))
         n_out = _eval_kernel(p, F_d, self.coef, self._exps, self.half_width,
                              self.n_theta, self.n_phi, out)
         return out, n_out
 
     def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False,
               refine: int = 0):
-        """Inputs (..., 6) for forces F_d (..., 3) N at positions p (..., 3) m (model frame).
+        """Inputs (..., n) for forces F_d (..., 3) N at positions p (..., 3) m (model frame).
 
         Raises ``ValueError`` for positions outside the fitted cube unless the
         allocator was built with ``outside="exact"``.
@@ -312,7 +322,7 @@ class CompactAllocator:
                 u = self._solve_flat(pl, np.ascontiguousarray(fc))
         u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
         if not full_output:
-            return u_out.reshape(shape + (6,))
+            return u_out.reshape(shape + (self.n_poles,))
         if self.model is None:
             raise ValueError("full_output: needs the ForceModel (pass model= to load())")
         pm, _, _, _ = prepare(self.model, pl, fl)
@@ -333,7 +343,7 @@ class CompactAllocator:
 
     def c_matrices(self):
         """The quadratic model as symmetric 4×4 matrices C_i with u_i = P̄ᵀ C_i P̄ per unit
-        force, P̄ = [x, y, z, 1] in m: shape (n_theta-1, n_phi, 4, 6, 4, 4) (quadratic basis
+        force, P̄ = [x, y, z, 1] in m: shape (n_theta-1, n_phi, 4, n, 4, 4) (quadratic basis
         only; per cell and corner)."""
         if self.basis != "quadratic":
             raise ValueError("basis: c_matrices needs the quadratic basis, got 'cubic'")
@@ -392,7 +402,8 @@ class CompactAllocator:
     def to_c(self, directory, name: str = "magprobe_compact") -> tuple[Path, Path]:
         """Write ``<name>.h`` and ``<name>.c`` (C99, self-contained, needs only <math.h>).
 
-        API: ``int <name>_solve(const double p[3], const double f[3], double u[6])``
+        API: ``int <name>_solve(const double p[3], const double f[3], double u[N])``
+        with N = ``<NAME>_N_INPUTS`` (the number of poles)
         returns 0 on success, 1 outside the cube (u unchanged), 2 for non-finite input;
         ``int <name>_solve_batch(int n, const double *p, const double *f, double *u)``
         returns the number of failures.  Units as in Python (m, N, A or V).
@@ -417,9 +428,9 @@ def _taylor_stencil(step):
 
 def _taylor_coefficients(u, step, basis):
     """Second-order Taylor coefficients (scaled coordinates) from the stencil values
-    u (m, 19, 6); cubic terms are zero (Taylor to second order)."""
+    u (m, 19, n); cubic terms are zero (Taylor to second order)."""
     nb = len(BASES[basis])
-    c = np.zeros(u.shape[:1] + (6, nb))
+    c = np.zeros(u.shape[:1] + (u.shape[2], nb))
     u0 = u[:, 0]
     c[:, :, 0] = u0
     for k in range(3):

@@ -39,6 +39,16 @@ for _k in range(3):
     _D[2 * _k + 1, _k] = -0.5
 
 
+def check_hexapole_pairs(model):
+    """Raise ``ValueError`` unless the model has six poles in three opposite pairs
+    (P1/P2, P3/P4, P5/P6 antiparallel): the constant constraints are defined on them."""
+    d = model.actuator.directions
+    if model.n_poles != 6 or not np.allclose(d[0::2], -d[1::2], atol=1e-9):
+        raise ValueError(f"model: constant-constraint allocation is defined for six poles in "
+                         f"three opposite pairs (P1/P2, P3/P4, P5/P6, the seed's hexapole); "
+                         f"got {model.n_poles} poles — use OptimalAllocator")
+
+
 def inputs_from_constraints(c, delta):
     """u (..., 6) from pair sums c (..., 3) and pair differences δ (..., 3)."""
     c = np.asarray(c, dtype=float)
@@ -94,6 +104,7 @@ class ConstantConstraints:
 
     def __init__(self, model, c0=None, exact: bool = False, limit=None):
         self.model = check_model(model)
+        check_hexapole_pairs(self.model)
         self.c0 = default_c0(model) if c0 is None else as_array(c0, "c0", shape=(3,))
         self.exact = bool(exact)
         self.limit = model.input_limit if limit is None else as_positive(limit, "limit")
@@ -207,6 +218,7 @@ def optimal_at_centre(model, F_d, *, starts: int = 8) -> CentreOptimum:
         Multi-start count (octants of c, scaled to the force).
     """
     model = check_model(model)
+    check_hexapole_pairs(model)
     f = as_array(F_d, "F_d", last_shape=(3,))
     shape = f.shape[:-1]
     fl = f.reshape(-1, 3)

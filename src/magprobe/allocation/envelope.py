@@ -3,7 +3,9 @@
 ``force_envelope(allocator, p, directions, limit)`` gives, per direction, the largest
 force magnitude whose allocation stays within |u_i| <= limit.  For allocators whose
 inputs scale as √|F| (optimal, compact) it is F_max(d) = (limit/‖u_unit(d)‖∞)²; for
-others (constant constraints) it is found by bisection on the magnitude.
+others (constant constraints) it is found by bisection on the magnitude.  Directions
+the actuator cannot produce at ``p`` at all (:class:`UnreachableForceError`, e.g. a
+quadrupole's out-of-plane forces) have F_max = 0.
 ``infinity_norm_envelope`` is the true largest force of the model per direction
 (maximize s subject to F(u) = s·d, |u_i| <= limit), by multi-start SLSQP seeded with
 the 2-norm-optimal solution scaled to the limit.
@@ -18,7 +20,7 @@ from .._validation import as_array, as_int, as_positive
 from ._base import check_model
 from .constant import ConstantConstraints
 from .langevin import LangevinAllocator
-from .optimal import OptimalAllocator
+from .optimal import OptimalAllocator, UnreachableForceError
 
 
 def _directions(directions):
@@ -27,6 +29,21 @@ def _directions(directions):
     if np.any(n == 0):
         raise ValueError("directions: expected non-zero vectors, got a zero vector")
     return (d / n).reshape(-1, 3), d.shape[:-1]
+
+
+def _solve_each(allocator, p, f, n):
+    """allocator.solve(p, f) for rows f (m, 3); rows that raise UnreachableForceError
+    come back as NaN (a batch that raises is retried row by row)."""
+    try:
+        return np.asarray(allocator.solve(p, f)).reshape(-1, n)
+    except UnreachableForceError:
+        out = np.full((len(f), n), np.nan)
+        for i, fi in enumerate(f):
+            try:
+                out[i] = allocator.solve(p, fi)
+            except UnreachableForceError:
+                pass
+        return out
 
 
 def force_envelope(allocator, p, directions, limit=None, *, f_max=1e-6, rtol=1e-10):
@@ -55,16 +72,18 @@ def force_envelope(allocator, p, directions, limit=None, *, f_max=1e-6, rtol=1e-
     limit = getattr(allocator, "limit", None) if limit is None else as_positive(limit, "limit")
     if limit is None:
         raise ValueError("limit: expected a number (the allocator has no default limit)")
+    n = allocator.model.n_poles
     homogeneous = not isinstance(allocator, (ConstantConstraints, LangevinAllocator))
     if homogeneous:
-        u = np.asarray(allocator.solve(p, d)).reshape(-1, 6)          # |F| = 1 N
-        return ((limit / np.max(np.abs(u), axis=1)) ** 2).reshape(shape)
+        u = _solve_each(allocator, p, d, n)                              # |F| = 1 N
+        out = (limit / np.max(np.abs(u), axis=1)) ** 2
+        return np.where(np.isnan(out), 0.0, out).reshape(shape)
     lo = np.zeros(len(d))
     hi = np.full(len(d), float(f_max))
     for _ in range(200):
         mid = 0.5 * (lo + hi)
-        u = np.asarray(allocator.solve(p, mid[:, None] * d)).reshape(-1, 6)
-        ok = np.max(np.abs(u), axis=1) <= limit
+        u = _solve_each(allocator, p, mid[:, None] * d, n)
+        ok = np.max(np.abs(u), axis=1) <= limit                         # NaN: not ok
         lo = np.where(ok, mid, lo)
         hi = np.where(ok, hi, mid)
         if np.all(hi - lo <= rtol * np.maximum(hi, 1e-30)):
@@ -77,7 +96,7 @@ def infinity_norm_envelope(model, p, directions, limit=None, *, starts: int = 8,
     allocation), by SLSQP on max d·F(u) s.t. F(u) ∥ d, |u_i| <= limit.
 
     Starts: the 2-norm-optimal solution scaled to the limit plus ``starts`` random
-    points in the box (seeded).  Returns (F_max (...,), inputs (..., 6)).
+    points in the box (seeded).  Returns (F_max (...,), inputs (..., n)).
     """
     model = check_model(model)
     d, shape = _directions(directions)
@@ -85,24 +104,25 @@ def infinity_norm_envelope(model, p, directions, limit=None, *, starts: int = 8,
     limit = model.input_limit if limit is None else as_positive(limit, "limit")
     starts = as_int(starts, "starts", minimum=0)
     rng = np.random.default_rng(seed)
-    m = model.quadratic_form(p)                                        # (3,6,6)
+    n = model.n_poles
+    m = model.quadratic_form(p)                                        # (3,n,n)
     sc = np.max(np.abs(m))
     ms = m / sc
-    u2 = OptimalAllocator(model).solve(p, d)
+    u2 = _solve_each(OptimalAllocator(model), p, d, n)
     out = np.empty(len(d))
-    uo = np.empty((len(d), 6))
+    uo = np.empty((len(d), n))
     for i, di in enumerate(d):
         e1 = np.cross(di, [1.0, 0, 0] if abs(di[0]) < 0.9 else [0, 1.0, 0])
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(di, e1)
         md = np.einsum("k,kab->ab", di, ms)
         nn = np.stack([np.einsum("k,kab->ab", e, ms) for e in (e1, e2)])
-        x0s = [u2[i] / np.max(np.abs(u2[i]))]
-        x0s += list(rng.uniform(-1, 1, (starts, 6)))
+        x0s = [u2[i] / np.max(np.abs(u2[i]))] if np.all(np.isfinite(u2[i])) else []
+        x0s += list(rng.uniform(-1, 1, (starts, n)))
         best, bu = -np.inf, None
         for x0 in x0s:
             r = minimize(lambda x, md=md: (-(x @ md @ x), -2 * md @ x), x0, jac=True,
-                         method="SLSQP", bounds=[(-1.0, 1.0)] * 6,
+                         method="SLSQP", bounds=[(-1.0, 1.0)] * n,
                          constraints=[{"type": "eq", "fun": lambda x, nn=nn: nn @ x @ x,
                                        "jac": lambda x, nn=nn: 2 * nn @ x}],
                          options={"ftol": 1e-14, "maxiter": 300})
@@ -111,6 +131,9 @@ def infinity_norm_envelope(model, p, directions, limit=None, *, starts: int = 8,
             perp = np.abs(nn @ x @ x)
             if val > 0 and np.all(perp <= 1e-9 * val) and val > best:
                 best, bu = val, x
+        if bu is None:                      # no start reached the direction
+            out[i], uo[i] = 0.0, np.nan
+            continue
         out[i] = best * sc * limit**2
         uo[i] = bu * limit
-    return out.reshape(shape), uo.reshape(shape + (6,))
+    return out.reshape(shape), uo.reshape(shape + (n,))

@@ -19,12 +19,15 @@ from .constant import ConstantConstraints
 from .envelope import force_envelope, infinity_norm_envelope
 from .optimal import OptimalAllocator
 
-_COLORS = ["C0", "C1", "C2", "C3", "C4", "C5"]
+
+def _color(i: int) -> str:
+    """Matplotlib cycle colour of input i (C0…C9, repeating)."""
+    return f"C{i % 10}"
 
 
 def _continuous(alloc, p, f):
     """Solve along a sweep keeping the ± branch of the previous point."""
-    out = np.empty((len(f), 6))
+    out = np.empty((len(f), alloc.model.n_poles))
     prev = None
     for i, fi in enumerate(f):
         out[i] = alloc.solve(p, fi, previous=prev)
@@ -34,7 +37,8 @@ def _continuous(alloc, p, f):
 
 def fig_currents_vs_orientation(model, magnitude: float = 10e-12, n: int = 73, c0=None):
     """Inputs per orientation at the centre: optimal (solid) vs constant constraints
-    (dashed); left: θ from −90° to 90° at φ = 0; right: φ from −180° to 180° at θ = 0.
+    (dashed; the hexapole only); left: θ from −90° to 90° at φ = 0; right: φ from −180°
+    to 180° at θ = 0.
 
     Parameters
     ----------
@@ -49,7 +53,8 @@ def fig_currents_vs_orientation(model, magnitude: float = 10e-12, n: int = 73, c
     model = check_model(model)
     magnitude = as_positive(magnitude, "magnitude")
     n = as_int(n, "n", minimum=3)
-    opt, cc = OptimalAllocator(model), ConstantConstraints(model, c0=c0)
+    opt = OptimalAllocator(model)
+    cc = ConstantConstraints(model, c0=c0) if model.n_poles == 6 else None
     sweeps = {"θ (deg), φ = 0": (np.linspace(-90, 90, n), lambda a: orientation_vectors(
         np.radians(a), 0.0)),
               "φ (deg), θ = 0": (np.linspace(-180, 180, n), lambda a: orientation_vectors(
@@ -60,21 +65,24 @@ def fig_currents_vs_orientation(model, magnitude: float = 10e-12, n: int = 73, c
     for col, (label, (ang, dirs)) in enumerate(sweeps.items()):
         f = magnitude * dirs(ang)
         uo = _continuous(opt, np.zeros(3), f)
-        uc = cc.solve(np.zeros(3), f)
+        uc = None if cc is None else cc.solve(np.zeros(3), f)
         ax = axes[0, col]
-        for i in range(6):
-            ax.plot(ang, uo[:, i], color=_COLORS[i], label=f"u{i + 1}")
-            ax.plot(ang, uc[:, i], color=_COLORS[i], ls="--")
-        ax.set_ylabel(f"input ({unit}); solid optimal, dashed constant")
+        for i in range(model.n_poles):
+            ax.plot(ang, uo[:, i], color=_color(i), label=f"u{i + 1}")
+            if uc is not None:
+                ax.plot(ang, uc[:, i], color=_color(i), ls="--")
+        ax.set_ylabel(f"input ({unit}); solid optimal" + ("" if uc is None
+                                                          else ", dashed constant"))
         ax.legend(ncol=3, fontsize=8)
         ax2 = axes[1, col]
         ax2.plot(ang, np.linalg.norm(uo, axis=1), label="optimal |u|")
-        ax2.plot(ang, np.linalg.norm(uc, axis=1), "--", label="constant constraints |u|")
+        if uc is not None:
+            ax2.plot(ang, np.linalg.norm(uc, axis=1), "--", label="constant constraints |u|")
         ax2.set_xlabel(label)
         ax2.set_ylabel(f"|u| ({unit})")
         ax2.legend(fontsize=8)
-    fig.suptitle(f"Inputs for {magnitude * 1e12:g} pN at the centre, c0 = "
-                 f"{np.round(cc.c0, 3).tolist()} {unit}")
+    fig.suptitle(f"Inputs for {magnitude * 1e12:g} pN at the centre ({model.n_poles} poles)"
+                 + ("" if cc is None else f", c0 = {np.round(cc.c0, 3).tolist()} {unit}"))
     return fig
 
 
@@ -144,7 +152,8 @@ def fig_envelopes(model, positions=((0, 0, 0), (20e-6, 0, 0), (40e-6, 0, 0)),
     ang = np.linspace(0, 2 * np.pi, n_directions, endpoint=False)
     d = np.zeros((n_directions, 3))
     d[:, ax_a], d[:, ax_b] = np.cos(ang), np.sin(ang)
-    opt, cc = OptimalAllocator(model), ConstantConstraints(model)
+    opt = OptimalAllocator(model)
+    cc = ConstantConstraints(model) if model.n_poles == 6 else None      # hexapole only
     positions = [as_array(p, "positions", shape=(3,)) for p in positions]
     fig = Figure(figsize=(4 * len(positions), 4 * len(limits)), constrained_layout=True)
     axes = np.atleast_2d(fig.subplots(len(limits), len(positions),
@@ -153,8 +162,9 @@ def fig_envelopes(model, positions=((0, 0, 0), (20e-6, 0, 0), (40e-6, 0, 0)),
     for i, lim in enumerate(limits):
         for j, p in enumerate(positions):
             ax = axes[i, j]
-            curves = {"constant constraints": force_envelope(cc, p, d, lim),
-                      "2-norm optimal": force_envelope(opt, p, d, lim)}
+            curves = {} if cc is None else {"constant constraints":
+                                            force_envelope(cc, p, d, lim)}
+            curves["2-norm optimal"] = force_envelope(opt, p, d, lim)
             if infinity:
                 curves["∞-norm optimal"] = infinity_norm_envelope(model, p, d, lim,
                                                                   starts=starts)[0]

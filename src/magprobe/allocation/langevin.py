@@ -78,13 +78,14 @@ class LangevinAllocator:
         return f"LangevinAllocator({self.model!r}, base={type(self.base).__name__})"
 
     def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False, **kw):
-        """Inputs (..., 6) for F_d (..., 3) N at p (..., 3) m (model frame).
+        """Inputs (..., n) for F_d (..., 3) N at p (..., 3) m (model frame).
 
         Extra keywords (e.g. ``previous``) go to the base allocator.
         """
         pm, _, f, shape = prepare(self.model, p, F_d)
         fn = np.linalg.norm(f, axis=1)
-        u1 = np.asarray(self.base.solve(pm, f, **kw)).reshape(-1, 6)   # linear model: |F| = fn
+        k = self.model.n_poles
+        u1 = np.asarray(self.base.solve(pm, f, **kw)).reshape(-1, k)   # linear model: |F| = fn
         nz = fn > 0
         u = np.zeros_like(u1)
         if np.any(nz):
@@ -99,7 +100,7 @@ class LangevinAllocator:
             u[nz] = s[:, None] * uz
         u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
         if not full_output:
-            return u_out.reshape(shape + (6,))
+            return u_out.reshape(shape + (k,))
         return AllocationResult.build(self.model, pm, u_out, f, feasible, saturated,
                                       self.limit, shape, extra={"linear_inputs": u1})
 

@@ -70,7 +70,8 @@ def tracking_figure(comparison, which=("optimal", "constant")):
         ax.set_title(f"{name}: mean |I| = {comparison.current_norm[name]:.3f} A", fontsize=9)
         ax.set_xlabel("t (s)")
         ax.set_ylabel("coil currents (A)")
-        ax.legend([f"I{i + 1}" for i in range(6)], fontsize=6, ncol=3)
+        ax.legend([f"I{i + 1}" for i in range(res[name].currents.shape[1])], fontsize=6,
+                  ncol=3)
     fig.tight_layout()
     return fig
 
@@ -131,7 +132,7 @@ def hall_figure(comparison):
 def hall_step_figure(response):
     """Hall-voltage step responses of the inner loop, normalized (Fig. 4.24)."""
     fig, ax = plt.subplots(figsize=(5.2, 3.6))
-    for i in range(6):
+    for i in range(len(response.setpoint)):
         if response.setpoint[i]:
             ax.plot(response.t * 1e3, response.hall[:, i] / response.setpoint[i], lw=1,
                     label=f"P{i + 1}: {response.rise_time[i] * 1e3:.2f} ms")
