@@ -68,7 +68,7 @@ def cmd_simulate(args):
 
     from .control import trajectories as tj
     from .control.controllers import PController, stability_limit
-    from .control.loop import run_loop
+    from .control.loop import loop_fields, run_loop
     from .experiments.common import config_attrs, controller_model, make_allocator, maybe_log
     from .twin import Twin, TwinConfig
     cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
@@ -77,12 +77,23 @@ def cmd_simulate(args):
             cfg = TwinConfig.load(args.twin_config)
         except (ValueError, TypeError, OSError) as exc:
             raise CLIError(f"--twin-config: {exc}") from exc
+    act = None
+    if args.config:                     # any number of poles: the twin's and the model's
+        act = _load_actuator(args.config)
+        try:
+            cfg = cfg.replace(actuator=act)
+        except (ValueError, TypeError) as exc:
+            raise CLIError(f"--config: {exc}") from exc
     if args.duration <= 0:
         raise CLIError(f"--duration: expected a positive number of seconds, got {args.duration}")
     plant = Twin(cfg, seed=args.seed)
     kp = args.kp_fraction * stability_limit(cfg.true_drag, plant.effective_loop_delay())
     inputs = "hall" if args.drive == "hall" else "current"
-    model = controller_model(inputs=inputs)
+    model = controller_model(act, inputs=inputs)
+    try:
+        allocator = make_allocator(args.allocator, model)
+    except ValueError as exc:
+        raise CLIError(f"--allocator: {exc}") from exc
     if args.drive == "hall":
         plant.set_drive("hall")
     if args.trajectory == "hold":
@@ -97,8 +108,9 @@ def cmd_simulate(args):
     out = out.with_suffix(".h5")
     attrs = config_attrs(cfg, experiment="simulate", kp=kp, drive=args.drive,
                          trajectory=args.trajectory, allocator=args.allocator)
-    with maybe_log(out.parent, out.stem, attrs, args.seed) as log:
-        res = run_loop(plant, PController(kp), make_allocator(args.allocator, model), traj,
+    with maybe_log(out.parent, out.stem, attrs, args.seed,
+                   fields=loop_fields(model.n_poles, ())) as log:
+        res = run_loop(plant, PController(kp), allocator, traj,
                        args.duration, log=log, progress=True, desc="simulate",
                        max_input=model.input_limit)
     std = res.error_std(min(0.5, args.duration / 2)) * 1e9
@@ -173,6 +185,9 @@ def build_parser():
     s.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
                    help="camera preset, Hz (default 1606)")
     s.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
+    s.add_argument("--config", metavar="ACTUATOR.toml",
+                   help="actuator (TOML, any number of poles) for the twin and the controller's "
+                        "model; replaces the twin configuration's actuator")
     s.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     s.add_argument("--kp-fraction", type=float, default=0.48,
                    help="K_p as a fraction of the stability limit πγ/(2τ_D) (default 0.48)")

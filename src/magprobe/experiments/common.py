@@ -22,7 +22,8 @@ ALLOCATORS = ("optimal", "constant")
 
 def controller_model(actuator: Actuator | None = None, inputs: str = "current",
                      bead: Bead | None = None) -> ForceModel:
-    """The model a controller uses: nominal hexapole, linear bead, camera frame {m}."""
+    """The model a controller uses: linear bead, camera frame {m}, and the given
+    actuator (default the nominal hexapole; any number of poles)."""
     act = Actuator.hexapole() if actuator is None else actuator
     return ForceModel(act, Bead.m450() if bead is None else bead, inputs=inputs,
                       magnetization="linear", frame="measurement")
@@ -43,15 +44,18 @@ def make_allocator(kind: str, model: ForceModel):
 
 
 @contextlib.contextmanager
-def maybe_log(log_dir, name, attrs, seed):
-    """Open a RunLog at ``log_dir/name.h5`` (or yield None when log_dir is None)."""
+def maybe_log(log_dir, name, attrs, seed, fields=None):
+    """Open a RunLog at ``log_dir/name.h5`` (or yield None when log_dir is None).
+
+    ``fields``: the log's field specs (default the hexapole's standard fields; pass
+    ``loop_fields(n_poles, observers)`` for another number of poles)."""
     if log_dir is None:
         yield None
         return
     from ..io import RunLog
     path = Path(log_dir)
     path.mkdir(parents=True, exist_ok=True)
-    with RunLog.create(path / f"{name}.h5", attrs=attrs, seed=seed) as log:
+    with RunLog.create(path / f"{name}.h5", fields=fields, attrs=attrs, seed=seed) as log:
         yield log
 
 
