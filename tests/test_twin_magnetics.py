@@ -231,7 +231,7 @@ def test_weight_zero_is_lagged_linear(actuator):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(weight=float("nan")), "weight"),
     (dict(weight=1.5), "weight"),
-    (dict(weight=[0.1] * 5), "weight"),
+    (dict(weight=[[0.1] * 6]), "weight"),
     (dict(coercive_field=-0.01), "coercive_field"),
     (dict(switching_width=-0.2), "switching_width"),
     (dict(switching_width=0.0), "switching_width"),
@@ -247,6 +247,11 @@ def test_weight_zero_is_lagged_linear(actuator):
 def test_bad_parameters_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         HysteresisParams(**kwargs)
+
+
+def test_per_pole_length_checked_against_the_actuator(actuator):
+    with pytest.raises(ValueError, match="weight: expected a float or 6 values"):
+        PoleMagnetics(actuator, HysteresisParams(weight=[0.1] * 5))
 
 
 def test_bad_arguments_raise(actuator):

@@ -25,15 +25,13 @@ def ring_capacity(delay: int) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def finish_frame(frame, state, expo_off, last_off, window_time, params, sigma_off, noise,
-                 row, drop_u, p_drop, ring, ring_ok):
+def finish_frame(frame, exposure_sum, last, window_time, sigma, noise, row, drop_u, p_drop,
+                 ring, ring_ok):
     """Close frame ``frame``: average, add noise, apply a drop, store in the ring.
 
-    ``state[expo_off:expo_off+3]`` holds ∫p dt over the exposure window (m·s),
-    ``params[sigma_off:sigma_off+3]`` the noise σ (m), ``noise[row]`` three standard
-    normals, ``drop_u`` a uniform in [0, 1); ``state[last_off:last_off+3]`` holds the
-    last delivered position and is updated in place (offsets avoid array views in the
-    compiled loop).
+    ``exposure_sum`` (3,) holds ∫p dt over the exposure window (m·s), ``sigma`` (3,)
+    the noise σ (m), ``noise[row]`` three standard normals, ``drop_u`` a uniform in
+    [0, 1); ``last`` (3,) holds the last delivered position (m) and is updated in place.
     """
     cap = ring.shape[0]
     slot = frame - (frame // cap) * cap if frame >= cap else frame
@@ -41,11 +39,11 @@ def finish_frame(frame, state, expo_off, last_off, window_time, params, sigma_of
     inv_w = 1.0 / window_time
     for a in range(3):
         if ok:
-            v = state[expo_off + a] * inv_w + params[sigma_off + a] * noise[row, a]
+            v = exposure_sum[a] * inv_w + sigma[a] * noise[row, a]
         else:
-            v = state[last_off + a]
+            v = last[a]
         ring[slot, a] = v
-        state[last_off + a] = v
+        last[a] = v
     ring_ok[slot] = 1 if ok else 0
 
 

@@ -230,7 +230,8 @@ class TwinConfig:
         if self.dac_bits is not None:
             s(self, "dac_bits", as_int(self.dac_bits, "dac_bits", minimum=2))
         s(self, "hall_noise", as_positive(self.hall_noise, "hall_noise", allow_zero=True))
-        s(self, "hall_offsets", as_array(self.hall_offsets, "hall_offsets", shape=(6,)))
+        s(self, "hall_offsets", as_array(self.hall_offsets, "hall_offsets",
+                                         shape=(self.n_poles,)))
         s(self, "hall_bandwidth", as_positive(self.hall_bandwidth, "hall_bandwidth"))
         s(self, "hall_rise_time", as_positive(self.hall_rise_time, "hall_rise_time"))
         s(self, "measurement_coil_turns",
@@ -284,6 +285,11 @@ class TwinConfig:
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ derived
+    @property
+    def n_poles(self) -> int:
+        """Number of poles of the actuator."""
+        return int(self.actuator.directions.shape[0])
+
     @property
     def camera_period(self) -> float:
         """1/camera_rate, s."""

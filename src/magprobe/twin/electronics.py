@@ -91,7 +91,7 @@ def hall_loop_gain(actuator):
 
 
 def default_hall_gains(actuator, rise_time=0.3e-3):
-    """Default PI gains (kp (6,) V⁻¹·A, ki (6,) A/(V·s)) for a 10–90 % rise ≈ rise_time.
+    """Default PI gains (kp (n,) V⁻¹·A, ki (n,) A/(V·s)) for a 10–90 % rise ≈ rise_time.
 
     Integral action only: with the amplifier much faster than the loop, the closed
     loop is close to first order with τ = 1/(k_i g_i), and rise = τ ln 9.
@@ -99,14 +99,14 @@ def default_hall_gains(actuator, rise_time=0.3e-3):
     rise_time = as_positive(rise_time, "rise_time")
     g = hall_loop_gain(actuator)
     tau = rise_time / np.log(9.0)
-    return np.zeros(6), 1.0 / (tau * g)
+    return np.zeros_like(g), 1.0 / (tau * g)
 
 
 def hall_closed_loop_tau(actuator, kp, ki):
     """Approximate first-order closed-loop time constant per pole, (1 + k_p g)/(k_i g), s."""
     g = hall_loop_gain(actuator)
-    kp = np.broadcast_to(as_array(kp, "kp"), (6,))
-    ki = np.broadcast_to(as_array(ki, "ki"), (6,))
+    kp = np.broadcast_to(as_array(kp, "kp"), g.shape)
+    ki = np.broadcast_to(as_array(ki, "ki"), g.shape)
     if np.any(ki <= 0):
         raise ValueError(f"ki: expected positive integral gains, got {ki}")
     return (1.0 + kp * g) / (ki * g)

@@ -48,7 +48,7 @@ Compiled interface (used by the plant's numba loop)
 ``PoleMagnetics.pack()`` returns ``(mstate, mparams)``, flat float64 arrays, and
 ``magnetics_step(mstate, mparams, currents, dt, out_flux)`` advances ``mstate`` in place
 by ``dt`` seconds for coil currents held over the step (zero-order hold; the eddy
-filter is integrated exactly) and writes the six pole fluxes at the end of the step.
+filter is integrated exactly) and writes the n pole fluxes at the end of the step.
 """
 
 from __future__ import annotations
@@ -71,23 +71,25 @@ __all__ = [
 ]
 
 #: Layout version written into slot 0 of both packed arrays.
-_LAYOUT = 1.0
-# mparams header slots
-_P_MODE, _P_DIST, _P_TAU, _P_DEPTH = 1, 2, 3, 4
-_P_T = 8                      # T_I, 36 entries row-major, Wb/A
-_P_FS = _P_T + 36             # Φ_fs (6), Wb
-_P_INVFS = _P_FS + 6          # 1/Φ_fs (6), 1/Wb
-_P_SAT = _P_INVFS + 6         # Φ_sat (6), Wb
-_P_W = _P_SAT + 6             # weight w (6)
-_P_HC = _P_W + 6              # coercive field h_c (6), normalised
-_P_SIG = _P_HC + 6            # switching width σ (6), normalised
-_P_LINV = _P_SIG + 6          # logistic: 1/s (6), s = σ√3/π
-_P_LEXP = _P_LINV + 6         # logistic: exp(h_c/s) (6)
-_P_SIZE = _P_LEXP + 6
-# mstate header slots and per-pole block
+_LAYOUT = 2.0
+# mparams: a header, one block of _PP parameters per pole, then T_I (n², row-major, Wb/A)
+_P_MODE, _P_DIST, _P_TAU, _P_DEPTH, _P_N = 1, 2, 3, 4, 5
+_P_POLE = 8                   # start of the per-pole blocks
+_PP = 8                       # parameters per pole, at these offsets in its block:
+_Q_FS = 0                     # Φ_fs, Wb
+_Q_INVFS = 1                  # 1/Φ_fs, 1/Wb
+_Q_SAT = 2                    # Φ_sat, Wb
+_Q_W = 3                      # weight w
+_Q_HC = 4                     # coercive field h_c, normalised
+_Q_SIG = 5                    # switching width σ, normalised
+_Q_LINV = 6                   # logistic: 1/s, s = σ√3/π
+_Q_LEXP = 7                   # logistic: exp(h_c/s)
+_PER_POLE_FIELDS = {"full_scale": _Q_FS, "inv_full_scale": _Q_INVFS, "saturation": _Q_SAT,
+                    "weight": _Q_W, "coercive_field": _Q_HC, "switching_width": _Q_SIG,
+                    "logistic_inv_scale": _Q_LINV, "logistic_exp": _Q_LEXP}
+# mstate: a header, one block per pole (see _pole_block), then 3n scratch slots
 _S_DEPTH, _S_OVERFLOW, _S_STEPS, _S_DT, _S_DECAY = 1, 2, 3, 4, 5
-_S_SCRATCH = 8                # 24 scratch slots used within one step
-_S_POLES = 32
+_S_POLES = 8
 _B_N, _B_DIR, _B_U, _B_FU, _B_GU, _B_XE = 0, 1, 2, 3, 4, 5
 _B_STACK = 8                  # then r[D], F(r)[D], F(−r)[D], S₊[D]
 _BOTTOM = -1.0e300            # stack bottom: negative saturation
@@ -102,23 +104,38 @@ def _pole_block(depth):
     return _B_STACK + 4 * depth
 
 
+@numba.njit(cache=True, inline="always")
+def _t_offset(n):
+    """Offset of T_I in mparams for n poles."""
+    return _P_POLE + _PP * n
+
+
+def _param_size(n: int) -> int:
+    return _P_POLE + _PP * n + n * n
+
+
+def _state_size(n: int, depth: int) -> int:
+    return _S_POLES + n * _B_STACK + 4 * n * depth + 3 * n
+
+
 # ====================================================================== parameters
 @dataclass(frozen=True)
 class HysteresisParams:
     """Parameters of the pole hysteresis (plain fields, TOML-friendly, validated).
 
-    Fields given "per pole" accept one float for all six poles or a sequence of six.
+    Fields given "per pole" accept one float for all poles or a sequence of one value
+    per pole (its length is checked against the actuator by :class:`PoleMagnetics`).
     Fields in "full-scale units" are fractions of the full-scale flux of the pole
     (its own coil at the actuator's current limit).
 
     Parameters
     ----------
-    weight : float or sequence of 6, default 0.06
+    weight : float or sequence of n, default 0.06
         Fraction w of the pole flux carried by the hysteretic channel, in [0, 1]
         (w = 0: linear model with the eddy lag only).
-    coercive_field : float or sequence of 6, default 0.05
+    coercive_field : float or sequence of n, default 0.05
         Centre h_c of the switching-field density, full-scale units (≥ 0).
-    switching_width : float or sequence of 6, default 0.2
+    switching_width : float or sequence of n, default 0.2
         Width σ of the switching-field density (Lorentzian half width or Gaussian
         standard deviation), full-scale units (> 0).
     saturation : float, default 1.0
@@ -160,12 +177,11 @@ class HysteresisParams:
             arr = as_array(value, name)
             if arr.ndim == 0:
                 stored = float(arr)
-            elif arr.shape == (6,):
+            elif arr.ndim == 1 and arr.size >= 1:
                 stored = tuple(float(v) for v in arr)
             else:
-                raise ValueError(f"{name}: expected a float or 6 values (one per pole), "
+                raise ValueError(f"{name}: expected a float or one value per pole, "
                                  f"got shape {arr.shape}")
-            arr = np.broadcast_to(arr, (6,))
             if name == "weight" and (np.any(arr < 0) or np.any(arr > 1)):
                 raise ValueError(f"weight: expected values in [0, 1], got {value}")
             if name == "coercive_field" and np.any(arr < 0):
@@ -181,17 +197,21 @@ class HysteresisParams:
         depth = as_int(self.stack_depth, "stack_depth", minimum=2 * _DEMAG_STEPS + 8)
         object.__setattr__(self, "stack_depth", depth)
 
-    def per_pole(self, name: str) -> np.ndarray:
-        """The (6,) array of a per-pole field (``weight``, ``coercive_field``,
+    def per_pole(self, name: str, n_poles: int = 6) -> np.ndarray:
+        """The (n_poles,) array of a per-pole field (``weight``, ``coercive_field``,
         ``switching_width``)."""
         if name not in _PER_POLE:
             raise ValueError(f"name: expected one of {list(_PER_POLE)}, got {name!r}")
-        return np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (6,)).copy()
+        value = np.asarray(getattr(self, name), dtype=float)
+        if value.ndim == 1 and value.size != n_poles:
+            raise ValueError(f"{name}: expected a float or {n_poles} values (one per pole), "
+                             f"got {value.size}")
+        return np.broadcast_to(value, (n_poles,)).copy()
 
     @property
     def is_linear(self) -> bool:
         """True when the model reduces exactly to Φ = T_I I (w = 0 and τ = 0)."""
-        return bool(np.all(self.per_pole("weight") == 0) and self.eddy_time_constant == 0)
+        return bool(np.all(np.asarray(self.weight) == 0) and self.eddy_time_constant == 0)
 
     def replace(self, **changes) -> HysteresisParams:
         """A copy with some fields changed (validated again)."""
@@ -228,14 +248,15 @@ class HysteresisParams:
 @numba.njit(cache=True, inline="always")
 def _cdf_pair(v, mparams, i, dist):
     """(F(v), F(−v)) of pole i's switching-field CDF (centre h_c, width σ; dimensionless)."""
+    o = _P_POLE + _PP * i
     if dist == 2.0:
         # logistic with standard deviation σ: one exp serves both values
-        z = min(max(v * mparams[_P_LINV + i], -700.0), 700.0)   # e finite and > 0
+        z = min(max(v * mparams[o + _Q_LINV], -700.0), 700.0)   # e finite and > 0
         e = math.exp(z)
-        c = mparams[_P_LEXP + i]
+        c = mparams[o + _Q_LEXP]
         return e / (e + c), 1.0 / (1.0 + c * e)
-    hc = mparams[_P_HC + i]
-    sig = mparams[_P_SIG + i]
+    hc = mparams[o + _Q_HC]
+    sig = mparams[o + _Q_SIG]
     if dist == 0.0:
         return (0.5 + math.atan((v - hc) / sig) * 0.3183098861837907,
                 0.5 + math.atan((-v - hc) / sig) * 0.3183098861837907)
@@ -313,13 +334,15 @@ def _preisach_update(ms, b, depth, v, fv, gv):
 
 @numba.njit(cache=True)
 def _linear_flux(mparams, currents, out_flux):
-    t = mparams[_P_T:_P_T + 36].reshape((6, 6))
+    n = currents.shape[0]
+    o = _t_offset(n)
+    t = mparams[o:o + n * n].reshape((n, n))
     np.dot(t, currents, out_flux)
 
 
 @numba.njit(cache=True)
 def magnetics_step(mstate, mparams, currents, dt, out_flux):
-    """Advance the pole magnetics by ``dt`` and write the six pole fluxes.
+    """Advance the pole magnetics by ``dt`` and write the n pole fluxes.
 
     Parameters
     ----------
@@ -327,11 +350,11 @@ def magnetics_step(mstate, mparams, currents, dt, out_flux):
         Packed state from :meth:`PoleMagnetics.pack`; updated in place.
     mparams : ndarray, float64 (params size,)
         Packed parameters from :meth:`PoleMagnetics.pack`; read only.
-    currents : ndarray, float64 (6,)
+    currents : ndarray, float64 (n,)
         Coil currents held over the step, A.
     dt : float
         Step length, s (> 0; not checked here).
-    out_flux : ndarray, float64 (6,)
+    out_flux : ndarray, float64 (n,)
         Receives the pole fluxes Φ at the end of the step, Wb.
 
     Notes
@@ -351,39 +374,43 @@ def magnetics_step(mstate, mparams, currents, dt, out_flux):
     a = mstate[_S_DECAY]
     dist = mparams[_P_DIST]
     block = _pole_block(depth)
-    sc = _S_SCRATCH
-    # three passes over the poles, so that the six special-function evaluations
+    n = currents.shape[0]
+    sc = _S_POLES + n * block
+    ot = _t_offset(n)
+    # three passes over the poles, so that the n special-function evaluations
     # pipeline instead of forming one long dependency chain
-    for i in range(6):
-        o = _P_T + 6 * i
+    for i in range(n):
+        o = ot + n * i
         x = 0.0
-        for j in range(6):
+        for j in range(n):
             x += mparams[o + j] * currents[j]
         b = _S_POLES + i * block
         xe = x + (mstate[b + _B_XE] - x) * a if tau > 0.0 else x
         mstate[b + _B_XE] = xe
-        mstate[sc + i] = xe * mparams[_P_INVFS + i]
-    for i in range(6):
+        mstate[sc + i] = xe * mparams[_P_POLE + _PP * i + _Q_INVFS]
+    for i in range(n):
         fv, gv = _cdf_pair(mstate[sc + i], mparams, i, dist)
-        mstate[sc + 6 + i] = fv
-        mstate[sc + 12 + i] = gv
-    for i in range(6):
+        mstate[sc + n + i] = fv
+        mstate[sc + 2 * n + i] = gv
+    for i in range(n):
         b = _S_POLES + i * block
-        p = _preisach_update(mstate, b, depth, mstate[sc + i], mstate[sc + 6 + i],
-                             mstate[sc + 12 + i])
-        w = mparams[_P_W + i]
-        out_flux[i] = (1.0 - w) * mstate[b + _B_XE] + w * mparams[_P_SAT + i] * p
+        p = _preisach_update(mstate, b, depth, mstate[sc + i], mstate[sc + n + i],
+                             mstate[sc + 2 * n + i])
+        o = _P_POLE + _PP * i
+        w = mparams[o + _Q_W]
+        out_flux[i] = (1.0 - w) * mstate[b + _B_XE] + w * mparams[o + _Q_SAT] * p
 
 
 @numba.njit(cache=True)
 def _simulate(mstate, mparams, currents, dt, out):
-    buf = np.empty(6)
-    cur = np.empty(6)
+    n = currents.shape[1]
+    buf = np.empty(n)
+    cur = np.empty(n)
     for k in range(currents.shape[0]):
-        for j in range(6):
+        for j in range(n):
             cur[j] = currents[k, j]
         magnetics_step(mstate, mparams, cur, dt, buf)
-        for j in range(6):
+        for j in range(n):
             out[k, j] = buf[j]
 
 
@@ -393,7 +420,7 @@ def _set_inputs(mstate, mparams, h_sequence):
     depth = int(mparams[_P_DEPTH])
     dist = mparams[_P_DIST]
     block = _pole_block(depth)
-    for i in range(6):
+    for i in range(int(mparams[_P_N])):
         b = _S_POLES + i * block
         for v in h_sequence:
             fv, gv = _cdf_pair(v, mparams, i, dist)
@@ -438,32 +465,44 @@ class PoleMagnetics:
         self.params = params
         self.enabled = bool(enabled)
         depth = params.stack_depth
+        n = diag.size
+        self.n_poles = n
         full_scale = actuator.mmf_gain * diag * actuator.current_limit
-        mp = np.zeros(_P_SIZE)
+        mp = np.zeros(_param_size(n))
         mp[0] = _LAYOUT
         mp[_P_MODE] = 1.0 if (self.enabled and not params.is_linear) else 0.0
         mp[_P_DIST] = _DIST_CODES[params.distribution]
         mp[_P_TAU] = params.eddy_time_constant
         mp[_P_DEPTH] = depth
-        mp[_P_T:_P_T + 36] = np.ascontiguousarray(actuator.current_to_flux).ravel()
-        mp[_P_FS:_P_FS + 6] = full_scale
-        mp[_P_INVFS:_P_INVFS + 6] = 1.0 / full_scale
-        mp[_P_SAT:_P_SAT + 6] = params.saturation * full_scale
-        mp[_P_W:_P_W + 6] = params.per_pole("weight")
-        mp[_P_HC:_P_HC + 6] = params.per_pole("coercive_field")
-        mp[_P_SIG:_P_SIG + 6] = params.per_pole("switching_width")
-        scale = mp[_P_SIG:_P_SIG + 6] * np.sqrt(3.0) / np.pi
-        mp[_P_LINV:_P_LINV + 6] = 1.0 / scale
-        mp[_P_LEXP:_P_LEXP + 6] = np.exp(mp[_P_HC:_P_HC + 6] / scale)
+        mp[_P_N] = n
+        ot = _t_offset(n)
+        mp[ot:ot + n * n] = np.ascontiguousarray(actuator.current_to_flux).ravel()
+        poles = mp[_P_POLE:ot].reshape(n, _PP)          # a view: one row per pole
+        sig = params.per_pole("switching_width", n)
+        hc = params.per_pole("coercive_field", n)
+        scale = sig * np.sqrt(3.0) / np.pi
+        poles[:, _Q_FS] = full_scale
+        poles[:, _Q_INVFS] = 1.0 / full_scale
+        poles[:, _Q_SAT] = params.saturation * full_scale
+        poles[:, _Q_W] = params.per_pole("weight", n)
+        poles[:, _Q_HC] = hc
+        poles[:, _Q_SIG] = sig
+        poles[:, _Q_LINV] = 1.0 / scale
+        poles[:, _Q_LEXP] = np.exp(hc / scale)
         self._mparams = mp
-        self._mstate = np.zeros(_S_POLES + 6 * _pole_block(depth))
+        self._mstate = np.zeros(_state_size(n, depth))
         self.reset()
+
+    def _pole_params(self, name: str) -> np.ndarray:
+        """One per-pole parameter (see ``_PER_POLE_FIELDS``) as an (n,) copy."""
+        ot = _t_offset(self.n_poles)
+        return self._mparams[_P_POLE:ot].reshape(self.n_poles, _PP)[:, _PER_POLE_FIELDS[name]]
 
     # ------------------------------------------------------------------ state
     @property
     def full_scale_flux(self) -> np.ndarray:
-        """Φ_fs,i = (N_c/ℜ_a)|K_I[i,i]| I_lim, (6,), Wb."""
-        return self._mparams[_P_FS:_P_FS + 6].copy()
+        """Φ_fs,i = (N_c/ℜ_a)|K_I[i,i]| I_lim, (n,), Wb."""
+        return self._pole_params("full_scale").copy()
 
     @property
     def linear(self) -> bool:
@@ -487,7 +526,7 @@ class PoleMagnetics:
         ms[0] = _LAYOUT
         ms[_S_DEPTH] = depth
         block = _pole_block(depth)
-        for i in range(6):
+        for i in range(self.n_poles):
             b = _S_POLES + i * block
             ms[b + _B_N] = 1.0
             ms[b + _B_DIR] = 1.0
@@ -498,8 +537,8 @@ class PoleMagnetics:
             ms[b + _B_STACK + depth] = 0.0           # F(r0)
             ms[b + _B_STACK + 2 * depth] = 1.0       # F(−r0)
             ms[b + _B_STACK + 3 * depth] = 0.0       # S₊(r0)
-        hc = self.params.per_pole("coercive_field")
-        sig = self.params.per_pole("switching_width")
+        hc = self.params.per_pole("coercive_field", self.n_poles)
+        sig = self.params.per_pole("switching_width", self.n_poles)
         span = float(np.max(hc + 8.0 * sig))
         # every extremum smaller than the one before (a zig-zag about α = −β)
         amps = span * (1.0 - np.arange(2 * _DEMAG_STEPS) / (2 * _DEMAG_STEPS)) ** 2
@@ -512,9 +551,10 @@ class PoleMagnetics:
 
     @property
     def stack_sizes(self) -> np.ndarray:
-        """Number of reversal points held per pole, (6,) int."""
+        """Number of reversal points held per pole, (n,) int."""
         block = _pole_block(self.params.stack_depth)
-        return np.array([int(self._mstate[_S_POLES + i * block + _B_N]) for i in range(6)])
+        return np.array([int(self._mstate[_S_POLES + i * block + _B_N])
+                         for i in range(self.n_poles)])
 
     @property
     def overflows(self) -> int:
@@ -522,13 +562,15 @@ class PoleMagnetics:
         return int(self._mstate[_S_OVERFLOW])
 
     def flux(self) -> np.ndarray:
-        """The pole fluxes (6,) Wb for the present state at the present (lagged) field."""
+        """The pole fluxes (n,) Wb for the present state at the present (lagged) field."""
         if self.linear:
             raise ValueError("flux: the linear model has no state; use simulate(currents, dt)")
-        out = np.empty(6)
+        n = self.n_poles
+        out = np.empty(n)
         block = _pole_block(self.params.stack_depth)
-        mp = self._mparams
-        for i in range(6):
+        w_all = self._pole_params("weight")
+        sat_all = self._pole_params("saturation")
+        for i in range(n):
             b = _S_POLES + i * block
             n = int(self._mstate[b + _B_N])
             k = b + _B_STACK + n - 1
@@ -536,9 +578,9 @@ class PoleMagnetics:
             splus = (self._mstate[k + 3 * depth] + self._mstate[b + _B_DIR]
                      * (self._mstate[b + _B_FU] - self._mstate[k + depth])
                      * (self._mstate[k + 2 * depth] - self._mstate[b + _B_GU]))
-            w = mp[_P_W + i]
+            w = w_all[i]
             xe = self._mstate[b + _B_XE]
-            out[i] = (1.0 - w) * xe + w * mp[_P_SAT + i] * (2.0 * splus - 1.0)
+            out[i] = (1.0 - w) * xe + w * sat_all[i] * (2.0 * splus - 1.0)
         return out
 
     def copy(self) -> PoleMagnetics:
@@ -547,6 +589,7 @@ class PoleMagnetics:
         out.actuator = self.actuator
         out.params = self.params
         out.enabled = self.enabled
+        out.n_poles = self.n_poles
         out._mparams = self._mparams.copy()
         out._mstate = self._mstate.copy()
         return out
@@ -557,19 +600,20 @@ class PoleMagnetics:
 
         Parameters
         ----------
-        currents : array (n, 6)
+        currents : array (steps, n)
             Coil currents, A, each held for ``dt``.
         dt : float
             Step length, s.
 
         Returns
         -------
-        ndarray (n, 6)
+        ndarray (steps, n)
             Pole fluxes at the end of each step, Wb.  The state carries over between calls.
         """
         cur = as_array(currents, "currents")
-        if cur.ndim != 2 or cur.shape[1] != 6:
-            raise ValueError(f"currents: expected shape (n, 6), got {cur.shape}")
+        if cur.ndim != 2 or cur.shape[1] != self.n_poles:
+            raise ValueError(f"currents: expected shape (steps, {self.n_poles}), got "
+                             f"{cur.shape}")
         dt = as_positive(dt, "dt")
         out = np.empty(cur.shape)
         _simulate(self._mstate, self._mparams, np.ascontiguousarray(cur), dt, out)
@@ -578,10 +622,11 @@ class PoleMagnetics:
     def degauss(self, amplitude=None, cycles=40, frequency=100.0, rate=100e3, **kwargs):
         """Apply :func:`degauss_waveform` (amplitude default: the current limit).
 
-        Returns the flux history (n, 6), Wb.
+        Returns the flux history (steps, n), Wb.
         """
         if amplitude is None:
             amplitude = self.actuator.current_limit
+        kwargs.setdefault("pattern", degauss_pattern(self.n_poles))
         cur = degauss_waveform(amplitude, cycles, frequency, rate, **kwargs)
         return self.simulate(cur, 1.0 / rate)
 
@@ -590,6 +635,11 @@ class PoleMagnetics:
 #: Default degauss pattern: opposite poles driven with opposite signs.  A common-mode
 #: current (all coils equal) gives no flux with the nominal K_I (zero row sums).
 DEGAUSS_PATTERN = (1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
+
+
+def degauss_pattern(n_poles: int) -> np.ndarray:
+    """Alternating ±1 over n poles (the hexapole's :data:`DEGAUSS_PATTERN` for n = 6)."""
+    return np.where(np.arange(int(n_poles)) % 2 == 0, 1.0, -1.0)
 
 
 def degauss_waveform(amplitude, cycles=40, frequency=100.0, rate=100e3, decay="linear",
@@ -609,14 +659,15 @@ def degauss_waveform(amplitude, cycles=40, frequency=100.0, rate=100e3, decay="l
     decay : {"linear", "exponential"}
         Envelope: linear to zero, or geometric with ``ratio`` per cycle shifted to end
         at zero.
-    pattern : sequence of 6
-        Per-coil sign/scale of the common waveform (default: ±1 on opposite poles).
+    pattern : sequence of n
+        Per-coil sign/scale of the common waveform (default: ±1 on opposite poles of
+        the hexapole; see :func:`degauss_pattern` for other pole counts).
     ratio : float
         Amplitude ratio per cycle for ``decay="exponential"`` (0 < ratio < 1).
 
     Returns
     -------
-    ndarray (n, 6)
+    ndarray (steps, n)
         Currents, A, sampled at ``rate``; the last row is exactly zero.
     """
     amplitude = as_positive(amplitude, "amplitude")
@@ -626,7 +677,10 @@ def degauss_waveform(amplitude, cycles=40, frequency=100.0, rate=100e3, decay="l
     if rate <= 2.0 * frequency:
         raise ValueError(f"rate: expected more than 2·frequency = {2 * frequency} Hz, got {rate}")
     as_choice(decay, "decay", ("linear", "exponential"))
-    pattern = as_array(pattern, "pattern", shape=(6,))
+    pattern = as_array(pattern, "pattern")
+    if pattern.ndim != 1 or pattern.size < 1:
+        raise ValueError(f"pattern: expected one value per coil (1-D), got shape "
+                         f"{pattern.shape}")
     ratio = as_positive(ratio, "ratio")
     if ratio >= 1.0:
         raise ValueError(f"ratio: expected 0 < ratio < 1, got {ratio}")
@@ -650,13 +704,13 @@ class HysteresisLoop:
 
     Attributes
     ----------
-    currents : ndarray (n, 6)
+    currents : ndarray (steps, n)
         Coil currents, A.
-    flux : ndarray (n, 6)
+    flux : ndarray (steps, n)
         Pole fluxes of the hysteretic model, Wb.
-    linear_flux : ndarray (n, 6)
+    linear_flux : ndarray (steps, n)
         T_I I, Wb.
-    equivalent_current : ndarray (n, 6)
+    equivalent_current : ndarray (steps, n)
         Per pole, the own-coil current giving the same linear flux,
         (T_I I)_i / ((N_c/ℜ_a) K_I[i, i]), A — the natural x axis of a pole's loop.
     """
@@ -674,7 +728,7 @@ def hysteresis_loop(magnetics: PoleMagnetics, currents, dt, reset=True) -> Hyste
     ----------
     magnetics : PoleMagnetics
         The model (its state is advanced).
-    currents : array (n, 6)
+    currents : array (steps, n)
         Coil currents, A.
     dt : float
         Step, s.

@@ -12,9 +12,11 @@ from __future__ import annotations
 import types
 
 import numba
+import numpy as np
 from numba.core.registry import CPUDispatcher
 
-from .plant import Twin, advance_kernel
+from .kernel import advance_kernel
+from .plant import Twin
 
 _MEMO: dict = {}
 
@@ -48,6 +50,9 @@ class ReferencePlant(Twin):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._kernel = pure_python(advance_kernel)
+        # interpreted code reads row 0 of the tables by attribute: pass recarray views
+        self._state_arg = self._state.view(np.recarray)
+        self._params_arg = self._params.view(np.recarray)
 
 
 __all__ = ["ReferencePlant", "pure_python", "numba"]

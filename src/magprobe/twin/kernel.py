@@ -1,0 +1,475 @@
+"""The compiled multi-rate stepping loop of the twin (numba, cached).
+
+:func:`advance_kernel` advances the twin's state record (see :mod:`.layout`) by a
+number of inner steps, in one of two modes:
+
+* **full** — at the inner rate: the drive (current set-points, a waveform table, or
+  the Hall PI), the first-order amplifiers, the pole magnetics (hysteresis + eddy lag
+  via :func:`.magnetics.magnetics_step`, or Φ = T_I I), the measurement-coil EMFs and
+  the Hall sensors (first-order, offset, white noise, one ADC sample per inner step).
+  Every ``block`` inner steps (and at every frame end) the bead takes one exact OU
+  step under the force of the block-averaged flux (:func:`_bead_piece`).
+* **fast** — no inner loop: amplifiers and Hall sensors are first order in closed
+  form over each bead step, Φ = T_I I; in Hall drive the PI loop is replaced by its
+  first-order closed-loop response per pole (τ = (1 + k_p g)/(k_i g)) and the coil
+  currents follow from the fluxes.  When T_I is singular (the nominal K_I = E − 11ᵀ/n
+  sends the common-mode current to zero flux) the currents are the minimum-norm
+  solution T_I⁺ Φ (the PI loops cannot observe the common mode, which therefore stays
+  at zero) and the flux is the part of the target the poles can carry, T_I T_I⁺ Φ.
+
+Everything is sized by the number of poles n = ``tmat.shape[0]``.  Random numbers come
+in as pre-drawn tables (:mod:`.streams`) whose read positions live in the state, so
+results do not depend on how the caller splits the run.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numba
+import numpy as np
+
+from ..field import force_point
+from . import camera as cam
+from . import electronics as el
+from .dynamics import contact_force, ou_coefficients, ou_step
+from .layout import STATUS_LEFT_REGION, STATUS_NONFINITE
+from .magnetics import magnetics_step
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring, ring_ok,
+                camn, dropu, pa, bb, ff, fc):
+    """One bead step of k inner steps under the force of the mean flux ``fbar`` (Wb)."""
+    dt = par.dt
+    h = k * dt
+    n0 = st.inner_steps - k
+    t0 = n0 * dt
+    m = par.frame_steps
+    pos0 = st.frame_pos - k          # inner steps into the frame at the step's start
+    # magnetic force at the step's start position (in {a}, then to {m})
+    r2 = 0.0
+    for a in range(3):
+        s = 0.0
+        for b in range(3):
+            s += rot[b, a] * st.position[b]
+        pa[a] = s
+        r2 += s * s
+    if not (r2 <= par.valid_radius * par.valid_radius):
+        st.status = STATUS_LEFT_REGION if r2 == r2 else STATUS_NONFINITE
+        return
+    force_point(pa, charges, fbar, par.susceptibility, par.saturation_moment, par.langevin_a,
+                par.langevin != 0, bb, ff)
+    di = st.frames - st.drag_frame0
+    if di < 0:
+        di = 0
+    if di > drags.shape[0] - 1:
+        di = drags.shape[0] - 1
+    pt = st.thermal_row
+    in_window = pos0 >= par.window_start
+    if h != st.ou_step or drags[di, 0] != st.ou_drag[0] or drags[di, 1] != st.ou_drag[1] \
+            or drags[di, 2] != st.ou_drag[2]:
+        for a in range(3):
+            ou_coefficients(drags[di, a], par.spring_k[a], h, par.kt,
+                            st.ou_coef[5 * a:5 * a + 5])
+            st.ou_drag[a] = drags[di, a]
+        st.ou_step = h
+    frozen = par.frozen != 0
+    # free step (magnetic + held external forces, spring exact)
+    for a in range(3):
+        fmag = 0.0
+        for b in range(3):
+            fmag += rot[a, b] * ff[b]
+        bb[a] = fmag                      # magnetic force in {m}
+    for a in range(3):
+        fmag = bb[a]
+        fext = par.force_const[a] + st.force_held[a]
+        for q in range(steps.shape[0]):
+            if t0 >= steps[q, 0]:
+                fext += steps[q, 1 + a]
+        p0 = st.position[a]
+        ftot = fmag + fext - par.spring_k[a] * (p0 - par.anchor[a])
+        fc[a] = ftot                      # total force at p0 without the contact
+        if frozen:
+            pa[a] = p0
+            ff[a] = p0
+        else:
+            p1, pbar = ou_step(p0, ftot, 0.0, 0.0, st.ou_coef, 5 * a, thermal[pt, 2 * a],
+                               thermal[pt, 2 * a + 1])
+            pa[a] = p1                    # pa, ff reused: end position and step average
+            ff[a] = pbar
+    if par.contact != 0 and not frozen:
+        # contact: if the bead touches the surface at the start, or would at the end of
+        # the free step, redo the step with the penalty force linearized at the start
+        # (local stiffness kc·n_a² per axis, integrated exactly by the OU step; the
+        # linear extension keeps stiff contacts stable at any step length)
+        kc = par.contact_k
+        x0 = par.contact_origin[0]
+        y0 = par.contact_origin[1]
+        dx = par.contact_spacing[0]
+        dy = par.contact_spacing[1]
+        p_start = np.empty(3)
+        f_c = np.empty(3)
+        for a in range(3):
+            p_start[a] = st.position[a]
+        c0, n0_, n1_, n2_, gap0 = contact_force(p_start, hmap, x0, y0, dx, dy, kc,
+                                                par.contact_radius, f_c)
+        use = c0 > 0.0
+        if not use:
+            c1, _, _, _, _ = contact_force(pa, hmap, x0, y0, dx, dy, kc, par.contact_radius,
+                                           f_c)
+            use = c1 > 0.0
+        if use:
+            kk0 = par.spring_k[0] + kc * n0_ * n0_
+            kk1 = par.spring_k[1] + kc * n1_ * n1_
+            kk2 = par.spring_k[2] + kc * n2_ * n2_
+            ck = st.contact_stiffness
+            cd = st.contact_drag
+            if h != st.contact_step or kk0 != ck[0] or kk1 != ck[1] or kk2 != ck[2] or \
+                    drags[di, 0] != cd[0] or drags[di, 1] != cd[1] or drags[di, 2] != cd[2]:
+                ck[0] = kk0
+                ck[1] = kk1
+                ck[2] = kk2
+                for a in range(3):
+                    ou_coefficients(drags[di, a], ck[a], h, par.kt,
+                                    st.contact_coef[5 * a:5 * a + 5])
+                    cd[a] = drags[di, a]
+                st.contact_step = h
+            f_c[0] = -kc * gap0 * n0_
+            f_c[1] = -kc * gap0 * n1_
+            f_c[2] = -kc * gap0 * n2_
+            for a in range(3):
+                p1, pbar = ou_step(p_start[a], fc[a] + f_c[a], 0.0, 0.0, st.contact_coef,
+                                   5 * a, thermal[pt, 2 * a], thermal[pt, 2 * a + 1])
+                pa[a] = p1
+                ff[a] = pbar
+    for a in range(3):
+        st.position[a] = pa[a]
+        st.force_sum[a] += bb[a] * h
+        if in_window:
+            st.exposure_sum[a] += ff[a] * h
+    st.thermal_row = pt + 1
+    if not (math.isfinite(st.position[0]) and math.isfinite(st.position[1])
+            and math.isfinite(st.position[2])):
+        st.status = STATUS_NONFINITE
+        return
+    if st.frame_pos == m:
+        st.frame_pos = 0
+        pc = st.camera_row
+        if par.drop_probability > 0.0:  # the drop stream is only consumed when drops can occur
+            pd = st.drop_row
+            u_drop = dropu[pd]
+            st.drop_row = pd + 1
+        else:
+            u_drop = 1.0
+        cam.finish_frame(st.frames, st.exposure_sum, st.last_position, par.window_time,
+                         par.camera_sigma, camn, pc, u_drop, par.drop_probability, ring,
+                         ring_ok)
+        st.camera_row = pc + 1
+        st.frames += 1
+        period = m * dt
+        for a in range(3):
+            st.force_last[a] = st.force_sum[a] / period
+            st.force_sum[a] = 0.0
+            st.exposure_sum[a] = 0.0
+
+
+@numba.njit(cache=True)
+def _cascade_factor(tau_s, tau_h, h, es, eh):
+    """A with y(h) = xa + xc·A + (y0 − xa)·e^{−h/τ_h} for the input xa + xc e^{−t/τ_s}."""
+    if abs(tau_s - tau_h) < 1e-9 * tau_h:
+        return (h / tau_h) * eh
+    return tau_s / (tau_s - tau_h) * (es - eh)
+
+
+@numba.njit(cache=True)
+def _fast_coefs(h, tau_a, tau_h, taucl, out):
+    """Closed-form factors of the fast mode for a piece of length h.
+
+    out[0:4]: amplifier decay, its step average, Hall decay, amplifier→Hall cascade;
+    then per pole i, out[4 + 3i : 7 + 3i]: the same three for the Hall closed loop τ_i.
+    """
+    ea = math.exp(-h / tau_a)
+    eh = math.exp(-h / tau_h)
+    out[0] = ea
+    out[1] = tau_a * (-math.expm1(-h / tau_a)) / h
+    out[2] = eh
+    out[3] = _cascade_factor(tau_a, tau_h, h, ea, eh)
+    for i in range(taucl.shape[0]):
+        tc = taucl[i]
+        e = math.exp(-h / tc)
+        out[4 + 3 * i] = e
+        out[5 + 3 * i] = tc * (-math.expm1(-h / tc)) / h
+        out[6 + 3 * i] = _cascade_factor(tc, tau_h, h, e, eh)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, mstate, mparams,
+                  thermal, camn, halln, dropu, ring, ring_ok, wave):
+    """Full mode: the inner loop at the inner rate (see the module docstring)."""
+    npl = tmat.shape[0]
+    dt = par.dt
+    bsz = par.block
+    m = par.frame_steps
+    pa = np.empty(3)
+    bb = np.empty(3)
+    ff = np.empty(3)
+    fc = np.empty(3)
+    fbar = np.empty(npl)
+    fnew = np.empty(npl)
+    cur = np.empty(npl)
+    a_amp = -math.expm1(-dt / par.tau_amplifier)
+    a_h = -math.expm1(-dt / par.tau_hall)
+    emf_gain = -par.coil_turns / dt
+    hsig = par.hall_sigma
+    lim = par.current_limit
+    inv_dh = np.empty(npl)
+    for i in range(npl):
+        inv_dh[i] = 1.0 / par.hall_gain[i]
+    acc = 0
+    for j in range(n_steps):
+        # --- drive and amplifiers
+        for i in range(npl):
+            if par.wave != 0:
+                icmd = el.quantize(wave[j, i], par.dac_step)
+                if icmd > lim:
+                    icmd = lim
+                elif icmd < -lim:
+                    icmd = -lim
+            elif par.hall_drive != 0:
+                err = st.setpoint[i] - st.hall_voltage[i]
+                u, xi = el.pi_step(err, st.pi_integral[i], par.kp[i], par.ki[i], dt, lim)
+                st.pi_integral[i] = xi
+                icmd = el.quantize(u, par.dac_step)
+            else:
+                icmd = st.setpoint[i]
+            st.currents[i] += a_amp * (icmd - st.currents[i])
+            cur[i] = st.currents[i]
+        # --- pole magnetics
+        if par.hysteresis != 0:
+            magnetics_step(mstate, mparams, cur, dt, fnew)
+        else:
+            for i in range(npl):
+                s = 0.0
+                for q in range(npl):
+                    s += tmat[i, q] * cur[q]
+                fnew[i] = s
+        # --- coils, Hall sensors
+        ph = st.hall_row
+        for i in range(npl):
+            st.emf[i] = emf_gain * (fnew[i] - st.flux[i])
+            st.flux[i] = fnew[i]
+            st.hall_filtered[i] += a_h * (fnew[i] * inv_dh[i] - st.hall_filtered[i])
+            st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] + hsig * halln[ph, i]
+            st.flux_sum[i] += fnew[i]
+        st.hall_row = ph + 1
+        st.inner_steps += 1
+        st.frame_pos += 1
+        st.block_pos += 1
+        acc += 1
+        end_blk = st.block_pos == bsz or st.frame_pos == m
+        if end_blk or j == n_steps - 1:
+            if end_blk:
+                st.block_pos = 0
+            k = acc
+            acc = 0
+            inv_k = 1.0 / k
+            for i in range(npl):
+                fbar[i] = st.flux_sum[i] * inv_k
+                st.flux_sum[i] = 0.0
+            _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring,
+                        ring_ok, camn, dropu, pa, bb, ff, fc)
+            if st.status != 0:
+                return
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _advance_fast(n_steps, st, par, tmat, tinv, charges, rot, drags, steps, hmap, thermal,
+                  camn, halln, dropu, ring, ring_ok):
+    """Fast mode: closed-form electronics per bead step (see the module docstring)."""
+    npl = tmat.shape[0]
+    dt = par.dt
+    bsz = par.block
+    m = par.frame_steps
+    pa = np.empty(3)
+    bb = np.empty(3)
+    ff = np.empty(3)
+    fc = np.empty(3)
+    fbar = np.empty(npl)
+    fnew = np.empty(npl)
+    tau_a = par.tau_amplifier
+    tau_h = par.tau_hall
+    lim = par.current_limit
+    remaining = n_steps
+    inv_tau_a = 1.0 / tau_a
+    inv_dh = np.empty(npl)
+    for i in range(npl):
+        inv_dh[i] = 1.0 / par.hall_gain[i]
+    cfull = np.empty(4 + 3 * npl)
+    cpart = np.empty(4 + 3 * npl)
+    _fast_coefs(bsz * dt, tau_a, tau_h, par.tau_closed, cfull)
+    while remaining > 0:
+        k = bsz - st.block_pos
+        if k > m - st.frame_pos:
+            k = m - st.frame_pos
+        if k > remaining:
+            k = remaining
+        h = k * dt
+        if k == bsz:
+            cf = cfull
+        else:
+            _fast_coefs(h, tau_a, tau_h, par.tau_closed, cpart)
+            cf = cpart
+        eh = cf[2]
+        if par.hall_drive == 0:
+            e = cf[0]
+            g = cf[1]
+            aa = cf[3]
+            # Φ = T_I I and the amplifiers are diagonal and linear, so every pole's flux
+            # relaxes like its current: Φ(t) = Φ_sp + (Φ0 − Φ_sp) e^{−t/τa}
+            for i in range(npl):
+                i0 = st.currents[i]
+                sp = st.setpoint[i]
+                st.currents[i] = sp + (i0 - sp) * e
+                phi0 = st.flux[i]
+                phisp = st.flux_setpoint[i]
+                dphi = phi0 - phisp
+                fnew_ = phisp + dphi * e
+                st.flux[i] = fnew_
+                fbar[i] = phisp + dphi * g
+                st.emf[i] = -par.coil_turns * (phisp - fnew_) * inv_tau_a
+                xa_ = phisp * inv_dh[i]
+                st.hall_filtered[i] = xa_ + dphi * inv_dh[i] * aa \
+                    + (st.hall_filtered[i] - xa_) * eh
+        else:
+            for i in range(npl):
+                tc = par.tau_closed[i]
+                e = cf[4 + 3 * i]
+                g = cf[5 + 3 * i]
+                aa = cf[6 + 3 * i]
+                phid = par.hall_gain[i] * (st.setpoint[i] - par.hall_offset[i])
+                phi0 = st.flux[i]
+                fnew[i] = phid + (phi0 - phid) * e
+                fbar[i] = phid + (phi0 - phid) * g
+                st.emf[i] = -par.coil_turns * (phid - fnew[i]) / tc
+                xa_ = phid * inv_dh[i]
+                st.hall_filtered[i] = xa_ + (phi0 - phid) * inv_dh[i] * aa \
+                    + (st.hall_filtered[i] - xa_) * eh
+            # coil currents that carry these fluxes (T_I⁻¹, or T_I⁺ when singular)
+            sat = False
+            for i in range(npl):
+                s = 0.0
+                for q in range(npl):
+                    s += tinv[i, q] * fnew[q]
+                if s > lim:
+                    s = lim
+                    sat = True
+                elif s < -lim:
+                    s = -lim
+                    sat = True
+                st.currents[i] = s
+            if sat or par.project != 0:
+                # the flux the (saturated or singular) poles actually carry
+                for i in range(npl):
+                    s = 0.0
+                    for q in range(npl):
+                        s += tmat[i, q] * st.currents[q]
+                    fnew[i] = s
+            for i in range(npl):
+                st.flux[i] = fnew[i]
+        ph = st.hall_row
+        for i in range(npl):
+            st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] \
+                + par.hall_sigma * halln[ph, i]
+        st.hall_row = ph + 1
+        st.inner_steps += k
+        st.frame_pos += k
+        st.block_pos += k
+        if st.block_pos == bsz or st.frame_pos == m:
+            st.block_pos = 0
+        remaining -= k
+        _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring,
+                    ring_ok, camn, dropu, pa, bb, ff, fc)
+        if st.status != 0:
+            return
+
+
+@numba.njit(cache=True, error_model="numpy")
+def advance_kernel(n_steps, state, params, tmat, tinv, charges, rot, drags, steps, hmap,
+                   mstate, mparams, thermal, camn, halln, dropu, ring, ring_ok, wave):
+    """Advance the twin by ``n_steps`` inner steps (``state`` updated in place).
+
+    Parameters
+    ----------
+    n_steps : int
+        Inner steps.
+    state, params : structured ndarray (1,)
+        State and parameters (:mod:`.layout`, sized by n = ``tmat.shape[0]``).
+    tmat : ndarray (n, n)
+        T_I, Wb/A.
+    tinv : ndarray (n, n)
+        T_I⁻¹ (or T_I⁺ when singular), A/Wb; used by the fast Hall drive.
+    charges : ndarray (n, 3)
+        Charge positions of the true actuator, m {a}.
+    rot : ndarray (3, 3)
+        p_m = rot p_a.
+    drags : ndarray (frames, 3)
+        Drag per frame from ``st.drag_frame0`` on (the last row is held), N·s/m.
+    steps : ndarray (k, 4)
+        Step forces (time s, force N {m}).
+    hmap : ndarray (nx, ny)
+        Surface height map, m.
+    mstate, mparams : ndarray
+        Packed pole magnetics (:meth:`.magnetics.PoleMagnetics.pack`).
+    thermal, camn, halln, dropu : ndarray
+        Pre-drawn random tables: (rows, 6), (rows, 3), (rows, n) normals, (rows,) uniforms.
+    ring, ring_ok : ndarray
+        Camera delivery ring (positions, m; ok flags).
+    wave : ndarray (n_steps, n)
+        Coil-current waveform, A (read when ``par.wave`` is set).
+    """
+    st = state[0]
+    par = params[0]
+    if par.fast == 0:
+        _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, mstate,
+                      mparams, thermal, camn, halln, dropu, ring, ring_ok, wave)
+    else:
+        _advance_fast(n_steps, st, par, tmat, tinv, charges, rot, drags, steps, hmap,
+                      thermal, camn, halln, dropu, ring, ring_ok)
+
+
+def _guard_stale_cache() -> None:
+    """Flush the on-disk numba cache of the stepping kernels when a module they call changed.
+
+    numba invalidates a cached function only when its own source file changes; the
+    kernels inline code from field.py, dynamics.py, electronics.py, camera.py,
+    magnetics.py and layout.py, so a digest of those files is kept next to the cache.
+    When the cache directory cannot be read or written, a ``RuntimeWarning`` says so
+    (a stale compiled kernel could then run).
+    """
+    import hashlib
+    from pathlib import Path
+
+    from .. import field as _field
+    from . import dynamics as _dyn
+    from . import layout as _layout
+    from . import magnetics as _mag
+    mods = (_field, _dyn, el, cam, _mag, _layout)
+    digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
+    kernels = (advance_kernel, _advance_full, _advance_fast)
+    try:
+        cache_dir = Path(advance_kernel._cache._cache_path)
+        stamp = cache_dir / "twin_kernel_deps.sha256"
+        if not stamp.is_file() or stamp.read_text() != digest:
+            for k in kernels:
+                k._cache.flush()
+            cache_dir.mkdir(parents=True, exist_ok=True)
+            stamp.write_text(digest)
+    except OSError as exc:
+        warnings.warn(f"magprobe.twin: could not check the numba cache of the twin kernel "
+                      f"({exc}); a kernel compiled from older sources may be used. Delete "
+                      f"the cache directory to be sure.", RuntimeWarning, stacklevel=2)
+
+
+_guard_stale_cache()
