@@ -1,4 +1,4 @@
-"""The digital twin of the hexapole (PHYSICS.md §7–9).
+"""The digital twin of a multipole magnetic tweezer (the seed's hexapole by default).
 
 One :class:`Twin` implements the plant contract (:class:`magprobe.plant.Plant`)::
 
@@ -10,15 +10,28 @@ One :class:`Twin` implements the plant contract (:class:`magprobe.plant.Plant`):
 
 Its truth differs from a controller's nominal model: measured K_I, a nonzero charge
 bias, a Langevin bead, hysteretic poles with an eddy lag (full mode), amplifier lag and
-saturation, Hall offsets and noise, a delayed exposure-averaged camera.  Modules:
-``config`` (TwinConfig), ``dynamics`` (exact OU bead steps, forces, drag schedules),
-``electronics`` (amplifier, Hall sensors, PI), ``camera``, ``magnetics`` (pole
-hysteresis), ``plant`` (the compiled multi-rate loop), ``reference`` (the same model
-as plain Python).
+saturation, Hall offsets and noise, a delayed exposure-averaged camera.  Any number
+of poles: everything is sized by ``config.actuator.n_poles``.  Modules: ``config``
+(TwinConfig and its sections, TOML), ``dynamics`` (exact OU bead steps, forces, drag
+schedules), ``electronics`` (amplifier, Hall sensors, PI), ``camera``, ``magnetics``
+(pole hysteresis), ``layout`` (the named state and parameter tables), ``kernel`` (the
+compiled multi-rate loop), ``streams`` (the random streams), ``plant`` (the
+:class:`Twin` wrapper), ``reference`` (the same model as plain Python).
 """
 
 from ..plant import Measurement
-from .config import TwinConfig, default_inner_rate, default_true_actuator
+from .config import (
+    AmplifierConfig,
+    CameraConfig,
+    FluidConfig,
+    HallConfig,
+    MagneticsConfig,
+    SimulationConfig,
+    SurfaceConfig,
+    TwinConfig,
+    default_inner_rate,
+    default_true_actuator,
+)
 from .dynamics import (
     ConstantForce,
     DragRamp,
@@ -33,6 +46,8 @@ from .magnetics import HysteresisParams, PoleMagnetics, degauss_waveform
 from .plant import Twin
 
 __all__ = [
+    "AmplifierConfig", "CameraConfig", "FluidConfig", "HallConfig", "MagneticsConfig",
+    "SimulationConfig", "SurfaceConfig",
     "ConstantForce", "DragRamp", "DragSteps", "ExternalForce", "ForceSum", "HysteresisParams",
     "Measurement", "PoleMagnetics", "SpringForce", "StepForce", "SurfaceContact",
     "Twin", "TwinConfig", "default_inner_rate", "default_true_actuator", "degauss_waveform",
