@@ -113,10 +113,11 @@ def cmd_simulate(args):
         res = run_loop(plant, PController(kp), allocator, traj,
                        args.duration, log=log, progress=True, desc="simulate",
                        max_input=model.input_limit)
-    std = res.error_std(min(0.5, args.duration / 2)) * 1e9
-    print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std "
-          f"{np.round(std, 2).tolist()} nm" + (f"; stopped: {res.stop_reason}"
-                                               if res.stopped else ""))
+    skip = min(0.5, args.duration / 2)
+    std = (f"{np.round(res.error_std(skip) * 1e9, 2).tolist()} nm"
+           if np.count_nonzero(res.window(skip, None)) > 1 else "n/a (too few samples)")
+    print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std {std}"
+          + (f"; stopped: {res.stop_reason}" if res.stopped else ""))
     return 0
 
 

@@ -23,9 +23,10 @@ min_{c·d = 1} λ_max(Σ c_k M_k) is ≤ 0.  A quadrupole (poles in one plane) h
 that plane, so any force with a z component is unreachable there (and off the plane
 only forces toward it are, or nearly: pushing away needs thousands of amperes).  When
 the KKT solve fails, the allocator computes this dual value; if it is ≤ 0, or its
-bound |u|² ≥ |F_d|/(s·value) (s = max|M|) exceeds (10·limit)²·n, it raises
-:class:`UnreachableForceError` (a ``ValueError``: the control loop flags the sample
-INFEASIBLE and stops) instead of returning a wrong answer.
+bound |u|² ≥ |F_d|/(s·value) (s = max|M|) exceeds n·limit² (so every solution has
+some |u_i| above the limit), it raises :class:`UnreachableForceError` (a
+``ValueError``: the control loop flags the sample INFEASIBLE and stops) instead of
+returning a wrong answer.
 """
 
 from __future__ import annotations
@@ -43,8 +44,8 @@ from ._base import (
 )
 
 #: A failed case counts as unreachable when the dual bound on the least |u| exceeds
-#: this multiple of the input limit times √n.
-UNREACHABLE_FACTOR = 10.0
+#: this multiple of the input limit times √n (1: every solution breaks the limit).
+UNREACHABLE_FACTOR = 1.0
 
 
 class UnreachableForceError(ValueError):
