@@ -39,7 +39,10 @@ def cmd_summary(args):
 def cmd_run(args):
     from .experiments.pipeline import STAGES, run_all
     if args.config is not None:
-        _load_actuator(args.config)                 # validate before any work
+        n = _load_actuator(args.config).n_poles     # validate before any work
+        if n != 6:
+            raise CLIError(f"--config: the seed's experiments need a six-pole actuator, got "
+                           f"{n} poles; use `magprobe simulate --config` for other actuators")
     stages = None
     if args.stages:
         stages = [s.strip() for s in args.stages.split(",") if s.strip()]

@@ -27,6 +27,7 @@ _GAP_FLOOR = 1e-6       # eigen-gap floor in the dual Hessian (scaled units)
 _CERT_GRAD = 1e-11      # dual gradient below which the top eigenvector is feasible
 _CERT_GAP = 1e-6        # and the top eigenvalue counts as simple
 _KKT_TOL = 1e-13        # KKT residual (scaled units) at which Newton stops
+_REG = 1e-12            # multiplier-block regularization of the fallback Newton
 
 
 @numba.njit(cache=True)
@@ -323,8 +324,13 @@ def _kkt_residual(m, f, u, lam, r):
 
 
 @numba.njit(cache=True)
-def kkt_newton(m, f, u0, lam0, maxit):
-    """Damped Newton on the KKT system; returns (u, λ, residual)."""
+def kkt_newton(m, f, u0, lam0, maxit, reg=0.0):
+    """Damped Newton on the KKT system; returns (u, λ, residual).
+
+    ``reg`` > 0 puts −reg on the multiplier block of the Newton matrix, so that a
+    constraint with M_k = 0 (a quadrupole's M_z in its plane) leaves the step defined;
+    the residual and hence the solution are those of the unregularized system.
+    """
     n = u0.shape[0]
     u = u0.copy()
     lam = lam0.copy()
@@ -346,6 +352,8 @@ def kkt_newton(m, f, u0, lam0, maxit):
         for k in range(3):
             for q in range(3):
                 jac[n + k, n + q] = 0.0
+            if reg != 0.0:
+                jac[n + k, n + k] = -reg
         step, det_ok = solve_dense(jac, -r)
         if not det_ok or not np.all(np.isfinite(step)):
             break
@@ -413,8 +421,9 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
             if nn < best_n:
                 best_u, best_l, best_n, best_r = u, lam, nn, res
     if best_n == np.inf:
-        # no start in the top eigenspace converged (seen with four poles off their
-        # plane): widen the starts to every pair of eigenvectors (failure path only)
+        # no start in the top eigenspace converged (seen with four poles: M_z = 0 in
+        # their plane, tiny near it): widen the starts to every pair of eigenvectors and
+        # regularize the Newton matrix (failure path only: other results are unchanged)
         for i in range(n):
             for j in range(i + 1, n):
                 for ia in range(n_angles):
@@ -425,7 +434,7 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
                         tv += d[k] * _quad(vs, m[k])
                     if tv <= 1e-12:
                         continue
-                    u, lam, res = kkt_newton(m, d, vs / np.sqrt(tv), lam0, maxit)
+                    u, lam, res = kkt_newton(m, d, vs / np.sqrt(tv), lam0, maxit, _REG)
                     if res < 1e-10:
                         nn = _dot(u, u)
                         if nn < best_n:
