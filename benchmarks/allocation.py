@@ -2,6 +2,7 @@
 compact model throughput (Python/numba and generated C).  Prints JSON.
 
     PYTHONPATH=src python benchmarks/allocation.py [--quick] [--cases N] [--table T.npz]
+                                                   [--actuator hexapole|octupole]
 
 Baselines (same cases, same run): ``scipy.optimize.minimize(method="SLSQP")`` from one
 random start (what a user would reach for) and from 8 random starts (what it takes
@@ -34,7 +35,7 @@ DRIVER = r"""
 int main(int argc, char **argv) {
     int n = atoi(argv[1]), reps = atoi(argv[2]), k, r, bad = 0;
     double *p = malloc(sizeof(double) * 3 * n), *f = malloc(sizeof(double) * 3 * n);
-    double *u = malloc(sizeof(double) * 6 * n), acc = 0.0;
+    double *u = malloc(sizeof(double) * MPC_N_INPUTS * n), acc = 0.0;
     struct timespec t0, t1;
     srand(1);
     for (k = 0; k < 3 * n; ++k) {
@@ -42,7 +43,10 @@ int main(int argc, char **argv) {
         f[k] = 1e-11 * (2.0 * rand() / RAND_MAX - 1.0);
     }
     clock_gettime(CLOCK_MONOTONIC, &t0);
-    for (r = 0; r < reps; ++r) { bad += mpc_solve_batch(n, p, f, u); acc += u[r % (6 * n)]; }
+    for (r = 0; r < reps; ++r) {
+        bad += mpc_solve_batch(n, p, f, u);
+        acc += u[r % (MPC_N_INPUTS * n)];
+    }
     clock_gettime(CLOCK_MONOTONIC, &t1);
     printf("%.6f %d %g\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec))
            / ((double)n * reps), bad, acc);
@@ -67,15 +71,18 @@ def main(argv=None):
     ap.add_argument("--cases", type=int, default=None, help="cases (default 1000; quick 100)")
     ap.add_argument("--table", default=None, help="a saved CompactAllocator table (.npz)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--actuator", choices=("hexapole", "octupole"), default="hexapole",
+                    help="actuator preset (default the seed's hexapole)")
     args = ap.parse_args(argv)
     n = args.cases or (100 if args.quick else 1000)
     rng = np.random.default_rng(args.seed)
-    model = mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
+    model = mp.ForceModel(mp.Actuator.preset(args.actuator), mp.Bead.m450())
+    k = model.n_poles
     p = rng.uniform(-45e-6, 45e-6, (n, 3))
     d = rng.normal(size=(n, 3))
     f = 10e-12 * d / np.linalg.norm(d, axis=1, keepdims=True)
     m = model.quadratic_form(p)
-    out = {"cases": n, "seed": args.seed}
+    out = {"cases": n, "seed": args.seed, "actuator": args.actuator, "n_poles": k}
 
     # ---------------------------------------------------------------- exact allocator
     alloc = OptimalAllocator(model)
@@ -94,10 +101,10 @@ def main(argv=None):
     ferr_ex = np.linalg.norm(model.force(p, u_ex) - f, axis=1) / 10e-12
 
     # ---------------------------------------------------------------- SLSQP
-    u1 = np.empty((n, 6))
+    u1 = np.empty((n, k))
     lat_s = []
     for i in range(n):
-        x0 = rng.normal(size=6)
+        x0 = rng.normal(size=k)
         t0 = time.perf_counter()
         u1[i] = slsqp(m[i], f[i], x0)
         lat_s.append(time.perf_counter() - t0)
@@ -107,7 +114,7 @@ def main(argv=None):
     best_multi = np.full(n, np.inf)
     for i in range(n_multi):
         for _ in range(8):
-            x = slsqp(m[i], f[i], rng.normal(size=6))
+            x = slsqp(m[i], f[i], rng.normal(size=k))
             e = np.linalg.norm(np.einsum("a,kab,b->k", x, m[i], x) - f[i]) / 10e-12
             if e < 1e-7:
                 best_multi[i] = min(best_multi[i], x @ x)

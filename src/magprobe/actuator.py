@@ -2,10 +2,10 @@
 
 An actuator has ``n_poles`` poles (n ≥ 2); every array is shaped by n.  Three presets:
 
-* :meth:`Actuator.hexapole` — the seed's six poles along ±x, ±y, ±z (Rodríguez, "Three-
-  dimensional motion control and dynamic force sensing of a magnetically propelled
-  micro particle using a hexapole magnetic actuator", Ohio State University, 2016,
-  ch. 2 and 4);
+* :meth:`Actuator.hexapole` — the six poles along ±x, ±y, ±z of F. Long, "Three-
+  Dimensional Motion Control and Dynamic Force Sensing of a Magnetically Propelled
+  Micro Particle Using a Hexapole Magnetic Actuator", PhD dissertation, The Ohio State
+  University, 2016, ch. 2 (geometry, point charges, K_I) and ch. 4 (Hall sensing);
 * :meth:`Actuator.octupole` — eight poles at the cube corners ρ(±1, ±1, ±1)/√3;
 * :meth:`Actuator.quadrupole` — four poles in the x–y plane (±x, ±y): a planar
   actuator that cannot push along z at the centre.

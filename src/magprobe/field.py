@@ -3,14 +3,15 @@
 No validation happens here: these are the inner kernels that the validated layer
 (:mod:`magprobe.force`) and the compiled loops call.  Every function broadcasts
 over leading axes: positions ``p`` are ``(..., 3)``, charge positions ``charges``
-are ``(..., 6, 3)`` (usually ``(6, 3)``), fluxes ``flux`` are ``(..., 6)``.
+are ``(..., n, 3)`` (usually ``(n, 3)``; n = 6 for the hexapole), fluxes ``flux`` are
+``(..., n)``.
 
 Units: positions in m, flux in Wb, field in T.  A pole carrying flux Φ_i behaves
 as a magnetic charge q_i = Φ_i/μ0 at ``charges[i]``, so
 
     B(p) = (1/4π) Σ_i Φ_i (p − c_i)/|p − c_i|³ = S(p) Φ,
 
-with the 3×6 *distribution matrix* S (units 1/m²).  In the dissertation's
+with the 3×n *distribution matrix* S (units 1/m²).  In the dissertation's
 normalized coordinates (p̂ = p/ρ) the same kernel gives the charge-bead matrix
 R̂ = 4π ρ² S, and L̂_k = ∂(R̂ᵀR̂)/∂p̂_k.
 """
@@ -31,9 +32,9 @@ def charge_positions(rho, directions, bias=None):
     ----------
     rho : float
         Charge distance from the centre, m.
-    directions : array (6, 3)
+    directions : array (n, 3)
         Unit pole directions.
-    bias : array (6, 3), optional
+    bias : array (n, 3), optional
         Per-charge bias vectors, m.
     """
     c = rho * np.asarray(directions, dtype=float)
@@ -43,37 +44,37 @@ def charge_positions(rho, directions, bias=None):
 
 
 def _separation(p, charges):
-    r = np.asarray(p, dtype=float)[..., None, :] - charges          # (..., 6, 3)
+    r = np.asarray(p, dtype=float)[..., None, :] - charges          # (..., n, 3)
     d2 = np.einsum("...ij,...ij->...i", r, r)
     inv_d = 1.0 / np.sqrt(d2)
     return r, inv_d
 
 
 def distribution_matrix(p, charges):
-    """S(p), shape (..., 3, 6), such that B = S Φ (units 1/m² when p is in m)."""
+    """S(p), shape (..., 3, n), such that B = S Φ (units 1/m² when p is in m)."""
     r, inv_d = _separation(p, charges)
     return np.swapaxes(r * (inv_d**3)[..., None], -1, -2) / FOUR_PI
 
 
 def distribution_jacobian(p, charges):
-    """∂S_ai/∂p_b, shape (..., 3, 3, 6), symmetric and traceless in (a, b)."""
+    """∂S_ai/∂p_b, shape (..., 3, 3, n), symmetric and traceless in (a, b)."""
     r, inv_d = _separation(p, charges)
     i3 = inv_d**3
     i5 = inv_d**5
-    rr = r[..., :, None] * r[..., None, :]                            # (...,6,3,3)
+    rr = r[..., :, None] * r[..., None, :]                            # (...,n,3,3)
     t = _EYE3 * i3[..., None, None] - 3.0 * rr * i5[..., None, None]
     return np.moveaxis(t, -3, -1) / FOUR_PI
 
 
 def distribution_hessian(p, charges):
-    """∂²S_ai/∂p_b∂p_c, shape (..., 3, 3, 3, 6), fully symmetric in (a, b, c)."""
+    """∂²S_ai/∂p_b∂p_c, shape (..., 3, 3, 3, n), fully symmetric in (a, b, c)."""
     r, inv_d = _separation(p, charges)
     i5 = inv_d**5
     i7 = inv_d**7
     e = _EYE3
     d_r = (e[:, :, None] * r[..., None, None, :]
            + e[:, None, :] * r[..., None, :, None]
-           + e[None, :, :] * r[..., :, None, None])                   # (...,6,3,3,3)
+           + e[None, :, :] * r[..., :, None, None])                   # (...,n,3,3,3)
     rrr = r[..., :, None, None] * r[..., None, :, None] * r[..., None, None, :]
     t = -3.0 * d_r * i5[..., None, None, None] + 15.0 * rrr * i7[..., None, None, None]
     return np.moveaxis(t, -4, -1) / FOUR_PI
@@ -95,24 +96,24 @@ def field_hessian(p, charges, flux):
 
 
 def flux_gradient_matrices(p, charges):
-    """G_k = sym(Sᵀ ∂_k S), shape (..., 3, 6, 6), 1/m⁵.
+    """G_k = sym(Sᵀ ∂_k S), shape (..., 3, n, n), 1/m⁵.
 
     For a linear bead of susceptibility α (A·m²/T) the force is
     F_k = α Φᵀ G_k Φ = (α/2) ∂_k |B|².
     """
     s = distribution_matrix(p, charges)
-    ds = distribution_jacobian(p, charges)                            # (...,3a,3k,6)
+    ds = distribution_jacobian(p, charges)                            # (...,3a,3k,n)
     g = np.einsum("...ai,...akj->...kij", s, ds)
     return 0.5 * (g + np.swapaxes(g, -1, -2))
 
 
 def charge_bead_matrix(p_hat, charges_hat):
-    """R̂(p̂, ĉ), shape (..., 3, 6): column i is (p̂ − ĉ_i)/|p̂ − ĉ_i|³ (dimensionless)."""
+    """R̂(p̂, ĉ), shape (..., 3, n): column i is (p̂ − ĉ_i)/|p̂ − ĉ_i|³ (dimensionless)."""
     return FOUR_PI * distribution_matrix(p_hat, charges_hat)
 
 
 def gradient_matrices(p_hat, charges_hat):
-    """L̂_k(p̂) = ∂(R̂ᵀR̂)/∂p̂_k, shape (..., 3, 6, 6) (dimensionless, symmetric)."""
+    """L̂_k(p̂) = ∂(R̂ᵀR̂)/∂p̂_k, shape (..., 3, n, n) (dimensionless, symmetric)."""
     return 2.0 * FOUR_PI**2 * flux_gradient_matrices(p_hat, charges_hat)
 
 
@@ -232,7 +233,7 @@ def force_point(p, charges, flux, alpha, m_s, a, langevin_bead, out_b, out_f):
 
 @numba.njit(cache=True, parallel=False)
 def force_batch_compiled(p, charges, flux, alpha, m_s, a, langevin_bead):
-    """Compiled batch force: p (n, 3) m, flux (n, 6) Wb -> F (n, 3) N."""
+    """Compiled batch force: p (m, 3) m, flux (m, n) Wb -> F (m, 3) N (n charges)."""
     n = p.shape[0]
     out = np.empty((n, 3))
     bb = np.empty(3)
