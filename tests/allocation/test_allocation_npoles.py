@@ -59,10 +59,11 @@ def test_shapes_follow_n(name):
     np.testing.assert_allclose(lan.model.force(p, ul), f, rtol=0, atol=1e-9 * 10e-12)
     tr = OptimalAllocator(m).tracker("warm")
     assert tr.solve(p[0], f[0]).shape == (n,)
-    if n == 6:
-        assert ConstantConstraints(m).solve(p, f).shape == (5, 6)
+    if n >= 6:
+        assert ConstantConstraints(m).solve(p, f).shape == (5, n)
+        assert ConstantConstraints(m).c0.shape == (n // 2,)
     else:
-        with pytest.raises(ValueError, match="six poles in three opposite pairs"):
+        with pytest.raises(ValueError, match="2 pole pairs give constant constraints of rank"):
             ConstantConstraints(m)
 
 
@@ -203,3 +204,24 @@ def test_octupole_compact_and_c_export(tmp_path):
     assert bad == 0
     scale = np.max(np.abs(u), axis=1, keepdims=True)
     assert np.all(np.abs(out - u) <= 1e-9 * scale)
+
+
+def test_octupole_constant_constraints_exact_at_centre():
+    """Inversion swaps each opposite pair, so at the centre F is exactly bilinear in the
+    pair sums and differences: the linearized allocation has no error there, and it
+    never beats the optimum; off centre its error grows (the seed's baseline)."""
+    m = model_of("octupole")
+    cc, opt = ConstantConstraints(m), OptimalAllocator(m)
+    rng = np.random.default_rng(8)
+    d = rng.normal(size=(20, 3))
+    f = 10e-12 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    res = cc.solve_detailed(np.zeros(3), f)
+    np.testing.assert_array_less(res.force_error, 1e-12)
+    np.testing.assert_allclose(res.inputs[:, 0::2] + res.inputs[:, 1::2],
+                               np.broadcast_to(cc.c0, (20, 4)), rtol=1e-12)
+    assert np.all(np.linalg.norm(res.inputs, axis=1)
+                  >= np.linalg.norm(opt.solve(np.zeros(3), f), axis=1) * (1 - 1e-12))
+    off = cc.solve_detailed([20e-6, 0, 0], f).force_error
+    assert 1e-3 < np.max(off) < 0.2
+    exact = ConstantConstraints(m, exact=True).solve_detailed([20e-6, 0, 0], f)
+    np.testing.assert_array_less(exact.force_error, 1e-9)

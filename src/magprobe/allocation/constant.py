@@ -5,6 +5,12 @@ constant) and the pair differences δ = (u1−u2, u3−u4, u5−u6):
 
     [u1, u3, u5] = (c + δ)/2,   [u2, u4, u6] = (c − δ)/2,   |u|² = (|c|² + |δ|²)/2.
 
+Any actuator whose poles come in k opposite pairs (P1/P2, P3/P4, …: u_{2i} = −u_{2i+1}
+as directions) has the same parametrization with c, δ ∈ R^k.  Inversion p → −p swaps
+each pair, so at the centre uᵀM_k u is exactly bilinear in (c, δ): F = J_δ(c) δ.  With
+k = 4 (the octupole) J_δ is 3×4 and δ = J_δ⁺ F is the least-norm choice (least |u|
+for the given c); with k = 2 (the quadrupole) J_δ has rank 2 and the allocator refuses.
+
 At the centre of the nominal hexapole the force is exactly linear in δ,
 F = J_δ(c) δ with J_δ(c) = 2κ A(c) (Eq. 2.14).  Off-centre the force is linearized
 jointly in (p, δ) about (0, 0) (Eq. 3.1–3.3):
@@ -33,10 +39,28 @@ C0_DIRECTION = np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)
 #: Force magnitude for which the default c0 scale is chosen, N.
 C0_REFERENCE_FORCE = 10e-12
 
-_D = np.zeros((6, 3))
-for _k in range(3):
-    _D[2 * _k, _k] = 0.5
-    _D[2 * _k + 1, _k] = -0.5
+def pair_matrix(n: int) -> np.ndarray:
+    """D (n, n/2) with u = … + D δ: ∂u/∂δ for the pair layout (P1/P2, P3/P4, …)."""
+    d = np.zeros((n, n // 2))
+    for k in range(n // 2):
+        d[2 * k, k] = 0.5
+        d[2 * k + 1, k] = -0.5
+    return d
+
+
+_D = pair_matrix(6)
+
+
+def check_pairs(model) -> int:
+    """Number of opposite pole pairs k of the model's actuator (P1/P2, P3/P4, … must be
+    antiparallel); raises ``ValueError`` otherwise."""
+    d = model.actuator.directions
+    n = model.n_poles
+    if n % 2 or not np.allclose(d[0::2], -d[1::2], atol=1e-9):
+        raise ValueError(f"model: constant-constraint allocation needs the poles in opposite "
+                         f"pairs (P1/P2, P3/P4, …), got {n} poles not paired that way — use "
+                         "OptimalAllocator")
+    return n // 2
 
 
 def check_hexapole_pairs(model):
@@ -50,25 +74,37 @@ def check_hexapole_pairs(model):
 
 
 def inputs_from_constraints(c, delta):
-    """u (..., 6) from pair sums c (..., 3) and pair differences δ (..., 3)."""
+    """u (..., 2k) from pair sums c (..., k) and pair differences δ (..., k) (k = 3 for
+    the hexapole)."""
     c = np.asarray(c, dtype=float)
     delta = np.asarray(delta, dtype=float)
     shape = np.broadcast_shapes(c.shape, delta.shape)
-    u = np.empty(shape[:-1] + (6,))
+    u = np.empty(shape[:-1] + (2 * shape[-1],))
     u[..., 0::2] = (c + delta) / 2.0
     u[..., 1::2] = (c - delta) / 2.0
     return u
 
 
 def _delta_jacobians(model):
-    """J_δ for unit pair sums: (3, 3, 3) with J_δ(c) = Σ_j c_j out[j]."""
+    """J_δ for unit pair sums: (k, 3, k) with J_δ(c) = Σ_j c_j out[j]."""
     zero = np.zeros(3)
-    out = np.empty((3, 3, 3))
-    for j in range(3):
-        u0 = inputs_from_constraints(np.eye(3)[j], np.zeros(3))
+    k = model.n_poles // 2
+    dm = _D if k == 3 else pair_matrix(2 * k)
+    out = np.empty((k, 3, k))
+    for j in range(k):
+        u0 = inputs_from_constraints(np.eye(k)[j], np.zeros(k))
         # ∂F/∂u is linear in u, so J_δ is linear in c.
-        out[j] = model.input_jacobian(zero, u0) @ _D
+        out[j] = model.input_jacobian(zero, u0) @ dm
     return out
+
+
+def _rms_delta(c_dir, jdu):
+    """rms over the three axes of |J_δ(ĉ)⁺ F| for unit forces (inf when rank < 3)."""
+    jd = np.einsum("j,jab->ab", c_dir, jdu)
+    sv = np.linalg.svd(jd, compute_uv=False)
+    if sv[-1] <= 1e-12 * sv[0]:
+        return np.inf
+    return float(np.sqrt(np.mean(np.sum(np.linalg.pinv(jd) ** 2, axis=0))))
 
 
 def default_c0(model) -> np.ndarray:
@@ -77,12 +113,34 @@ def default_c0(model) -> np.ndarray:
     The scale s minimizes the mean |u|² of a 10 pN force along the three axes at the
     centre: |u|² = (s² + |δ₁|²/s²)/2 with δ₁ = J_δ(ĉ)⁻¹ F, so s² = rms |δ₁|.  For the
     nominal hexapole (currents, M-450, linear bead) this gives s ≈ 0.685 A, i.e.
-    c0 ≈ (0.280, 0.280, −0.559) A.
+    c0 ≈ (0.280, 0.280, −0.559) A.  For k ≠ 3 pole pairs (the octupole: k = 4) the
+    direction ĉ is the one that minimizes that mean |u|² too (δ₁ = J_δ(ĉ)⁺ F).
     """
-    jd = np.einsum("j,jab->ab", C0_DIRECTION, _delta_jacobians(model))
-    d1 = np.linalg.solve(jd, C0_REFERENCE_FORCE * np.eye(3))          # columns: δ₁ per axis
-    s = np.sqrt(np.sqrt(np.mean(np.sum(d1**2, axis=0))))
-    return s * C0_DIRECTION
+    k = check_pairs(model)
+    if k == 3:
+        jd = np.einsum("j,jab->ab", C0_DIRECTION, _delta_jacobians(model))
+        d1 = np.linalg.solve(jd, C0_REFERENCE_FORCE * np.eye(3))      # columns: δ₁ per axis
+        s = np.sqrt(np.sqrt(np.mean(np.sum(d1**2, axis=0))))
+        return s * C0_DIRECTION
+    # other pair counts: the direction ĉ minimizing the same mean |u|² (Nelder–Mead from
+    # fixed starts, deterministic), then the scale as above
+    jdu = _delta_jacobians(model)
+    if k < 3:
+        raise ValueError(f"model: {k} pole pairs give constant constraints of rank < 3 "
+                         "(forces along one axis are not reachable) — use OptimalAllocator")
+
+    def cost(x):
+        return _rms_delta(x / np.linalg.norm(x), jdu)
+    starts = [np.roll(np.r_[1.0, 1.0, -2.0, np.zeros(k - 3)], i) for i in range(k)]
+    starts += [np.r_[1.0, -1.0, 1.0, -1.0, np.zeros(k - 4)]] if k >= 4 else []
+    best = min((minimize(cost, x0, method="Nelder-Mead",
+                         options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 4000})
+                for x0 in starts), key=lambda r: r.fun)
+    if not np.isfinite(best.fun):
+        raise ValueError("model: no pair sums make J_δ(c) of rank 3 — use OptimalAllocator")
+    c_dir = best.x / np.linalg.norm(best.x)
+    c_dir = c_dir if c_dir[np.argmax(np.abs(c_dir))] > 0 else -c_dir
+    return np.sqrt(C0_REFERENCE_FORCE * best.fun) * c_dir
 
 
 class ConstantConstraints:
@@ -92,9 +150,9 @@ class ConstantConstraints:
     ----------
     model : ForceModel
         Any force model (the linearization uses its Jacobians at the centre).
-    c0 : array (3,), optional
-        Pair sums (u1+u2, u3+u4, u5+u6), A (or V for a Hall model).  Default:
-        :func:`default_c0` ∝ (1, 1, −2).
+    c0 : array (k,), optional
+        Pair sums (u1+u2, u3+u4, …), A (or V for a Hall model); k = n/2 pole pairs.
+        Default: :func:`default_c0` (∝ (1, 1, −2) for the hexapole).
     exact : bool
         Solve the constant-constraint force equation exactly by Newton instead of
         the linearized Eq. 3.1–3.3 (default False, the seed's method).
@@ -104,26 +162,28 @@ class ConstantConstraints:
 
     def __init__(self, model, c0=None, exact: bool = False, limit=None):
         self.model = check_model(model)
-        check_hexapole_pairs(self.model)
-        self.c0 = default_c0(model) if c0 is None else as_array(c0, "c0", shape=(3,))
+        k = check_pairs(self.model)
+        self.c0 = default_c0(model) if c0 is None else as_array(c0, "c0", shape=(k,))
+        self._dm = _D if k == 3 else pair_matrix(2 * k)
         self.exact = bool(exact)
         self.limit = model.input_limit if limit is None else as_positive(limit, "limit")
         zero = np.zeros(3)
-        self.u0 = inputs_from_constraints(self.c0, zero)
+        self.u0 = inputs_from_constraints(self.c0, np.zeros(k))
         self.f0 = model.force(zero, self.u0)
-        self.j_delta = model.input_jacobian(zero, self.u0) @ _D
+        self.j_delta = model.input_jacobian(zero, self.u0) @ self._dm
         self.j_p = model.position_jacobian(zero, self.u0)
         if np.linalg.cond(self.j_delta) > 1e12:
             raise ValueError(f"c0: J_δ(c0) is singular for c0 = {self.c0.tolist()} (A(c) must "
                              "be invertible: no two equal pair sums cancelling)")
-        self._jd_inv = np.linalg.inv(self.j_delta)
+        # k = 3: the inverse (the seed's method); k > 3: the least-norm δ
+        self._jd_inv = np.linalg.inv(self.j_delta) if k == 3 else np.linalg.pinv(self.j_delta)
 
     def __repr__(self):
         return f"ConstantConstraints(c0={self.c0.tolist()}, exact={self.exact})"
 
     def kappa(self) -> float:
         """κ = F_x(u = e_1)/4 at the centre, N/A² (Eq. 2.14; model frame x)."""
-        return float(self.model.force(np.zeros(3), np.eye(6)[0])[0] / 4.0)
+        return float(self.model.force(np.zeros(3), np.eye(self.model.n_poles)[0])[0] / 4.0)
 
     def _delta(self, pm, f):
         delta = (f - self.f0 - pm @ self.j_p.T) @ self._jd_inv.T
@@ -135,14 +195,16 @@ class ConstantConstraints:
             if np.all(np.linalg.norm(r, axis=1) <= 1e-13 * np.maximum(
                     np.linalg.norm(f, axis=1), 1e-15)):
                 break
-            jac = self.model.input_jacobian(pm, u) @ _D
-            delta = delta - np.linalg.solve(jac, r[..., None])[..., 0]
+            jac = self.model.input_jacobian(pm, u) @ self._dm
+            step = (np.linalg.solve(jac, r[..., None]) if jac.shape[-1] == 3
+                    else np.linalg.pinv(jac) @ r[..., None])             # least-norm step
+            delta = delta - step[..., 0]
         u = inputs_from_constraints(self.c0, delta)
         err = relative_force_error(self.model.force(pm, u), f)
         return delta, ~(err < 1e-9)
 
     def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False):
-        """Inputs (..., 6) for the desired force (zero force → zero inputs).
+        """Inputs (..., n) for the desired force (zero force → zero inputs).
 
         Parameters
         ----------
@@ -159,7 +221,7 @@ class ConstantConstraints:
         u[~np.any(f != 0, axis=1)] = 0.0
         u_out, feasible, saturated = apply_limit(u, self.limit, saturate)
         if not full_output:
-            return u_out.reshape(shape + (6,))
+            return u_out.reshape(shape + (self.model.n_poles,))
         return AllocationResult.build(self.model, pm, u_out, f, feasible, saturated,
                                       self.limit, shape,
                                       extra={"delta": delta, "newton_failed": failed})

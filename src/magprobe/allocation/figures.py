@@ -25,6 +25,17 @@ def _color(i: int) -> str:
     return f"C{i % 10}"
 
 
+def _constant_or_none(model, c0=None):
+    """ConstantConstraints of the model, or None when its poles have no such
+    parametrization (not in opposite pairs, or fewer than three pairs)."""
+    try:
+        return ConstantConstraints(model, c0=c0)
+    except ValueError:
+        if c0 is not None:
+            raise
+        return None
+
+
 def _continuous(alloc, p, f):
     """Solve along a sweep keeping the ± branch of the previous point."""
     out = np.empty((len(f), alloc.model.n_poles))
@@ -37,8 +48,8 @@ def _continuous(alloc, p, f):
 
 def fig_currents_vs_orientation(model, magnitude: float = 10e-12, n: int = 73, c0=None):
     """Inputs per orientation at the centre: optimal (solid) vs constant constraints
-    (dashed; the hexapole only); left: θ from −90° to 90° at φ = 0; right: φ from −180°
-    to 180° at θ = 0.
+    (dashed; when the poles come in ≥ 3 opposite pairs); left: θ from −90° to 90° at
+    φ = 0; right: φ from −180° to 180° at θ = 0.
 
     Parameters
     ----------
@@ -54,7 +65,7 @@ def fig_currents_vs_orientation(model, magnitude: float = 10e-12, n: int = 73, c
     magnitude = as_positive(magnitude, "magnitude")
     n = as_int(n, "n", minimum=3)
     opt = OptimalAllocator(model)
-    cc = ConstantConstraints(model, c0=c0) if model.n_poles == 6 else None
+    cc = _constant_or_none(model, c0)
     sweeps = {"θ (deg), φ = 0": (np.linspace(-90, 90, n), lambda a: orientation_vectors(
         np.radians(a), 0.0)),
               "φ (deg), θ = 0": (np.linspace(-180, 180, n), lambda a: orientation_vectors(
@@ -153,7 +164,7 @@ def fig_envelopes(model, positions=((0, 0, 0), (20e-6, 0, 0), (40e-6, 0, 0)),
     d = np.zeros((n_directions, 3))
     d[:, ax_a], d[:, ax_b] = np.cos(ang), np.sin(ang)
     opt = OptimalAllocator(model)
-    cc = ConstantConstraints(model) if model.n_poles == 6 else None      # hexapole only
+    cc = _constant_or_none(model)
     positions = [as_array(p, "positions", shape=(3,)) for p in positions]
     fig = Figure(figsize=(4 * len(positions), 4 * len(limits)), constrained_layout=True)
     axes = np.atleast_2d(fig.subplots(len(limits), len(positions),
