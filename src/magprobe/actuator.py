@@ -1,4 +1,5 @@
-"""The actuator description: poles, charges, bias, flux matrix, Hall gains, frames, limits.
+"""The actuator description: poles, charges, bias, flux matrix, Hall gains, frames, limits
+(docs/physics.md §1–3).
 
 An actuator has ``n_poles`` poles (n ≥ 2); every array is shaped by n.  Three presets:
 
@@ -48,7 +49,7 @@ QUADRUPOLE_DIRECTIONS = HEXAPOLE_DIRECTIONS[:4].copy()
 #: hexapole's defaults, about 2 V on a sensor at the 3 A current limit.
 UNIFORM_HALL_GAIN = 1.50e-7
 
-#: Yoke ring order (1-based pole numbers) read off the measured coupling (PHYSICS.md §1).
+#: Yoke ring order (1-based pole numbers) read off the measured coupling (docs/physics.md §1).
 RING_ORDER = (1, 4, 6, 2, 3, 5)
 #: Lower (1, 3, 6) and upper (2, 4, 5) poles, 1-based.
 LOWER_POLES = (1, 3, 6)

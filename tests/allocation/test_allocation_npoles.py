@@ -98,7 +98,7 @@ def test_single_coil_force_at_centre_analytic(name):
              * (u1 - s @ u1 / n))
     np.testing.assert_allclose(m.force(np.zeros(3), i), f_exp, rtol=1e-12, atol=1e-27)
     # the returned flux cancels at the centre (Σ u_i = 0), so every preset gives the
-    # seed's |B| ≈ 109 G per ampere (PHYSICS.md §5 magnitudes)
+    # seed's |B| ≈ 109 G per ampere (docs/physics.md §5 magnitudes)
     assert np.linalg.norm(b) * 1e4 == pytest.approx(109.2, rel=2e-3)
 
 
