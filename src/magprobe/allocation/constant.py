@@ -129,18 +129,21 @@ def default_c0(model) -> np.ndarray:
         raise ValueError(f"model: {k} pole pairs give constant constraints of rank < 3 "
                          "(forces along one axis are not reachable) — use OptimalAllocator")
 
-    def cost(x):
-        return _rms_delta(x / np.linalg.norm(x), jdu)
     starts = [np.roll(np.r_[1.0, 1.0, -2.0, np.zeros(k - 3)], i) for i in range(k)]
     starts += [np.r_[1.0, -1.0, 1.0, -1.0, np.zeros(k - 4)]] if k >= 4 else []
-    best = min((minimize(cost, x0, method="Nelder-Mead",
-                         options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 4000})
-                for x0 in starts), key=lambda r: r.fun)
-    if not np.isfinite(best.fun):
+    starts = [x / np.linalg.norm(x) for x in starts]
+    ref = min(_rms_delta(x, jdu) for x in starts)
+    if not np.isfinite(ref):
         raise ValueError("model: no pair sums make J_δ(c) of rank 3 — use OptimalAllocator")
+
+    def cost(x):        # scale-free cost, plus a term that keeps |x| near 1
+        return _rms_delta(x / np.linalg.norm(x), jdu) / ref + (x @ x - 1.0) ** 2
+    best = min((minimize(cost, x0, method="Nelder-Mead",
+                         options={"xatol": 1e-9, "fatol": 1e-13, "maxiter": 4000})
+                for x0 in starts), key=lambda r: r.fun)
     c_dir = best.x / np.linalg.norm(best.x)
     c_dir = c_dir if c_dir[np.argmax(np.abs(c_dir))] > 0 else -c_dir
-    return np.sqrt(C0_REFERENCE_FORCE * best.fun) * c_dir
+    return np.sqrt(C0_REFERENCE_FORCE * _rms_delta(c_dir, jdu)) * c_dir
 
 
 class ConstantConstraints:
