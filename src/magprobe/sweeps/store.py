@@ -1,0 +1,166 @@
+"""Where sweep results go: memory, or an HDF5 (netCDF-4) file xarray opens directly.
+
+The file holds the grid as coordinates (a product grid: one dimension per parameter; a
+list grid: a ``point`` dimension with the parameters as variables on it), one variable
+per output of ``fn`` with dimensions ``(*grid dims, <output>_0, <output>_1, ...)``, and
+``_done`` (1 where the point has been written).  Its ``magprobe_sweep`` attribute
+(JSON: grid and seed) identifies the sweep, so a re-run resumes only the same sweep.
+Open it with ``xarray.open_dataset(path, engine="h5netcdf")`` or
+:func:`magprobe.sweeps.open_sweep`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .grid import POINT_DIM, Grid
+
+DONE = "_done"
+FINGERPRINT = "magprobe_sweep"
+
+
+def output_dims(name: str, shape: tuple) -> tuple:
+    return tuple(f"{name}_{k}" for k in range(len(shape)))
+
+
+def fingerprint(grid: Grid, seed: int) -> str:
+    return json.dumps({"grid": grid.describe(), "seed": seed}, sort_keys=True)
+
+
+def _fill(dtype):
+    return np.nan if np.dtype(dtype).kind == "f" else 0
+
+
+class MemoryStore:
+    """Results kept in numpy arrays (``store=None``)."""
+
+    def __init__(self, grid: Grid, seed: int):
+        self.grid = grid
+        self.done = np.zeros(grid.size, dtype=bool)
+        self.outputs: dict[str, np.ndarray] = {}
+
+    def ensure_outputs(self, sample: dict) -> None:
+        """Allocate (or check against) the outputs of the first point seen."""
+        if not self.outputs:
+            for k, v in sample.items():
+                self.outputs[k] = np.full((self.grid.size, *v.shape), _fill(v.dtype),
+                                          dtype=v.dtype)
+            self._after_alloc()
+            return
+        if set(sample) != set(self.outputs):
+            raise ValueError(f"fn: expected the outputs {sorted(self.outputs)} at every "
+                             f"point, got {sorted(sample)}")
+        for k, v in sample.items():
+            ref = self.outputs[k]
+            if v.shape != ref.shape[1:] or v.dtype != ref.dtype:
+                raise ValueError(f"fn output {k!r}: expected shape {ref.shape[1:]} and dtype "
+                                 f"{ref.dtype} at every point, got {v.shape} {v.dtype}")
+
+    def _after_alloc(self):
+        pass
+
+    def write(self, index: int, outputs: dict) -> None:
+        self.ensure_outputs(outputs)
+        for k, v in outputs.items():
+            self.outputs[k][index] = v
+        self.done[index] = True
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class H5Store(MemoryStore):
+    """Results streamed into a netCDF-4/HDF5 file (resumable).
+
+    The arrays are mirrored in memory; each :meth:`write` also goes to the file and
+    :meth:`flush` makes it durable, so an interrupted sweep keeps its finished points.
+    """
+
+    def __init__(self, path, grid: Grid, seed: int):
+        import h5netcdf
+        super().__init__(grid, seed)
+        self.path = Path(path)
+        fp = fingerprint(grid, seed)
+        if self.path.exists():
+            self._f = h5netcdf.File(self.path, "a")
+            got = self._f.attrs.get(FINGERPRINT)
+            if got is None or json.loads(got) != json.loads(fp):
+                self._f.close()
+                raise ValueError(f"store: {self.path} holds a different sweep (grid or seed); "
+                                 f"expected {fp[:200]}, got {str(got)[:200]}; pass a new path")
+            self.done[:] = np.asarray(self._f.variables[DONE][...]).reshape(-1) != 0
+            for name, var in self._f.variables.items():
+                if name in self.grid.dims or name in self.grid.names or name == DONE:
+                    continue
+                data = np.asarray(var[...])
+                if var.attrs.get("dtype") == "bool":
+                    data = data.astype(bool)
+                self.outputs[name] = data.reshape(self.grid.size, *data.shape[len(grid.dims):])
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = f = h5netcdf.File(self.path, "w")
+        f.attrs[FINGERPRINT] = fp
+        for d, n in zip(grid.dims, grid.shape, strict=True):
+            f.dimensions[d] = n
+        if grid.product:
+            for name, axis in zip(grid.names, grid.axes, strict=True):
+                f.create_variable(name, (name,), **_coord_array(axis))
+        else:
+            f.create_variable(POINT_DIM, (POINT_DIM,), data=np.arange(grid.size))
+            for name in grid.names:
+                f.create_variable(name, (POINT_DIM,),
+                                  **_coord_array([p[name] for p in grid.points]))
+        v = f.create_variable(DONE, grid.dims, dtype="u1", data=np.zeros(grid.shape, "u1"))
+        v.attrs["long_name"] = "1 where the point has been computed"
+        v.attrs["dtype"] = "bool"
+        f.flush()
+
+    def _after_alloc(self):
+        f = self._f
+        for k, arr in self.outputs.items():
+            dims = output_dims(k, arr.shape[1:])
+            for d, n in zip(dims, arr.shape[1:], strict=True):
+                f.dimensions[d] = n
+            store_dtype = "u1" if arr.dtype == bool else arr.dtype
+            var = f.create_variable(k, self.grid.dims + dims, dtype=store_dtype,
+                                    fillvalue=_fill(arr.dtype) if arr.dtype.kind == "f" else None)
+            if arr.dtype == bool:
+                var.attrs["dtype"] = "bool"  # xarray decodes this back to bool
+
+    def write(self, index: int, outputs: dict) -> None:
+        super().write(index, outputs)
+        at = self.grid.index(index)
+        for k, v in outputs.items():
+            self._f.variables[k][at] = v.astype("u1") if v.dtype == bool else v
+        self._f.variables[DONE][at] = 1
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+def _coord_array(values):
+    import h5py
+    if any(isinstance(v, str) for v in values):
+        return {"data": np.array([str(v) for v in values], dtype=object), "dtype": h5py.string_dtype()}
+    return {"data": np.asarray(values)}
+
+
+def open_store(store, grid: Grid, seed: int) -> MemoryStore:
+    """A :class:`MemoryStore` (``store=None``) or an :class:`H5Store` at ``store``."""
+    if store is None:
+        return MemoryStore(grid, seed)
+    if not isinstance(store, (str, Path)):
+        raise TypeError(f"store: expected a path (str or Path) or None, "
+                        f"got {type(store).__name__}")
+    return H5Store(store, grid, seed)

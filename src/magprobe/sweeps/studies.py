@@ -1,0 +1,267 @@
+"""Built-in studies for :func:`magprobe.sweep` and ``magprobe sweep SPEC.toml``.
+
+Each study is a frozen dataclass whose instances are the sweep's ``fn(point, rng)``
+(picklable, so they run on Dask workers); its fields are the study's options.
+
+``stability_map``
+    P control of the twin at K_p = ``kp_fraction`` × πγ/(2τ_D) (per axis, τ_D the
+    twin's effective loop delay) for each ``delay_samples`` (camera delay, frames) and
+    ``camera_rate`` (Hz): trapping std, growth and stable/unstable against Eq. 3.8 and
+    the continuous-loop limit πγ/(2τ_D) (Dissertation §3, Eq. 3.8).
+``monte_carlo``
+    Repeated PSD calibrations (:func:`magprobe.experiments.psd_run.psd_calibration_run`)
+    over ``replica`` seeds: trapping std and the fit's relative errors of K_p, γ, τ_D.
+``force_envelope``
+    Largest force per direction (minimum, mean, maximum over directions) against the
+    ``current_limit`` (A) for the ``allocator`` ("optimal" or "constant").
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from .._validation import as_choice, as_int, as_positive
+
+
+def _twin_seed(rng) -> int:
+    return int(rng.integers(0, 2**63 - 1))
+
+
+@dataclass(frozen=True)
+class StabilityMap:
+    """Stability of the delayed P loop on the twin at one (K_p fraction, delay, rate).
+
+    Parameters
+    ----------
+    duration : float, s
+        Recorded time per point after ``settle``.
+    settle : float, s
+    mode : {"fast", "full"}
+        Twin mode (fast: closed-form electronics, no hysteresis).
+    controller : {"calibrated", "nominal"}
+        "calibrated": the allocator uses the twin's own (linear-bead, no-hysteresis)
+        force model, so the delivered stiffness equals the commanded K_p and Eq. 3.8
+        applies as is; "nominal": the seed's nominal camera-frame model (experiments/
+        common.py), whose force gain differs from the twin's — the boundary moves.
+    growth : float
+        A run counts as unstable when it stopped (escaped/diverged), when on some axis
+        the std of the second half of the record exceeds ``growth`` × that of the first,
+        or when on some axis the std exceeds ``amplitude`` × the Eq. 3.8 optimum (a
+        limit cycle held by the current limit).
+    amplitude : float
+
+    Point keys: ``kp_fraction`` (of πγ/(2τ_D)), ``delay_samples`` (int, frames),
+    ``camera_rate`` (Hz).
+    """
+
+    duration: float = 1.0
+    settle: float = 0.25
+    mode: str = "fast"
+    controller: str = "calibrated"
+    growth: float = 2.0
+    amplitude: float = 10.0
+
+    keys = ("kp_fraction", "delay_samples", "camera_rate")
+
+    def __post_init__(self):
+        as_positive(self.duration, "duration")
+        as_positive(self.settle, "settle", allow_zero=True)
+        as_choice(self.mode, "mode", {"fast", "full"})
+        as_choice(self.controller, "controller", {"calibrated", "nominal"})
+        if as_positive(self.growth, "growth") <= 1.0:
+            raise ValueError(f"growth: expected a ratio > 1, got {self.growth}")
+        if as_positive(self.amplitude, "amplitude") <= 1.0:
+            raise ValueError(f"amplitude: expected a ratio > 1, got {self.amplitude}")
+
+    def config(self, camera_rate, delay_samples):
+        """The twin configuration of one point (seed drags, linear bead, no hysteresis)."""
+        from ..actuator import Actuator
+        from ..bead import Bead
+        from ..twin import TwinConfig
+        kw = dict(mode=self.mode, camera_rate=float(camera_rate),
+                  camera_delay_samples=int(delay_samples), hysteresis=False)
+        if self.controller == "calibrated":
+            kw.update(magnetization="linear", bead=Bead.m450(),
+                      actuator=Actuator.hexapole(flux_matrix="measured"))
+        return TwinConfig.seed_1606(**kw)
+
+    def __call__(self, point, rng) -> dict:
+        from ..allocation import OptimalAllocator
+        from ..calibration.psd import closed_loop_variance, optimal_trapping, stability_limit
+        from ..control.controllers import PController
+        from ..control.loop import run_loop
+        from ..control.safety import SafetyMonitor
+        from ..experiments.common import controller_model
+        from ..force import ForceModel
+        from ..twin import Twin
+        frac = as_positive(point["kp_fraction"], "kp_fraction")
+        cfg = self.config(as_positive(point["camera_rate"], "camera_rate"),
+                          as_int(point["delay_samples"], "delay_samples", minimum=0))
+        plant = Twin(cfg, seed=_twin_seed(rng))
+        drag = np.asarray(cfg.true_drag, dtype=float)
+        delay = float(plant.effective_loop_delay())
+        limit = np.asarray(stability_limit(drag, delay), dtype=float)
+        kp = frac * limit
+        if self.controller == "calibrated":
+            tm = plant.true_model
+            model = ForceModel(tm.actuator, tm.bead, magnetization="linear",
+                               frame="measurement")
+        else:
+            model = controller_model()
+        res = run_loop(plant, PController(kp), OptimalAllocator(model).tracker(), np.zeros(3),
+                       self.settle + self.duration,
+                       safety=SafetyMonitor(max_radius=20e-6, max_error=3e-6,
+                                            error_samples=50),
+                       max_input=model.input_limit)
+        nan3 = np.full(3, np.nan)
+        if res.stopped:
+            std, growth = nan3, nan3
+        else:
+            x = res.position[res.window(self.settle)]
+            half = len(x) // 2
+            std = np.std(x, axis=0)
+            growth = np.std(x[half:], axis=0) / np.std(x[:half], axis=0)
+        _, std_min = optimal_trapping(drag, delay, cfg.temperature)
+        stable = bool(not res.stopped and np.all(growth < self.growth)
+                      and np.all(std < self.amplitude * std_min))
+        theory = (np.sqrt(closed_loop_variance(kp, drag, delay, cfg.temperature))
+                  if frac < 1.0 else nan3)
+        return {"delay": delay, "kp": kp, "limit_kp": limit, "std": std, "growth": growth,
+                "theory_std": theory, "theory_min_std": std_min, "stable": stable, "theory_stable": bool(frac < 1.0),
+                "stopped": bool(res.stopped)}
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """One PSD calibration run of the trapped bead per ``replica`` (a seed).
+
+    Parameters
+    ----------
+    duration : float, s
+        Trapping record per replica.
+    kp_fraction : float
+        K_p as a fraction of πγ/(2τ_D).
+    camera_rate : {1606, 200}
+        The seed setup (TwinConfig.seed_1606 or seed_200).
+    mode : {"fast", "full"}
+
+    Point keys: ``replica`` (any value; only its index seeds the run); optional
+    ``kp_fraction`` and ``camera_rate`` override the options.
+    """
+
+    duration: float = 10.0
+    kp_fraction: float = 0.45
+    camera_rate: float = 1606.0
+    mode: str = "fast"
+
+    keys = ("replica",)
+    optional_keys = ("kp_fraction", "camera_rate")
+
+    def __post_init__(self):
+        as_positive(self.duration, "duration")
+        as_positive(self.kp_fraction, "kp_fraction")
+        as_choice(self.mode, "mode", {"fast", "full"})
+        if float(self.camera_rate) not in (1606.0, 200.0):
+            raise ValueError(f"camera_rate: expected 1606 or 200 (the seed setups), "
+                             f"got {self.camera_rate}")
+
+    def __call__(self, point, rng) -> dict:
+        from ..experiments.psd_run import psd_calibration_run
+        from ..twin import TwinConfig
+        rate = float(point.get("camera_rate", self.camera_rate))
+        make = TwinConfig.seed_1606 if rate == 1606.0 else TwinConfig.seed_200
+        run = psd_calibration_run(make(mode=self.mode), duration=self.duration,
+                                  kp_fraction=float(point.get("kp_fraction",
+                                                              self.kp_fraction)),
+                                  seed=_twin_seed(rng))
+        err = run.relative_errors()
+        return {"std": np.std(run.positions, axis=0), "stiffness_error": err["stiffness"],
+                "drag_error": err["drag"], "delay_error": err["delay"],
+                "true_stiffness": run.true_stiffness, "true_delay": run.true_delay}
+
+
+def fibonacci_directions(n: int) -> np.ndarray:
+    """``n`` nearly uniform unit vectors (Fibonacci sphere), shape (n, 3)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = np.pi * (1.0 + 5**0.5) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+@dataclass(frozen=True)
+class ForceEnvelope:
+    """Largest force per direction at the centre for one current limit and allocator.
+
+    Parameters
+    ----------
+    n_directions : int
+        Directions on a Fibonacci sphere.
+
+    Point keys: ``current_limit`` (A), optional ``allocator`` ("optimal"/"constant").
+    """
+
+    n_directions: int = 64
+
+    keys = ("current_limit",)
+    optional_keys = ("allocator",)
+
+    def __post_init__(self):
+        as_int(self.n_directions, "n_directions", minimum=1)
+
+    def __call__(self, point, rng) -> dict:
+        from ..allocation import ConstantConstraints, OptimalAllocator, force_envelope
+        from ..experiments.common import controller_model
+        limit = as_positive(point["current_limit"], "current_limit")
+        kind = as_choice(point.get("allocator", "optimal"), "allocator",
+                         {"optimal", "constant"})
+        model = controller_model()
+        alloc = OptimalAllocator(model) if kind == "optimal" else ConstantConstraints(model)
+        f = np.asarray(force_envelope(alloc, np.zeros(3),
+                                      fibonacci_directions(self.n_directions), limit))
+        return {"force_min": float(np.min(f)), "force_mean": float(np.mean(f)),
+                "force_max": float(np.max(f))}
+
+
+STUDIES = {"stability_map": StabilityMap, "monte_carlo": MonteCarlo,
+           "force_envelope": ForceEnvelope}
+
+
+def make_study(name, options=None):
+    """The study ``name`` with ``options`` (dict of its fields)."""
+    if not isinstance(name, str):
+        raise TypeError(f"study: expected a name (str), got {type(name).__name__}")
+    if name not in STUDIES:
+        raise ValueError(f"study: expected one of {sorted(STUDIES)}, got {name!r}")
+    cls = STUDIES[name]
+    options = {} if options is None else options
+    if not isinstance(options, dict):
+        raise TypeError(f"options: expected a table, got {type(options).__name__}")
+    allowed = {f.name for f in fields(cls)}
+    unknown = set(options) - allowed
+    if unknown:
+        raise ValueError(f"options: study {name!r} takes {sorted(allowed)}, "
+                         f"got unknown {sorted(unknown)}")
+    return cls(**options)
+
+
+def check_study_grid(study, grid) -> None:
+    """Every required point key present, none unknown (``grid`` from :func:`make_grid`)."""
+    cls = type(study)
+    names = set(grid.names)
+    missing = set(cls.keys) - names
+    unknown = names - set(cls.keys) - set(getattr(cls, "optional_keys", ()))
+    name = next(k for k, v in STUDIES.items() if v is cls)
+    if missing:
+        raise ValueError(f"grid: study {name!r} needs the keys {list(cls.keys)}, "
+                         f"missing {sorted(missing)}")
+    if unknown:
+        raise ValueError(f"grid: study {name!r} takes the keys "
+                         f"{list(cls.keys) + list(getattr(cls, 'optional_keys', ()))}, "
+                         f"got unknown {sorted(unknown)}")
+
+
+def study_options(study) -> dict:
+    return asdict(study)
