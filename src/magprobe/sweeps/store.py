@@ -152,7 +152,8 @@ class H5Store(MemoryStore):
 def _coord_array(values):
     import h5py
     if any(isinstance(v, str) for v in values):
-        return {"data": np.array([str(v) for v in values], dtype=object), "dtype": h5py.string_dtype()}
+        return {"data": np.array([str(v) for v in values], dtype=object),
+                "dtype": h5py.string_dtype()}
     return {"data": np.asarray(values)}
 
 

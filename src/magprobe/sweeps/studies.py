@@ -129,8 +129,8 @@ class StabilityMap:
         theory = (np.sqrt(closed_loop_variance(kp, drag, delay, cfg.temperature))
                   if frac < 1.0 else nan3)
         return {"delay": delay, "kp": kp, "limit_kp": limit, "std": std, "growth": growth,
-                "theory_std": theory, "theory_min_std": std_min, "stable": stable, "theory_stable": bool(frac < 1.0),
-                "stopped": bool(res.stopped)}
+                "theory_std": theory, "theory_min_std": std_min, "stable": stable,
+                "theory_stable": bool(frac < 1.0), "stopped": bool(res.stopped)}
 
 
 @dataclass(frozen=True)
