@@ -11,6 +11,7 @@ Public names (see docs/architecture.md)::
     PController, PIController, run_loop                     closed-loop control
     fit_position_psd, fit_field_map                         calibration
     RunLog                                                  run logs (HDF5)
+    sweep                                                   sweeps / Monte Carlo (Dask)
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -42,6 +43,7 @@ from .fluid import Fluid  # noqa: E402
 from .force import ForceModel, ParameterVector  # noqa: E402
 from .io import RunLog  # noqa: E402
 from .plant import Measurement, Observer, Plant  # noqa: E402
+from .sweeps import sweep  # noqa: E402
 from .twin import Twin, TwinConfig  # noqa: E402
 
 __all__ = [
@@ -49,5 +51,5 @@ __all__ = [
     "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator", "PController",
     "PIController", "ParameterVector", "Plant", "RunLog", "Twin", "TwinConfig", "__version__",
     "fit_field_map", "fit_position_psd", "force_envelope", "loop_fields",
-    "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "run_loop",
+    "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "run_loop", "sweep",
 ]

@@ -4,6 +4,7 @@
     magprobe simulate   one closed-loop run on the twin -> an HDF5 run log
     magprobe psd LOG    fit the position PSD of a recorded run (HDF5 or CSV)
     magprobe summary    field and force at the centre per unit coil current
+    magprobe sweep SPEC a built-in study over a grid (serial or Dask) -> a store
 """
 
 from __future__ import annotations
@@ -150,6 +151,27 @@ def cmd_psd(args):
     return 0
 
 
+def cmd_sweep(args):
+    from .sweeps.spec import load_spec
+    try:
+        spec = load_spec(args.spec)
+        for key in ("backend", "address", "workers", "store"):
+            if getattr(args, key) is not None:
+                setattr(spec, key, getattr(args, key))
+        res = spec.run(progress=not args.no_progress, max_points=args.max_points)
+    except (ValueError, TypeError) as exc:
+        raise CLIError(f"{args.spec}: {exc}") from exc
+    print(res.report())
+    if spec.study_name == "stability_map" and res.complete:
+        from .sweeps.stability import stability_summary
+        summary = stability_summary(res)
+        print(summary.report())
+        if args.figure:
+            summary.plot().savefig(args.figure, dpi=120)
+            print(f"wrote {args.figure}")
+    return 0
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="magprobe", description="Multipole magnetic tweezers: "
                                  "models, allocation, digital twin, control, calibration.")
@@ -199,6 +221,18 @@ def build_parser():
     m.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
     m.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
     m.set_defaults(func=cmd_summary)
+
+    w = sub.add_parser("sweep", help="a built-in study (stability_map, monte_carlo, "
+                                     "force_envelope) over the grid of SPEC.toml")
+    w.add_argument("spec", metavar="SPEC.toml", help="study, grid, seed, backend, store")
+    w.add_argument("--backend", choices=("dask", "serial"), help="override the spec's backend")
+    w.add_argument("--address", help="Dask scheduler address (an existing cluster)")
+    w.add_argument("--workers", type=int, help="LocalCluster worker processes")
+    w.add_argument("--store", help="results file (netCDF-4/HDF5; resumes if it exists)")
+    w.add_argument("--max-points", type=int, help="compute at most this many new points")
+    w.add_argument("--figure", metavar="PNG", help="stability_map: write the map figure")
+    w.add_argument("--no-progress", action="store_true", help="no progress bar")
+    w.set_defaults(func=cmd_sweep)
     return ap
 
 
