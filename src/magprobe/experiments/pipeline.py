@@ -250,11 +250,15 @@ def stage_hall(ctx: RunContext):
                              "voltages removes the offset."}
 
 
+from .stage_sweep import stage_stability_map  # noqa: E402
+
 STAGES = {"models": stage_models, "trapping": stage_trapping, "psd": stage_psd,
-          "tracking": stage_tracking, "stabilization": stage_stabilization, "hall": stage_hall}
+          "tracking": stage_tracking, "stabilization": stage_stabilization, "hall": stage_hall,
+          "stability_map": stage_stability_map}
 #: Submission order for the process pool: longest stages first, so that two workers
 #: finish at about the same time (the report keeps the order of STAGES).
-_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "psd", "hall", "models")
+_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "psd", "stability_map", "hall",
+                  "models")
 
 
 def _run_stage(name, ctx):

@@ -99,11 +99,12 @@ class StabilityMapResult(FitResult):
                    label="measured stable")
         ax.scatter(tau[~self.stable], y[~self.stable], marker="x", s=32, color="tab:red",
                    label="measured unstable")
-        t = np.linspace(0.8 * np.min(tau), 1.1 * np.max(tau), 200)
+        t = np.geomspace(0.8 * np.min(tau), 1.2 * np.max(tau), 200)
         ax.plot(t, 0.5 * np.pi / (t * 1e-3), color="k", lw=1.2,
                 label=r"theory $K_p/\gamma = \pi/(2\tau_D)$")
         ax.set_xlabel(r"loop delay $\tau_D$ (ms)")
         ax.set_ylabel(r"$K_p/\gamma$ (1/s)")
+        ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title("Stability map of the delayed P loop (twin)")
         ax.legend(fontsize=8)

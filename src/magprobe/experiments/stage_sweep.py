@@ -1,0 +1,64 @@
+"""The ``stability_map`` stage of ``magprobe run``: a small stability map on the twin.
+
+P control at K_p = fraction × πγ/(2τ_D) for a few loop delays (camera delay frames) and
+camera rates, run through :func:`magprobe.sweep` (serial: the pipeline already runs
+two stages at once) into a resumable store under ``OUT/sweeps``; the figure sets the
+measured stable and unstable points against K_p/γ = π/(2τ_D) (Eq. 3.8's limit).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+#: Grids of the stage (quick: one rate, a few points; full: three rates).
+QUICK_GRID = {"kp_fraction": [0.6, 0.9, 1.1, 1.4], "delay_samples": [1, 2, 4],
+              "camera_rate": [400.0]}
+FULL_GRID = {"kp_fraction": [0.5, 0.75, 0.9, 1.1, 1.25, 1.5], "delay_samples": [1, 2, 3, 5],
+             "camera_rate": [200.0, 400.0, 1606.0]}
+
+
+def stability_map_run(out, seed=0, quick=False, progress=False):
+    """Run (or resume) the stage's sweep; returns (SweepResult, StabilityMapResult)."""
+    from ..sweeps import sweep
+    from ..sweeps.stability import stability_summary
+    from ..sweeps.studies import StabilityMap
+    grid = QUICK_GRID if quick else FULL_GRID
+    store = Path(out) / "sweeps" / f"stability_map{'_quick' if quick else ''}.h5"
+    res = sweep(StabilityMap(duration=1.0, settle=0.25), grid, backend="serial", store=store,
+                seed=seed, progress=progress)
+    return res, stability_summary(res)
+
+
+def stage_stability_map(ctx):
+    """``magprobe run`` stage: metrics and the map figure."""
+    res, summ = stability_map_run(ctx.out, seed=ctx.seed + 14, quick=ctx.quick,
+                                  progress=ctx.progress)
+    mid = summ.measured_limit
+    metrics = {
+        "stability_map.agrees_with_theory": {
+            "value": summ.agrees, "unit": "",
+            "note": "the limit πγ/(2τ_D) lies inside every measured stable/unstable "
+                    "bracket and no cell disagrees with Eq. 3.8"},
+        "stability_map.mismatched_cells": {"value": summ.mismatches, "unit": "",
+                                           "note": f"of {summ.stable.size} points"},
+        "stability_map.measured_limit_fraction": {
+            "value": np.round(mid, 3).tolist(), "unit": "of πγ/(2τ_D)", "true": 1.0,
+            "note": "bracket mid-points per (delay frames, camera rate); grid resolution "
+                    f"{summ.resolution:.3g}"},
+        "stability_map.points": {"value": int(res.grid.size), "unit": "",
+                                 "note": f"{res.timing['wall_s']:.1f} s"},
+    }
+    fig = summ.plot()
+    text = ("P control (the twin's own linear force model, optimal allocator) at K_p = "
+            f"fraction × πγ/(2τ_D) for fractions {summ.fractions.tolist()}, camera delays "
+            f"{list(map(int, summ.delay_samples))} frames and rates "
+            f"{summ.camera_rate.tolist()} Hz, {res.timing['wall_s']:.0f} s through "
+            "mp.sweep. A point is unstable when the run escaped or diverged, its spread "
+            "grew between the two halves of the record, or it exceeded 10× the Eq. 3.8 "
+            "optimum.<pre>" + summ.report() + "</pre>")
+    return metrics, {"title": "Stability map: K_p × loop delay × camera rate",
+                     "figures": [(fig, "Measured stable (o) and unstable (x) points against "
+                                       "the continuous-loop limit K_p/γ = π/(2τ_D)")],
+                     "text": text}

@@ -1,0 +1,106 @@
+"""Built-in studies, the spec of `magprobe sweep`, and the stability map against theory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import magprobe as mp
+from magprobe.cli import main
+from magprobe.sweeps.spec import load_spec, parse_spec
+from magprobe.sweeps.stability import stability_summary
+from magprobe.sweeps.studies import ForceEnvelope, StabilityMap, fibonacci_directions
+
+MAP = {"study": "stability_map", "backend": "serial",
+       "grid": {"kp_fraction": [0.8, 1.2], "delay_samples": [1, 3], "camera_rate": [400.0]}}
+
+
+@pytest.mark.parametrize("change, exc, match", [
+    ({"study": "stabilty_map"}, ValueError, "expected one of"),
+    ({"study": 3}, TypeError, "study"),
+    ({"grid": {}}, ValueError, "empty"),
+    ({"grid": {"kp_fraction": [], "delay_samples": [1], "camera_rate": [400.0]}},
+     ValueError, "at least one value"),
+    ({"grid": {"kp_fraction": 0.5, "delay_samples": [1], "camera_rate": [400.0]}},
+     TypeError, "list of values"),
+    ({"grid": {"kp_fraction": [0.5], "camera_rate": [400.0]}}, ValueError, "missing"),
+    ({"grid": {**MAP["grid"], "gain": [1.0]}}, ValueError, "unknown"),
+    ({"grid": [1, 2]}, TypeError, "table"),
+    ({"options": {"durration": 1.0}}, ValueError, "unknown"),
+    ({"options": {"duration": "long"}}, TypeError, "duration"),
+    ({"seed": "zero"}, TypeError, "seed"),
+    ({"backend": "mpi"}, ValueError, "backend"),
+    ({"workers": 2.5}, TypeError, "workers"),
+    ({"colour": "red"}, ValueError, "unknown keys"),
+])
+def test_bad_specs_are_refused_clearly(change, exc, match):
+    with pytest.raises(exc, match=match):
+        parse_spec({**MAP, **change})
+
+
+def test_bad_point_values_name_the_key():
+    with pytest.raises(ValueError, match="kp_fraction"):
+        StabilityMap()({"kp_fraction": -1.0, "delay_samples": 1, "camera_rate": 400.0},
+                       np.random.default_rng(0))
+
+
+def test_cli_sweep_force_envelope(tmp_path, capsys):
+    spec = tmp_path / "env.toml"
+    spec.write_text('study = "force_envelope"\nbackend = "serial"\nstore = "env.h5"\n'
+                    '[grid]\ncurrent_limit = [0.5, 1.0, 2.0]\n'
+                    'allocator = ["optimal", "constant"]\n[options]\nn_directions = 12\n')
+    assert main(["sweep", str(spec), "--no-progress"]) == 0
+    assert "6/6 points" in capsys.readouterr().out
+    ds = mp.sweeps.open_sweep(tmp_path / "env.h5")
+    f = np.asarray(ds["force_min"].sel(allocator="optimal").values)
+    ds.close()
+    # the exact allocator's force grows with the square of the current limit
+    np.testing.assert_allclose(f / f[0], np.array([0.5, 1.0, 2.0]) ** 2 / 0.25, rtol=1e-9)
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
+
+
+def test_force_envelope_optimal_beats_constant():
+    fe = ForceEnvelope(n_directions=8)
+    rng = np.random.default_rng(0)
+    opt = fe({"current_limit": 1.0, "allocator": "optimal"}, rng)
+    const = fe({"current_limit": 1.0, "allocator": "constant"}, rng)
+    assert opt["force_min"] >= const["force_min"] * (1 - 1e-9)
+    d = fibonacci_directions(50)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert abs(d.mean(axis=0)).max() < 0.05
+
+
+def test_stability_boundary_agrees_with_nyquist_limit(tmp_path):
+    spec = parse_spec({**MAP, "store": str(tmp_path / "map.h5")})
+    res = spec.run(progress=False)
+    summ = stability_summary(res)
+    assert summ.agrees, summ.report()
+    assert np.all(summ.lower == 0.8) and np.all(summ.upper == 1.2)
+    # the theory side of the record: τ_D grows with the delay frames, Eq. 3.8 spread finite
+    assert summ.delay[1, 0] > summ.delay[0, 0]
+    stable_std = summ.std[0]
+    assert np.all(np.isfinite(stable_std))
+    ds = res.to_xarray()
+    ratio = ds["std"].sel(kp_fraction=0.8) / ds["theory_std"].sel(kp_fraction=0.8)
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio.values
+
+
+@pytest.mark.slow
+def test_stability_boundary_fine_grid_two_rates():
+    grid = {"kp_fraction": [0.9, 1.1], "delay_samples": [1, 2, 4],
+            "camera_rate": [400.0, 1606.0]}
+    summ = stability_summary(mp.sweep(StabilityMap(), grid, backend="serial",
+                                      progress=False))
+    assert summ.agrees, summ.report()
+
+
+@pytest.mark.slow
+def test_monte_carlo_spread_over_seeds(tmp_path):
+    spec = tmp_path / "mc.toml"
+    spec.write_text('study = "monte_carlo"\nbackend = "serial"\nreplicas = 3\n'
+                    '[options]\nduration = 5.0\n')
+    res = load_spec(spec).run(progress=False)
+    err = res.outputs["stiffness_error"]
+    assert err.shape == (3, 3) and np.all(np.isfinite(err))
+    assert np.all(np.abs(err) < 0.3)
+    assert len({e.tobytes() for e in err}) == 3          # different seeds, different runs
