@@ -2,17 +2,33 @@
 
 from __future__ import annotations
 
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import magprobe as mp
 from magprobe.cli import main
+from magprobe.sweeps import make_grid
 from magprobe.sweeps.spec import load_spec, parse_spec
 from magprobe.sweeps.stability import stability_summary
 from magprobe.sweeps.studies import ForceEnvelope, StabilityMap, fibonacci_directions
 
 MAP = {"study": "stability_map", "backend": "serial",
        "grid": {"kp_fraction": [0.8, 1.2], "delay_samples": [1, 3], "camera_rate": [400.0]}}
+
+
+@pytest.mark.slow
+def test_import_magprobe_loads_no_dask_or_xarray():
+    code = ("import sys, magprobe; bad = [m for m in ('dask', 'distributed', 'xarray', "
+            "'h5netcdf', 'tqdm') if m in sys.modules]; print(bad); assert not bad")
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={"PYTHONPATH": src, "PATH": ""})
+    assert out.returncode == 0, out.stdout + out.stderr
 
 
 @pytest.mark.parametrize("change, exc, match", [
@@ -38,12 +54,21 @@ def test_bad_specs_are_refused_clearly(change, exc, match):
         parse_spec({**MAP, **change})
 
 
+def test_cli_bad_spec_exits_2(tmp_path, capsys):
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text('study = "nope"\n[grid]\nx = [1]\n')
+    assert main(["sweep", str(bad)]) == 2
+    assert "expected one of" in capsys.readouterr().err
+
+
 def test_bad_point_values_name_the_key():
     with pytest.raises(ValueError, match="kp_fraction"):
         StabilityMap()({"kp_fraction": -1.0, "delay_samples": 1, "camera_rate": 400.0},
                        np.random.default_rng(0))
 
 
+@pytest.mark.slow
 def test_cli_sweep_force_envelope(tmp_path, capsys):
     spec = tmp_path / "env.toml"
     spec.write_text('study = "force_envelope"\nbackend = "serial"\nstore = "env.h5"\n'
@@ -56,7 +81,6 @@ def test_cli_sweep_force_envelope(tmp_path, capsys):
     ds.close()
     # the exact allocator's force grows with the square of the current limit
     np.testing.assert_allclose(f / f[0], np.array([0.5, 1.0, 2.0]) ** 2 / 0.25, rtol=1e-9)
-    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
 
 
 def test_force_envelope_optimal_beats_constant():
@@ -70,19 +94,30 @@ def test_force_envelope_optimal_beats_constant():
     assert abs(d.mean(axis=0)).max() < 0.05
 
 
-def test_stability_boundary_agrees_with_nyquist_limit(tmp_path):
-    spec = parse_spec({**MAP, "store": str(tmp_path / "map.h5")})
-    res = spec.run(progress=False)
+def test_stability_boundary_agrees_with_nyquist_limit(tmp_path, capsys):
+    """The spec example of docs/formats.md through `magprobe sweep`: the measured
+    boundary brackets πγ/(2τ_D) on a 0.4-wide grid; a re-run resumes from the store."""
+    text = (Path(__file__).resolve().parents[2] / "docs" / "formats.md").read_text("utf-8")
+    block = next(b for b in re.findall(r"```toml\n(.*?)```", text, flags=re.S)
+                 if "study =" in b)
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text(block, encoding="utf-8")
+    assert main(["sweep", str(spec_path), "--no-progress", "--figure",
+                 str(tmp_path / "map.png")]) == 0
+    out = capsys.readouterr().out
+    assert "boundary within the grid resolution (0.4 of πγ/(2τ_D)): yes" in out
+    assert (tmp_path / "map.png").stat().st_size > 0
+    spec = load_spec(spec_path)
+    assert spec.grid.describe() == make_grid(MAP["grid"]).describe()
+    res = spec.run(progress=False)                    # everything comes from the store
+    assert res.timing["computed"] == 0 and res.timing["skipped"] == 4
     summ = stability_summary(res)
     assert summ.agrees, summ.report()
     assert np.all(summ.lower == 0.8) and np.all(summ.upper == 1.2)
-    # the theory side of the record: τ_D grows with the delay frames, Eq. 3.8 spread finite
-    assert summ.delay[1, 0] > summ.delay[0, 0]
-    stable_std = summ.std[0]
-    assert np.all(np.isfinite(stable_std))
+    assert summ.delay[1, 0] > summ.delay[0, 0]        # τ_D grows with the delay frames
     ds = res.to_xarray()
     ratio = ds["std"].sel(kp_fraction=0.8) / ds["theory_std"].sel(kp_fraction=0.8)
-    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio.values
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio.values   # Eq. 3.8 spread
 
 
 @pytest.mark.slow
@@ -104,3 +139,16 @@ def test_monte_carlo_spread_over_seeds(tmp_path):
     assert err.shape == (3, 3) and np.all(np.isfinite(err))
     assert np.all(np.abs(err) < 0.3)
     assert len({e.tobytes() for e in err}) == 3          # different seeds, different runs
+
+
+@pytest.mark.slow
+def test_quick_stage_and_resume(tmp_path):
+    from magprobe.experiments.pipeline import RunContext
+    from magprobe.experiments.stage_sweep import stage_stability_map
+    ctx = RunContext(out=str(tmp_path), quick=True, progress=False)
+    metrics, section = stage_stability_map(ctx)
+    assert metrics["stability_map.agrees_with_theory"]["value"] is True
+    assert section["figures"] and "Stability map" in section["title"]
+    again, _ = stage_stability_map(ctx)                   # resumes from the store: no work
+    assert again["stability_map.measured_limit_fraction"] == \
+        metrics["stability_map.measured_limit_fraction"]
