@@ -150,5 +150,7 @@ def test_quick_stage_and_resume(tmp_path):
     assert metrics["stability_map.agrees_with_theory"]["value"] is True
     assert section["figures"] and "Stability map" in section["title"]
     again, _ = stage_stability_map(ctx)                   # resumes from the store: no work
-    assert again["stability_map.measured_limit_fraction"] == \
-        metrics["stability_map.measured_limit_fraction"]
+    assert again["stability_map.measured_bracket_fraction"] == \
+        metrics["stability_map.measured_bracket_fraction"]
+    assert np.all(np.asarray(metrics["stability_map.measured_bracket_fraction"]["value"])
+                  == [0.9, 1.1])

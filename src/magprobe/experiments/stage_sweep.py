@@ -33,9 +33,8 @@ def stability_map_run(out, seed=0, quick=False, progress=False):
 
 def stage_stability_map(ctx):
     """``magprobe run`` stage: metrics and the map figure."""
-    res, summ = stability_map_run(ctx.out, seed=ctx.seed + 14, quick=ctx.quick,
-                                  progress=ctx.progress)
-    mid = summ.measured_limit
+    res, summ = stability_map_run(ctx.out, seed=ctx.seed + 14, quick=ctx.quick)
+    bracket = np.stack([summ.lower, summ.upper], axis=-1)
     metrics = {
         "stability_map.agrees_with_theory": {
             "value": summ.agrees, "unit": "",
@@ -43,10 +42,10 @@ def stage_stability_map(ctx):
                     "bracket and no cell disagrees with Eq. 3.8"},
         "stability_map.mismatched_cells": {"value": summ.mismatches, "unit": "",
                                            "note": f"of {summ.stable.size} points"},
-        "stability_map.measured_limit_fraction": {
-            "value": np.round(mid, 3).tolist(), "unit": "of πγ/(2τ_D)", "true": 1.0,
-            "note": "bracket mid-points per (delay frames, camera rate); grid resolution "
-                    f"{summ.resolution:.3g}"},
+        "stability_map.measured_bracket_fraction": {
+            "value": np.round(bracket, 3).tolist(), "unit": "of πγ/(2τ_D)", "true": 1.0,
+            "note": "[largest stable, first unstable] K_p fraction per (delay frames, "
+                    f"camera rate); grid resolution {summ.resolution:.3g}"},
         "stability_map.points": {"value": int(res.grid.size), "unit": "",
                                  "note": f"{res.timing['wall_s']:.1f} s"},
     }

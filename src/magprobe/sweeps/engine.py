@@ -1,6 +1,7 @@
 """Run ``fn(point, rng)`` over a grid, serially or on Dask, with identical results.
 
-The first pending point runs alone and is timed; the others go in batches of points
+The first two pending points run as one task and are timed (the second, warm, sets
+the pace: the first may include imports and compilation); the others go in batches
 sized so that a task takes at least :data:`MIN_TASK_SECONDS` (Dask's own cost is a
 few ms per task), at most about a second, and there are a few tasks per worker.
 Results stream into the store as tasks finish; a re-run with the same store skips the
@@ -178,7 +179,7 @@ class _Dask:
     def close(self):
         self.client.close()
         if self._cluster is not None:
-            self._cluster.close()
+            self._cluster.close(timeout=20)
 
 
 def sweep(fn, grid, *, backend="dask", address=None, workers=None, store=None, seed=0,
@@ -211,8 +212,8 @@ def sweep(fn, grid, *, backend="dask", address=None, workers=None, store=None, s
     seed : int
         Root seed: point ``i`` gets ``default_rng(SeedSequence(seed, spawn_key=(i,)))``.
     batch : int, optional
-        Points per task (default: sized from the first point's time so a task runs
-        ≥ 0.1 s).
+        Points per task (default: sized from the time of a warm point of the first
+        task so a task runs ≥ 0.1 s, ≤ ~1 s, about four tasks per worker).
     progress : bool
         Show a tqdm progress bar (on stderr).
     max_points : int, optional
@@ -265,11 +266,13 @@ def sweep(fn, grid, *, backend="dask", address=None, workers=None, store=None, s
                 bar.update(len(results))
 
             if pending:
-                first = [(pending[0], g.points[pending[0]])]
+                # the first task: the first two points; the second one's time (imports and
+                # compilation done by then) sizes the batches
+                first = [(i, g.points[i]) for i in pending[:2]]
                 for res in runner.run(fn, seed, [first]):
-                    timing["first_point_s"] = res[0][2]
+                    timing["first_point_s"] = min(r[2] for r in res)
                     consume(res)
-                rest = pending[1:]
+                rest = pending[2:]
                 b = batch or batch_size(timing["first_point_s"], len(rest), runner.workers)
                 b = min(b, max(1, len(rest)))
                 timing["batch"] = b

@@ -63,11 +63,6 @@ class StabilityMapResult(FitResult):
             return float("nan")
         return float(above.min() - below.max())
 
-    @property
-    def measured_limit(self) -> np.ndarray:
-        """Mid-point of each column's bracket, in fractions of πγ/(2τ_D), (d, r)."""
-        return 0.5 * (self.lower + self.upper)
-
     def to_dict(self) -> dict:
         return {"fractions": self.fractions.tolist(),
                 "delay_samples": self.delay_samples.tolist(),
