@@ -169,6 +169,10 @@ def cmd_sweep(args):
         if args.figure:
             summary.plot().savefig(args.figure, dpi=120)
             print(f"wrote {args.figure}")
+    if spec.study_name == "monte_carlo" and int(res.done.sum()) > 1 and res.complete:
+        from .sweeps.studies import spread
+        for name, (mean, std) in spread(res).items():
+            print(f"  {name:18s} mean {mean.tolist()}  std {std.tolist()}")
     return 0
 
 

@@ -15,7 +15,7 @@ from magprobe.cli import main
 from magprobe.sweeps import make_grid
 from magprobe.sweeps.spec import load_spec, parse_spec
 from magprobe.sweeps.stability import stability_summary
-from magprobe.sweeps.studies import ForceEnvelope, StabilityMap, fibonacci_directions
+from magprobe.sweeps.studies import ForceEnvelope, StabilityMap, fibonacci_directions, spread
 
 MAP = {"study": "stability_map", "backend": "serial",
        "grid": {"kp_fraction": [0.8, 1.2], "delay_samples": [1, 3], "camera_rate": [400.0]}}
@@ -139,6 +139,12 @@ def test_monte_carlo_spread_over_seeds(tmp_path):
     assert err.shape == (3, 3) and np.all(np.isfinite(err))
     assert np.all(np.abs(err) < 0.3)
     assert len({e.tobytes() for e in err}) == 3          # different seeds, different runs
+    delay = np.broadcast_to(res.outputs["delay_error"].reshape(3, -1), (3, 3))
+    worst = np.max(np.abs(np.stack([err, res.outputs["drag_error"], delay])), axis=0)
+    np.testing.assert_array_equal(res.outputs["calibration_error"], worst)
+    mean, std = spread(res)["std"]
+    np.testing.assert_allclose(mean, res.outputs["std"].mean(axis=0))
+    np.testing.assert_allclose(std, res.outputs["std"].std(axis=0, ddof=1))
 
 
 @pytest.mark.slow

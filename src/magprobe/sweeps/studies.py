@@ -10,7 +10,9 @@ Each study is a frozen dataclass whose instances are the sweep's ``fn(point, rng
     the continuous-loop limit πγ/(2τ_D) (Dissertation §3, Eq. 3.8).
 ``monte_carlo``
     Repeated PSD calibrations (:func:`magprobe.experiments.psd_run.psd_calibration_run`)
-    over ``replica`` seeds: trapping std and the fit's relative errors of K_p, γ, τ_D.
+    over ``replica`` seeds: trapping std, the fit's relative errors of K_p, γ, τ_D and
+    the calibration error (the largest of the three, per axis); :func:`spread` gives
+    their mean and standard deviation over the replicas.
 ``force_envelope``
     Largest force per direction (minimum, mean, maximum over directions) against the
     ``current_limit`` (A) for the ``allocator`` ("optimal" or "constant").
@@ -177,8 +179,11 @@ class MonteCarlo:
                                                               self.kp_fraction)),
                                   seed=_twin_seed(rng))
         err = run.relative_errors()
+        worst = np.max(np.abs(np.stack([err["stiffness"], err["drag"],
+                                        np.broadcast_to(err["delay"], (3,))])), axis=0)
         return {"std": np.std(run.positions, axis=0), "stiffness_error": err["stiffness"],
                 "drag_error": err["drag"], "delay_error": err["delay"],
+                "calibration_error": worst,
                 "true_stiffness": run.true_stiffness, "true_delay": run.true_delay}
 
 
@@ -223,6 +228,27 @@ class ForceEnvelope:
                                       fibonacci_directions(self.n_directions), limit))
         return {"force_min": float(np.min(f)), "force_mean": float(np.mean(f)),
                 "force_max": float(np.max(f))}
+
+
+def spread(result, dim="replica") -> dict:
+    """Mean and standard deviation (ddof=1) of every output over ``dim``.
+
+    Returns ``{output: (mean, std)}`` with numpy arrays (the other grid dimensions and the
+    output's own axes kept).
+    """
+    ds = result.to_xarray()
+    if dim not in ds.dims:
+        raise ValueError(f"dim: expected one of the grid dimensions {list(ds.dims)}, "
+                         f"got {dim!r}")
+    if ds.sizes[dim] < 2:
+        raise ValueError(f"dim: a spread needs at least 2 values along {dim!r}, "
+                         f"got {ds.sizes[dim]}")
+    out = {}
+    for name in result.outputs:
+        v = ds[name]
+        if v.dtype.kind in "fi":
+            out[name] = (np.asarray(v.mean(dim).values), np.asarray(v.std(dim, ddof=1).values))
+    return out
 
 
 STUDIES = {"stability_map": StabilityMap, "monte_carlo": MonteCarlo,
