@@ -158,6 +158,8 @@ def cmd_sweep(args):
         for key in ("backend", "address", "workers", "store"):
             if getattr(args, key) is not None:
                 setattr(spec, key, getattr(args, key))
+        if args.backend == "serial":                # the spec's cluster settings lapse
+            spec.address = spec.workers = None
         res = spec.run(progress=not args.no_progress, max_points=args.max_points)
     except (ValueError, TypeError) as exc:
         raise CLIError(f"{args.spec}: {exc}") from exc
