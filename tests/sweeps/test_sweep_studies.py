@@ -71,10 +71,10 @@ def test_bad_point_values_name_the_key():
 @pytest.mark.slow
 def test_cli_sweep_force_envelope(tmp_path, capsys):
     spec = tmp_path / "env.toml"
-    spec.write_text('study = "force_envelope"\nbackend = "serial"\nstore = "env.h5"\n'
+    spec.write_text('study = "force_envelope"\nworkers = 2\nstore = "env.h5"\n'
                     '[grid]\ncurrent_limit = [0.5, 1.0, 2.0]\n'
                     'allocator = ["optimal", "constant"]\n[options]\nn_directions = 12\n')
-    assert main(["sweep", str(spec), "--no-progress"]) == 0
+    assert main(["sweep", str(spec), "--no-progress", "--backend", "serial"]) == 0
     assert "6/6 points" in capsys.readouterr().out
     ds = mp.sweeps.open_sweep(tmp_path / "env.h5")
     f = np.asarray(ds["force_min"].sel(allocator="optimal").values)
