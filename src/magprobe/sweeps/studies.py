@@ -7,7 +7,8 @@ Each study is a frozen dataclass whose instances are the sweep's ``fn(point, rng
     P control of the twin at K_p = ``kp_fraction`` × πγ/(2τ_D) (per axis, τ_D the
     twin's effective loop delay) for each ``delay_samples`` (camera delay, frames) and
     ``camera_rate`` (Hz): trapping std, growth and stable/unstable against Eq. 3.8 and
-    the continuous-loop limit πγ/(2τ_D) (Dissertation §3, Eq. 3.8).
+    the continuous-loop limit πγ/(2τ_D) (F. Long, PhD dissertation, The Ohio State
+    University, 2016, ch. 3, Eq. 3.8).
 ``monte_carlo``
     Repeated PSD calibrations (:func:`magprobe.experiments.psd_run.psd_calibration_run`)
     over ``replica`` seeds: trapping std, the fit's relative errors of K_p, γ, τ_D and
