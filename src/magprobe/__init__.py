@@ -12,6 +12,7 @@ Public names (see docs/architecture.md)::
     fit_position_psd, fit_field_map                         calibration
     JointEstimator, estimate_force_and_drag                 force sensing (Kalman)
     RunLog                                                  run logs (HDF5)
+    sweep                                                   sweeps / Monte Carlo (Dask)
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -44,6 +45,7 @@ from .fluid import Fluid  # noqa: E402
 from .force import ForceModel, ParameterVector  # noqa: E402
 from .io import RunLog  # noqa: E402
 from .plant import Measurement, Observer, Plant  # noqa: E402
+from .sweeps import sweep  # noqa: E402
 from .twin import Twin, TwinConfig  # noqa: E402
 
 __all__ = [
@@ -52,5 +54,5 @@ __all__ = [
     "PController", "PIController", "ParameterVector", "Plant", "RunLog", "Twin", "TwinConfig",
     "__version__", "estimate_force_and_drag", "fit_field_map", "fit_position_psd",
     "force_envelope", "loop_fields", "measurement_rotation", "nominal_flux_matrix",
-    "parametric_flux_matrix", "run_loop",
+    "parametric_flux_matrix", "run_loop", "sweep",
 ]
