@@ -9,8 +9,9 @@ Public names (see DESIGN.md)::
     Plant, Measurement, Observer                            the plant contract
     Twin, TwinConfig                                        the digital twin
     PController, PIController, run_loop                     closed-loop control
-    fit_position_psd, fit_field_map                         calibration
-    RunLog                                                  run logs (HDF5)
+    fit_position_psd, fit_field_map, fit_force_model,
+    Calibration                                             calibration
+    RunLog, Recording, read_recording                       run logs (HDF5), recordings
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -34,20 +35,21 @@ from .allocation import (  # noqa: E402
     force_envelope,
 )
 from .bead import Bead  # noqa: E402
-from .calibration import fit_position_psd  # noqa: E402
+from .calibration import Calibration, fit_force_model, fit_position_psd  # noqa: E402
 from .calibration.fieldmap import fit_field_map  # noqa: E402
 from .control.controllers import PController, PIController  # noqa: E402
 from .control.loop import loop_fields, run_loop  # noqa: E402
 from .fluid import Fluid  # noqa: E402
 from .force import ForceModel, ParameterVector  # noqa: E402
-from .io import RunLog  # noqa: E402
+from .io import Recording, RunLog, read_recording  # noqa: E402
 from .plant import Measurement, Observer, Plant  # noqa: E402
 from .twin import Twin, TwinConfig  # noqa: E402
 
 __all__ = [
-    "Actuator", "Bead", "CompactAllocator", "ConstantConstraints", "Fluid", "ForceModel",
-    "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator", "PController",
-    "PIController", "ParameterVector", "Plant", "RunLog", "Twin", "TwinConfig", "__version__",
-    "fit_field_map", "fit_position_psd", "force_envelope", "loop_fields",
-    "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "run_loop",
+    "Actuator", "Bead", "Calibration", "CompactAllocator", "ConstantConstraints", "Fluid",
+    "ForceModel", "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator",
+    "PController", "PIController", "ParameterVector", "Plant", "Recording", "RunLog", "Twin",
+    "TwinConfig", "__version__", "fit_field_map", "fit_force_model", "fit_position_psd",
+    "force_envelope", "loop_fields", "measurement_rotation", "nominal_flux_matrix",
+    "parametric_flux_matrix", "read_recording", "run_loop",
 ]

@@ -1,5 +1,7 @@
-"""Input/output: the run log (HDF5, written as the run goes; CSV import)."""
+"""Input/output: the run log (HDF5, written as the run goes; CSV import) and recordings."""
 
+from .recording import Recording, read_recording, write_recording_csv
 from .runlog import DEFAULT_FIELDS, FieldSpec, Flags, RunData, RunLog, load_csv, load_hdf5
 
-__all__ = ["DEFAULT_FIELDS", "FieldSpec", "Flags", "RunData", "RunLog", "load_csv", "load_hdf5"]
+__all__ = ["DEFAULT_FIELDS", "FieldSpec", "Flags", "Recording", "RunData", "RunLog",
+           "load_csv", "load_hdf5", "read_recording", "write_recording_csv"]
