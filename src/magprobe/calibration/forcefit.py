@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .. import field as fk
 from .._validation import as_array, as_choice, as_int, as_positive
@@ -826,9 +827,11 @@ def fit_force_model(recordings, model="current-nominal", *, drag, actuator=None,
     lo, hi = var.bounds(as_positive(bias_limit, "bias_limit"))
     lo, hi = lo / var.scale, hi / var.scale
     z0 = np.clip(z0, lo, hi)
-    sol = least_squares(prob.residual_z, z0, jac=prob.jac_z if jac == "analytic" else jac,
-                        bounds=(lo, hi), x_scale="jac", method="trf", max_nfev=max_nfev,
-                        xtol=1e-12, ftol=1e-12, gtol=1e-10)
+    # small dense SVDs: BLAS threads only add contention (10x slower on a loaded machine)
+    with threadpool_limits(1):
+        sol = least_squares(prob.residual_z, z0, jac=prob.jac_z if jac == "analytic" else jac,
+                            bounds=(lo, hi), x_scale="jac", method="trf", max_nfev=max_nfev,
+                            xtol=1e-12, ftol=1e-12, gtol=1e-10)
     theta = sol.x * var.scale
     pred, jmat = prob._eval(theta, True)
     resid = pred - prob.measured

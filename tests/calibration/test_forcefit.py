@@ -1,0 +1,172 @@
+"""Force-model calibration: exact recovery on noise-free synthetic data, analytic vs
+numerical Jacobians, the linear-solve start, JSON round trip, prediction."""
+
+import json
+
+import numpy as np
+import pytest
+
+import magprobe as mp
+from magprobe.actuator import MEASURED_FLUX_MATRIX, parametric_flux_matrix
+from magprobe.calibration.forcefit import ForceModelFit, make_variant
+from magprobe.calibration.synthetic import sinusoid_inputs, synthetic_recording
+from magprobe.twin.config import DEFAULT_TRUE_BIAS
+
+RATE = 100.0
+DRAG = 8.5e-6                      # glycerol, N·s/m
+HALL_TRUE = np.array([1.3e-7, 1.5e-7, 1.4e-7, 1.6e-7, 1.45e-7, 1.35e-7])
+
+
+def _truth(name):
+    """(true model, input amplitude, expected parameter values) for a variant."""
+    bead = mp.Bead.m450()
+    if name == "current-nominal":
+        act = mp.Actuator.hexapole()
+        return mp.ForceModel(act, bead, frame="measurement", gain=[1.3, 0.8, 1.1]), 1.0, \
+            {"gain_x": 1.3, "gain_y": 0.8, "gain_z": 1.1}
+    if name == "current-measured":
+        act = mp.Actuator.hexapole(flux_matrix="measured")
+        return mp.ForceModel(act, bead, frame="measurement", gain=[0.7, 1.2, 0.9]), 1.0, \
+            {"gain_x": 0.7, "gain_y": 1.2, "gain_z": 0.9}
+    if name == "current-scaled":
+        k = MEASURED_FLUX_MATRIX.copy()
+        k[[0, 2, 5]] *= 1.2
+        act = mp.Actuator.hexapole(flux_matrix=k)
+        return mp.ForceModel(act, bead, frame="measurement", gain=[1.3, 0.8, 1.1]), 1.0, \
+            {"gain_x": 1.3, "gain_y": 0.8, "gain_z": 1.1, "c": 1.2}
+    if name == "current-parametric":
+        kk = [0.6, 0.93, 0.63, 0.9, 0.9, 0.61]
+        act = mp.Actuator.hexapole(flux_matrix=parametric_flux_matrix(kk, 0.15, 0.07, 0.02),
+                                   bias=DEFAULT_TRUE_BIAS)
+        exp = {f"k[{i}]": v for i, v in enumerate(kk)} | {"m": 0.15, "s": 0.07, "delta": 0.02}
+        exp |= {f"b[{i},{j}]": DEFAULT_TRUE_BIAS[i, j] for i in range(6) for j in range(3)}
+        return mp.ForceModel(act, bead, frame="measurement"), 1.0, exp
+    act = mp.Actuator.hexapole(hall_gains=HALL_TRUE, bias=DEFAULT_TRUE_BIAS)
+    r = HALL_TRUE[0] / mp.Actuator.hexapole().hall_gains[0]     # d_H1 fixed at nominal
+    exp = {f"d_H[{i}]": HALL_TRUE[i] / r for i in range(1, 6)}
+    exp |= {f"b[{i},{j}]": DEFAULT_TRUE_BIAS[i, j] for i in range(6) for j in range(3)}
+    if name == "hall":
+        return mp.ForceModel(act, bead, inputs="hall", frame="measurement"), 0.5, \
+            exp | {"gain": r**2}
+    true_bead = mp.Bead.m450_recalibrated()
+    exp |= {"gain": r * true_bead.saturation_moment / bead.saturation_moment,
+            "a": true_bead.langevin_a * r}
+    return mp.ForceModel(act, true_bead, inputs="hall", magnetization="langevin",
+                         frame="measurement"), 1.5, exp
+
+
+def _recording(name, seconds=12.0, seed=1):
+    true, amp, exp = _truth(name)
+    u = sinusoid_inputs(int(seconds * RATE), RATE, amp, seed=seed)
+    return synthetic_recording(true, u, DRAG, RATE), exp, true
+
+
+@pytest.mark.parametrize("name", mp.calibration.VARIANTS)
+def test_exact_recovery_on_noise_free_synthetic_data(name):
+    rec, exp, _ = _recording(name)
+    fit = mp.fit_force_model(rec, name, drag=DRAG)
+    assert fit.success
+    assert set(fit.params) == set(exp)
+    for k, v in exp.items():
+        tol = 1e-12 if k.startswith("b[") else 1e-7 * abs(v)      # b in m, others relative
+        assert abs(float(fit.params[k].value) - v) <= tol, (k, fit.params[k], v)
+    # noise-free data with the true model structure: the residual is numerical only
+    assert fit.error_per_point < 1e-4 * np.sqrt(np.mean(fit.measured**2))
+
+
+def test_nominal_model_on_measured_truth_leaves_an_error():
+    rec, _, _ = _recording("current-measured")
+    nominal = mp.fit_force_model(rec, "current-nominal", drag=DRAG)
+    measured = mp.fit_force_model(rec, "current-measured", drag=DRAG)
+    assert nominal.error_per_point > 1e3 * measured.error_per_point
+    assert nominal.normality["statistic"] > 0
+
+
+@pytest.mark.parametrize("name", ["current-scaled", "current-parametric", "hall-langevin"])
+def test_analytic_jacobian_matches_central_differences(name):
+    rng = np.random.default_rng(4)
+    var = make_variant(name, fit_bias=None)
+    theta = var.scale * (1 + 0.2 * rng.uniform(-1, 1, var.scale.size))
+    theta[var.scale == 1e-6] = rng.normal(0, 2e-6, np.count_nonzero(var.scale == 1e-6))
+    pm = rng.uniform(-40e-6, 40e-6, (7, 3))
+    pa = pm @ var.actuator.rotation
+    u = rng.uniform(-1.5, 1.5, (7, 6))
+    _, jac = var.evaluate(theta, pa, u)
+    num = np.empty_like(jac)
+    for j in range(theta.size):
+        h = 1e-6 * var.scale[j]
+        tp, tm = theta.copy(), theta.copy()
+        tp[j] += h
+        tm[j] -= h
+        num[:, :, j] = (var.evaluate(tp, pa, u, False)[0] - var.evaluate(tm, pa, u, False)[0]) \
+            / (2 * h)
+    scale = np.max(np.abs(num), axis=(0, 1)) + 1e-300
+    assert np.max(np.abs(jac - num) / scale) < 1e-6
+
+
+def test_forward_model_of_the_variant_equals_forcemodel():
+    rng = np.random.default_rng(2)
+    var = make_variant("hall-langevin")
+    theta = var.scale * (1 + 0.1 * rng.uniform(-1, 1, var.scale.size))
+    theta[var.scale == 1e-6] = rng.normal(0, 2e-6, 18)
+    pm = rng.uniform(-40e-6, 40e-6, (5, 3))
+    u = rng.uniform(-2, 2, (5, 6))
+    f, _ = var.evaluate(theta, pm @ var.actuator.rotation, u, False)
+    np.testing.assert_allclose(f, var.model(theta).force(pm, u), rtol=1e-10, atol=1e-25)
+
+
+def test_numerical_jacobian_fit_agrees_with_analytic():
+    rec, _, true = _recording("current-scaled", seconds=8.0)
+    noisy = mp.Recording.from_arrays(
+        rec.time, rec.position + np.random.default_rng(0).normal(0, 2e-9, rec.position.shape),
+        rec.currents)
+    a = mp.fit_force_model(noisy, "current-scaled", drag=DRAG)
+    n = mp.fit_force_model(noisy, "current-scaled", drag=DRAG, jac="3-point")
+    np.testing.assert_allclose(a.values(), n.values(), rtol=1e-6)
+    assert a.error_per_point > 0
+
+
+def test_start_is_the_linear_solve_and_gain_fits_are_exact_in_one_step():
+    rec, exp, _ = _recording("current-measured", seconds=6.0)
+    fit = mp.fit_force_model(rec, "current-measured", drag=DRAG)
+    for k, v in exp.items():
+        assert fit.start[k] == pytest.approx(v, rel=1e-9)
+
+
+def test_json_round_trip_and_prediction(tmp_path):
+    rec, _, true = _recording("hall", seconds=8.0)
+    fit = mp.fit_force_model(rec, "hall", drag=DRAG)
+    path = tmp_path / "fit.json"
+    fit.to_json(path)
+    back = ForceModelFit.from_dict(json.loads(path.read_text()))
+    assert back.params.keys() == fit.params.keys()
+    assert back.error_per_point == fit.error_per_point
+    p = np.array([[10e-6, -5e-6, 3e-6]])
+    u = np.array([[0.3, -0.2, 0.1, 0.4, -0.5, 0.2]])
+    np.testing.assert_allclose(back.model.force(p, u), true.force(p, u), rtol=1e-6)
+    other, _, _ = _recording("hall", seconds=8.0, seed=7)
+    pred = back.predict(other)
+    assert pred.error_per_point < 1e-4 * np.sqrt(np.mean(pred.measured**2))
+    assert "error per point" in fit.report() and "d_H[1]" in fit.report()
+
+
+def test_plot_returns_a_figure():
+    rec, _, _ = _recording("current-nominal", seconds=5.0)
+    fig = mp.fit_force_model(rec, "current-nominal", drag=DRAG).plot()
+    assert type(fig).__name__ == "Figure"
+    assert "pN" in fig.axes[0].get_ylabel()
+
+
+def test_bad_arguments():
+    rec, _, _ = _recording("current-nominal", seconds=4.0)
+    with pytest.raises(ValueError, match="model"):
+        mp.fit_force_model(rec, "current-magic", drag=DRAG)
+    with pytest.raises(ValueError, match="drag"):
+        mp.fit_force_model(rec, "current-nominal", drag=-1.0)
+    with pytest.raises(ValueError, match="Hall"):
+        mp.fit_force_model(mp.Recording.from_arrays(rec.time, rec.position, rec.currents),
+                           "hall", drag=DRAG)
+    with pytest.raises(ValueError, match="fit_bias"):
+        mp.fit_force_model(rec, "current-nominal", drag=DRAG, fit_bias=True)
+    with pytest.raises(ValueError, match="settle"):
+        mp.fit_force_model(rec, "current-nominal", drag=DRAG, settle=10.0)
