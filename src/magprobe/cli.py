@@ -4,6 +4,7 @@
     magprobe simulate   one closed-loop run on the twin -> an HDF5 run log
     magprobe psd LOG    fit the position PSD of a recorded run (HDF5 or CSV)
     magprobe summary    field and force at the centre per unit coil current
+    magprobe calibrate  fit a force model to recorded steered runs -> cal.toml
 """
 
 from __future__ import annotations
@@ -150,6 +151,96 @@ def cmd_psd(args):
     return 0
 
 
+# ---------------------------------------------------------------------------- calibrate
+CALIBRATE_EPILOG = """\
+input files (one or more; all SI units):
+  run logs written by magprobe (.h5, or their CSV form): fields time,
+    position_measured, current_actual, hall_voltage (Hall models), flags
+  plain CSV with exactly these columns (header line; '#' lines are comments):
+    time_s, x_m, y_m, z_m, I1_A, ..., In_A [, VH1_V, ..., VHn_V] [, temperature_K]
+    time in s (uniform step), bead position in m in the camera frame, coil
+    currents in A, Hall voltages in V (needed by the hall models), temperature in
+    K; n = the actuator's pole count (6).  NaN runs longer than 10 samples,
+    non-monotonic time, missing columns or a wrong pole count are refused.
+
+models: current-nominal, current-measured, current-scaled (per-axis gains [+ c]),
+  current-parametric (K_I levels + bias), hall (gain, d_H, bias),
+  hall-langevin (gain, a, d_H, bias).  The force is drag x velocity, both sides
+  low-passed with the same first-order filter (tau, default 0.05 s).
+"""
+
+
+def cmd_calibrate(args):
+    from .calibration import Calibration, fit_force_model
+    from .io import read_recording
+    recs = []
+    for f in args.files:
+        try:
+            recs.append(read_recording(f))
+        except (OSError, ValueError, TypeError) as exc:
+            raise CLIError(f"FILE: {exc}") from exc
+    if len(args.drag) not in (1, 3):
+        raise CLIError(f"--drag: expected 1 or 3 values (N·s/m), got {len(args.drag)}")
+    if args.hall_offsets is not None and len(args.hall_offsets) != 6:
+        raise CLIError(f"--hall-offsets: expected 6 values (V), got {len(args.hall_offsets)}")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".toml", ".json"):
+        raise CLIError(f"--out: expected a .toml or .json file name, got {out}")
+    if not out.parent.is_dir():
+        raise CLIError(f"--out: folder {out.parent} does not exist")
+    act = _load_actuator(args.config)
+    drag = args.drag[0] if len(args.drag) == 1 else args.drag
+    try:
+        fit = fit_force_model(recs, args.model, drag=drag, actuator=act, tau=args.tau,
+                              delay=args.measurement_delay, hall_offsets=args.hall_offsets)
+        cal = Calibration.from_fit(fit, loop_delay=args.loop_delay, seed=args.seed,
+                                   sources=[str(f) for f in args.files])
+    except (ValueError, TypeError) as exc:
+        raise CLIError(f"calibrate: {exc}") from exc
+    print(fit.report())
+    cal.save(out)
+    print(f"wrote {out}")
+    if args.json:
+        fit.to_json(args.json)
+        print(f"wrote {args.json}")
+    if args.plot:
+        fit.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def add_calibrate_parser(sub):
+    from .calibration.forcefit import VARIANTS
+    c = sub.add_parser("calibrate", help="fit a force model to recorded steered runs "
+                       "(run logs or CSV) -> calibration TOML",
+                       description="Calibrate a force model from steered motion "
+                       "(drag x velocity = magnetic force) and write a Calibration.",
+                       epilog=CALIBRATE_EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("files", nargs="+", metavar="FILE", help="run logs (.h5/.csv) or CSV")
+    c.add_argument("--model", choices=VARIANTS, default="current-measured",
+                   help="force-model variant (default current-measured)")
+    c.add_argument("--drag", type=float, nargs="+", required=True, metavar="GAMMA",
+                   help="drag, N·s/m: one value or three (camera x, y, z)")
+    c.add_argument("--tau", type=float, default=0.05,
+                   help="low-pass time constant, s (default 0.05)")
+    c.add_argument("--measurement-delay", type=float, default=0.0, metavar="S",
+                   help="camera delay, s: position k is paired with the inputs of "
+                        "sample k - delay*rate (default 0)")
+    c.add_argument("--loop-delay", type=float, default=0.0, metavar="S",
+                   help="loop delay stored in the calibration, s (e.g. from a PSD fit)")
+    c.add_argument("--hall-offsets", type=float, nargs="+", metavar="V",
+                   help="six Hall offsets subtracted before a hall fit, V")
+    c.add_argument("--config", metavar="ACTUATOR.toml",
+                   help="base actuator (TOML; default the nominal hexapole)")
+    c.add_argument("--seed", type=int, default=None, help="seed recorded in the calibration")
+    c.add_argument("--out", default="cal.toml", help="calibration to write (.toml or .json)")
+    c.add_argument("--json", metavar="FILE", help="also write the full fit as JSON")
+    c.add_argument("--plot", metavar="FILE.png", help="save the fit figure")
+    c.set_defaults(func=cmd_calibrate)
+    return c
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="magprobe", description="Multipole magnetic tweezers: "
                                  "models, allocation, digital twin, control, calibration.")
@@ -199,6 +290,8 @@ def build_parser():
     m.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
     m.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
     m.set_defaults(func=cmd_summary)
+
+    add_calibrate_parser(sub)
     return ap
 
 

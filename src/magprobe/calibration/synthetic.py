@@ -31,7 +31,7 @@ def sinusoid_inputs(n, rate, amplitude=1.0, *, frequencies=None, ramp=1.0, lead=
 
 
 def synthetic_recording(model: ForceModel, inputs, drag, rate, *, p0=(0.0, 0.0, 0.0),
-                        noise=0.0, seed=0, iterations=4, hall=None):
+                        noise=0.0, thermal=None, seed=0, iterations=4, hall=None):
     """A :class:`~magprobe.io.recording.Recording` of γ ṗ = F(p, u) without thermal force.
 
     Parameters
@@ -46,6 +46,9 @@ def synthetic_recording(model: ForceModel, inputs, drag, rate, *, p0=(0.0, 0.0, 
     p0 : array (3,), m
     noise : float, m
         White position noise (std) added to the recorded positions.
+    thermal : float, K, optional
+        Add the Brownian displacement of temperature ``thermal`` (variance
+        2 k_B T dt/γ per step and axis) — the thermal force of the fit's noise.
     seed : int
     iterations : int
         Fixed-point iterations of the implicit trapezoidal step.
@@ -62,15 +65,22 @@ def synthetic_recording(model: ForceModel, inputs, drag, rate, *, p0=(0.0, 0.0, 
     n = u.shape[0]
     p = np.empty((n, 3))
     p[0] = as_array(p0, "p0", shape=(3,))
+    rng = np.random.default_rng(seed)
+    if thermal is not None:
+        from ..constants import BOLTZMANN
+        kick = rng.normal(0.0, 1.0, (n, 3)) * np.sqrt(
+            2 * BOLTZMANN * as_positive(thermal, "thermal") * dt / g)
+    else:
+        kick = np.zeros((n, 3))
     v_prev = model.force(p[0], u[0]) / g
     for k in range(1, n):
-        guess = p[k - 1] + dt * v_prev
+        guess = p[k - 1] + dt * v_prev + kick[k]
         for _ in range(iterations):
             v = model.force(guess, u[k]) / g
-            guess = p[k - 1] + 0.5 * dt * (v_prev + v)
+            guess = p[k - 1] + 0.5 * dt * (v_prev + v) + kick[k]
         p[k] = guess
         v_prev = model.force(p[k], u[k]) / g
-    rec_p = p + (np.random.default_rng(seed).normal(0, noise, p.shape) if noise > 0 else 0.0)
+    rec_p = p + (rng.normal(0, noise, p.shape) if noise > 0 else 0.0)
     t = np.arange(n) * dt
     currents = u if model.inputs == "current" else np.zeros_like(u)
     hv = hall if hall is not None else (u if model.inputs == "hall" else None)

@@ -1,0 +1,89 @@
+"""Force-model recovery on twin data (hysteresis off, known parameters), and the
+coverage of the standard errors over many seeds (synthetic thermal data).  Slow."""
+
+import numpy as np
+import pytest
+
+import magprobe as mp
+from magprobe.actuator import MEASURED_FLUX_MATRIX, parametric_flux_matrix
+from magprobe.calibration.synthetic import sinusoid_inputs, synthetic_recording
+from magprobe.control.trajectories import concatenate, star_lines
+from magprobe.experiments.common import controller_model, make_allocator
+from magprobe.twin import Twin, TwinConfig
+from magprobe.twin.config import DEFAULT_TRUE_BIAS
+
+G = 8.5e-6                                    # glycerol-like drag, N·s/m
+HALL_TRUE = np.array([1.3e-7, 1.5e-7, 1.4e-7, 1.6e-7, 1.45e-7, 1.35e-7])
+
+
+def _twin_recording(actuator, seed=1, n_lines=2):
+    cfg = TwinConfig.seed_200(drag=np.full(3, G), hysteresis=False, magnetization="linear",
+                              mode="fast", actuator=actuator, bead=mp.Bead.m450(),
+                              hall_offsets=np.zeros(6))
+    # lines in three planes, so that every force axis is excited
+    path = concatenate(*(star_lines(length=40e-6, speed=6.5e-6, n_lines=n_lines, plane=pl)
+                         for pl in ("xy", "xz", "yz")))
+    model = controller_model()
+    res = mp.run_loop(Twin(cfg, seed=seed), mp.PController(1e-4), make_allocator("optimal", model),
+                      path, path.duration, max_input=model.input_limit)
+    assert not res.stopped
+    # the camera reports frame k at (delay + exposure/2) frames after the bead was there
+    return mp.read_recording(res), (cfg.camera_delay_samples + 0.5) / cfg.camera_rate
+
+
+@pytest.mark.slow
+def test_recovery_on_twin_scaled_measured_matrix():
+    """Twin truth: K̂_I with the lower rows × 1.2, no bias, linear M-450: current-scaled
+    must find gains 1 and c = 1.2 (tolerance 2 % on gains, 1.5 % on c)."""
+    k = MEASURED_FLUX_MATRIX.copy()
+    k[[0, 2, 5]] *= 1.2
+    rec, delay = _twin_recording(mp.Actuator.hexapole(flux_matrix=k))
+    fit = mp.fit_force_model(rec, "current-scaled", drag=G, delay=delay)
+    gains = np.array([float(fit.params[f"gain_{a}"].value) for a in "xyz"])
+    np.testing.assert_allclose(gains, 1.0, atol=0.02)
+    assert float(fit.params["c"].value) == pytest.approx(1.2, rel=0.015)
+    wrong = mp.fit_force_model(rec, "current-measured", drag=G, delay=delay)
+    assert wrong.error_per_point > 2 * fit.error_per_point
+
+
+@pytest.mark.slow
+def test_recovery_on_twin_parametric_and_hall():
+    """Twin truth: parametric K_I, the twin's charge bias, Hall gains off nominal.
+    current-parametric recovers k (3 %), m (10 %); hall recovers the d_H ratios (2 %)
+    and the bias components larger than 1.5 µm within 1 µm."""
+    kk = np.array([0.6, 0.93, 0.63, 0.9, 0.9, 0.61])
+    act = mp.Actuator.hexapole(flux_matrix=parametric_flux_matrix(kk, 0.15, 0.07, 0.02),
+                               bias=DEFAULT_TRUE_BIAS, hall_gains=HALL_TRUE)
+    rec, delay = _twin_recording(act, n_lines=3)
+    par = mp.fit_force_model(rec, "current-parametric", drag=G, delay=delay)
+    k_fit = np.array([float(par.params[f"k[{i}]"].value) for i in range(6)])
+    np.testing.assert_allclose(k_fit, kk, rtol=0.03)
+    assert float(par.params["m"].value) == pytest.approx(0.15, rel=0.10)
+    hall = mp.fit_force_model(rec, "hall", drag=G, delay=delay)
+    ratio = np.array([float(hall.params[f"d_H[{i}]"].value) for i in range(1, 6)])
+    ratio /= mp.Actuator.hexapole().hall_gains[0]
+    np.testing.assert_allclose(ratio, HALL_TRUE[1:] / HALL_TRUE[0], rtol=0.02)
+    b = np.array([[float(hall.params[f"b[{i},{j}]"].value) for j in range(3)]
+                  for i in range(6)])
+    big = np.abs(DEFAULT_TRUE_BIAS) > 1.5e-6
+    assert np.max(np.abs(b[big] - DEFAULT_TRUE_BIAS[big])) < 1e-6
+    assert hall.error_per_point < 0.5 * mp.fit_force_model(
+        rec, "current-nominal", drag=G, delay=delay).error_per_point
+
+
+@pytest.mark.slow
+def test_standard_errors_cover_the_truth():
+    """40 seeds of synthetic data with a thermal force: the fraction of |fit − truth|
+    below 2 standard errors must be near 95 % (accepted 85–100 %) for every gain."""
+    rate = 200.0
+    act = mp.Actuator.hexapole(flux_matrix="measured")
+    true = mp.ForceModel(act, frame="measurement", gain=[1.1, 0.9, 1.2])
+    u = sinusoid_inputs(int(15 * rate), rate, 0.6, seed=3)
+    hits = []
+    for seed in range(40):
+        rec = synthetic_recording(true, u, 3.7e-8 * 20, rate, thermal=295.0, seed=seed)
+        fit = mp.fit_force_model(rec, "current-measured", drag=3.7e-8 * 20)
+        z = (fit.values() - true.gain) / fit.stderrs()
+        hits.append(np.abs(z) < 2)
+    rate_in = np.mean(hits, axis=0)
+    assert np.all(rate_in >= 0.85), rate_in
