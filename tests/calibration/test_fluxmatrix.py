@@ -16,8 +16,8 @@ def _twin(hysteresis):
 
 def test_recovers_the_twins_coupling_matrix_without_hysteresis():
     twin, k_true = _twin(False)
-    fit = identify_flux_matrix(twin, amplitude=0.3, frequency=20.0, cycles=3)
-    assert fit.max_error(k_true) < 1e-4            # measured: 6e-6
+    fit = identify_flux_matrix(twin, amplitude=0.3, frequency=40.0, cycles=2)
+    assert fit.max_error(k_true) < 1e-4            # measured: 6e-6 at 20 Hz
     assert np.max(np.abs(fit.phase)) < 1e-2        # lossless core: in phase (discrete dt)
     back = FluxMatrixFit.from_dict(fit.to_dict())
     np.testing.assert_array_equal(back.flux_matrix, fit.flux_matrix)

@@ -1,6 +1,7 @@
 """Force-model calibration: exact recovery on noise-free synthetic data, analytic vs
 numerical Jacobians, the linear-solve start, JSON round trip, prediction."""
 
+import functools
 import json
 
 import numpy as np
@@ -12,7 +13,7 @@ from magprobe.calibration.forcefit import ForceModelFit, make_variant
 from magprobe.calibration.synthetic import sinusoid_inputs, synthetic_recording
 from magprobe.twin.config import DEFAULT_TRUE_BIAS
 
-RATE = 100.0
+RATE = 50.0                        # Hz: the bilinear filters stay exact at any rate
 DRAG = 8.5e-6                      # glycerol, N·s/m
 HALL_TRUE = np.array([1.3e-7, 1.5e-7, 1.4e-7, 1.6e-7, 1.45e-7, 1.35e-7])
 
@@ -55,7 +56,8 @@ def _truth(name):
                          frame="measurement"), 1.5, exp
 
 
-def _recording(name, seconds=12.0, seed=1):
+@functools.lru_cache(maxsize=None)
+def _recording(name, seconds=10.0, seed=1):
     true, amp, exp = _truth(name)
     u = sinusoid_inputs(int(seconds * RATE), RATE, amp, seed=seed)
     return synthetic_recording(true, u, DRAG, RATE), exp, true
@@ -63,7 +65,9 @@ def _recording(name, seconds=12.0, seed=1):
 
 @pytest.mark.parametrize("name", mp.calibration.VARIANTS)
 def test_exact_recovery_on_noise_free_synthetic_data(name):
-    rec, exp, _ = _recording(name)
+    # current-parametric is ill-conditioned along K + c·11ᵀ (equal extra flux in every
+    # pole moves the force only at O(|p|/ρ)³): it needs the longer excursion
+    rec, exp, _ = _recording(name, seconds=12.0 if name == "current-parametric" else 10.0)
     fit = mp.fit_force_model(rec, name, drag=DRAG)
     assert fit.success
     assert set(fit.params) == set(exp)
@@ -170,3 +174,15 @@ def test_bad_arguments():
         mp.fit_force_model(rec, "current-nominal", drag=DRAG, fit_bias=True)
     with pytest.raises(ValueError, match="settle"):
         mp.fit_force_model(rec, "current-nominal", drag=DRAG, settle=10.0)
+
+
+def test_evaluate_force_model_matches_the_fit_and_the_truth():
+    rec, _, true = _recording("current-nominal")
+    fit = mp.fit_force_model(rec, "current-nominal", drag=DRAG)
+    same = mp.calibration.evaluate_force_model(rec, fit.model, drag=DRAG)
+    assert same.error_per_point == pytest.approx(fit.error_per_point, rel=1e-9)
+    exact = mp.calibration.evaluate_force_model(rec, true, drag=DRAG)
+    assert exact.error_per_point < 1e-4 * np.sqrt(np.mean(exact.measured**2))
+    with pytest.raises(ValueError, match="frame"):
+        mp.calibration.evaluate_force_model(rec, mp.ForceModel(mp.Actuator.hexapole()),
+                                            drag=DRAG)

@@ -2,7 +2,13 @@
 matrix, and the position-PSD fit of the trapped bead (with the delayed-loop theory)."""
 
 from .bundle import Calibration
-from .forcefit import VARIANTS, ForceErrors, ForceModelFit, fit_force_model
+from .forcefit import (
+    VARIANTS,
+    ForceErrors,
+    ForceModelFit,
+    evaluate_force_model,
+    fit_force_model,
+)
 from .psd import (
     PSDFit,
     Quantity,
@@ -17,7 +23,8 @@ from .psd import (
 )
 
 __all__ = [
-    "VARIANTS", "Calibration", "ForceErrors", "ForceModelFit", "fit_force_model",
+    "VARIANTS", "Calibration", "ForceErrors", "ForceModelFit", "evaluate_force_model",
+    "fit_force_model",
     "PSDFit", "Quantity", "closed_loop_variance", "fit_log_psd", "fit_position_psd",
     "optimal_trapping", "psd_aliased", "psd_continuous", "psd_discrete", "stability_limit",
 ]

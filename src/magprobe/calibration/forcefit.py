@@ -758,6 +758,50 @@ def _as_recordings(recordings):
     return [read_recording(recordings)]
 
 
+@dataclass
+class _FixedModel:
+    """Adapter: any ForceModel (frame "measurement") through the fitting machinery."""
+
+    fm: ForceModel
+
+    def __post_init__(self):
+        self.inputs = self.fm.inputs
+        self.actuator = self.fm.actuator
+        self.name = "fixed"
+
+    def evaluate(self, theta, pa, u, want_jac=False):
+        return self.fm.force(pa @ self.actuator.rotation.T, u), None
+
+
+def evaluate_force_model(recordings, model, *, drag, tau=DEFAULT_TAU, delay=0.0,
+                         hall_offsets=None, settle=None, stride=None,
+                         label="model") -> ForceErrors:
+    """The fit's error statistics for a given ForceModel (no fitting), e.g. the nominal
+    model a controller uses or the twin's true model.
+
+    Parameters are those of :func:`fit_force_model`; ``model`` is a ForceModel whose
+    frame is "measurement" (positions and forces in the camera frame).
+    """
+    if not isinstance(model, ForceModel):
+        raise TypeError(f"model: expected a ForceModel, got {type(model).__name__}")
+    if model.frame != "measurement":
+        raise ValueError(f"model: expected frame 'measurement' (camera frame), got "
+                         f"{model.frame!r}")
+    recs = _as_recordings(recordings)
+    g = as_array(drag, "drag")
+    if g.shape not in ((), (3,)) or np.any(g <= 0):
+        raise ValueError(f"drag: expected a positive scalar or 3 positive values (N·s/m), "
+                         f"got {g}")
+    tau = as_positive(tau, "tau")
+    settle = 4 * tau if settle is None else as_positive(settle, "settle", allow_zero=True)
+    offs = None if hall_offsets is None else as_array(hall_offsets, "hall_offsets", shape=(6,))
+    var = _FixedModel(model)
+    segs, _ = _prepare(recs, var, np.broadcast_to(g, (3,)), tau,
+                       as_positive(delay, "delay", allow_zero=True), settle, stride, offs)
+    prob = _Problem(var, segs, tau, [recs[s.source].rate for s in segs])
+    return _errors(ForceErrors, prob, prob.model_force(np.zeros(0)), segs, label=label)
+
+
 def fit_force_model(recordings, model="current-nominal", *, drag, actuator=None, bead=None,
                     tau=DEFAULT_TAU, delay=0.0, flux_matrix=None, fit_bias=None,
                     hall_offsets=None, settle=None, stride=None, jac="analytic",
@@ -857,4 +901,4 @@ def fit_force_model(recordings, model="current-nominal", *, drag, actuator=None,
 
 
 __all__ = ["DEFAULT_TAU", "VARIANTS", "ForceErrors", "ForceModelFit", "Variant",
-           "fit_force_model", "lowpass_filters", "make_variant"]
+           "evaluate_force_model", "fit_force_model", "lowpass_filters", "make_variant"]
