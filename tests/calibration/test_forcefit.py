@@ -13,6 +13,9 @@ from magprobe.calibration.forcefit import ForceModelFit, make_variant
 from magprobe.calibration.synthetic import sinusoid_inputs, synthetic_recording
 from magprobe.twin.config import DEFAULT_TRUE_BIAS
 
+#: the transverse bias components (the twin's bias has none along the pole axes)
+BIAS = {f"b[{i},{j}]": DEFAULT_TRUE_BIAS[i, j] for i in range(6) for j in range(3)
+        if j != i // 2}
 RATE = 50.0                        # Hz: the bilinear filters stay exact at any rate
 DRAG = 8.5e-6                      # glycerol, N·s/m
 HALL_TRUE = np.array([1.3e-7, 1.5e-7, 1.4e-7, 1.6e-7, 1.45e-7, 1.35e-7])
@@ -40,12 +43,12 @@ def _truth(name):
         act = mp.Actuator.hexapole(flux_matrix=parametric_flux_matrix(kk, 0.15, 0.07, 0.02),
                                    bias=DEFAULT_TRUE_BIAS)
         exp = {f"k[{i}]": v for i, v in enumerate(kk)} | {"m": 0.15, "s": 0.07, "delta": 0.02}
-        exp |= {f"b[{i},{j}]": DEFAULT_TRUE_BIAS[i, j] for i in range(6) for j in range(3)}
+        exp |= BIAS
         return mp.ForceModel(act, bead, frame="measurement"), 1.0, exp
     act = mp.Actuator.hexapole(hall_gains=HALL_TRUE, bias=DEFAULT_TRUE_BIAS)
     r = HALL_TRUE[0] / mp.Actuator.hexapole().hall_gains[0]     # d_H1 fixed at nominal
     exp = {f"d_H[{i}]": HALL_TRUE[i] / r for i in range(1, 6)}
-    exp |= {f"b[{i},{j}]": DEFAULT_TRUE_BIAS[i, j] for i in range(6) for j in range(3)}
+    exp |= BIAS
     if name == "hall":
         return mp.ForceModel(act, bead, inputs="hall", frame="measurement"), 0.5, \
             exp | {"gain": r**2}
@@ -86,10 +89,12 @@ def test_nominal_model_on_measured_truth_leaves_an_error():
     assert nominal.normality["statistic"] > 0
 
 
-@pytest.mark.parametrize("name", ["current-scaled", "current-parametric", "hall-langevin"])
-def test_analytic_jacobian_matches_central_differences(name):
+@pytest.mark.parametrize("name, bias", [("current-scaled", None),
+                                        ("current-parametric", "transverse"),
+                                        ("hall-langevin", "full")])
+def test_analytic_jacobian_matches_central_differences(name, bias):
     rng = np.random.default_rng(4)
-    var = make_variant(name, fit_bias=None)
+    var = make_variant(name, fit_bias=bias)
     theta = var.scale * (1 + 0.2 * rng.uniform(-1, 1, var.scale.size))
     theta[var.scale == 1e-6] = rng.normal(0, 2e-6, np.count_nonzero(var.scale == 1e-6))
     pm = rng.uniform(-40e-6, 40e-6, (7, 3))
@@ -112,7 +117,7 @@ def test_forward_model_of_the_variant_equals_forcemodel():
     rng = np.random.default_rng(2)
     var = make_variant("hall-langevin")
     theta = var.scale * (1 + 0.1 * rng.uniform(-1, 1, var.scale.size))
-    theta[var.scale == 1e-6] = rng.normal(0, 2e-6, 18)
+    theta[var.scale == 1e-6] = rng.normal(0, 2e-6, 12)
     pm = rng.uniform(-40e-6, 40e-6, (5, 3))
     u = rng.uniform(-2, 2, (5, 6))
     f, _ = var.evaluate(theta, pm @ var.actuator.rotation, u, False)

@@ -56,7 +56,7 @@ def test_recovery_on_twin_parametric_and_hall():
     direction and, with thermal noise, the fitted K_I drifts along it (measured: all
     entries ≈ +0.9).  What must hold: the fitted model explains the data as well as the
     twin's true model (error per point within 5 % of the truth's).  hall recovers the d_H
-    ratios (2 %) and the bias components larger than 1.5 µm within 1 µm."""
+    ratios (2 %) and the transverse bias within 4 standard errors and 1 µm."""
     kk = np.array([0.6, 0.93, 0.63, 0.9, 0.9, 0.61])
     k_true = parametric_flux_matrix(kk, 0.15, 0.07, 0.02)
     act = mp.Actuator.hexapole(flux_matrix=k_true, bias=DEFAULT_TRUE_BIAS,
@@ -70,10 +70,15 @@ def test_recovery_on_twin_parametric_and_hall():
     ratio = np.array([float(hall.params[f"d_H[{i}]"].value) for i in range(1, 6)])
     ratio /= mp.Actuator.hexapole().hall_gains[0]
     np.testing.assert_allclose(ratio, HALL_TRUE[1:] / HALL_TRUE[0], rtol=0.02)
-    b = np.array([[float(hall.params[f"b[{i},{j}]"].value) for j in range(3)]
-                  for i in range(6)])
-    big = np.abs(DEFAULT_TRUE_BIAS) > 1.5e-6
-    assert np.max(np.abs(b[big] - DEFAULT_TRUE_BIAS[big])) < 1e-6
+    keys = [(i, j) for i in range(6) for j in range(3) if j != i // 2]   # transverse
+    b = np.array([float(hall.params[f"b[{i},{j}]"].value) for i, j in keys])
+    se = np.array([float(hall.params[f"b[{i},{j}]"].stderr) for i, j in keys])
+    b_true = np.array([DEFAULT_TRUE_BIAS[i, j] for i, j in keys])
+    z = (b - b_true) / se
+    print("bias error (µm):", np.round((b - b_true) * 1e6, 2).tolist())
+    print("bias z:", np.round(z, 2).tolist())
+    assert np.max(np.abs(z)) < 4.0
+    assert np.max(np.abs(b - b_true)) < 1e-6
     assert hall.error_per_point < 0.5 * mp.fit_force_model(
         rec, "current-nominal", drag=G, delay=delay).error_per_point
 

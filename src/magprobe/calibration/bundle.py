@@ -152,10 +152,12 @@ class Calibration:
     def force_model(self) -> ForceModel:
         """The calibrated ForceModel (frame "measurement", the variant's inputs)."""
         from .forcefit import make_variant
-        has_bias = any(k.startswith("b[") for k in self.params)
+        n_bias = sum(k.startswith(("b[", "bt[")) for k in self.params)
         biased = self.force_model_name in ("current-parametric", "hall", "hall-langevin")
+        mode = ("full" if n_bias == 18 else "transverse" if n_bias else "none") if biased \
+            else None
         var = make_variant(self.force_model_name, self.actuator, self.bead,
-                           flux_matrix=self.flux_matrix, fit_bias=has_bias if biased else None)
+                           flux_matrix=self.flux_matrix, fit_bias=mode)
         missing = [n for n in var.names if n not in self.params]
         extra = [n for n in self.params if n not in var.names]
         if missing or extra:
@@ -175,7 +177,7 @@ class Calibration:
                  f"  loop delay: {self.loop_delay * 1e3:.4g} ms"]
         if self.error_per_point is not None:
             lines.append(f"  error per point: {self.error_per_point * 1e12:.4g} pN")
-        shown = {k: v for k, v in self.params.items() if not k.startswith("b[")}
+        shown = {k: v for k, v in self.params.items() if not k.startswith(("b[", "bt["))}
         for k, v in shown.items():
             e = self.stderr.get(k, float("nan"))
             lines.append(f"  {k:10s} = {v:.6g} ± {e:.3g}")

@@ -20,7 +20,7 @@ name                   parameters                                           seed
 ``current-nominal``    per-axis gain; nominal K_I                           Eq. 2.20
 ``current-measured``   per-axis gain; measured K̂_I                          Eq. 2.20
 ``current-scaled``     per-axis gain, c; K̂_I with lower-pole rows × c       Eq. 2.20
-``current-parametric`` k_1..k_6, m, s, δ of K_I (Eq. 4.5), bias b (18)      Eq. 4.11
+``current-parametric`` k_1..k_6, m, s, δ of K_I (Eq. 4.5), bias b          Eq. 4.11
 ``hall``               gain, d_H2..d_H6 (d_H1 fixed: it sets the scale), b  Eq. 4.10
 ``hall-langevin``      gain, a, d_H2..d_H6, b; Langevin bead                Eq. 4.18
 =====================  ===================================================  ==========
@@ -28,7 +28,10 @@ name                   parameters                                           seed
 The flux gains enter the force quadratically and the gains linearly, so with the
 bias at zero the model is linear in the products of the flux parameters; a linear
 least-squares solve for those products, followed by a rank-1 factorization, gives
-the starting point (the result does not depend on a user's guess).  Standard errors
+the starting point (the result does not depend on a user's guess).  The bias b of
+each charge is fitted perpendicular to its pole axis by default: a shift along the
+axis only rescales that pole's field at the centre, which its flux gain already does.
+Standard errors
 come from the Jacobian at the solution with a Newey–West (Bartlett) covariance of
 the scores, because the filtered residuals are correlated over ~τ.
 """
@@ -81,8 +84,42 @@ class Variant:
     flux_units: tuple
     flux_mats: np.ndarray       # (nθ, 6, 6)
     flux_ref: np.ndarray        # (nθ,) typical magnitudes (scaling and start)
-    fit_bias: bool
+    bias_mode: str              # "none" | "transverse" | "full"
     fit_a: bool
+
+    # ------------------------------------------------------------------ bias layout
+    @property
+    def bias_basis(self):
+        """(B (18, nb), names): b.ravel() = B β for the fitted bias components β.
+
+        "transverse": per charge the two components perpendicular to its pole axis (a
+        shift along the axis is nearly degenerate with that pole's flux gain: both
+        scale its field at the centre, differing only at O(|p|/ρ)); "full": all 18.
+        """
+        if self.bias_mode == "none":
+            return np.zeros((18, 0)), ()
+        if self.bias_mode == "full":
+            return np.eye(18), tuple(f"b[{i},{j}]" for i in range(6) for j in range(3))
+        cols, names = [], []
+        for i, u in enumerate(self.actuator.directions):
+            if np.count_nonzero(np.abs(u) > 1e-12) == 1:          # axis-aligned pole
+                for j in np.flatnonzero(np.abs(u) <= 1e-12):
+                    c = np.zeros(18)
+                    c[3 * i + j] = 1.0
+                    cols.append(c)
+                    names.append(f"b[{i},{j}]")
+            else:
+                t = np.linalg.svd(u[None, :])[2][1:]               # two unit normals
+                for k in range(2):
+                    c = np.zeros(18)
+                    c[3 * i:3 * i + 3] = t[k]
+                    cols.append(c)
+                    names.append(f"bt[{i},{k}]")
+        return np.array(cols).T, tuple(names)
+
+    @property
+    def n_bias(self) -> int:
+        return self.bias_basis[0].shape[1]
 
     # ------------------------------------------------------------------ layout
     @property
@@ -95,8 +132,7 @@ class Variant:
         out = list(self.gain_names) + list(self.flux_names)
         if self.fit_a:
             out.append("a")
-        if self.fit_bias:
-            out += [f"b[{i},{j}]" for i in range(6) for j in range(3)]
+        out += list(self.bias_basis[1])
         return tuple(out)
 
     @property
@@ -104,8 +140,7 @@ class Variant:
         out = [""] * len(self.gain_names) + list(self.flux_units)
         if self.fit_a:
             out.append("1/T")
-        if self.fit_bias:
-            out += ["m"] * 18
+        out += ["m"] * self.n_bias
         return tuple(out)
 
     @property
@@ -114,8 +149,7 @@ class Variant:
         s = [1.0] * len(self.gain_names) + list(self.flux_ref)
         if self.fit_a:
             s.append(self.bead.langevin_a)
-        if self.fit_bias:
-            s += [1e-6] * 18
+        s += [1e-6] * self.n_bias
         return np.array(s, dtype=float)
 
     def bounds(self, bias_limit):
@@ -125,8 +159,8 @@ class Variant:
         lo += [0.0 if not n_.startswith(("m", "s", "delta")) else -np.inf
                for n_ in self.flux_names]
         lo += [0.0] * int(self.fit_a)
-        lo += [-bias_limit] * (18 if self.fit_bias else 0)
-        hi = [np.inf] * (ng + nf + int(self.fit_a)) + [bias_limit] * (18 if self.fit_bias else 0)
+        lo += [-bias_limit] * self.n_bias
+        hi = [np.inf] * (ng + nf + int(self.fit_a)) + [bias_limit] * self.n_bias
         return np.array(lo), np.array(hi)
 
     def split(self, theta):
@@ -139,7 +173,9 @@ class Variant:
         if self.fit_a:
             a = theta[k]
             k += 1
-        bias = theta[k:k + 18].reshape(6, 3) if self.fit_bias else self.actuator.bias
+        basis = self.bias_basis[0]
+        bias = (basis @ theta[k:k + basis.shape[1]]).reshape(6, 3) if basis.shape[1] \
+            else self.actuator.bias
         return g, flux, a, bias
 
     def transfer(self, flux) -> np.ndarray:
@@ -206,7 +242,7 @@ class Variant:
             dg = bead.saturation_moment * (fk.langevin_ratio(xx)
                                            + xx**2 * fk.langevin_ratio_slope(xx))
             cols.append((dg[:, None] * jb)[:, :, None])
-        if self.fit_bias:
+        if self.n_bias:
             hs = fk.distribution_hessian(pa, charges)                  # (n,3a,3k,3l,6)
             t1 = np.einsum("nakli,na->nkil", hs, b) + np.einsum("nak,nali->nkil", jac, ds)
             djb_dc = -phi[:, None, :, None] * t1                        # (n,3k,6i,3l)
@@ -214,7 +250,7 @@ class Variant:
             if not linear:
                 bdb = -phi[:, :, None] * np.einsum("na,nali->nil", b, ds)   # B·∂B/∂c_il
                 dc = dc + hfac[:, None, None, None] * jb[:, :, None, None] * bdb[:, None]
-            cols.append(dc.reshape(len(pa), 3, 18))
+            cols.append(dc.reshape(len(pa), 3, 18) @ self.bias_basis[0])
         dfa = np.concatenate(cols, axis=2)
         ng = len(self.gain_names)
         dfm = dfa.copy()
@@ -266,8 +302,7 @@ class Variant:
         out += list(flux)
         if self.fit_a:
             out.append(self.bead.langevin_a)
-        if self.fit_bias:
-            out += [0.0] * 18
+        out += [0.0] * self.n_bias
         return np.array(out, dtype=float)
 
 
@@ -282,9 +317,10 @@ def make_variant(name, actuator=None, bead=None, *, flux_matrix=None, fit_bias=N
         Bead of the model (default nominal M-450); m_s fixed, a fitted by hall-langevin.
     flux_matrix : array (6, 6), optional
         K̂_I of "current-measured"/"current-scaled" (default the seed's Eq. 2.19).
-    fit_bias : bool, optional
-        Fit the 18 charge-bias components (default: yes for current-parametric, hall,
-        hall-langevin; the other variants never fit it).
+    fit_bias : {None, False, True, "transverse", "full"}
+        Charge-bias components to fit (variants current-parametric, hall and
+        hall-langevin only): "transverse" (default; True means the same) fits the 12
+        components perpendicular to the pole axes, "full" all 18, False none.
     """
     as_choice(name, "model", set(VARIANTS))
     act = Actuator.hexapole() if actuator is None else actuator
@@ -298,11 +334,18 @@ def make_variant(name, actuator=None, bead=None, *, flux_matrix=None, fit_bias=N
     k_hat = (MEASURED_FLUX_MATRIX if flux_matrix is None
              else as_array(flux_matrix, "flux_matrix", shape=(6, 6)))
     default_bias = name in ("current-parametric", "hall", "hall-langevin")
-    fb = default_bias if fit_bias is None else bool(fit_bias)
-    if fb and not default_bias:
+    if fit_bias is None:
+        fb = "transverse" if default_bias else "none"
+    elif fit_bias is True:
+        fb = "transverse"
+    elif fit_bias is False:
+        fb = "none"
+    else:
+        fb = as_choice(fit_bias, "fit_bias", {"transverse", "full", "none"})
+    if fb != "none" and not default_bias:
         raise ValueError(f"fit_bias: the {name!r} model has no bias parameters")
     empty = np.zeros((0, 6, 6))
-    common = dict(actuator=act, bead=bead, fit_bias=fb)
+    common = dict(actuator=act, bead=bead, bias_mode=fb)
     if name in ("current-nominal", "current-measured"):
         k = nominal_flux_matrix() if name == "current-nominal" else k_hat
         return Variant(name, inputs="current", magnetization="linear", gain="axis",
@@ -692,12 +735,13 @@ class ForceModelFit(ForceErrors):
                  f"{'converged' if self.success else 'NOT converged'} "
                  f"({self.nfev} evaluations; cond(J) scaled = {self.condition:.3g})"]
         lines += self._stats_lines()
-        shown = [(k, q) for k, q in self.params.items() if not k.startswith("b[")]
+        shown = [(k, q) for k, q in self.params.items() if not k.startswith(("b[", "bt["))]
         for k, q in shown:
             lines.append(f"  {k:10s} = {float(q.value):.6g} ± {float(q.stderr):.3g} {q.unit}")
         nb = len(self.params) - len(shown)
         if nb:
-            b = np.array([float(q.value) for k, q in self.params.items() if k.startswith("b[")])
+            b = np.array([float(q.value) for k, q in self.params.items()
+                          if k.startswith(("b[", "bt["))])
             lines.append(f"  bias b: {nb} components, |b| up to {np.max(np.abs(b)) * 1e6:.3g} µm")
         return "\n".join(lines)
 
@@ -830,8 +874,9 @@ def fit_force_model(recordings, model="current-nominal", *, drag, actuator=None,
     flux_matrix : array (6, 6), optional
         Measured K̂_I for "current-measured"/"current-scaled" (default Eq. 2.19); e.g.
         :func:`magprobe.calibration.identify_flux_matrix` output.
-    fit_bias : bool, optional
-        Fit the charge bias (variants with a bias only; default yes).
+    fit_bias : {None, False, True, "transverse", "full"}
+        Charge-bias components to fit (see :func:`make_variant`; default the 12
+        components perpendicular to the pole axes for the variants with a bias).
     hall_offsets : array (6,), V, optional
         Subtracted from the Hall voltages before the fit.
     settle : float, s
@@ -890,7 +935,7 @@ def fit_force_model(recordings, model="current-nominal", *, drag, actuator=None,
             "bead": {"radius": var.bead.radius, "saturation_moment": var.bead.saturation_moment,
                      "langevin_a": var.bead.langevin_a, "name": var.bead.name},
             "flux_matrix": None if flux_matrix is None else np.asarray(flux_matrix).tolist(),
-            "fit_bias": var.fit_bias,
+            "fit_bias": var.bias_mode,
             "hall_offsets": None if offs is None else offs.tolist()}
     return _errors(ForceModelFit, prob, pred, segs, variant=model, params=params,
                    model=var.model(theta), drag=drag3, tau=tau, delay=delay,
