@@ -52,3 +52,20 @@ def test_validation(tmp_path, fit):
     (tmp_path / "broken.toml").write_text("[calibration\n")
     with pytest.raises(ValueError, match="not valid"):
         mp.Calibration.load(tmp_path / "broken.toml")
+
+
+def test_drag_and_delay_from_a_psd_fit(fit):
+    from types import SimpleNamespace
+
+    from magprobe.results import Quantity
+    psd = SimpleNamespace(drag=Quantity(np.array([5.5e-8, 5.6e-8, 1.3e-7]),
+                                        np.array([1e-9, 1e-9, 2e-9]), "N·s/m"),
+                          delay=Quantity(np.array([0.011, 0.012, 0.013]),
+                                         np.array([3e-4, 3e-4, 3e-4]), "s"))
+    cal = mp.Calibration.from_fit(fit, psd=psd)
+    np.testing.assert_array_equal(cal.drag, [5.5e-8, 5.6e-8, 1.3e-7])
+    assert cal.loop_delay == pytest.approx(0.012)
+    assert cal.loop_delay_stderr == pytest.approx(3e-4 / np.sqrt(3))
+    np.testing.assert_array_equal(cal.drag_stderr, [1e-9, 1e-9, 2e-9])
+    with pytest.raises(TypeError, match="psd"):
+        mp.Calibration.from_fit(fit, psd=object())

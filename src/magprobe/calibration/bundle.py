@@ -118,15 +118,21 @@ class Calibration:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def from_fit(cls, fit, *, drag=None, loop_delay=0.0, seed=None, sources=(), **kwargs):
+    def from_fit(cls, fit, *, psd=None, drag=None, loop_delay=None, seed=None, sources=(),
+                 **kwargs):
         """Bundle a :class:`~magprobe.calibration.forcefit.ForceModelFit`.
 
         Parameters
         ----------
         fit : ForceModelFit
+        psd : PSDFit, optional
+            A position-PSD fit of the trapped bead (three camera axes): gives the drag
+            per axis and the loop delay (mean over the axes) with their standard errors
+            unless ``drag`` / ``loop_delay`` are given.
         drag : array (3,), N·s/m, optional
-            Default: the drag the fit used.
-        loop_delay : float, s
+            Default: from ``psd``, else the drag the fit used.
+        loop_delay : float, s, optional
+            Default: from ``psd``, else 0.
         seed : int, optional
         sources : sequence of str
         **kwargs
@@ -135,6 +141,21 @@ class Calibration:
         from .forcefit import ForceModelFit
         if not isinstance(fit, ForceModelFit):
             raise TypeError(f"fit: expected a ForceModelFit, got {type(fit).__name__}")
+        if psd is not None:
+            for name in ("drag", "delay"):
+                if not hasattr(psd, name):
+                    raise TypeError(f"psd: expected a PSDFit (no attribute {name!r}), got "
+                                    f"{type(psd).__name__}")
+            if drag is None:
+                drag = np.broadcast_to(np.asarray(psd.drag.value, float), (3,))
+                kwargs.setdefault("drag_stderr",
+                                  np.broadcast_to(np.asarray(psd.drag.stderr, float), (3,)))
+            if loop_delay is None:
+                d = np.atleast_1d(np.asarray(psd.delay.value, float))
+                e = np.atleast_1d(np.asarray(psd.delay.stderr, float))
+                loop_delay = float(np.mean(d))
+                kwargs.setdefault("loop_delay_stderr", float(np.sqrt(np.sum(e**2)) / e.size))
+        loop_delay = 0.0 if loop_delay is None else loop_delay
         base = fit.base
         fm = base.get("flux_matrix")
         kwargs.setdefault("hall_offsets", base.get("hall_offsets"))
