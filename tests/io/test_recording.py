@@ -152,3 +152,9 @@ def test_bad_sources(tmp_path):
         mp.read_recording(tmp_path / "none.csv")
     with pytest.raises(TypeError, match="source"):
         mp.read_recording(3.0)
+
+
+def test_all_nan_hall_channel_counts_as_absent():
+    t, p, cur, hv, _ = _arrays()
+    rec = mp.Recording.from_arrays(t, p, cur, np.full_like(hv, np.nan))
+    assert rec.hall_voltages is None and rec.nan_ranges == ()

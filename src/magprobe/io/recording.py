@@ -92,6 +92,7 @@ class Recording:
         position : array (n, 3), m, camera frame
         currents : array (n, N), A
         hall_voltages : array (n, N), V, optional
+            Entirely NaN (a plant without Hall sensors) counts as absent.
         temperature : array (n,), K, optional
         n_poles : int, optional
             Expected pole count N (checked against the arrays).
@@ -133,6 +134,9 @@ class Recording:
         hv = None
         if hall_voltages is not None:
             hv = as_array(hall_voltages, f"{where}: hall_voltages", finite=False)
+            if not np.isfinite(hv).any():      # a plant without Hall sensors logs NaN
+                hv = None
+        if hv is not None:
             if hv.shape != (n, npole):
                 raise ValueError(f"{where}: hall_voltages: expected shape ({n}, {npole}) "
                                  f"(one sensor per pole), got {hv.shape}")
