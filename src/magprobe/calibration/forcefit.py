@@ -924,8 +924,10 @@ def fit_force_model(recordings, model="current-nominal", *, drag, actuator=None,
     theta = sol.x * var.scale
     pred, jmat = prob._eval(theta, True)
     resid = pred - prob.measured
-    lag = int(np.ceil(3 * tau * rates[0] / (segs[0].keep[1] - segs[0].keep[0]
-                                            if len(segs[0].keep) > 1 else 1)))
+    # Bartlett weights shrink the residual autocorrelation (≈ e^(−|t|/τ) for filtered
+    # thermal force): a window of 20τ keeps the variance bias near 5 % (3τ: ~30 %)
+    step = segs[0].keep[1] - segs[0].keep[0] if len(segs[0].keep) > 1 else 1
+    lag = int(np.ceil(20 * tau * rates[0] / step))
     cov, _ = _hac_covariance(jmat, resid, [len(s.keep) for s in segs], lag)
     cond = float(np.linalg.cond(prob.jac_z(sol.x)))
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
