@@ -191,3 +191,14 @@ def test_evaluate_force_model_matches_the_fit_and_the_truth():
     with pytest.raises(ValueError, match="frame"):
         mp.calibration.evaluate_force_model(rec, mp.ForceModel(mp.Actuator.hexapole()),
                                             drag=DRAG)
+
+
+def test_hessian_contraction_equals_the_field_kernel():
+    from magprobe import field as fk
+    from magprobe.calibration.forcefit import _hessian_dot
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-50e-6, 50e-6, (4, 3))
+    c = mp.Actuator.hexapole(bias=DEFAULT_TRUE_BIAS).charges
+    b = rng.normal(0, 1e-2, (4, 3))
+    ref = np.einsum("nakli,na->nkil", fk.distribution_hessian(p, c), b)
+    np.testing.assert_allclose(_hessian_dot(p, c, b), ref, rtol=1e-12, atol=0)

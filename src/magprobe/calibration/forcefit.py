@@ -243,8 +243,7 @@ class Variant:
                                            + xx**2 * fk.langevin_ratio_slope(xx))
             cols.append((dg[:, None] * jb)[:, :, None])
         if self.n_bias:
-            hs = fk.distribution_hessian(pa, charges)                  # (n,3a,3k,3l,6)
-            t1 = np.einsum("nakli,na->nkil", hs, b) + np.einsum("nak,nali->nkil", jac, ds)
+            t1 = _hessian_dot(pa, charges, b) + np.einsum("nak,nali->nkil", jac, ds)
             djb_dc = -phi[:, None, :, None] * t1                        # (n,3k,6i,3l)
             dc = gfac[:, None, None, None] * djb_dc
             if not linear:
@@ -304,6 +303,19 @@ class Variant:
             out.append(self.bead.langevin_a)
         out += [0.0] * self.n_bias
         return np.array(out, dtype=float)
+
+
+def _hessian_dot(p, charges, b):
+    """Σ_a B_a ∂²S_ai/∂p_k∂p_l, shape (n, 3k, 6i, 3l) — the distribution Hessian
+    (:func:`magprobe.field.distribution_hessian`) contracted with B without forming it."""
+    r = p[:, None, :] - charges                                    # (n,6,3)
+    inv = 1.0 / np.sqrt(np.einsum("nij,nij->ni", r, r))
+    br = np.einsum("na,nia->ni", b, r)
+    i5, i7 = inv**5, inv**7
+    t = (-3.0 * (b[:, None, :, None] * r[:, :, None, :] + b[:, None, None, :] * r[:, :, :, None]
+                 + np.eye(3) * br[:, :, None, None]) * i5[:, :, None, None]
+         + 15.0 * (br * i7)[:, :, None, None] * r[:, :, :, None] * r[:, :, None, :])
+    return np.moveaxis(t, 1, 2) / (4.0 * np.pi)                    # (n,k,i,l)
 
 
 def make_variant(name, actuator=None, bead=None, *, flux_matrix=None, fit_bias=None) -> Variant:
