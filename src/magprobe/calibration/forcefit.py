@@ -412,7 +412,13 @@ def lowpass_filters(tau, rate):
 
 
 def _filt(ba, x):
-    """Filter along axis 0, starting in the steady state of x[0]."""
+    """Filter along axis 0, starting in the steady state of x[0].
+
+    For the positions this means "at rest before the segment"; the model force is
+    filtered from a zero state, the force of a bead at rest.  With a bead already
+    moving at the segment start the two sides then differ by a transient of relative
+    size ≈ dt/(2τ)·e^(−t/τ), gone after the settle time.
+    """
     from scipy.signal import lfilter, lfilter_zi
     b, a = ba
     zi = lfilter_zi(b, a)
@@ -519,14 +525,14 @@ class _Problem:
             for c0 in range(0, n, self.chunk):
                 c1 = min(n, c0 + self.chunk)
                 f, j = self.variant.evaluate(theta, s.pa[c0:c1], s.u[c0:c1], want_jac)
-                if zf is None:
-                    zf = zi0[:, None] * f[:1]
+                if zf is None:      # at rest before the segment, as the measured side
+                    zf = np.zeros((len(zi0),) + f.shape[1:])
                 ff, zf = lfilter(b, a, f, axis=0, zi=zf)
                 sel = s.keep[(s.keep >= c0) & (s.keep < c1)]
                 fk_out[np.searchsorted(s.keep, sel)] = ff[sel - c0]
                 if want_jac:
                     if zj is None:
-                        zj = zi0[:, None, None] * j[:1]
+                        zj = np.zeros((len(zi0),) + j.shape[1:])
                         jk_out = np.empty((len(s.keep),) + j.shape[1:])
                     jj, zj = lfilter(b, a, j, axis=0, zi=zj)
                     jk_out[np.searchsorted(s.keep, sel)] = jj[sel - c0]
@@ -563,7 +569,7 @@ class _Problem:
                 c1 = min(len(s.pa), c0 + self.chunk)
                 x, pairs = self.variant.product_features(s.pa[c0:c1], s.u[c0:c1])
                 if z is None:
-                    z = zi0[:, None, None] * x[:1]
+                    z = np.zeros((len(zi0),) + x.shape[1:])
                     out = np.empty((len(s.keep),) + x.shape[1:])
                 xf, z = lfilter(b, a, x, axis=0, zi=z)
                 sel = s.keep[(s.keep >= c0) & (s.keep < c1)]
