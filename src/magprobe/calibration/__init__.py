@@ -2,6 +2,7 @@
 matrix, and the position-PSD fit of the trapped bead (with the delayed-loop theory)."""
 
 from .bundle import Calibration
+from .fluxmatrix import FluxMatrixFit, fit_flux_matrix, identify_flux_matrix
 from .forcefit import (
     VARIANTS,
     ForceErrors,
@@ -23,8 +24,8 @@ from .psd import (
 )
 
 __all__ = [
-    "VARIANTS", "Calibration", "ForceErrors", "ForceModelFit", "evaluate_force_model",
-    "fit_force_model",
+    "VARIANTS", "Calibration", "FluxMatrixFit", "ForceErrors", "ForceModelFit",
+    "evaluate_force_model", "fit_flux_matrix", "fit_force_model", "identify_flux_matrix",
     "PSDFit", "Quantity", "closed_loop_variance", "fit_log_psd", "fit_position_psd",
     "optimal_trapping", "psd_aliased", "psd_continuous", "psd_discrete", "stability_limit",
 ]
