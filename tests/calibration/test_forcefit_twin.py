@@ -88,7 +88,11 @@ def test_recovery_on_twin_parametric_and_hall():
 @pytest.mark.slow
 def test_standard_errors_cover_the_truth():
     """40 seeds of synthetic data with a thermal force: the fraction of |fit − truth|
-    below 2 standard errors must be near 95 % (accepted 85–100 %) for every gain."""
+    below 2 standard errors must be near 95 % (accepted 85–100 %) for every gain.
+
+    Measured: (0.95, 0.95, 0.85) on seeds 0–39; on seeds 40–99 the fractions were
+    (0.92, 0.83, 0.88) and std(z) = (1.18, 1.42, 1.37): the Newey–West errors are
+    10–30 % too small here (a block-sum covariance gave the same), a known limitation."""
     rate = 200.0
     act = mp.Actuator.hexapole(flux_matrix="measured")
     true = mp.ForceModel(act, frame="measurement", gain=[1.1, 0.9, 1.2])
