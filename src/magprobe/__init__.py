@@ -1,7 +1,7 @@
 """magprobe — multipole magnetic tweezers: models, allocation, a digital twin, control,
 calibration and force sensing for the hexapole magnetic probe.
 
-Public names (see DESIGN.md)::
+Public names (see docs/architecture.md)::
 
     Actuator, Bead, Fluid, ForceModel                      descriptions and force models
     OptimalAllocator, ConstantConstraints, CompactAllocator,
@@ -11,6 +11,7 @@ Public names (see DESIGN.md)::
     PController, PIController, run_loop                     closed-loop control
     fit_position_psd, fit_field_map, fit_force_model,
     Calibration                                             calibration
+    JointEstimator, estimate_force_and_drag                 force sensing (Kalman)
     RunLog, Recording, read_recording                       run logs (HDF5), recordings
 """
 
@@ -39,6 +40,7 @@ from .calibration import Calibration, fit_force_model, fit_position_psd  # noqa:
 from .calibration.fieldmap import fit_field_map  # noqa: E402
 from .control.controllers import PController, PIController  # noqa: E402
 from .control.loop import loop_fields, run_loop  # noqa: E402
+from .estimation import JointEstimator, estimate_force_and_drag  # noqa: E402
 from .fluid import Fluid  # noqa: E402
 from .force import ForceModel, ParameterVector  # noqa: E402
 from .io import Recording, RunLog, read_recording  # noqa: E402
@@ -47,9 +49,10 @@ from .twin import Twin, TwinConfig  # noqa: E402
 
 __all__ = [
     "Actuator", "Bead", "Calibration", "CompactAllocator", "ConstantConstraints", "Fluid",
-    "ForceModel", "LangevinAllocator", "Measurement", "Observer", "OptimalAllocator",
-    "PController", "PIController", "ParameterVector", "Plant", "Recording", "RunLog", "Twin",
-    "TwinConfig", "__version__", "fit_field_map", "fit_force_model", "fit_position_psd",
-    "force_envelope", "loop_fields", "measurement_rotation", "nominal_flux_matrix",
-    "parametric_flux_matrix", "read_recording", "run_loop",
+    "ForceModel", "JointEstimator", "LangevinAllocator", "Measurement", "Observer",
+    "OptimalAllocator", "PController", "PIController", "ParameterVector", "Plant", "Recording",
+    "RunLog", "Twin", "TwinConfig", "__version__", "estimate_force_and_drag", "fit_field_map",
+    "fit_force_model", "fit_position_psd", "force_envelope", "loop_fields",
+    "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "read_recording",
+    "run_loop",
 ]
