@@ -334,7 +334,7 @@ def test_model_bias_on_the_expected_camera_loop_spectrum(rate, gamma, frames):
     with aliasing and blur stays within 3 % but is biased (≈ 0.8 % in K_p at 1606 Hz,
     ≈ 2 % at 200 Hz), which would use up most of the 3 % budget.
     """
-    from magprobe.calibration.psd import _Binning, _fit_axis, _model_fn
+    from magprobe.calibration.psd_fit import _Binning, _fit_axis, _model_fn
 
     tau = camera_loop_delay(rate, frames)
     k = U_OPTIMAL * gamma / tau

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._validation import as_array, as_positive
-from ..calibration.psd import stability_limit  # noqa: F401  (re-exported: the loop's limit)
+from .theory import stability_limit  # noqa: F401  (re-exported: the loop's limit)
 
 
 def _gain(value, name, allow_zero=False):

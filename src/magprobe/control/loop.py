@@ -161,7 +161,10 @@ def _observer_fields(ob) -> dict[str, FieldSpec]:
 
 
 def _model_force_fn(allocator):
+    # the allocator's model, or that of the allocator a tracker wraps
     model = getattr(allocator, "model", None)
+    if model is None:
+        model = getattr(getattr(allocator, "allocator", None), "model", None)
     force = getattr(model, "force", None)
     if force is None:
         return lambda p, u: np.full(3, np.nan)

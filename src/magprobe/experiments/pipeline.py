@@ -58,8 +58,8 @@ def _nm(a):
 
 # ----------------------------------------------------------------------------- stages
 
-def stage_models(ctx: RunContext):
-    """Field/force magnitudes at the centre and the allocation figures."""
+def model_metrics(ctx: RunContext):
+    """The models stage's headline numbers (no figures), and the force model they use."""
     from ..actuator import Actuator
     from ..allocation import OptimalAllocator
     from ..bead import Bead
@@ -81,6 +81,12 @@ def stage_models(ctx: RunContext):
                                        note="optimal at the centre (PHYSICS.md §6)"),
         "allocation.norm_A_10pN_111": _m(float(np.linalg.norm(i_d)), "A", seed=0.685),
     }
+    return metrics, model
+
+
+def stage_models(ctx: RunContext):
+    """Field/force magnitudes at the centre and the allocation figures."""
+    metrics, model = model_metrics(ctx)
     from ..allocation import fig_currents_vs_orientation, fig_envelopes
     figures = [
         (fig_currents_vs_orientation(model), "Currents per force orientation at the centre "

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..calibration.psd import optimal_trapping
 from ..control.controllers import PController, stability_limit
 from ..control.loop import run_loop
 from ..control.safety import SafetyMonitor
+from ..control.theory import optimal_trapping
 from .common import config_attrs, controller_model, make_allocator, maybe_log, spawn_seeds
 
 #: The seed's minimum Brownian standard deviations (nm, x, y, z), §3.5.
@@ -102,7 +102,7 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
     std = np.full((fractions.size, 3), np.nan)
     stable = np.zeros(fractions.size, dtype=bool)
     theory = np.full((fractions.size, 3), np.nan)
-    from ..calibration.psd import closed_loop_variance
+    from ..control.theory import closed_loop_variance
     kopt, smin = optimal_trapping(drag, delay, temp)
     reasons = []
     it = range(fractions.size)

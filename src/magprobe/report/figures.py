@@ -22,7 +22,7 @@ def trapping_sweep_figure(sweeps, seed_std_nm=None):
             ax.plot(sw.kp[ok, a] * 1e6, sw.std[ok, a] * 1e9, "o", color=COLORS[a],
                     label=f"{AXES[a]} twin")
             kk = np.linspace(0.05, 0.97, 120) * sw.limit_kp[a]
-            from ..calibration.psd import closed_loop_variance
+            from ..control.theory import closed_loop_variance
             th = np.sqrt(closed_loop_variance(kk, sw.drag[a], sw.delay)) * 1e9
             ax.plot(kk * 1e6, th, "-", color=COLORS[a], lw=1, alpha=0.7)
             ax.axvline(sw.limit_kp[a] * 1e6, color=COLORS[a], ls=":", lw=1)

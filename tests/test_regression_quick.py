@@ -1,0 +1,80 @@
+"""`magprobe run --quick` gives the same headline numbers as before issue 8 (seed 0).
+
+``tests/data/metrics_quick_seed0_before_issue8.json`` is the ``metrics.json`` of
+``magprobe run --quick`` (seed 0) on main before the issue-8 redesign.  The redesign
+moves code, so the same seed must give the same numbers: values are compared with a
+relative tolerance of 1e-9 (identical is expected; the tolerance only forgives the
+last bits of a reordered floating-point sum), booleans and strings exactly.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from magprobe.experiments.pipeline import (
+    RunContext,
+    model_metrics,
+    stage_hall,
+    stage_psd,
+    stage_trapping,
+)
+
+BEFORE = json.loads((Path(__file__).parent / "data" / "metrics_quick_seed0_before_issue8.json")
+                    .read_text(encoding="utf-8"))
+RTOL = 1e-9
+
+
+def assert_same(key, got, want):
+    """Compare nested values of a metric: numbers to RTOL, the rest exactly."""
+    if isinstance(want, (list, tuple)):
+        assert isinstance(got, (list, tuple)) and len(got) == len(want), (key, got, want)
+        for g, w in zip(got, want, strict=True):
+            assert_same(key, g, w)
+    elif isinstance(want, bool) or want is None or isinstance(want, str):
+        assert got == want, (key, got, want)
+    else:
+        assert isinstance(got, (int, float, np.number)), (key, got)
+        assert math.isclose(float(got), float(want), rel_tol=RTOL, abs_tol=0.0), \
+            f"{key}: {got!r} != {want!r} (rel. tol. {RTOL})"
+
+
+def compare(metrics, keys):
+    for key in keys:
+        assert key in BEFORE, f"{key} is not in the stored metrics"
+        assert key in metrics, f"{key} is no longer reported"
+        for part in ("value", "true", "unit"):
+            if part in BEFORE[key]:
+                assert_same(f"{key}.{part}", metrics[key][part], BEFORE[key][part])
+
+
+def test_compare_helper_detects_a_change():
+    with pytest.raises(AssertionError):
+        assert_same("k", [1.0, 2.0 * (1 + 1e-8)], [1.0, 2.0])
+    with pytest.raises(AssertionError):
+        assert_same("k", True, None)
+    assert_same("k", [1.0, 2.0 * (1 + 1e-12)], [1.0, 2.0])
+
+
+def test_model_and_allocation_numbers_unchanged(tmp_path):
+    metrics, _ = model_metrics(RunContext(out=str(tmp_path), quick=True, seed=0,
+                                          progress=False))
+    compare(metrics, ["model.absB_G_coil1_1A", "model.Fx_pN_coil1_1A",
+                      "allocation.norm_A_10pN_x", "allocation.norm_A_10pN_111"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stage, keys", [
+    (stage_trapping, ["trapping.std_nm_1606", "trapping.std_nm_200", "trapping.delay_ms_1606",
+                      "trapping.delay_ms_200", "trapping.theory_std_nm_1606",
+                      "trapping.theory_std_nm_200", "trapping.ratio_200_to_1606",
+                      "trapping.unstable_above_limit_1606"]),
+    (stage_psd, ["psd.stiffness", "psd.drag", "psd.delay", "psd.max_relative_error"]),
+    (stage_hall, ["hall.steady_error_nm_current_drive", "hall.steady_error_nm_hall_loop",
+                  "hall.remanence_fraction_of_full_scale", "hall.rise_time_ms"]),
+], ids=["trapping", "psd", "hall"])
+def test_quick_stages_unchanged(tmp_path, stage, keys):
+    metrics, _ = stage(RunContext(out=str(tmp_path), quick=True, seed=0, progress=False))
+    compare(metrics, keys)
