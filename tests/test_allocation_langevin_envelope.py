@@ -69,8 +69,8 @@ def test_envelopes(model):
 def test_figures(model):
     from matplotlib.figure import Figure
 
-    from magprobe.allocation import (
-        CompactAllocator,
+    from magprobe.allocation import CompactAllocator
+    from magprobe.report.allocation_figures import (
         fig_currents_vs_orientation,
         fig_envelopes,
         fig_force_error_vs_radius,

@@ -190,6 +190,32 @@ def _langevin_ratio_scalar(x):
 
 
 @numba.njit(cache=True, fastmath=False)
+def distribution_point(p, charges, out_s, out_ds):
+    """Compiled single-point S (3, n) and ∂S/∂p (3, 3, n) of the point-charge model.
+
+    ``out_s[a, i]`` = (p − c_i)_a / (4π|p − c_i|³) (1/m², T per Wb of pole i) and
+    ``out_ds[a, b, i]`` = ∂S_ai/∂p_b (1/m³); the compiled counterpart of
+    :func:`distribution_matrix` and :func:`distribution_jacobian` for one position
+    p (3,) m, used by the allocation kernels.
+    """
+    inv4pi = 1.0 / (4.0 * np.pi)
+    for i in range(charges.shape[0]):
+        r0 = p[0] - charges[i, 0]
+        r1 = p[1] - charges[i, 1]
+        r2 = p[2] - charges[i, 2]
+        d2 = r0 * r0 + r1 * r1 + r2 * r2
+        inv_d = 1.0 / np.sqrt(d2)
+        i3 = inv_d * inv_d * inv_d * inv4pi
+        i5 = 3.0 * i3 * inv_d * inv_d
+        r = (r0, r1, r2)
+        for a in range(3):
+            out_s[a, i] = r[a] * i3
+            for b in range(3):
+                out_ds[a, b, i] = -r[a] * r[b] * i5
+            out_ds[a, a, i] += i3
+
+
+@numba.njit(cache=True, fastmath=False)
 def force_point(p, charges, flux, alpha, m_s, a, langevin_bead, out_b, out_f):
     """Compiled single-point kernel: writes B (T) into out_b and F (N) into out_f.
 

@@ -20,108 +20,16 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ..field import distribution_point
+from ._linalg import dot as _dot
+from ._linalg import eigh_jacobi, solve_dense
+from ._linalg import matvec as _matvec
+from ._linalg import quad as _quad
+
 _GAP_FLOOR = 1e-6       # eigen-gap floor in the dual Hessian (scaled units)
 _CERT_GRAD = 1e-11      # dual gradient below which the top eigenvector is feasible
 _CERT_GAP = 1e-6        # and the top eigenvalue counts as simple
 _KKT_TOL = 1e-13        # KKT residual (scaled units) at which Newton stops
-
-
-@numba.njit(cache=True)
-def eigh6(a_in):
-    """Eigen-decomposition of a symmetric n×n matrix by cyclic Jacobi rotations.
-
-    Returns (w ascending, V with eigenvectors in columns).  Faster than LAPACK for
-    the 6×6 matrices here (no workspace queries), accurate to machine precision.
-    """
-    n = a_in.shape[0]
-    a = a_in.copy()
-    v = np.eye(n)
-    for _sweep in range(30):
-        off = 0.0
-        diag = 0.0
-        for p in range(n):
-            diag += a[p, p] * a[p, p]
-            for q in range(p + 1, n):
-                off += a[p, q] * a[p, q]
-        if off <= 1e-32 * diag or off == 0.0:
-            break
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                apq = a[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
-                if theta >= 0.0:
-                    tt = 1.0 / (theta + np.sqrt(1.0 + theta * theta))
-                else:
-                    tt = -1.0 / (-theta + np.sqrt(1.0 + theta * theta))
-                c = 1.0 / np.sqrt(1.0 + tt * tt)
-                sn = tt * c
-                for k in range(n):
-                    akp = a[k, p]
-                    akq = a[k, q]
-                    a[k, p] = c * akp - sn * akq
-                    a[k, q] = sn * akp + c * akq
-                for k in range(n):
-                    apk = a[p, k]
-                    aqk = a[q, k]
-                    a[p, k] = c * apk - sn * aqk
-                    a[q, k] = sn * apk + c * aqk
-                for k in range(n):
-                    vkp = v[k, p]
-                    vkq = v[k, q]
-                    v[k, p] = c * vkp - sn * vkq
-                    v[k, q] = sn * vkp + c * vkq
-    w = np.empty(n)
-    for i in range(n):
-        w[i] = a[i, i]
-    order = np.argsort(w)
-    ws = np.empty(n)
-    vs = np.empty((n, n))
-    for j in range(n):
-        ws[j] = w[order[j]]
-        for k in range(n):
-            vs[k, j] = v[k, order[j]]
-    return ws, vs
-
-
-@numba.njit(cache=True)
-def solve_dense(a_in, b_in):
-    """Solve a x = b (n×n, partial pivoting).  Returns (x, ok)."""
-    n = a_in.shape[0]
-    a = a_in.copy()
-    b = b_in.copy()
-    scale = 0.0
-    for i in range(n):
-        for j in range(n):
-            scale = max(scale, abs(a[i, j]))
-    for c in range(n):
-        piv = c
-        for r in range(c + 1, n):
-            if abs(a[r, c]) > abs(a[piv, c]):
-                piv = r
-        if abs(a[piv, c]) <= 1e-300 + 1e-15 * scale:
-            return b, False
-        if piv != c:
-            for j in range(n):
-                tmp = a[c, j]
-                a[c, j] = a[piv, j]
-                a[piv, j] = tmp
-            tmp = b[c]
-            b[c] = b[piv]
-            b[piv] = tmp
-        for r in range(c + 1, n):
-            fct = a[r, c] / a[c, c]
-            if fct != 0.0:
-                for j in range(c, n):
-                    a[r, j] -= fct * a[c, j]
-                b[r] -= fct * b[c]
-    for c in range(n - 1, -1, -1):
-        acc = b[c]
-        for j in range(c + 1, n):
-            acc -= a[c, j] * b[j]
-        b[c] = acc / a[c, c]
-    return b, True
 
 
 @numba.njit(cache=True)
@@ -133,21 +41,7 @@ def quadratic_form_point(pa, charges, t, alpha, w, out):
     """
     s = np.empty((3, 6))
     ds = np.empty((3, 3, 6))
-    inv4pi = 1.0 / (4.0 * np.pi)
-    for i in range(6):
-        r0 = pa[0] - charges[i, 0]
-        r1 = pa[1] - charges[i, 1]
-        r2 = pa[2] - charges[i, 2]
-        d2 = r0 * r0 + r1 * r1 + r2 * r2
-        inv_d = 1.0 / np.sqrt(d2)
-        i3 = inv_d * inv_d * inv_d * inv4pi
-        i5 = 3.0 * i3 * inv_d * inv_d
-        r = (r0, r1, r2)
-        for a in range(3):
-            s[a, i] = r[a] * i3
-            for b in range(3):
-                ds[a, b, i] = -r[a] * r[b] * i5
-            ds[a, a, i] += i3
+    distribution_point(pa, charges, s, ds)
     # G_k[i, j] = 0.5 Σ_a (S_ai dS_akj + S_aj dS_aki)
     g = np.zeros((3, 6, 6))
     for k in range(3):
@@ -206,37 +100,6 @@ def _combine(m, c):
 
 
 @numba.njit(cache=True)
-def _dot(a, b):
-    acc = 0.0
-    for i in range(a.shape[0]):
-        acc += a[i] * b[i]
-    return acc
-
-
-@numba.njit(cache=True)
-def _matvec(a, x):
-    n = a.shape[0]
-    out = np.empty(n)
-    for i in range(n):
-        acc = 0.0
-        for j in range(x.shape[0]):
-            acc += a[i, j] * x[j]
-        out[i] = acc
-    return out
-
-
-@numba.njit(cache=True)
-def _quad(v, a):
-    acc = 0.0
-    for i in range(v.shape[0]):
-        row = 0.0
-        for j in range(v.shape[0]):
-            row += a[i, j] * v[j]
-        acc += v[i] * row
-    return acc
-
-
-@numba.njit(cache=True)
 def dual_newton(m, d, maxit):
     """Minimize λ_max(M_d + μ·N) over μ ∈ R² (convex).  Returns (μ, w, V, |grad|, e1, e2)."""
     e1, e2 = _perp_basis(d)
@@ -245,7 +108,7 @@ def dual_newton(m, d, maxit):
     n2 = _combine(m, e2)
     mu0 = 0.0
     mu1 = 0.0
-    w, v = eigh6(md)
+    w, v = eigh_jacobi(md)
     gnorm = 1.0
     for _ in range(maxit):
         lam = w[5]
@@ -279,7 +142,7 @@ def dual_newton(m, d, maxit):
         accepted = False
         for _ls in range(6):
             a = md + (mu0 + t * s0) * n1 + (mu1 + t * s1) * n2
-            w2, v2 = eigh6(a)
+            w2, v2 = eigh_jacobi(a)
             if w2[5] <= lam + 1e-4 * t * slope:
                 accepted = True
                 break

@@ -31,6 +31,7 @@ from ._base import (
     frame_map,
     prepare,
 )
+from .wrappers import align_sign
 
 
 class OptimalAllocator:
@@ -199,8 +200,7 @@ class AllocationTracker:
             u, lam, res = kern.solve_warm(pa, f, a._charges, a._t, a._alpha, a._w,
                                           self._u, self._lam, a._maxit)
             if res < 1e-10:
-                if u @ self._u < 0:
-                    u = -u
+                u = align_sign(u, self._u)
                 self._u, self._lam = u, lam
                 return u.copy()
         refs = (self._u if self._u is not None else np.zeros(6)).reshape(1, 6)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..allocation.wrappers import OffsetAllocator
 from ..control.controllers import PController, stability_limit
 from ..control.loop import run_loop
 from ..control.safety import SafetyMonitor
@@ -52,18 +53,6 @@ def place_bead(plant, p):
     plant.set_position(p)
     plant.advance(frames * plant.camera_period)
     plant.set_position(p)
-
-
-class _OffsetAllocator:
-    """Adds the estimated Hall offsets to the set-points of a Hall-based allocator."""
-
-    def __init__(self, inner, offsets):
-        self.inner = inner
-        self.offsets = np.asarray(offsets, dtype=float)
-        self.model = getattr(inner, "model", None)
-
-    def solve(self, p, f):
-        return np.asarray(self.inner.solve(p, f)) + self.offsets
 
 
 @dataclass
@@ -125,7 +114,7 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
         alloc = make_allocator("optimal", models[drive])
         if drive == "hall":
             plant.set_drive("hall")
-            alloc = _OffsetAllocator(alloc, hall_offsets)
+            alloc = OffsetAllocator(alloc, hall_offsets)
         attrs = config_attrs(config, experiment="hall_vs_current", drive=drive, kp=kp)
         with maybe_log(log_dir, f"hall_trapping_{drive}", attrs, seed) as log:
             res = run_loop(plant, PController(kp), alloc, path, path.duration, log=log,

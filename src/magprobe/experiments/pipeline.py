@@ -87,7 +87,7 @@ def model_metrics(ctx: RunContext):
 def stage_models(ctx: RunContext):
     """Field/force magnitudes at the centre and the allocation figures."""
     metrics, model = model_metrics(ctx)
-    from ..allocation import fig_currents_vs_orientation, fig_envelopes
+    from ..report.allocation_figures import fig_currents_vs_orientation, fig_envelopes
     figures = [
         (fig_currents_vs_orientation(model), "Currents per force orientation at the centre "
                                              "(10 pN): optimal vs constant constraints "

@@ -23,21 +23,6 @@ from ..control.loop import run_loop
 from .common import config_attrs, maybe_log
 
 
-class _SignTracked:
-    """Keeps consecutive allocations on one ± branch (``previous=`` of the allocator)."""
-
-    def __init__(self, allocator):
-        self.allocator = allocator
-        self.model = allocator.model
-        self._prev = None
-
-    def solve(self, p, f):
-        u = self.allocator.solve(p, f, previous=self._prev)
-        if np.any(u):
-            self._prev = u
-        return u
-
-
 @dataclass
 class PSDRun:
     """Fit of one trapping run against the twin's truth (SI)."""
@@ -62,6 +47,7 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
                         **fit_kwargs) -> PSDRun:
     """Trap, record ``duration`` s at the camera rate and fit the position PSD."""
     from ..allocation import LangevinAllocator, OptimalAllocator
+    from ..allocation.wrappers import BranchTracker
     from ..calibration import fit_position_psd
     from ..force import ForceModel
     from ..twin import Twin, TwinConfig
@@ -80,7 +66,7 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
     else:
         model = controller_model()
     alloc = OptimalAllocator(model).tracker() if model.linear else \
-        _SignTracked(LangevinAllocator(model))
+        BranchTracker(LangevinAllocator(model))
     attrs = config_attrs(config, experiment="psd_calibration", kp=kp)
     with maybe_log(log_dir, "psd_calibration", attrs, seed) as log:
         res = run_loop(plant, PController(kp), alloc, np.zeros(3), duration + 0.5, log=log,

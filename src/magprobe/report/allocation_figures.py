@@ -13,23 +13,14 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .._validation import as_array, as_int, as_positive
-from ._base import check_model, relative_force_error
-from .compact import orientation_vectors
-from .constant import ConstantConstraints
-from .envelope import force_envelope, infinity_norm_envelope
-from .optimal import OptimalAllocator
+from ..allocation._base import check_model, relative_force_error
+from ..allocation.compact import orientation_vectors
+from ..allocation.constant import ConstantConstraints
+from ..allocation.envelope import force_envelope, infinity_norm_envelope
+from ..allocation.optimal import OptimalAllocator
+from ..allocation.wrappers import solve_along
 
 _COLORS = ["C0", "C1", "C2", "C3", "C4", "C5"]
-
-
-def _continuous(alloc, p, f):
-    """Solve along a sweep keeping the ± branch of the previous point."""
-    out = np.empty((len(f), 6))
-    prev = None
-    for i, fi in enumerate(f):
-        out[i] = alloc.solve(p, fi, previous=prev)
-        prev = out[i]
-    return out
 
 
 def fig_currents_vs_orientation(model, magnitude: float = 10e-12, n: int = 73, c0=None):
@@ -59,7 +50,7 @@ def fig_currents_vs_orientation(model, magnitude: float = 10e-12, n: int = 73, c
     unit = model.input_unit
     for col, (label, (ang, dirs)) in enumerate(sweeps.items()):
         f = magnitude * dirs(ang)
-        uo = _continuous(opt, np.zeros(3), f)
+        uo = solve_along(opt, np.zeros(3), f)
         uc = cc.solve(np.zeros(3), f)
         ax = axes[0, col]
         for i in range(6):
