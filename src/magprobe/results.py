@@ -19,26 +19,30 @@ from pathlib import Path
 import numpy as np
 
 
-def to_jsonable(obj, where: str = "value"):
+def to_jsonable(obj, where: str = "value", *, nan_as_none: bool = False):
     """Convert NumPy values and containers to plain JSON types.
 
     Objects with a ``to_dict()`` method are converted through it.  Raises ``TypeError``
-    naming ``where`` for anything else.
+    naming ``where`` for anything else.  ``nan_as_none=True`` writes non-finite floats
+    as ``None`` (JSON ``null``, which strict parsers accept) instead of NaN/Infinity.
     """
+    kw = {"nan_as_none": nan_as_none}
     if isinstance(obj, dict):
-        return {str(k): to_jsonable(v, f"{where}[{k!r}]") for k, v in obj.items()}
+        return {str(k): to_jsonable(v, f"{where}[{k!r}]", **kw) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+        return [to_jsonable(v, f"{where}[{i}]", **kw) for i, v in enumerate(obj)]
     if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist(), where)
+        return to_jsonable(obj.tolist(), where, **kw)
     if isinstance(obj, np.generic):
-        return obj.item()
+        return to_jsonable(obj.item(), where, **kw)
+    if nan_as_none and isinstance(obj, float) and not np.isfinite(obj):
+        return None
     if obj is None or isinstance(obj, (bool, int, float, str)):
         return obj
     if isinstance(obj, os.PathLike):
         return os.fspath(obj)
     if hasattr(obj, "to_dict"):
-        return to_jsonable(obj.to_dict(), where)
+        return to_jsonable(obj.to_dict(), where, **kw)
     raise TypeError(f"{where}: expected JSON-serializable values, got {type(obj).__name__}")
 
 

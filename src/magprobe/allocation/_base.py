@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .._validation import as_array
 from ..force import ForceModel
+from ..results import FitResult
 
 
 def check_model(model) -> ForceModel:
@@ -50,7 +50,7 @@ def relative_force_error(f_ach, f_des):
 
 
 @dataclass
-class AllocationResult:
+class AllocationResult(FitResult):
     """What an allocator returns besides the inputs (arrays have the leading shape).
 
     Attributes
@@ -133,8 +133,9 @@ class AllocationResult:
                 f"certified {100 * s['certified_fraction']:.1f} %, max |u| "
                 f"{s['max_abs_input']:.4g} (limit {s['limit']:.4g})")
 
-    def to_json(self) -> str:
-        return json.dumps(self.summary())
+    def to_dict(self) -> dict:
+        """Plain-JSON form: the scalar :meth:`summary` (what ``to_json`` writes)."""
+        return self.summary()
 
 
 def apply_limit(u, limit, saturate):

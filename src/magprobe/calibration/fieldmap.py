@@ -12,7 +12,6 @@ Data layout (CSV or arrays): one row per (point, current set) with columns
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from scipy.optimize import least_squares
 from .. import field as fk
 from .._validation import as_array
 from ..actuator import Actuator
+from ..results import FitResult, to_jsonable
 
 FIELDMAP_COLUMNS = ("I1", "I2", "I3", "I4", "I5", "I6", "x", "y", "z", "Bx", "By", "Bz")
 
@@ -54,7 +54,7 @@ def save_fieldmap_csv(path, currents, points, fields):
 
 
 @dataclass
-class FieldMapFit:
+class FieldMapFit(FitResult):
     """Result of :func:`fit_field_map`.
 
     Attributes
@@ -89,19 +89,17 @@ class FieldMapFit:
         return float(np.max(self.relative_error))
 
     def to_dict(self) -> dict:
-        return {
+        """Plain-JSON summary (SI units in the key names)."""
+        return to_jsonable({
             "rho_m": self.rho, "rho_stderr_m": self.rho_stderr,
             "flux_per_ampere_Wb_per_A": self.flux_per_ampere,
             "flux_per_ampere_stderr_Wb_per_A": self.flux_per_ampere_stderr,
-            "reluctance_A_per_Wb": self.reluctance, "bias_m": self.bias.tolist(),
+            "reluctance_A_per_Wb": self.reluctance, "bias_m": self.bias,
             "mean_relative_error": self.mean_relative_error,
             "max_relative_error": self.max_relative_error,
             "p99_relative_error": float(np.percentile(self.relative_error, 99)),
             "fit_bias": self.fit_bias, "nfev": self.nfev,
-        }
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2)
+        })
 
     def report(self) -> str:
         lines = [
@@ -118,19 +116,10 @@ class FieldMapFit:
         return "\n".join(lines)
 
     def plot(self, plane_tol=None):
-        """Error-norm map: relative error per point, projected on the xy plane (Figure)."""
-        import matplotlib
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(figsize=(4.8, 4))
-        sc = ax.scatter(self.points[:, 0] * 1e6, self.points[:, 1] * 1e6,
-                        c=100 * self.relative_error, s=12, cmap="viridis")
-        fig.colorbar(sc, ax=ax, label="|B_fit − B| / |B|  (%)")
-        ax.set_xlabel("x (µm)")
-        ax.set_ylabel("y (µm)")
-        ax.set_title(f"Field-map fit: ρ = {self.rho * 1e6:.0f} µm")
-        fig.tight_layout()
-        return fig
+        """Error-norm map: relative error per point, projected on the xy plane (Figure;
+        drawn by :func:`magprobe.report.calibration_figures.fieldmap_error_figure`)."""
+        from ..report.calibration_figures import fieldmap_error_figure
+        return fieldmap_error_figure(self)
 
 
 def fit_field_map(currents, points, fields, actuator: Actuator | None = None, *,

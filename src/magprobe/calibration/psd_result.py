@@ -107,31 +107,10 @@ class PSDFit(FitResult):
         return text
 
     def plot(self, fig=None):
-        """Blocked spectrum and fitted model per axis (log–log); returns a Figure.
-
-        Uses the object-oriented matplotlib API (no pyplot state), so it works headless.
-        """
-        from matplotlib.figure import Figure
-
-        n = self.n_axes
-        if fig is None:
-            fig = Figure(figsize=(6.0, 2.4 * n + 0.6), layout="constrained")
-        axs = fig.subplots(n, 1, squeeze=False, sharex=True)[:, 0]
-        names = ["x", "y", "z"] if n == 3 else [str(i) for i in range(n)]
-        for i, ax in enumerate(axs):
-            ax.loglog(self.frequency, self.psd[i], ".", ms=3, color="0.4", label="data")
-            ax.loglog(self.frequency, self.model_psd[i], "-", color="C3", label=self.model)
-            k = np.atleast_1d(self.stiffness.value)[i]
-            g = np.atleast_1d(self.drag.value)[i]
-            tau = np.atleast_1d(self.delay.value)[i]
-            ax.set_ylabel(f"S_{names[i]} (m²/Hz)")
-            ax.set_title(f"K_p = {k * 1e6:.3g} pN/µm, γ = {g:.3g} N·s/m, "
-                         f"τ_D = {tau * 1e3:.3g} ms", fontsize=8)
-            for a, b in self.exclude:
-                ax.axvspan(a, b, color="C0", alpha=0.15, lw=0)
-            ax.legend(fontsize=7, loc="lower left")
-        axs[-1].set_xlabel("frequency (Hz)")
-        return fig
+        """Blocked spectrum and fitted model per axis (log–log); returns a Figure
+        (drawn by :func:`magprobe.report.calibration_figures.psd_fit_figure`)."""
+        from ..report.calibration_figures import psd_fit_figure
+        return psd_fit_figure(self, fig=fig)
 
 
 __all__ = ["PARAMS", "PSDFit", "UNITS"]

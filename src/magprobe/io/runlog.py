@@ -65,10 +65,6 @@ def _spec(name, value) -> FieldSpec:
     return FieldSpec(shape, str(unit), *(str(r) for r in rest))
 
 
-def _jsonable(obj, where="attrs"):
-    return to_jsonable(obj, where)
-
-
 def _version():
     try:
         from .. import __version__
@@ -147,7 +143,7 @@ class RunLog:
             if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", k):
                 raise ValueError(f"fields: expected names of letters, digits and _, got {k!r}")
             np.dtype(s.dtype)
-        params = json.dumps(_jsonable(attrs or {}), sort_keys=True)
+        params = json.dumps(to_jsonable(attrs or {}, "attrs"), sort_keys=True)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise TypeError(f"seed: expected an int or None, got {type(seed).__name__}")
         if not overwrite and os.path.exists(path):
@@ -393,7 +389,7 @@ class RunData:
                     cols.append(flat[:, j])
         with open(path, "w", newline="", encoding="utf-8") as fh:
             fh.write("# units: " + json.dumps(self.units) + "\n")
-            fh.write("# attrs: " + json.dumps(_jsonable(self.attrs)) + "\n")
+            fh.write("# attrs: " + json.dumps(to_jsonable(self.attrs, "attrs")) + "\n")
             w = csv.writer(fh)
             w.writerow(names)
             for row in zip(*cols, strict=True):

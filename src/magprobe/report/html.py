@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..results import to_jsonable
+
 
 def figure_to_data_uri(fig, dpi=110) -> str:
     """PNG data URI of a matplotlib figure (the figure is closed)."""
@@ -95,19 +97,8 @@ def write_report(out_dir, title, metrics: dict, sections: list, intro="") -> Pat
 
 
 def write_metrics(out_dir, metrics: dict) -> Path:
-    """Write ``metrics.json`` (stable keys, plain JSON)."""
-    def plain(v):
-        if isinstance(v, dict):
-            return {k: plain(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [plain(x) for x in v]
-        if isinstance(v, np.ndarray):
-            return plain(v.tolist())
-        if isinstance(v, np.generic):
-            return v.item()
-        if isinstance(v, float) and not np.isfinite(v):
-            return None
-        return v
+    """Write ``metrics.json`` (stable keys, plain JSON; non-finite numbers as null)."""
     path = Path(out_dir) / "metrics.json"
-    path.write_text(json.dumps(plain(metrics), indent=2, sort_keys=True))
+    path.write_text(json.dumps(to_jsonable(metrics, "metrics", nan_as_none=True), indent=2,
+                                sort_keys=True))
     return path
