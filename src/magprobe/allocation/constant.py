@@ -23,10 +23,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 from .._validation import as_array, as_positive
 from ._base import AllocationResult, apply_limit, check_model, prepare, relative_force_error
+
+
+def _minimize(*args, **kwargs):
+    """scipy.optimize.minimize, imported on first use (keeps `import magprobe` light)."""
+    from scipy.optimize import minimize
+    return minimize(*args, **kwargs)
 
 #: Default constraint direction (pair sums) ∝ (1, 1, −2), normalized.
 C0_DIRECTION = np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)
@@ -222,11 +227,11 @@ def optimal_at_centre(model, F_d, *, starts: int = 8) -> CentreOptimum:
         best = None
         for sg in signs[:starts]:
             x0 = s0 * sg * np.array([1.0, 1.1, 1.2])
-            r = minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, x0,
-                         method="BFGS", options={"gtol": 1e-12})
-            r = minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, r.x,
-                         method="Nelder-Mead",
-                         options={"xatol": 1e-12, "fatol": 1e-16, "maxiter": 4000})
+            r = _minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, x0,
+                          method="BFGS", options={"gtol": 1e-12})
+            r = _minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, r.x,
+                          method="Nelder-Mead",
+                          options={"xatol": 1e-12, "fatol": 1e-16, "maxiter": 4000})
             if best is None or r.fun < best.fun:
                 best = r
         cs[i] = best.x

@@ -12,13 +12,18 @@ the 2-norm-optimal solution scaled to the limit.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize
 
 from .._validation import as_array, as_int, as_positive
 from ._base import check_model
 from .constant import ConstantConstraints
 from .langevin import LangevinAllocator
 from .optimal import OptimalAllocator
+
+
+def _minimize(*args, **kwargs):
+    """scipy.optimize.minimize, imported on first use (keeps `import magprobe` light)."""
+    from scipy.optimize import minimize
+    return minimize(*args, **kwargs)
 
 
 def _directions(directions):
@@ -101,11 +106,11 @@ def infinity_norm_envelope(model, p, directions, limit=None, *, starts: int = 8,
         x0s += list(rng.uniform(-1, 1, (starts, 6)))
         best, bu = -np.inf, None
         for x0 in x0s:
-            r = minimize(lambda x, md=md: (-(x @ md @ x), -2 * md @ x), x0, jac=True,
-                         method="SLSQP", bounds=[(-1.0, 1.0)] * 6,
-                         constraints=[{"type": "eq", "fun": lambda x, nn=nn: nn @ x @ x,
-                                       "jac": lambda x, nn=nn: 2 * nn @ x}],
-                         options={"ftol": 1e-14, "maxiter": 300})
+            r = _minimize(lambda x, md=md: (-(x @ md @ x), -2 * md @ x), x0, jac=True,
+                          method="SLSQP", bounds=[(-1.0, 1.0)] * 6,
+                          constraints=[{"type": "eq", "fun": lambda x, nn=nn: nn @ x @ x,
+                                        "jac": lambda x, nn=nn: 2 * nn @ x}],
+                          options={"ftol": 1e-14, "maxiter": 300})
             x = np.clip(r.x, -1, 1)
             val = x @ md @ x
             perp = np.abs(nn @ x @ x)

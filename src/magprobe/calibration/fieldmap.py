@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .. import field as fk
 from .._validation import as_array
@@ -177,6 +176,8 @@ def fit_field_map(currents, points, fields, actuator: Actuator | None = None, *,
     x0 = np.concatenate([[1.0, 1.0], np.zeros(18 if fit_bias else 0)])
     lower = np.concatenate([[0.2, 1e-3], np.full(x0.size - 2, -0.5)])
     upper = np.concatenate([[5.0, 1e3], np.full(x0.size - 2, 0.5)])
+    from scipy.optimize import least_squares
+
     sol = least_squares(residual, x0, bounds=(lower, upper), method="trf",
                         x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12)
     rho, s, bias = unpack(sol.x)

@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import integrate, optimize, signal
 
 from .._validation import as_array, as_choice, as_int, as_positive
 from ..constants import BOLTZMANN, ROOM_TEMPERATURE  # J/K, K
@@ -34,8 +33,16 @@ from .psd_result import UNITS as _UNITS
 from .psd_result import PSDFit
 
 
+def _least_squares(*args, **kwargs):
+    """scipy.optimize.least_squares, imported on first use (keeps `import magprobe` light)."""
+    from scipy.optimize import least_squares
+    return least_squares(*args, **kwargs)
+
+
 def _blocked_spectrum(x, rate, nperseg):
     """One-sided averaged periodogram (non-overlapping boxcar segments), without DC/Nyquist."""
+    from scipy import signal
+
     f, p = signal.welch(x, fs=rate, window="boxcar", nperseg=nperseg, noverlap=0,
                         detrend="constant", scaling="density", axis=0)
     keep = slice(1, (nperseg + 1) // 2)  # drop DC and (even nperseg) the Nyquist bin
@@ -107,6 +114,8 @@ def _fit_axis(freq, pdata, shape, binning, fn, rate, temperature, fixed, p0):
     nu = shape * binning.counts  # Gamma shape of each blocked bin
     kt = BOLTZMANN * temperature
     t = 1.0 / rate
+    from scipy import integrate
+
     var = integrate.trapezoid(pdata, freq)
     # rms a white noise would need to make the whole high-frequency floor
     sig_scale = math.sqrt(max(pdata[-max(3, len(pdata) // 20):].mean() * rate / 2.0, 1e-300))
@@ -174,7 +183,7 @@ def _fit_axis(freq, pdata, shape, binning, fn, rate, temperature, fixed, p0):
     best = None
     for th0 in starts:
         th0 = np.clip(th0, lo + 1e-12, hi)
-        sol = optimize.least_squares(resid, th0, bounds=(lo, hi), method="trf",
+        sol = _least_squares(resid, th0, bounds=(lo, hi), method="trf",
                                      x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12,
                                      max_nfev=2000)
         if best is None or sol.cost < best.cost:

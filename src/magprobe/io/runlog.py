@@ -33,7 +33,6 @@ import os
 import re
 from dataclasses import dataclass
 
-import h5py
 import numpy as np
 
 from .._validation import as_finite, as_positive
@@ -148,6 +147,8 @@ class RunLog:
             raise TypeError(f"seed: expected an int or None, got {type(seed).__name__}")
         if not overwrite and os.path.exists(path):
             raise FileExistsError(f"path: {os.fspath(path)!r} exists (overwrite=False)")
+        import h5py
+
         f = h5py.File(path, "w", libver="latest")
         try:
             f.attrs["schema"] = SCHEMA
@@ -289,6 +290,8 @@ class RunLog:
         self.flush()
         self._file.close()
         self._closed = True
+        import h5py
+
         with h5py.File(self.path, "r+", libver="latest") as f:
             f.attrs["complete"] = True
 
@@ -414,6 +417,8 @@ def load_hdf5(path):
     """Read a RunLog HDF5 file (also one whose writer was killed) → :class:`RunData`."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"path: no such file {path!r}")
+    import h5py
+
     try:
         f = h5py.File(path, "r", libver="latest", swmr=True)
     except OSError:

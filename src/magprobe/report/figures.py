@@ -1,12 +1,10 @@
-"""Figures of the seed's experiments (matplotlib, Agg; each returns a Figure)."""
+"""Figures of the seed's experiments (matplotlib object API, no pyplot state; each
+returns a :class:`matplotlib.figure.Figure`, drawn headless)."""
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg", force=False)
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 AXES = ("x", "y", "z")
 COLORS = ("tab:blue", "tab:orange", "tab:green")
@@ -15,7 +13,8 @@ COLORS = ("tab:blue", "tab:orange", "tab:green")
 def trapping_sweep_figure(sweeps, seed_std_nm=None):
     """Brownian std vs K_p (fraction of the stability limit) per axis and rate (Fig. 3.17)."""
     sweeps = list(sweeps)
-    fig, axs = plt.subplots(1, len(sweeps), figsize=(5.2 * len(sweeps), 3.8), squeeze=False)
+    fig = Figure(figsize=(5.2 * len(sweeps), 3.8))
+    axs = fig.subplots(1, len(sweeps), squeeze=False)
     for ax, sw in zip(axs[0], sweeps, strict=True):
         for a in range(3):
             ok = sw.stable
@@ -46,7 +45,7 @@ def trapping_sweep_figure(sweeps, seed_std_nm=None):
 def tracking_figure(comparison, which=("optimal", "constant")):
     """Path, tracking error and currents per allocator (Fig. 3.12–3.14)."""
     res = comparison.results
-    fig = plt.figure(figsize=(11, 7))
+    fig = Figure(figsize=(11, 7))
     ax3 = fig.add_subplot(2, 2, 1, projection="3d")
     first = res[which[0]]
     ax3.plot(*(first.desired_position.T * 1e6), "k-", lw=0.6, label="desired")
@@ -79,7 +78,8 @@ def stabilization_figure(comparison):
     """Brownian std per grid point and currents per allocator (Fig. 3.8–3.9)."""
     pts = np.asarray(comparison.extra["points"])
     std = {k: np.asarray(v) for k, v in comparison.extra["point_std_m"].items()}
-    fig, axs = plt.subplots(1, 2, figsize=(11, 3.8))
+    fig = Figure(figsize=(11, 3.8))
+    axs = fig.subplots(1, 2)
     idx = np.arange(len(pts))
     for name, mk in zip(std, ("o", "s"), strict=False):
         for a in range(3):
@@ -101,7 +101,8 @@ def stabilization_figure(comparison):
 
 def hall_figure(comparison):
     """Steady trapping errors under hysteresis: current drive vs the Hall inner loop."""
-    fig, axs = plt.subplots(1, 2, figsize=(11, 3.8))
+    fig = Figure(figsize=(11, 3.8))
+    axs = fig.subplots(1, 2)
     for name, c in (("current", "tab:red"), ("hall", "tab:blue")):
         r = comparison.results[name]
         e = r.tracking_error() * 1e9
@@ -130,7 +131,8 @@ def hall_figure(comparison):
 
 def hall_step_figure(response):
     """Hall-voltage step responses of the inner loop, normalized (Fig. 4.24)."""
-    fig, ax = plt.subplots(figsize=(5.2, 3.6))
+    fig = Figure(figsize=(5.2, 3.6))
+    ax = fig.subplots()
     for i in range(6):
         if response.setpoint[i]:
             ax.plot(response.t * 1e3, response.hall[:, i] / response.setpoint[i], lw=1,

@@ -15,11 +15,12 @@ from ..results import to_jsonable
 
 
 def figure_to_data_uri(fig, dpi=110) -> str:
-    """PNG data URI of a matplotlib figure (the figure is closed)."""
-    import matplotlib.pyplot as plt
+    """PNG data URI of a matplotlib figure (a pyplot-managed figure is also closed)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
+    import sys
+    if "matplotlib.pyplot" in sys.modules:      # only figures made through pyplot need it
+        sys.modules["matplotlib.pyplot"].close(fig)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
