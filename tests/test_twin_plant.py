@@ -8,8 +8,7 @@ import pytest
 from magprobe.actuator import Actuator
 from magprobe.fluid import Fluid
 from magprobe.force import ForceModel
-from magprobe.twin import HysteresisParams, StepForce, SurfaceContact, Twin, TwinConfig
-from magprobe.twin.reference import ReferencePlant
+from magprobe.twin import HysteresisParams, Twin, TwinConfig
 
 FIELDS = ("position", "hall_voltages", "currents", "emf", "true_position", "flux", "force")
 
@@ -50,19 +49,36 @@ def test_independent_of_how_advance_is_split(mode):
 
 
 @pytest.mark.parametrize("mode", ["fast", "full"])
-def test_compiled_matches_plain_python_reference(mode):
-    cfg = TwinConfig.seed_1606(mode=mode, frame_drop_probability=0.2)
-    a, b = Twin(cfg, seed=9), ReferencePlant(cfg, seed=9)
-    f = StepForce([1e-13, 0, 0], 2e-3) + SurfaceContact.flat(-2.25e-6 - 0.5e-9, 1e-4)
-    a.set_external_force(f)
-    b.set_external_force(f)
-    n = 6 if mode == "full" else 40
-    ra, rb = _run(a, n), _run(b, n)
-    np.testing.assert_allclose(ra, rb, rtol=1e-12, atol=1e-24)
-    a.set_drive("hall")
-    b.set_drive("hall")
-    ra, rb = _run(a, 3), _run(b, 3)
-    np.testing.assert_allclose(ra, rb, rtol=1e-11, atol=1e-24)
+def test_deterministic_drift_matches_an_ode_solution(mode):
+    """Noise off (1e-9 K, no camera noise), no hysteresis, constant currents: the twin's
+    compiled bead + amplifier + magnetics must follow γṗ = F_true(p, I(t)) with the
+    amplifier's first-order step I(t) = u(1 − e^(−t/τ)), τ = 1/(2π·bandwidth), solved
+    independently by scipy's DOP853 on the vectorized true force model.  (This replaces
+    a comparison with the same kernels run uncompiled, which only checked numba.)"""
+    from scipy.integrate import solve_ivp
+    cfg = TwinConfig.seed_1606(mode=mode, temperature=1e-9, camera_noise=np.zeros(3),
+                               hysteresis=False)
+    plant = Twin(cfg, seed=0)
+    m0 = plant.measure()
+    p0, t0 = m0.true_position.copy(), m0.t
+    u = np.array([0.5, -0.2, 0.3, 0.1, -0.4, 0.2])
+    plant.apply(u)
+    ts, ps = [], []
+    for _ in range(30):
+        plant.advance(plant.camera_period)
+        m = plant.measure()
+        ts.append(m.t - t0)
+        ps.append(m.true_position)
+    ts, ps = np.array(ts), np.array(ps)
+    model, gamma = plant.true_model, np.asarray(cfg.true_drag)
+    tau = 1.0 / (2 * np.pi * cfg.amplifier_bandwidth)
+    sol = solve_ivp(lambda t, p: model.force(p, u * (1 - np.exp(-t / tau))) / gamma,
+                    (0.0, ts[-1]), p0, t_eval=ts, method="DOP853", rtol=1e-10, atol=1e-16)
+    moved = sol.y.T - p0
+    assert np.max(np.abs(moved)) > 1e-6                  # micrometres of drift
+    # measured: 2e-4 (full) and 4e-4 (fast) of the largest displacement
+    np.testing.assert_allclose(ps - p0, moved, rtol=0, atol=2e-3 * np.max(np.abs(moved)))
+    np.testing.assert_allclose(m.currents, u, rtol=1e-12)
 
 
 def test_true_force_matches_true_model():
