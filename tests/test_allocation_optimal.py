@@ -57,14 +57,14 @@ def test_reference_values(model, alloc):
 
 
 def test_global_minimum_against_slsqp(model, alloc):
-    """300 random (position, direction) cases in the 90 µm cube.
+    """100 random (position, direction) cases in the 90 µm cube (10⁴ in the slow test).
 
     Never larger than the best of 8 SLSQP starts by more than 1e-6 relative (so equal
     to the best reference, ours included, in 100 % of cases); SLSQP confirms the same
     norm independently in ≥ 95 % of cases (statistical: multi-start SLSQP itself
     misses the global minimum in ~1 % of cases, where ours is lower).
     """
-    p, f = random_cases(300, seed=11)
+    p, f = random_cases(100, seed=11)
     res = alloc.solve_detailed(p, f)
     assert np.max(res.force_error) <= 1e-9
     assert np.max(res.kkt_residual) <= 1e-9

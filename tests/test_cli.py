@@ -26,7 +26,9 @@ def test_help_exits_zero():
 
 def test_simulate_then_psd_on_the_log(tmp_path, capsys):
     log = tmp_path / "trap.h5"
-    assert main(["simulate", "--duration", "6", "--out", str(log), "--seed", "3"]) == 0
+    # 2 s (3212 frames): enough for the psd command's fit; the physics of the fit is
+    # checked in tests of calibration and experiments
+    assert main(["simulate", "--duration", "2", "--out", str(log), "--seed", "3"]) == 0
     out = capsys.readouterr().out
     assert "wrote" in out and log.is_file()
     from magprobe.io import RunLog

@@ -19,8 +19,9 @@ NEAR_OPTIMUM = (0.40, 0.47, 0.55)       # fractions of the stability limit (opti
 
 @pytest.fixture(scope="module")
 def sweep_1606():
-    return trapping_sweep(TwinConfig.seed_1606(), fractions=NEAR_OPTIMUM, duration=10.0,
-                          seed=1)
+    # one gain at the optimum of Eq. 3.8 (the theory is flat there: ±0.07 of the limit
+    # changes the std by about 1 %); the slow 200 Hz test sweeps NEAR_OPTIMUM
+    return trapping_sweep(TwinConfig.seed_1606(), fractions=(0.47,), duration=10.0, seed=1)
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +37,7 @@ def test_trapping_1606_minimum_within_10_percent_of_theory(sweep_1606):
     assert np.all(np.abs(rel) < 0.10), rel
 
 
+@pytest.mark.slow   # 120 s of simulated trapping at 200 Hz (the quick-run regression covers it)
 def test_trapping_200_worse_by_the_theory_ratio(sweep_1606, sweep_200):
     ratio = sweep_200.min_std / sweep_1606.min_std
     theory = sweep_200.theory_min_std / sweep_1606.theory_min_std
@@ -52,6 +54,8 @@ def test_kp_beyond_the_stability_limit_goes_unstable():
     assert np.all(growth[:2] > 5), growth          # x and y oscillate
 
 
+@pytest.mark.slow   # 60 s of simulated trapping, ~80 s on 2 cores (synthetic-data recovery
+# of the same fit runs by default in the calibration tests)
 def test_psd_fit_recovers_twin_parameters_within_3_percent():
     run = psd_calibration_run(TwinConfig.seed_1606(), duration=60.0, seed=4)
     rel = run.relative_errors()
