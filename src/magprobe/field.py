@@ -189,6 +189,15 @@ def _langevin_ratio_scalar(x):
     return (1.0 / np.tanh(x) - 1.0 / x) / x
 
 
+@numba.njit(cache=True, fastmath=False, inline="always")
+def _offset_point(p, charges, i):
+    """p − c_i (m) and 1/|p − c_i| (1/m): the geometry of one point source."""
+    r0 = p[0] - charges[i, 0]
+    r1 = p[1] - charges[i, 1]
+    r2 = p[2] - charges[i, 2]
+    return r0, r1, r2, 1.0 / np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+
+
 @numba.njit(cache=True, fastmath=False)
 def distribution_point(p, charges, out_s, out_ds):
     """Compiled single-point S (3, n) and ∂S/∂p (3, 3, n) of the point-charge model.
@@ -200,11 +209,7 @@ def distribution_point(p, charges, out_s, out_ds):
     """
     inv4pi = 1.0 / (4.0 * np.pi)
     for i in range(charges.shape[0]):
-        r0 = p[0] - charges[i, 0]
-        r1 = p[1] - charges[i, 1]
-        r2 = p[2] - charges[i, 2]
-        d2 = r0 * r0 + r1 * r1 + r2 * r2
-        inv_d = 1.0 / np.sqrt(d2)
+        r0, r1, r2, inv_d = _offset_point(p, charges, i)
         i3 = inv_d * inv_d * inv_d * inv4pi
         i5 = 3.0 * i3 * inv_d * inv_d
         r = (r0, r1, r2)
@@ -227,11 +232,7 @@ def force_point(p, charges, flux, alpha, m_s, a, langevin_bead, out_b, out_f):
     j00 = j01 = j02 = j11 = j12 = j22 = 0.0
     inv4pi = 1.0 / (4.0 * np.pi)
     for i in range(charges.shape[0]):
-        rx = p[0] - charges[i, 0]
-        ry = p[1] - charges[i, 1]
-        rz = p[2] - charges[i, 2]
-        d2 = rx * rx + ry * ry + rz * rz
-        inv_d = 1.0 / np.sqrt(d2)
+        rx, ry, rz, inv_d = _offset_point(p, charges, i)
         i3 = inv_d * inv_d * inv_d * flux[i] * inv4pi
         i5 = 3.0 * i3 * inv_d * inv_d
         b0 += rx * i3
