@@ -1,4 +1,4 @@
-"""Current allocation (inverse force models, PHYSICS.md §6).
+"""Current allocation (inverse force models; Long 2016, Ch. 2–3, Eq. 2.14–2.15, 3.4).
 
 Every allocator answers ``solve(p, F_d) -> inputs (..., n_poles)`` (currents for a
 current model, Hall set-points for a Hall model), with p (..., 3) in m and

@@ -1,4 +1,4 @@
-"""Maximum-likelihood fit of the position PSD of a trapped bead (PHYSICS.md §8).
+"""Maximum-likelihood fit of the position PSD of a trapped bead (Long 2016, Ch. 3, Eq. 3.8).
 
 The spectral models are in :mod:`magprobe.calibration.psd_models`, the result type in
 :mod:`magprobe.calibration.psd_result`.

@@ -1,4 +1,9 @@
-"""Position power spectrum of a bead trapped by delayed proportional feedback (PHYSICS.md §8).
+"""Position power spectrum of a bead trapped by delayed proportional feedback.
+
+Source: F. Long, "Three-Dimensional Motion Control and Dynamic Force Sensing of a
+Magnetically Propelled Micro Particle Using a Hexapole Magnetic Actuator", PhD
+dissertation, The Ohio State University, 2016,
+Chapter 3 (Eq. 3.8, Fig. 3.15).
 
 Two models of the one-sided position PSD are fitted to a blocked (Welch, boxcar,
 non-overlapping) spectrum by maximum likelihood:

@@ -1,4 +1,4 @@
-"""Theory of the delayed proportional trap (PHYSICS.md §8; seed Eq. 3.8, Fig. 3.15–3.17).
+"""Theory of the delayed proportional trap (Eq. 3.8, Fig. 3.15–3.17 of Long 2016, Ch. 3).
 
 The closed loop of a feedback-linearized P controller with loop delay τ_D is
 
@@ -10,9 +10,13 @@ stationary variance in closed form,
     Var = (k_B T / K_p) (1 + sin aτ) / cos aτ,   a = K_p/γ,
 
 finite only for K_p < πγ/(2τ_D) (:func:`stability_limit`); its minimum over K_p lies at
-u = K_pτ/γ = u* with u* = cos u* (the Dottie number, :data:`U_OPTIMAL`).  Source: the
-seed dissertation (Chapter 3, Eq. 3.8) and Küchler & Mensch, "Langevin's stochastic
-differential equation extended by a time-delayed term", Stochastics 40 (1992).
+u = K_pτ/γ = u* with u* = cos u* (the Dottie number, :data:`U_OPTIMAL`).
+
+Sources: F. Long, "Three-Dimensional Motion Control and Dynamic Force Sensing of a
+Magnetically Propelled Micro Particle Using a Hexapole Magnetic Actuator", PhD
+dissertation, The Ohio State University, 2016,
+Chapter 3 (Eq. 3.8); U. Küchler and B. Mensch, "Langevin's stochastic differential
+equation extended by a time-delayed term", Stochastics and Stochastic Reports 40 (1992).
 
 This is the loop's own theory, so it lives in ``control``; the PSD calibration
 (:mod:`magprobe.calibration.psd`) imports it from here.
