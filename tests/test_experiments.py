@@ -67,7 +67,7 @@ def test_optimal_allocation_uses_less_current_and_tracks_closer():
     """Short tracking path; the optimal allocator needs less current on every sample and
     the constant-constraint baseline carries a large steady force offset on the twin."""
     from magprobe.control import trajectories as tj
-    path = tj.circle((0, 0, 0), 10e-6, 5e-6, "xy", approach_from=(0, 0, 0))
+    path = tj.circle((0, 0, 0), 10e-6, 5e-6, "xy", turns=0.5, approach_from=(0, 0, 0))
     comp = compare_allocators(path, TwinConfig.seed_1606().replace(mode="fast"), seed=5)
     assert comp.current_norm["optimal"] < 0.6 * comp.current_norm["constant"]
     rms = {k: np.sqrt(np.mean(r.tracking_error()[r.window(0.5)] ** 2, axis=0))
