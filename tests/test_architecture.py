@@ -84,8 +84,8 @@ def test_control_imports_nothing_from_twin_io_or_calibration():
     assert not bad, f"control/ must not import twin/, io/ or calibration/: {bad}"
 
 
-def test_twin_implements_the_plant_contract():
-    twin = mp.Twin(mp.TwinConfig.seed_1606(mode="fast"), seed=0)
+def test_twin_implements_the_plant_contract(fast_twin_config):
+    twin = mp.Twin(fast_twin_config, seed=0)
     assert isinstance(twin, mp.Plant)
     m = twin.measure()
     assert isinstance(m, mp.Measurement) and m.truth is not None

@@ -5,12 +5,11 @@ import pytest
 
 from magprobe.allocation import BranchTracker, OffsetAllocator, OptimalAllocator, solve_along
 from magprobe.allocation.wrappers import align_sign
-from magprobe.experiments.common import controller_model
 
 
 @pytest.fixture(scope="module")
-def alloc():
-    return OptimalAllocator(controller_model())
+def alloc(controller_force_model):
+    return OptimalAllocator(controller_force_model)
 
 
 def test_sweep_stays_on_one_branch(alloc):

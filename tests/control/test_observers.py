@@ -7,7 +7,6 @@ import pytest
 import magprobe as mp
 from magprobe.control.controllers import PController
 from magprobe.control.loop import loop_fields, run_loop
-from magprobe.experiments.common import controller_model
 from magprobe.io import RunLog, load_hdf5
 from magprobe.schema import FieldSpec
 
@@ -28,11 +27,12 @@ class CountingObserver:
                 "obs_inputs": np.array(inputs, copy=True)}
 
 
-def test_observer_outputs_reach_extras_and_the_log(tmp_path):
+def test_observer_outputs_reach_extras_and_the_log(tmp_path, controller_force_model,
+                                                  fast_twin_config):
     ob = CountingObserver()
     assert isinstance(ob, mp.Observer)
-    twin = mp.Twin(mp.TwinConfig.seed_1606(mode="fast"), seed=0)
-    model = controller_model()
+    twin = mp.Twin(fast_twin_config, seed=0)
+    model = controller_force_model
     alloc = mp.OptimalAllocator(model).tracker()
     path = tmp_path / "observed.h5"
     with RunLog.create(path, fields=loop_fields(6, [ob]), seed=0) as log:

@@ -125,7 +125,7 @@ def test_survives_kill_9(tmp_path):
     path = tmp_path / "killed.h5"
     src = WRITER.format(tests=str(Path(__file__).parent), path=str(path))
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).parents[1] / "src"),
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2] / "src"),
                                          env.get("PYTHONPATH", "")])
     proc = subprocess.Popen([sys.executable, "-c", src], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)

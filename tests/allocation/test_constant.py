@@ -3,14 +3,8 @@
 import numpy as np
 import pytest
 
-import magprobe as mp
 from magprobe.allocation import ConstantConstraints, OptimalAllocator, optimal_at_centre
 from magprobe.allocation.constant import inputs_from_constraints
-
-
-@pytest.fixture(scope="module")
-def model():
-    return mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
 
 
 def test_centre_formula_eq_2_14(model):

@@ -12,11 +12,6 @@ HALF = 45e-6      # the 90 µm cube
 
 
 @pytest.fixture(scope="module")
-def model():
-    return mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
-
-
-@pytest.fixture(scope="module")
 def alloc(model):
     return OptimalAllocator(model)
 

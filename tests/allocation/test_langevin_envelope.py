@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-import magprobe as mp
 from magprobe.allocation import (
     ConstantConstraints,
     LangevinAllocator,
@@ -11,11 +10,6 @@ from magprobe.allocation import (
     force_envelope,
     infinity_norm_envelope,
 )
-
-
-@pytest.fixture(scope="module")
-def model():
-    return mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
 
 
 @pytest.mark.parametrize("frame", ["actuation", "measurement"])

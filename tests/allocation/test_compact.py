@@ -7,14 +7,8 @@ import subprocess
 import numpy as np
 import pytest
 
-import magprobe as mp
 from magprobe.allocation import CompactAllocator, OptimalAllocator
 from magprobe.allocation.compact import orientation_vectors
-
-
-@pytest.fixture(scope="module")
-def model():
-    return mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,28 @@
+"""Shared fixtures of the test suite (tests/ mirrors the package: tests/twin/ for
+magprobe.twin, tests/control/ for magprobe.control, ...; root-level modules are tested
+at the top level)."""
+
+import pytest
+
+import magprobe as mp
+
+
+@pytest.fixture(scope="session")
+def model():
+    """The seed's hexapole (nominal K_I, b = 0) with the linear M-450 bead, currents,
+    actuation frame."""
+    return mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
+
+
+@pytest.fixture(scope="session")
+def controller_force_model():
+    """The model a controller uses on the twin: nominal hexapole, linear bead, camera
+    frame {m} (:func:`magprobe.experiments.common.controller_model`)."""
+    from magprobe.experiments.common import controller_model
+    return controller_model()
+
+
+@pytest.fixture
+def fast_twin_config():
+    """The 1606 Hz twin of the seed in fast mode (one bead step per camera period)."""
+    return mp.TwinConfig.seed_1606(mode="fast")
