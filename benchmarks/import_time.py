@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import subprocess
@@ -56,10 +57,9 @@ print(json.dumps({{"seconds": dt, "heavy": heavy, "compiled": sorted(set(compile
 
 def probe(src: Path, module: str = "magprobe") -> dict:
     code = PROBE.format(module=module, heavy=HEAVY)
-    env_path = str(src)
+    env = dict(os.environ, PYTHONPATH=str(src))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, env={"PYTHONPATH": env_path, "PATH": "/usr/bin:/bin",
-                                          "HOME": str(Path.home())})
+                         check=True, env=env)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
