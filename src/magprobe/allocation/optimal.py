@@ -42,6 +42,7 @@ from ._base import (
     frame_map,
     prepare,
 )
+from .wrappers import align_sign
 
 #: A failed case counts as unreachable when the dual bound on the least |u| exceeds
 #: this multiple of the input limit times √n (1: every solution breaks the limit).
@@ -291,8 +292,7 @@ class AllocationTracker:
             u, lam, res = kern.solve_warm(pa, f, a._charges, a._t, a._alpha, a._w,
                                           self._u, self._lam, a._maxit)
             if res < 1e-10:
-                if u @ self._u < 0:
-                    u = -u
+                u = align_sign(u, self._u)
                 self._u, self._lam = u, lam
                 return u.copy()
         refs = (self._u if self._u is not None else np.zeros(k)).reshape(1, k)

@@ -33,7 +33,6 @@ import os
 import re
 from dataclasses import dataclass
 
-import h5py
 import numpy as np
 
 from .._validation import as_finite, as_positive
@@ -63,10 +62,6 @@ def _spec(name, value) -> FieldSpec:
         raise ValueError(f"fields[{name!r}]: expected a FieldSpec, dict or (shape, unit"
                          f"[, dtype]), got {value!r}") from exc
     return FieldSpec(shape, str(unit), *(str(r) for r in rest))
-
-
-def _jsonable(obj, where="attrs"):
-    return to_jsonable(obj, where)
 
 
 def _version():
@@ -147,11 +142,13 @@ class RunLog:
             if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", k):
                 raise ValueError(f"fields: expected names of letters, digits and _, got {k!r}")
             np.dtype(s.dtype)
-        params = json.dumps(_jsonable(attrs or {}), sort_keys=True)
+        params = json.dumps(to_jsonable(attrs or {}, "attrs"), sort_keys=True)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise TypeError(f"seed: expected an int or None, got {type(seed).__name__}")
         if not overwrite and os.path.exists(path):
             raise FileExistsError(f"path: {os.fspath(path)!r} exists (overwrite=False)")
+        import h5py
+
         f = h5py.File(path, "w", libver="latest")
         try:
             f.attrs["schema"] = SCHEMA
@@ -293,6 +290,8 @@ class RunLog:
         self.flush()
         self._file.close()
         self._closed = True
+        import h5py
+
         with h5py.File(self.path, "r+", libver="latest") as f:
             f.attrs["complete"] = True
 
@@ -393,7 +392,7 @@ class RunData:
                     cols.append(flat[:, j])
         with open(path, "w", newline="", encoding="utf-8") as fh:
             fh.write("# units: " + json.dumps(self.units) + "\n")
-            fh.write("# attrs: " + json.dumps(_jsonable(self.attrs)) + "\n")
+            fh.write("# attrs: " + json.dumps(to_jsonable(self.attrs, "attrs")) + "\n")
             w = csv.writer(fh)
             w.writerow(names)
             for row in zip(*cols, strict=True):
@@ -418,6 +417,8 @@ def load_hdf5(path):
     """Read a RunLog HDF5 file (also one whose writer was killed) → :class:`RunData`."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"path: no such file {path!r}")
+    import h5py
+
     try:
         f = h5py.File(path, "r", libver="latest", swmr=True)
     except OSError:

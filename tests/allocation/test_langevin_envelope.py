@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-import magprobe as mp
 from magprobe.allocation import (
     ConstantConstraints,
     LangevinAllocator,
@@ -11,11 +10,6 @@ from magprobe.allocation import (
     force_envelope,
     infinity_norm_envelope,
 )
-
-
-@pytest.fixture(scope="module")
-def model():
-    return mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450())
 
 
 @pytest.mark.parametrize("frame", ["actuation", "measurement"])
@@ -69,8 +63,8 @@ def test_envelopes(model):
 def test_figures(model):
     from matplotlib.figure import Figure
 
-    from magprobe.allocation import (
-        CompactAllocator,
+    from magprobe.allocation import CompactAllocator
+    from magprobe.report.allocation_figures import (
         fig_currents_vs_orientation,
         fig_envelopes,
         fig_force_error_vs_radius,
