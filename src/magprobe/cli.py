@@ -4,19 +4,115 @@
     magprobe simulate   one closed-loop run on the twin -> an HDF5 run log
     magprobe psd LOG    fit the position PSD of a recorded run (HDF5 or CSV)
     magprobe summary    field and force at the centre per unit coil current
+
+Every error is one line on stderr (``magprobe: error: ...``) and a non-zero exit code
+(2: bad option or file, 1: the work failed, 130/143: interrupted by SIGINT/SIGTERM);
+``--debug`` shows the traceback instead.  Warnings are one line each
+(``magprobe: warning: ...``).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import time
+import warnings
 from pathlib import Path
 
 from . import __version__
 
 
 class CLIError(Exception):
-    """An error shown to the user as one line, with exit code 2."""
+    """An error shown to the user as one line, with exit code 2 (or ``code``)."""
+
+    def __init__(self, message, code=2):
+        super().__init__(message)
+        self.code = code
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block): ``magprobe: error: ...``."""
+
+    def error(self, message):
+        prog = self.prog.replace("magprobe", "", 1).strip()
+        where = f"{prog}: " if prog else ""
+        self.exit(2, f"magprobe: error: {where}{_one_line(message)}\n")
+
+
+def _one_line(text) -> str:
+    return " ".join(str(text).split())
+
+
+def _warn(message):
+    print(f"magprobe: warning: {_one_line(message)}", file=sys.stderr)
+
+
+# ----------------------------------------------------------------------------- option types
+
+def _number(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def finite_float(text):
+    """argparse type: a finite float."""
+    return _number(text)
+
+
+def positive_float(text):
+    """argparse type: a finite float > 0."""
+    v = _number(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def nonnegative_float(text):
+    """argparse type: a finite float >= 0."""
+    v = _number(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def int_at_least(minimum):
+    """argparse type factory: an integer >= ``minimum``."""
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
+        return v
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
+def output_file(path, option, *, force=True, suffixes=None) -> Path:
+    """Check an output file: its folder exists, it is not a folder, suffix, overwrite rule.
+
+    Raises :class:`CLIError` naming ``option``.
+    """
+    p = Path(path)
+    if suffixes is not None and p.suffix.lower() not in suffixes:
+        raise CLIError(f"{option}: expected a file name ending in {' or '.join(suffixes)}, "
+                       f"got {str(path)!r}")
+    parent = p.parent
+    if not parent.is_dir():
+        what = "is not a folder" if parent.exists() else "does not exist"
+        raise CLIError(f"{option}: the folder {str(parent)!r} {what} (create it first)")
+    if p.is_dir():
+        raise CLIError(f"{option}: {str(path)!r} is a folder, expected a file name")
+    if p.exists() and not force:
+        raise CLIError(f"{option}: {str(path)!r} exists (pass --force to overwrite it)")
+    return p
 
 
 def _load_actuator(path):
@@ -25,32 +121,49 @@ def _load_actuator(path):
         return Actuator.hexapole()
     try:
         return Actuator.load(path)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, OSError, KeyError) as exc:
         raise CLIError(f"--config: {exc}") from exc
 
+
+# ----------------------------------------------------------------------------- commands
 
 def cmd_summary(args):
     from .summary import centre_table, format_centre_table
     act = _load_actuator(args.config)
+    if args.current == 0 or abs(args.current) > act.current_limit:
+        raise CLIError(f"--current: expected 0 < |I| <= {act.current_limit:g} A (the "
+                       f"amplifier limit), got {args.current:g} A")
     print(format_centre_table(centre_table(act, current=args.current), args.current))
     return 0
 
 
 def cmd_run(args):
-    from .experiments.pipeline import STAGES, run_all
+    from .experiments.pipeline import STAGES, RunInterrupted, prepare_out, run_all
     if args.config is not None:
         _load_actuator(args.config)                 # validate before any work
     stages = None
-    if args.stages:
+    if args.stages is not None:
         stages = [s.strip() for s in args.stages.split(",") if s.strip()]
+        if not stages:
+            raise CLIError(f"--stages: expected comma-separated stage names from "
+                           f"{list(STAGES)}, got {args.stages!r}")
         bad = [s for s in stages if s not in STAGES]
         if bad:
             raise CLIError(f"--stages: unknown stage(s) {bad}; choose from {list(STAGES)}")
-    metrics = run_all(out=args.out, seed=args.seed, quick=args.quick,
-                      actuator_path=args.config, stages=stages, workers=args.workers)
+    try:
+        prepare_out(args.out, force=args.force)
+    except (FileExistsError, NotADirectoryError, FileNotFoundError) as exc:
+        raise CLIError(f"--out: {exc}") from exc
+    t0 = time.perf_counter()
+    try:
+        metrics = run_all(out=args.out, seed=args.seed, quick=args.quick,
+                          actuator_path=args.config, stages=stages, workers=args.workers,
+                          force=True)
+    except RunInterrupted as exc:
+        raise CLIError(str(exc), code=128 + exc.signum) from exc
     out = Path(args.out)
     print(f"wrote {out / 'index.html'} and {out / 'metrics.json'} "
-          f"({metrics['run.seconds']['value']:.0f} s)")
+          f"({time.perf_counter() - t0:.0f} s)")
     for key in ("trapping.std_nm_1606", "trapping.theory_std_nm_1606", "trapping.std_nm_200",
                 "tracking.error_std_nm_optimal", "tracking.error_std_nm_constant",
                 "tracking.error_rms_nm_optimal", "tracking.error_rms_nm_constant",
@@ -69,125 +182,171 @@ def cmd_simulate(args):
     from .control import trajectories as tj
     from .control.controllers import PController, stability_limit
     from .control.loop import run_loop
-    from .experiments.common import config_attrs, controller_model, make_allocator, maybe_log
+    from .experiments.common import config_attrs, controller_model, make_allocator
+    from .io import RunLog
     from .twin import Twin, TwinConfig
+    out = output_file(args.out, "--out", force=args.force, suffixes=(".h5", ".hdf5"))
     cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
     if args.twin_config:
         try:
             cfg = TwinConfig.load(args.twin_config)
-        except (ValueError, TypeError, OSError) as exc:
+        except (ValueError, TypeError, OSError, KeyError) as exc:
             raise CLIError(f"--twin-config: {exc}") from exc
-    if args.duration <= 0:
-        raise CLIError(f"--duration: expected a positive number of seconds, got {args.duration}")
-    plant = Twin(cfg, seed=args.seed)
-    kp = args.kp_fraction * stability_limit(cfg.true_drag, plant.effective_loop_delay())
+    faults = None
+    if args.faults:
+        from .twin.faults import FaultSchedule
+        try:
+            faults = FaultSchedule.load(args.faults)
+        except (ValueError, TypeError, OSError, KeyError) as exc:
+            raise CLIError(f"--faults: {exc}") from exc
+    if args.kp_fraction > 1.0:
+        _warn(f"--kp-fraction {args.kp_fraction:g} is beyond the stability limit "
+              f"πγ/(2τ_D): the trap will oscillate or escape")
+    if args.trajectory == "hold":
+        traj = np.zeros(3)
+        start = np.zeros(3)
+    else:
+        traj = (tj.circle((0, 0, 0), 20e-6, 5e-6, "xy", approach_from=(0, 0, 0))
+                if args.trajectory == "circle" else tj.tracking_tour(speed=5e-6))
+        start = np.asarray(traj(0.0), dtype=float)   # as the pipeline: start on the path
+    twin = Twin(cfg, seed=args.seed, initial_position=start)
+    kp = args.kp_fraction * stability_limit(cfg.true_drag, twin.effective_loop_delay())
+    plant = twin if faults is None else faults.wrap(twin)
     inputs = "hall" if args.drive == "hall" else "current"
     model = controller_model(inputs=inputs)
     if args.drive == "hall":
-        plant.set_drive("hall")
-    if args.trajectory == "hold":
-        traj = np.zeros(3)
-    elif args.trajectory == "circle":
-        traj = tj.circle((0, 0, 0), 20e-6, 5e-6, "xy", approach_from=(0, 0, 0))
-    else:
-        traj = tj.tracking_tour(speed=5e-6)
-    out = Path(args.out)
-    if out.suffix.lower() not in (".h5", ".hdf5"):
-        raise CLIError(f"--out: expected an HDF5 file name ending in .h5, got {args.out!r}")
-    out = out.with_suffix(".h5")
+        twin.set_drive("hall")
     attrs = config_attrs(cfg, experiment="simulate", kp=kp, drive=args.drive,
-                         trajectory=args.trajectory, allocator=args.allocator)
-    with maybe_log(out.parent, out.stem, attrs, args.seed) as log:
+                         trajectory=args.trajectory, allocator=args.allocator,
+                         faults=None if faults is None else faults.to_dict())
+    with RunLog.create(out, attrs=attrs, seed=args.seed) as log:
         res = run_loop(plant, PController(kp), make_allocator(args.allocator, model), traj,
-                       args.duration, log=log, progress=True, desc="simulate",
+                       args.duration, log=log, progress=sys.stderr.isatty(), desc="simulate",
                        max_input=model.input_limit)
     std = res.error_std(min(0.5, args.duration / 2)) * 1e9
     print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std "
-          f"{np.round(std, 2).tolist()} nm" + (f"; stopped: {res.stop_reason}"
-                                               if res.stopped else ""))
+          f"{np.round(std, 2).tolist()} nm")
+    if res.stopped:
+        raise CLIError(f"simulate: the run stopped at t = {res.t[-1]:.4f} s: {res.stop_reason} "
+                       f"(log kept: {out})", code=1)
+    if not np.all(np.isfinite(std)):
+        raise CLIError(f"simulate: the tracking error is not finite (NaN std); see {out}",
+                       code=1)
     return 0
+
+
+def _nan_ranges_text(ranges, limit=4):
+    parts = [f"{a}–{b - 1}" if b - a > 1 else f"{a}" for a, b in ranges[:limit]]
+    more = f" and {len(ranges) - limit} more" if len(ranges) > limit else ""
+    return ", ".join(parts) + more
 
 
 def cmd_psd(args):
     import numpy as np
 
     from .calibration import fit_position_psd
-    from .io import RunLog, load_csv
+    from .io import RunLog, RunLogError, nan_runs
     path = Path(args.log)
     if not path.is_file():
         raise CLIError(f"LOG: no such file: {path}")
+    js = output_file(args.json, "--json") if args.json else None
+    png = None
+    if args.plot:
+        png = output_file(args.plot, "--plot", suffixes=(".png", ".pdf", ".svg"))
+    exclude = []
+    for item in args.exclude or []:
+        try:
+            lo, hi = (float(v) for v in item.split(":"))
+        except ValueError:
+            raise CLIError(f"--exclude: expected F1:F2 in Hz, got {item!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+            raise CLIError(f"--exclude: expected 0 <= F1 < F2 (finite, Hz), got {item!r}")
+        exclude.append((lo, hi))
     try:
-        data = load_csv(path) if path.suffix.lower() == ".csv" else RunLog.load(path)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+        data = RunLog.load(path)
+    except (OSError, ValueError, KeyError, TypeError, RunLogError) as exc:
         raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
     if "position_measured" not in data:
-        raise CLIError(f"LOG: {path} has no 'position_measured' field")
+        raise CLIError(f"LOG: {path} has no 'position_measured' field (missing field)")
     t = np.asarray(data["time"], dtype=float)
     x = np.asarray(data["position_measured"], dtype=float)
     keep = t >= args.skip
     t, x = t[keep], x[keep]
     if t.size < 256:
         raise CLIError(f"LOG: expected at least 256 samples after --skip, got {t.size}")
+    bad = nan_runs(x)
+    if bad:
+        raise CLIError(f"LOG: {path}: position_measured is NaN/inf in samples "
+                       f"{_nan_ranges_text(bad)} (after --skip); cut them out first")
     rate = args.rate or 1.0 / float(np.median(np.diff(t)))
-    exclude = []
-    for item in args.exclude or []:
-        try:
-            lo, hi = (float(v) for v in item.split(":"))
-        except ValueError as exc:
-            raise CLIError(f"--exclude: expected F1:F2 in Hz, got {item!r}") from exc
-        exclude.append((lo, hi))
     try:
-        fit = fit_position_psd(x, rate, temperature=args.temperature, exclude=exclude or None,
+        fit = fit_position_psd(x, rate, temperature=args.temperature, exclude=exclude,
                                model=args.model)
     except ValueError as exc:
         raise CLIError(f"psd: {exc}") from exc
     print(fit.report())
-    if args.json:
-        Path(args.json).write_text(fit.to_json())
-    if args.plot:
-        fit.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
-        print(f"wrote {args.plot}")
+    if js is not None:
+        fit.to_json(js)
+        print(f"wrote {js}")
+    if png is not None:
+        fit.plot().savefig(png, dpi=120, bbox_inches="tight")
+        print(f"wrote {png}")
     return 0
 
 
+# ----------------------------------------------------------------------------- parser
+
 def build_parser():
-    ap = argparse.ArgumentParser(prog="magprobe", description="Multipole magnetic tweezers: "
-                                 "models, allocation, digital twin, control, calibration.")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show the traceback of an error")
+    ap = _Parser(prog="magprobe", description="Multipole magnetic tweezers: "
+                 "models, allocation, digital twin, control, calibration.")
     ap.add_argument("--version", action="version", version=f"magprobe {__version__}")
+    ap.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
-    r = sub.add_parser("run", help="run the seed's experiments on the digital twin "
-                                   "and write the report (the main job)")
+    r = sub.add_parser("run", parents=[common], help="run the seed's experiments on the "
+                       "digital twin and write the report (the main job)")
     r.add_argument("--out", default="magprobe-report", help="output folder "
                                                             "(default magprobe-report)")
-    r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    r.add_argument("--force", action="store_true", help="reuse an existing --out folder "
+                   "(its metrics, report and logs are removed first)")
+    r.add_argument("--seed", type=int_at_least(0), default=0, help="random seed (default 0)")
     r.add_argument("--quick", action="store_true", help="short runs (CI smoke test)")
     r.add_argument("--config", metavar="ACTUATOR.toml",
                    help="actuator description (TOML) for the twin and the models")
     r.add_argument("--stages", help="comma-separated subset of stages to run")
-    r.add_argument("--workers", type=int, default=None,
+    r.add_argument("--workers", type=int_at_least(1), default=None,
                    help="worker processes (default: min(2, cores))")
     r.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("simulate", help="one closed-loop run on the twin -> HDF5 run log")
+    s = sub.add_parser("simulate", parents=[common],
+                       help="one closed-loop run on the twin -> HDF5 run log")
     s.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
                    help="camera preset, Hz (default 1606)")
     s.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
-    s.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
-    s.add_argument("--kp-fraction", type=float, default=0.48,
+    s.add_argument("--faults", metavar="FAULTS.toml",
+                   help="faults to inject (TOML, see magprobe.twin.faults)")
+    s.add_argument("--duration", type=positive_float, default=10.0, help="simulated seconds")
+    s.add_argument("--kp-fraction", type=positive_float, default=0.48,
                    help="K_p as a fraction of the stability limit πγ/(2τ_D) (default 0.48)")
     s.add_argument("--trajectory", choices=("hold", "circle", "tour"), default="hold")
     s.add_argument("--allocator", choices=("optimal", "constant"), default="optimal")
     s.add_argument("--drive", choices=("current", "hall"), default="current")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int_at_least(0), default=0)
     s.add_argument("--out", default="run.h5", help="run log to write (default run.h5)")
+    s.add_argument("--force", action="store_true", help="overwrite an existing --out")
     s.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("psd", help="fit the position PSD of a run log (HDF5 or CSV)")
+    p = sub.add_parser("psd", parents=[common],
+                       help="fit the position PSD of a run log (HDF5 or CSV)")
     p.add_argument("log", metavar="LOG", help="run log (.h5 from magprobe, or .csv)")
-    p.add_argument("--rate", type=float, help="sampling rate, Hz (default: from the times)")
-    p.add_argument("--skip", type=float, default=0.5, help="skip the first seconds (0.5)")
-    p.add_argument("--temperature", type=float, default=295.0, help="K (default 295)")
+    p.add_argument("--rate", type=positive_float,
+                   help="sampling rate, Hz (default: from the times)")
+    p.add_argument("--skip", type=nonnegative_float, default=0.5,
+                   help="skip the first seconds (0.5)")
+    p.add_argument("--temperature", type=positive_float, default=295.0, help="K (default 295)")
     p.add_argument("--exclude", action="append", metavar="F1:F2",
                    help="exclude a frequency band, Hz (repeatable), e.g. 70:73")
     p.add_argument("--model", choices=("discrete", "continuous"), default="discrete")
@@ -195,30 +354,53 @@ def build_parser():
     p.add_argument("--plot", metavar="FILE.png", help="save the spectrum and fit")
     p.set_defaults(func=cmd_psd)
 
-    m = sub.add_parser("summary", help="field and force at the centre per unit coil current")
+    m = sub.add_parser("summary", parents=[common],
+                       help="field and force at the centre per unit coil current")
     m.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
-    m.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
+    m.add_argument("--current", type=finite_float, default=1.0,
+                   help="coil current, A (default 1; at most the amplifier limit)")
     m.set_defaults(func=cmd_summary)
     return ap
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    _warn(message)
+
+
 def main(argv=None):
     ap = build_parser()
-    args = ap.parse_args(argv)
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as exc:        # --help/--version (0) or a one-line usage error (2)
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     if not getattr(args, "func", None):
         ap.print_help()
         return 0
-    try:
-        return args.func(args)
-    except CLIError as exc:
-        print(f"magprobe: error: {exc}", file=sys.stderr)
-        return 2
-    except BrokenPipeError:          # e.g. `magprobe summary | head`
-        sys.stderr.close()
-        return 0
-    except KeyboardInterrupt:
-        print("magprobe: interrupted", file=sys.stderr)
-        return 130
+    debug = bool(getattr(args, "debug", False))
+    with warnings.catch_warnings():
+        if not debug:
+            warnings.showwarning = _one_line_warning
+        try:
+            return args.func(args)
+        except CLIError as exc:
+            if debug:
+                raise
+            print(f"magprobe: error: {_one_line(exc)}", file=sys.stderr)
+            return exc.code
+        except BrokenPipeError:          # e.g. `magprobe summary | head`
+            sys.stderr.close()
+            return 0
+        except KeyboardInterrupt:
+            if debug:
+                raise
+            print("magprobe: interrupted", file=sys.stderr)
+            return 130
+        except Exception as exc:         # noqa: BLE001 - the one-line contract of the CLI
+            if debug:
+                raise
+            print(f"magprobe: error: {args.command}: {type(exc).__name__}: {_one_line(exc)} "
+                  f"(--debug shows the traceback)", file=sys.stderr)
+            return 1
 
 
 if __name__ == "__main__":

@@ -669,7 +669,7 @@ def fit_position_psd(x, rate, temperature=295.0, *, model="discrete", exposure=1
     if nperseg > n:
         raise ValueError(f"segment_length: expected <= number of samples {n}, got {nperseg}")
     excl = []
-    for item in exclude:
+    for item in exclude or ():
         try:
             a, b = (float(v) for v in item)
         except (TypeError, ValueError) as exc:

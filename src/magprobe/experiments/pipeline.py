@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -257,72 +257,241 @@ STAGES = {"models": stage_models, "trapping": stage_trapping, "psd": stage_psd,
 _LONGEST_FIRST = ("stabilization", "tracking", "trapping", "psd", "hall", "models")
 
 
+#: Files a run writes into its output folder (``--force`` removes them, and ``logs/*.h5``).
+OWNED_FILES = ("metrics.json", "index.html", "run.json")
+
+
+class StageInterrupted(BaseException):
+    """Raised inside a stage (parent or worker) when the run gets SIGINT/SIGTERM.
+
+    A BaseException, like KeyboardInterrupt, so that stage code does not swallow it; the
+    ``with RunLog.create(...)`` blocks it unwinds mark their logs ``interrupted``.
+    ``args = (signum, started)``: ``started`` is False when the stage never began.
+    """
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """``run_all`` was stopped by a signal; partial ``metrics.json`` and report written.
+
+    Attributes: ``signum``, ``metrics`` (the partial metrics), ``finished``,
+    ``interrupted`` and ``not_run`` (stage names), ``out``.
+    """
+
+    def __init__(self, signum, metrics, finished, interrupted, not_run, out):
+        import signal as _signal
+        self.signum, self.metrics, self.out = int(signum), metrics, str(out)
+        self.finished, self.interrupted, self.not_run = finished, interrupted, not_run
+        name = _signal.Signals(self.signum).name
+        super().__init__(f"interrupted by {name}: wrote a partial report to {self.out} "
+                         f"(finished: {', '.join(finished) or 'none'}; interrupted: "
+                         f"{', '.join(interrupted) or 'none'}; not run: "
+                         f"{', '.join(not_run) or 'none'})")
+
+    def __reduce__(self):
+        return (type(self), (self.signum, self.metrics, self.finished, self.interrupted,
+                             self.not_run, self.out))
+
+
+# one per process: the signal seen (0: none) and whether a stage is running here
+_STOP = {"signum": 0, "in_stage": False}
+
+
+def _on_signal(signum, frame):
+    """SIGINT/SIGTERM: remember it; inside a stage, unwind it (once)."""
+    first = not _STOP["signum"]
+    _STOP["signum"] = signum
+    if first and _STOP["in_stage"]:
+        raise StageInterrupted(signum, True)
+
+
+def _worker_init():
+    """Pool initializer: the parent forwards SIGTERM; a terminal's SIGINT is ignored here
+    (it reaches the whole process group, and the parent decides)."""
+    import signal
+    _STOP.update(signum=0, in_stage=False)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_signal)
+
+
 def _run_stage(name, ctx):
-    import matplotlib
-    matplotlib.use("Agg", force=True)
-    t0 = time.perf_counter()
-    metrics, section = STAGES[name](ctx)
-    # figures cross the process boundary as PNG data URIs
-    from ..report.html import figure_to_data_uri
-    section = dict(section)
-    section["images"] = [(figure_to_data_uri(f), c) for f, c in section.pop("figures", [])]
-    return name, metrics, section, time.perf_counter() - t0
+    if _STOP["signum"]:
+        raise StageInterrupted(_STOP["signum"], False)
+    _STOP["in_stage"] = True
+    try:
+        import matplotlib
+        matplotlib.use("Agg", force=True)
+        t0 = time.perf_counter()
+        metrics, section = STAGES[name](ctx)
+        # figures cross the process boundary as PNG data URIs
+        from ..report.html import figure_to_data_uri
+        section = dict(section)
+        section["images"] = [(figure_to_data_uri(f), c) for f, c in section.pop("figures", [])]
+        return name, metrics, section, time.perf_counter() - t0
+    finally:
+        _STOP["in_stage"] = False
+
+
+def prepare_out(out, force=False) -> Path:
+    """Make ``out`` ready for a run: create it (its parent must exist), or, when it exists
+    and is not empty, refuse unless ``force`` — then remove what a run owns there
+    (:data:`OWNED_FILES` and ``logs/*.h5``), nothing else."""
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise NotADirectoryError(f"{str(out)!r} exists and is not a folder")
+    if not p.parent.is_dir():
+        raise FileNotFoundError(f"the folder {str(p.parent)!r} does not exist (create it first)")
+    if p.is_dir() and any(p.iterdir()):
+        if not force:
+            raise FileExistsError(f"{str(out)!r} exists and is not empty (pass --force to "
+                                  f"replace its report, metrics and logs)")
+        for name in OWNED_FILES:
+            (p / name).unlink(missing_ok=True)
+        logs = p / "logs"
+        if logs.is_dir():
+            for f in logs.glob("*.h5"):
+                f.unlink()
+            if not any(logs.iterdir()):
+                logs.rmdir()
+    p.mkdir(exist_ok=True)
+    return p
+
+
+def _run_parallel(names, ctx, workers, collect):
+    """Run stages in a process pool; on a signal cancel the queue and stop the workers."""
+    import signal
+    from concurrent.futures import FIRST_COMPLETED, wait
+    order = sorted(names, key=lambda n: _LONGEST_FIRST.index(n) if n in _LONGEST_FIRST
+                   else -1)
+    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
+        futs = {pool.submit(_run_stage, n, ctx): n for n in order}
+        pending, forwarded = set(futs), False
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    collect(futs[fut], fut)
+                if _STOP["signum"] and not forwarded:
+                    forwarded = True
+                    for fut in pending:
+                        fut.cancel()
+                    for proc in list(getattr(pool, "_processes", {}).values()):
+                        try:
+                            os.kill(proc.pid, signal.SIGTERM)
+                        except (ProcessLookupError, OSError):
+                            pass
+                    pending = {f for f in pending if not f.cancelled()}
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stages=None,
-            workers=None, progress=True) -> dict:
-    """Run the stages and write ``OUT/metrics.json`` and ``OUT/index.html``.
+            workers=None, progress=True, force=False) -> dict:
+    """Run the stages and write ``OUT/metrics.json``, ``OUT/index.html``, ``OUT/run.json``.
+
+    ``metrics.json`` depends only on the seed, the options and the code (no timings, the
+    same bytes for any ``workers``); timings go to ``run.json``.  SIGINT/SIGTERM stop the
+    run (queued stages are cancelled, running ones unwound in the workers, their logs
+    flushed and marked ``interrupted``), a partial metrics file and report are written
+    and :class:`RunInterrupted` is raised.  An existing non-empty ``out`` needs
+    ``force`` (see :func:`prepare_out`).
 
     Returns the metrics dict.
     """
+    import signal
+    import threading
+
     from tqdm.auto import tqdm
 
     from .. import __version__
+    from .._validation import as_int
     from ..report.html import write_metrics, write_report
+    from ..results import write_text_atomic
     names = list(STAGES) if stages is None else list(stages)
+    if not names:
+        raise ValueError(f"stages: expected at least one name from {list(STAGES)}, got []")
     for n in names:
         if n not in STAGES:
             raise ValueError(f"stages: expected names from {list(STAGES)}, got {n!r}")
+    names = list(dict.fromkeys(names))
+    workers = min(2, os.cpu_count() or 1) if workers is None else as_int(workers, "workers",
+                                                                          minimum=1)
+    prepare_out(out, force=force)
     ctx = RunContext(out=str(out), seed=int(seed), quick=bool(quick),
                      actuator_path=actuator_path, progress=False)
-    Path(out).mkdir(parents=True, exist_ok=True)
-    workers = workers or min(2, os.cpu_count() or 1)
-    results = {}
+    results, interrupted = {}, []
     t0 = time.perf_counter()
-    with tqdm(total=len(names), desc="magprobe run", unit="stage") as bar:
-        if workers > 1 and len(names) > 1:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                order = sorted(names, key=lambda n: _LONGEST_FIRST.index(n))
-                futs = {pool.submit(_run_stage, n, ctx): n for n in order}
-                for fut in as_completed(futs):
-                    name, metrics, section, dt = fut.result()
-                    results[name] = (metrics, section, dt)
-                    bar.set_postfix_str(f"{name} {dt:.0f} s")
-                    bar.update()
-        else:
-            for n in names:
-                name, metrics, section, dt = _run_stage(n, ctx)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = {}
+    _STOP.update(signum=0, in_stage=False)
+    if main_thread:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, _on_signal)
+    try:
+        with tqdm(total=len(names), desc="magprobe run", unit="stage",
+                  disable=None if progress else True) as bar:
+            def collect(name, fut):
+                try:
+                    _, metrics, section, dt = fut.result()
+                except StageInterrupted as exc:
+                    if len(exc.args) < 2 or exc.args[1]:
+                        interrupted.append(name)
+                    return
                 results[name] = (metrics, section, dt)
                 bar.set_postfix_str(f"{name} {dt:.0f} s")
                 bar.update()
+
+            if workers > 1 and len(names) > 1:
+                _run_parallel(names, ctx, workers, collect)
+            else:
+                from concurrent.futures import Future
+                for n in names:
+                    if _STOP["signum"]:
+                        break
+                    fut = Future()
+                    try:
+                        fut.set_result(_run_stage(n, ctx))
+                    except StageInterrupted as exc:
+                        fut.set_exception(exc)
+                    collect(n, fut)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    signum = _STOP["signum"]
+    _STOP["signum"] = 0
+    finished = [n for n in names if n in results]
+    not_run = [n for n in names if n not in results and n not in interrupted]
     metrics = {}
     sections = []
-    for n in names:
+    for n in finished:
         m, s, dt = results[n]
         metrics.update(m)
         s["text"] = (s.get("text", "") + f" <span class=note>({dt:.0f} s)</span>")
         sections.append(s)
-    metrics["run.seconds"] = _m(round(time.perf_counter() - t0, 1), "s")
+    status = "interrupted" if signum else "complete"
     metrics["run.seed"] = _m(int(seed), "")
     metrics["run.quick"] = _m(bool(quick), "")
     metrics["run.version"] = _m(__version__, "")
+    metrics["run.status"] = _m(status, "", note="complete, or interrupted by a signal")
+    metrics["run.stages_finished"] = _m(finished, "")
+    if signum:
+        metrics["run.stages_interrupted"] = _m(interrupted, "")
+        metrics["run.stages_not_run"] = _m(not_run, "")
     write_metrics(out, metrics)
     intro = ("The seed's experiments run on magprobe's digital twin of the hexapole "
              "(measured-like K_I, charge bias, Langevin bead, hysteretic poles, delayed "
              "noisy camera); the controllers use the nominal model. "
              f"seed = {seed}, quick = {quick}. Logs: <code>logs/*.h5</code>.")
+    if signum:
+        intro = (f"<b>INTERRUPTED</b> ({signal.Signals(signum).name}): finished stages: "
+                 f"{', '.join(finished) or 'none'}; interrupted: "
+                 f"{', '.join(interrupted) or 'none'}; not run: {', '.join(not_run) or 'none'}."
+                 f" " + intro)
     write_report(out, "magprobe — the seed's story on the digital twin", metrics,
-                        sections, intro)
-    (Path(out) / "run.json").write_text(json.dumps({"seed": seed, "quick": quick,
-                                                    "stages": names}, indent=2))
+                 sections, intro)
+    write_text_atomic(Path(out) / "run.json", json.dumps(
+        {"seed": seed, "quick": quick, "stages": names, "workers": workers,
+         "status": status, "seconds": round(time.perf_counter() - t0, 1),
+         "stage_seconds": {n: round(results[n][2], 1) for n in finished}}, indent=2))
+    if signum:
+        raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics

@@ -1,5 +1,17 @@
 """Input/output: the run log (HDF5, written as the run goes; CSV import)."""
 
-from .runlog import DEFAULT_FIELDS, FieldSpec, Flags, RunData, RunLog, load_csv, load_hdf5
+from .runlog import (
+    DEFAULT_FIELDS,
+    FieldSpec,
+    Flags,
+    RunData,
+    RunLog,
+    RunLogError,
+    RunLogWarning,
+    load_csv,
+    load_hdf5,
+    nan_runs,
+)
 
-__all__ = ["DEFAULT_FIELDS", "FieldSpec", "Flags", "RunData", "RunLog", "load_csv", "load_hdf5"]
+__all__ = ["DEFAULT_FIELDS", "FieldSpec", "Flags", "RunData", "RunLog", "RunLogError",
+           "RunLogWarning", "load_csv", "load_hdf5", "nan_runs"]

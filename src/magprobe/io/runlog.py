@@ -4,7 +4,9 @@ Schema (``schema = "magprobe-runlog"``, ``schema_version = 1``)::
 
     /                       attrs: parameters (JSON), seed, magprobe_version, schema,
                                    schema_version, flag_bits (JSON), flush_every (s),
-                                   complete (False until a clean close)
+                                   status ("running" until closed, then "complete",
+                                   "interrupted" or "failed"), complete (True only for
+                                   "complete"), last_time (s, last flushed sample)
     /time                   (n,)    float64, unit "s"
     /position_measured      (n, 3)  float64, unit "m"
     /position_true          (n, 3)  m         /position_desired  (n, 3) m
@@ -14,11 +16,21 @@ Schema (``schema = "magprobe-runlog"``, ``schema_version = 1``)::
     /flags                  (n,)    int32 bitfield (:class:`Flags`)
     /<extra>                any extra field declared at creation
 
-Every dataset is chunked and resizable along its first axis and carries ``unit`` and
-``description`` attributes.  Rows are buffered and appended + flushed at least once per
-``flush_every`` seconds of *logged* (simulated) time and on close, in single-writer /
-multiple-reader mode (``libver="latest"``, ``swmr_mode=True``): a crash or ``kill -9``
-leaves a readable file lacking at most the rows since the last flush.
+Every dataset is chunked and resizable along its first axis, compressed losslessly (byte
+shuffle + gzip, with a Fletcher-32 checksum per chunk so that a damaged block is
+detected, not read as numbers) and carries ``unit`` and ``description`` attributes. Rows
+are buffered and appended + flushed at least once per ``flush_every`` seconds of
+*logged* (simulated) time and on close, in single-writer / multiple-reader mode
+(``libver="latest"``, ``swmr_mode=True``): a crash or ``kill -9`` leaves a readable file
+lacking at most the rows since the last flush. A log left by an exception (``with``
+block) is closed with status ``"interrupted"`` (KeyboardInterrupt, a stop signal) or
+``"failed"``, its last row flagged ``INTERRUPTED``.
+
+Reading never hangs: the superblock is checked against the file size first (a
+truncated copy is reported as such), SWMR mode is used only when the file says a SWMR
+writer had it open, and readers name what is wrong (truncated, corrupt block, missing
+field, non-monotonic time) or warn (:class:`RunLogWarning`: incomplete or interrupted
+log, NaN bursts with their sample ranges).
 
 Recorded data can come as CSV with the same names: scalar fields as columns ``name``,
 vector fields as ``name_0, name_1, ...``; optional leading comment lines
@@ -31,6 +43,8 @@ import csv
 import json
 import os
 import re
+import struct
+import warnings
 from dataclasses import dataclass
 
 import h5py
@@ -42,6 +56,36 @@ from ..schema import DEFAULT_FIELDS, FieldSpec, Flags, default_fields  # noqa: F
 
 SCHEMA = "magprobe-runlog"
 SCHEMA_VERSION = 1
+STATUSES = ("running", "complete", "interrupted", "failed")
+
+
+class RunLogError(ValueError):
+    """A run log that cannot be read as it is (truncated, corrupt, missing field, bad time)."""
+
+
+class RunLogWarning(UserWarning):
+    """A readable run log with a problem worth knowing (incomplete, interrupted, NaN bursts)."""
+
+
+def nan_runs(values) -> list[tuple[int, int]]:
+    """Sample ranges ``[(start, stop), ...]`` (stop exclusive) where a row holds NaN/inf.
+
+    ``values`` has samples on its first axis; integer arrays have none.
+    """
+    a = np.asarray(values)
+    if a.ndim == 0 or a.shape[0] == 0 or not np.issubdtype(a.dtype, np.floating):
+        return []
+    bad = ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+    if not bad.any():
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+    return [(int(a0), int(b0)) for a0, b0 in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _ranges_text(ranges, limit=5):
+    parts = [f"{a}–{b - 1}" if b - a > 1 else str(a) for a, b in ranges[:limit]]
+    return ", ".join(parts) + (f" and {len(ranges) - limit} more" if len(ranges) > limit
+                               else "")
 
 
 def _spec(name, value) -> FieldSpec:
@@ -104,7 +148,8 @@ class RunLog:
     # ------------------------------------------------------------------ creation
     @classmethod
     def create(cls, path, fields=None, attrs=None, seed=None, flush_every=1.0, *,
-               extra_fields=None, buffer_rows=4096, chunk_rows=1024, overwrite=True):
+               extra_fields=None, buffer_rows=4096, chunk_rows=1024, overwrite=True,
+               compression="gzip"):
         """Open a new log for writing.
 
         Parameters
@@ -129,7 +174,12 @@ class RunLog:
             HDF5 chunk length along the time axis.
         overwrite : bool
             Replace an existing file (otherwise raise FileExistsError).
+        compression : {"gzip", "lzf", None}
+            Lossless chunk filter (always with byte shuffle and a Fletcher-32 checksum);
+            None stores the chunks raw (still checksummed).
         """
+        if compression not in ("gzip", "lzf", None):
+            raise ValueError(f"compression: expected 'gzip', 'lzf' or None, got {compression!r}")
         flush_every = as_positive(flush_every, "flush_every")
         if fields is None:
             specs = dict(DEFAULT_FIELDS)
@@ -162,10 +212,16 @@ class RunLog:
             f.attrs["flag_bits"] = json.dumps({m.name: int(m.value) for m in Flags})
             f.attrs["flush_every"] = flush_every
             f.attrs["complete"] = False
+            f.attrs["status"] = "running"
+            f.attrs["last_time"] = np.nan
+            filt = {"compression": compression, "shuffle": compression is not None,
+                    "fletcher32": True}
+            if compression == "gzip":
+                filt["compression_opts"] = 4
             for k, s in specs.items():
                 ds = f.create_dataset(k, shape=(0, *s.shape), maxshape=(None, *s.shape),
                                       chunks=(chunk_rows, *s.shape), dtype=s.dtype,
-                                      track_times=False)
+                                      track_times=False, **filt)
                 ds.attrs["unit"] = s.unit
                 ds.attrs["description"] = s.description
             f.swmr_mode = True
@@ -286,31 +342,52 @@ class RunLog:
             self._file.flush()
         self._flush_time = self._last_time if np.isfinite(self._last_time) else None
 
-    def close(self):
-        """Flush, close, and mark the file complete."""
+    def close(self, status="complete"):
+        """Flush, close, and mark the file with ``status``.
+
+        ``"complete"``: the run finished; ``"interrupted"``: stopped by the user or a
+        signal (the last row gets the ``INTERRUPTED`` flag); ``"failed"``: stopped by an
+        error.  Only ``"complete"`` sets ``complete = True``.
+        """
+        if status not in STATUSES[1:]:
+            raise ValueError(f"status: expected one of {list(STATUSES[1:])}, got {status!r}")
         if self._closed:
             return
-        self.flush()
-        self._file.close()
-        self._closed = True
+        try:
+            self.flush()
+        finally:
+            self._file.close()
+            self._closed = True
         with h5py.File(self.path, "r+", libver="latest") as f:
-            f.attrs["complete"] = True
+            f.attrs["complete"] = status == "complete"
+            f.attrs["status"] = status
+            f.attrs["last_time"] = self._last_time if self._rows else np.nan
+            if status != "complete" and self._rows and "flags" in f:
+                ds = f["flags"]
+                ds[self._rows - 1] = ds[self._rows - 1] | int(Flags.INTERRUPTED)
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            status = "complete"
+        else:
+            status = "failed" if issubclass(exc_type, Exception) else "interrupted"
+        self.close(status)
         return False
 
     # ------------------------------------------------------------------ reading
     @staticmethod
-    def load(path):
-        """Read a log (HDF5 written by RunLog, possibly cut short, or CSV) → :class:`RunData`."""
+    def load(path, *, warn=True):
+        """Read a log (HDF5 written by RunLog, possibly cut short, or CSV) → :class:`RunData`.
+
+        See :func:`load_hdf5` and :func:`load_csv` for the errors and warnings.
+        """
         p = os.fspath(path)
         if p.lower().endswith(".csv"):
-            return load_csv(p)
-        return load_hdf5(p)
+            return load_csv(p, warn=warn)
+        return load_hdf5(p, warn=warn)
 
 
 @dataclass
@@ -414,31 +491,133 @@ def _parse_attrs(raw):
     return out
 
 
-def load_hdf5(path):
-    """Read a RunLog HDF5 file (also one whose writer was killed) → :class:`RunData`."""
+def _superblock(path):
+    """(version, consistency flags, stored end-of-file address) of an HDF5 file.
+
+    Raises RunLogError for a file that is not HDF5 or whose header is cut off.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(64)
+    if not head.startswith(b"\x89HDF\r\n\x1a\n"):
+        raise RunLogError(f"{path}: not an HDF5 file (no HDF5 signature)")
+    version = head[8]
+    if version in (2, 3):
+        size_off = head[9]
+        if size_off not in (4, 8) or len(head) < 12 + 4 * size_off:
+            raise RunLogError(f"{path}: corrupt HDF5 superblock")
+        fmt = "<I" if size_off == 4 else "<Q"
+        eof = struct.unpack_from(fmt, head, 12 + 2 * size_off)[0]
+        return version, head[11], eof
+    return version, 0, None            # older superblocks: leave the checks to HDF5
+
+
+def _open_hdf5(path):
+    version, flags, eof = _superblock(path)
+    size = os.path.getsize(path)
+    if eof is not None and size < eof:
+        raise RunLogError(f"{path}: truncated: the file has {size} bytes, its header says "
+                          f"{eof} (an incomplete copy or a full disk?)")
+    swmr_writer = bool(flags & 0x05)   # bit 0: open for writing, bit 2: SWMR writer
+    try:
+        if swmr_writer:
+            return h5py.File(path, "r", libver="latest", swmr=True)
+        return h5py.File(path, "r")
+    except OSError as exc:
+        msg = str(exc)
+        if "truncated" in msg:
+            raise RunLogError(f"{path}: truncated ({msg})") from exc
+        if not swmr_writer and "already open" in msg:
+            return h5py.File(path, "r", libver="latest", swmr=True)
+        raise RunLogError(f"{path}: cannot open as HDF5 ({msg})") from exc
+
+
+def _check_time(t, where):
+    if t.ndim != 1:
+        raise RunLogError(f"{where}: time: expected shape (n,), got {t.shape}")
+    bad = nan_runs(t)
+    if bad:
+        raise RunLogError(f"{where}: time: NaN/inf in samples {_ranges_text(bad)}")
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise RunLogError(f"{where}: non-monotonic time: sample {i} (t = {t[i]!r} s) comes "
+                          f"after t = {t[i - 1]!r} s ({back.size} backward step"
+                          f"{'s' if back.size > 1 else ''})")
+
+
+def _warn_problems(data, attrs, where):
+    status = attrs.get("status")
+    try:
+        last = float(attrs.get("last_time", np.nan))
+    except (TypeError, ValueError):
+        last = float("nan")
+    t_end = float(data["time"][-1]) if len(data["time"]) else float("nan")
+    if status == "interrupted" or status == "failed":
+        warnings.warn(f"{where}: the run was {status} at t = {last:.6g} s (last flushed "
+                      f"sample); its numbers describe a partial run", RunLogWarning,
+                      stacklevel=3)
+    elif status == "running" or ("complete" in attrs and not attrs["complete"]):
+        warnings.warn(f"{where}: incomplete log (the writer was killed or is still "
+                      f"running); last flushed sample at t = {t_end:.6g} s", RunLogWarning,
+                      stacklevel=3)
+    for k, v in data.items():
+        if k == "time":
+            continue
+        runs = nan_runs(v)
+        if runs:
+            n = sum(b - a for a, b in runs)
+            warnings.warn(f"{where}: {k}: NaN/inf in {n} sample{'s' if n > 1 else ''} "
+                          f"(samples {_ranges_text(runs)})", RunLogWarning, stacklevel=3)
+
+
+def load_hdf5(path, *, warn=True):
+    """Read a RunLog HDF5 file (also one whose writer was killed) → :class:`RunData`.
+
+    Raises :class:`RunLogError` (a ValueError) naming what is wrong: not HDF5,
+    truncated, corrupt block (checksum or decompression failure), not a run log,
+    missing ``time``, NaN or non-monotonic time.  Warns (:class:`RunLogWarning`, when
+    ``warn``) on an incomplete or interrupted log and on NaN bursts, with sample ranges.
+    """
+    path = os.fspath(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"path: no such file {path!r}")
-    try:
-        f = h5py.File(path, "r", libver="latest", swmr=True)
-    except OSError:
-        f = h5py.File(path, "r")
+    f = _open_hdf5(path)
     with f:
-        if f.attrs.get("schema") not in (SCHEMA, SCHEMA.encode()):
-            raise ValueError(f"path: {path!r} is not a magprobe run log (no schema attribute)")
+        try:
+            schema = f.attrs.get("schema")
+        except (OSError, RuntimeError, KeyError) as exc:
+            raise RunLogError(f"{path}: corrupt block in the root attributes ({exc})") from exc
+        if schema not in (SCHEMA, SCHEMA.encode()):
+            raise RunLogError(f"{path}: not a magprobe run log (no schema attribute)")
         data, units = {}, {}
         n = None
-        for k in f:
-            ds = f[k]
-            if not isinstance(ds, h5py.Dataset):
-                continue
-            arr = ds[()]
+        try:
+            names = list(f)
+        except (OSError, RuntimeError, KeyError) as exc:
+            raise RunLogError(f"{path}: corrupt block in the root group ({exc})") from exc
+        for k in names:
+            try:
+                ds = f[k]
+                if not isinstance(ds, h5py.Dataset):
+                    continue
+                arr = ds[()]
+                unit = str(ds.attrs.get("unit", ""))
+            except (OSError, RuntimeError, KeyError, ValueError) as exc:
+                raise RunLogError(f"{path}: corrupt block in field {k!r} ({exc})") from exc
             data[k] = arr
-            units[k] = str(ds.attrs.get("unit", ""))
+            units[k] = unit
             n = arr.shape[0] if n is None else min(n, arr.shape[0])
-        attrs = _parse_attrs(f.attrs)
+        try:
+            attrs = _parse_attrs(f.attrs)
+        except (OSError, RuntimeError, KeyError, ValueError) as exc:
+            raise RunLogError(f"{path}: corrupt block in the root attributes ({exc})") from exc
+    if "time" not in data:
+        raise RunLogError(f"{path}: missing field 'time' (fields: {sorted(data)})")
     # a kill between resizing two datasets can leave them one write apart: trim
-    if n is not None:
-        data = {k: v[:n] for k, v in data.items()}
+    data = {k: v[:n] for k, v in data.items()}
+    _check_time(data["time"], path)
+    if warn:
+        _warn_problems(data, attrs, path)
     order = ["time"] + [k for k in DEFAULT_FIELDS if k in data and k != "time"]
     order += sorted(k for k in data if k not in order)
     return RunData({k: data[k] for k in order if k in data}, {k: units[k] for k in order
@@ -448,16 +627,25 @@ def load_hdf5(path):
 _VEC = re.compile(r"^(.*)_(\d+)$")
 
 
-def load_csv(path):
+def load_csv(path, *, warn=True):
     """Read a CSV log (columns ``name`` or ``name_0..name_k``) → :class:`RunData`.
 
     Units come from a ``# units: {json}`` comment line, else from the standard fields
     (unknown fields get ""); ``# attrs: {json}`` fills ``attrs``.  ``time`` is required
-    and must be finite and non-decreasing.
+    and must be finite and non-decreasing; problems raise :class:`RunLogError` naming
+    the row, or warn as in :func:`load_hdf5`.
     """
     if not os.path.exists(path):
         raise FileNotFoundError(f"path: no such file {path!r}")
     units, attrs = {}, {}
+    try:
+        return _load_csv(path, units, attrs, warn)
+    except UnicodeDecodeError as exc:
+        raise RunLogError(f"{path}: not a text CSV file ({exc.reason} at byte "
+                          f"{exc.start})") from None
+
+
+def _load_csv(path, units, attrs, warn):
     with open(path, encoding="utf-8") as fh:
         header = None
         for line in fh:
@@ -471,25 +659,37 @@ def load_csv(path):
                         try:
                             target.update(json.loads(body[len(key):]))
                         except json.JSONDecodeError as exc:
-                            raise ValueError(f"{path}: bad JSON in the {key} line") from exc
+                            raise RunLogError(f"{path}: bad JSON in the {key} line") from exc
                 continue
             header = next(csv.reader([s]))
             break
         if header is None:
-            raise ValueError(f"{path}: no header line with column names")
+            raise RunLogError(f"{path}: no header line with column names (empty file?)")
         rows = [r for r in csv.reader(fh) if r and not r[0].startswith("#")]
     header = [h.strip() for h in header]
+    width = len(header)
+    for i, r in enumerate(rows):
+        if len(r) != width:
+            last = i == len(rows) - 1
+            raise RunLogError(f"{path}: {'truncated: the last' if last else 'bad'} row "
+                              f"(data row {i + 1}) has {len(r)} columns, expected {width}")
     try:
-        table = np.array(rows, dtype=float).reshape(len(rows), len(header))
-    except ValueError as exc:
-        raise ValueError(f"{path}: expected {len(header)} numeric columns in every row") from exc
+        table = np.array(rows, dtype=float).reshape(len(rows), width)
+    except ValueError:
+        for i, r in enumerate(rows):
+            try:
+                [float(v) for v in r]
+            except ValueError:
+                raise RunLogError(f"{path}: data row {i + 1} is not numeric: "
+                                  f"{','.join(r)[:80]!r}") from None
+        raise
     groups: dict[str, list] = {}
     for j, name in enumerate(header):
         m = _VEC.match(name)
         key, idx = (m.group(1), int(m.group(2))) if m else (name, None)
         groups.setdefault(key, []).append((idx, j))
     if "time" not in groups:
-        raise ValueError(f"{path}: expected a 'time' column, got {header}")
+        raise RunLogError(f"{path}: missing field 'time' (columns: {header})")
     data = {}
     for key, cols in groups.items():
         if cols[0][0] is None:
@@ -497,20 +697,22 @@ def load_csv(path):
         else:
             cols = sorted(cols)
             if [c[0] for c in cols] != list(range(len(cols))):
-                raise ValueError(f"{path}: columns of {key!r} must be {key}_0..{key}_{len(cols)-1}")
+                raise RunLogError(f"{path}: columns of {key!r} must be "
+                                  f"{key}_0..{key}_{len(cols)-1}")
             arr = table[:, [c[1] for c in cols]]
         if key == "flags":
+            if not np.all(np.isfinite(arr)):
+                raise RunLogError(f"{path}: flags: NaN/inf in samples "
+                                  f"{_ranges_text(nan_runs(arr))}")
             arr = arr.astype(np.int32)
         data[key] = arr
-    t = data["time"]
-    if not np.all(np.isfinite(t)):
-        raise ValueError(f"{path}: time: expected finite values, got NaN/inf")
-    if np.any(np.diff(t) < 0):
-        raise ValueError(f"{path}: time: expected non-decreasing times")
+    _check_time(data["time"], path)
     for k in data:
         if k not in units:
             units[k] = DEFAULT_FIELDS[k].unit if k in DEFAULT_FIELDS else ""
     if "parameters" in attrs and isinstance(attrs["parameters"], str):
         attrs["parameters"] = json.loads(attrs["parameters"])
     attrs.setdefault("source", os.fspath(path))
+    if warn:
+        _warn_problems(data, attrs, path)
     return RunData(data, {k: units[k] for k in data}, attrs)

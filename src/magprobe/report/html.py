@@ -90,7 +90,8 @@ def write_report(out_dir, title, metrics: dict, sections: list, intro="") -> Pat
                          f"<figcaption>{html.escape(caption)}</figcaption></figure>")
     parts.append("</body></html>")
     path = out / "index.html"
-    path.write_text("\n".join(parts), encoding="utf-8")
+    from ..results import write_text_atomic
+    write_text_atomic(path, "\n".join(parts))
     return path
 
 
@@ -109,5 +110,6 @@ def write_metrics(out_dir, metrics: dict) -> Path:
             return None
         return v
     path = Path(out_dir) / "metrics.json"
-    path.write_text(json.dumps(plain(metrics), indent=2, sort_keys=True))
+    from ..results import write_text_atomic
+    write_text_atomic(path, json.dumps(plain(metrics), indent=2, sort_keys=True) + "\n")
     return path
