@@ -249,7 +249,16 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
             err = pd - m.position
             fl = int(getattr(m, "flags", 0)) if hasattr(m, "flags") else (
                 0 if m.frame_ok else FLAG_FRAME_DROPPED)
-            trip = safety.check(m.position, err, m.frame_ok) if safety else 0
+            if safety:
+                current_drive = getattr(plant, "drive", "current") == "current"
+                seen = safety.check(m.position, err, m.frame_ok,
+                                    hall_voltages=getattr(m, "hall_voltages", None),
+                                    currents=m.currents if current_drive else None,
+                                    commanded=u if current_drive else None)
+                trip = seen & safety.stop_flags
+                fl |= seen & ~safety.stop_flags
+            else:
+                trip = 0
             f_d = np.zeros(3)
             if trip:
                 fl |= trip | FLAG_STOPPED

@@ -1,14 +1,46 @@
-"""Run-time safety: detect an escaping or lost bead and stop (issue 5, item 7).
+"""Run-time safety: detect faults in the loop, flag them, and stop when it is unsafe.
 
-The monitor looks at every camera sample.  It trips on
+The monitor looks at every camera sample (:meth:`SafetyMonitor.check`) and returns the
+:class:`magprobe.schema.Flags` bits it detects.  Bits in :attr:`SafetyMonitor.stop_flags`
+*trip* it: the loop zeroes the currents within the same sample (the plant's safe state)
+and stops with :attr:`SafetyMonitor.reason`.  The others are flagged in the log and the
+run goes on (it recovers).
 
-* a measured position outside the valid region (``max_radius``),
-* a tracking error above ``max_error`` for ``error_samples`` consecutive samples
-  (a diverging loop),
-* ``max_lost_frames`` consecutive dropped frames (the bead is lost),
-* non-finite measurements.
+=================  ==============================================  ====  ==============
+fault              detector                                        stop  samples to
+                                                                         detection
+=================  ==============================================  ====  ==============
+escape             |P_m| > ``max_radius`` or a jump of the           yes   1 after the
+                   measured position > ``max_step`` in one sample         camera sees it
+                   (``ESCAPED``)
+diverging loop     |error| > ``max_error`` for ``error_samples``    yes   ``error_samples``
+                   samples (``DIVERGED``)
+frame loss         a dropped frame (``FRAME_DROPPED``); more than   only  1 (``LOST``
+                   ``max_lost_frames`` in a row: ``LOST``           LOST  after
+                                                                         ``max_lost_frames``)
+Hall dropout       a non-finite Hall voltage (``HALL_FAULT``)       yes   1
+Hall stuck         a Hall voltage that varied before is             yes   ``stuck_samples``
+                   bit-identical for ``stuck_samples`` samples
+                   (``HALL_FAULT``)
+open coil          a coil commanded above ``coil_min`` A gives      yes   ``coil_samples``
+                   less than ``coil_open_fraction`` of it, for           (+1: the current
+                   ``coil_samples`` such samples (``COIL_FAULT``)        follows a command
+amplifier          a coil gives clearly less than commanded (not    yes   one sample later)
+saturation         ~0) for ``coil_samples`` samples
+                   (``COIL_FAULT | SATURATED``)
+drag jump          the mean square of the error increments          no    ~``drag_window``
+                   (EWMA over ``drag_window`` samples) leaves                (≈ 1.4 windows
+                   [1/``drag_ratio``, ``drag_ratio``] × its                  for a ×3 jump)
+                   reference (``DRAG_JUMP``; then re-referenced)
+oscillating trap   the error std (EWMA over ``osc_window``          no    ≤ ``osc_window``
+                   samples) above ``max_std`` (``OSCILLATING``)           once the cycle
+                                                                         has grown
+non-finite         a NaN/inf position or error (``LOST``)           yes   1
+=================  ==============================================  ====  ==============
 
-The loop then zeroes the currents within the same sample and flags the log.
+The coil check runs only when the loop passes the commanded and measured currents
+(current drive), and only once some coil has followed a command (a plant that measures
+no currents is not judged); likewise a Hall sensor is judged stuck only after it varied.  The monitor imports nothing from the twin: it works on any plant.
 """
 
 from __future__ import annotations
@@ -28,62 +60,276 @@ FLAG_LOST = int(Flags.LOST)
 FLAG_DIVERGED = int(Flags.DIVERGED)
 FLAG_STOPPED = int(Flags.STOPPED)
 FLAG_INFEASIBLE = int(Flags.INFEASIBLE)
+FLAG_OSCILLATING = int(Flags.OSCILLATING)
+FLAG_HALL_FAULT = int(Flags.HALL_FAULT)
+FLAG_COIL_FAULT = int(Flags.COIL_FAULT)
+FLAG_DRAG_JUMP = int(Flags.DRAG_JUMP)
+
+#: Flags that stop the run by default.
+DEFAULT_STOP_FLAGS = (FLAG_ESCAPED | FLAG_LOST | FLAG_DIVERGED | FLAG_HALL_FAULT
+                      | FLAG_COIL_FAULT)
 
 
 @dataclass
 class SafetyMonitor:
-    """Trip conditions for a running loop.
+    """Fault detectors and trip conditions for a running loop (see the module table).
 
     Parameters
     ----------
     max_radius : float, m
         Largest allowed |P_m| (default 60 µm; the experiments stay within ~50 µm).
     max_error : float, m
-        Tracking-error magnitude regarded as divergence (default 5 µm).
+        Tracking-error magnitude that counts as diverging.
     error_samples : int
         Consecutive samples above ``max_error`` before tripping.
     max_lost_frames : int
         Consecutive dropped frames before the bead counts as lost.
+    max_step : float, m
+        Largest plausible jump of the measured position between two delivered frames
+        (default 1 µm: a Brownian step at 1606 Hz is ~12 nm, a 5 µm/s path 3 nm).
+    stuck_samples : int
+        Samples a Hall voltage may repeat bit for bit before it counts as stuck.
+    coil_min : float, A
+        Commands below this are not used to judge a coil.
+    coil_open_fraction : float
+        A coil giving less than this fraction of its command counts as open.
+    coil_tolerance : float
+        Relative shortfall |I| < (1 − tolerance)·|I_cmd| that counts as saturation.
+    coil_samples : int
+        Faulty coil samples (without a good one in between) before tripping.
+    drag_window, drag_settle, drag_reference : int
+        EWMA length of the drag detector, samples ignored at the start, and samples
+        that form its reference level (also after each detected jump).
+    drag_ratio : float
+        Factor of change of the mean square error increment that counts as a jump.
+    osc_window : int
+        EWMA length of the oscillation detector, samples.
+    max_std : float, m
+        Error std (any axis) above which the trap counts as oscillating.
+    stop_flags : int
+        Flags that trip the monitor (default :data:`DEFAULT_STOP_FLAGS`).
     """
 
     max_radius: float = 60e-6
     max_error: float = 5e-6
     error_samples: int = 20
     max_lost_frames: int = 10
+    max_step: float = 1e-6
+    stuck_samples: int = 20
+    coil_min: float = 0.02
+    coil_open_fraction: float = 0.1
+    coil_tolerance: float = 0.2
+    coil_samples: int = 3
+    drag_window: int = 100
+    drag_settle: int = 400
+    drag_reference: int = 400
+    drag_ratio: float = 2.0
+    osc_window: int = 256
+    max_std: float = 250e-9
+    stop_flags: int = DEFAULT_STOP_FLAGS
 
     def __post_init__(self):
-        self.max_radius = as_positive(self.max_radius, "max_radius")
-        self.max_error = as_positive(self.max_error, "max_error")
-        self.error_samples = as_int(self.error_samples, "error_samples", minimum=1)
-        self.max_lost_frames = as_int(self.max_lost_frames, "max_lost_frames", minimum=1)
+        for name in ("max_radius", "max_error", "max_step", "coil_min", "max_std"):
+            setattr(self, name, as_positive(getattr(self, name), name))
+        for name in ("error_samples", "max_lost_frames", "stuck_samples", "coil_samples",
+                     "drag_window", "drag_reference", "osc_window"):
+            setattr(self, name, as_int(getattr(self, name), name, minimum=1))
+        self.drag_settle = as_int(self.drag_settle, "drag_settle", minimum=0)
+        for name in ("coil_open_fraction", "coil_tolerance"):
+            v = as_positive(getattr(self, name), name)
+            if v >= 1:
+                raise ValueError(f"{name}: expected a fraction in (0, 1), got {v}")
+            setattr(self, name, v)
+        self.drag_ratio = as_positive(self.drag_ratio, "drag_ratio")
+        if self.drag_ratio <= 1:
+            raise ValueError(f"drag_ratio: expected a factor > 1, got {self.drag_ratio}")
+        self.stop_flags = as_int(self.stop_flags, "stop_flags", minimum=0)
         self.reset()
 
     def reset(self):
+        """Forget every history (a new run)."""
         self._err_count = 0
         self._lost_count = 0
+        self._last_pos = None
+        self._hall_last = None
+        self._hall_same = None
+        self._hall_alive = None
+        self._coil_alive = False
+        self._coil_bad = None
+        self._k = 0
+        self._last_err = None
+        self._drag_ref_sum, self._drag_ref_n = 0.0, 0
+        self._drag_ref = None
+        self._drag_ewma = None
+        self._drag_skip = self.drag_settle
+        self._osc_m1 = None
+        self._osc_m2 = None
         self.tripped = 0
         self.reason = ""
+        self.detected = {}
 
-    def check(self, position, error, frame_ok=True) -> int:
-        """Return the trip flags (0 when all is well) for one sample."""
-        flags = 0
+    # ------------------------------------------------------------------ detectors
+    def _hall(self, hall):
+        h = np.asarray(hall, dtype=float)
+        if not np.all(np.isfinite(h)):
+            poles = np.flatnonzero(~np.isfinite(h)).tolist()
+            return FLAG_HALL_FAULT, f"Hall sensor(s) {poles} gave no value (dropout)"
+        if self._hall_last is None or self._hall_last.shape != h.shape:
+            self._hall_last, self._hall_same = h.copy(), np.zeros(h.shape, dtype=int)
+            self._hall_alive = np.zeros(h.shape, dtype=bool)
+            return 0, ""
+        same = h == self._hall_last
+        self._hall_alive |= ~same           # a sensor that never changed is not judged
+        self._hall_same = np.where(same, self._hall_same + 1, 0)
+        self._hall_last = h.copy()
+        stuck = self._hall_alive & (self._hall_same >= self.stuck_samples)
+        if np.any(stuck):
+            poles = np.flatnonzero(stuck).tolist()
+            return FLAG_HALL_FAULT, (f"Hall sensor(s) {poles} stuck (the same value for "
+                                     f"{self.stuck_samples} samples)")
+        return 0, ""
+
+    def _coils(self, commanded, currents):
+        u = np.abs(np.asarray(commanded, dtype=float))
+        i = np.asarray(currents, dtype=float)
+        if not np.all(np.isfinite(i)):
+            return FLAG_COIL_FAULT, "non-finite measured coil currents"
+        if self._coil_bad is None or self._coil_bad.shape != u.shape:
+            self._coil_bad = np.zeros(u.shape, dtype=int)
+            self._coil_alive = False
+        judged = u >= self.coil_min
+        ia = np.abs(i)
+        short = judged & (ia < (1 - self.coil_tolerance) * u)
+        good = judged & ~short
+        # a plant whose currents never followed a command measures none: not judged
+        self._coil_alive = self._coil_alive or bool(np.any(good))
+        if not self._coil_alive:
+            return 0, ""
+        self._coil_bad = np.where(short, self._coil_bad + 1, np.where(good, 0,
+                                                                      self._coil_bad))
+        bad = self._coil_bad >= self.coil_samples
+        if not np.any(bad):
+            return 0, ""
+        poles = np.flatnonzero(bad).tolist()
+        open_ = bad & (ia < self.coil_open_fraction * np.maximum(u, self.coil_min))
+        if np.any(open_):
+            return FLAG_COIL_FAULT, (f"coil(s) {np.flatnonzero(open_).tolist()} give no "
+                                     f"current (open coil or dead amplifier)")
+        return FLAG_COIL_FAULT | FLAG_SATURATED, (f"coil(s) {poles} give less current than "
+                                                  f"commanded (amplifier saturation)")
+
+    def _drag(self, err, frame_ok):
+        last = self._last_err
+        self._last_err = err.copy() if frame_ok else None
+        if last is None or not frame_ok:
+            return 0
+        if self._drag_skip > 0:
+            self._drag_skip -= 1
+            return 0
+        s = float(np.sum((err - last) ** 2))
+        if self._drag_ref is None:
+            self._drag_ref_sum += s
+            self._drag_ref_n += 1
+            if self._drag_ref_n >= self.drag_reference:
+                self._drag_ref = self._drag_ref_sum / self._drag_ref_n
+                self._drag_ewma = self._drag_ref
+            return 0
+        a = 1.0 / self.drag_window
+        self._drag_ewma += a * (s - self._drag_ewma)
+        r = self._drag_ewma / self._drag_ref if self._drag_ref > 0 else 1.0
+        if r > self.drag_ratio or r < 1.0 / self.drag_ratio:
+            self._drag_ref, self._drag_ref_sum, self._drag_ref_n = None, 0.0, 0
+            self._drag_skip = self.drag_window      # let the loop settle, then re-reference
+            return FLAG_DRAG_JUMP
+        return 0
+
+    def _oscillation(self, err):
+        if self._osc_m1 is None:
+            self._osc_m1, self._osc_m2 = err.copy(), err * err
+            return 0
+        a = 1.0 / self.osc_window
+        self._osc_m1 += a * (err - self._osc_m1)
+        self._osc_m2 += a * (err * err - self._osc_m2)
+        if self._k < self.osc_window:
+            return 0
+        var = np.max(self._osc_m2 - self._osc_m1 ** 2)
+        return FLAG_OSCILLATING if var > self.max_std ** 2 else 0
+
+    # ------------------------------------------------------------------ the check
+    def check(self, position, error, frame_ok=True, *, hall_voltages=None, currents=None,
+              commanded=None) -> int:
+        """Flags detected in one sample (0 when all is well).
+
+        Parameters
+        ----------
+        position, error : (3,) m
+            Measured position and tracking error (desired − measured).
+        frame_ok : bool
+            False when the camera delivered no new frame.
+        hall_voltages : (n_poles,) V, optional
+            Hall readings of this sample (Hall checks skipped when None).
+        currents, commanded : (n_poles,) A, optional
+            Measured coil currents and the currents commanded one sample before (the
+            ones these currents answer); coil checks skipped when either is None.
+
+        Bits in :attr:`stop_flags` trip the monitor (:attr:`tripped`, :attr:`reason`);
+        :attr:`detected` maps each flag seen to the first sample index it was seen at.
+        """
+        flags, reasons = 0, []
+        p = np.asarray(position, dtype=float)
+        e = np.asarray(error, dtype=float)
+        finite = bool(np.all(np.isfinite(p)) and np.all(np.isfinite(e)))
         if not frame_ok:
+            flags |= FLAG_FRAME_DROPPED
             self._lost_count += 1
             if self._lost_count >= self.max_lost_frames:
                 flags |= FLAG_LOST
+                reasons.append(f"{self._lost_count} frames lost in a row")
         else:
             self._lost_count = 0
-        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(error))):
+        if not finite:
             flags |= FLAG_LOST
-        elif np.linalg.norm(position) > self.max_radius:
-            flags |= FLAG_ESCAPED
-        if np.linalg.norm(error) > self.max_error:
-            self._err_count += 1
-            if self._err_count >= self.error_samples:
-                flags |= FLAG_DIVERGED
+            reasons.append("non-finite measured position")
         else:
-            self._err_count = 0
-        if flags and not self.tripped:
-            self.tripped = flags
-            self.reason = ", ".join(describe_flags(flags))
+            if np.linalg.norm(p) > self.max_radius:
+                flags |= FLAG_ESCAPED
+                reasons.append(f"|P| = {np.linalg.norm(p) * 1e6:.1f} µm > "
+                               f"{self.max_radius * 1e6:g} µm")
+            if frame_ok and self._last_pos is not None:
+                step = float(np.linalg.norm(p - self._last_pos))
+                if step > self.max_step:
+                    flags |= FLAG_ESCAPED
+                    reasons.append(f"the bead jumped {step * 1e6:.2f} µm in one sample "
+                                   f"(> {self.max_step * 1e6:g} µm)")
+            if frame_ok:
+                self._last_pos = p.copy()
+            if np.linalg.norm(e) > self.max_error:
+                self._err_count += 1
+                if self._err_count >= self.error_samples:
+                    flags |= FLAG_DIVERGED
+                    reasons.append(f"|error| > {self.max_error * 1e6:g} µm for "
+                                   f"{self._err_count} samples")
+            else:
+                self._err_count = 0
+            flags |= self._drag(e, frame_ok)
+            flags |= self._oscillation(e)
+        if hall_voltages is not None:
+            f, r = self._hall(hall_voltages)
+            flags |= f
+            if r:
+                reasons.append(r)
+        if currents is not None and commanded is not None:
+            f, r = self._coils(commanded, currents)
+            flags |= f
+            if r:
+                reasons.append(r)
+        for bit in Flags:
+            if flags & int(bit) and bit.name not in self.detected:
+                self.detected[bit.name] = self._k
+        self._k += 1
+        trip = flags & self.stop_flags
+        if trip and not self.tripped:
+            self.tripped = trip
+            self.reason = "; ".join(reasons) or ", ".join(describe_flags(trip))
+            self.reason = f"{', '.join(describe_flags(trip))}: {self.reason}"
         return flags

@@ -1,0 +1,174 @@
+"""Fault injection around the twin: each fault kind is detected by the safety monitor
+within its documented number of samples, flagged in the log, and the run recovers
+(frame loss, drag jump) or stops with the currents zeroed in the detection sample."""
+
+import numpy as np
+import pytest
+
+from magprobe.control.controllers import PController, stability_limit
+from magprobe.control.loop import loop_fields, run_loop
+from magprobe.control.safety import SafetyMonitor
+from magprobe.experiments.common import controller_model, make_allocator
+from magprobe.io import RunLog
+from magprobe.plant import Plant
+from magprobe.schema import Flags
+from magprobe.twin import Twin, TwinConfig
+from magprobe.twin.faults import (
+    AmplifierSaturation,
+    BeadEscape,
+    DragJump,
+    FaultSchedule,
+    FaultyPlant,
+    FrameLoss,
+    HallDropout,
+    HallStuck,
+    OpenCoil,
+)
+
+CFG = TwinConfig.seed_1606()
+ONSET = 0.3          # s: every fault starts here (drag: later, after the detector's reference)
+
+
+class RecordingPlant(FaultyPlant):
+    """Counts zero_currents calls (the safe state)."""
+
+    zeroed = 0
+
+    def zero_currents(self):
+        self.zeroed += 1
+        super().zero_currents()
+
+
+def run(faults, duration=0.6, fraction=0.48, seed=3, log_path=None):
+    twin = Twin(CFG, seed=seed)
+    kp = fraction * stability_limit(CFG.true_drag, twin.effective_loop_delay())
+    plant = RecordingPlant(twin, FaultSchedule(faults))
+    model = controller_model()
+    mon = SafetyMonitor()
+    kw = dict(safety=mon, max_input=model.input_limit)
+    if log_path is None:
+        res = run_loop(plant, PController(kp), make_allocator("optimal", model), np.zeros(3),
+                       duration, **kw)
+    else:
+        with RunLog.create(log_path, fields=loop_fields(6)) as log:
+            res = run_loop(plant, PController(kp), make_allocator("optimal", model),
+                           np.zeros(3), duration, log=log, **kw)
+    onset = int(np.searchsorted(res.t, min(f.start for f in faults))) if faults else 0
+    return res, mon, plant, onset
+
+
+def first(res, flag):
+    hit = np.flatnonzero(res.flags & int(flag))
+    return int(hit[0]) if hit.size else None
+
+
+def assert_stopped_safely(res, plant, flag, k):
+    assert res.stopped and first(res, flag) == k == len(res) - 1
+    assert res.flags[-1] & int(Flags.STOPPED)
+    assert np.all(res.inputs[-1] == 0) and plant.zeroed == 1
+
+
+def judged_detection(res, mon, k0, pole=None):
+    """Sample at which the coil check must trip: the coil_samples-th sample after the
+    onset whose previous command on the faulty coil(s) was at least coil_min."""
+    prev = np.abs(res.inputs[k0:-1]) if pole is None else np.abs(res.inputs[k0:-1, [pole]])
+    judged = np.flatnonzero(np.any(prev >= mon.coil_min, axis=1))
+    return k0 + 1 + int(judged[mon.coil_samples - 1])
+
+
+def test_wrapper_is_a_plant_and_validates():
+    p = FaultSchedule([]).wrap(Twin(CFG, seed=0))
+    assert isinstance(p, Plant) and p.n_poles == 6 and p.drive == "current"
+    with pytest.raises(TypeError, match="plant"):
+        FaultyPlant(object(), [])
+    with pytest.raises(ValueError, match="pole"):
+        FaultSchedule([OpenCoil(pole=7)]).wrap(Twin(CFG, seed=0))
+    with pytest.raises(ValueError, match="kind"):
+        FaultSchedule([{"kind": "meteor"}])
+    with pytest.raises(ValueError, match="stop"):
+        HallDropout(pole=0, start=1.0, stop=0.5)
+
+
+def test_no_fault_no_flag():
+    res, mon, plant, _ = run([])
+    assert not res.stopped and mon.detected == {}
+    assert not np.any(res.flags)
+
+
+def test_hall_dropout_detected_in_its_sample(tmp_path):
+    res, mon, plant, k0 = run([HallDropout(pole=2, start=ONSET)], log_path=tmp_path / "h.h5")
+    assert_stopped_safely(res, plant, Flags.HALL_FAULT, k0)
+    assert "Hall sensor(s) [2]" in res.stop_reason
+    with pytest.warns(UserWarning, match="hall_voltage"):
+        data = RunLog.load(tmp_path / "h.h5")
+    assert data.flagged(Flags.HALL_FAULT).sum() == 1 and data.complete
+
+
+def test_hall_stuck_detected_after_stuck_samples():
+    res, mon, plant, k0 = run([HallStuck(pole=1, start=ONSET)])
+    assert_stopped_safely(res, plant, Flags.HALL_FAULT, k0 + mon.stuck_samples)
+    assert "stuck" in res.stop_reason
+
+
+def test_short_frame_loss_recovers_long_one_stops():
+    res, mon, plant, k0 = run([FrameLoss(start=ONSET, duration=5 * CFG.camera_period)])
+    assert not res.stopped and first(res, Flags.FRAME_DROPPED) == k0
+    assert res.flags[k0:k0 + 5].tolist() == [int(Flags.FRAME_DROPPED)] * 5
+    assert not np.any(res.flags[k0 + 6:])
+    assert np.all(np.std(res.true_position[-300:], axis=0) < 60e-9)   # still trapped
+    res, mon, plant, k0 = run([FrameLoss(start=ONSET, duration=0.05)])
+    assert_stopped_safely(res, plant, Flags.LOST, k0 + mon.max_lost_frames - 1)
+
+
+def test_open_coil_detected_after_coil_samples():
+    res, mon, plant, k0 = run([OpenCoil(pole=0, start=ONSET)])
+    k = first(res, Flags.COIL_FAULT)
+    assert k == judged_detection(res, mon, k0, pole=0)
+    assert_stopped_safely(res, plant, Flags.COIL_FAULT, k)
+    assert "coil(s) [0]" in res.stop_reason and "open" in res.stop_reason
+    assert np.all(np.abs(res.currents[k0 + 1:, 0]) < 1e-12)    # A: the amplifier lag decays
+
+
+def test_amplifier_saturation_detected():
+    res, mon, plant, k0 = run([AmplifierSaturation(start=ONSET, limit=0.02)])
+    k = first(res, Flags.COIL_FAULT)
+    assert k0 < k <= judged_detection(res, mon, k0)
+    assert_stopped_safely(res, plant, Flags.COIL_FAULT, k)
+    assert res.flags[k] & int(Flags.SATURATED) and "saturation" in res.stop_reason
+
+
+def test_drag_jump_flagged_and_run_recovers():
+    onset = 0.7
+    res, mon, plant, k0 = run([DragJump(start=onset, factor=3.0)], duration=1.2)
+    assert not res.stopped
+    k = first(res, Flags.DRAG_JUMP)
+    assert k is not None and k0 < k <= k0 + 2 * mon.drag_window
+    assert np.count_nonzero(res.flags & int(Flags.DRAG_JUMP)) == 1
+    assert np.all(np.std(res.true_position[k:], axis=0) < 60e-9)
+
+
+def test_bead_escape_stops_within_camera_delay():
+    res, mon, plant, k0 = run([BeadEscape(start=ONSET, force=[2e-9, 0, 0])])
+    k = first(res, Flags.ESCAPED)
+    assert k0 < k <= k0 + CFG.camera_delay_samples + 2
+    assert_stopped_safely(res, plant, Flags.ESCAPED, k)
+
+
+def test_oscillating_trap_is_flagged():
+    res, mon, plant, _ = run([], duration=0.8, fraction=1.3)
+    k = first(res, Flags.OSCILLATING)
+    assert k is not None and not res.stopped
+    assert np.max(np.std(res.position[k:], axis=0)) > mon.max_std
+
+
+def test_toml_roundtrip(tmp_path):
+    sched = FaultSchedule([HallDropout(pole=2, start=1.0, stop=1.5), FrameLoss(start=2.0),
+                           AmplifierSaturation(start=0.5, limit=1.0),
+                           BeadEscape(start=3.0, force=[0, 1e-9, 0]), DragJump(start=1.0)])
+    path = tmp_path / "faults.toml"
+    sched.save(path)
+    back = FaultSchedule.load(path)
+    assert back.to_dict() == sched.to_dict()
+    (tmp_path / "bad.toml").write_text('[[faults]]\nkind = "open_coil"\npole = "x"\n')
+    with pytest.raises((ValueError, TypeError), match="pole"):
+        FaultSchedule.load(tmp_path / "bad.toml")
