@@ -10,9 +10,9 @@ run goes on (it recovers).
 fault              detector                                        stop  samples to
                                                                          detection
 =================  ==============================================  ====  ==============
-escape             |P_m| > ``max_radius`` or a jump of the           yes   1 after the
-                   measured position > ``max_step`` in one sample         camera sees it
-                   (``ESCAPED``)
+escape             |P_m| > ``max_radius``, or the bead moves        yes   1 after the
+                   more than ``max_step`` away from its target in         camera sees it
+                   one sample (``ESCAPED``)
 diverging loop     |error| > ``max_error`` for ``error_samples``    yes   ``error_samples``
                    samples (``DIVERGED``)
 frame loss         a dropped frame (``FRAME_DROPPED``); more than   only  1 (``LOST``
@@ -32,15 +32,19 @@ drag jump          the mean square of the error increments          no    ~``dra
                    (EWMA over ``drag_window`` samples) leaves                (≈ 1.4 windows
                    [1/``drag_ratio``, ``drag_ratio``] × its                  for a ×3 jump)
                    reference (``DRAG_JUMP``; then re-referenced)
-oscillating trap   the error std (EWMA over ``osc_window``          no    ≤ ``osc_window``
-                   samples) above ``max_std`` (``OSCILLATING``)           once the cycle
-                                                                         has grown
+oscillating trap   the error std (a first ``osc_window``-sample     no    ``osc_window``
+                   mean, then an EWMA over ``osc_window``                 at the earliest,
+                   samples) above ``max_std`` (``OSCILLATING``)           then as the
+                                                                         cycle grows
 non-finite         a NaN/inf position or error (``LOST``)           yes   1
 =================  ==============================================  ====  ==============
 
-The coil check runs only when the loop passes the commanded and measured currents
+A set-point jump (the target moves more than ``max_step`` in one sample) restarts the
+drag and oscillation statistics, so that the approach transient is not taken for a
+fault.  The coil check runs only when the loop passes the commanded and measured currents
 (current drive), and only once some coil has followed a command (a plant that measures
-no currents is not judged); likewise a Hall sensor is judged stuck only after it varied.  The monitor imports nothing from the twin: it works on any plant.
+no currents is not judged); likewise a Hall sensor is judged stuck only after it varied.
+The monitor imports nothing from the twin: it works on any plant.
 """
 
 from __future__ import annotations
@@ -85,8 +89,9 @@ class SafetyMonitor:
     max_lost_frames : int
         Consecutive dropped frames before the bead counts as lost.
     max_step : float, m
-        Largest plausible jump of the measured position between two delivered frames
-        (default 1 µm: a Brownian step at 1606 Hz is ~12 nm, a 5 µm/s path 3 nm).
+        Largest plausible motion of the bead away from its target between two delivered
+        frames (default 1 µm: a Brownian step at 1606 Hz is ~12 nm, a 5 µm/s path 3 nm;
+        the loop only ever pulls the bead toward its target).
     stuck_samples : int
         Samples a Hall voltage may repeat bit for bit before it counts as stuck.
     coil_min : float, A
@@ -164,6 +169,8 @@ class SafetyMonitor:
         self._drag_skip = self.drag_settle
         self._osc_m1 = None
         self._osc_m2 = None
+        self._osc_restart(0)
+        self._last_target = None
         self.tripped = 0
         self.reason = ""
         self.detected = {}
@@ -243,15 +250,35 @@ class SafetyMonitor:
             return FLAG_DRAG_JUMP
         return 0
 
+    def _settle(self):
+        """After a set-point jump: skip the transient in the drag and oscillation
+        statistics (drag: ``drag_window`` samples; oscillation: ``osc_window // 4``
+        samples, then a fresh ``osc_window``-sample reference)."""
+        self._drag_skip = max(self._drag_skip, self.drag_window)
+        self._last_err = None
+        self._osc_restart(self.osc_window // 4)
+
+    def _osc_restart(self, hold):
+        self._osc_hold, self._osc_n = hold, 0
+        self._osc_s1 = np.zeros(3)
+        self._osc_s2 = np.zeros(3)
+
     def _oscillation(self, err):
-        if self._osc_m1 is None:
-            self._osc_m1, self._osc_m2 = err.copy(), err * err
+        if self._osc_hold > 0:
+            self._osc_hold -= 1
             return 0
-        a = 1.0 / self.osc_window
-        self._osc_m1 += a * (err - self._osc_m1)
-        self._osc_m2 += a * (err * err - self._osc_m2)
-        if self._k < self.osc_window:
-            return 0
+        if self._osc_n < self.osc_window:          # block mean first, then the EWMA
+            self._osc_s1 += err
+            self._osc_s2 += err * err
+            self._osc_n += 1
+            if self._osc_n < self.osc_window:
+                return 0
+            self._osc_m1 = self._osc_s1 / self._osc_n
+            self._osc_m2 = self._osc_s2 / self._osc_n
+        else:
+            a = 1.0 / self.osc_window
+            self._osc_m1 += a * (err - self._osc_m1)
+            self._osc_m2 += a * (err * err - self._osc_m2)
         var = np.max(self._osc_m2 - self._osc_m1 ** 2)
         return FLAG_OSCILLATING if var > self.max_std ** 2 else 0
 
@@ -295,12 +322,17 @@ class SafetyMonitor:
                 flags |= FLAG_ESCAPED
                 reasons.append(f"|P| = {np.linalg.norm(p) * 1e6:.1f} µm > "
                                f"{self.max_radius * 1e6:g} µm")
+            target = p + e
             if frame_ok and self._last_pos is not None:
-                step = float(np.linalg.norm(p - self._last_pos))
-                if step > self.max_step:
+                away = float(np.linalg.norm(e) - np.linalg.norm(target - self._last_pos))
+                if away > self.max_step:
                     flags |= FLAG_ESCAPED
-                    reasons.append(f"the bead jumped {step * 1e6:.2f} µm in one sample "
-                                   f"(> {self.max_step * 1e6:g} µm)")
+                    reasons.append(f"the bead moved {away * 1e6:.2f} µm away from its "
+                                   f"target in one sample (> {self.max_step * 1e6:g} µm)")
+            if (self._last_target is not None
+                    and np.linalg.norm(target - self._last_target) > self.max_step):
+                self._settle()                  # a set-point jump: re-arm the statistics
+            self._last_target = target
             if frame_ok:
                 self._last_pos = p.copy()
             if np.linalg.norm(e) > self.max_error:
