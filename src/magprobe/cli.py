@@ -223,9 +223,14 @@ def cmd_simulate(args):
         res = run_loop(plant, PController(kp), make_allocator(args.allocator, model), traj,
                        args.duration, log=log, progress=sys.stderr.isatty(), desc="simulate",
                        max_input=model.input_limit)
-    std = res.error_std(min(0.5, args.duration / 2)) * 1e9
-    print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std "
-          f"{np.round(std, 2).tolist()} nm")
+    settle = min(0.5, args.duration / 2)
+    if np.any(res.t >= settle):
+        std = res.error_std(settle) * 1e9
+        print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std "
+              f"{np.round(std, 2).tolist()} nm")
+    else:
+        std = np.zeros(3)
+        print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz)")
     if res.stopped:
         raise CLIError(f"simulate: the run stopped at t = {res.t[-1]:.4f} s: {res.stop_reason} "
                        f"(log kept: {out})", code=1)
@@ -265,7 +270,9 @@ def cmd_psd(args):
     try:
         data = RunLog.load(path)
     except (OSError, ValueError, KeyError, TypeError, RunLogError) as exc:
-        raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
+        msg = str(exc)
+        msg = msg[len(str(path)) + 2:] if msg.startswith(f"{path}: ") else msg
+        raise CLIError(f"LOG: cannot read {path}: {msg}") from exc
     if "position_measured" not in data:
         raise CLIError(f"LOG: {path} has no 'position_measured' field (missing field)")
     t = np.asarray(data["time"], dtype=float)
@@ -276,8 +283,10 @@ def cmd_psd(args):
         raise CLIError(f"LOG: expected at least 256 samples after --skip, got {t.size}")
     bad = nan_runs(x)
     if bad:
+        idx = np.flatnonzero(keep)                   # sample numbers of the whole log
+        bad = [(int(idx[a]), int(idx[b - 1]) + 1) for a, b in bad]
         raise CLIError(f"LOG: {path}: position_measured is NaN/inf in samples "
-                       f"{_nan_ranges_text(bad)} (after --skip); cut them out first")
+                       f"{_nan_ranges_text(bad)}; cut them out first")
     rate = args.rate or 1.0 / float(np.median(np.diff(t)))
     try:
         fit = fit_position_psd(x, rate, temperature=args.temperature, exclude=exclude,
