@@ -459,6 +459,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     signum = _STOP["signum"]
     _STOP["signum"] = 0
     finished = [n for n in names if n in results]
+    interrupted = [n for n in names if n in interrupted]          # in STAGES order
     not_run = [n for n in names if n not in results and n not in interrupted]
     metrics = {}
     sections = []
