@@ -174,9 +174,11 @@ def test_ctrl_c_stops_the_real_run(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    err = proc.stderr.read().strip().splitlines()
+    text = proc.stderr.read()
+    err = text.strip().splitlines()
     print(f"real run stop time: {stop:.2f} s")
-    assert proc.returncode == 130 and err[-1].startswith("magprobe: error: interrupted by SIGINT")
+    assert proc.returncode == 130, text[-3000:]
+    assert err[-1].startswith("magprobe: error: interrupted by SIGINT")
     m = json.loads((out / "metrics.json").read_text())
     assert m["run.status"]["value"] == "interrupted"
     for p in (out / "logs").glob("*.h5"):

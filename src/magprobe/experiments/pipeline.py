@@ -296,11 +296,23 @@ class RunInterrupted(KeyboardInterrupt):
 _STOP = {"signum": 0, "in_stage": False}
 
 
+#: Seconds between re-raises while a stage has not unwound yet (a raise inside a C
+#: callback, e.g. numba's compiler, is swallowed: the stage would otherwise run on).
+_RERAISE = 0.5
+
+
 def _on_signal(signum, frame):
-    """SIGINT/SIGTERM: remember it; inside a stage, unwind it (once)."""
+    """SIGINT/SIGTERM: remember it; inside a stage, unwind it.  SIGALRM (armed here)
+    repeats the raise until the stage is gone."""
+    import signal
+    if signum == signal.SIGALRM:
+        if _STOP["signum"] and _STOP["in_stage"]:
+            raise StageInterrupted(_STOP["signum"], True)
+        return
     first = not _STOP["signum"]
     _STOP["signum"] = signum
     if first and _STOP["in_stage"]:
+        signal.setitimer(signal.ITIMER_REAL, _RERAISE, _RERAISE)
         raise StageInterrupted(signum, True)
 
 
@@ -311,6 +323,7 @@ def _worker_init():
     _STOP.update(signum=0, in_stage=False)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGALRM, _on_signal)
 
 
 def _run_stage(name, ctx):
@@ -329,6 +342,9 @@ def _run_stage(name, ctx):
         return name, metrics, section, time.perf_counter() - t0
     finally:
         _STOP["in_stage"] = False
+        if _STOP["signum"]:
+            import signal
+            signal.setitimer(signal.ITIMER_REAL, 0)
 
 
 def prepare_out(out, force=False) -> Path:
@@ -424,7 +440,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     old = {}
     _STOP.update(signum=0, in_stage=False)
     if main_thread:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
             old[sig] = signal.signal(sig, _on_signal)
     try:
         with tqdm(total=len(names), desc="magprobe run", unit="stage",

@@ -1,0 +1,124 @@
+"""Property-based tests of the public API (hypothesis): arbitrary arrays, shapes, dtypes,
+NaN/inf and extreme magnitudes give either a finite result or a ValueError/TypeError whose
+message names the argument — never another exception, never a NaN output.
+
+Few examples by default (fast); ``HYPOTHESIS_PROFILE=slow`` runs many more.
+"""
+
+import os
+import warnings
+
+import hypothesis.extra.numpy as hnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from magprobe import (
+    Actuator,
+    Bead,
+    ConstantConstraints,
+    ForceModel,
+    OptimalAllocator,
+    PController,
+    fit_position_psd,
+)
+from magprobe.control.safety import SafetyMonitor
+
+settings.register_profile("default", max_examples=25, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("slow", max_examples=400, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+MODEL = ForceModel(Actuator.hexapole(), Bead.m450())
+OPTIMAL = OptimalAllocator(MODEL)
+CONSTANT = ConstantConstraints(MODEL)
+
+FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_from(
+    [0.0, -0.0, 1e-300, -1e-300, 1e300, -1e300, 1e-6, 1e-12, 3.0, np.nan, np.inf])
+DTYPES = st.sampled_from([np.float64, np.float32, np.int64, np.int8, np.bool_,
+                          np.complex128, np.uint8])
+
+
+def arrays(max_dims=3, max_side=4):
+    shapes = hnp.array_shapes(min_dims=0, max_dims=max_dims, min_side=0, max_side=max_side)
+    return DTYPES.flatmap(lambda dt: hnp.arrays(
+        dt, shapes, elements=FLOATS.map(lambda v: v) if np.dtype(dt).kind == "f" else None))
+
+
+def vectors(n):
+    """Mostly the right shape (n,), with any values; sometimes anything at all."""
+    good = hnp.arrays(np.float64, (n,), elements=FLOATS)
+    junk = st.one_of(arrays(), st.none(), st.text(max_size=3), st.lists(FLOATS, max_size=5),
+                     st.just(object()), st.just([[1.0, 2.0], [3.0]]))
+    return st.one_of(good, good, junk)
+
+
+def check(call, names):
+    """call() returns finite numbers, or raises ValueError/TypeError naming an argument."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # overflow to inf, then rejected
+        try:
+            out = call()
+        except (ValueError, TypeError) as exc:
+            msg = str(exc)
+            assert any(n in msg for n in names), f"message names none of {names}: {msg!r}"
+            return None
+    arr = np.asarray(out, dtype=float)
+    assert np.all(np.isfinite(arr)), f"non-finite output {arr}"
+    return out
+
+
+@given(p=vectors(3), u=vectors(6))
+def test_force_model_evaluation(p, u):
+    check(lambda: MODEL.force(p, u), ("p", "u"))
+    check(lambda: MODEL.field(p, u), ("p", "u"))
+
+
+@given(p=vectors(3), f=vectors(3))
+def test_allocators(p, f):
+    check(lambda: OPTIMAL.solve(p, f), ("p", "F_d", "force", "position"))
+    check(lambda: CONSTANT.solve(p, f), ("p", "F_d", "force", "position"))
+
+
+@given(radius=FLOATS, moment=FLOATS, a=FLOATS)
+def test_bead_constructor(radius, moment, a):
+    check(lambda: Bead(radius=radius, saturation_moment=moment, langevin_a=a).radius,
+          ("radius", "saturation_moment", "langevin_a"))
+
+
+@given(kp=st.one_of(FLOATS, vectors(3)))
+def test_controller_constructor(kp):
+    check(lambda: PController(kp).kp, ("kp",))
+
+
+@given(kw=st.dictionaries(st.sampled_from(["max_radius", "max_error", "error_samples",
+                                           "max_step", "coil_min", "drag_ratio",
+                                           "coil_tolerance", "osc_window", "max_std"]),
+                          st.one_of(FLOATS, st.integers(-5, 10**6), st.none()), max_size=3))
+def test_safety_monitor_constructor(kw):
+    check(lambda: SafetyMonitor(**kw).max_radius, tuple(kw) or ("",))
+
+
+@settings(max_examples=10)
+@given(x=st.one_of(arrays(max_dims=2, max_side=300), vectors(3)),
+       rate=FLOATS, temperature=FLOATS)
+def test_psd_fit_rejects_bad_input(x, rate, temperature):
+    def call():
+        fit = fit_position_psd(x, rate, temperature=temperature)
+        return np.concatenate([np.atleast_1d(fit.stiffness.value),
+                               np.atleast_1d(fit.drag.value)])
+    check(call, ("x", "rate", "temperature", "segment_length"))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_psd_fit_on_trapped_noise_is_finite(seed):
+    """A valid input: an AR(1) trapped-bead-like series gives finite parameters."""
+    rng = np.random.default_rng(seed)
+    n, a = 4096, 0.8
+    x = np.zeros(n)
+    for i in range(1, n):
+        x[i] = a * x[i - 1] + 1e-8 * rng.normal()
+    out = check(lambda: fit_position_psd(x, 1606.0).stiffness.value, ("x",))
+    assert out is None or np.all(np.asarray(out) > 0)
