@@ -120,6 +120,17 @@ def test_interrupted_and_failed_runs_say_so(tmp_path):
             1 / 0  # noqa: B018
     with pytest.warns(RunLogWarning, match="failed"):
         assert RunLog.load(p).attrs["status"] == "failed"
+    # an interruption raised inside compiled code comes back as a chained SystemError
+    p = tmp_path / "s.h5"
+    with pytest.raises(SystemError):
+        with RunLog.create(p) as log:
+            log.extend(**columns(10))
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as exc:
+                raise SystemError("returned a result with an exception set") from exc
+    with pytest.warns(RunLogWarning, match="interrupted"):
+        assert RunLog.load(p).attrs["status"] == "interrupted"
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert RunLog.load(write(tmp_path / "ok.h5")).complete     # no warning

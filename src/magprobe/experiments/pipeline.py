@@ -340,6 +340,10 @@ def _run_stage(name, ctx):
         section = dict(section)
         section["images"] = [(figure_to_data_uri(f), c) for f, c in section.pop("figures", [])]
         return name, metrics, section, time.perf_counter() - t0
+    except Exception as exc:
+        if _STOP["signum"]:        # e.g. a SystemError: the raise landed in compiled code
+            raise StageInterrupted(_STOP["signum"], True) from exc
+        raise
     finally:
         _STOP["in_stage"] = False
         if _STOP["signum"]:

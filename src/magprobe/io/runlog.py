@@ -373,9 +373,22 @@ class RunLog:
         if exc_type is None:
             status = "complete"
         else:
-            status = "failed" if issubclass(exc_type, Exception) else "interrupted"
+            status = "interrupted" if _is_interruption(exc) else "failed"
         self.close(status)
         return False
+
+
+def _is_interruption(exc) -> bool:
+    """True when ``exc`` or an exception it was raised from is not an ``Exception``
+    (KeyboardInterrupt, a stop signal): a raise inside compiled code comes back as a
+    SystemError chained to the interruption."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if not isinstance(exc, Exception):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
     # ------------------------------------------------------------------ reading
     @staticmethod
