@@ -121,6 +121,19 @@ def _version():
     return __version__
 
 
+def _is_interruption(exc) -> bool:
+    """True when ``exc`` or an exception it was raised from is not an ``Exception``
+    (KeyboardInterrupt, a stop signal): a raise inside compiled code comes back as a
+    SystemError chained to the interruption."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if not isinstance(exc, Exception):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 class RunLog:
     """Incremental HDF5 writer of control samples; use :meth:`create` as a context manager.
 
@@ -377,18 +390,6 @@ class RunLog:
         self.close(status)
         return False
 
-
-def _is_interruption(exc) -> bool:
-    """True when ``exc`` or an exception it was raised from is not an ``Exception``
-    (KeyboardInterrupt, a stop signal): a raise inside compiled code comes back as a
-    SystemError chained to the interruption."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if not isinstance(exc, Exception):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
 
     # ------------------------------------------------------------------ reading
     @staticmethod
