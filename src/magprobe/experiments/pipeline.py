@@ -298,7 +298,7 @@ _STOP = {"signum": 0, "in_stage": False}
 
 #: Seconds between re-raises while a stage has not unwound yet (a raise inside a C
 #: callback, e.g. numba's compiler, is swallowed: the stage would otherwise run on).
-_RERAISE = 0.5
+_RERAISE = 0.25
 
 
 def _on_signal(signum, frame):
