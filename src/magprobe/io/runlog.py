@@ -161,7 +161,7 @@ class RunLog:
     # ------------------------------------------------------------------ creation
     @classmethod
     def create(cls, path, fields=None, attrs=None, seed=None, flush_every=1.0, *,
-               extra_fields=None, buffer_rows=4096, chunk_rows=1024, overwrite=True,
+               extra_fields=None, buffer_rows=4096, chunk_rows=128, overwrite=True,
                compression="gzip"):
         """Open a new log for writing.
 
@@ -184,7 +184,10 @@ class RunLog:
         buffer_rows : int
             Rows buffered in memory between writes (also written when full).
         chunk_rows : int
-            HDF5 chunk length along the time axis.
+            HDF5 chunk length along the time axis.  Small (128) on purpose: each flush
+            rewrites the last, partial chunk, and HDF5 stores a rewritten compressed
+            chunk in new space; 128 rows keep that waste near 4 % of the file (1024 rows:
+            ~30 %, which ate the whole gain of compression).
         overwrite : bool
             Replace an existing file (otherwise raise FileExistsError).
         compression : {"gzip", "lzf", None}
