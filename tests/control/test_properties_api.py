@@ -5,13 +5,12 @@ message names the argument — never another exception, never a NaN output.
 Few examples by default (fast); ``HYPOTHESIS_PROFILE=slow`` runs many more.
 """
 
-import os
 import warnings
 
 import hypothesis.extra.numpy as hnp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from magprobe import (
@@ -24,12 +23,6 @@ from magprobe import (
     fit_position_psd,
 )
 from magprobe.control.safety import SafetyMonitor
-
-settings.register_profile("default", max_examples=25, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("slow", max_examples=400, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 MODEL = ForceModel(Actuator.hexapole(), Bead.m450())
 OPTIMAL = OptimalAllocator(MODEL)

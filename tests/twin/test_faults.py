@@ -2,8 +2,11 @@
 within its documented number of samples, flagged in the log, and the run recovers
 (frame loss, drag jump) or stops with the currents zeroed in the detection sample."""
 
+
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from magprobe.control.controllers import PController, stability_limit
 from magprobe.control.loop import loop_fields, run_loop
@@ -14,6 +17,7 @@ from magprobe.plant import Plant
 from magprobe.schema import Flags
 from magprobe.twin import Twin, TwinConfig
 from magprobe.twin.faults import (
+    KINDS,
     AmplifierSaturation,
     BeadEscape,
     DragJump,
@@ -23,6 +27,7 @@ from magprobe.twin.faults import (
     HallDropout,
     HallStuck,
     OpenCoil,
+    fault_from_dict,
 )
 
 CFG = TwinConfig.seed_1606()
@@ -172,3 +177,24 @@ def test_toml_roundtrip(tmp_path):
     (tmp_path / "bad.toml").write_text('[[faults]]\nkind = "open_coil"\npole = "x"\n')
     with pytest.raises((ValueError, TypeError), match="pole"):
         FaultSchedule.load(tmp_path / "bad.toml")
+
+
+VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-3, 10),
+                   st.none(), st.text(max_size=3), st.lists(st.floats(), max_size=4))
+
+
+@given(kind=st.sampled_from(sorted(KINDS) + ["bogus"]),
+       params=st.dictionaries(st.sampled_from(["start", "stop", "pole", "duration", "limit",
+                                               "factor", "force", "extra"]), VALUES,
+                              max_size=4))
+def test_fault_tables_are_validated(kind, params):
+    """Arbitrary [[faults]] tables: a fault with finite parameters, or a ValueError/TypeError
+    naming the key."""
+    try:
+        f = fault_from_dict({"kind": kind, **params})
+    except (ValueError, TypeError) as exc:
+        assert any(k in str(exc) for k in ("kind", *params)), str(exc)
+        return
+    d = f.to_dict()
+    assert d["kind"] == kind and np.isfinite(f.start) and f.start >= 0
+    assert fault_from_dict(d).to_dict() == d
