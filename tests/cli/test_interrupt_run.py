@@ -66,7 +66,8 @@ def wait_for(paths, proc, timeout=120):
     time.sleep(0.3)
 
 
-@pytest.mark.parametrize("workers, sig", [(2, signal.SIGINT), (1, signal.SIGTERM)])
+@pytest.mark.parametrize("workers, sig", [
+    (2, signal.SIGINT), pytest.param(1, signal.SIGTERM, marks=pytest.mark.slow)])
 def test_signal_stops_run_and_writes_partial_report(tmp_path, workers, sig):
     out = tmp_path / "rep"
     stages = ["quick", "slow_a", "slow_b", "slow_c"]

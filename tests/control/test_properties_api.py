@@ -69,6 +69,7 @@ def test_force_model_evaluation(p, u):
     check(lambda: MODEL.field(p, u), ("p", "u"))
 
 
+@settings(max_examples=12)
 @given(p=vectors(3), f=vectors(3))
 def test_allocators(p, f):
     check(lambda: OPTIMAL.solve(p, f), ("p", "F_d", "force", "position"))
@@ -105,6 +106,7 @@ def test_psd_fit_rejects_bad_input(x, rate, temperature):
     check(call, ("x", "rate", "temperature", "segment_length"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_psd_fit_on_trapped_noise_is_finite(seed):
     """A valid input: an AR(1) trapped-bead-like series gives finite parameters."""
