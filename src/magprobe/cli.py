@@ -3,6 +3,7 @@
     magprobe run        the seed's experiments on the digital twin -> magprobe-report/
     magprobe simulate   one closed-loop run on the twin -> an HDF5 run log
     magprobe psd LOG    fit the position PSD of a recorded run (HDF5 or CSV)
+    magprobe estimate LOG  external force and drag of a recorded run (joint Kalman)
     magprobe summary    field and force at the centre per unit coil current
 
 Every error is one line on stderr (``magprobe: error: ...``) and a non-zero exit code
@@ -115,6 +116,19 @@ def output_file(path, option, *, force=True, suffixes=None) -> Path:
     return p
 
 
+def _read_log(path):
+    """A run log (HDF5 or CSV) → RunData, or a one-line CLIError naming the problem."""
+    from .io import RunLog, RunLogError
+    if not path.is_file():
+        raise CLIError(f"LOG: no such file: {path}")
+    try:
+        return RunLog.load(path)
+    except (OSError, ValueError, KeyError, TypeError, RunLogError) as exc:
+        msg = str(exc)
+        msg = msg[len(str(path)) + 2:] if msg.startswith(f"{path}: ") else msg
+        raise CLIError(f"LOG: cannot read {path}: {msg}") from exc
+
+
 def _load_actuator(path):
     from .actuator import Actuator
     if path is None:
@@ -140,7 +154,10 @@ def cmd_summary(args):
 def cmd_run(args):
     from .experiments.pipeline import STAGES, RunInterrupted, prepare_out, run_all
     if args.config is not None:
-        _load_actuator(args.config)                 # validate before any work
+        n = _load_actuator(args.config).n_poles     # validate before any work
+        if n != 6:
+            raise CLIError(f"--config: the seed's experiments need a six-pole actuator, got "
+                           f"{n} poles; use `magprobe simulate --config` for other actuators")
     stages = None
     if args.stages is not None:
         stages = [s.strip() for s in args.stages.split(",") if s.strip()]
@@ -181,7 +198,7 @@ def cmd_simulate(args):
 
     from .control import trajectories as tj
     from .control.controllers import PController, stability_limit
-    from .control.loop import run_loop
+    from .control.loop import loop_fields, run_loop
     from .experiments.common import config_attrs, controller_model, make_allocator
     from .io import RunLog
     from .twin import Twin, TwinConfig
@@ -192,6 +209,13 @@ def cmd_simulate(args):
             cfg = TwinConfig.load(args.twin_config)
         except (ValueError, TypeError, OSError, KeyError) as exc:
             raise CLIError(f"--twin-config: {exc}") from exc
+    act = None
+    if args.config:                     # any number of poles: the twin's and the model's
+        act = _load_actuator(args.config)
+        try:
+            cfg = cfg.replace(actuator=act)
+        except (ValueError, TypeError) as exc:
+            raise CLIError(f"--config: {exc}") from exc
     faults = None
     if args.faults:
         from .twin.faults import FaultSchedule
@@ -213,14 +237,19 @@ def cmd_simulate(args):
     kp = args.kp_fraction * stability_limit(cfg.true_drag, twin.effective_loop_delay())
     plant = twin if faults is None else faults.wrap(twin)
     inputs = "hall" if args.drive == "hall" else "current"
-    model = controller_model(inputs=inputs)
+    model = controller_model(act, inputs=inputs)
+    try:
+        allocator = make_allocator(args.allocator, model)
+    except ValueError as exc:
+        raise CLIError(f"--allocator: {exc}") from exc
     if args.drive == "hall":
         twin.set_drive("hall")
     attrs = config_attrs(cfg, experiment="simulate", kp=kp, drive=args.drive,
                          trajectory=args.trajectory, allocator=args.allocator,
                          faults=None if faults is None else faults.to_dict())
-    with RunLog.create(out, attrs=attrs, seed=args.seed) as log:
-        res = run_loop(plant, PController(kp), make_allocator(args.allocator, model), traj,
+    with RunLog.create(out, attrs=attrs, seed=args.seed,
+                       fields=loop_fields(model.n_poles, ())) as log:
+        res = run_loop(plant, PController(kp), allocator, traj,
                        args.duration, log=log, progress=sys.stderr.isatty(), desc="simulate",
                        max_input=model.input_limit)
     settle = min(0.5, args.duration / 2)
@@ -250,7 +279,7 @@ def cmd_psd(args):
     import numpy as np
 
     from .calibration import fit_position_psd
-    from .io import RunLog, RunLogError, nan_runs
+    from .io import nan_runs
     path = Path(args.log)
     if not path.is_file():
         raise CLIError(f"LOG: no such file: {path}")
@@ -267,12 +296,7 @@ def cmd_psd(args):
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
             raise CLIError(f"--exclude: expected 0 <= F1 < F2 (finite, Hz), got {item!r}")
         exclude.append((lo, hi))
-    try:
-        data = RunLog.load(path)
-    except (OSError, ValueError, KeyError, TypeError, RunLogError) as exc:
-        msg = str(exc)
-        msg = msg[len(str(path)) + 2:] if msg.startswith(f"{path}: ") else msg
-        raise CLIError(f"LOG: cannot read {path}: {msg}") from exc
+    data = _read_log(path)
     if "position_measured" not in data:
         raise CLIError(f"LOG: {path} has no 'position_measured' field (missing field)")
     t = np.asarray(data["time"], dtype=float)
@@ -299,6 +323,56 @@ def cmd_psd(args):
         print(f"wrote {js}")
     if png is not None:
         fit.plot().savefig(png, dpi=120, bbox_inches="tight")
+        print(f"wrote {png}")
+    return 0
+
+
+def cmd_estimate(args):
+    import numpy as np
+
+    from .estimation import delay_samples, estimate_force_and_drag
+    path = Path(args.log)
+    if not path.is_file():
+        raise CLIError(f"LOG: no such file: {path}")
+    js = output_file(args.json, "--json") if args.json else None
+    png = output_file(args.plot, "--plot", suffixes=(".png", ".pdf", ".svg")) \
+        if args.plot else None
+    if args.exposure > 1:
+        raise CLIError(f"--exposure: expected a fraction in [0, 1], got {args.exposure:g}")
+    if args.adaptive >= 1:
+        raise CLIError(f"--adaptive: expected a factor in [0, 1), got {args.adaptive:g}")
+    data = _read_log(path)
+    if "position_measured" not in data or len(data) < 256:
+        raise CLIError(f"LOG: {path} needs a 'position_measured' field and >= 256 samples")
+    t = np.asarray(data["time"], dtype=float)
+    rate = args.rate or 1.0 / float(np.median(np.diff(t)))
+    delay, drag = args.delay, args.drag
+    if delay is None or drag is None:          # from a PSD fit of the same positions
+        from .calibration import fit_position_psd
+        x = np.asarray(data["position_measured"], dtype=float)
+        try:
+            fit = fit_position_psd(x[t >= t[0] + 0.5], rate, temperature=args.temperature)
+        except ValueError as exc:
+            raise CLIError(f"estimate: PSD fit for the delay/drag failed ({exc}); give "
+                           f"--delay and --drag") from exc
+        if delay is None:
+            delay = delay_samples(float(np.mean(fit.delay.value)), rate)
+        if drag is None:
+            drag = np.atleast_1d(fit.drag.value)
+        print(f"from the PSD fit: delay {delay:.3g} samples, drag "
+              f"{np.round(np.atleast_1d(drag), 12).tolist()} N*s/m")
+    try:
+        est = estimate_force_and_drag(data, rate=rate, delay=delay, drag=drag,
+                                      temperature=args.temperature, noise=args.noise,
+                                      exposure=args.exposure, adaptive=args.adaptive)
+    except (ValueError, TypeError) as exc:
+        raise CLIError(f"estimate: {exc}") from exc
+    print(est.report())
+    if js is not None:
+        est.to_json(js)
+        print(f"wrote {js}")
+    if png is not None:
+        est.plot().savefig(png, dpi=120, bbox_inches="tight")
         print(f"wrote {png}")
     return 0
 
@@ -335,6 +409,9 @@ def build_parser():
     s.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
                    help="camera preset, Hz (default 1606)")
     s.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
+    s.add_argument("--config", metavar="ACTUATOR.toml",
+                   help="actuator (TOML, any number of poles) for the twin and the controller's "
+                        "model; replaces the twin configuration's actuator")
     s.add_argument("--faults", metavar="FAULTS.toml",
                    help="faults to inject (TOML, see magprobe.twin.faults)")
     s.add_argument("--duration", type=positive_float, default=10.0, help="simulated seconds")
@@ -362,6 +439,25 @@ def build_parser():
     p.add_argument("--json", metavar="FILE", help="write the fit as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="save the spectrum and fit")
     p.set_defaults(func=cmd_psd)
+
+    e = sub.add_parser("estimate", parents=[common], help="external force and drag of a run "
+                       "log (joint Kalman estimator, offline)")
+    e.add_argument("log", metavar="LOG", help="run log (.h5 from magprobe, or .csv)")
+    e.add_argument("--delay", type=nonnegative_float,
+                   help="loop delay, samples (default: PSD fit)")
+    e.add_argument("--drag", type=positive_float, help="initial drag, N*s/m (default: PSD fit)")
+    e.add_argument("--noise", type=nonnegative_float, default=0.0,
+                   help="camera noise rms, m (0)")
+    e.add_argument("--exposure", type=nonnegative_float, default=1.0,
+                   help="camera exposure fraction (1)")
+    e.add_argument("--adaptive", type=nonnegative_float, default=0.0,
+                   help="innovation-adaptive q_E factor in [0, 1); 0: fixed Q")
+    e.add_argument("--rate", type=positive_float,
+                   help="sampling rate, Hz (default: from the times)")
+    e.add_argument("--temperature", type=positive_float, default=295.0, help="K (default 295)")
+    e.add_argument("--json", metavar="FILE", help="write the estimate summary as JSON")
+    e.add_argument("--plot", metavar="FILE.png", help="save force and drag against time")
+    e.set_defaults(func=cmd_estimate)
 
     m = sub.add_parser("summary", parents=[common],
                        help="field and force at the centre per unit coil current")
