@@ -108,6 +108,11 @@ def test_outputs_checked_before_work(trap_log, tmp_path, capsys):
     (["psd", "x.h5", "--temperature", "nan"], "--temperature"),
     (["psd", "x.h5", "--skip", "-1"], "--skip"),
     (["psd", "x.h5", "--model", "magic"], "--model"),
+    (["estimate", "x.h5", "--drag", "-1"], "--drag"),
+    (["estimate", "x.h5", "--delay", "nan"], "--delay"),
+    (["estimate", "x.h5", "--noise", "-1e-9"], "--noise"),
+    (["estimate", "x.h5", "--rate", "0"], "--rate"),
+    (["estimate", "none.h5"], "no such file"),
     (["nosuchcommand"], "invalid choice"),
 ])
 def test_bad_options_one_line(capsys, argv, match):
@@ -134,6 +139,10 @@ def test_bad_files_one_line(tmp_path, capsys):
     one_error_line(capsys, 2, ["run", "--out", str(tmp_path / "no/such/dir")], "--out")
     one_error_line(capsys, 2, ["psd", str(tmp_path / "none.h5")], "no such file")
     one_error_line(capsys, 2, ["psd", str(afile)], "cannot read")
+    one_error_line(capsys, 2, ["estimate", str(afile)], "cannot read")
+    one_error_line(capsys, 2, ["estimate", str(afile), "--exposure", "2"], "--exposure")
+    one_error_line(capsys, 2, ["estimate", str(afile), "--plot", str(tmp_path / "n/e.png")],
+                   "--plot")
     csv = tmp_path / "bad.csv"
     csv.write_text("time,position_measured_0\n0.0,1e-9\n0.1,2e-9\n0.05,1e-9\n")
     one_error_line(capsys, 2, ["psd", str(csv)], "non-monotonic time")
