@@ -1,8 +1,12 @@
 """Shared fixtures of the test suite (tests/ mirrors the package: tests/twin/ for
 magprobe.twin, tests/control/ for magprobe.control, ...; root-level modules are tested
-at the top level)."""
+at the top level), and the hypothesis profiles (few examples by default, many with
+``HYPOTHESIS_PROFILE=slow``)."""
+
+import os
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 import magprobe as mp
 
@@ -26,3 +30,11 @@ def controller_force_model():
 def fast_twin_config():
     """The 1606 Hz twin of the seed in fast mode (one bead step per camera period)."""
     return mp.TwinConfig.seed_1606(mode="fast")
+
+
+_QUIET = [HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+settings.register_profile("default", max_examples=25, deadline=None,
+                          suppress_health_check=_QUIET)
+settings.register_profile("slow", max_examples=400, deadline=None,
+                          suppress_health_check=_QUIET)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))

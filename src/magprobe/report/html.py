@@ -93,13 +93,15 @@ def write_report(out_dir, title, metrics: dict, sections: list, intro="") -> Pat
                          f"<figcaption>{html.escape(caption)}</figcaption></figure>")
     parts.append("</body></html>")
     path = out / "index.html"
-    path.write_text("\n".join(parts), encoding="utf-8")
+    from ..results import write_text_atomic
+    write_text_atomic(path, "\n".join(parts))
     return path
 
 
 def write_metrics(out_dir, metrics: dict) -> Path:
     """Write ``metrics.json`` (stable keys, plain JSON; non-finite numbers as null)."""
     path = Path(out_dir) / "metrics.json"
-    path.write_text(json.dumps(to_jsonable(metrics, "metrics", nan_as_none=True), indent=2,
-                                sort_keys=True))
+    from ..results import write_text_atomic
+    write_text_atomic(path, json.dumps(to_jsonable(metrics, "metrics", nan_as_none=True),
+                                       indent=2, sort_keys=True) + "\n")
     return path
