@@ -468,7 +468,8 @@ def cmd_sweep(args):
 
 def add_calibrate_parser(sub, parents=()):
     from .calibration.forcefit import VARIANTS
-    c = sub.add_parser("calibrate", parents=list(parents), help="fit a force model to recorded steered runs "
+    c = sub.add_parser("calibrate", parents=list(parents),
+                       help="fit a force model to recorded steered runs "
                        "(run logs or CSV) -> calibration TOML",
                        description="Calibrate a force model from steered motion "
                        "(drag x velocity = magnetic force) and write a Calibration.",
@@ -587,8 +588,9 @@ def build_parser():
                    help="coil current, A (default 1; at most the amplifier limit)")
     m.set_defaults(func=cmd_summary)
 
-    w = sub.add_parser("sweep", parents=[common], help="a built-in study (stability_map, monte_carlo, "
-                                     "force_envelope) over the grid of SPEC.toml")
+    w = sub.add_parser("sweep", parents=[common],
+                       help="a built-in study (stability_map, monte_carlo, "
+                            "force_envelope) over the grid of SPEC.toml")
     w.add_argument("spec", metavar="SPEC.toml", help="study, grid, seed, backend, store")
     w.add_argument("--backend", choices=("dask", "serial"), help="override the spec's backend")
     w.add_argument("--address", help="Dask scheduler address (an existing cluster)")
