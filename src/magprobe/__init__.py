@@ -8,6 +8,7 @@ Public names (see docs/architecture.md)::
     LangevinAllocator, force_envelope                       current allocation
     Plant, Measurement, Observer                            the plant contract
     Twin, TwinConfig                                        the digital twin
+    ReplayPlant, RemotePlant                                replay, a plant in another process
     PController, PIController, run_loop                     closed-loop control
     fit_position_psd, fit_field_map, fit_force_model,
     Calibration                                             calibration
@@ -46,6 +47,7 @@ from .fluid import Fluid  # noqa: E402
 from .force import ForceModel, ParameterVector  # noqa: E402
 from .io import Recording, RunLog, read_recording  # noqa: E402
 from .plant import Measurement, Observer, Plant  # noqa: E402
+from .plants import RemotePlant, ReplayPlant  # noqa: E402
 from .sweeps import sweep  # noqa: E402
 from .twin import Twin, TwinConfig  # noqa: E402
 
@@ -53,8 +55,9 @@ __all__ = [
     "Actuator", "Bead", "Calibration", "CompactAllocator", "ConstantConstraints", "Fluid",
     "ForceModel", "JointEstimator", "LangevinAllocator", "Measurement", "Observer",
     "OptimalAllocator", "PController", "PIController", "ParameterVector", "Plant", "Recording",
-    "RunLog", "Twin", "TwinConfig", "__version__", "estimate_force_and_drag", "fit_field_map",
-    "fit_force_model", "fit_position_psd", "force_envelope", "loop_fields",
+    "RemotePlant", "ReplayPlant", "RunLog", "Twin", "TwinConfig", "__version__",
+    "estimate_force_and_drag", "fit_field_map", "fit_force_model", "fit_position_psd",
+    "force_envelope", "loop_fields",
     "measurement_rotation", "nominal_flux_matrix", "parametric_flux_matrix", "read_recording",
     "run_loop", "sweep",
 ]

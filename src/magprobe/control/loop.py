@@ -22,12 +22,13 @@ recorded only when the plant's measurements carry it.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .._validation import as_array, as_positive
-from ..schema import LOOP_FIELDS, FieldSpec, default_fields
+from ..schema import LOOP_FIELDS, FieldSpec, Flags, default_fields
 from .safety import (
     FLAG_FRAME_DROPPED,
     FLAG_INFEASIBLE,
@@ -38,6 +39,16 @@ from .safety import (
 
 #: Run-log field names of the LoopResult fields (one definition: magprobe.schema).
 LOG_NAMES = LOOP_FIELDS
+
+#: Run-log field of the per-sample latency of a real-time run (see ``run_loop(realtime=)``).
+LATENCY_FIELD = "loop_latency"
+FLAG_DEADLINE_MISSED = int(Flags.DEADLINE_MISSED)
+FLAG_PLANT_TIMEOUT = int(Flags.PLANT_TIMEOUT)
+#: Errors of a plant call that stop the loop cleanly (a remote plant's timeout or lost
+#: connection is an OSError; a plant that cannot reach its actuators raises RuntimeError).
+PLANT_ERRORS = (RuntimeError, OSError)
+#: Sleep until this long before a real-time deadline, then spin (s).
+SPIN_WINDOW = 300e-6
 
 
 def as_trajectory(trajectory):
@@ -75,6 +86,9 @@ class LoopResult:
     rate : float, Hz
     extras : dict name -> (n, ...) array — observer outputs
     has_truth : bool — whether the plant reported its truth
+    latency : (n,) s — real-time runs: wall time from a sample's deadline (its start on
+        the schedule) to its inputs applied; NaN otherwise.  ``timing()`` summarizes it.
+    lateness : (n,) s — real-time runs: how late each sample started; NaN otherwise.
     """
 
     t: np.ndarray
@@ -91,9 +105,30 @@ class LoopResult:
     stop_reason: str = ""
     extras: dict = field(default_factory=dict)
     has_truth: bool = True
+    latency: np.ndarray | None = None
+    lateness: np.ndarray | None = None
 
     def __len__(self):
         return self.t.size
+
+    def timing(self) -> dict:
+        """Jitter statistics of a real-time run (s; empty dict for an unpaced run).
+
+        ``latency_*``: deadline → inputs applied; ``lateness_*``: deadline → sample start
+        (the pacing jitter); ``deadline_misses``: samples whose inputs were applied
+        after the next deadline (flag ``DEADLINE_MISSED``), also as a fraction.
+        """
+        if self.latency is None or not np.isfinite(self.latency).any():
+            return {}
+        lat = self.latency[np.isfinite(self.latency)]
+        late = self.lateness[np.isfinite(self.lateness)]
+        misses = int(np.count_nonzero(self.flags & FLAG_DEADLINE_MISSED))
+        out = {"samples": int(lat.size), "period": 1.0 / self.rate}
+        for name, v in (("latency", lat), ("lateness", late)):
+            out |= {f"{name}_median": float(np.median(v)),
+                    f"{name}_p99": float(np.percentile(v, 99)),
+                    f"{name}_max": float(np.max(v)), f"{name}_std": float(np.std(v))}
+        return out | {"deadline_misses": misses, "deadline_miss_fraction": misses / lat.size}
 
     def window(self, start=0.0, stop=None) -> np.ndarray:
         """Boolean mask of samples with start <= t < stop (s)."""
@@ -127,14 +162,19 @@ class LoopResult:
         return float(np.mean(np.linalg.norm(self.currents[m], axis=1)))
 
 
-def loop_fields(n_poles: int = 6, observers=(), truth: bool = True) -> dict[str, FieldSpec]:
+def loop_fields(n_poles: int = 6, observers=(), truth: bool = True,
+                realtime: bool = False) -> dict[str, FieldSpec]:
     """The run-log fields a loop writes: the standard ones plus every observer's.
 
-    Pass the result as ``fields=`` to :meth:`magprobe.io.RunLog.create`.
+    Pass the result as ``fields=`` to :meth:`magprobe.io.RunLog.create`;
+    ``realtime=True`` adds the per-sample latency field of a paced run.
     """
     specs = default_fields(n_poles)
     if not truth:
         specs.pop("position_true")
+    if realtime:
+        specs[LATENCY_FIELD] = FieldSpec((), "s", description="real-time loop: deadline to "
+                                         "inputs applied")
     for ob in observers:
         for name, spec in _observer_fields(ob).items():
             if name in specs:
@@ -170,7 +210,7 @@ def _model_force_fn(allocator):
 
 def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, safety=None,
              reverse=None, progress=False, desc="loop", max_input=None,
-             observers=()) -> LoopResult:
+             observers=(), realtime=False) -> LoopResult:
     """Run the closed loop for ``duration`` seconds at the plant's camera rate.
 
     Parameters
@@ -204,6 +244,23 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
         (model force: the allocator model's force for the applied inputs at the measured
         position, N; NaN when the allocator has no model); the returned outputs go to
         ``LoopResult.extras`` and the log.
+    realtime : bool
+        Pace the samples to the wall clock at the camera rate: sample k starts at
+        ``t0 + k * camera_period`` of the monotonic clock (``time.perf_counter``; sleep
+        until ``SPIN_WINDOW`` before, then spin).  A late sample starts at once (the
+        schedule does not slip).  Each sample's latency (deadline → inputs applied) goes
+        to ``LoopResult.latency`` and, as ``loop_latency``, to the log (create it with
+        ``loop_fields(..., realtime=True)``); a latency above one period flags
+        ``DEADLINE_MISSED``.  ``LoopResult.timing()`` gives the jitter statistics.
+        For a plant whose ``advance`` does not wait (twin, remote twin); a hardware
+        plant that blocks on its camera paces itself.
+
+    Plant errors: a ``RuntimeError`` or ``OSError`` (``TimeoutError``,
+    ``ConnectionError``) from ``measure``/``apply``/``advance`` stops the loop in that
+    sample: ``zero_currents()`` is tried, the sample is flagged ``STOPPED`` (plus
+    ``PLANT_TIMEOUT`` for an ``OSError``) and ``stop_reason`` says which call failed.
+    A failed ``measure``/``advance`` adds one last row with NaN measurements and zero
+    inputs carrying those flags.
     """
     dt = as_positive(plant.camera_period, "plant.camera_period")
     duration = as_positive(duration, "duration")
@@ -221,13 +278,17 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     ob_specs = [_observer_fields(ob) for ob in observers]
     model_force = _model_force_fn(allocator) if observers else None
     n = int(round(duration / dt))
-    buf = {k: np.zeros((n, 3)) for k in ("position", "true_position", "desired_position",
-                                         "desired_force")}
-    buf.update({k: np.zeros((n, n_poles)) for k in ("inputs", "currents", "hall_voltages")})
-    extras = {name: np.zeros((n, *spec.shape), dtype=spec.dtype)
+    nb = n + 1                          # room for the stop row of a failed plant call
+    buf = {k: np.zeros((nb, 3)) for k in ("position", "true_position", "desired_position",
+                                          "desired_force")}
+    buf.update({k: np.zeros((nb, n_poles)) for k in ("inputs", "currents", "hall_voltages")})
+    extras = {name: np.zeros((nb, *spec.shape), dtype=spec.dtype)
               for specs in ob_specs for name, spec in specs.items()}
-    t_arr = np.zeros(n)
-    flags = np.zeros(n, dtype=np.int64)
+    t_arr = np.zeros(nb)
+    flags = np.zeros(nb, dtype=np.int64)
+    latency = np.full(nb, np.nan) if realtime else None
+    lateness = np.full(nb, np.nan) if realtime else None
+    clock = time.perf_counter
     saturated_flag = hasattr(controller, "saturated")
     stopped, reason = False, ""
     has_truth = None
@@ -238,9 +299,19 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     u = np.zeros(n_poles)
     zero_u = np.zeros(n_poles)
     k = 0
+    failed = None                       # (flags, reason) of a failed measure/advance
+    t0 = clock()
     try:
         for k in range(n):
-            m = plant.measure()
+            if realtime:
+                deadline = t0 + k * dt
+                _wait_until(deadline, clock)
+                lateness[k] = clock() - deadline
+            try:
+                m = plant.measure()
+            except PLANT_ERRORS as exc:
+                failed = _plant_failure(plant, "measure", exc)
+                break
             t = m.t
             if has_truth is None:
                 has_truth = getattr(m, "truth", None) is not None or (
@@ -274,7 +345,17 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
                     if saturated_flag:
                         controller.saturated = sat
                     u = sign_of_t(t) * u
-                    plant.apply(u)
+                    try:
+                        plant.apply(u)
+                    except PLANT_ERRORS as exc:
+                        bits, reason = _plant_failure(plant, "apply", exc)
+                        fl |= bits
+                        u = zero_u.copy()
+                        stopped = True
+            if realtime:
+                latency[k] = clock() - deadline
+                if latency[k] > dt:
+                    fl |= FLAG_DEADLINE_MISSED
             t_arr[k] = t
             buf["position"][k] = m.position
             buf["true_position"][k] = m.true_position if has_truth else np.nan
@@ -292,18 +373,73 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
                 row = {LOG_NAMES[key]: v[k] for key, v in buf.items()
                        if has_truth or key != "true_position"}
                 row.update({name: v[k] for name, v in extras.items()})
+                if realtime:
+                    row[LATENCY_FIELD] = latency[k]
                 log.append_row(row | {"time": t, "flags": fl})
             if bar is not None and k % 256 == 0:
                 bar.update(min(256, n - bar.n))
             if stopped:
                 break
-            plant.advance(dt)
+            try:
+                plant.advance(dt)
+            except PLANT_ERRORS as exc:
+                failed = _plant_failure(plant, "advance", exc)
+                k += 1
+                break
     finally:
         if bar is not None:
             bar.close()
     end = k + 1 if n else 0
+    if failed is not None:              # the stop row: no measurement, zero inputs
+        stopped, (fl, reason) = True, failed
+        t = t_arr[k - 1] + dt if k else 0.0
+        _stop_row(buf, extras, t_arr, flags, k, t, fl, np.asarray(pos_of_t(t), dtype=float))
+        if realtime:
+            latency[k] = lateness[k] = np.nan
+        if log is not None:
+            row = {LOG_NAMES[key]: v[k] for key, v in buf.items()
+                   if has_truth or key != "true_position"}
+            row.update({name: v[k] for name, v in extras.items()})
+            if realtime:
+                row[LATENCY_FIELD] = np.nan
+            log.append_row(row | {"time": t, "flags": fl})
     sl = slice(0, end)
     return LoopResult(t=t_arr[sl], flags=flags[sl], rate=1.0 / dt, stopped=stopped,
                       stop_reason=reason, extras={name: v[sl] for name, v in extras.items()},
                       has_truth=bool(has_truth) if has_truth is not None else False,
+                      latency=None if latency is None else latency[sl],
+                      lateness=None if lateness is None else lateness[sl],
                       **{key: v[sl] for key, v in buf.items()})
+
+
+def _wait_until(deadline, clock):
+    """Sleep until ``SPIN_WINDOW`` before ``deadline`` (clock seconds), then spin."""
+    ahead = deadline - clock() - SPIN_WINDOW
+    if ahead > 0:
+        time.sleep(ahead)
+    while clock() < deadline:
+        pass
+
+
+def _plant_failure(plant, op, exc):
+    """Safe state after a failed plant call → (flags, stop reason)."""
+    bits = FLAG_STOPPED | (FLAG_PLANT_TIMEOUT if isinstance(exc, OSError) else 0)
+    reason = f"plant {op} failed: {type(exc).__name__}: {exc}"
+    try:
+        plant.zero_currents()
+    except PLANT_ERRORS as exc2:
+        reason += f"; zero_currents failed too: {type(exc2).__name__}: {exc2}"
+    return bits, reason
+
+
+def _stop_row(buf, extras, t_arr, flags, k, t, fl, desired):
+    """Fill row k with a stop sample: NaN measurements, zero inputs and force."""
+    for key in ("position", "true_position", "currents", "hall_voltages"):
+        buf[key][k] = np.nan
+    buf["desired_position"][k] = desired
+    buf["desired_force"][k] = 0.0
+    buf["inputs"][k] = 0.0
+    for v in extras.values():
+        v[k] = np.nan if v.dtype.kind == "f" else 0
+    t_arr[k] = t
+    flags[k] = fl
