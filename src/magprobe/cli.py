@@ -7,6 +7,8 @@
     magprobe summary    field and force at the centre per unit coil current
     magprobe sweep SPEC a built-in study over a grid (serial or Dask) -> a store
     magprobe calibrate  fit a force model to recorded steered runs -> cal.toml
+    magprobe replay LOG replay a run log through its controller (open loop)
+    magprobe serve      serve the twin over TCP (the plant in another process)
 """
 
 from __future__ import annotations
@@ -83,10 +85,9 @@ def cmd_run(args):
 def cmd_simulate(args):
     import numpy as np
 
-    from .control import trajectories as tj
     from .control.controllers import PController, stability_limit
     from .control.loop import loop_fields, run_loop
-    from .experiments.common import config_attrs, controller_model, make_allocator, maybe_log
+    from .experiments.common import config_attrs, maybe_log
     from .twin import Twin, TwinConfig
     cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
     if args.twin_config:
@@ -105,26 +106,17 @@ def cmd_simulate(args):
         raise CLIError(f"--duration: expected a positive number of seconds, got {args.duration}")
     plant = Twin(cfg, seed=args.seed)
     kp = args.kp_fraction * stability_limit(cfg.true_drag, plant.effective_loop_delay())
-    inputs = "hall" if args.drive == "hall" else "current"
-    model = controller_model(act, inputs=inputs)
-    try:
-        allocator = make_allocator(args.allocator, model)
-    except ValueError as exc:
-        raise CLIError(f"--allocator: {exc}") from exc
+    model, allocator, traj = _loop_parts(act, args.drive, args.allocator, args.trajectory)
     if args.drive == "hall":
         plant.set_drive("hall")
-    if args.trajectory == "hold":
-        traj = np.zeros(3)
-    elif args.trajectory == "circle":
-        traj = tj.circle((0, 0, 0), 20e-6, 5e-6, "xy", approach_from=(0, 0, 0))
-    else:
-        traj = tj.tracking_tour(speed=5e-6)
     out = Path(args.out)
     if out.suffix.lower() not in (".h5", ".hdf5"):
         raise CLIError(f"--out: expected an HDF5 file name ending in .h5, got {args.out!r}")
     out = out.with_suffix(".h5")
     attrs = config_attrs(cfg, experiment="simulate", kp=kp, drive=args.drive,
-                         trajectory=args.trajectory, allocator=args.allocator)
+                         trajectory=args.trajectory, allocator=args.allocator,
+                         controller="P", max_input=model.input_limit,
+                         controller_actuator=None if act is None else act.to_dict())
     with maybe_log(out.parent, out.stem, attrs, args.seed,
                    fields=loop_fields(model.n_poles, ())) as log:
         res = run_loop(plant, PController(kp), allocator, traj,
@@ -136,6 +128,131 @@ def cmd_simulate(args):
     print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std {std}"
           + (f"; stopped: {res.stop_reason}" if res.stopped else ""))
     return 0
+
+
+def _loop_parts(actuator, drive, allocator, trajectory):
+    """The controller's model, allocator and trajectory of `simulate` (and `replay`)."""
+    import numpy as np
+
+    from .control import trajectories as tj
+    from .experiments.common import controller_model, make_allocator
+    model = controller_model(actuator, inputs="hall" if drive == "hall" else "current")
+    try:
+        alloc = make_allocator(allocator, model)
+    except ValueError as exc:
+        raise CLIError(f"--allocator: {exc}") from exc
+    if trajectory == "hold":
+        traj = np.zeros(3)
+    elif trajectory == "circle":
+        traj = tj.circle((0, 0, 0), 20e-6, 5e-6, "xy", approach_from=(0, 0, 0))
+    elif trajectory == "tour":
+        traj = tj.tracking_tour(speed=5e-6)
+    else:
+        raise CLIError(f"trajectory: expected hold, circle or tour, got {trajectory!r}")
+    return model, alloc, traj
+
+
+REPLAY_KEYS = ("kp", "drive", "trajectory", "allocator")
+
+
+def cmd_replay(args):
+    import numpy as np
+
+    from .actuator import Actuator
+    from .control.controllers import PController
+    from .control.loop import run_loop
+    from .plants import ReplayPlant
+    path = Path(args.log)
+    data = _read_log(path)
+    par = data.parameters
+    missing = [k for k in REPLAY_KEYS if k not in par]
+    if missing:
+        raise CLIError(f"LOG: cannot rebuild the controller of {path}: the log's parameters "
+                       f"lack {missing} (logs of `magprobe simulate` carry them)")
+    if par.get("controller", "P") != "P":
+        raise CLIError(f"LOG: cannot rebuild controller {par['controller']!r} (only 'P')")
+    act = par.get("controller_actuator")
+    try:
+        act = None if act is None else Actuator.from_dict(act)
+        plant = ReplayPlant(data)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise CLIError(f"LOG: {exc}") from exc
+    model, alloc, traj = _loop_parts(act, par["drive"], args.allocator or par["allocator"],
+                                     par["trajectory"])
+    kp = np.asarray(par["kp"], dtype=float) if args.kp is None else args.kp
+    res = run_loop(plant, PController(kp), alloc, traj, plant.duration,
+                   max_input=par.get("max_input", model.input_limit), progress=True,
+                   desc="replay")
+    unit = "V" if par["drive"] == "hall" else "A"
+    faithful = args.kp is None and args.allocator is None
+    print(f"replayed {len(res)} of {len(plant)} samples of {path} (open loop"
+          + ("" if faithful else ", a different controller") + ")")
+    if res.stopped:
+        print(f"  stopped: {res.stop_reason}")
+    print(f"  largest |replayed - logged| command: {plant.command_difference():.6g} {unit}")
+    return 0
+
+
+def cmd_serve(args):
+    from .plants import serve
+    from .twin import Twin, TwinConfig
+    cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
+    if args.twin_config:
+        try:
+            cfg = TwinConfig.load(args.twin_config)
+        except (ValueError, TypeError, OSError) as exc:
+            raise CLIError(f"--twin-config: {exc}") from exc
+    if args.mode:
+        cfg = cfg.replace(mode=args.mode)
+    if not 0 <= args.port <= 65535:
+        raise CLIError(f"--port: expected 0..65535, got {args.port}")
+    if args.watchdog is not None and args.watchdog <= 0:
+        raise CLIError(f"--watchdog: expected a positive number of seconds, got "
+                       f"{args.watchdog}")
+    warm = Twin(cfg, seed=0)            # compile (or load) the kernel before serving
+    warm.advance(warm.camera_period)
+    plant = Twin(cfg, seed=args.seed)
+
+    def ready(host, port):
+        print(f"serving twin ({cfg.mode} mode, {1 / cfg.camera_period:.0f} Hz) on "
+              f"{host}:{port}", flush=True)
+    try:
+        serve(plant, args.host, args.port, watchdog=args.watchdog, once=args.once,
+              ready=ready)
+    except OSError as exc:
+        raise CLIError(f"--port: cannot listen on {args.host}:{args.port}: {exc}") from exc
+    return 0
+
+
+def add_hardware_parsers(sub):
+    r = sub.add_parser("replay", help="replay a run log through its controller (open loop) "
+                       "and compare the commands",
+                       description="Rebuild the logged controller, allocator and trajectory "
+                       "from the log's parameters, feed it the recorded measurements and "
+                       "print the largest difference between the logged and the replayed "
+                       "commands (0 for a faithful replay).  --kp/--allocator replay "
+                       "through a different controller: its commands against the recorded "
+                       "positions (open loop).")
+    r.add_argument("log", metavar="LOG", help="run log of `magprobe simulate` (.h5 or .csv)")
+    r.add_argument("--kp", type=float, help="replay with this gain (all axes), N/m "
+                   "(default: the logged gains)")
+    r.add_argument("--allocator", choices=("optimal", "constant"),
+                   help="replay with this allocator (default: logged)")
+    r.set_defaults(func=cmd_replay)
+    v = sub.add_parser("serve", help="serve the twin over TCP (the wire protocol of "
+                                     "docs/hardware.md)")
+    v.add_argument("--plant", choices=("twin",), default="twin", help="what to serve")
+    v.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
+    v.add_argument("--port", type=int, default=5555, help="TCP port (0: a free one)")
+    v.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
+                   help="camera preset, Hz (default 1606)")
+    v.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
+    v.add_argument("--mode", choices=("full", "fast"), help="twin mode (default: config's)")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--watchdog", type=float, metavar="S",
+                   help="zero the currents when the client is silent this long")
+    v.add_argument("--once", action="store_true", help="exit after the first client")
+    v.set_defaults(func=cmd_serve)
 
 
 def cmd_psd(args):
@@ -411,6 +528,7 @@ def build_parser():
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
     w.set_defaults(func=cmd_sweep)
     add_calibrate_parser(sub)
+    add_hardware_parsers(sub)
     return ap
 
 

@@ -247,10 +247,12 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     realtime : bool
         Pace the samples to the wall clock at the camera rate: sample k starts at
         ``t0 + k * camera_period`` of the monotonic clock (``time.perf_counter``; sleep
-        until ``SPIN_WINDOW`` before, then spin).  A late sample starts at once (the
-        schedule does not slip).  Each sample's latency (deadline → inputs applied) goes
-        to ``LoopResult.latency`` and, as ``loop_latency``, to the log (create it with
-        ``loop_fields(..., realtime=True)``); a latency above one period flags
+        until ``SPIN_WINDOW`` before, then spin).  A sample late by less than a period
+        starts at once; after a longer overrun the schedule is re-anchored to now (the
+        delay does not cascade into every later sample).  Each sample's latency
+        (deadline → inputs applied) goes to ``LoopResult.latency`` and, as
+        ``loop_latency``, to the log (create it with ``loop_fields(..., realtime=True)``);
+        a latency above one period flags
         ``DEADLINE_MISSED``.  ``LoopResult.timing()`` gives the jitter statistics.
         For a plant whose ``advance`` does not wait (twin, remote twin); a hardware
         plant that blocks on its camera paces itself.
@@ -305,6 +307,10 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
         for k in range(n):
             if realtime:
                 deadline = t0 + k * dt
+                late = clock() - deadline
+                if late > dt:           # overrun: re-anchor, do not cascade the delay
+                    t0 += late
+                    deadline += late
                 _wait_until(deadline, clock)
                 lateness[k] = clock() - deadline
             try:
