@@ -194,6 +194,8 @@ def cmd_replay(args):
 
 
 def cmd_serve(args):
+    import signal
+
     from .plants import serve
     from .twin import Twin, TwinConfig
     cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
@@ -216,6 +218,10 @@ def cmd_serve(args):
     def ready(host, port):
         print(f"serving twin ({cfg.mode} mode, {1 / cfg.camera_period:.0f} Hz) on "
               f"{host}:{port}", flush=True)
+
+    def stop(signum, frame):            # SIGTERM: unwind so the session zeroes the currents
+        raise SystemExit(0)
+    signal.signal(signal.SIGTERM, stop)
     try:
         serve(plant, args.host, args.port, watchdog=args.watchdog, once=args.once,
               ready=ready)

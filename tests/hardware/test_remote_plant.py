@@ -131,3 +131,40 @@ def test_timeout_type_and_address_checks():
     with pytest.raises(PlantConnectionLost, match="cannot connect"):
         RemotePlant("127.0.0.1:1", timeout=0.1)       # nothing listens on port 1
     assert time.perf_counter() - t0 < 30
+
+
+def _served_in_thread(watchdog):
+    import threading
+
+    from magprobe.plants import serve
+    twin = Twin(CFG, seed=1)
+    box = {}
+    ready = threading.Event()
+
+    def on_ready(host, port):
+        box["address"] = f"{host}:{port}"
+        ready.set()
+    th = threading.Thread(target=serve, args=(twin, "127.0.0.1", 0),
+                          kwargs={"watchdog": watchdog, "once": True, "ready": on_ready},
+                          daemon=True)
+    th.start()
+    assert ready.wait(30)
+    return box["address"], th
+
+
+def test_server_watchdog_zeroes_a_silent_clients_currents():
+    address, th = _served_in_thread(watchdog=0.05)
+    with RemotePlant(address, timeout=5.0) as plant:
+        plant.apply(np.full(6, 0.2))
+        plant.advance(50 * plant.camera_period)
+        assert np.abs(plant.measure().currents).min() > 0.1          # on
+        time.sleep(0.3)                                               # silent > watchdog
+        plant.advance(50 * plant.camera_period)
+        assert np.abs(plant.measure().currents).max() < 1e-9          # zeroed by the server
+        plant.apply(np.full(6, 0.2))                                  # still served
+        with pytest.raises(RuntimeError, match="remote plant: ValueError: .*dt"):
+            plant.advance(0.3 * plant.camera_period)                  # an error reply
+        plant.advance(50 * plant.camera_period)
+        assert np.abs(plant.measure().currents).max() < 1e-9          # zeroed on the error
+    th.join(10)
+    assert not th.is_alive()                                          # once: returned
