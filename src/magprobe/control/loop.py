@@ -251,8 +251,8 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
         starts at once; after a longer overrun the schedule is re-anchored to now (the
         delay does not cascade into every later sample).  Each sample's latency
         (deadline → inputs applied) goes to ``LoopResult.latency`` and, as
-        ``loop_latency``, to the log (create it with ``loop_fields(..., realtime=True)``);
-        a latency above one period flags
+        ``loop_latency``, to the log when it has that field (create it with
+        ``loop_fields(..., realtime=True)``); a latency above one period flags
         ``DEADLINE_MISSED``.  ``LoopResult.timing()`` gives the jitter statistics.
         For a plant whose ``advance`` does not wait (twin, remote twin); a hardware
         plant that blocks on its camera paces itself.
@@ -291,6 +291,7 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     latency = np.full(nb, np.nan) if realtime else None
     lateness = np.full(nb, np.nan) if realtime else None
     clock = time.perf_counter
+    log_latency = realtime and LATENCY_FIELD in getattr(log, "fields", ())
     saturated_flag = hasattr(controller, "saturated")
     stopped, reason = False, ""
     has_truth = None
@@ -379,7 +380,7 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
                 row = {LOG_NAMES[key]: v[k] for key, v in buf.items()
                        if has_truth or key != "true_position"}
                 row.update({name: v[k] for name, v in extras.items()})
-                if realtime:
+                if log_latency:
                     row[LATENCY_FIELD] = latency[k]
                 log.append_row(row | {"time": t, "flags": fl})
             if bar is not None and k % 256 == 0:
@@ -406,7 +407,7 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
             row = {LOG_NAMES[key]: v[k] for key, v in buf.items()
                    if has_truth or key != "true_position"}
             row.update({name: v[k] for name, v in extras.items()})
-            if realtime:
+            if log_latency:
                 row[LATENCY_FIELD] = np.nan
             log.append_row(row | {"time": t, "flags": fl})
     sl = slice(0, end)
