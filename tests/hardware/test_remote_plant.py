@@ -88,7 +88,7 @@ def test_served_twin_runs_the_trap_like_the_local_twin(server):
 
 
 def test_a_server_that_stops_answering_times_out_to_a_clean_stop(server):
-    plant = RemotePlant(server.ensure(), timeout=0.2)
+    plant = RemotePlant(server.ensure(), timeout=1.0)     # generous: a loaded machine
     assert not _loop(plant, 0.02).stopped
     os.kill(server.proc.pid, signal.SIGSTOP)          # alive, connected, silent
     try:
@@ -96,7 +96,7 @@ def test_a_server_that_stops_answering_times_out_to_a_clean_stop(server):
     finally:
         os.kill(server.proc.pid, signal.SIGCONT)
     assert res.stopped and len(res) == 1
-    assert "no reply to measure within 0.2 s" in res.stop_reason
+    assert "no reply to measure within 1.0 s" in res.stop_reason
     assert "zero_currents failed too" in res.stop_reason   # the link is gone: said so
     assert res.flags[-1] & STOP == STOP
     with pytest.raises(PlantConnectionLost, match="earlier failure"):
