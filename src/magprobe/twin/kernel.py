@@ -439,14 +439,22 @@ def advance_kernel(n_steps, state, params, tmat, tinv, charges, rot, drags, step
                       thermal, camn, halln, dropu, ring, ring_ok)
 
 
-def _guard_stale_cache() -> None:
+def _guard_stale_cache(kernels=None, cache_dir=None) -> bool:
     """Flush the on-disk numba cache of the stepping kernels when a module they call changed.
 
     numba invalidates a cached function only when its own source file changes; the
     kernels inline code from field.py, dynamics.py, electronics.py, camera.py,
     magnetics.py and layout.py, so a digest of those files is kept next to the cache.
     When the cache directory cannot be read or written, a ``RuntimeWarning`` says so
-    (a stale compiled kernel could then run).
+    (a kernel compiled from older sources could then run).  Returns True when the
+    caches were flushed.
+
+    Parameters
+    ----------
+    kernels : sequence of numba dispatchers, optional
+        Default: the three stepping kernels of this module.
+    cache_dir : path, optional
+        Where the digest is kept (default: numba's cache directory of this module).
     """
     import hashlib
     from pathlib import Path
@@ -457,19 +465,23 @@ def _guard_stale_cache() -> None:
     from . import magnetics as _mag
     mods = (_field, _dyn, el, cam, _mag, _layout)
     digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
-    kernels = (advance_kernel, _advance_full, _advance_fast)
+    if kernels is None:
+        kernels = (advance_kernel, _advance_full, _advance_fast)
+    cache_dir = Path(advance_kernel._cache._cache_path if cache_dir is None else cache_dir)
+    stamp = cache_dir / "twin_kernel_deps.sha256"
     try:
-        cache_dir = Path(advance_kernel._cache._cache_path)
-        stamp = cache_dir / "twin_kernel_deps.sha256"
-        if not stamp.is_file() or stamp.read_text() != digest:
-            for k in kernels:
-                k._cache.flush()
-            cache_dir.mkdir(parents=True, exist_ok=True)
-            stamp.write_text(digest)
+        if stamp.is_file() and stamp.read_text() == digest:
+            return False
+        for k in kernels:
+            k._cache.flush()
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
     except OSError as exc:
-        warnings.warn(f"magprobe.twin: could not check the numba cache of the twin kernel "
-                      f"({exc}); a kernel compiled from older sources may be used. Delete "
-                      f"the cache directory to be sure.", RuntimeWarning, stacklevel=2)
+        warnings.warn(f"magprobe.twin: could not check the numba cache of the twin kernel in "
+                      f"{cache_dir} ({exc}); a kernel compiled from older sources may be "
+                      f"used. Delete that cache directory to be sure.", RuntimeWarning,
+                      stacklevel=2)
+    return True
 
 
 _guard_stale_cache()
