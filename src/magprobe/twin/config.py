@@ -605,6 +605,8 @@ class TwinConfig:
             raise ValueError(f"twin: unknown keys {sorted(unknown)}; expected a subset of "
                              f"{sorted(allowed)}")
         kw = {}
+        if isinstance(data.get("fluid"), dict) and "viscosity" in data["fluid"]:
+            data["fluid"] = Fluid(**data["fluid"])      # an earlier version's flat fluid
         for key, sec in SECTIONS.items():
             if isinstance(data.get(key), dict):
                 kw[key] = sec.from_dict(data.pop(key))
@@ -618,8 +620,6 @@ class TwinConfig:
         # flat keys of earlier versions
         if data.get("drag") in ("fluid", "medium"):
             data["drag"] = None
-        if isinstance(data.get("fluid"), dict):
-            data["fluid"] = Fluid(**data["fluid"])
         if isinstance(data.get("hysteresis_params"), dict):
             data["hysteresis_params"] = HysteresisParams.from_dict(data["hysteresis_params"])
         return cls(**kw, **data)
