@@ -227,27 +227,43 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
     inv_dh = np.empty(npl)
     for i in range(npl):
         inv_dh[i] = 1.0 / par.hall_gain[i]
+    # the per-pole fields as plain arrays (views of the state; one lookup each)
+    currents = st.currents
+    setpoint = st.setpoint
+    integral = st.pi_integral
+    flux = st.flux
+    emf = st.emf
+    hall_f = st.hall_filtered
+    hall_v = st.hall_voltage
+    flux_sum = st.flux_sum
+    kp = par.kp
+    ki = par.ki
+    offset = par.hall_offset
+    dac = par.dac_step
+    wave_on = par.wave != 0
+    hall_on = par.hall_drive != 0
+    hyst_on = par.hysteresis != 0
     acc = 0
     for j in range(n_steps):
         # --- drive and amplifiers
         for i in range(npl):
-            if par.wave != 0:
-                icmd = el.quantize(wave[j, i], par.dac_step)
+            if wave_on:
+                icmd = el.quantize(wave[j, i], dac)
                 if icmd > lim:
                     icmd = lim
                 elif icmd < -lim:
                     icmd = -lim
-            elif par.hall_drive != 0:
-                err = st.setpoint[i] - st.hall_voltage[i]
-                u, xi = el.pi_step(err, st.pi_integral[i], par.kp[i], par.ki[i], dt, lim)
-                st.pi_integral[i] = xi
-                icmd = el.quantize(u, par.dac_step)
+            elif hall_on:
+                err = setpoint[i] - hall_v[i]
+                u, xi = el.pi_step(err, integral[i], kp[i], ki[i], dt, lim)
+                integral[i] = xi
+                icmd = el.quantize(u, dac)
             else:
-                icmd = st.setpoint[i]
-            st.currents[i] += a_amp * (icmd - st.currents[i])
-            cur[i] = st.currents[i]
+                icmd = setpoint[i]
+            currents[i] += a_amp * (icmd - currents[i])
+            cur[i] = currents[i]
         # --- pole magnetics
-        if par.hysteresis != 0:
+        if hyst_on:
             magnetics_step(mstate, mparams, cur, dt, fnew)
         else:
             for i in range(npl):
@@ -258,11 +274,11 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
         # --- coils, Hall sensors
         ph = st.hall_row
         for i in range(npl):
-            st.emf[i] = emf_gain * (fnew[i] - st.flux[i])
-            st.flux[i] = fnew[i]
-            st.hall_filtered[i] += a_h * (fnew[i] * inv_dh[i] - st.hall_filtered[i])
-            st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] + hsig * halln[ph, i]
-            st.flux_sum[i] += fnew[i]
+            emf[i] = emf_gain * (fnew[i] - flux[i])
+            flux[i] = fnew[i]
+            hall_f[i] += a_h * (fnew[i] * inv_dh[i] - hall_f[i])
+            hall_v[i] = hall_f[i] + offset[i] + hsig * halln[ph, i]
+            flux_sum[i] += fnew[i]
         st.hall_row = ph + 1
         st.inner_steps += 1
         st.frame_pos += 1
@@ -276,8 +292,8 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
             acc = 0
             inv_k = 1.0 / k
             for i in range(npl):
-                fbar[i] = st.flux_sum[i] * inv_k
-                st.flux_sum[i] = 0.0
+                fbar[i] = flux_sum[i] * inv_k
+                flux_sum[i] = 0.0
             _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring,
                         ring_ok, camn, dropu, pa, bb, ff, fc)
             if st.status != 0:

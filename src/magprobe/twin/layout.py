@@ -127,8 +127,60 @@ def new_table(dtype: np.dtype) -> np.ndarray:
 
 
 def record(table: np.ndarray) -> np.record:
-    """Row 0 of ``table`` with attribute access (a view: writes go to the table)."""
+    """Row 0 of ``table`` as a numpy record (attribute access; slow, for interpreted code
+    that must see exactly what the kernel sees)."""
     return table.view(np.recarray)[0]
+
+
+def flat_slices(dtype: np.dtype) -> dict[str, slice]:
+    """Where each field lies in ``table.view(np.float64)`` (every field is 8 bytes wide):
+    name -> slice (int fields read as raw bits there; use them only for float fields)."""
+    out = {}
+    for name in dtype.names:
+        sub, offset = dtype.fields[name][:2]
+        out[name] = slice(offset // 8, offset // 8 + max(1, sub.itemsize // 8))
+    return out
+
+
+_VIEW_CLASSES: dict = {}
+
+
+def _view_class(dtype: np.dtype) -> type:
+    cls = _VIEW_CLASSES.get(dtype)
+    if cls is not None:
+        return cls
+    ns = {"__slots__": ("_cols",), "__doc__": "Named fields of row 0 of a twin table."}
+    for name in dtype.names:
+        if dtype[name].shape == ():
+            def get(self, _n=name):
+                return self._cols[_n][0]
+
+            def put(self, value, _n=name):
+                self._cols[_n][0] = value
+            ns[name] = property(get, put)
+        else:
+            ns[name] = property(lambda self, _n=name: self._cols[_n])
+    ns["__getitem__"] = lambda self, i: self
+    cls = type("TableView", (), ns)
+    _VIEW_CLASSES[dtype] = cls
+    return cls
+
+
+def view(table: np.ndarray):
+    """Fast attribute access to row 0 of ``table`` from Python.
+
+    Array fields are ndarray views of the row (writes go to the table); scalar fields
+    read and write row 0.  ``view(t)[0]`` is the view itself, so interpreted kernel code
+    (``st = state[0]``) can run on it.
+    """
+    cls = _view_class(table.dtype)
+    obj = cls.__new__(cls)
+    cols = {}
+    for name in table.dtype.names:
+        col = table[name]
+        cols[name] = col if table.dtype[name].shape == () else col[0]
+    obj._cols = cols
+    return obj
 
 
 def new_state(n_poles: int) -> np.ndarray:

@@ -28,7 +28,7 @@ from . import electronics as el
 from .config import TwinConfig
 from .dynamics import evaluate_drag_schedule, pack_external_force
 from .kernel import advance_kernel
-from .layout import STATUS_LEFT_REGION, new_params, new_state, record
+from .layout import STATUS_LEFT_REGION, flat_slices, new_params, new_state, view
 from .magnetics import PoleMagnetics, degauss_pattern, degauss_waveform
 from .streams import RandomStreams
 
@@ -113,10 +113,12 @@ class Twin:
 
         self._state = new_state(n)
         self._params = new_params(n)
+        self._flat = self._state.view(np.float64)       # for one-copy snapshots
+        self._slices = flat_slices(self._state.dtype)
         self._state_arg = self._state        # what the kernel gets (see ReferencePlant)
         self._params_arg = self._params
-        st = self._st = record(self._state)
-        par = self._par = record(self._params)
+        st = self._st = view(self._state)
+        par = self._par = view(self._params)
         st.position[:] = p0
         st.last_position[:] = p0
         st.hall_voltage[:] = cfg.hall_offsets
@@ -125,8 +127,10 @@ class Twin:
         par.dt = dt
         par.tau_amplifier = 1.0 / (2 * np.pi * cfg.amplifier_bandwidth)
         par.tau_hall = 1.0 / (2 * np.pi * cfg.hall_bandwidth)
-        par.current_limit = cfg.amplifier_limit
-        par.dac_step = el.dac_step(cfg.amplifier_limit, cfg.dac_bits)
+        self._limit = float(cfg.amplifier_limit)
+        self._dac_step = el.dac_step(cfg.amplifier_limit, cfg.dac_bits)
+        par.current_limit = self._limit
+        par.dac_step = self._dac_step
         par.kt = BOLTZMANN * cfg.temperature
         par.coil_turns = cfg.measurement_coil_turns
         par.saturation_moment = bead.saturation_moment
@@ -134,6 +138,7 @@ class Twin:
         par.susceptibility = bead.susceptibility
         par.camera_sigma[:] = cfg.camera_noise
         par.drop_probability = cfg.frame_drop_probability
+        self._drops_on = cfg.frame_drop_probability > 0
         par.hall_sigma = cfg.hall_noise
         par.hall_gain[:] = act.hall_gains
         par.hall_offset[:] = cfg.hall_offsets
@@ -284,10 +289,10 @@ class Twin:
             u = as_array(u, "u", shape=(n,))            # raises with the standard message
         st = self._st
         if self._drive == "current":
-            lim = self._par.current_limit
-            if self._par.dac_step > 0:
-                u = el.quantize_array(u, self._par.dac_step)
-            np.clip(u, -lim, lim, out=u)
+            lim = self._limit
+            if self._dac_step > 0:
+                u = el.quantize_array(u, self._dac_step)
+            np.minimum(np.maximum(u, -lim, out=u), lim, out=u)     # = np.clip, faster
             st.flux_setpoint[:] = self._tmat @ u
         st.setpoint[:] = u
 
@@ -374,10 +379,10 @@ class Twin:
         pieces = c1 - c0 + (0 if (r1 == 0 or r1 % bsz == 0) else 1)
         frames = n1 // m - n0 // m
         hall_rows = pieces if self._fast else k
-        drops = frames if self._par.drop_probability > 0 else 0
+        drops = frames if self._drops_on else 0
         rs = self._streams
         th, hl, cm, dr = rs.thermal, rs.hall, rs.camera, rs.drops
-        rs.reserve(thermal=pieces, hall=hall_rows, camera=frames, drops=drops)
+        rs.reserve(pieces, hall_rows, frames, drops)
         st.thermal_row = th.ptr
         st.hall_row = hl.ptr
         st.camera_row = cm.ptr
@@ -448,13 +453,15 @@ class Twin:
         st = self._st
         nfr = int(st.frames)
         pos, ok = cam.delivered(nfr, self._delay, self._ring, self._ring_ok, self._p0)
+        f = self._flat.copy()                  # one snapshot; the fields are views of it
+        o = self._slices
         return Measurement(
             t=int(st.inner_steps) * self._dt, frame_index=nfr,
             flags=0 if ok else int(Flags.FRAME_DROPPED),
-            position=pos, hall_voltages=st.hall_voltage.copy(), currents=st.currents.copy(),
-            emf=st.emf.copy(),
-            truth=Truth(position=st.position.copy(), flux=st.flux.copy(),
-                        force=st.force_last.copy()))
+            position=pos, hall_voltages=f[o["hall_voltage"]], currents=f[o["currents"]],
+            emf=f[o["emf"]],
+            truth=Truth(position=f[o["position"]], flux=f[o["flux"]],
+                        force=f[o["force_last"]]))
 
     def degauss(self, **kwargs) -> None:
         """Decaying alternating currents through the amplifiers, then zero set-points.

@@ -12,7 +12,6 @@ from __future__ import annotations
 import types
 
 import numba
-import numpy as np
 from numba.core.registry import CPUDispatcher
 
 from .kernel import advance_kernel
@@ -50,9 +49,9 @@ class ReferencePlant(Twin):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._kernel = pure_python(advance_kernel)
-        # interpreted code reads row 0 of the tables by attribute: pass recarray views
-        self._state_arg = self._state.view(np.recarray)
-        self._params_arg = self._params.view(np.recarray)
+        # interpreted code reads row 0 of the tables by attribute: pass the named views
+        self._state_arg = self._st
+        self._params_arg = self._par
 
 
 __all__ = ["ReferencePlant", "pure_python", "numba"]

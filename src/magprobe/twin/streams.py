@@ -89,7 +89,12 @@ class RandomStreams:
 
     def reserve(self, thermal: int, hall: int, camera: int, drops: int) -> None:
         """Make the given numbers of unread rows available in each stream."""
-        for s, k in ((self.thermal, thermal), (self.hall, hall), (self.camera, camera),
-                     (self.drops, drops)):
-            if s.ptr + k > s.size:
-                s.ensure(k)
+        th, hl, cm, dr = self.thermal, self.hall, self.camera, self.drops
+        if th.ptr + thermal > th.size:
+            th.ensure(thermal)
+        if hl.ptr + hall > hl.size:
+            hl.ensure(hall)
+        if cm.ptr + camera > cm.size:
+            cm.ensure(camera)
+        if dr.ptr + drops > dr.size:
+            dr.ensure(drops)
