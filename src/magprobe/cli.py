@@ -39,7 +39,10 @@ def cmd_summary(args):
 def cmd_run(args):
     from .experiments.pipeline import STAGES, run_all
     if args.config is not None:
-        _load_actuator(args.config)                 # validate before any work
+        n = _load_actuator(args.config).n_poles     # validate before any work
+        if n != 6:
+            raise CLIError(f"--config: the seed's experiments need a six-pole actuator, got "
+                           f"{n} poles; use `magprobe simulate --config` for other actuators")
     stages = None
     if args.stages:
         stages = [s.strip() for s in args.stages.split(",") if s.strip()]
@@ -68,7 +71,7 @@ def cmd_simulate(args):
 
     from .control import trajectories as tj
     from .control.controllers import PController, stability_limit
-    from .control.loop import run_loop
+    from .control.loop import loop_fields, run_loop
     from .experiments.common import config_attrs, controller_model, make_allocator, maybe_log
     from .twin import Twin, TwinConfig
     cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
@@ -77,12 +80,23 @@ def cmd_simulate(args):
             cfg = TwinConfig.load(args.twin_config)
         except (ValueError, TypeError, OSError) as exc:
             raise CLIError(f"--twin-config: {exc}") from exc
+    act = None
+    if args.config:                     # any number of poles: the twin's and the model's
+        act = _load_actuator(args.config)
+        try:
+            cfg = cfg.replace(actuator=act)
+        except (ValueError, TypeError) as exc:
+            raise CLIError(f"--config: {exc}") from exc
     if args.duration <= 0:
         raise CLIError(f"--duration: expected a positive number of seconds, got {args.duration}")
     plant = Twin(cfg, seed=args.seed)
     kp = args.kp_fraction * stability_limit(cfg.true_drag, plant.effective_loop_delay())
     inputs = "hall" if args.drive == "hall" else "current"
-    model = controller_model(inputs=inputs)
+    model = controller_model(act, inputs=inputs)
+    try:
+        allocator = make_allocator(args.allocator, model)
+    except ValueError as exc:
+        raise CLIError(f"--allocator: {exc}") from exc
     if args.drive == "hall":
         plant.set_drive("hall")
     if args.trajectory == "hold":
@@ -97,14 +111,16 @@ def cmd_simulate(args):
     out = out.with_suffix(".h5")
     attrs = config_attrs(cfg, experiment="simulate", kp=kp, drive=args.drive,
                          trajectory=args.trajectory, allocator=args.allocator)
-    with maybe_log(out.parent, out.stem, attrs, args.seed) as log:
-        res = run_loop(plant, PController(kp), make_allocator(args.allocator, model), traj,
+    with maybe_log(out.parent, out.stem, attrs, args.seed,
+                   fields=loop_fields(model.n_poles, ())) as log:
+        res = run_loop(plant, PController(kp), allocator, traj,
                        args.duration, log=log, progress=True, desc="simulate",
                        max_input=model.input_limit)
-    std = res.error_std(min(0.5, args.duration / 2)) * 1e9
-    print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std "
-          f"{np.round(std, 2).tolist()} nm" + (f"; stopped: {res.stop_reason}"
-                                               if res.stopped else ""))
+    skip = min(0.5, args.duration / 2)
+    std = (f"{np.round(res.error_std(skip) * 1e9, 2).tolist()} nm"
+           if np.count_nonzero(res.window(skip, None)) > 1 else "n/a (too few samples)")
+    print(f"wrote {out} ({len(res)} samples at {res.rate:.0f} Hz); error std {std}"
+          + (f"; stopped: {res.stop_reason}" if res.stopped else ""))
     return 0
 
 
@@ -173,6 +189,9 @@ def build_parser():
     s.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
                    help="camera preset, Hz (default 1606)")
     s.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
+    s.add_argument("--config", metavar="ACTUATOR.toml",
+                   help="actuator (TOML, any number of poles) for the twin and the controller's "
+                        "model; replaces the twin configuration's actuator")
     s.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     s.add_argument("--kp-fraction", type=float, default=0.48,
                    help="K_p as a fraction of the stability limit πγ/(2τ_D) (default 0.48)")
