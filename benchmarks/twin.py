@@ -6,7 +6,9 @@
 Each is compared with the same model run as plain Python in the same process
 (``magprobe.twin.reference.ReferencePlant``: every compiled kernel replaced by its
 interpreted source).  Also reported: the per-frame Python loop a controller runs
-(``measure`` + ``apply`` + ``advance`` each camera period).
+(``measure`` + ``apply`` + ``advance`` each camera period), and the same two twins
+for the 8-pole octupole (``Actuator.octupole()``), as a ratio to the hexapole's
+compiled rate measured in the same run.
 
 Usage: python benchmarks/twin.py [--quick]   (prints JSON)
 """
@@ -21,6 +23,7 @@ import time
 
 import numpy as np
 
+from magprobe.actuator import Actuator
 from magprobe.twin import SpringForce, Twin, TwinConfig
 from magprobe.twin.reference import ReferencePlant
 
@@ -30,7 +33,7 @@ U = np.array([0.10, -0.05, 0.08, -0.02, 0.06, -0.12])   # A, a typical trapping 
 def _setup(cls, cfg):
     plant = cls(cfg, seed=1)
     plant.set_external_force(SpringForce(1e-6))           # keep the bead near the centre
-    plant.apply(U)
+    plant.apply(np.resize(U, plant.n_poles))
     return plant
 
 
@@ -56,10 +59,11 @@ def _rate(cls, cfg, sim_seconds, repeats=5):
 def _loop_rate(cfg, frames):
     plant = _setup(Twin, cfg)
     plant.step()
+    u = np.resize(U, plant.n_poles)
     t0 = time.perf_counter()
     for _ in range(frames):
         m = plant.measure()
-        plant.apply(U + 0.0 * m.position[0])
+        plant.apply(u + 0.0 * m.position[0])
         plant.advance(plant.camera_period)
     return frames * plant.camera_period / (time.perf_counter() - t0)
 
@@ -88,6 +92,16 @@ def main(argv=None):
             "baseline_value": reference, "ratio_vs_baseline": compiled / reference,
             "target": target, "meets_target": bool(compiled >= target),
         }
+    for name, cfg, sim_c in (("octupole_camera_rate", fast, 2.0 if q else 20.0),
+                             ("octupole_full_inner_loop", full, 0.1 if q else 1.0)):
+        hexa = out["camera_rate_no_hysteresis" if cfg is fast else "full_inner_loop_hysteresis"]
+        octo = cfg.replace(actuator=Actuator.octupole())
+        _, _, cpu = _rate(Twin, octo, sim_c)
+        out[name] = {"n_poles": 8, "mode": octo.mode, "hysteresis": octo.hysteresis,
+                     "simulated_s": sim_c, "compiled_per_cpu_s": cpu,
+                     "baseline": "the hexapole twin (compiled, same run, per CPU s)",
+                     "baseline_value": hexa["compiled_per_cpu_s"],
+                     "ratio_vs_baseline": cpu / hexa["compiled_per_cpu_s"]}
     out["controller_loop_per_frame"] = {
         "note": "measure()+apply()+advance(T) from Python each frame",
         "fast": _loop_rate(fast, 300 if q else 3000),
