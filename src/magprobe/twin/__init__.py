@@ -17,6 +17,10 @@ schedules), ``electronics`` (amplifier, Hall sensors, PI), ``camera``, ``magneti
 (pole hysteresis), ``layout`` (the named state and parameter tables), ``kernel`` (the
 compiled multi-rate loop), ``streams`` (the random streams), ``plant`` (the
 :class:`Twin` wrapper), ``reference`` (the same model as plain Python).
+
+"Long 2016" in the twin's docstrings is F. Long, *Three-Dimensional Motion Control
+and Dynamic Force Sensing of a Magnetically Propelled Micro Particle Using a Hexapole
+Magnetic Actuator*, PhD dissertation, The Ohio State University, 2016.
 """
 
 from ..plant import Measurement

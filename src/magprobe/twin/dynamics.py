@@ -1,6 +1,6 @@
 """Bead dynamics: exact overdamped Langevin steps, drag schedules, external forces.
 
-Per axis of the camera frame {m} the bead obeys (PHYSICS.md §7)
+Per axis of the camera frame {m} the bead obeys (Long 2016, Eq. 2.18 and Ch. 5)
 
     γ ṗ = F_MT + F_E + F_T,   F_T white with one-sided PSD 4 k_B T γ.
 

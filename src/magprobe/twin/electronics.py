@@ -1,4 +1,4 @@
-"""Amplifiers, Hall sensors, measurement coils and the Hall-drive PI (PHYSICS.md §3, §9).
+"""Amplifiers, Hall sensors, measurement coils and the Hall-drive PI (Long 2016, Ch. 4).
 
 * Current amplifier: first order with bandwidth f_a (τ_a = 1/2πf_a) from the held
   set-point, saturated at ±I_amp (the set-point is clipped), optional DAC

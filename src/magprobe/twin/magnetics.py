@@ -1,6 +1,7 @@
-"""Pole magnetics of the hexapole twin: coupled poles, rate-dependent hysteresis, degauss.
+"""Pole magnetics of the twin: coupled poles, rate-dependent hysteresis, degauss (any n).
 
-PHYSICS.md §3 and §9.  The linear (nominal) model is Hopkinson's law
+Long 2016, Ch. 2 (Hopkinson's law, the flux distribution matrix) and Ch. 4.3–4.5
+(hysteresis, remanence, the Hall inner loop).  The linear (nominal) model is Hopkinson's law
 Φ_lin = T_I I with T_I = (N_c/ℜ_a) K_I (``Actuator.current_to_flux``).  Soft iron adds
 hysteresis, remanence and an eddy-current lag; the twin models each pole as
 
