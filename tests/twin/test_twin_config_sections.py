@@ -45,7 +45,8 @@ def test_flat_keywords_build_the_same_sections():
                         fluid=FluidConfig(drag=None, medium=Fluid.glycerol(),
                                           temperature=300.0),
                         surface=SurfaceConfig(height=5e-6))
-    assert flat.to_dict() == nested.to_dict()
+    assert flat == nested and flat.camera == nested.camera
+    assert flat != flat.replace(dac_bits=10)
     assert flat.camera.rate == flat.camera_rate == 200.0
     assert flat.amplifier.dac_bits == flat.dac_bits == 12
     np.testing.assert_array_equal(flat.true_drag, Fluid.glycerol().drag(flat.bead.radius, 5e-6))
@@ -81,13 +82,13 @@ def test_nested_toml_round_trip_gives_the_same_twin(tmp_path):
                         "fluid", "surface", "actuator"}
     assert raw["bead"]["magnetization"] == "linear" and raw["fluid"]["drag"] == "medium"
     back = TwinConfig.load(path)
-    assert back.to_dict() == cfg.to_dict()
+    assert back == cfg
     assert back.hysteresis_params == hp and back.magnetization == "linear"
     np.testing.assert_array_equal(_measurements(back, 5), _measurements(cfg, 5))
     # an octupole round trip keeps its eight offsets
     octo = TwinConfig.seed_1606(mode="fast", actuator=Actuator.octupole())
     back8 = TwinConfig.load(octo.save(tmp_path / "octo.toml"))
-    assert back8.n_poles == 8 and back8.to_dict() == octo.to_dict()
+    assert back8.n_poles == 8 and back8 == octo
 
 
 def test_flat_dict_of_earlier_versions_still_loads():

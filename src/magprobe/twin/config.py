@@ -87,7 +87,13 @@ def _plain(v):
 
 
 class _Section:
-    """Shared TOML helpers of the sections (plain fields; None fields left out)."""
+    """Shared TOML helpers of the sections (plain fields; None fields left out); two
+    sections are equal when their plain data are."""
+
+    def __eq__(self, other):
+        return type(other) is type(self) and self.to_dict() == other.to_dict()
+
+    __hash__ = None
 
     def to_dict(self) -> dict:
         return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
@@ -105,7 +111,7 @@ class _Section:
         return cls(**data)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SimulationConfig(_Section):
     """How the twin is stepped.
 
@@ -143,7 +149,7 @@ class SimulationConfig(_Section):
             _set(self, "fast_substeps", as_int(self.fast_substeps, "fast_substeps", minimum=1))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CameraConfig(_Section):
     """The camera / tracker.
 
@@ -189,7 +195,7 @@ class CameraConfig(_Section):
         _set(self, "drop_probability", p)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class AmplifierConfig(_Section):
     """The current amplifiers (first order, saturating, optional DAC).
 
@@ -216,7 +222,7 @@ class AmplifierConfig(_Section):
             _set(self, "dac_bits", as_int(self.dac_bits, "dac_bits", minimum=2))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HallConfig(_Section):
     """The Hall sensors and the Hall-drive inner loop.
 
@@ -250,7 +256,7 @@ class HallConfig(_Section):
         _set(self, "rise_time", as_positive(self.rise_time, "hall_rise_time"))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MagneticsConfig(_Section):
     """The pole magnetics and the measurement coils.
 
@@ -295,7 +301,7 @@ class MagneticsConfig(_Section):
         return super().from_dict(data)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FluidConfig(_Section):
     """The medium: drag and temperature.
 
@@ -342,7 +348,7 @@ class FluidConfig(_Section):
         return super().from_dict(data)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SurfaceConfig(_Section):
     """The cover glass below the bead.
 
@@ -394,7 +400,7 @@ def _flat_property(name):
     return property(get)
 
 
-@dataclass(frozen=True, init=False)
+@dataclass(frozen=True, init=False, eq=False)
 class TwinConfig:
     """All parameters of the digital twin (SI units), in sections.
 
@@ -510,6 +516,12 @@ class TwinConfig:
             raise ValueError(f"height: expected a centre height above the glass > bead "
                              f"radius ({self.bead.radius} m), got {h} m")
         return out
+
+    def __eq__(self, other):
+        """Equal when every section, the actuator and the bead hold the same data."""
+        return isinstance(other, TwinConfig) and self.to_dict() == other.to_dict()
+
+    __hash__ = None
 
     # ------------------------------------------------------------------ presets
     @classmethod
