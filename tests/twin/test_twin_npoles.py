@@ -7,6 +7,7 @@ import pytest
 from magprobe.actuator import Actuator
 from magprobe.allocation import OptimalAllocator
 from magprobe.bead import Bead
+from magprobe.calibration.psd import closed_loop_variance
 from magprobe.control.controllers import PController, stability_limit
 from magprobe.control.loop import run_loop
 from magprobe.force import ForceModel
@@ -20,21 +21,24 @@ P0 = np.array([1.5e-6, -1.0e-6, 0.8e-6])     # m {m}, start away from the set-po
 def test_octupole_twin_traps_a_bead_under_the_loop(mode):
     """8 poles: the exact allocator on the nominal octupole model pulls the bead from
     1.9 µm away to the centre and holds it there, in both twin modes (hysteresis on in
-    full mode)."""
+    full mode), with the Brownian spread of a delayed P loop (Eq. 3.8 integrated)."""
     act = Actuator.octupole()
     cfg = TwinConfig.seed_1606(mode=mode, actuator=act, hysteresis=mode == "full")
     plant = Twin(cfg, seed=5, initial_position=P0)
     assert plant.n_poles == 8 and plant.measure().hall_voltages.shape == (8,)
     model = ForceModel(act, Bead.m450(), magnetization="linear", frame="measurement")
-    kp = 0.3 * stability_limit(cfg.true_drag, plant.effective_loop_delay())
+    delay = plant.effective_loop_delay()
+    kp = 0.3 * stability_limit(cfg.true_drag, delay)
     res = run_loop(plant, PController(kp), OptimalAllocator(model).tracker(), np.zeros(3),
-                   0.25, max_input=model.input_limit)
+                   0.5, max_input=model.input_limit)
     assert not res.stopped, res.stop_reason
     assert res.currents.shape[1] == 8
     late = res.true_position[res.window(0.15)]
-    # the open-loop bead would stay near P0 (no spring); the loop brings it within 0.2 µm
-    assert np.all(np.abs(late.mean(axis=0)) < 0.2e-6), late.mean(axis=0)
-    assert np.all(late.std(axis=0) < 0.2e-6)
+    # without the loop the bead would stay near P0 (no spring): it is at the centre now
+    assert np.all(np.abs(late.mean(axis=0)) < 30e-9), late.mean(axis=0)
+    theory = np.sqrt(closed_loop_variance(kp, cfg.true_drag, delay, cfg.temperature))
+    ratio = late.std(axis=0) / theory            # measured 0.91–1.00 (seed 5)
+    assert np.all((ratio > 0.7) & (ratio < 1.4)), ratio
 
 
 def test_flux_to_current_pseudo_inverse_for_the_nominal_matrix():
