@@ -126,12 +126,6 @@ def new_table(dtype: np.dtype) -> np.ndarray:
     return np.zeros(1, dtype=dtype)
 
 
-def record(table: np.ndarray) -> np.record:
-    """Row 0 of ``table`` as a numpy record (attribute access; slow, for interpreted code
-    that must see exactly what the kernel sees)."""
-    return table.view(np.recarray)[0]
-
-
 def flat_slices(dtype: np.dtype) -> dict[str, slice]:
     """Where each field lies in ``table.view(np.float64)`` (every field is 8 bytes wide):
     name -> slice (int fields read as raw bits there; use them only for float fields)."""
