@@ -147,7 +147,7 @@ def _view_class(dtype: np.dtype) -> type:
     for name in dtype.names:
         if dtype[name].shape == ():
             def get(self, _n=name):
-                return self._cols[_n][0]
+                return self._cols[_n].item()         # a Python float / int (fast to use)
 
             def put(self, value, _n=name):
                 self._cols[_n][0] = value
@@ -164,8 +164,8 @@ def view(table: np.ndarray):
     """Fast attribute access to row 0 of ``table`` from Python.
 
     Array fields are ndarray views of the row (writes go to the table); scalar fields
-    read and write row 0.  ``view(t)[0]`` is the view itself, so interpreted kernel code
-    (``st = state[0]``) can run on it.
+    read (as Python numbers) and write row 0.  ``view(t)[0]`` is the view itself, so
+    interpreted kernel code (``st = state[0]``) can run on it.
     """
     cls = _view_class(table.dtype)
     obj = cls.__new__(cls)

@@ -361,7 +361,7 @@ class Twin:
         fc = self._frame_chunk
         done = 0
         while done < n:
-            n0 = int(self._st.inner_steps)
+            n0 = self._st.inner_steps
             k = min(n - done, (n0 // fc + 1) * fc - n0)
             self._run_chunk(n0, k, None if wave is None else wave[done:done + k])
             done += k
@@ -410,15 +410,13 @@ class Twin:
                      self._ring, self._ring_ok, wave_arr)
         if wave is not None:
             self._par.wave = 0
-        if (st.thermal_row - th.ptr != pieces or st.hall_row - hl.ptr != hall_rows
-                or st.camera_row - cm.ptr != frames or st.drop_row - dr.ptr != drops) \
-                and not st.status:      # pragma: no cover - an internal consistency check
+        pt, ph, pc, pd, status = (st.thermal_row, st.hall_row, st.camera_row, st.drop_row,
+                                  st.status)
+        if (pt - th.ptr != pieces or ph - hl.ptr != hall_rows or pc - cm.ptr != frames
+                or pd - dr.ptr != drops) and not status:  # pragma: no cover - a twin bug
             raise RuntimeError("Twin: random-stream bookkeeping mismatch (a twin bug)")
-        th.ptr = int(st.thermal_row)
-        hl.ptr = int(st.hall_row)
-        cm.ptr = int(st.camera_row)
-        dr.ptr = int(st.drop_row)
-        if st.status:
+        th.ptr, hl.ptr, cm.ptr, dr.ptr = pt, ph, pc, pd
+        if status:
             self._raise_status()
 
     def _raise_status(self):
