@@ -1,11 +1,12 @@
-"""The actuator description: poles, charges, bias, flux matrix, Hall gains, frames, limits.
+"""The actuator description: poles, charges, bias, flux matrix, Hall gains, frames, limits
+(docs/physics.md §1–3).
 
 An actuator has ``n_poles`` poles (n ≥ 2); every array is shaped by n.  Three presets:
 
-* :meth:`Actuator.hexapole` — the seed's six poles along ±x, ±y, ±z (Rodríguez, "Three-
-  dimensional motion control and dynamic force sensing of a magnetically propelled
-  micro particle using a hexapole magnetic actuator", Ohio State University, 2016,
-  ch. 2 and 4);
+* :meth:`Actuator.hexapole` — the six poles along ±x, ±y, ±z of F. Long, "Three-
+  Dimensional Motion Control and Dynamic Force Sensing of a Magnetically Propelled
+  Micro Particle Using a Hexapole Magnetic Actuator", PhD dissertation, The Ohio State
+  University, 2016, ch. 2 (geometry, point charges, K_I) and ch. 4 (Hall sensing);
 * :meth:`Actuator.octupole` — eight poles at the cube corners ρ(±1, ±1, ±1)/√3;
 * :meth:`Actuator.quadrupole` — four poles in the x–y plane (±x, ±y): a planar
   actuator that cannot push along z at the centre.
@@ -48,7 +49,7 @@ QUADRUPOLE_DIRECTIONS = HEXAPOLE_DIRECTIONS[:4].copy()
 #: hexapole's defaults, about 2 V on a sensor at the 3 A current limit.
 UNIFORM_HALL_GAIN = 1.50e-7
 
-#: Yoke ring order (1-based pole numbers) read off the measured coupling (PHYSICS.md §1).
+#: Yoke ring order (1-based pole numbers) read off the measured coupling (docs/physics.md §1).
 RING_ORDER = (1, 4, 6, 2, 3, 5)
 #: Lower (1, 3, 6) and upper (2, 4, 5) poles, 1-based.
 LOWER_POLES = (1, 3, 6)

@@ -3,7 +3,10 @@
     magprobe run        the seed's experiments on the digital twin -> magprobe-report/
     magprobe simulate   one closed-loop run on the twin -> an HDF5 run log
     magprobe psd LOG    fit the position PSD of a recorded run (HDF5 or CSV)
+    magprobe estimate LOG  external force and drag of a recorded run (joint Kalman)
     magprobe summary    field and force at the centre per unit coil current
+    magprobe sweep SPEC a built-in study over a grid (serial or Dask) -> a store
+    magprobe calibrate  fit a force model to recorded steered runs -> cal.toml
 """
 
 from __future__ import annotations
@@ -27,6 +30,17 @@ def _load_actuator(path):
         return Actuator.load(path)
     except (ValueError, TypeError) as exc:
         raise CLIError(f"--config: {exc}") from exc
+
+
+def _read_log(path):
+    """A run log (HDF5 or CSV) → RunData, or a one-line CLIError."""
+    from .io import RunLog, load_csv
+    if not path.is_file():
+        raise CLIError(f"LOG: no such file: {path}")
+    try:
+        return load_csv(path) if path.suffix.lower() == ".csv" else RunLog.load(path)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
 
 
 def cmd_summary(args):
@@ -128,14 +142,8 @@ def cmd_psd(args):
     import numpy as np
 
     from .calibration import fit_position_psd
-    from .io import RunLog, load_csv
     path = Path(args.log)
-    if not path.is_file():
-        raise CLIError(f"LOG: no such file: {path}")
-    try:
-        data = load_csv(path) if path.suffix.lower() == ".csv" else RunLog.load(path)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CLIError(f"LOG: cannot read {path}: {exc}") from exc
+    data = _read_log(path)
     if "position_measured" not in data:
         raise CLIError(f"LOG: {path} has no 'position_measured' field")
     t = np.asarray(data["time"], dtype=float)
@@ -164,6 +172,162 @@ def cmd_psd(args):
         fit.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
         print(f"wrote {args.plot}")
     return 0
+
+
+# ---------------------------------------------------------------------------- calibrate
+CALIBRATE_EPILOG = """\
+input files (one or more; all SI units):
+  run logs written by magprobe (.h5, or their CSV form): fields time,
+    position_measured, current_actual, hall_voltage (Hall models), flags
+  plain CSV with exactly these columns (header line; '#' lines are comments):
+    time_s, x_m, y_m, z_m, I1_A, ..., In_A [, VH1_V, ..., VHn_V] [, temperature_K]
+    time in s (uniform step), bead position in m in the camera frame, coil
+    currents in A, Hall voltages in V (needed by the hall models), temperature in
+    K; n = the actuator's pole count (6).  NaN runs longer than 10 samples,
+    non-monotonic time, missing columns or a wrong pole count are refused.
+
+models: current-nominal, current-measured, current-scaled (per-axis gains [+ c]),
+  current-parametric (K_I levels + bias), hall (gain, d_H, bias),
+  hall-langevin (gain, a, d_H, bias).  The force is drag x velocity, both sides
+  low-passed with the same first-order filter (tau, default 0.05 s).
+"""
+
+
+def cmd_calibrate(args):
+    from .calibration import Calibration, fit_force_model
+    from .io import read_recording
+    recs = []
+    for f in args.files:
+        try:
+            recs.append(read_recording(f))
+        except (OSError, ValueError, TypeError) as exc:
+            raise CLIError(f"FILE: {exc}") from exc
+    if len(args.drag) not in (1, 3):
+        raise CLIError(f"--drag: expected 1 or 3 values (N·s/m), got {len(args.drag)}")
+    if args.hall_offsets is not None and len(args.hall_offsets) != 6:
+        raise CLIError(f"--hall-offsets: expected 6 values (V), got {len(args.hall_offsets)}")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".toml", ".json"):
+        raise CLIError(f"--out: expected a .toml or .json file name, got {out}")
+    if not out.parent.is_dir():
+        raise CLIError(f"--out: folder {out.parent} does not exist")
+    act = _load_actuator(args.config)
+    drag = args.drag[0] if len(args.drag) == 1 else args.drag
+    try:
+        fit = fit_force_model(recs, args.model, drag=drag, actuator=act, tau=args.tau,
+                              delay=args.measurement_delay, hall_offsets=args.hall_offsets)
+        cal = Calibration.from_fit(fit, loop_delay=args.loop_delay, seed=args.seed,
+                                   sources=[str(f) for f in args.files])
+    except (ValueError, TypeError) as exc:
+        raise CLIError(f"calibrate: {exc}") from exc
+    print(fit.report())
+    cal.save(out)
+    print(f"wrote {out}")
+    if args.json:
+        fit.to_json(args.json)
+        print(f"wrote {args.json}")
+    if args.plot:
+        fit.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def cmd_estimate(args):
+    import numpy as np
+
+    from .estimation import delay_samples, estimate_force_and_drag
+    path = Path(args.log)
+    data = _read_log(path)
+    if "position_measured" not in data or len(data) < 256:
+        raise CLIError(f"LOG: {path} needs a 'position_measured' field and >= 256 samples")
+    t = np.asarray(data["time"], dtype=float)
+    rate = args.rate or 1.0 / float(np.median(np.diff(t)))
+    delay, drag = args.delay, args.drag
+    if delay is None or drag is None:          # from a PSD fit of the same positions
+        from .calibration import fit_position_psd
+        x = np.asarray(data["position_measured"], dtype=float)
+        try:
+            fit = fit_position_psd(x[t >= t[0] + 0.5], rate, temperature=args.temperature)
+        except ValueError as exc:
+            raise CLIError(f"estimate: PSD fit for the delay/drag failed ({exc}); give "
+                           f"--delay and --drag") from exc
+        if delay is None:
+            delay = delay_samples(float(np.mean(fit.delay.value)), rate)
+        if drag is None:
+            drag = np.atleast_1d(fit.drag.value)
+        print(f"from the PSD fit: delay {delay:.3g} samples, drag "
+              f"{np.round(np.atleast_1d(drag), 12).tolist()} N*s/m")
+    try:
+        est = estimate_force_and_drag(data, rate=rate, delay=delay, drag=drag,
+                                      temperature=args.temperature, noise=args.noise,
+                                      exposure=args.exposure, adaptive=args.adaptive)
+    except (ValueError, TypeError) as exc:
+        raise CLIError(f"estimate: {exc}") from exc
+    print(est.report())
+    if args.json:
+        est.to_json(args.json)
+    if args.plot:
+        est.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
+        print(f"wrote {args.plot}")
+
+
+def cmd_sweep(args):
+    from .sweeps.spec import load_spec
+    try:
+        spec = load_spec(args.spec)
+        for key in ("backend", "address", "workers", "store"):
+            if getattr(args, key) is not None:
+                setattr(spec, key, getattr(args, key))
+        if args.backend == "serial":                # the spec's cluster settings lapse
+            spec.address = spec.workers = None
+        res = spec.run(progress=not args.no_progress, max_points=args.max_points)
+    except (ValueError, TypeError) as exc:
+        raise CLIError(f"{args.spec}: {exc}") from exc
+    print(res.report())
+    if spec.study_name == "stability_map" and res.complete:
+        from .sweeps.stability import stability_summary
+        summary = stability_summary(res)
+        print(summary.report())
+        if args.figure:
+            summary.plot().savefig(args.figure, dpi=120)
+            print(f"wrote {args.figure}")
+    if spec.study_name == "monte_carlo" and int(res.done.sum()) > 1 and res.complete:
+        from .sweeps.studies import spread
+        for name, (mean, std) in spread(res).items():
+            print(f"  {name:18s} mean {mean.tolist()}  std {std.tolist()}")
+    return 0
+
+
+def add_calibrate_parser(sub):
+    from .calibration.forcefit import VARIANTS
+    c = sub.add_parser("calibrate", help="fit a force model to recorded steered runs "
+                       "(run logs or CSV) -> calibration TOML",
+                       description="Calibrate a force model from steered motion "
+                       "(drag x velocity = magnetic force) and write a Calibration.",
+                       epilog=CALIBRATE_EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("files", nargs="+", metavar="FILE", help="run logs (.h5/.csv) or CSV")
+    c.add_argument("--model", choices=VARIANTS, default="current-measured",
+                   help="force-model variant (default current-measured)")
+    c.add_argument("--drag", type=float, nargs="+", required=True, metavar="GAMMA",
+                   help="drag, N·s/m: one value or three (camera x, y, z)")
+    c.add_argument("--tau", type=float, default=0.05,
+                   help="low-pass time constant, s (default 0.05)")
+    c.add_argument("--measurement-delay", type=float, default=0.0, metavar="S",
+                   help="camera delay, s: position k is paired with the inputs of "
+                        "sample k - delay*rate (default 0)")
+    c.add_argument("--loop-delay", type=float, default=0.0, metavar="S",
+                   help="loop delay stored in the calibration, s (e.g. from a PSD fit)")
+    c.add_argument("--hall-offsets", type=float, nargs="+", metavar="V",
+                   help="six Hall offsets subtracted before a hall fit, V")
+    c.add_argument("--config", metavar="ACTUATOR.toml",
+                   help="base actuator (TOML; default the nominal hexapole)")
+    c.add_argument("--seed", type=int, default=None, help="seed recorded in the calibration")
+    c.add_argument("--out", default="cal.toml", help="calibration to write (.toml or .json)")
+    c.add_argument("--json", metavar="FILE", help="also write the full fit as JSON")
+    c.add_argument("--plot", metavar="FILE.png", help="save the fit figure")
+    c.set_defaults(func=cmd_calibrate)
+    return c
 
 
 def build_parser():
@@ -214,10 +378,39 @@ def build_parser():
     p.add_argument("--plot", metavar="FILE.png", help="save the spectrum and fit")
     p.set_defaults(func=cmd_psd)
 
+    e = sub.add_parser("estimate", help="external force and drag of a run log (joint Kalman "
+                                        "estimator, offline)")
+    e.add_argument("log", metavar="LOG", help="run log (.h5 from magprobe, or .csv)")
+    e.add_argument("--delay", type=float, help="loop delay, samples (default: PSD fit)")
+    e.add_argument("--drag", type=float, help="initial drag, N*s/m (default: PSD fit)")
+    e.add_argument("--noise", type=float, default=0.0, help="camera noise rms, m (0)")
+    e.add_argument("--exposure", type=float, default=1.0,
+                   help="camera exposure fraction (1)")
+    e.add_argument("--adaptive", type=float, default=0.0,
+                   help="innovation-adaptive q_E factor in (0, 1); 0: fixed Q")
+    e.add_argument("--rate", type=float, help="sampling rate, Hz (default: from the times)")
+    e.add_argument("--temperature", type=float, default=295.0, help="K (default 295)")
+    e.add_argument("--json", metavar="FILE", help="write the estimate summary as JSON")
+    e.add_argument("--plot", metavar="FILE.png", help="save force and drag against time")
+    e.set_defaults(func=cmd_estimate)
+
     m = sub.add_parser("summary", help="field and force at the centre per unit coil current")
     m.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")
     m.add_argument("--current", type=float, default=1.0, help="coil current, A (default 1)")
     m.set_defaults(func=cmd_summary)
+
+    w = sub.add_parser("sweep", help="a built-in study (stability_map, monte_carlo, "
+                                     "force_envelope) over the grid of SPEC.toml")
+    w.add_argument("spec", metavar="SPEC.toml", help="study, grid, seed, backend, store")
+    w.add_argument("--backend", choices=("dask", "serial"), help="override the spec's backend")
+    w.add_argument("--address", help="Dask scheduler address (an existing cluster)")
+    w.add_argument("--workers", type=int, help="LocalCluster worker processes")
+    w.add_argument("--store", help="results file (netCDF-4/HDF5; resumes if it exists)")
+    w.add_argument("--max-points", type=int, help="compute at most this many new points")
+    w.add_argument("--figure", metavar="PNG", help="stability_map: write the map figure")
+    w.add_argument("--no-progress", action="store_true", help="no progress bar")
+    w.set_defaults(func=cmd_sweep)
+    add_calibrate_parser(sub)
     return ap
 
 

@@ -1,4 +1,4 @@
-"""Exact minimum-norm current allocation anywhere in the workspace (PHYSICS.md §6, Eq. 3.4).
+"""Exact minimum-norm current allocation anywhere in the workspace (docs/physics.md §6, Eq. 3.4).
 
 ``OptimalAllocator(model).solve(p, F_d)`` returns the global minimizer of |u|²
 subject to F(p, u) = F_d for a linear-bead :class:`~magprobe.ForceModel` (currents
@@ -266,6 +266,11 @@ class AllocationTracker:
     @property
     def previous(self):
         return None if self._u is None else self._u.copy()
+
+    @property
+    def model(self):
+        """The allocator's force model (the loop computes the model force with it)."""
+        return self.allocator.model
 
     def solve(self, p, F_d):
         """Inputs (n,) for one position (3,) m and force (3,) N (model frame)."""
