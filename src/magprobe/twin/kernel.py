@@ -227,27 +227,43 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
     inv_dh = np.empty(npl)
     for i in range(npl):
         inv_dh[i] = 1.0 / par.hall_gain[i]
+    # the per-pole fields as plain arrays (views of the state; one lookup each)
+    currents = st.currents
+    setpoint = st.setpoint
+    integral = st.pi_integral
+    flux = st.flux
+    emf = st.emf
+    hall_f = st.hall_filtered
+    hall_v = st.hall_voltage
+    flux_sum = st.flux_sum
+    kp = par.kp
+    ki = par.ki
+    offset = par.hall_offset
+    dac = par.dac_step
+    wave_on = par.wave != 0
+    hall_on = par.hall_drive != 0
+    hyst_on = par.hysteresis != 0
     acc = 0
     for j in range(n_steps):
         # --- drive and amplifiers
         for i in range(npl):
-            if par.wave != 0:
-                icmd = el.quantize(wave[j, i], par.dac_step)
+            if wave_on:
+                icmd = el.quantize(wave[j, i], dac)
                 if icmd > lim:
                     icmd = lim
                 elif icmd < -lim:
                     icmd = -lim
-            elif par.hall_drive != 0:
-                err = st.setpoint[i] - st.hall_voltage[i]
-                u, xi = el.pi_step(err, st.pi_integral[i], par.kp[i], par.ki[i], dt, lim)
-                st.pi_integral[i] = xi
-                icmd = el.quantize(u, par.dac_step)
+            elif hall_on:
+                err = setpoint[i] - hall_v[i]
+                u, xi = el.pi_step(err, integral[i], kp[i], ki[i], dt, lim)
+                integral[i] = xi
+                icmd = el.quantize(u, dac)
             else:
-                icmd = st.setpoint[i]
-            st.currents[i] += a_amp * (icmd - st.currents[i])
-            cur[i] = st.currents[i]
+                icmd = setpoint[i]
+            currents[i] += a_amp * (icmd - currents[i])
+            cur[i] = currents[i]
         # --- pole magnetics
-        if par.hysteresis != 0:
+        if hyst_on:
             magnetics_step(mstate, mparams, cur, dt, fnew)
         else:
             for i in range(npl):
@@ -258,11 +274,11 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
         # --- coils, Hall sensors
         ph = st.hall_row
         for i in range(npl):
-            st.emf[i] = emf_gain * (fnew[i] - st.flux[i])
-            st.flux[i] = fnew[i]
-            st.hall_filtered[i] += a_h * (fnew[i] * inv_dh[i] - st.hall_filtered[i])
-            st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] + hsig * halln[ph, i]
-            st.flux_sum[i] += fnew[i]
+            emf[i] = emf_gain * (fnew[i] - flux[i])
+            flux[i] = fnew[i]
+            hall_f[i] += a_h * (fnew[i] * inv_dh[i] - hall_f[i])
+            hall_v[i] = hall_f[i] + offset[i] + hsig * halln[ph, i]
+            flux_sum[i] += fnew[i]
         st.hall_row = ph + 1
         st.inner_steps += 1
         st.frame_pos += 1
@@ -276,8 +292,8 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
             acc = 0
             inv_k = 1.0 / k
             for i in range(npl):
-                fbar[i] = st.flux_sum[i] * inv_k
-                st.flux_sum[i] = 0.0
+                fbar[i] = flux_sum[i] * inv_k
+                flux_sum[i] = 0.0
             _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring,
                         ring_ok, camn, dropu, pa, bb, ff, fc)
             if st.status != 0:
@@ -439,14 +455,22 @@ def advance_kernel(n_steps, state, params, tmat, tinv, charges, rot, drags, step
                       thermal, camn, halln, dropu, ring, ring_ok)
 
 
-def _guard_stale_cache() -> None:
+def _guard_stale_cache(kernels=None, cache_dir=None) -> bool:
     """Flush the on-disk numba cache of the stepping kernels when a module they call changed.
 
     numba invalidates a cached function only when its own source file changes; the
     kernels inline code from field.py, dynamics.py, electronics.py, camera.py,
     magnetics.py and layout.py, so a digest of those files is kept next to the cache.
     When the cache directory cannot be read or written, a ``RuntimeWarning`` says so
-    (a stale compiled kernel could then run).
+    (a kernel compiled from older sources could then run).  Returns True when the
+    caches were flushed.
+
+    Parameters
+    ----------
+    kernels : sequence of numba dispatchers, optional
+        Default: the three stepping kernels of this module.
+    cache_dir : path, optional
+        Where the digest is kept (default: numba's cache directory of this module).
     """
     import hashlib
     from pathlib import Path
@@ -457,19 +481,23 @@ def _guard_stale_cache() -> None:
     from . import magnetics as _mag
     mods = (_field, _dyn, el, cam, _mag, _layout)
     digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
-    kernels = (advance_kernel, _advance_full, _advance_fast)
+    if kernels is None:
+        kernels = (advance_kernel, _advance_full, _advance_fast)
+    cache_dir = Path(advance_kernel._cache._cache_path if cache_dir is None else cache_dir)
+    stamp = cache_dir / "twin_kernel_deps.sha256"
     try:
-        cache_dir = Path(advance_kernel._cache._cache_path)
-        stamp = cache_dir / "twin_kernel_deps.sha256"
-        if not stamp.is_file() or stamp.read_text() != digest:
-            for k in kernels:
-                k._cache.flush()
-            cache_dir.mkdir(parents=True, exist_ok=True)
-            stamp.write_text(digest)
+        if stamp.is_file() and stamp.read_text() == digest:
+            return False
+        for k in kernels:
+            k._cache.flush()
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
     except OSError as exc:
-        warnings.warn(f"magprobe.twin: could not check the numba cache of the twin kernel "
-                      f"({exc}); a kernel compiled from older sources may be used. Delete "
-                      f"the cache directory to be sure.", RuntimeWarning, stacklevel=2)
+        warnings.warn(f"magprobe.twin: could not check the numba cache of the twin kernel in "
+                      f"{cache_dir} ({exc}); a kernel compiled from older sources may be "
+                      f"used. Delete that cache directory to be sure.", RuntimeWarning,
+                      stacklevel=2)
+    return True
 
 
 _guard_stale_cache()
