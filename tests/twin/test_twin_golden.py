@@ -1,8 +1,17 @@
 """The twin gives the same bytes as before its refactor (a stored golden file)."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
-from twin_golden_scenario import FIELDS, GOLDEN, cases, run_case
+
+_spec = importlib.util.spec_from_file_location(
+    "twin_golden_scenario", Path(__file__).with_name("twin_golden_scenario.py"))
+_scenario = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_scenario)
+FIELDS, GOLDEN, cases, run_case = (_scenario.FIELDS, _scenario.GOLDEN, _scenario.cases,
+                                   _scenario.run_case)
 
 CASES = cases()
 
