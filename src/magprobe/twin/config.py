@@ -33,6 +33,12 @@ DEFAULT_TRUE_BIAS = 1e-6 * np.array([
     [-1.1, +1.9, +0.0],
 ])
 
+#: Hall flux gains d_Hi of the TRUE sensors, Wb/V: the seed's recalculated coefficient
+#: d_H = 5.99e-8 (Ch. 4.6.4) with a few % spread between poles.  They differ from the
+#: nominal gains a controller assumes (``actuator.DEFAULT_HALL_GAINS``, ~1.5e-7), so a
+#: Hall-based model has something to calibrate.
+DEFAULT_TRUE_HALL_GAINS = 5.99e-8 * np.array([1.0, 1.04, 0.97, 1.06, 0.95, 1.02])
+
 #: Default Hall-sensor offsets, V (a few mV, as for uncalibrated EQ-730L sensors).
 DEFAULT_HALL_OFFSETS = 1e-3 * np.array([2.0, -1.5, 1.0, -2.5, 0.5, 1.5])
 
@@ -42,8 +48,10 @@ SEED_DRAG_200 = (5.51e-8, 5.51e-8, 1.31e-7)
 
 
 def default_true_actuator() -> Actuator:
-    """The TRUE actuator of the twin: measured K_I (Eq. 2.19) and a nonzero bias."""
-    return Actuator.hexapole(flux_matrix="measured", bias=DEFAULT_TRUE_BIAS.copy())
+    """The TRUE actuator of the twin: measured K_I (Eq. 2.19), a nonzero bias and the
+    true Hall gains (:data:`DEFAULT_TRUE_HALL_GAINS`)."""
+    return Actuator.hexapole(flux_matrix="measured", bias=DEFAULT_TRUE_BIAS.copy(),
+                             hall_gains=DEFAULT_TRUE_HALL_GAINS.copy())
 
 
 def default_inner_rate(camera_rate: float, target: float = 100e3) -> float:
