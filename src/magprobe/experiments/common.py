@@ -32,14 +32,32 @@ def make_allocator(kind: str, model: ForceModel):
     """An allocator answering ``solve(p, F_d)`` for the loop.
 
     ``"optimal"``: the exact minimum-norm allocator, warm-started along the run (a
-    consistent sign branch); ``"constant"``: the seed's constant-constraint baseline.
+    consistent sign branch; for a Langevin model the Langevin-aware inverse, kept on one
+    ± branch); ``"constant"``: the seed's constant-constraint baseline.
     """
-    from ..allocation import ConstantConstraints, OptimalAllocator
+    from ..allocation import ConstantConstraints, LangevinAllocator, OptimalAllocator
     if kind == "optimal":
+        if not model.linear:
+            return SignTracked(LangevinAllocator(model))
         return OptimalAllocator(model).tracker()
     if kind == "constant":
         return ConstantConstraints(model)
     raise ValueError(f"allocator: expected one of {ALLOCATORS}, got {kind!r}")
+
+
+class SignTracked:
+    """Keeps consecutive allocations on one ± branch (``previous=`` of the allocator)."""
+
+    def __init__(self, allocator):
+        self.allocator = allocator
+        self.model = allocator.model
+        self._prev = None
+
+    def solve(self, p, f):
+        u = self.allocator.solve(p, f, previous=self._prev)
+        if np.any(u):
+            self._prev = u
+        return u
 
 
 @contextlib.contextmanager

@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control.controllers import PController, stability_limit
+from ..control.controllers import PController
 from ..control.loop import run_loop
 from ..control.safety import SafetyMonitor
-from .common import config_attrs, controller_model, make_allocator, maybe_log
+from .common import config_attrs, make_allocator, maybe_log
+from .settings import TrapSettings
 
 SETPOINTS = ((0.0, 0.0, 0.0), (10e-6, 0.0, 0.0), (0.0, -10e-6, 5e-6))
 
@@ -97,10 +98,15 @@ class HallComparison:
 
 def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle=1.0,
                              kp_fraction=0.4, seed=0, log_dir=None,
-                             progress=False) -> HallComparison:
+                             progress=False, settings: TrapSettings | None = None
+                             ) -> HallComparison:
     """Trap at ``setpoints`` with current drive and with the Hall inner loop, after the
     iron has been magnetized; return the steady errors (means over the last
-    ``dwell − settle`` s of each set-point)."""
+    ``dwell − settle`` s of each set-point).
+
+    ``settings`` (default: nominal priors) supply K_p = ``kp_fraction`` πγ̂/(2τ̂_D) and
+    the current- and Hall-input controller models.
+    """
     from ..control import trajectories as tj
     from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
@@ -110,9 +116,10 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
     path = tj.setpoints(setpoints, dwell)
     offsets, stds, results = {}, {}, {}
     remanent = None
-    kp = None
-    models = {"current": controller_model(inputs="current"),
-              "hall": controller_model(inputs="hall")}
+    if settings is None:
+        settings = TrapSettings.nominal(config.camera_rate)
+    models = {"current": settings.current_model, "hall": settings.hall_model}
+    kp = settings.kp(kp_fraction)
     for drive in ("current", "hall"):
         plant = Twin(config, seed=seed)
         plant.degauss()
@@ -121,7 +128,6 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
         if remanent is None:
             remanent = plant.measure().flux.copy()
         place_bead(plant, setpoints[0])
-        kp = kp_fraction * stability_limit(config.true_drag, plant.effective_loop_delay())
         alloc = make_allocator("optimal", models[drive])
         if drive == "hall":
             plant.set_drive("hall")

@@ -104,7 +104,7 @@ def _trapping(ctx: RunContext, rate):
     kw = {} if fr is None else {"fractions": fr}
     sw = trapping_sweep(ctx.twin(rate), duration=dur, seed=ctx.seed + rate,
                         log_dir=ctx.log_dir, progress=ctx.progress, **kw)
-    above = sw.fractions > 1.0
+    above = np.any(sw.true_fractions > 1.0, axis=1)      # scored against the twin's truth
     metrics = {
         f"trapping.std_nm_{rate}": _m(_nm(sw.min_std), "nm", seed=list(SEED_STD_NM[rate]),
                                       note="per axis (x, y, z of the camera), minimum over "
@@ -116,7 +116,8 @@ def _trapping(ctx: RunContext, rate):
                                         note="twin's effective loop delay τ_D"),
         f"trapping.unstable_above_limit_{rate}": _m(
             bool(not np.any(sw.stable[above])) if np.any(above) else None, "",
-            note="every K_p above πγ/(2τ_D) went unstable (None: none was tried)"),
+            note="every K_p above the twin's true πγ/(2τ_D) on some axis went "
+                 "unstable (None: none was tried)"),
     }
     return sw, metrics
 

@@ -1,15 +1,16 @@
 """PSD calibration of a trapped bead on the twin (Eq. 3.8, Fig. 3.15).
 
 The bead is trapped at the centre with P control for ``duration`` s; the measured
-positions are fitted with :func:`magprobe.calibration.fit_position_psd` and the
-fitted K_p, γ and τ_D are set beside the twin's true values.
+positions are fitted with :func:`magprobe.calibration.fit_position_psd`.  K_p is a
+fraction of the controller's stability limit πγ̂/(2τ̂_D) and the controller model is
+that of the :class:`~magprobe.experiments.settings.TrapSettings` (nominal priors, or a
+calibration from data): nothing is taken from the twin's truth.
 
-For the truth to be well defined the controller here uses the twin's own force
-model, Langevin bead included (a calibrated controller), and the poles are run
-without hysteresis: then the delivered stiffness equals the commanded K_p.  With the
-nominal model, or with hysteresis (whose minor loops lower the incremental gain by a
-few %), the delivered stiffness differs from the commanded one and the fit measures
-that instead.
+The fit measures the *delivered* stiffness, which equals the commanded K_p only when
+the controller model is right (the calibrated model comes close; with the nominal model
+or with hysteresis, whose minor loops lower the incremental gain by a few %, it
+differs), and the physical drag and loop delay, which are compared with the twin's
+truth as scores.
 """
 
 from __future__ import annotations
@@ -18,76 +19,82 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.controllers import PController, stability_limit
+from ..control.controllers import PController
 from ..control.loop import run_loop
-from .common import config_attrs, maybe_log
-
-
-class _SignTracked:
-    """Keeps consecutive allocations on one ± branch (``previous=`` of the allocator)."""
-
-    def __init__(self, allocator):
-        self.allocator = allocator
-        self.model = allocator.model
-        self._prev = None
-
-    def solve(self, p, f):
-        u = self.allocator.solve(p, f, previous=self._prev)
-        if np.any(u):
-            self._prev = u
-        return u
+from .common import config_attrs, make_allocator, maybe_log
+from .settings import TrapSettings
+from .twin_truth import twin_truth_delay, twin_truth_drag
 
 
 @dataclass
 class PSDRun:
-    """Fit of one trapping run against the twin's truth (SI)."""
+    """Fit of one trapping run, with the commanded K_p and the twin's truth (SI)."""
 
     fit: object                 # PSDFit
-    true_stiffness: np.ndarray  # (3,) N/m
-    true_drag: np.ndarray       # (3,) N·s/m
-    true_delay: float           # s
+    commanded_stiffness: np.ndarray   # (3,) N/m, the K_p the controller commanded
+    true_drag: np.ndarray       # (3,) N·s/m (twin truth, score)
+    true_delay: float           # s (twin truth, score)
     positions: np.ndarray       # (n, 3) m
     rate: float
 
+    @property
+    def true_stiffness(self) -> np.ndarray:
+        """The commanded K_p (the delivered stiffness when the model is exact), N/m."""
+        return self.commanded_stiffness
+
+    @property
+    def stiffness_ratio(self) -> np.ndarray:
+        """Fitted (delivered) over commanded stiffness per axis."""
+        return np.atleast_1d(self.fit.stiffness.value) / self.commanded_stiffness
+
     def relative_errors(self) -> dict:
-        """fit/true − 1 per axis for stiffness, drag and delay."""
+        """fit/reference − 1 per axis: stiffness against the commanded K_p, drag and delay
+        against the twin's truth."""
         fit = self.fit
-        return {"stiffness": np.atleast_1d(fit.stiffness.value) / self.true_stiffness - 1,
+        return {"stiffness": self.stiffness_ratio - 1,
                 "drag": np.atleast_1d(fit.drag.value) / self.true_drag - 1,
                 "delay": np.atleast_1d(fit.delay.value) / self.true_delay - 1}
 
 
 def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
-                        calibrated_controller=True, log_dir=None, progress=False,
-                        **fit_kwargs) -> PSDRun:
-    """Trap, record ``duration`` s at the camera rate and fit the position PSD."""
-    from ..allocation import LangevinAllocator, OptimalAllocator
+                        settings: TrapSettings | None = None, kp=None, log_dir=None,
+                        progress=False, log_name="psd_calibration", **fit_kwargs) -> PSDRun:
+    """Trap, record ``duration`` s at the camera rate and fit the position PSD.
+
+    Parameters
+    ----------
+    config : TwinConfig, optional
+    duration : float, s
+    kp_fraction : float
+        K_p as a fraction of ``settings.stability_limit`` (ignored when ``kp`` is given).
+    settings : TrapSettings, optional
+        Default: nominal priors at the camera rate.
+    kp : array (3,), N/m, optional
+        Commanded stiffness.
+    fit_kwargs
+        Passed to :func:`~magprobe.calibration.fit_position_psd`.
+    """
     from ..calibration import fit_position_psd
-    from ..force import ForceModel
     from ..twin import Twin, TwinConfig
-    from .common import controller_model
     config = TwinConfig.seed_1606() if config is None else config
-    if calibrated_controller:
-        config = config.replace(hysteresis=False)
+    if settings is None:
+        settings = TrapSettings.nominal(config.camera_rate)
     plant = Twin(config, seed=seed)
-    drag = np.asarray(config.true_drag, dtype=float)
-    delay = float(plant.effective_loop_delay())
-    kp = kp_fraction * stability_limit(drag, delay)
-    if calibrated_controller:
-        tm = plant.true_model
-        model = ForceModel(tm.actuator, tm.bead, magnetization=config.magnetization,
-                           frame="measurement")
-    else:
-        model = controller_model()
-    alloc = OptimalAllocator(model).tracker() if model.linear else \
-        _SignTracked(LangevinAllocator(model))
-    attrs = config_attrs(config, experiment="psd_calibration", kp=kp)
-    with maybe_log(log_dir, "psd_calibration", attrs, seed) as log:
+    kp = settings.kp(kp_fraction) if kp is None else np.broadcast_to(
+        np.asarray(kp, float), (3,)).copy()
+    model = settings.current_model
+    alloc = make_allocator("optimal", model)
+    attrs = config_attrs(config, experiment="psd_calibration", kp=kp,
+                         settings=settings.source)
+    with maybe_log(log_dir, log_name, attrs, seed) as log:
         res = run_loop(plant, PController(kp), alloc, np.zeros(3), duration + 0.5, log=log,
                        progress=progress, desc="PSD trapping run",
                        max_input=model.input_limit)
+    if res.stopped:
+        raise RuntimeError(f"PSD trapping run stopped: {res.stop_reason}")
     x = res.position[res.window(0.5)]
     fit = fit_position_psd(x, config.camera_rate, temperature=config.temperature,
                            exposure=plant.effective_exposure, **fit_kwargs)
-    return PSDRun(fit=fit, true_stiffness=np.asarray(kp, float), true_drag=drag,
-                  true_delay=delay, positions=x, rate=config.camera_rate)
+    return PSDRun(fit=fit, commanded_stiffness=np.asarray(kp, float),
+                  true_drag=twin_truth_drag(config), true_delay=twin_truth_delay(plant),
+                  positions=x, rate=config.camera_rate)

@@ -20,15 +20,15 @@ import numpy as np
 from ..control.controllers import PController
 from ..control.loop import run_loop
 from ..control.safety import SafetyMonitor
-from .common import config_attrs, controller_model, make_allocator, maybe_log, spawn_seeds
+from .common import config_attrs, make_allocator, maybe_log, spawn_seeds
+from .settings import TrapSettings
 
 #: The seed's tracking-error std (nm, x, y, z), §3.4.
 SEED_TRACKING_STD_NM = {"optimal": (57.82, 43.81, 42.01), "constant": (123.10, 63.08, 109.83)}
 
 
-def _default_kp(plant, fraction=0.48):
-    from ..control.controllers import stability_limit
-    return fraction * stability_limit(plant.config.true_drag, plant.effective_loop_delay())
+#: Default K_p as a fraction of the controller's stability limit πγ̂/(2τ̂_D).
+DEFAULT_KP_FRACTION = 0.48
 
 
 @dataclass
@@ -55,18 +55,25 @@ class AllocatorComparison:
 
 def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp=None,
                        seed=0, settle=0.5, name="tracking", log_dir=None,
-                       progress=False) -> AllocatorComparison:
-    """Run ``path`` once per allocator on identically seeded twins and compare them."""
+                       progress=False, settings: TrapSettings | None = None
+                       ) -> AllocatorComparison:
+    """Run ``path`` once per allocator on identically seeded twins and compare them.
+
+    ``settings`` (default: nominal priors) supply the controller model and, unless
+    ``kp`` (N/m) is given, K_p = 0.48 πγ̂/(2τ̂_D).
+    """
     from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
-    model = controller_model()
+    if settings is None:
+        settings = TrapSettings.nominal(config.camera_rate)
+    model = settings.current_model
     seeds = spawn_seeds(seed, 1) * len(allocators)        # same noise for both
     out = AllocatorComparison(name, {}, {}, {}, {})
     duration = float(path.duration)
     start = np.asarray(path(0.0), dtype=float)
     for alloc_name, s in zip(allocators, seeds, strict=True):
         plant = Twin(config, seed=s, initial_position=start)
-        k = _default_kp(plant) if kp is None else kp
+        k = settings.kp(DEFAULT_KP_FRACTION) if kp is None else kp
         alloc = make_allocator(alloc_name, model)
         attrs = config_attrs(config, experiment=name, allocator=alloc_name, kp=k)
         with maybe_log(log_dir, f"{name}_{alloc_name}", attrs, s) as log:
@@ -84,7 +91,8 @@ def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp
 
 
 def tracking_experiment(config=None, speed=5e-6, seed=0, quick=False, log_dir=None,
-                        progress=False) -> AllocatorComparison:
+                        progress=False, settings: TrapSettings | None = None
+                        ) -> AllocatorComparison:
     """The seed's 3-D circle tracking, optimal vs constant constraints (Fig. 3.12–3.14).
 
     ``quick``: 20 µm xy circles and the 10 µm yz/xz circles at the centre only.
@@ -95,12 +103,13 @@ def tracking_experiment(config=None, speed=5e-6, seed=0, quick=False, log_dir=No
     else:
         path = tj.tracking_tour(speed=speed)
     return compare_allocators(path, config, seed=seed, name="tracking", log_dir=log_dir,
-                              progress=progress)
+                              progress=progress, settings=settings)
 
 
 def stabilization_experiment(config=None, dwell=10.0, analysed=7.0, spacing=10e-6,
                              speed=5e-6, layers=3, side=5, seed=0, log_dir=None,
-                             progress=False) -> AllocatorComparison:
+                             progress=False, settings: TrapSettings | None = None
+                             ) -> AllocatorComparison:
     """Stabilization grid (Fig. 3.8): Brownian std per point, optimal vs constant.
 
     The last ``analysed`` seconds of each ``dwell`` are used per point.
@@ -109,7 +118,7 @@ def stabilization_experiment(config=None, dwell=10.0, analysed=7.0, spacing=10e-
     grid = tj.stabilization_grid(spacing=spacing, shape=(side, side, layers), dwell=dwell,
                                  speed=speed)
     comp = compare_allocators(grid, config, seed=seed, name="stabilization", log_dir=log_dir,
-                              progress=progress)
+                              progress=progress, settings=settings)
     holds = grid.holds()
     per_point = {}
     for alloc_name, res in comp.results.items():

@@ -2,8 +2,10 @@
 
 A P controller with feedback linearization holds the bead at the centre; the
 standard deviation of the measured position is recorded per axis for a sweep of
-stiffnesses, expressed as fractions of the stability limit πγ/(2τ_D).  The theory
-(Eq. 3.8) gives the optimum for the twin's drag and loop delay.
+stiffnesses, expressed as fractions of the stability limit πγ̂/(2τ̂_D) for the drag and
+loop delay of the controller's :class:`~magprobe.experiments.settings.TrapSettings` (a
+calibration from data, or nominal priors).  The theory (Eq. 3.8) gives the optimum for
+the twin's true drag and loop delay: it is the score, never a gain.
 """
 
 from __future__ import annotations
@@ -16,7 +18,9 @@ from ..calibration.psd import optimal_trapping
 from ..control.controllers import PController, stability_limit
 from ..control.loop import run_loop
 from ..control.safety import SafetyMonitor
-from .common import config_attrs, controller_model, make_allocator, maybe_log, spawn_seeds
+from .common import config_attrs, make_allocator, maybe_log, spawn_seeds
+from .settings import TrapSettings
+from .twin_truth import twin_truth_delay, twin_truth_drag
 
 #: The seed's minimum Brownian standard deviations (nm, x, y, z), §3.5.
 SEED_STD_NM = {1606: (31.68, 30.65, 27.34), 200: (51.97, 51.55, 36.32)}
@@ -30,13 +34,13 @@ class TrappingSweep:
     Attributes
     ----------
     rate : float, Hz
-    fractions : (k,) K_p as fractions of the stability limit
+    fractions : (k,) K_p as fractions of the controller's stability limit πγ̂/(2τ̂_D)
     kp : (k, 3) N/m
     std : (k, 3) m — measured-position std per axis (NaN where the run went unstable)
     stable : (k,) bool — False where the run escaped/diverged, or where on some axis
         the std exceeded three times the Eq. 3.8 value for that K_p (beyond the limit,
         where Eq. 3.8 has no stationary value: three times the optimum)
-    drag : (3,) N·s/m; delay : s (the twin's true values)
+    drag : (3,) N·s/m; delay : s (the twin's true values: the theory's inputs, scores only)
     theory_std : (k, 3) m — Eq. 3.8 std for each K_p
     theory_min_std : (3,) m; theory_opt_kp : (3,) N/m
     """
@@ -52,6 +56,7 @@ class TrappingSweep:
     theory_min_std: np.ndarray
     theory_opt_kp: np.ndarray
     stop_reasons: list = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
 
     @property
     def min_std(self) -> np.ndarray:
@@ -60,7 +65,13 @@ class TrappingSweep:
 
     @property
     def limit_kp(self) -> np.ndarray:
+        """The twin's true stability limit πγ/(2τ_D), N/m (scores only)."""
         return stability_limit(self.drag, self.delay)
+
+    @property
+    def true_fractions(self) -> np.ndarray:
+        """(k, 3) K_p as fractions of the twin's true stability limit (scores only)."""
+        return self.kp / self.limit_kp
 
     def to_dict(self) -> dict:
         return {"rate_Hz": self.rate, "fractions": self.fractions.tolist(),
@@ -68,11 +79,13 @@ class TrappingSweep:
                 "stable": self.stable.tolist(), "drag_Ns_per_m": self.drag.tolist(),
                 "delay_s": self.delay, "theory_std_m": self.theory_std.tolist(),
                 "theory_min_std_m": self.theory_min_std.tolist(),
-                "min_std_m": self.min_std.tolist(), "stop_reasons": self.stop_reasons}
+                "min_std_m": self.min_std.tolist(), "stop_reasons": self.stop_reasons,
+                "settings": self.settings}
 
 
 def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, settle=0.5,
-                   seed=0, allocator="optimal", log_dir=None, progress=False) -> TrappingSweep:
+                   seed=0, allocator="optimal", log_dir=None, progress=False,
+                   settings: TrapSettings | None = None) -> TrappingSweep:
     """Sweep K_p (fractions of πγ/(2τ_D)) and record the Brownian std at the centre.
 
     Parameters
@@ -80,25 +93,27 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
     config : TwinConfig, optional
         Default ``TwinConfig.seed_1606()``.
     fractions : sequence of float
-        K_p per axis as fractions of the stability limit for the twin's γ and τ_D.
+        K_p per axis as fractions of the stability limit πγ̂/(2τ̂_D) of ``settings``.
     duration : float, s
         Recorded time per K_p (after ``settle`` s).
     seed : int
     allocator : {"optimal", "constant"}
     log_dir : path, optional
         Write one HDF5 run log per K_p there.
+    settings : TrapSettings, optional
+        Drag, delay and controller model (default: nominal priors at the camera rate).
     """
     from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
     fractions = np.asarray(fractions, dtype=float)
     seeds = spawn_seeds(seed, fractions.size)
+    if settings is None:
+        settings = TrapSettings.nominal(config.camera_rate)
     probe = Twin(config, seed=seeds[0])
-    drag = np.asarray(config.true_drag, dtype=float)
-    delay = float(probe.effective_loop_delay())
-    limit = stability_limit(drag, delay)
+    drag, delay = twin_truth_drag(config), twin_truth_delay(probe)     # the theory's inputs
     temp = config.temperature
-    kp = fractions[:, None] * limit[None, :]
-    model = controller_model()
+    kp = fractions[:, None] * settings.stability_limit[None, :]
+    model = settings.current_model
     std = np.full((fractions.size, 3), np.nan)
     stable = np.zeros(fractions.size, dtype=bool)
     theory = np.full((fractions.size, 3), np.nan)
@@ -121,8 +136,8 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
                            safety=SafetyMonitor(max_radius=20e-6, max_error=3e-6,
                                                 error_samples=50),
                            max_input=model.input_limit)
-        if fractions[i] < 1.0:
-            theory[i] = np.sqrt(closed_loop_variance(kp[i], drag, delay, temp))
+        var = closed_loop_variance(kp[i], drag, delay, temp)     # inf beyond the true limit
+        theory[i] = np.where(np.isfinite(var), np.sqrt(var), np.nan)
         reasons.append(res.stop_reason)
         if res.stopped:
             continue
@@ -133,4 +148,5 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
     return TrappingSweep(rate=config.camera_rate, fractions=fractions, kp=kp, std=std,
                          stable=stable, drag=drag, delay=delay, theory_std=theory,
                          theory_min_std=np.asarray(smin, float),
-                         theory_opt_kp=np.asarray(kopt, float), stop_reasons=reasons)
+                         theory_opt_kp=np.asarray(kopt, float), stop_reasons=reasons,
+                         settings=settings.to_dict())

@@ -1,0 +1,137 @@
+"""What a controller may know about the setup: drag, loop delay and force models.
+
+Every experiment takes its K_p grid (fractions of πγ̂/(2τ̂_D)) and its controller model
+from a :class:`TrapSettings`, either
+
+* nominal priors (:meth:`TrapSettings.nominal`): the Stokes drag of the stated fluid
+  for the nominal bead radius, the tracker's documented pipeline delay, the nominal
+  hexapole model (nominal K_I, zero bias, linear bead, nominal Hall gains); or
+* a calibration made from data (:meth:`TrapSettings.from_calibration`): the drag per
+  axis and loop delay of a PSD fit and the force models fitted to steered motion
+  (the ``calibration`` stage of ``magprobe run``).
+
+The twin's truth never enters here; the experiments compare against it only in their
+scoring helpers (:mod:`magprobe.experiments.twin_truth`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import as_array, as_choice, as_int, as_positive
+from ..bead import Bead
+from ..calibration.psd import stability_limit
+from ..fluid import Fluid
+from ..force import ForceModel
+from .common import controller_model
+
+
+def pipeline_delay(rate, delay_samples=None) -> float:
+    """The documented loop delay of a camera tracker, s (no calibration).
+
+    ``delay_samples`` frames of tracker delay (exposure, transfer, computation: 3 at
+    the 1606 Hz FPGA tracker, 2 at 200 Hz; default from the rate) plus half a frame of
+    zero-order hold (seed §2.4, §3.5).
+    """
+    rate = as_positive(rate, "rate")
+    if delay_samples is None:
+        delay_samples = 3 if rate > 400 else 2
+    d = as_int(delay_samples, "delay_samples", minimum=0)
+    return (d + 0.5) / rate
+
+
+@dataclass(frozen=True)
+class TrapSettings:
+    """Drag, loop delay and controller models a controller is allowed to use (SI).
+
+    Parameters
+    ----------
+    drag : array (3,), N·s/m
+        Drag per camera axis.
+    delay : float, s
+        Total loop delay τ_D.
+    current_model : ForceModel
+        Current-input model in the camera frame (for current drive).
+    hall_model : ForceModel
+        Hall-voltage-input model in the camera frame (for the Hall inner loop).
+    source : str
+        Where the values come from ("nominal" or "calibration …").
+    """
+
+    drag: np.ndarray
+    delay: float
+    current_model: ForceModel
+    hall_model: ForceModel
+    source: str = "nominal"
+
+    def __post_init__(self):
+        drag = as_array(self.drag, "drag", shape=(3,))
+        if np.any(drag <= 0):
+            raise ValueError(f"drag: expected three positive drags (N·s/m), got {drag}")
+        object.__setattr__(self, "drag", drag.copy())
+        object.__setattr__(self, "delay", as_positive(self.delay, "delay"))
+        for name, inputs in (("current_model", "current"), ("hall_model", "hall")):
+            m = getattr(self, name)
+            if not isinstance(m, ForceModel):
+                raise TypeError(f"{name}: expected a ForceModel, got {type(m).__name__}")
+            if m.inputs != inputs or m.frame != "measurement":
+                raise ValueError(f"{name}: expected inputs={inputs!r} in the camera frame, "
+                                 f"got inputs={m.inputs!r}, frame={m.frame!r}")
+
+    @classmethod
+    def nominal(cls, rate=1606.0, fluid: Fluid | None = None, delay_samples=None,
+                bead: Bead | None = None) -> TrapSettings:
+        """Priors before any calibration: Stokes drag of ``fluid`` (default water) for the
+        nominal bead, :func:`pipeline_delay`, the nominal controller models."""
+        fluid = Fluid.water() if fluid is None else fluid
+        bead = Bead.m450() if bead is None else bead
+        return cls(drag=fluid.drag(bead.radius), delay=pipeline_delay(rate, delay_samples),
+                   current_model=controller_model(inputs="current"),
+                   hall_model=controller_model(inputs="hall"), source="nominal")
+
+    @classmethod
+    def from_calibration(cls, calibration, hall_calibration=None) -> TrapSettings:
+        """Settings from a :class:`magprobe.calibration.Calibration` (drag, delay, force
+        model); ``hall_calibration`` supplies the Hall model when the first is current-
+        based (else the nominal Hall model is kept)."""
+        cal_model = calibration.force_model()
+        models = {"current": controller_model(inputs="current"),
+                  "hall": controller_model(inputs="hall")}
+        models[cal_model.inputs] = cal_model
+        if hall_calibration is not None:
+            hm = hall_calibration.force_model()
+            models[hm.inputs] = hm
+        return cls(drag=np.broadcast_to(np.asarray(calibration.drag, float), (3,)),
+                   delay=float(calibration.delay), current_model=models["current"],
+                   hall_model=models["hall"], source="calibration")
+
+    def with_models(self, current_model=None, hall_model=None) -> TrapSettings:
+        """A copy with one or both controller models replaced."""
+        return TrapSettings(self.drag, self.delay,
+                            self.current_model if current_model is None else current_model,
+                            self.hall_model if hall_model is None else hall_model, self.source)
+
+    def model(self, inputs="current") -> ForceModel:
+        """The controller model for ``inputs`` ("current" or "hall")."""
+        inputs = as_choice(inputs, "inputs", ("current", "hall"))
+        return self.current_model if inputs == "current" else self.hall_model
+
+    @property
+    def stability_limit(self) -> np.ndarray:
+        """πγ̂/(2τ̂_D) per axis, N/m."""
+        return stability_limit(self.drag, self.delay)
+
+    def kp(self, fraction) -> np.ndarray:
+        """K_p per axis as ``fraction`` (scalar or (3,)) of :attr:`stability_limit`, N/m."""
+        f = as_array(fraction, "fraction")
+        if f.shape not in ((), (3,)) or np.any(f <= 0):
+            raise ValueError(f"fraction: expected a positive scalar or (3,), got {f}")
+        return f * self.stability_limit
+
+    def to_dict(self) -> dict:
+        return {"source": self.source, "drag_Ns_per_m": self.drag.tolist(),
+                "delay_s": self.delay, "current_model": repr(self.current_model),
+                "hall_model": repr(self.hall_model)}
+
