@@ -67,9 +67,10 @@ def cmd_simulate(args):
     import numpy as np
 
     from .control import trajectories as tj
-    from .control.controllers import PController, stability_limit
+    from .control.controllers import PController
     from .control.loop import run_loop
-    from .experiments.common import config_attrs, controller_model, make_allocator, maybe_log
+    from .experiments.common import config_attrs, make_allocator, maybe_log
+    from .experiments.settings import TrapSettings
     from .twin import Twin, TwinConfig
     cfg = TwinConfig.seed_1606() if args.rate == 1606 else TwinConfig.seed_200()
     if args.twin_config:
@@ -80,9 +81,17 @@ def cmd_simulate(args):
     if args.duration <= 0:
         raise CLIError(f"--duration: expected a positive number of seconds, got {args.duration}")
     plant = Twin(cfg, seed=args.seed)
-    kp = args.kp_fraction * stability_limit(cfg.true_drag, plant.effective_loop_delay())
+    if args.calibration:
+        from .calibration import Calibration
+        try:
+            settings = TrapSettings.from_calibration(Calibration.load(args.calibration))
+        except (ValueError, TypeError, OSError, KeyError) as exc:
+            raise CLIError(f"--calibration: {exc}") from exc
+    else:
+        settings = TrapSettings.nominal(cfg.camera_rate)
+    kp = args.kp_fraction * settings.stability_limit
     inputs = "hall" if args.drive == "hall" else "current"
-    model = controller_model(inputs=inputs)
+    model = settings.model(inputs)
     if args.drive == "hall":
         plant.set_drive("hall")
     if args.trajectory == "hold":
@@ -96,6 +105,7 @@ def cmd_simulate(args):
         raise CLIError(f"--out: expected an HDF5 file name ending in .h5, got {args.out!r}")
     out = out.with_suffix(".h5")
     attrs = config_attrs(cfg, experiment="simulate", kp=kp, drive=args.drive,
+                         settings=settings.source, calibration=args.calibration or "",
                          trajectory=args.trajectory, allocator=args.allocator)
     with maybe_log(out.parent, out.stem, attrs, args.seed) as log:
         res = run_loop(plant, PController(kp), make_allocator(args.allocator, model), traj,
@@ -175,12 +185,18 @@ def build_parser():
     s.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
     s.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     s.add_argument("--kp-fraction", type=float, default=0.48,
-                   help="K_p as a fraction of the stability limit πγ/(2τ_D) (default 0.48)")
+                   help="K_p as a fraction of the stability limit πγ̂/(2τ̂_D) of the "
+                        "calibration (or of the nominal priors) (default 0.48)")
     s.add_argument("--trajectory", choices=("hold", "circle", "tour"), default="hold")
     s.add_argument("--allocator", choices=("optimal", "constant"), default="optimal")
     s.add_argument("--drive", choices=("current", "hall"), default="current")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", default="run.h5", help="run log to write (default run.h5)")
+    s.add_argument("--calibration", default=None, metavar="FILE",
+                   help="a calibration file (TOML/JSON, e.g. OUT/calibration.toml of "
+                        "`magprobe run`): drag, loop delay and the calibrated controller "
+                        "model; default: nominal priors (Stokes drag in water, the "
+                        "tracker's pipeline delay, the nominal model)")
     s.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("psd", help="fit the position PSD of a run log (HDF5 or CSV)")

@@ -131,6 +131,8 @@ class CalibrationStudy:
     drag: np.ndarray | None = None
     checks: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    recordings: list = field(default_factory=list, repr=False)
+    settings: TrapSettings | None = field(default=None, repr=False)
 
     def error_pN(self, name) -> float:
         """Error per point of the fit ``name``, pN."""
@@ -164,8 +166,192 @@ class CalibrationStudy:
     def figures(self) -> list:
         """(Figure, caption) pairs: fits against the measured force, residual histograms."""
         from ..report.calibration_figures import study_fit_figure, study_histogram_figure
-        figs = [(study_fit_figure(self), f"{self.name}: measured (low-passed γ̂v) and "
-                                         "modelled force")]
-        figs.append((study_histogram_figure(self), f"{self.name}: residual histograms "
-                                                   "with Gaussian curves"))
-        return figs
+        return [(study_fit_figure(self), f"{self.name}: measured (low-passed γ̂v) and "
+                                         "modelled force, x/y/z"),
+                (study_histogram_figure(self), f"{self.name}: residual histograms with "
+                                               "the Gaussian of the same std")]
+
+
+def _recording(res, t0):
+    """The measured part of a steered run from the path's start (a Recording)."""
+    from ..io import Recording
+    rec = Recording.from_loop(res)
+    return rec.window(start=t0 - float(rec.time[0]))
+
+
+def _fit_all(recordings, names, drag, delay, **kw):
+    from ..calibration import fit_force_model
+    return {n: fit_force_model(recordings, n, drag=drag, delay=delay, tau=TAU, **kw)
+            for n in names}
+
+
+def _ordered(values) -> bool:
+    v = list(values)
+    return all(a > b for a, b in zip(v, v[1:], strict=False))
+
+
+def glycerol_lines_study(config=None, settings=None, *, quick=False, seed=0, log_dir=None,
+                         models=("current-nominal", "current-measured", "current-scaled",
+                                 "current-parametric")) -> CalibrationStudy:
+    """(i) Glycerol, 12 lines at 6.5 µm/s (seed Fig. 2.14 / Ch. 2.5): current-based models.
+
+    The bead crosses 40 µm lines in 12 directions of the xy plane (quick: 6 lines of
+    20 µm), steered with the nominal model; the nominal, measured and scaled K̂_I
+    variants (and the parametric one) are fitted to the motion.  The check: the error
+    per point decreases nominal → measured → scaled (seed 12.42 → 10.04 → 8.25 pN).
+    """
+    from ..control import trajectories as tj
+    config = liquid_config() if config is None else config
+    s_psd, s_run = spawn_seeds(seed, 2)
+    if settings is None:
+        settings, _ = psd_settings(config, seed=s_psd, duration=8.0 if quick else 20.0,
+                                   log_dir=log_dir, log_name="psd_glycerol_lines")
+    path = (tj.star_lines(length=20e-6, speed=6.5e-6, n_lines=6) if quick
+            else tj.star_lines(length=40e-6, speed=6.5e-6, n_lines=12))
+    res, t0 = steer(config, path, settings, seed=s_run, name="glycerol_lines",
+                    log_dir=log_dir)
+    rec = _recording(res, t0)
+    fits = _fit_all([rec], models, settings.drag, settings.delay)
+    st = CalibrationStudy("(i) glycerol, lines at 6.5 µm/s", fits=fits, drag=settings.drag)
+    order = [m for m in ("current-nominal", "current-measured", "current-scaled")
+             if m in fits]
+    errs = [st.error_pN(m) for m in order]
+    st.checks["nominal > measured > scaled"] = (
+        _ordered(errs), " → ".join(f"{e:.3f}" for e in errs) + " pN (seed 12.42 → 10.04 → "
+                                                                "8.25 pN)")
+    st.info.update(_field_info(config, res), duration_s=float(path.duration),
+                   n_lines=6 if quick else 12)
+    return st
+
+
+def _field_info(config, res) -> dict:
+    """Field range the bead saw (the twin's truth: reported as the run's condition)."""
+    from ..twin import Twin
+    from .twin_truth import twin_truth_model
+    tm = twin_truth_model(Twin(config.replace(hysteresis=False), seed=0))
+    b = np.linalg.norm(tm.field(res.true_position, res.currents), axis=-1) * 1e4
+    return {"field_G_median": float(np.median(b)), "field_G_p99": float(np.percentile(b, 99)),
+            "peak_current_A": float(np.max(np.abs(res.currents)))}
+
+
+def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_dir=None,
+                        current_model="current-parametric") -> CalibrationStudy:
+    """(ii) Water, circles at 10 µm/s with hysteresis, two runs with reversed currents.
+
+    The seed's tour (Fig. 4.6: three 50 µm xy circles and 10 µm yz/xz circles; quick:
+    one 20 µm xy circle and the small circles at the centre) is run twice from a
+    degaussed state, the second time with every current negated.  ``current_model``
+    and the Hall models ("hall", "hall-langevin") are fitted to both runs together.
+    Checks: Hall error per point ≥ 2× smaller than current-based (seed 0.087 vs
+    0.179 pN); Hall residuals close to Gaussian (|skew| < 0.3 and |excess kurtosis| < 1),
+    the current-based ones further from it than the Hall ones.
+    """
+    from ..control import trajectories as tj
+    from ..twin import TwinConfig
+    config = TwinConfig.seed_1606() if config is None else config
+    if not config.hysteresis:
+        raise ValueError("config: expected hysteresis on for the reversed-current study")
+    s_psd, s1, s2 = spawn_seeds(seed, 3)
+    if settings is None:
+        settings, _ = psd_settings(config, seed=s_psd, duration=10.0 if quick else 30.0,
+                                   log_dir=log_dir, log_name="psd_water")
+    if quick:
+        path = tj.tracking_tour(speed=10e-6, diameter=20e-6, small_centers=[(0, 0, 0)])
+    else:
+        path = tj.tracking_tour(speed=10e-6, diameter=50e-6)
+    recs = []
+    for k, (p, s) in enumerate(((path, s1), (path.with_reversed_currents(True), s2))):
+        res, t0 = steer(config, p, settings, seed=s, name=f"water_circles_{k}",
+                        log_dir=log_dir)
+        recs.append(_recording(res, t0))
+    fits = _fit_all(recs, (current_model, "hall", "hall-langevin"), settings.drag,
+                    settings.delay)
+    st = CalibrationStudy("(ii) water, circles at 10 µm/s, reversed currents", fits=fits,
+                          drag=settings.drag)
+    e_c, e_h = st.error_pN(current_model), st.error_pN("hall")
+    st.checks["Hall ≥ 2× better than current-based"] = (
+        e_h * 2 <= e_c, f"hall {e_h:.4f} pN vs {current_model} {e_c:.4f} pN, ratio "
+                        f"{e_c / e_h:.2f} (seed 0.087 vs 0.179 pN, 2.06)")
+    nh, nc = fits["hall"].normality, fits[current_model].normality
+
+    def dev(n):
+        return max(abs(n["skew"]) / 0.3, abs(n["excess_kurtosis"]) / 1.0)
+    st.checks["Hall residuals close to Gaussian, current-based not"] = (
+        dev(nh) < 1.0 and dev(nc) > dev(nh),
+        f"hall skew {nh['skew']:.3f}, excess kurtosis {nh['excess_kurtosis']:.3f}; "
+        f"{current_model} skew {nc['skew']:.3f}, excess kurtosis {nc['excess_kurtosis']:.3f}")
+    st.info.update(duration_s=float(path.duration), runs=2)
+    st.info["settings"] = settings.to_dict()
+    st.recordings = recs
+    return st
+
+
+def large_force_study(config=None, settings=None, *, quick=False, seed=0, log_dir=None,
+                      speed=6.5e-6) -> CalibrationStudy:
+    """(iii) Glycerol, large forces (fields to ~260 G): Langevin-Hall vs linear-Hall.
+
+    The seed's tour of Fig. 4.31 (50 µm xy circles; quick: one 20 µm circle and the small
+    circles at the centre) in the calibration liquid at ``speed`` (6.5 µm/s puts the
+    field at the bead at 220–260 G on the twin), fitted with "hall" and "hall-langevin".
+    Check: Langevin-Hall ≥ 1.5× better (seed 1.58 vs 2.83 pN).
+    """
+    from ..control import trajectories as tj
+    config = liquid_config() if config is None else config
+    s_psd, s_run = spawn_seeds(seed, 2)
+    if settings is None:
+        settings, _ = psd_settings(config, seed=s_psd, duration=8.0 if quick else 20.0,
+                                   log_dir=log_dir, log_name="psd_large_force")
+    if quick:
+        path = tj.tracking_tour(speed=speed, diameter=20e-6, small_centers=[(0, 0, 0)])
+    else:
+        path = tj.tracking_tour(speed=speed, diameter=50e-6, small_centers=[(0, 0, 0)])
+    res, t0 = steer(config, path, settings, seed=s_run, name="large_force", log_dir=log_dir)
+    rec = _recording(res, t0)
+    fits = _fit_all([rec], ("hall", "hall-langevin"), settings.drag, settings.delay)
+    st = CalibrationStudy("(iii) glycerol, large force", fits=fits, drag=settings.drag)
+    e_l, e_g = st.error_pN("hall"), st.error_pN("hall-langevin")
+    st.checks["Langevin-Hall ≥ 1.5× better than linear-Hall"] = (
+        e_l >= 1.5 * e_g, f"linear {e_l:.3f} pN vs Langevin {e_g:.3f} pN, ratio "
+                          f"{e_l / e_g:.2f} (seed 2.83 vs 1.58 pN, 1.79)")
+    st.info.update(_field_info(config, res), duration_s=float(path.duration),
+                   speed_m_per_s=speed)
+    st.settings = settings
+    return st
+
+
+def prediction_path(quick=False, speed=2e-6):
+    """The held-out path of seed Fig. 4.38: 25 µm circles in three planes, then lines
+    0→1→2→3→4→0 (±10 µm along x and y of the middle plane) with 2 s dwell (quick: one
+    circle at 5 µm/s)."""
+    from ..control import trajectories as tj
+    d = 10e-6
+    pts = np.array([(0, 0, 0), (d, 0, 0), (0, d, 0), (-d, 0, 0), (0, -d, 0), (0, 0, 0)])
+    if quick:
+        speed = 5e-6
+        circles = tj.circle((0, 0, 0), 25e-6, speed, "xy")
+        pieces = [circles]
+    else:
+        pieces = [tj.circle((0, 0, z), 25e-6, speed, "xy") for z in (-5e-6, 0.0, 5e-6)]
+    seq = tj.concatenate(*pieces)
+    lines = tj.point_to_point(pts, speed, dwell=2.0)
+    join = tj.point_to_point(np.array([seq.end, pts[0]]), speed)
+    return tj.concatenate(seq, join, lines)
+
+
+def prediction_study(fits, settings, config=None, *, quick=False, seed=0,
+                     log_dir=None) -> CalibrationStudy:
+    """(iv) Held-out prediction: the calibrated ``fits`` (name -> ForceModelFit, e.g. of
+    :func:`large_force_study`) evaluated on a new run along :func:`prediction_path`."""
+    config = liquid_config() if config is None else config
+    path = prediction_path(quick)
+    res, t0 = steer(config, path, settings, seed=spawn_seeds(seed, 1)[0], name="prediction",
+                    log_dir=log_dir)
+    rec = _recording(res, t0)
+    st = CalibrationStudy("(iv) held-out prediction", fits=dict(fits), drag=settings.drag)
+    st.predictions = {k: f.predict(rec) for k, f in fits.items()}
+    if "hall" in fits and "hall-langevin" in fits:
+        e_l, e_g = st.prediction_pN("hall"), st.prediction_pN("hall-langevin")
+        st.checks["Langevin-Hall predicts better than linear-Hall"] = (
+            e_g < e_l, f"linear {e_l:.3f} pN vs Langevin {e_g:.3f} pN on the held-out run")
+    st.info.update(duration_s=float(path.duration))
+    return st

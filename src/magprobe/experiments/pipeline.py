@@ -29,10 +29,19 @@ class RunContext:
     quick: bool = False
     actuator_path: str | None = None
     progress: bool = True
+    #: Folder holding the calibration stage's files (calibration.toml, …); None: the
+    #: experiments use nominal priors.
+    calibration_dir: str | None = None
 
     @property
     def log_dir(self) -> str:
         return str(Path(self.out) / "logs")
+
+    def settings(self, rate=1606):
+        """The controller's TrapSettings at ``rate``: from the calibration stage's files
+        when there are any, else nominal priors (never the twin's truth)."""
+        from .stage_calibration import load_settings
+        return load_settings(self.calibration_dir, rate)
 
     def twin(self, rate=1606):
         """The twin configuration of the seed's setup at ``rate`` (Hz)."""
@@ -103,7 +112,8 @@ def _trapping(ctx: RunContext, rate):
     fr = (0.3, 0.48, 0.65, 1.3) if ctx.quick else None
     kw = {} if fr is None else {"fractions": fr}
     sw = trapping_sweep(ctx.twin(rate), duration=dur, seed=ctx.seed + rate,
-                        log_dir=ctx.log_dir, progress=ctx.progress, **kw)
+                        log_dir=ctx.log_dir, progress=ctx.progress,
+                        settings=ctx.settings(rate), **kw)
     above = np.any(sw.true_fractions > 1.0, axis=1)      # scored against the twin's truth
     metrics = {
         f"trapping.std_nm_{rate}": _m(_nm(sw.min_std), "nm", seed=list(SEED_STD_NM[rate]),
@@ -111,9 +121,11 @@ def _trapping(ctx: RunContext, rate):
                                            "the K_p sweep, measured position"),
         f"trapping.theory_std_nm_{rate}": _m(_nm(sw.theory_min_std), "nm",
                                              note="Eq. 3.8 optimum for the twin's γ and τ_D"),
-        f"trapping.delay_ms_{rate}": _m(sw.delay * 1e3, "ms",
+        f"trapping.delay_ms_{rate}": _m(sw.settings["delay_s"] * 1e3, "ms",
                                         seed=2.9 if rate == 1606 else 12.0,
-                                        note="twin's effective loop delay τ_D"),
+                                        true=round(sw.delay * 1e3, 4),
+                                        note=f"τ̂_D the controller used "
+                                             f"({sw.settings['source']}); true: the twin's"),
         f"trapping.unstable_above_limit_{rate}": _m(
             bool(not np.any(sw.stable[above])) if np.any(above) else None, "",
             note="every K_p above the twin's true πγ/(2τ_D) on some axis went "
@@ -141,15 +153,17 @@ def stage_trapping(ctx: RunContext):
                      "figures": [(fig, "Brownian standard deviation against K_p at 1606 Hz "
                                        "and 200 Hz; crosses: runs beyond the stability "
                                        "limit")],
-                     "text": "P control with feedback linearization (nominal model, "
-                             "optimal allocator) on the twin; the Eq. 3.8 theory uses "
-                             "the twin's drag and loop delay."}
+                     "text": "P control with feedback linearization (the calibrated "
+                             "model, optimal allocator) on the twin; K_p as fractions of "
+                             "πγ̂/(2τ̂_D) from the calibration stage; the Eq. 3.8 theory "
+                             "(the score) uses the twin's true drag and loop delay."}
 
 
 def stage_psd(ctx: RunContext):
     from .psd_run import psd_calibration_run
     run = psd_calibration_run(ctx.twin(1606), duration=20.0 if ctx.quick else 60.0,
-                              seed=ctx.seed + 7, log_dir=ctx.log_dir, progress=ctx.progress)
+                              seed=ctx.seed + 7, log_dir=ctx.log_dir, progress=ctx.progress,
+                              settings=ctx.settings(1606))
     fit = run.fit
     rel = run.relative_errors()
 
@@ -161,13 +175,16 @@ def stage_psd(ctx: RunContext):
 
     metrics = {
         "psd.stiffness": _m(vals(fit.stiffness), "N/m", true=run.true_stiffness.tolist(),
-                            stderr=errs(fit.stiffness)),
+                            stderr=errs(fit.stiffness),
+                            note="true: the commanded K_p (delivered = commanded only for "
+                                 "an exact model)"),
         "psd.drag": _m(vals(fit.drag), "N*s/m", true=run.true_drag.tolist(),
                        stderr=errs(fit.drag), seed=[3.71e-8, 3.71e-8, 6.43e-8]),
         "psd.delay": _m(vals(fit.delay), "s", true=run.true_delay, stderr=errs(fit.delay),
                         seed=2.9e-3),
         "psd.max_relative_error": _m(float(max(np.max(np.abs(v)) for v in rel.values())), "",
-                                     note="largest |fit/true − 1| over K_p, γ, τ_D and axes"),
+                                     note="largest |fit/reference − 1| over K_p (vs "
+                                          "commanded), γ, τ_D (vs the twin's truth), axes"),
     }
     figs = [(fit.plot(), "Position PSD of the trapped bead (1606 Hz) and the fitted model")]
     return metrics, {"title": "PSD calibration (Eq. 3.8, Fig. 3.15)", "figures": figs,
@@ -178,7 +195,8 @@ def stage_tracking(ctx: RunContext):
     from ..report.figures import tracking_figure
     from .tracking import SEED_TRACKING_STD_NM, tracking_experiment
     comp = tracking_experiment(ctx.twin(1606), seed=ctx.seed + 11, quick=ctx.quick,
-                               log_dir=ctx.log_dir, progress=ctx.progress)
+                               log_dir=ctx.log_dir, progress=ctx.progress,
+                               settings=ctx.settings(1606))
     metrics = {}
     for k in ("optimal", "constant"):
         std, mean = np.asarray(comp.error_std[k]), np.asarray(comp.error_mean[k])
@@ -210,7 +228,8 @@ def stage_stabilization(ctx: RunContext):
     side, layers = (3, 1) if ctx.quick else (5, 3)
     comp = stabilization_experiment(ctx.twin(1606), dwell=dwell, analysed=analysed,
                                     side=side, layers=layers, seed=ctx.seed + 13,
-                                    log_dir=ctx.log_dir, progress=ctx.progress)
+                                    log_dir=ctx.log_dir, progress=ctx.progress,
+                                    settings=ctx.settings(1606))
     metrics = {}
     for k in ("optimal", "constant"):
         metrics[f"stabilization.brownian_std_nm_{k}"] = _m(
@@ -230,7 +249,7 @@ def stage_hall(ctx: RunContext):
     step = hall_step_response(ctx.twin(1606), seed=ctx.seed + 19)
     comp = hall_vs_current_trapping(ctx.twin(1606), dwell=2.0 if ctx.quick else 3.0,
                                     seed=ctx.seed + 17, log_dir=ctx.log_dir,
-                                    progress=ctx.progress)
+                                    progress=ctx.progress, settings=ctx.settings(1606))
     off = comp.mean_offset_nm
     rem = float(np.max(np.abs(comp.remanent_flux)) / comp.full_scale_flux)
     metrics = {
@@ -251,11 +270,26 @@ def stage_hall(ctx: RunContext):
                              "voltages removes the offset."}
 
 
-STAGES = {"models": stage_models, "trapping": stage_trapping, "psd": stage_psd,
-          "tracking": stage_tracking, "stabilization": stage_stabilization, "hall": stage_hall}
+def stage_calibration(ctx: RunContext):
+    from .stage_calibration import stage_calibration as run
+    return run(ctx)
+
+
+def stage_calibration_studies(ctx: RunContext):
+    from .stage_calibration import stage_calibration_studies as run
+    return run(ctx)
+
+
+STAGES = {"calibration": stage_calibration, "models": stage_models,
+          "trapping": stage_trapping, "psd": stage_psd, "tracking": stage_tracking,
+          "stabilization": stage_stabilization, "hall": stage_hall,
+          "calibration_studies": stage_calibration_studies}
+#: Stages that run alone before the others (their files feed every later stage).
+FIRST = ("calibration",)
 #: Submission order for the process pool: longest stages first, so that two workers
 #: finish at about the same time (the report keeps the order of STAGES).
-_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "psd", "hall", "models")
+_LONGEST_FIRST = ("calibration", "stabilization", "calibration_studies", "tracking",
+                  "trapping", "psd", "hall", "models")
 
 
 def _run_stage(name, ctx):
@@ -285,15 +319,21 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
         if n not in STAGES:
             raise ValueError(f"stages: expected names from {list(STAGES)}, got {n!r}")
     ctx = RunContext(out=str(out), seed=int(seed), quick=bool(quick),
-                     actuator_path=actuator_path, progress=False)
+                     actuator_path=actuator_path, progress=False, calibration_dir=str(out))
     Path(out).mkdir(parents=True, exist_ok=True)
     workers = workers or min(2, os.cpu_count() or 1)
     results = {}
     t0 = time.perf_counter()
     with tqdm(total=len(names), desc="magprobe run", unit="stage") as bar:
-        if workers > 1 and len(names) > 1:
+        for n in [n for n in names if n in FIRST]:      # calibrate first, alone
+            name, metrics, section, dt = _run_stage(n, ctx)
+            results[name] = (metrics, section, dt)
+            bar.set_postfix_str(f"{name} {dt:.0f} s")
+            bar.update()
+        rest = [n for n in names if n not in FIRST]
+        if workers > 1 and len(rest) > 1:
             with ProcessPoolExecutor(max_workers=workers) as pool:
-                order = sorted(names, key=lambda n: _LONGEST_FIRST.index(n))
+                order = sorted(rest, key=lambda n: _LONGEST_FIRST.index(n))
                 futs = {pool.submit(_run_stage, n, ctx): n for n in order}
                 for fut in as_completed(futs):
                     name, metrics, section, dt = fut.result()
@@ -301,7 +341,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                     bar.set_postfix_str(f"{name} {dt:.0f} s")
                     bar.update()
         else:
-            for n in names:
+            for n in rest:
                 name, metrics, section, dt = _run_stage(n, ctx)
                 results[name] = (metrics, section, dt)
                 bar.set_postfix_str(f"{name} {dt:.0f} s")
@@ -320,7 +360,11 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     write_metrics(out, metrics)
     intro = ("The seed's experiments run on magprobe's digital twin of the hexapole "
              "(measured-like K_I, charge bias, Langevin bead, hysteretic poles, delayed "
-             "noisy camera); the controllers use the nominal model. "
+             "noisy camera). The calibration stage runs first on the twin's data (PSD "
+             "at a low K_p for drag and delay, force models from steered motion) and "
+             "writes calibration.toml; every later stage takes its K_p grid and its "
+             "controller model from those files (nominal priors when the calibration "
+             "stage was not run). The twin's truth appears only as scores. "
              f"seed = {seed}, quick = {quick}. Logs: <code>logs/*.h5</code>.")
     write_report(out, "magprobe — the seed's story on the digital twin", metrics,
                         sections, intro)

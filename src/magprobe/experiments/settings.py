@@ -104,7 +104,7 @@ class TrapSettings:
             hm = hall_calibration.force_model()
             models[hm.inputs] = hm
         return cls(drag=np.broadcast_to(np.asarray(calibration.drag, float), (3,)),
-                   delay=float(calibration.delay), current_model=models["current"],
+                   delay=float(calibration.loop_delay), current_model=models["current"],
                    hall_model=models["hall"], source="calibration")
 
     def with_models(self, current_model=None, hall_model=None) -> TrapSettings:

@@ -48,3 +48,51 @@ def delivered_figure(comparison, fig=None):
         ax.set_xlabel("axis (camera frame)")
         ax.legend(fontsize=7)
     return fig
+
+
+def _results(study):
+    """name -> ForceErrors shown for a study (held-out predictions when present)."""
+    return dict(study.predictions) if study.predictions else dict(study.fits)
+
+
+def study_fit_figure(study, fig=None, max_points=4000):
+    """Measured (γ̂ v, low-passed) and modelled force against time, one row per axis."""
+    res = _results(study)
+    fig = _figure(10, 6) if fig is None else fig
+    axs = fig.subplots(3, 1, sharex=True)
+    first = next(iter(res.values()))
+    step = max(1, first.n_points // max_points)
+    t = np.arange(first.n_points)[::step]
+    for a in range(3):
+        ax = axs[a]
+        ax.plot(t, first.measured[::step, a] * 1e12, color="k", lw=0.8, label="measured γ̂v")
+        for j, (name, r) in enumerate(res.items()):
+            ax.plot(t, r.predicted[::step, a] * 1e12, color=COLORS[j % len(COLORS)], lw=0.7,
+                    label=f"{name} ({r.error_per_point * 1e12:.3g} pN/point)")
+        ax.set_ylabel(f"F_{AXES[a]} (pN)")
+    axs[0].legend(fontsize=7, ncol=2)
+    axs[-1].set_xlabel("kept sample (concatenated runs, ~100 per second)")
+    fig.suptitle(study.name, fontsize=9)
+    return fig
+
+
+def study_histogram_figure(study, fig=None, bins=60):
+    """Histograms of the force residuals (all axes) per model, with a Gaussian of the
+    same standard deviation."""
+    res = _results(study)
+    fig = _figure(4.2 * len(res), 3.4) if fig is None else fig
+    axs = fig.subplots(1, len(res), squeeze=False)[0]
+    for j, (ax, (name, r)) in enumerate(zip(axs, res.items(), strict=True)):
+        e = r.residuals.ravel() * 1e12
+        ax.hist(e, bins=bins, density=True, color=COLORS[j % len(COLORS)], alpha=0.7)
+        sd = float(np.std(e))
+        x = np.linspace(e.min(), e.max(), 200)
+        if sd > 0:
+            ax.plot(x, np.exp(-0.5 * ((x - e.mean()) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)),
+                    "k-", lw=1)
+        n = r.normality
+        ax.set_title(f"{name}: skew {n['skew']:.2f}, ex. kurt. {n['excess_kurtosis']:.2f}",
+                     fontsize=8)
+        ax.set_xlabel("model − measured force (pN)")
+        ax.set_ylabel("density (1/pN)")
+    return fig

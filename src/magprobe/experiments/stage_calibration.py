@@ -1,0 +1,194 @@
+"""The ``calibration`` stages of ``magprobe run``: calibrate first, on the twin's DATA.
+
+``calibration`` (runs before every other stage):
+
+1. trap at a low K_p with nominal priors and fit the position PSD → γ̂ per axis and τ̂_D
+   (1606 Hz and 200 Hz setups);
+2. steer water circles at 10 µm/s twice (currents reversed, hysteresis on) and fit the
+   force models to the motion (study (ii)): a current-based model for current drive
+   and a Hall model for the Hall inner loop;
+3. write ``OUT/calibration.toml`` (current model, 1606 Hz drag and delay),
+   ``OUT/calibration_hall.toml`` and ``OUT/calibration_200Hz.toml``, which every later
+   stage loads through :func:`load_settings` (K_p as fractions of πγ̂/(2τ̂_D), the
+   calibrated controller models);
+4. delivered vs commanded force and PSD vs commanded stiffness, nominal and calibrated.
+
+``calibration_studies`` (in parallel with the experiments): the seed's studies (i),
+(iii), (iv) and the flux-matrix identification.  The twin's truth appears only in
+``true`` fields and scores.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .settings import TrapSettings
+
+#: File names inside the calibration folder.
+CAL_FILE = "calibration.toml"
+HALL_FILE = "calibration_hall.toml"
+RATE_FILE = "calibration_{rate}Hz.toml"
+
+#: The current-based model the controllers use after calibration.
+CONTROLLER_CURRENT_MODEL = "current-parametric"
+
+
+def _m(value, unit, seed=None, true=None, stderr=None, note=None) -> dict:
+    from .pipeline import _m as metric
+    return metric(value, unit, seed=seed, true=true, stderr=stderr, note=note)
+
+
+def calibration_files(folder, rate=1606) -> tuple[Path, Path]:
+    """(current-model file, Hall-model file) for ``rate`` inside ``folder``."""
+    folder = Path(folder)
+    main = folder / (CAL_FILE if int(round(rate)) == 1606 else
+                     RATE_FILE.format(rate=int(round(rate))))
+    return main, folder / HALL_FILE
+
+
+def load_settings(folder, rate=1606) -> TrapSettings:
+    """TrapSettings from the calibration files in ``folder`` (None or no files: nominal
+    priors at ``rate``)."""
+    if folder is None:
+        return TrapSettings.nominal(rate)
+    from ..calibration import Calibration
+    main, hall = calibration_files(folder, rate)
+    if not main.exists():
+        return TrapSettings.nominal(rate)
+    return TrapSettings.from_calibration(Calibration.load(main),
+                                         Calibration.load(hall) if hall.exists() else None)
+
+
+def _calibration(fit, settings, psd_run, seed, sources):
+    from ..calibration import Calibration
+    d = np.atleast_1d(psd_run.fit.drag.stderr)
+    return Calibration.from_fit(fit, drag=settings.drag, loop_delay=settings.delay,
+                                seed=seed, sources=sources, drag_stderr=d,
+                                notes="magprobe run: PSD at a low K_p (drag, delay), force "
+                                      "model from steered water circles")
+
+
+def stage_calibration(ctx):
+    """PSD → drag and delay; steered motion → force models; write the calibration files."""
+    from .calibration_studies import psd_settings, water_circles_study
+    from .common import spawn_seeds
+    from .delivered import delivered_vs_commanded
+    s16, s2, s_ii, s_del = spawn_seeds(ctx.seed + 23, 4)
+    out = Path(ctx.calibration_dir or ctx.out)
+    out.mkdir(parents=True, exist_ok=True)
+    set16, run16 = psd_settings(ctx.twin(1606), seed=s16, duration=10.0 if ctx.quick else 30.0,
+                                log_dir=ctx.log_dir, log_name="calibration_psd_1606Hz")
+    set2, run2 = psd_settings(ctx.twin(200), seed=s2, duration=30.0 if ctx.quick else 60.0,
+                              log_dir=ctx.log_dir, log_name="calibration_psd_200Hz")
+    study = water_circles_study(ctx.twin(1606), settings=set16, quick=ctx.quick, seed=s_ii,
+                                log_dir=ctx.log_dir, current_model=CONTROLLER_CURRENT_MODEL)
+    sources = ["logs/water_circles_0.h5", "logs/water_circles_1.h5"]
+    cur = study.fits[CONTROLLER_CURRENT_MODEL]
+    _calibration(cur, set16, run16, ctx.seed, sources).save(calibration_files(out, 1606)[0])
+    _calibration(study.fits["hall"], set16, run16, ctx.seed, sources).save(out / HALL_FILE)
+    _calibration(cur, set2, run2, ctx.seed, sources).save(calibration_files(out, 200)[0])
+    calibrated = load_settings(out, 1606)
+    comp = delivered_vs_commanded(ctx.twin(1606), {"nominal": TrapSettings.nominal(1606),
+                                                   "calibrated": calibrated},
+                                  psd_duration=10.0 if ctx.quick else 30.0, seed=s_del,
+                                  log_dir=ctx.log_dir)
+    metrics = {}
+    for rate, st, run in ((1606, set16, run16), (200, set2, run2)):
+        metrics[f"calibration.drag_{rate}"] = _m(st.drag.tolist(), "N*s/m",
+                                                 true=run.true_drag.tolist(),
+                                                 stderr=np.atleast_1d(
+                                                     run.fit.drag.stderr).tolist(),
+                                                 note="PSD at a low K_p; true: the twin's")
+        metrics[f"calibration.delay_{rate}"] = _m(st.delay, "s", true=run.true_delay,
+                                                  seed=2.9e-3 if rate == 1606 else 12e-3)
+    for name, key in ((CONTROLLER_CURRENT_MODEL, "current_water"), ("hall", "hall"),
+                      ("hall-langevin", "hall_langevin")):
+        metrics[f"calibration.error_pN.{key}"] = _m(
+            round(study.error_pN(name), 4), "pN",
+            seed={"hall": 0.087}.get(key, 0.179 if key == "current_water" else None),
+            note=f"{name}, water circles at 10 µm/s, two runs with reversed currents")
+    for label, key in (("nominal", "nominal"), ("calibrated", "calibrated")):
+        d = comp.forces[label]
+        metrics[f"calibration.delivered_ratio_{key}"] = _m(
+            dict(zip(d.directions, np.round(d.ratio, 4).tolist(), strict=True)), "",
+            note=f"delivered/commanded force at the centre, {d.force * 1e12:g} pN, "
+                 f"{label} controller model (twin truth scores it)")
+        metrics[f"calibration.stiffness_ratio_{key}"] = _m(
+            np.round(comp.stiffness_ratio[label], 4).tolist(), "",
+            stderr=np.round(comp.stiffness_stderr[label], 4).tolist(),
+            note="PSD-fitted / commanded K_p per axis")
+    figs = [(comp.plot(), "Delivered / commanded force per direction and PSD-fitted / "
+                          "commanded stiffness per axis: nominal and calibrated model "
+                          "(grey: ±5 %)")]
+    figs += study.figures()
+    text = ("<pre>" + study.report() + "\n\n" + calibrated.source + ": drag "
+            f"{np.round(calibrated.drag, 12).tolist()} N·s/m, delay {calibrated.delay:.4g} s"
+            f" (1606 Hz); files {CAL_FILE}, {HALL_FILE}, "
+            f"{RATE_FILE.format(rate=200)}</pre>")
+    return metrics, {"title": "Calibration from the twin's data (PSD, steered motion; "
+                              "seed Ch. 4.4.2)", "figures": figs, "text": text}
+
+
+def stage_calibration_studies(ctx):
+    """The seed's studies (i), (iii), (iv) and the flux-matrix identification."""
+    from .calibration_studies import glycerol_lines_study, large_force_study, prediction_study
+    from .common import spawn_seeds
+    s1, s3, s4, s5 = spawn_seeds(ctx.seed + 29, 4)
+    lines = glycerol_lines_study(quick=ctx.quick, seed=s1, log_dir=ctx.log_dir)
+    large = large_force_study(quick=ctx.quick, seed=s3, log_dir=ctx.log_dir)
+    pred = prediction_study(large.fits, large.settings, quick=ctx.quick, seed=s4,
+                            log_dir=ctx.log_dir)
+    from .calibration_studies import SEED_ERROR_PN
+    metrics = {}
+    for name in lines.fits:
+        key = name.replace("-", "_")
+        metrics[f"calibration.error_pN.{key}"] = _m(
+            round(lines.error_pN(name), 4), "pN", seed=SEED_ERROR_PN.get(name),
+            note="glycerol, lines at 6.5 µm/s, field "
+                 f"{lines.info['field_G_median']:.0f} G median")
+    metrics["calibration.error_pN.hall_linear_large"] = _m(
+        round(large.error_pN("hall"), 4), "pN", seed=2.83,
+        note=f"glycerol, fields to {large.info['field_G_p99']:.0f} G (99th percentile)")
+    metrics["calibration.error_pN.hall_langevin_large"] = _m(
+        round(large.error_pN("hall-langevin"), 4), "pN", seed=1.58)
+    metrics["calibration.error_pN.prediction_hall"] = _m(
+        round(pred.prediction_pN("hall-langevin"), 4), "pN",
+        note="Langevin-Hall model of the large-force study on the held-out path")
+    metrics["calibration.error_pN.prediction_hall_linear"] = _m(
+        round(pred.prediction_pN("hall"), 4), "pN")
+    for st in (lines, large, pred):
+        for check, (ok, _text) in st.checks.items():
+            metrics[f"calibration.check.{_slug(check)}"] = _m(bool(ok), "")
+    flux = _flux_matrix(ctx, s5)
+    if flux is not None:
+        metrics["calibration.flux_matrix_max_error"] = flux
+    figs = []
+    for st in (lines, large, pred):
+        figs += st.figures()
+    text = "<pre>" + "\n\n".join(st.report() for st in (lines, large, pred)) + "</pre>"
+    return metrics, {"title": "The seed's calibration studies on the twin (Ch. 2.5, "
+                              "4.6.3–4.6.4)", "figures": figs, "text": text}
+
+
+def _slug(text) -> str:
+    keep = "".join(c if c.isalnum() else "_" for c in text.lower())
+    return "_".join(p for p in keep.split("_") if p)
+
+
+def _flux_matrix(ctx, seed):
+    """Flux-matrix identification on the twin (max |K̂ − K| over the entries), or None
+    when the identification is not available."""
+    try:
+        from ..calibration import identify_flux_matrix
+    except ImportError:
+        return None
+    from ..twin import Twin
+    from .twin_truth import twin_truth_model
+    cfg = ctx.twin(1606)
+    res = identify_flux_matrix(Twin(cfg, seed=seed))
+    k_hat = np.asarray(getattr(res, "flux_matrix", res), float)
+    k_true = twin_truth_model(Twin(cfg, seed=seed)).actuator.flux_matrix
+    return _m(float(np.max(np.abs(k_hat - k_true))), "",
+              note="max |K̂_I − K_I| over the 36 entries, twin with hysteresis")
