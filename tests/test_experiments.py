@@ -12,21 +12,35 @@ from magprobe.experiments.hall import hall_vs_current_trapping
 from magprobe.experiments.psd_run import psd_calibration_run
 from magprobe.experiments.tracking import compare_allocators
 from magprobe.experiments.trapping import trapping_sweep
+from magprobe.experiments.twin_truth import twin_truth_settings
 from magprobe.twin import TwinConfig
+
+# These checks test the twin's physics against theory, so the controller is given the
+# twin's true drag, delay and force model (twin_truth_settings): a perfectly calibrated
+# controller.  The truth-blind main job is tested in tests/experiments/.
 
 NEAR_OPTIMUM = (0.40, 0.47, 0.55)       # fractions of the stability limit (optimum ≈ 0.47)
 
 
 @pytest.fixture(scope="module")
 def sweep_1606():
-    return trapping_sweep(TwinConfig.seed_1606(), fractions=NEAR_OPTIMUM, duration=10.0,
-                          seed=1)
+    cfg = TwinConfig.seed_1606()
+    return trapping_sweep(cfg, fractions=NEAR_OPTIMUM, duration=10.0, seed=1,
+                          settings=twin_truth_settings(cfg).with_models(
+                              current_model=_nominal()))
 
 
 @pytest.fixture(scope="module")
 def sweep_200():
-    return trapping_sweep(TwinConfig.seed_200(), fractions=NEAR_OPTIMUM, duration=40.0,
-                          seed=2)
+    cfg = TwinConfig.seed_200()
+    return trapping_sweep(cfg, fractions=NEAR_OPTIMUM, duration=40.0, seed=2,
+                          settings=twin_truth_settings(cfg).with_models(
+                              current_model=_nominal()))
+
+
+def _nominal():
+    from magprobe.experiments.common import controller_model
+    return controller_model()
 
 
 def test_trapping_1606_minimum_within_10_percent_of_theory(sweep_1606):
@@ -46,14 +60,17 @@ def test_trapping_200_worse_by_the_theory_ratio(sweep_1606, sweep_200):
 def test_kp_beyond_the_stability_limit_goes_unstable():
     """K_p sweep across πγ/(2τ_D): below it the bead is trapped at the Brownian spread;
     above it the delayed loop oscillates (bounded on the twin by the saturating bead)."""
-    sw = trapping_sweep(TwinConfig.seed_1606(), fractions=(0.9, 1.3), duration=3.0, seed=3)
+    cfg = TwinConfig.seed_1606()
+    sw = trapping_sweep(cfg, fractions=(0.9, 1.3), duration=3.0, seed=3,
+                        settings=twin_truth_settings(cfg).with_models(current_model=_nominal()))
     assert sw.stable[0] and not sw.stable[1]
     growth = sw.std[1] / sw.std[0]
     assert np.all(growth[:2] > 5), growth          # x and y oscillate
 
 
 def test_psd_fit_recovers_twin_parameters_within_3_percent():
-    run = psd_calibration_run(TwinConfig.seed_1606(), duration=60.0, seed=4)
+    cfg = TwinConfig.seed_1606(hysteresis=False)
+    run = psd_calibration_run(cfg, duration=60.0, seed=4, settings=twin_truth_settings(cfg))
     rel = run.relative_errors()
     for name, err in rel.items():
         assert np.all(np.abs(err) < 0.03), (name, err)
@@ -64,7 +81,9 @@ def test_optimal_allocation_uses_less_current_and_tracks_closer():
     the constant-constraint baseline carries a large steady force offset on the twin."""
     from magprobe.control import trajectories as tj
     path = tj.circle((0, 0, 0), 10e-6, 5e-6, "xy", approach_from=(0, 0, 0))
-    comp = compare_allocators(path, TwinConfig.seed_1606().replace(mode="fast"), seed=5)
+    cfg = TwinConfig.seed_1606().replace(mode="fast")
+    comp = compare_allocators(path, cfg, seed=5, settings=twin_truth_settings(cfg).with_models(
+        current_model=_nominal()))
     assert comp.current_norm["optimal"] < 0.6 * comp.current_norm["constant"]
     rms = {k: np.sqrt(np.mean(r.tracking_error()[r.window(0.5)] ** 2, axis=0))
            for k, r in comp.results.items()}
@@ -72,7 +91,8 @@ def test_optimal_allocation_uses_less_current_and_tracks_closer():
 
 
 def test_hall_inner_loop_removes_the_remanence_offset():
-    comp = hall_vs_current_trapping(TwinConfig.seed_1606(), dwell=2.5, seed=6)
+    cfg = TwinConfig.seed_1606()
+    comp = hall_vs_current_trapping(cfg, dwell=2.5, seed=6, settings=twin_truth_settings(cfg))
     off_c = np.linalg.norm(comp.offset_current, axis=1)
     off_h = np.linalg.norm(comp.offset_hall, axis=1)
     # standard error of a 1.5 s mean of a ~50 nm, τ_c ≈ 4 ms process ≈ 3 nm per axis

@@ -174,13 +174,13 @@ def stage_psd(ctx: RunContext):
         return np.atleast_1d(q.stderr).tolist()
 
     metrics = {
-        "psd.stiffness": _m(vals(fit.stiffness), "N/m", true=run.true_stiffness.tolist(),
+        "psd.stiffness": _m(vals(fit.stiffness), "N/m", true=run.commanded_stiffness.tolist(),
                             stderr=errs(fit.stiffness),
                             note="true: the commanded K_p (delivered = commanded only for "
                                  "an exact model)"),
-        "psd.drag": _m(vals(fit.drag), "N*s/m", true=run.true_drag.tolist(),
+        "psd.drag": _m(vals(fit.drag), "N*s/m", true=run.twin_drag.tolist(),
                        stderr=errs(fit.drag), seed=[3.71e-8, 3.71e-8, 6.43e-8]),
-        "psd.delay": _m(vals(fit.delay), "s", true=run.true_delay, stderr=errs(fit.delay),
+        "psd.delay": _m(vals(fit.delay), "s", true=run.twin_delay, stderr=errs(fit.delay),
                         seed=2.9e-3),
         "psd.max_relative_error": _m(float(max(np.max(np.abs(v)) for v in rel.values())), "",
                                      note="largest |fit/reference − 1| over K_p (vs "

@@ -32,15 +32,10 @@ class PSDRun:
 
     fit: object                 # PSDFit
     commanded_stiffness: np.ndarray   # (3,) N/m, the K_p the controller commanded
-    true_drag: np.ndarray       # (3,) N·s/m (twin truth, score)
-    true_delay: float           # s (twin truth, score)
+    twin_drag: np.ndarray       # (3,) N·s/m (twin truth, score)
+    twin_delay: float           # s (twin truth, score)
     positions: np.ndarray       # (n, 3) m
     rate: float
-
-    @property
-    def true_stiffness(self) -> np.ndarray:
-        """The commanded K_p (the delivered stiffness when the model is exact), N/m."""
-        return self.commanded_stiffness
 
     @property
     def stiffness_ratio(self) -> np.ndarray:
@@ -52,8 +47,8 @@ class PSDRun:
         against the twin's truth."""
         fit = self.fit
         return {"stiffness": self.stiffness_ratio - 1,
-                "drag": np.atleast_1d(fit.drag.value) / self.true_drag - 1,
-                "delay": np.atleast_1d(fit.delay.value) / self.true_delay - 1}
+                "drag": np.atleast_1d(fit.drag.value) / self.twin_drag - 1,
+                "delay": np.atleast_1d(fit.delay.value) / self.twin_delay - 1}
 
 
 def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
@@ -96,5 +91,5 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
     fit = fit_position_psd(x, config.camera_rate, temperature=config.temperature,
                            exposure=plant.effective_exposure, **fit_kwargs)
     return PSDRun(fit=fit, commanded_stiffness=np.asarray(kp, float),
-                  true_drag=twin_truth_drag(config), true_delay=twin_truth_delay(plant),
+                  twin_drag=twin_truth_drag(config), twin_delay=twin_truth_delay(plant),
                   positions=x, rate=config.camera_rate)

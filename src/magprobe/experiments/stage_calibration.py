@@ -97,11 +97,11 @@ def stage_calibration(ctx):
     metrics = {}
     for rate, st, run in ((1606, set16, run16), (200, set2, run2)):
         metrics[f"calibration.drag_{rate}"] = _m(st.drag.tolist(), "N*s/m",
-                                                 true=run.true_drag.tolist(),
+                                                 true=run.twin_drag.tolist(),
                                                  stderr=np.atleast_1d(
                                                      run.fit.drag.stderr).tolist(),
                                                  note="PSD at a low K_p; true: the twin's")
-        metrics[f"calibration.delay_{rate}"] = _m(st.delay, "s", true=run.true_delay,
+        metrics[f"calibration.delay_{rate}"] = _m(st.delay, "s", true=run.twin_delay,
                                                   seed=2.9e-3 if rate == 1606 else 12e-3)
     for name, key in ((CONTROLLER_CURRENT_MODEL, "current_water"), ("hall", "hall"),
                       ("hall-langevin", "hall_langevin")):

@@ -1,0 +1,163 @@
+"""Truth-blind main job, delivered vs commanded, and the seed's calibration studies.
+
+The studies run on the twin in quick form (shorter paths than the seed's) and are
+slow-marked; their thresholds are the issue's (PHYSICS.md §10 seed numbers beside).
+"""
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import magprobe.experiments as experiments_pkg
+from magprobe.experiments.delivered import delivered_force
+from magprobe.experiments.settings import TrapSettings, pipeline_delay
+from magprobe.experiments.twin_truth import twin_truth_settings
+from magprobe.twin import TwinConfig
+
+#: Attributes that hold the twin's truth; only the scoring module may read them.
+TRUTH_ATTRS = {"true_drag", "effective_loop_delay", "true_model"}
+SCORING_MODULES = {"twin_truth.py"}
+
+
+def _truth_reads(tree):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute):
+            if node.attr in TRUTH_ATTRS:
+                yield node.lineno, node.attr
+            elif (node.attr.startswith("true_") and isinstance(node.value, ast.Name)
+                  and node.value.id in {"config", "cfg", "plant"}):
+                yield node.lineno, f"{node.value.id}.{node.attr}"
+
+
+def test_nothing_in_experiments_reads_the_twin_truth_to_set_a_gain():
+    folder = Path(experiments_pkg.__file__).parent
+    files = sorted(folder.glob("*.py"))
+    assert len(files) > 5
+    found = []
+    for f in files:
+        if f.name in SCORING_MODULES:
+            continue
+        hits = list(_truth_reads(ast.parse(f.read_text(), filename=str(f))))
+        found += [f"{f.name}:{line} {what}" for line, what in hits]
+    assert not found, found
+
+
+def test_truth_scan_catches_a_truth_read():
+    src = "kp = 0.4 * stability_limit(config.true_drag, plant.effective_loop_delay())\n" \
+          "x = cfg.true_bias\n"
+    hits = {what for _, what in _truth_reads(ast.parse(src))}
+    assert hits == {"true_drag", "effective_loop_delay", "cfg.true_bias"}
+
+
+def test_nominal_settings_are_priors_not_the_twin():
+    st = TrapSettings.nominal(1606)
+    cfg = TwinConfig.seed_1606()
+    assert st.source == "nominal"
+    # Stokes drag in water for the nominal bead, not the twin's (near-wall) 3.71e-8
+    assert np.all(st.drag > 3.9e-8) and np.all(st.drag < 4.3e-8)
+    assert not np.allclose(st.drag, cfg.true_drag, rtol=0.05)
+    assert st.delay == pytest.approx(3.5 / 1606)
+    assert pipeline_delay(200) == pytest.approx(2.5 / 200)
+    np.testing.assert_allclose(st.kp(0.5), 0.5 * np.pi * st.drag / (2 * st.delay))
+    # the controller's Hall gains are the nominal ones, not the twin's
+    assert not np.allclose(st.hall_model.actuator.hall_gains, cfg.actuator.hall_gains,
+                           rtol=0.2)
+
+
+def test_settings_validate_their_inputs():
+    st = TrapSettings.nominal()
+    with pytest.raises(ValueError, match="drag"):
+        TrapSettings(drag=[1e-8, -1e-8, 1e-8], delay=1e-3, current_model=st.current_model,
+                     hall_model=st.hall_model)
+    with pytest.raises(ValueError, match="delay"):
+        TrapSettings(drag=st.drag, delay=0.0, current_model=st.current_model,
+                     hall_model=st.hall_model)
+    with pytest.raises(ValueError, match="current_model"):
+        TrapSettings(drag=st.drag, delay=1e-3, current_model=st.hall_model,
+                     hall_model=st.hall_model)
+    with pytest.raises(TypeError, match="hall_model"):
+        TrapSettings(drag=st.drag, delay=1e-3, current_model=st.current_model,
+                     hall_model="nominal")
+    with pytest.raises(ValueError, match="fraction"):
+        st.kp(-0.1)
+
+
+def test_settings_from_a_calibration_file(tmp_path):
+    """A calibration.toml in the run folder sets drag, delay and the controller model."""
+    from magprobe.calibration import Calibration
+    from magprobe.experiments.stage_calibration import calibration_files, load_settings
+    cal = Calibration(drag=[3.6e-8, 3.7e-8, 6.5e-8], loop_delay=2.8e-3,
+                      force_model_name="current-nominal",
+                      params={"gain_x": 1.2, "gain_y": 0.9, "gain_z": 1.5}, seed=3)
+    cal.save(calibration_files(tmp_path, 1606)[0])
+    st = load_settings(tmp_path, 1606)
+    assert st.source == "calibration"
+    np.testing.assert_allclose(st.drag, [3.6e-8, 3.7e-8, 6.5e-8])
+    assert st.delay == pytest.approx(2.8e-3)
+    np.testing.assert_allclose(st.current_model.gain, [1.2, 0.9, 1.5])
+    assert load_settings(tmp_path, 200).source == "nominal"      # no 200 Hz file
+    assert load_settings(None).source == "nominal"
+
+
+def test_delivered_force_of_the_twins_own_model_is_the_commanded_one():
+    """Without hysteresis the twin's own model delivers exactly what it commands (an
+    identity check of the computation); the nominal model does not (issue: −z ≈ 0.39,
+    −x ≈ 1.13, +x ≈ 0.81)."""
+    cfg = TwinConfig.seed_1606(hysteresis=False)
+    own = delivered_force(cfg, twin_truth_settings(cfg).current_model, force=1e-12)
+    np.testing.assert_allclose(own.ratio, 1.0, atol=2e-3)
+    assert np.all(own.cross < 2e-3)
+    nom = delivered_force(cfg, TrapSettings.nominal().current_model, force=1e-12)
+    r = dict(zip(nom.directions, nom.ratio, strict=True))
+    assert r["-z"] < 0.6 and r["-x"] > 1.05 and r["+x"] < 0.9, r
+    assert nom.max_deviation > 0.3
+
+
+def test_delivered_force_rejects_bad_input():
+    cfg = TwinConfig.seed_1606(mode="fast")
+    model = TrapSettings.nominal().current_model
+    with pytest.raises(ValueError, match="force"):
+        delivered_force(cfg, model, force=-1e-12)
+    with pytest.raises(ValueError, match="directions"):
+        delivered_force(cfg, model, directions=("+w",))
+
+
+# ----------------------------------------------------------------------------- studies
+
+@pytest.mark.slow
+def test_water_circles_hall_beats_current_based_by_two():
+    from magprobe.experiments.calibration_studies import water_circles_study
+    st = water_circles_study(quick=True, seed=1)
+    print(st.report())
+    ok, text = st.checks["Hall ≥ 2× better than current-based"]
+    assert ok, text
+    ok, text = st.checks["Hall residuals close to Gaussian, current-based not"]
+    assert ok, text
+
+
+@pytest.mark.slow
+def test_glycerol_lines_error_decreases_nominal_measured_scaled():
+    from magprobe.experiments.calibration_studies import glycerol_lines_study
+    st = glycerol_lines_study(quick=True, seed=2,
+                              models=("current-nominal", "current-measured", "current-scaled"))
+    print(st.report())
+    ok, text = st.checks["nominal > measured > scaled"]
+    assert ok, text
+
+
+@pytest.mark.slow
+def test_large_force_langevin_hall_beats_linear_and_predicts():
+    from magprobe.experiments.calibration_studies import large_force_study, prediction_study
+    st = large_force_study(quick=True, seed=3)
+    print(st.report())
+    assert st.info["field_G_p99"] > 200
+    ok, text = st.checks["Langevin-Hall ≥ 1.5× better than linear-Hall"]
+    assert ok, text
+    pred = prediction_study(st.fits, st.settings, quick=True, seed=4)
+    print(pred.report())
+    ok, text = pred.checks["Langevin-Hall predicts better than linear-Hall"]
+    assert ok, text
+    # the held-out error stays of the order of the fit's (no over-fitting)
+    assert pred.prediction_pN("hall-langevin") < 3 * st.error_pN("hall-langevin")
