@@ -161,9 +161,7 @@ def stage_calibration_studies(ctx):
     for st in (lines, large, pred):
         for check, (ok, _text) in st.checks.items():
             metrics[f"calibration.check.{_slug(check)}"] = _m(bool(ok), "")
-    flux = _flux_matrix(ctx, s5)
-    if flux is not None:
-        metrics["calibration.flux_matrix_max_error"] = flux
+    metrics["calibration.flux_matrix_max_error"] = _flux_matrix(ctx, s5)
     figs = []
     for st in (lines, large, pred):
         figs += st.figures()
@@ -178,17 +176,15 @@ def _slug(text) -> str:
 
 
 def _flux_matrix(ctx, seed):
-    """Flux-matrix identification on the twin (max |K̂ − K| over the entries), or None
-    when the identification is not available."""
-    try:
-        from ..calibration import identify_flux_matrix
-    except ImportError:
-        return None
+    """Flux-matrix identification on the twin (hysteresis on): max |K̂_I − K_I|."""
+    from ..calibration.fluxmatrix import identify_flux_matrix
     from ..twin import Twin
     from .twin_truth import twin_truth_model
-    cfg = ctx.twin(1606)
-    res = identify_flux_matrix(Twin(cfg, seed=seed))
-    k_hat = np.asarray(getattr(res, "flux_matrix", res), float)
-    k_true = twin_truth_model(Twin(cfg, seed=seed)).actuator.flux_matrix
-    return _m(float(np.max(np.abs(k_hat - k_true))), "",
-              note="max |K̂_I − K_I| over the 36 entries, twin with hysteresis")
+    plant = Twin(ctx.twin(1606), seed=seed)
+    plant.degauss()
+    fit = identify_flux_matrix(plant, amplitude=0.3, frequency=20.0,
+                               cycles=2 if ctx.quick else 3)
+    k_true = twin_truth_model(plant).actuator.flux_matrix
+    return _m(round(fit.max_error(k_true), 5), "",
+              note="max |K̂_I − K_I| over the 36 entries (measurement-coil EMFs, 20 Hz, "
+                   "0.3 A, twin with hysteresis; the twin's K_I scores it)")
