@@ -33,10 +33,11 @@ from ..fluid import Fluid
 from .common import config_attrs, make_allocator, maybe_log, spawn_seeds
 from .settings import TrapSettings
 
-#: The seed's errors per point (pN), PHYSICS.md §10.
-SEED_ERROR_PN = {"current-nominal": 12.42, "current-measured": 10.04, "current-scaled": 8.25,
-                 "hall": 0.087, "current": 0.179, "hall-linear-large": 2.83,
-                 "hall-langevin-large": 1.58}
+#: The seed's errors per point (pN) per study and model, PHYSICS.md §10.
+SEED_ERROR_PN = {"lines": {"current-nominal": 12.42, "current-measured": 10.04,
+                           "current-scaled": 8.25},
+                 "water": {"hall": 0.087, "current": 0.179},
+                 "large": {"hall": 2.83, "hall-langevin": 1.58}}
 
 #: The viscous calibration liquid: Stokes drag 8.5e-6 N·s/m for the 2.25 µm bead, as the
 #: seed's "glycerol" (a glycerol–water mixture, η ≈ 0.20 Pa·s).
@@ -44,6 +45,12 @@ CALIBRATION_LIQUID = Fluid(viscosity=8.5e-6 / (6 * np.pi * 2.25e-6), name="glyce
 
 #: Low-pass time constant of the force fits, s (Eq. 4.9).
 TAU = 0.05
+
+#: Block-mean decimation of the recordings before a fit: 1606 Hz → ~400 Hz.  The fit
+#: compares the signals after the τ = 0.05 s low-pass (band ≲ 3 Hz), so averaging
+#: blocks of 4 samples (an anti-aliasing filter with its first zero at 400 Hz) leaves
+#: the fitted signals unchanged to < 0.1 % and makes each fit four times cheaper.
+DECIMATE = 4
 
 
 def liquid_config(config=None, fluid=CALIBRATION_LIQUID, **changes):
@@ -131,6 +138,7 @@ class CalibrationStudy:
     drag: np.ndarray | None = None
     checks: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    seed_errors: dict = field(default_factory=dict)
     recordings: list = field(default_factory=list, repr=False)
     settings: TrapSettings | None = field(default=None, repr=False)
 
@@ -145,7 +153,7 @@ class CalibrationStudy:
         lines = [f"{self.name}: drag given to the fits {np.round(self.drag, 12).tolist()} "
                  "N·s/m (PSD fit)"]
         for k in self.fits:
-            seed = SEED_ERROR_PN.get(k)
+            seed = self.seed_errors.get(k)
             lines.append(f"  {k:24s} error per point {self.error_pN(k):8.4f} pN"
                          + (f"   (seed {seed} pN)" if seed is not None else ""))
         for k in self.predictions:
@@ -172,11 +180,29 @@ class CalibrationStudy:
                                                "the Gaussian of the same std")]
 
 
-def _recording(res, t0):
-    """The measured part of a steered run from the path's start (a Recording)."""
+def _recording(res, t0, decimate=DECIMATE):
+    """The measured part of a steered run from the path's start (a Recording), block-
+    averaged over ``decimate`` samples (see :data:`DECIMATE`)."""
     from ..io import Recording
     rec = Recording.from_loop(res)
-    return rec.window(start=t0 - float(rec.time[0]))
+    rec = rec.window(start=t0 - float(rec.time[0]))
+    return decimated(rec, decimate)
+
+
+def decimated(rec, factor):
+    """``rec`` block-averaged over ``factor`` samples (time: the block centres)."""
+    from ..io import Recording
+    factor = int(factor)
+    if factor <= 1:
+        return rec
+    n = (len(rec) // factor) * factor
+
+    def mean(a):
+        return None if a is None else a[:n].reshape(n // factor, factor, *a.shape[1:]).mean(1)
+    return Recording.from_arrays(mean(rec.time), mean(rec.position), mean(rec.currents),
+                                 mean(rec.hall_voltages), mean(rec.temperature),
+                                 attrs=dict(rec.attrs, decimated=factor),
+                                 max_nan_run=len(rec))
 
 
 def _fit_all(recordings, names, drag, delay, **kw):
@@ -212,7 +238,8 @@ def glycerol_lines_study(config=None, settings=None, *, quick=False, seed=0, log
                     log_dir=log_dir)
     rec = _recording(res, t0)
     fits = _fit_all([rec], models, settings.drag, settings.delay)
-    st = CalibrationStudy("(i) glycerol, lines at 6.5 µm/s", fits=fits, drag=settings.drag)
+    st = CalibrationStudy("(i) glycerol, lines at 6.5 µm/s", fits=fits, drag=settings.drag,
+                          seed_errors=SEED_ERROR_PN["lines"])
     order = [m for m in ("current-nominal", "current-measured", "current-scaled")
              if m in fits]
     errs = [st.error_pN(m) for m in order]
@@ -235,7 +262,7 @@ def _field_info(config, res) -> dict:
 
 
 def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_dir=None,
-                        current_model="current-parametric") -> CalibrationStudy:
+                        current_model="current-scaled") -> CalibrationStudy:
     """(ii) Water, circles at 10 µm/s with hysteresis, two runs with reversed currents.
 
     The seed's tour (Fig. 4.6: three 50 µm xy circles and 10 µm yz/xz circles; quick:
@@ -267,7 +294,8 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
     fits = _fit_all(recs, (current_model, "hall", "hall-langevin"), settings.drag,
                     settings.delay)
     st = CalibrationStudy("(ii) water, circles at 10 µm/s, reversed currents", fits=fits,
-                          drag=settings.drag)
+                          drag=settings.drag, seed_errors={
+                              "hall": 0.087, current_model: 0.179})
     e_c, e_h = st.error_pN(current_model), st.error_pN("hall")
     st.checks["Hall ≥ 2× better than current-based"] = (
         e_h * 2 <= e_c, f"hall {e_h:.4f} pN vs {current_model} {e_c:.4f} pN, ratio "
@@ -308,7 +336,8 @@ def large_force_study(config=None, settings=None, *, quick=False, seed=0, log_di
     res, t0 = steer(config, path, settings, seed=s_run, name="large_force", log_dir=log_dir)
     rec = _recording(res, t0)
     fits = _fit_all([rec], ("hall", "hall-langevin"), settings.drag, settings.delay)
-    st = CalibrationStudy("(iii) glycerol, large force", fits=fits, drag=settings.drag)
+    st = CalibrationStudy("(iii) glycerol, large force", fits=fits, drag=settings.drag,
+                          seed_errors=SEED_ERROR_PN["large"])
     e_l, e_g = st.error_pN("hall"), st.error_pN("hall-langevin")
     st.checks["Langevin-Hall ≥ 1.5× better than linear-Hall"] = (
         e_l >= 1.5 * e_g, f"linear {e_l:.3f} pN vs Langevin {e_g:.3f} pN, ratio "
@@ -347,7 +376,8 @@ def prediction_study(fits, settings, config=None, *, quick=False, seed=0,
     res, t0 = steer(config, path, settings, seed=spawn_seeds(seed, 1)[0], name="prediction",
                     log_dir=log_dir)
     rec = _recording(res, t0)
-    st = CalibrationStudy("(iv) held-out prediction", fits=dict(fits), drag=settings.drag)
+    st = CalibrationStudy("(iv) held-out prediction", fits=dict(fits), drag=settings.drag,
+                          seed_errors=SEED_ERROR_PN["large"])
     st.predictions = {k: f.predict(rec) for k, f in fits.items()}
     if "hall" in fits and "hall-langevin" in fits:
         e_l, e_g = st.prediction_pN("hall"), st.prediction_pN("hall-langevin")

@@ -32,7 +32,7 @@ HALL_FILE = "calibration_hall.toml"
 RATE_FILE = "calibration_{rate}Hz.toml"
 
 #: The current-based model the controllers use after calibration.
-CONTROLLER_CURRENT_MODEL = "current-parametric"
+CONTROLLER_CURRENT_MODEL = "current-scaled"
 
 
 def _m(value, unit, seed=None, true=None, stderr=None, note=None) -> dict:
@@ -145,7 +145,7 @@ def stage_calibration_studies(ctx):
     for name in lines.fits:
         key = name.replace("-", "_")
         metrics[f"calibration.error_pN.{key}"] = _m(
-            round(lines.error_pN(name), 4), "pN", seed=SEED_ERROR_PN.get(name),
+            round(lines.error_pN(name), 4), "pN", seed=SEED_ERROR_PN["lines"].get(name),
             note="glycerol, lines at 6.5 µm/s, field "
                  f"{lines.info['field_G_median']:.0f} G median")
     metrics["calibration.error_pN.hall_linear_large"] = _m(
