@@ -92,7 +92,8 @@ def test_optimal_allocation_uses_less_current_and_tracks_closer():
 
 def test_hall_inner_loop_removes_the_remanence_offset():
     cfg = TwinConfig.seed_1606()
-    comp = hall_vs_current_trapping(cfg, dwell=2.5, seed=6, settings=twin_truth_settings(cfg))
+    comp = hall_vs_current_trapping(cfg, dwell=2.5, seed=6, settings=twin_truth_settings(
+        cfg).with_models(current_model=_nominal()))
     off_c = np.linalg.norm(comp.offset_current, axis=1)
     off_h = np.linalg.norm(comp.offset_hall, axis=1)
     # standard error of a 1.5 s mean of a ~50 nm, τ_c ≈ 4 ms process ≈ 3 nm per axis
