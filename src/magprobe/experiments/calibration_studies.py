@@ -205,10 +205,37 @@ def decimated(rec, factor):
                                  max_nan_run=len(rec))
 
 
-def _fit_all(recordings, names, drag, delay, **kw):
+def _fit_all(recordings, names, drag, delay, fit_bias=None, hall_actuator=None):
     from ..calibration import fit_force_model
-    return {n: fit_force_model(recordings, n, drag=drag, delay=delay, tau=TAU, **kw)
+    return {n: fit_force_model(recordings, n, drag=drag, delay=delay, tau=TAU,
+                               fit_bias=fit_bias if n in _BIASED else None,
+                               actuator=hall_actuator if n.startswith("hall") else None)
             for n in names}
+
+
+def hall_actuator(recordings, actuator=None):
+    """The nominal actuator with Hall gains measured from recordings (Wb/V).
+
+    The Hall force model's overall scale is degenerate with its gain, so the absolute
+    d_Hi come from the data: the slope G_ii of each Hall voltage against its own coil
+    current (least squares of V_H on all six currents and an offset), and the flux per
+    ampere of the measured K̂_I (Eq. 2.19): d_Hi = (N_c/ℜ_a) K̂_ii / G_ii.  This sets the
+    Hall model's input limit right (the voltage 3 A gives), instead of the nominal one.
+    """
+    from ..actuator import MEASURED_FLUX_MATRIX, Actuator
+    act = Actuator.hexapole() if actuator is None else actuator
+    cur = np.concatenate([r.currents for r in recordings])
+    hv = np.concatenate([r.hall_voltages for r in recordings])
+    ok = np.all(np.isfinite(cur), axis=1) & np.all(np.isfinite(hv), axis=1)
+    x = np.column_stack([cur[ok], np.ones(np.count_nonzero(ok))])
+    g = np.linalg.lstsq(x, hv[ok], rcond=None)[0][:6].T           # V = G I + v0
+    dh = act.mmf_gain * np.diag(MEASURED_FLUX_MATRIX) / np.diag(g)
+    if not np.all(np.isfinite(dh) & (dh > 0)):
+        raise ValueError(f"recordings: Hall gains from the V/I slopes are not positive: {dh}")
+    return act.replace(hall_gains=dh)
+
+
+_BIASED = ("current-parametric", "hall", "hall-langevin")
 
 
 def _ordered(values) -> bool:
@@ -262,7 +289,7 @@ def _field_info(config, res) -> dict:
 
 
 def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_dir=None,
-                        current_model="current-scaled") -> CalibrationStudy:
+                        current_model="current-scaled", fit_bias=False) -> CalibrationStudy:
     """(ii) Water, circles at 10 µm/s with hysteresis, two runs with reversed currents.
 
     The seed's tour (Fig. 4.6: three 50 µm xy circles and 10 µm yz/xz circles; quick:
@@ -272,6 +299,11 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
     Checks: Hall error per point ≥ 2× smaller than current-based (seed 0.087 vs
     0.179 pN); Hall residuals close to Gaussian (|skew| < 0.3 and |excess kurtosis| < 1),
     the current-based ones further from it than the Hall ones.
+
+    ``fit_bias`` (default False): in water the forces (≈ 0.4 pN) leave the charge bias
+    undetermined (measured: stderr ≈ 20 µm per component against a true bias of ~2 µm,
+    fitted values up to 43 µm, which made the Hall-loop trap off-centre unstable), so
+    the Hall models are fitted without it.
     """
     from ..control import trajectories as tj
     from ..twin import TwinConfig
@@ -292,7 +324,7 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
                         log_dir=log_dir)
         recs.append(_recording(res, t0))
     fits = _fit_all(recs, (current_model, "hall", "hall-langevin"), settings.drag,
-                    settings.delay)
+                    settings.delay, fit_bias=fit_bias, hall_actuator=hall_actuator(recs))
     st = CalibrationStudy("(ii) water, circles at 10 µm/s, reversed currents", fits=fits,
                           drag=settings.drag, seed_errors={
                               "hall": 0.087, current_model: 0.179})
@@ -335,7 +367,8 @@ def large_force_study(config=None, settings=None, *, quick=False, seed=0, log_di
         path = tj.tracking_tour(speed=speed, diameter=50e-6, small_centers=[(0, 0, 0)])
     res, t0 = steer(config, path, settings, seed=s_run, name="large_force", log_dir=log_dir)
     rec = _recording(res, t0)
-    fits = _fit_all([rec], ("hall", "hall-langevin"), settings.drag, settings.delay)
+    fits = _fit_all([rec], ("hall", "hall-langevin"), settings.drag, settings.delay,
+                    hall_actuator=hall_actuator([rec]))
     st = CalibrationStudy("(iii) glycerol, large force", fits=fits, drag=settings.drag,
                           seed_errors=SEED_ERROR_PN["large"])
     e_l, e_g = st.error_pN("hall"), st.error_pN("hall-langevin")
