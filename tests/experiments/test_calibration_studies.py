@@ -179,3 +179,29 @@ def test_large_force_langevin_hall_beats_linear_and_predicts():
     assert ok, text
     # the held-out error stays of the order of the fit's (no over-fitting)
     assert pred.prediction_pN("hall-langevin") < 3 * st.error_pN("hall-langevin")
+
+
+def test_simulate_uses_a_calibration_file(tmp_path, capsys):
+    """`magprobe simulate --calibration FILE`: K_p from the file's drag and delay, the
+    log records where the settings came from; a bad file is a one-line error."""
+    from magprobe.calibration import Calibration
+    from magprobe.cli import main
+    from magprobe.io import RunLog
+    cal = tmp_path / "cal.toml"
+    Calibration(drag=[3.6e-8, 3.7e-8, 6.5e-8], loop_delay=2.8e-3,
+                force_model_name="current-nominal",
+                params={"gain_x": 1.0, "gain_y": 1.0, "gain_z": 1.0}).save(cal)
+    log = tmp_path / "run.h5"
+    assert main(["simulate", "--duration", "0.3", "--calibration", str(cal), "--out",
+                 str(log), "--kp-fraction", "0.4"]) == 0
+    attrs = RunLog.load(log).parameters
+    assert attrs["settings"] == "calibration"
+    np.testing.assert_allclose(attrs["kp"], 0.4 * np.pi * np.array([3.6e-8, 3.7e-8, 6.5e-8])
+                               / (2 * 2.8e-3))
+    capsys.readouterr()
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[calibration]\ndrag = 1\n")
+    assert main(["simulate", "--duration", "0.3", "--calibration", str(bad), "--out",
+                 str(tmp_path / "b.h5")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--calibration" in err[0], err
