@@ -173,7 +173,7 @@ class CalibrationStudy:
 
     def figures(self) -> list:
         """(Figure, caption) pairs: fits against the measured force, residual histograms."""
-        from ..report.calibration_figures import study_fit_figure, study_histogram_figure
+        from ..report.study_figures import study_fit_figure, study_histogram_figure
         return [(study_fit_figure(self), f"{self.name}: measured (low-passed γ̂v) and "
                                          "modelled force, x/y/z"),
                 (study_histogram_figure(self), f"{self.name}: residual histograms with "

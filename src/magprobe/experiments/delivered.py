@@ -121,7 +121,7 @@ class DeliveredComparison:
     def plot(self, fig=None):
         """Bars: delivered/commanded force per direction and PSD/commanded stiffness per
         axis, one colour per model; the ±5 % band shaded."""
-        from ..report.calibration_figures import delivered_figure
+        from ..report.study_figures import delivered_figure
         return delivered_figure(self, fig=fig)
 
 
