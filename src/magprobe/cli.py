@@ -200,7 +200,7 @@ def cmd_run(args):
 def cmd_simulate(args):
     import numpy as np
 
-    from .control.controllers import PController, stability_limit
+    from .control.controllers import PController
     from .control.loop import loop_fields, run_loop
     from .experiments.common import config_attrs
     from .io import RunLog
@@ -229,11 +229,13 @@ def cmd_simulate(args):
     if args.kp_fraction > 1.0:
         _warn(f"--kp-fraction {args.kp_fraction:g} is beyond the stability limit "
               f"πγ/(2τ_D): the trap will oscillate or escape")
-    model, allocator, traj = _loop_parts(act, args.drive, args.allocator, args.trajectory)
+    settings = _simulate_settings(args, cfg)
+    kp = args.kp_fraction * settings.stability_limit
+    model, allocator, traj = _loop_parts(act, args.drive, args.allocator, args.trajectory,
+                                         settings=settings)
     # as the pipeline: the bead starts on the path
     start = np.zeros(3) if args.trajectory == "hold" else np.asarray(traj(0.0), dtype=float)
     twin = Twin(cfg, seed=args.seed, initial_position=start)
-    kp = args.kp_fraction * stability_limit(cfg.true_drag, twin.effective_loop_delay())
     plant = twin if faults is None else faults.wrap(twin)
     if args.drive == "hall":
         twin.set_drive("hall")
@@ -241,6 +243,7 @@ def cmd_simulate(args):
                          trajectory=args.trajectory, allocator=args.allocator,
                          controller="P", max_input=model.input_limit,
                          controller_actuator=None if act is None else act.to_dict(),
+                         settings=settings.source, calibration=args.calibration or "",
                          faults=None if faults is None else faults.to_dict())
     with RunLog.create(out, attrs=attrs, seed=args.seed,
                        fields=loop_fields(model.n_poles, ())) as log:
@@ -270,13 +273,33 @@ def _nan_ranges_text(ranges, limit=4):
     return ", ".join(parts) + more
 
 
-def _loop_parts(actuator, drive, allocator, trajectory):
-    """The controller's model, allocator and trajectory of `simulate` (and `replay`)."""
+def _simulate_settings(args, cfg):
+    """The controller's drag, delay and models: a calibration file, or nominal priors."""
+    from .experiments.settings import TrapSettings
+    if getattr(args, "calibration", None):
+        from .calibration import Calibration
+        try:
+            return TrapSettings.from_calibration(Calibration.load(args.calibration))
+        except (ValueError, TypeError, OSError, KeyError) as exc:
+            raise CLIError(f"--calibration: {exc}") from exc
+    return TrapSettings.nominal(cfg.camera_rate)
+
+
+def _loop_parts(actuator, drive, allocator, trajectory, settings=None):
+    """The controller's model, allocator and trajectory of `simulate` (and `replay`).
+
+    ``settings`` (TrapSettings): the model comes from it when given and no actuator of
+    another pole count is asked for; else the nominal controller model of ``actuator``.
+    """
     import numpy as np
 
     from .control import trajectories as tj
     from .experiments.common import controller_model, make_allocator
-    model = controller_model(actuator, inputs="hall" if drive == "hall" else "current")
+    inputs = "hall" if drive == "hall" else "current"
+    if settings is not None and actuator is None:
+        model = settings.model(inputs)
+    else:
+        model = controller_model(actuator, inputs=inputs)
     try:
         alloc = make_allocator(allocator, model)
     except ValueError as exc:
@@ -317,8 +340,11 @@ def cmd_replay(args):
         plant = ReplayPlant(data)
     except (ValueError, TypeError, KeyError) as exc:
         raise CLIError(f"LOG: {exc}") from exc
+    import types
+    settings = _simulate_settings(types.SimpleNamespace(calibration=par.get("calibration")),
+                                  None) if par.get("calibration") else None
     model, alloc, traj = _loop_parts(act, par["drive"], args.allocator or par["allocator"],
-                                     par["trajectory"])
+                                     par["trajectory"], settings=settings)
     kp = np.asarray(par["kp"], dtype=float) if args.kp is None else args.kp
     res = run_loop(plant, PController(kp), alloc, traj, plant.duration,
                    max_input=par.get("max_input", model.input_limit), progress=True,
@@ -664,13 +690,19 @@ def build_parser():
                    help="faults to inject (TOML, see magprobe.twin.faults)")
     s.add_argument("--duration", type=positive_float, default=10.0, help="simulated seconds")
     s.add_argument("--kp-fraction", type=positive_float, default=0.48,
-                   help="K_p as a fraction of the stability limit πγ/(2τ_D) (default 0.48)")
+                   help="K_p as a fraction of the stability limit πγ̂/(2τ̂_D) of the "
+                        "calibration (or of the nominal priors) (default 0.48)")
     s.add_argument("--trajectory", choices=("hold", "circle", "tour"), default="hold")
     s.add_argument("--allocator", choices=("optimal", "constant"), default="optimal")
     s.add_argument("--drive", choices=("current", "hall"), default="current")
     s.add_argument("--seed", type=int_at_least(0), default=0)
     s.add_argument("--out", default="run.h5", help="run log to write (default run.h5)")
     s.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    s.add_argument("--calibration", default=None, metavar="FILE",
+                   help="a calibration file (TOML/JSON, e.g. OUT/calibration.toml of "
+                        "`magprobe run`): drag, loop delay and the calibrated controller "
+                        "model; default: nominal priors (Stokes drag in water, the "
+                        "tracker's pipeline delay, the nominal model)")
     s.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("psd", parents=[common],

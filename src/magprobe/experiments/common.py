@@ -33,10 +33,18 @@ def make_allocator(kind: str, model: ForceModel):
     """An allocator answering ``solve(p, F_d)`` for the loop.
 
     ``"optimal"``: the exact minimum-norm allocator, warm-started along the run (a
-    consistent sign branch); ``"constant"``: the seed's constant-constraint baseline.
+    consistent sign branch; for a Langevin model the Langevin-aware inverse, kept on one
+    ± branch); ``"constant"``: the seed's constant-constraint baseline.
     """
-    from ..allocation import ConstantConstraints, OptimalAllocator
+    from ..allocation import (
+        BranchTracker,
+        ConstantConstraints,
+        LangevinAllocator,
+        OptimalAllocator,
+    )
     if kind == "optimal":
+        if not model.linear:
+            return BranchTracker(LangevinAllocator(model))
         return OptimalAllocator(model).tracker()
     if kind == "constant":
         return ConstantConstraints(model)
