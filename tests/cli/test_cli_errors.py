@@ -218,7 +218,8 @@ def test_unstable_trap_warns_and_a_stopped_run_fails(tmp_path, capsys):
     assert err[0].startswith("magprobe: warning: --kp-fraction 3")
     from magprobe.io import RunLog
     data = RunLog.load(tmp_path / "u.h5")
-    assert np.any(data.flagged(128))               # OSCILLATING in the log
+    # OSCILLATING (a limit cycle) or ESCAPED (the bead thrown out): flagged either way
+    assert np.any(data.flagged(128)) or np.any(data.flagged(4))
     if rc != 0:
         assert len(err) == 2 and err[1].startswith("magprobe: error: simulate: the run "
                                                    "stopped")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from magprobe.actuator import Actuator
 from magprobe.twin import DragSteps, SpringForce, StepForce, SurfaceContact, Twin, TwinConfig
 
 GOLDEN = Path(__file__).with_name("data") / "twin_golden.npz"
@@ -32,6 +33,10 @@ def cases():
                 if faults:
                     kw.update(frame_drop_probability=0.05, dac_bits=12)
                 cfg = getattr(TwinConfig, preset)(**kw)
+                # the golden file predates the seed's true Hall gains (d_H = 5.99e-8,
+                # issue 10): pin the nominal gains it was made with
+                cfg = cfg.replace(actuator=cfg.actuator.replace(
+                    hall_gains=Actuator.hexapole().hall_gains))
                 out.append((f"{preset}_{mode}{'_faults' if faults else ''}", cfg, faults))
     return out
 
