@@ -179,6 +179,7 @@ def test_quadrupole_cannot_push_along_z():
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+@pytest.mark.slow
 def test_octupole_compact_and_c_export(tmp_path):
     m = model_of("octupole")
     comp = CompactAllocator.fit(m, n_theta=5, n_phi=8, n_grid=4)

@@ -49,8 +49,7 @@ def test_calibrate_missing_file(tmp_path, capsys):
 
 
 def test_help_documents_the_csv_columns(capsys):
-    with pytest.raises(SystemExit):
-        main(["calibrate", "--help"])
+    assert main(["calibrate", "--help"]) == 0       # --help exits 0 through main()
     out = capsys.readouterr().out
     for col in ("time_s", "x_m", "I1_A", "VH1_V", "temperature_K"):
         assert col in out

@@ -95,6 +95,7 @@ def test_optimal_allocation_uses_less_current_and_tracks_closer():
     assert np.all(rms["optimal"] < rms["constant"]), rms
 
 
+@pytest.mark.slow
 def test_hall_inner_loop_removes_the_remanence_offset():
     cfg = TwinConfig.seed_1606()
     comp = hall_vs_current_trapping(cfg, dwell=2.5, seed=6, settings=twin_truth_settings(
