@@ -213,7 +213,7 @@ def _model_force_fn(allocator):
 
 def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, safety=None,
              reverse=None, progress=False, desc="loop", max_input=None,
-             observers=(), realtime=False) -> LoopResult:
+             observers=(), realtime=False, engine="python") -> LoopResult:
     """Run the closed loop for ``duration`` seconds at the plant's camera rate.
 
     Parameters
@@ -267,6 +267,15 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     A failed ``measure``/``advance`` adds one last row with NaN measurements and zero
     inputs carrying those flags.
     """
+    if engine == "compiled":
+        if observers or realtime or progress:
+            raise ValueError("engine: the compiled loop takes no observers, realtime or "
+                             "progress; use engine='python'")
+        from .fastloop import run_loop_compiled
+        return run_loop_compiled(plant, controller, allocator, trajectory, duration, log=log,
+                                 safety=safety, reverse=reverse, max_input=max_input)
+    if engine != "python":
+        raise ValueError(f"engine: expected 'python' or 'compiled', got {engine!r}")
     dt = as_positive(plant.camera_period, "plant.camera_period")
     duration = as_positive(duration, "duration")
     n_poles = int(getattr(plant, "n_poles", 6))

@@ -16,6 +16,7 @@ whole bead sub-steps).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .._validation import as_array, as_choice, as_positive, check_finite_result
@@ -59,6 +60,94 @@ def flux_to_current(tmat: np.ndarray) -> tuple[np.ndarray, bool]:
     if np.linalg.matrix_rank(tmat) < tmat.shape[0]:
         return np.linalg.pinv(tmat), True
     return np.linalg.inv(tmat), False
+
+
+@numba.njit(cache=True)
+def measure_kernel(state, ring, ring_ok, initial, delay, position):
+    """The camera position a controller sees now (into ``position`` (3,), m {m});
+    returns whether the frame is new (the compiled twin of :meth:`Twin.measure`)."""
+    idx = state[0].frames - delay - 1
+    if idx < 0:
+        for a in range(3):
+            position[a] = initial[a]
+        return True
+    slot = idx % ring.shape[0]
+    for a in range(3):
+        position[a] = ring[slot, a]
+    return ring_ok[slot] != 0
+
+
+class CompiledStep:
+    """What a compiled loop needs to step a :class:`Twin` without Python per sample.
+
+    Made by :meth:`Twin.compiled_step`.  Attributes: ``advance`` (the numba stepping
+    kernel :func:`.kernel.advance_kernel`), ``measure`` (:func:`measure_kernel`),
+    ``state`` / ``params`` (the twin's live tables, :mod:`.layout`: the loop reads
+    ``frames``, ``inner_steps``, ``position``, ``currents``, ``hall_voltage`` and writes
+    ``setpoint`` / ``flux_setpoint``), ``frame_steps`` (inner steps per camera frame),
+    ``inner_period`` (s), ``tmat`` (T_I, Wb/A), ``current_limit`` (A), ``dac_step`` (A),
+    ``hall_drive`` (bool) and ``measure_args`` (ring, ring_ok, initial, delay).
+    :meth:`prepare` returns the ``advance`` arguments after ``n_steps`` for the next
+    ``n_frames`` frames (random streams reserved); :meth:`finish` hands the stream read
+    positions back to the twin and raises like :meth:`Twin.advance` on a bad status.
+    """
+
+    def __init__(self, twin: Twin):
+        if twin._ext_callable is not None:
+            raise ValueError("plant: a compiled loop cannot evaluate a callable external "
+                             "force (set a ConstantForce/StepForce/SpringForce/SurfaceContact "
+                             "spec, or use engine='python')")
+        if twin.inner_steps % twin._m:
+            raise ValueError(f"plant: expected the twin at a camera-frame boundary, got "
+                             f"{twin.inner_steps % twin._m} inner steps into a frame")
+        self._twin = twin
+        self.advance = advance_kernel
+        self.measure = measure_kernel
+        self.state = twin._state_arg
+        self.params = twin._params_arg
+        self.frame_steps = twin._m
+        self.inner_period = twin._dt
+        self.tmat = twin._tmat
+        self.current_limit = twin._limit
+        self.dac_step = float(twin._dac_step)
+        self.hall_drive = twin._drive == "hall"
+        self.measure_args = (twin._ring, twin._ring_ok, twin._p0, int(twin._delay))
+
+    def prepare(self, n_frames: int) -> tuple:
+        """Reserve the random rows of ``n_frames`` whole frames; the ``advance`` arguments."""
+        tw = self._twin
+        st = tw._st
+        ppf = tw._pieces_per_frame
+        pieces = n_frames * ppf
+        hall_rows = pieces if tw._fast else n_frames * tw._m
+        drops = n_frames if tw._drops_on else 0
+        rs = tw._streams
+        rs.reserve(pieces, hall_rows, n_frames, drops)
+        st.thermal_row = rs.thermal.ptr
+        st.hall_row = rs.hall.ptr
+        st.camera_row = rs.camera.ptr
+        st.drop_row = rs.drops.ptr
+        f0 = tw.inner_steps // tw._m
+        if tw._drag_schedule is None:
+            drags = tw._drags_const
+        else:
+            times = np.arange(f0, f0 + n_frames) * tw._m * tw._dt
+            drags = np.ascontiguousarray(evaluate_drag_schedule(tw._drag_schedule, times))
+        st.drag_frame0 = f0
+        return (tw._state_arg, tw._params_arg, tw._tmat, tw._tinv, tw._charges, tw._rot,
+                drags, tw._steps, tw._hmap, tw._mstate, tw._mparams, rs.thermal.buf,
+                rs.camera.buf, rs.hall.buf, rs.drops.buf, tw._ring, tw._ring_ok,
+                tw._no_wave)
+
+    def finish(self) -> None:
+        """Hand the read positions back to the streams; raise on a bad kernel status."""
+        tw = self._twin
+        st = tw._st
+        rs = tw._streams
+        rs.thermal.ptr, rs.hall.ptr = st.thermal_row, st.hall_row
+        rs.camera.ptr, rs.drops.ptr = st.camera_row, st.drop_row
+        if st.status:
+            tw._raise_status()
 
 
 class Twin:
@@ -460,6 +549,13 @@ class Twin:
             emf=f[o["emf"]],
             truth=Truth(position=f[o["position"]], flux=f[o["flux"]],
                         force=f[o["force_last"]]))
+
+    def compiled_step(self) -> CompiledStep:
+        """The kernels and live tables for a compiled closed loop
+        (:func:`magprobe.control.fastloop.run_loop_compiled`); see :class:`CompiledStep`.
+        Raises ``ValueError`` for what a compiled loop cannot run (a callable external
+        force, a twin stopped inside a frame)."""
+        return CompiledStep(self)
 
     def degauss(self, **kwargs) -> None:
         """Decaying alternating currents through the amplifiers, then zero set-points.

@@ -1,0 +1,546 @@
+"""The compiled closed loop: P/PI controller → exact allocator → plant, no Python per sample.
+
+:func:`run_loop_compiled` runs the same loop as :func:`magprobe.control.loop.run_loop`
+(measure → safety → controller → allocation → saturation → apply → advance, at the
+camera rate) inside one numba kernel per block of samples, for the standard pieces
+only:
+
+* a plant with a ``compiled_step()`` hook (the twin: :meth:`magprobe.twin.Twin.
+  compiled_step` hands over its stepping kernel, its camera read-out and its live
+  state tables; this module imports nothing from the twin);
+* a :class:`~magprobe.control.controllers.PController` or
+  :class:`~magprobe.control.controllers.PIController`;
+* an :class:`~magprobe.allocation.OptimalAllocator` or its tracker;
+* the essential trips of a :class:`~magprobe.control.safety.SafetyMonitor`.
+
+Samples are written into preallocated arrays and appended to the run log in blocks
+(``log.extend`` when the log has it).  The Python ``run_loop`` stays the loop for
+custom controllers, allocators, observers and real-time pacing.
+
+Allocation (``allocation=``):
+
+``"global"``
+    Every sample runs the global search of the exact allocator (the compiled
+    ``solve_batch``), its sign aligned with the previous inputs: the same arithmetic
+    as ``OptimalAllocator(model).tracker("global")`` in the Python loop.
+``"certified"`` (default)
+    Newton on the KKT system from the previous sample's (u, λ), accepted only when
+    the Lagrangian certificate holds: with u = M(λ) u and I − M(λ) ⪰ 0
+    (checked as a Cholesky factorization of (1 + 1e-9) I − M(λ) in the allocator's
+    scaled units), every feasible v has |v|² ≥ |u|² / (1 + 1e-9), so u is the global
+    minimum-norm solution (weak duality; no search needed).  Otherwise (first
+    sample, Newton failed, or the certificate fails, e.g. where the dual's top
+    eigenvalue is double) the full global search runs.  ``LoopResult.extras
+    ["allocation_fallbacks"]`` counts the samples that needed it.
+
+Safety in the compiled path: escape (|P| > ``max_radius``, or a move of more than
+``max_step`` away from the target between delivered frames), a non-finite measured
+position or Hall voltage, lost frames (``max_lost_frames`` in a row), divergence
+(|error| > ``max_error`` for ``error_samples`` samples), with the monitor's thresholds
+and ``stop_flags``; a trip zeroes the currents in that sample, as in the Python loop.
+The stuck-Hall, coil, drag-jump and oscillation detectors are NOT run here: pass
+``safety=False`` to acknowledge that, or use ``engine="python"`` (fault-injection
+plants, which have no ``compiled_step`` hook, are refused anyway).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .._validation import as_positive
+from ..allocation import _kernels as kern
+from ..schema import Flags, describe_flags
+from .controllers import PController, PIController
+from .loop import LOG_NAMES, LoopResult, as_trajectory
+from .safety import SafetyMonitor
+
+FLAG_FRAME_DROPPED = int(Flags.FRAME_DROPPED)
+FLAG_SATURATED = int(Flags.SATURATED)
+FLAG_ESCAPED = int(Flags.ESCAPED)
+FLAG_LOST = int(Flags.LOST)
+FLAG_DIVERGED = int(Flags.DIVERGED)
+FLAG_STOPPED = int(Flags.STOPPED)
+FLAG_INFEASIBLE = int(Flags.INFEASIBLE)
+FLAG_HALL_FAULT = int(Flags.HALL_FAULT)
+
+#: Allocation modes of the compiled loop (see the module docstring).
+ALLOCATION_MODES = {"global": 0, "certified": 1}
+#: Relative slack of the Lagrangian certificate (|u|² global within this factor).
+CERT_SLACK = 1e-9
+#: Samples per kernel call (the log is appended once per block).
+BLOCK = 2048
+
+# stop codes returned by the kernel
+_RUN, _TRIP, _ALLOC_FAIL, _OUTSIDE, _PLANT = 0, 1, 2, 3, 4
+
+
+@numba.njit(cache=True)
+def _certified(ms, lam, slack):
+    """Whether (1 + slack) I − Σ λ_k ms_k is positive definite (Cholesky)."""
+    n = ms.shape[1]
+    a = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            a[i, j] = -(lam[0] * ms[0, i, j] + lam[1] * ms[1, i, j] + lam[2] * ms[2, i, j])
+        a[i, i] += 1.0 + slack
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        if not s > 0.0:
+            return False
+        d = math.sqrt(s)
+        a[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= a[i, k] * a[j, k]
+            a[i, j] = s / d
+    return True
+
+
+@numba.njit(cache=True)
+def _allocate(p, f, ac, u_prev, lam_prev, mem, out_u, counts):
+    """Exact allocation of force f (3,) N at camera-frame position p (3,) m into out_u.
+
+    ``ac`` = (charges, t, alpha, w, arot, valid_radius, n_starts, maxit, dual_maxit,
+    mode); ``mem`` int64 [have_u, have_lam]; ``counts`` int64 [global, warm].
+    Returns 0, or _OUTSIDE / _ALLOC_FAIL.
+    """
+    charges, t, alpha, w, arot, vr, n_starts, maxit, dual_maxit, mode = ac
+    nu = t.shape[1]
+    pa = np.empty(3)
+    r2 = 0.0
+    for j in range(3):
+        s = 0.0
+        for i in range(3):
+            s += p[i] * arot[i, j]
+        pa[j] = s
+        r2 += s * s
+    if not math.sqrt(r2) <= vr:
+        return _OUTSIDE
+    if f[0] == 0.0 and f[1] == 0.0 and f[2] == 0.0:
+        for a in range(nu):
+            out_u[a] = 0.0
+            u_prev[a] = 0.0
+        mem[0] = 1
+        mem[1] = 0
+        return 0
+    if mode == 1 and mem[1] == 1:
+        nz = False
+        for a in range(nu):
+            if u_prev[a] != 0.0:
+                nz = True
+        if nz:
+            mq = np.empty((3, nu, nu))
+            kern.quadratic_form_point(pa, charges, t, alpha, w, mq)
+            sc = np.max(np.abs(mq))
+            ms = mq / sc
+            fn = math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+            d = f / fn
+            fac = math.sqrt(fn / sc)
+            u, lam, res = kern.kkt_newton(ms, d, u_prev / fac, lam_prev * sc, maxit)
+            if res < 1e-10 and _certified(ms, lam, CERT_SLACK):
+                s = 0.0
+                for a in range(nu):
+                    s += u[a] * u_prev[a]
+                sg = -fac if s < 0.0 else fac
+                for a in range(nu):
+                    out_u[a] = u[a] * sg
+                    u_prev[a] = out_u[a]
+                for k in range(3):
+                    lam_prev[k] = lam[k] / sc
+                counts[1] += 1
+                return 0
+    refs = np.empty((1, nu))
+    for a in range(nu):
+        refs[0, a] = u_prev[a]
+    uo, lo, ro, _, _ = kern.solve_batch(pa.reshape(1, 3), f.reshape(1, 3), charges, t, alpha,
+                                        w, refs, mem[0] == 1, n_starts, maxit, dual_maxit)
+    counts[0] += 1
+    if not ro[0] < 1e-10:
+        return _ALLOC_FAIL
+    for a in range(nu):
+        out_u[a] = uo[0, a]
+        u_prev[a] = uo[0, a]
+    for k in range(3):
+        lam_prev[k] = lo[0, k]
+    mem[0] = 1
+    mem[1] = 1
+    return 0
+
+
+@numba.njit(cache=True)
+def _safety(pos, err, ok, hall, sp, ss, sf, last_pos, info):
+    """The essential detectors of SafetyMonitor.check; returns the flags seen.
+
+    ``sp`` = (max_radius, max_step, max_error, error_samples, max_lost_frames);
+    ``ss`` int64 [lost_count, err_count, have_last_pos]; ``info`` float [|P|, away,
+    lost count, error count, non-finite Hall] for the stop reason.
+    """
+    max_radius, max_step, max_error, error_samples, max_lost = sp
+    fl = 0
+    if not ok:
+        fl |= FLAG_FRAME_DROPPED
+        ss[0] += 1
+        if ss[0] >= max_lost:
+            fl |= FLAG_LOST
+            info[2] = ss[0]
+    else:
+        ss[0] = 0
+    finite = True
+    for a in range(3):
+        if not (math.isfinite(pos[a]) and math.isfinite(err[a])):
+            finite = False
+    if not finite:
+        fl |= FLAG_LOST
+        info[2] = -1.0
+    else:
+        rp = math.sqrt(pos[0] ** 2 + pos[1] ** 2 + pos[2] ** 2)
+        if rp > max_radius:
+            fl |= FLAG_ESCAPED
+            info[0] = rp
+        ne = math.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
+        if ok and ss[2] == 1:
+            q = 0.0
+            for a in range(3):
+                q += (pos[a] + err[a] - last_pos[a]) ** 2
+            away = ne - math.sqrt(q)
+            if away > max_step:
+                fl |= FLAG_ESCAPED
+                info[1] = away
+        if ok:
+            for a in range(3):
+                last_pos[a] = pos[a]
+            ss[2] = 1
+        if ne > max_error:
+            ss[1] += 1
+            if ss[1] >= error_samples:
+                fl |= FLAG_DIVERGED
+                info[3] = ss[1]
+        else:
+            ss[1] = 0
+    for i in range(hall.shape[0]):
+        if not math.isfinite(hall[i]):
+            fl |= FLAG_HALL_FAULT
+            info[4] = i
+    return fl
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev, ac, u_prev,
+                lam_prev, mem, counts, max_input, sign, desired, safety_on, sp, stop_flags,
+                ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o, cur_o, hall_o, fl_o):
+    """Run up to n samples; returns (samples written, stop code)."""
+    (state, params, tmat, tinv, charges, rot, drags, steps, hmap, mstate, mparams, thermal,
+     camn, halln, dropu, ring, ring_ok, wave) = adv
+    m_ring, m_ok, initial, delay = meas
+    frame_steps, inner_dt, hall_drive, lim, dac = drive
+    kp, ki, force_limit, use_pi, cdt = ctrl
+    npl = tmat.shape[0]
+    pos = np.empty(3)
+    err = np.empty(3)
+    fd = np.empty(3)
+    u = np.empty(npl)
+    q = np.empty(npl)
+    cand = np.empty(3)
+    st = state[0]
+    for i in range(n):
+        ok = measure(state, m_ring, m_ok, initial, delay, pos)
+        t_o[i] = st.inner_steps * inner_dt
+        for a in range(3):
+            err[a] = desired[i, a] - pos[a]
+            pos_o[i, a] = pos[a]
+            true_o[i, a] = st.position[a]
+        for j in range(npl):
+            cur_o[i, j] = st.currents[j]
+            hall_o[i, j] = st.hall_voltage[j]
+        fl = 0 if ok else FLAG_FRAME_DROPPED
+        trip = 0
+        if safety_on:
+            seen = _safety(pos, err, ok, hall_o[i], sp, ss, stop_flags, last_pos, info)
+            trip = seen & stop_flags
+            fl |= seen & ~stop_flags
+        if trip:
+            fl_o[i] = fl | trip | FLAG_STOPPED
+            for a in range(3):
+                fd_o[i, a] = 0.0
+            for j in range(npl):
+                u_o[i, j] = 0.0
+            return i + 1, _TRIP
+        # controller (PController / PIController.update)
+        for a in range(3):
+            cand[a] = integral[a] + err[a] * cdt
+            fd[a] = kp[a] * err[a] + (ki[a] * cand[a] if use_pi else 0.0)
+        clipped = _clip(fd, force_limit)
+        if use_pi:
+            if not (clipped or sat_prev[0]):
+                for a in range(3):
+                    integral[a] = cand[a]
+            else:
+                for a in range(3):
+                    fd[a] = kp[a] * err[a] + ki[a] * integral[a]
+                _clip(fd, force_limit)
+        for a in range(3):
+            fd_o[i, a] = fd[a]
+        code = _allocate(pos, fd, ac, u_prev, lam_prev, mem, u, counts)
+        if code != 0:
+            fl_o[i] = fl | FLAG_INFEASIBLE | FLAG_STOPPED
+            for j in range(npl):
+                u_o[i, j] = 0.0
+            return i + 1, code
+        peak = 0.0
+        for j in range(npl):
+            if abs(u[j]) > peak:
+                peak = abs(u[j])
+        sat = peak > max_input
+        if sat:
+            for j in range(npl):
+                u[j] = u[j] * (max_input / peak)
+            fl |= FLAG_SATURATED
+        sat_prev[0] = sat
+        for j in range(npl):
+            u[j] = sign[i] * u[j]
+            u_o[i, j] = u[j]
+        fl_o[i] = fl
+        # apply (Twin.apply): Hall set-points as given; currents quantized and clipped
+        if hall_drive:
+            for j in range(npl):
+                st.setpoint[j] = u[j]
+        else:
+            for j in range(npl):
+                v = u[j]
+                if dac > 0.0:
+                    v = dac * math.floor(v / dac + 0.5)
+                q[j] = min(max(v, -lim), lim)
+            for j in range(npl):
+                s = 0.0
+                for k in range(npl):
+                    s += tmat[j, k] * q[k]
+                st.flux_setpoint[j] = s
+                st.setpoint[j] = q[j]
+        advance(frame_steps, state, params, tmat, tinv, charges, rot, drags, steps, hmap,
+                mstate, mparams, thermal, camn, halln, dropu, ring, ring_ok, wave)
+        if st.status != 0:
+            return i + 1, _PLANT
+    return n, _RUN
+
+
+@numba.njit(cache=True)
+def _clip(f, limit):
+    """Scale f (3,) to |f| <= limit in place; returns whether it was clipped."""
+    nf = math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+    if nf > limit:
+        for a in range(3):
+            f[a] = f[a] * (limit / nf)
+        return True
+    return False
+
+
+def _allocator_parts(allocator):
+    """(OptimalAllocator, its model) of an allocator or tracker, or TypeError."""
+    from ..allocation import OptimalAllocator
+    inner = getattr(allocator, "allocator", allocator)
+    if not isinstance(inner, OptimalAllocator):
+        raise TypeError(f"allocator: the compiled loop runs an OptimalAllocator or its "
+                        f"tracker, got {type(allocator).__name__} (use engine='python')")
+    return inner, inner.model
+
+
+def _controller_parts(controller, dt):
+    if type(controller) not in (PController, PIController):
+        raise TypeError(f"controller: the compiled loop runs a PController or PIController, "
+                        f"got {type(controller).__name__} (use engine='python')")
+    pi = isinstance(controller, PIController)
+    ki = controller.ki if pi else np.zeros(3)
+    limit = np.inf if controller.force_limit is None else float(controller.force_limit)
+    integral = controller.integral if pi else np.zeros(3)
+    return (controller.kp.astype(float), ki.astype(float), limit, pi, float(dt)), integral
+
+
+def _stop_reason(trip, info, monitor):
+    why = []
+    if trip & FLAG_LOST:
+        why.append("non-finite measured position" if info[2] < 0 else
+                   f"{int(info[2])} frames lost in a row")
+    if trip & FLAG_ESCAPED:
+        if info[0] > 0:
+            why.append(f"|P| = {info[0] * 1e6:.1f} µm > {monitor.max_radius * 1e6:g} µm")
+        if info[1] > 0:
+            why.append(f"the bead moved {info[1] * 1e6:.2f} µm away from its target in one "
+                       f"sample (> {monitor.max_step * 1e6:g} µm)")
+    if trip & FLAG_DIVERGED:
+        why.append(f"|error| > {monitor.max_error * 1e6:g} µm for {int(info[3])} samples")
+    if trip & FLAG_HALL_FAULT:
+        why.append(f"Hall sensor(s) [{int(info[4])}] gave no value (dropout)")
+    return f"{', '.join(describe_flags(trip))}: {'; '.join(why)}"
+
+
+def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log=None,
+                      safety=None, reverse=None, max_input=None, allocation="certified",
+                      block=BLOCK) -> LoopResult:
+    """Run the closed loop for ``duration`` s in compiled blocks (see the module docstring).
+
+    Same parameters and result as :func:`magprobe.control.loop.run_loop` (no observers,
+    progress bar or real-time pacing), plus:
+
+    allocation : {"certified", "global"}
+        How the exact allocator runs per sample (module docstring).  The result's
+        ``extras`` hold ``allocation_global`` (samples that ran the global search) and
+        ``allocation_warm`` (certified warm starts), as 0-d int arrays.
+    block : int
+        Samples per kernel call (and per log append).
+
+    Raises ``TypeError`` for a plant without ``compiled_step()``, or a controller or
+    allocator the compiled loop does not implement; ``ValueError`` for a plant state
+    it cannot run (see the plant's hook).
+    """
+    hook_fn = getattr(plant, "compiled_step", None)
+    if not callable(hook_fn):
+        raise TypeError(f"plant: the compiled loop needs a plant with compiled_step() (the "
+                        f"twin), got {type(plant).__name__} (use engine='python')")
+    if allocation not in ALLOCATION_MODES:
+        raise ValueError(f"allocation: expected one of {sorted(ALLOCATION_MODES)}, got "
+                         f"{allocation!r}")
+    block = int(block)
+    if block < 1:
+        raise ValueError(f"block: expected an integer >= 1, got {block}")
+    hook = hook_fn()
+    dt = as_positive(plant.camera_period, "plant.camera_period")
+    duration = as_positive(duration, "duration")
+    npl = int(plant.n_poles)
+    alloc, model = _allocator_parts(allocator)
+    if model.n_poles != npl:
+        raise ValueError(f"allocator: expected a model with {npl} inputs (the plant's "
+                         f"poles), got {model.n_poles}")
+    ctrl, integral = _controller_parts(controller, dt)
+    pos_of_t, sign_of_t = as_trajectory(trajectory)
+    vector_traj = hasattr(trajectory, "current_sign") and reverse is None
+    if reverse is not None:
+        fixed = -1.0 if reverse else 1.0
+        sign_of_t = lambda t: fixed  # noqa: E731
+    if safety is None:
+        safety = SafetyMonitor()
+    if max_input is None:
+        max_input = getattr(model, "input_limit", np.inf)
+    max_input = float(max_input)
+    arot = np.ascontiguousarray(model._rot if model.frame == "measurement" else np.eye(3))
+    ac = (alloc._charges, alloc._t, float(alloc._alpha), alloc._w, arot,
+          float(model.actuator.valid_radius), int(alloc.n_starts), int(alloc._maxit),
+          int(alloc.dual_iterations), ALLOCATION_MODES[allocation])
+    prev = getattr(allocator, "_u", None)
+    lam = getattr(allocator, "_lam", None)
+    u_prev = np.zeros(npl) if prev is None else np.array(prev, dtype=float)
+    lam_prev = np.zeros(3) if lam is None else np.array(lam, dtype=float)
+    mem = np.array([prev is not None, lam is not None], dtype=np.int64)
+    counts = np.zeros(2, dtype=np.int64)
+    drive = (int(hook.frame_steps), float(hook.inner_period), bool(hook.hall_drive),
+             float(hook.current_limit), float(hook.dac_step))
+    if bool(safety):
+        sp = (float(safety.max_radius), float(safety.max_step), float(safety.max_error),
+              int(safety.error_samples), int(safety.max_lost_frames))
+        stop_flags = int(safety.stop_flags)
+    else:
+        sp, stop_flags = (np.inf, np.inf, np.inf, 1 << 62, 1 << 62), 0
+    ss = np.zeros(3, dtype=np.int64)
+    last_pos = np.zeros(3)
+    info = np.zeros(5)
+    sat_prev = np.array([bool(getattr(controller, "saturated", False))])
+    n = int(round(duration / dt))
+    nb = n + 1
+    t_arr = np.zeros(nb)
+    flags = np.zeros(nb, dtype=np.int64)
+    buf = {k: np.zeros((nb, 3)) for k in ("position", "true_position", "desired_position",
+                                          "desired_force")}
+    buf.update({k: np.zeros((nb, npl)) for k in ("inputs", "currents", "hall_voltages")})
+    m = int(hook.frame_steps)
+    inner_dt = float(hook.inner_period)
+    stopped, reason, code, done = False, "", _RUN, 0
+    while done < n and code == _RUN:
+        k = min(block, n - done)
+        n0 = plant.inner_steps
+        times = [(n0 + i * m) * inner_dt for i in range(k)]
+        if vector_traj:
+            desired = np.ascontiguousarray(pos_of_t(np.asarray(times)), dtype=float)
+            sign = np.ascontiguousarray(trajectory.current_sign(np.asarray(times)), dtype=float)
+        else:
+            desired = np.array([np.asarray(pos_of_t(t), dtype=float) for t in times])
+            sign = np.array([sign_of_t(t) for t in times], dtype=float)
+        adv = hook.prepare(k)
+        sl = slice(done, done + k)
+        w, code = _loop_block(
+            k, hook.advance, hook.measure, adv, hook.measure_args, drive, ctrl, integral,
+            sat_prev, ac, u_prev, lam_prev, mem, counts, max_input, sign, desired,
+            bool(safety), sp, stop_flags, ss, last_pos, info, t_arr[sl],
+            buf["position"][sl], buf["true_position"][sl], buf["desired_force"][sl],
+            buf["inputs"][sl], buf["currents"][sl], buf["hall_voltages"][sl], flags[sl])
+        buf["desired_position"][sl][:w] = desired[:w]
+        failure = None
+        try:
+            hook.finish()
+        except (RuntimeError, OSError) as exc:
+            failure = exc
+        if code == _TRIP:
+            plant.zero_currents()
+            trip = int(flags[done + w - 1]) & stop_flags
+            stopped, reason = True, _stop_reason(trip, info, safety)
+            safety.tripped, safety.reason = trip, reason
+        elif code in (_ALLOC_FAIL, _OUTSIDE):
+            plant.zero_currents()
+            why = ("the measured position is outside the model's valid region"
+                   if code == _OUTSIDE else "the KKT solve did not converge")
+            stopped, reason = True, f"allocation failed: {why}"
+        _log_rows(log, buf, t_arr, flags, done, done + w)
+        done += w
+        if code == _PLANT:
+            stopped = True
+            bits, reason = _advance_failure(plant, failure)
+            t = t_arr[done - 1] + dt
+            _stop_row(buf, t_arr, flags, done, t, bits, np.asarray(pos_of_t(t), dtype=float))
+            _log_rows(log, buf, t_arr, flags, done, done + 1)
+            done += 1
+    if isinstance(controller, PIController):
+        controller.saturated = bool(sat_prev[0])
+    if hasattr(allocator, "_u"):                    # a tracker continues from here
+        allocator._u = u_prev.copy() if mem[0] else None
+        allocator._lam = lam_prev.copy() if mem[1] else None
+    sl = slice(0, done)
+    return LoopResult(t=t_arr[sl], flags=flags[sl], rate=1.0 / dt, stopped=stopped,
+                      stop_reason=reason, has_truth=True,
+                      extras={"allocation_global": np.array(counts[0]),
+                              "allocation_warm": np.array(counts[1])},
+                      **{key: v[sl] for key, v in buf.items()})
+
+
+def _advance_failure(plant, exc):
+    """(flags, reason) after the plant's stepping kernel stopped (as run_loop's)."""
+    bits = FLAG_STOPPED | (int(Flags.PLANT_TIMEOUT) if isinstance(exc, OSError) else 0)
+    reason = f"plant advance failed: {type(exc).__name__}: {exc}"
+    plant.zero_currents()
+    return bits, reason
+
+
+def _stop_row(buf, t_arr, flags, k, t, fl, desired):
+    for key in ("position", "true_position", "currents", "hall_voltages"):
+        buf[key][k] = np.nan
+    buf["desired_position"][k] = desired
+    buf["desired_force"][k] = 0.0
+    buf["inputs"][k] = 0.0
+    t_arr[k] = t
+    flags[k] = fl
+
+
+def _log_rows(log, buf, t_arr, flags, start, stop):
+    """Append rows start:stop to the log (one ``extend`` when it has one)."""
+    if log is None or stop <= start:
+        return
+    cols = {LOG_NAMES[key]: v[start:stop] for key, v in buf.items()}
+    cols |= {"time": t_arr[start:stop], "flags": flags[start:stop]}
+    if hasattr(log, "extend"):
+        log.extend(**cols)
+    else:
+        for i in range(stop - start):
+            log.append_row({name: v[i] for name, v in cols.items()})
