@@ -25,7 +25,7 @@ Allocation (``allocation=``):
     as ``OptimalAllocator(model).tracker("global")`` in the Python loop.
 ``"certified"`` (default)
     Newton on the KKT system from the previous sample's (u, λ), accepted only when
-    the Lagrangian certificate holds: with u = M(λ) u and I − M(λ) ⪰ 0
+    the Lagrangian certificate holds (else the global search): with u = M(λ) u and I − M(λ) ⪰ 0
     (checked as a Cholesky factorization of (1 + 1e-9) I − M(λ) in the allocator's
     scaled units), every feasible v has |v|² ≥ |u|² / (1 + 1e-9), so u is the global
     minimum-norm solution (weak duality; no search needed).  Otherwise (first
@@ -232,8 +232,9 @@ def _safety(pos, err, ok, hall, sp, ss, sf, last_pos, info):
 
 @numba.njit(cache=True, error_model="numpy")
 def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev, ac, u_prev,
-                lam_prev, mem, counts, max_input, sign, desired, safety_on, sp, stop_flags,
-                ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o, cur_o, hall_o, fl_o):
+                lam_prev, mem, counts, max_input, sign, desired,
+                safety_on, sp, stop_flags, ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o,
+                cur_o, hall_o, fl_o):
     """Run up to n samples; returns (samples written, stop code)."""
     (state, params, tmat, tinv, charges, rot, drags, steps, hmap, mstate, mparams, thermal,
      camn, halln, dropu, ring, ring_ok, wave) = adv
@@ -389,8 +390,9 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
 
     allocation : {"certified", "global"}
         How the exact allocator runs per sample (module docstring).  The result's
-        ``extras`` hold ``allocation_global`` (samples that ran the global search) and
-        ``allocation_warm`` (certified warm starts), as 0-d int arrays.
+        ``extras`` hold, as 0-d int arrays, ``allocation_searches`` (samples that ran
+        the global search) and ``allocation_certified`` (warm solutions certified
+        global).
     block : int
         Samples per kernel call (and per log append).
 
@@ -473,8 +475,8 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
         sl = slice(done, done + k)
         w, code = _loop_block(
             k, hook.advance, hook.measure, adv, hook.measure_args, drive, ctrl, integral,
-            sat_prev, ac, u_prev, lam_prev, mem, counts, max_input, sign, desired,
-            bool(safety), sp, stop_flags, ss, last_pos, info, t_arr[sl],
+            sat_prev, ac, u_prev, lam_prev, mem, counts, max_input,
+            sign, desired, bool(safety), sp, stop_flags, ss, last_pos, info, t_arr[sl],
             buf["position"][sl], buf["true_position"][sl], buf["desired_force"][sl],
             buf["inputs"][sl], buf["currents"][sl], buf["hall_voltages"][sl], flags[sl])
         buf["desired_position"][sl][:w] = desired[:w]
@@ -510,8 +512,8 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     sl = slice(0, done)
     return LoopResult(t=t_arr[sl], flags=flags[sl], rate=1.0 / dt, stopped=stopped,
                       stop_reason=reason, has_truth=True,
-                      extras={"allocation_global": np.array(counts[0]),
-                              "allocation_warm": np.array(counts[1])},
+                      extras={"allocation_searches": np.array(counts[0]),
+                              "allocation_certified": np.array(counts[1])},
                       **{key: v[sl] for key, v in buf.items()})
 
 

@@ -1,0 +1,107 @@
+"""The compiled closed loop (magprobe.control.fastloop) against the Python run_loop."""
+
+import numpy as np
+import pytest
+
+from magprobe.allocation import ConstantConstraints, OptimalAllocator
+from magprobe.control.controllers import PController, PIController, stability_limit
+from magprobe.control.fastloop import run_loop_compiled
+from magprobe.control.loop import run_loop
+from magprobe.control.safety import SafetyMonitor
+from magprobe.experiments.common import controller_model
+from magprobe.schema import Flags
+from magprobe.twin import Twin, TwinConfig
+
+FIELDS = ("t", "position", "true_position", "desired_position", "desired_force", "inputs",
+          "currents", "hall_voltages")
+
+
+def _setup(mode="fast", pi=False, seed=3, **cfg_changes):
+    cfg = TwinConfig.seed_1606().replace(mode=mode, **cfg_changes)
+    plant = Twin(cfg, seed=seed)
+    kp = 0.47 * stability_limit(cfg.true_drag, plant.effective_loop_delay())
+    ctrl = PIController(kp, 0.2 * kp / 0.05) if pi else PController(kp)
+    return plant, ctrl, OptimalAllocator(controller_model()).tracker()
+
+
+def _both(duration, target, mode="fast", pi=False, safety_factory=lambda: None,
+          allocation="global", **cfg_changes):
+    p0, c0, a0 = _setup(mode, pi, **cfg_changes)
+    r0 = run_loop(p0, c0, a0, target, duration, safety=safety_factory())
+    p1, c1, a1 = _setup(mode, pi, **cfg_changes)
+    r1 = run_loop_compiled(p1, c1, a1, target, duration, safety=safety_factory(),
+                           allocation=allocation, block=37)     # blocks split the run
+    return (p0, r0), (p1, r1)
+
+
+def _assert_same(r0, r1, rtol=1e-11):
+    assert len(r0) == len(r1)
+    np.testing.assert_array_equal(r0.flags, r1.flags)
+    for name in FIELDS:
+        a, b = getattr(r0, name), getattr(r1, name)
+        scale = np.nanmax(np.abs(a)) if np.isfinite(a).any() else 1.0
+        np.testing.assert_allclose(b, a, rtol=0, atol=rtol * max(scale, 1e-300),
+                                   err_msg=name)
+    assert r0.stopped == r1.stopped
+
+
+def test_refuses_what_it_cannot_run():
+    plant, ctrl, alloc = _setup()
+    with pytest.raises(TypeError, match="allocator"):
+        run_loop_compiled(plant, ctrl, ConstantConstraints(controller_model()), np.zeros(3),
+                          0.01)
+    with pytest.raises(TypeError, match="controller"):
+        run_loop_compiled(plant, object(), alloc, np.zeros(3), 0.01)
+    with pytest.raises(TypeError, match="plant"):
+        run_loop_compiled(object(), ctrl, alloc, np.zeros(3), 0.01)
+    with pytest.raises(ValueError, match="allocation"):
+        run_loop_compiled(plant, ctrl, alloc, np.zeros(3), 0.01, allocation="local")
+    with pytest.raises(ValueError, match="engine"):
+        run_loop(plant, ctrl, alloc, np.zeros(3), 0.01, engine="compiled", observers=[object()])
+    with pytest.raises(ValueError, match="engine"):
+        run_loop(plant, ctrl, alloc, np.zeros(3), 0.01, engine="numba")
+    plant.set_external_force(lambda t, p: np.zeros(3))
+    with pytest.raises(ValueError, match="callable external force"):
+        run_loop_compiled(plant, ctrl, alloc, np.zeros(3), 0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode,pi", [("fast", False), ("full", True)])
+def test_equals_python_loop(mode, pi):
+    """Same seed → the same samples as run_loop (hold, then a 2 µm step)."""
+    target = lambda t: np.array([2e-6, 0.0, 0.0]) * (t > 0.05)  # noqa: E731
+    (_, r0), (_, r1) = _both(0.12, target, mode=mode, pi=pi)
+    _assert_same(r0, r1)
+    nonzero = int(np.count_nonzero(np.any(r1.desired_force != 0, axis=1)))
+    assert not r1.stopped and int(r1.extras["allocation_searches"]) == nonzero
+
+
+@pytest.mark.slow
+def test_certified_allocation_equals_global():
+    """Certified warm solutions are the global search's (to Newton tolerance)."""
+    (_, r0), (_, r1) = _both(0.12, np.zeros(3), allocation="certified")
+    _assert_same(r0, r1, rtol=1e-9)
+    n_cert = int(r1.extras["allocation_certified"])
+    nonzero = int(np.count_nonzero(np.any(r1.desired_force != 0, axis=1)))
+    assert n_cert > 0 and n_cert + int(r1.extras["allocation_searches"]) == nonzero
+
+
+@pytest.mark.slow
+def test_escape_trip_matches_python():
+    """A radius trip: same stop sample, flags and reason kind; currents zeroed."""
+    (p0, r0), (p1, r1) = _both(0.1, np.zeros(3),
+                               safety_factory=lambda: SafetyMonitor(max_radius=20e-9))
+    _assert_same(r0, r1)
+    assert r1.stopped and r1.flags[-1] & int(Flags.ESCAPED) and r1.flags[-1] & int(
+        Flags.STOPPED)
+    assert r1.stop_reason.split(":")[0] == r0.stop_reason.split(":")[0]
+    np.testing.assert_array_equal(p1._st.setpoint, 0.0)
+
+
+@pytest.mark.slow
+def test_lost_frames_trip_matches_python():
+    (_, r0), (_, r1) = _both(0.2, np.zeros(3), frame_drop_probability=0.6,
+                             safety_factory=lambda: SafetyMonitor(max_lost_frames=3))
+    _assert_same(r0, r1)
+    assert r1.stopped and r1.flags[-1] & int(Flags.LOST)
+    assert np.count_nonzero(r1.flags & int(Flags.FRAME_DROPPED)) >= 3
