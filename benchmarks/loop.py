@@ -11,7 +11,8 @@ twin (100 kHz magnetic inner loop with hysteresis) and the fast camera-rate twin
   controller, exact allocator and twin in one numba kernel per block), with the
   allocator's global search every sample (``global``) or certified warm starts with
   the global search as fallback (``certified``), and how many samples needed the
-  search.
+  search;
+* ``plant_only_*``: the twin's stepping kernel alone per frame (the ceiling).
 
 Every compiled case reports ``vs_python`` (its steps/s over the Python loop's with the
 optimal allocator on the same twin mode, measured in this run) and ``real_time_ratio``
@@ -64,6 +65,19 @@ def one(mode, allocator, seconds, engine="python", allocation="global"):
     return out
 
 
+def plant_only(mode, frames=2000):
+    """The twin's stepping kernel alone, one camera frame per call (CPU s per frame):
+    the ceiling of any loop on this twin mode (includes ~1 µs of Python call)."""
+    hook = Twin(TwinConfig.seed_1606().replace(mode=mode), seed=0).compiled_step()
+    args = hook.prepare(frames + 1)
+    hook.advance(hook.frame_steps, *args)
+    c0 = time.process_time()
+    for _ in range(frames):
+        hook.advance(hook.frame_steps, *args)
+    per = (time.process_time() - c0) / frames
+    return {"cpu_s_per_frame": per, "steps_per_cpu_second": 1.0 / per}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per case")
@@ -75,6 +89,7 @@ def main(argv=None):
     for mode in ("full", "fast"):
         for alloc in ("optimal", "constant"):
             cases[f"python_{mode}_{alloc}"] = one(mode, alloc, secs)
+        cases[f"plant_only_{mode}"] = plant_only(mode)
         base = cases[f"python_{mode}_optimal"]["steps_per_second"]
         base_cpu = cases[f"python_{mode}_optimal"]["steps_per_cpu_second"]
         for allocation in ("global", "certified"):
