@@ -105,3 +105,19 @@ def test_lost_frames_trip_matches_python():
     _assert_same(r0, r1)
     assert r1.stopped and r1.flags[-1] & int(Flags.LOST)
     assert np.count_nonzero(r1.flags & int(Flags.FRAME_DROPPED)) >= 3
+
+
+@pytest.mark.slow
+def test_plant_failure_matches_python():
+    """A bead pushed out of the valid region (no safety monitor): the same stop."""
+    from magprobe.twin import ConstantForce
+    runs = []
+    for compiled in (False, True):
+        plant, ctrl, alloc = _setup()
+        plant.set_external_force(ConstantForce([500e-12, 0.0, 0.0]))
+        fn = run_loop_compiled if compiled else run_loop
+        runs.append(fn(plant, ctrl, alloc, np.zeros(3), 0.1, safety=False))
+    r0, r1 = runs
+    _assert_same(r0, r1)
+    assert r1.stopped and r1.flags[-1] & int(Flags.STOPPED)
+    assert r1.stop_reason.split(":")[0] == r0.stop_reason.split(":")[0]

@@ -54,7 +54,7 @@ from .._validation import as_positive
 from ..allocation import _kernels as kern
 from ..schema import Flags, describe_flags
 from .controllers import PController, PIController
-from .loop import LOG_NAMES, LoopResult, as_trajectory
+from .loop import LOG_NAMES, LoopResult, _plant_failure, _stop_row, as_trajectory
 from .safety import SafetyMonitor
 
 FLAG_FRAME_DROPPED = int(Flags.FRAME_DROPPED)
@@ -499,9 +499,9 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
         done += w
         if code == _PLANT:
             stopped = True
-            bits, reason = _advance_failure(plant, failure)
+            bits, reason = _plant_failure(plant, "advance", failure)
             t = t_arr[done - 1] + dt
-            _stop_row(buf, t_arr, flags, done, t, bits, np.asarray(pos_of_t(t), dtype=float))
+            _stop_row(buf, {}, t_arr, flags, done, t, bits, np.asarray(pos_of_t(t), dtype=float))
             _log_rows(log, buf, t_arr, flags, done, done + 1)
             done += 1
     if isinstance(controller, PIController):
@@ -515,24 +515,6 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
                       extras={"allocation_searches": np.array(counts[0]),
                               "allocation_certified": np.array(counts[1])},
                       **{key: v[sl] for key, v in buf.items()})
-
-
-def _advance_failure(plant, exc):
-    """(flags, reason) after the plant's stepping kernel stopped (as run_loop's)."""
-    bits = FLAG_STOPPED | (int(Flags.PLANT_TIMEOUT) if isinstance(exc, OSError) else 0)
-    reason = f"plant advance failed: {type(exc).__name__}: {exc}"
-    plant.zero_currents()
-    return bits, reason
-
-
-def _stop_row(buf, t_arr, flags, k, t, fl, desired):
-    for key in ("position", "true_position", "currents", "hall_voltages"):
-        buf[key][k] = np.nan
-    buf["desired_position"][k] = desired
-    buf["desired_force"][k] = 0.0
-    buf["inputs"][k] = 0.0
-    t_arr[k] = t
-    flags[k] = fl
 
 
 def _log_rows(log, buf, t_arr, flags, start, stop):
