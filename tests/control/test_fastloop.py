@@ -77,6 +77,15 @@ def test_equals_python_loop(mode, pi):
 
 
 @pytest.mark.slow
+def test_trajectory_object_equals_python_loop():
+    """A trajectory object (evaluated per block, vectorized) gives the same run."""
+    from magprobe.control import circle
+    traj = circle(np.zeros(3), 4e-6, 20e-6, approach_from=np.zeros(3))
+    (_, r0), (_, r1) = _both(0.1, traj)
+    _assert_same(r0, r1)
+
+
+@pytest.mark.slow
 def test_certified_allocation_equals_global():
     """Certified warm solutions are the global search's (to Newton tolerance)."""
     (_, r0), (_, r1) = _both(0.12, np.zeros(3), allocation="certified")
