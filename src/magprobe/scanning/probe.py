@@ -1,0 +1,357 @@
+"""The bead as a scanning probe: the sample loop, approach/touchdown and the force clamp.
+
+:class:`ScanProbe` runs the twin (any :class:`magprobe.plant.Plant`) sample by sample:
+a P position loop with feedback linearization (nominal controller model, optimal
+allocator) holds x, y at the set-point; z has a soft gain ``kz`` so that a force loop
+around it can press the bead on the sample: the set-point z_d integrates the error
+between the set contact force and the estimated external force F̂_z of a
+:class:`magprobe.estimation.JointEstimator` (the controller never sees the truth).
+
+Contact-height physics: a bead pushed with a constant force F on a hard wall
+fluctuates above it with an exponential gap distribution of mean k_B T/F (the
+Boltzmann factor of the potential F·g), so the surface under the centre is
+H = ⟨z⟩ − r − k_B T/⟨F̂⟩.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import as_array, as_positive
+from ..constants import BOLTZMANN, ROOM_TEMPERATURE
+from ..results import FitResult
+
+
+def block_stderr(x, blocks=8) -> float:
+    """Standard error of the mean of a correlated series from ``blocks`` block means."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    b = max(2, min(blocks, x.size // 4))
+    if x.size < 2 * b:
+        return float(np.std(x) / np.sqrt(max(x.size - 1, 1)))
+    means = np.array([c.mean() for c in np.array_split(x, b)])
+    return float(np.std(means, ddof=1) / np.sqrt(b))
+
+
+def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE):
+    """Surface height (m) and its standard error from centre heights ``z`` (m) and
+    estimated contact forces ``force`` (N, > 0) over a dwell: ⟨z⟩ − r − k_B T/⟨F⟩."""
+    fm = float(np.nanmean(force))
+    if not fm > 0:
+        raise ValueError(f"force: expected a positive mean contact force, got {fm} N")
+    kt = BOLTZMANN * temperature
+    h = float(np.nanmean(z)) - radius - kt / fm
+    ef = block_stderr(force)
+    return h, float(np.hypot(block_stderr(z), kt * ef / fm**2))
+
+
+@dataclass
+class Samples:
+    """Per-sample record (SI): t (n,), position, setpoint, force (F̂_E), true_position,
+    true_force (n, 3); ``true_force`` is −(true magnetic force), which the contact force
+    balances on average in static contact (scoring only)."""
+
+    t: np.ndarray
+    position: np.ndarray
+    setpoint: np.ndarray
+    force: np.ndarray
+    true_position: np.ndarray
+    true_force: np.ndarray
+
+
+class ScanProbe:
+    """Closed-loop probe on a plant with the joint Kalman force estimator.
+
+    Parameters
+    ----------
+    plant : magprobe.plant.Plant
+        The twin (``magprobe.twin.Twin``) or another plant in the camera frame {m}.
+    drag : float or array (3,), N·s/m
+        Calibrated drag (PSD fit); sets the lateral gain and the estimator's γ₀.
+    delay : float, samples
+        Loop delay (a PSD fit's τ_D × rate); the estimator's ``delay``.
+    estimator_model : magprobe.ForceModel, optional
+        Calibrated model of the measured currents for the estimator (default: the
+        controller model of the applied inputs).
+    kp_fraction : float
+        Lateral gain as a fraction of the stability limit πγ/(2τ_D).
+    kz : float, N/m
+        Soft vertical gain (the force loop moves z_d against it).
+    force_loop_bandwidth : float, Hz
+        Crossover of the integral force loop (below the estimator's bandwidth).
+    force_bandwidth : float, Hz
+        The estimator's force bandwidth.
+    environment : callable(measurement) -> None, optional
+        Plant-side hook per sample (e.g. the wall drag of the twin); not part of control.
+    noise, exposure, temperature : estimator settings (m, fraction, K).
+    """
+
+    def __init__(self, plant, drag, delay, *, estimator_model=None, kp_fraction=0.3,
+                 kz=1e-6, force_loop_bandwidth=1.0, force_bandwidth=4.4, environment=None,
+                 noise=0.0, exposure=0.0, temperature=ROOM_TEMPERATURE):
+        from ..control.controllers import PController, stability_limit
+        from ..estimation.joint import JointEstimator
+        from ..experiments.common import controller_model, make_allocator
+        self.plant = plant
+        self.dt = as_positive(plant.camera_period, "plant.camera_period")
+        g = np.broadcast_to(as_array(drag, "drag"), (3,)).astype(float)
+        kp = kp_fraction * stability_limit(g, delay * self.dt)
+        self.kz = as_positive(kz, "kz")
+        kp = np.array([kp[0], kp[1], self.kz])
+        self.controller = PController(kp)
+        self.allocator = make_allocator("optimal", controller_model())
+        self.model = self.allocator.model
+        self.estimator = JointEstimator(1.0 / self.dt, delay, g, temperature, noise=noise,
+                                        exposure=exposure, force_bandwidth=force_bandwidth,
+                                        model=estimator_model)
+        self.temperature = temperature
+        self.f_loop = as_positive(force_loop_bandwidth, "force_loop_bandwidth")
+        self.environment = environment
+        self.setpoint = np.zeros(3)
+        self.force = np.zeros(3)
+        self.position = np.zeros(3)
+        self.t = 0.0
+
+    # ------------------------------------------------------------ one sample
+    def step(self, record=None, force_set=None):
+        """One camera sample; with ``force_set`` (N, upward contact force) the force loop
+        moves z_d.  Appends to ``record`` (dict of lists) when given."""
+        m = self.plant.measure()
+        if self.environment is not None:
+            self.environment(m)
+        p = m.position if m.frame_ok else self.position
+        self.position = p
+        if force_set is not None:
+            err = force_set - self.force[2]
+            self.setpoint[2] -= self.dt * 2 * np.pi * self.f_loop * err / self.kz
+        f_d = self.controller.update(self.setpoint - p, self.dt)
+        u = np.asarray(self.allocator.solve(p, f_d), dtype=float)
+        self.plant.apply(u)
+        mf = self.estimator.model_force_of(m, self.model.force(p, u))
+        out = self.estimator.update(m.position if m.frame_ok else np.full(3, np.nan), mf)
+        f = out[:, 0]
+        if np.all(np.isfinite(f)):
+            self.force = f.copy()
+        self.t = m.t
+        if record is not None:
+            tr = m.truth
+            record["t"].append(m.t)
+            record["position"].append(p.copy())
+            record["setpoint"].append(self.setpoint.copy())
+            record["force"].append(self.force.copy())
+            record["true_position"].append(tr.position if tr is not None else np.full(3, np.nan))
+            # static contact: the mean contact force balances the true magnetic push
+            record["true_force"].append(-tr.force if tr is not None else np.full(3, np.nan))
+        self.plant.advance(self.dt)
+
+    def run(self, duration, force_set=None, move_to=None, speed=None) -> Samples:
+        """Run ``duration`` s (clamped at ``force_set`` N when given); ``move_to`` (x, y) m
+        moves the lateral set-point there at ``speed`` m/s (None: a jump)."""
+        n = int(round(as_positive(duration, "duration") / self.dt))
+        rec = {k: [] for k in ("t", "position", "setpoint", "force", "true_position",
+                               "true_force")}
+        start = self.setpoint[:2].copy()
+        target = None if move_to is None else as_array(move_to, "move_to", shape=(2,))
+        for k in range(n):
+            if target is not None:
+                if speed is None:
+                    self.setpoint[:2] = target
+                else:
+                    d = target - start
+                    L = np.linalg.norm(d)
+                    frac = min(1.0, (k + 1) * self.dt * speed / L) if L > 0 else 1.0
+                    self.setpoint[:2] = start + frac * d
+            self.step(rec, force_set)
+        return Samples(**{k: np.asarray(v, dtype=float) for k, v in rec.items()})
+
+    # ------------------------------------------------------------ approach
+    def approach(self, speed=0.5e-6, force_set=0.15e-12, threshold=None, max_travel=5e-6,
+                 dwell=1.0, radius=2.25e-6, fine_speed=50e-9, backoff=300e-9) -> Touchdown:
+        """Lower z_d at ``speed`` (m/s) until F̂_z exceeds ``threshold`` (N, default
+        max(2 F_set, 0.25 pN)), then clamp at ``force_set`` for ``dwell`` s.
+
+        The touchdown is the change-point of a hinge fit z = h + s·max(t_c − t, 0) to
+        the measured approach curve (as pylake's touchdown fit on force–distance
+        curves); the surface height comes from the clamped dwell (:func:`contact_height`).
+        Near the wall the drag grows (Brenner) and the moving bead's extra drag reads as
+        an external force, so the first trip at ``speed`` only finds the surface
+        roughly: the probe backs off by ``backoff`` (m) and repeats at ``fine_speed``.
+        """
+        self._descend(speed, force_set, threshold, max_travel, None)
+        self.setpoint[2] += as_positive(backoff, "backoff")
+        self.run(0.3)
+        return self._descend(fine_speed, force_set, threshold, 3 * backoff, (dwell, radius))
+
+    def _descend(self, speed, force_set, threshold, max_travel, finish):
+        speed = as_positive(speed, "speed")
+        force_set = _check_force(force_set)
+        thr = max(2 * force_set, 0.25e-12) if threshold is None else as_positive(threshold,
+                                                                                 "threshold")
+        rec = {k: [] for k in ("t", "position", "setpoint", "force", "true_position",
+                               "true_force")}
+        z0 = self.setpoint[2]
+        n_max = int(np.ceil(as_positive(max_travel, "max_travel") / speed / self.dt))
+        hit = False
+        for _ in range(n_max):
+            self.setpoint[2] -= speed * self.dt
+            self.step(rec)
+            if self.force[2] > thr:
+                hit = True
+                break
+        if not hit:
+            raise RuntimeError(f"approach: no contact within {max_travel * 1e6:.3g} µm "
+                               f"below z = {z0 * 1e6:.3g} µm")
+        appr = Samples(**{k: np.asarray(v, dtype=float) for k, v in rec.items()})
+        if finish is None:
+            return appr
+        dwell, radius = finish
+        tc, hc, hc_err = _hinge_fit(appr.t, appr.position[:, 2], speed)
+        clamp = self.run(dwell, force_set=force_set)
+        half = clamp.t.size // 2
+        h, err = contact_height(clamp.position[half:, 2], clamp.force[half:, 2], radius,
+                                self.temperature)
+        return Touchdown(height=h, stderr=err, contact_time=tc,
+                         changepoint_height=hc - radius, changepoint_stderr=hc_err,
+                         mean_force=float(np.mean(clamp.force[half:, 2])),
+                         approach=appr, clamp=clamp)
+
+    def force_clamp(self, force_set, duration, step_to=None, step_time=None) -> ForceClamp:
+        """Hold ``force_set`` (N) for ``duration`` s (in contact); with ``step_to`` (N)
+        switch the set force at ``step_time`` s (step response)."""
+        f0 = _check_force(force_set)
+        if step_to is None:
+            s = self.run(duration, force_set=f0)
+            return ForceClamp(f0, None, None, s)
+        f1 = _check_force(step_to)
+        st = as_positive(step_time, "step_time")
+        a = self.run(st, force_set=f0)
+        b = self.run(duration - st, force_set=f1)
+        s = Samples(**{k: np.concatenate([getattr(a, k), getattr(b, k)])
+                       for k in a.__dataclass_fields__})
+        return ForceClamp(f0, f1, a.t[-1] + self.dt, s)
+
+
+def _check_force(f):
+    f = as_positive(f, "force_set")
+    if not 0.02e-12 <= f <= 5e-12:
+        raise ValueError(f"force_set: expected a contact force in [0.02, 5] pN (N units), "
+                         f"got {f} N")
+    return f
+
+
+def _hinge_fit(t, z, speed):
+    """Change-point (t_c, h, stderr of h) of z = h + s·max(t_c − t, 0)."""
+    from scipy.optimize import curve_fit
+    ok = np.isfinite(z)
+    t, z = t[ok], z[ok]
+
+    def f(tt, h, s, tc):
+        return h + s * np.maximum(tc - tt, 0.0)
+    p0 = (float(np.mean(z[-max(5, z.size // 20):])), speed, float(t[-1] - 0.1))
+    try:
+        p, cov = curve_fit(f, t, z, p0=p0)
+    except RuntimeError:
+        return float("nan"), float("nan"), float("nan")
+    return float(p[2]), float(p[0]), float(np.sqrt(cov[0, 0]))
+
+
+@dataclass
+class Touchdown(FitResult):
+    """Approach and touchdown (SI): surface height under the bead ± stderr (m)."""
+
+    height: float
+    stderr: float
+    contact_time: float
+    changepoint_height: float
+    changepoint_stderr: float
+    mean_force: float
+    approach: Samples
+    clamp: Samples
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in ("height", "stderr", "contact_time",
+                                              "changepoint_height", "changepoint_stderr",
+                                              "mean_force")}
+
+    def report(self) -> str:
+        return (f"touchdown at t = {self.contact_time:.3f} s: surface height "
+                f"{self.height * 1e9:.1f} ± {self.stderr * 1e9:.1f} nm at "
+                f"{self.mean_force * 1e12:.3f} pN (change-point "
+                f"{self.changepoint_height * 1e9:.1f} ± {self.changepoint_stderr * 1e9:.1f} nm, "
+                f"centre − radius)")
+
+
+@dataclass
+class ForceClamp(FitResult):
+    """A force-clamp record: set force(s) (N), step time (s) and the samples."""
+
+    force_set: float
+    step_to: float | None
+    step_time: float | None
+    samples: Samples
+
+    def statistics(self, start=0.0) -> tuple[float, float, float]:
+        """(mean F̂_z, std F̂_z, mean true contact force z) in N after ``start`` s of the
+        final set force."""
+        s = self.samples
+        t0 = (self.step_time if self.step_time is not None else s.t[0]) + start
+        w = s.t >= t0
+        return (float(np.mean(s.force[w, 2])), float(np.std(s.force[w, 2])),
+                float(np.nanmean(s.true_force[w, 2])))
+
+    def to_dict(self) -> dict:
+        m, sd, tm = self.statistics(0.3)
+        return {"force_set": self.force_set, "step_to": self.step_to,
+                "step_time": self.step_time, "mean_force": m, "force_std": sd,
+                "true_mean_force": tm}
+
+    def report(self) -> str:
+        d = self.to_dict()
+        return (f"force clamp at {(self.step_to or self.force_set) * 1e12:.3f} pN: "
+                f"F̂ = {d['mean_force'] * 1e12:.3f} ± {d['force_std'] * 1e12:.3f} pN, "
+                f"true {d['true_mean_force'] * 1e12:.3f} pN")
+
+    def plot(self):
+        from matplotlib.figure import Figure
+        fig = Figure(figsize=(6, 3.2))
+        ax = fig.add_subplot()
+        s = self.samples
+        ax.plot(s.t, s.force[:, 2] * 1e12, lw=0.7, label="estimated F̂_z")
+        ax.plot(s.t, s.true_force[:, 2] * 1e12, lw=0.4, alpha=0.5, label="true contact")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("contact force (pN)")
+        ax.legend()
+        return fig
+
+
+def twin_probe(surface, *, config=None, seed=0, stiffness=None, wall=True, **kwargs):
+    """A fresh twin (fast mode of the seed's 1606 Hz setup by default) with ``surface``
+    (a :class:`magprobe.twin.surfaces.Surface`) as its sample, and a :class:`ScanProbe`
+    on it with the calibrated stand-ins the estimator studies use (the twin's drag and
+    loop delay as a PSD fit returns them, the calibrated current model).  ``wall``:
+    update the twin's drag every sample from the true gap (Faxén/Brenner); plant side.
+    Returns (probe, twin)."""
+    from ..estimation.joint import delay_samples
+    from ..estimation.studies import _estimator_model
+    from ..twin import Twin, TwinConfig
+    from ..twin.surfaces import HARD_STIFFNESS, wall_drag
+    cfg = TwinConfig.seed_1606(mode="fast") if config is None else config
+    twin = Twin(cfg, seed=seed)
+    spec = surface.contact(HARD_STIFFNESS if stiffness is None else stiffness)
+    twin.set_external_force(spec)
+    r = cfg.bead.radius
+    bulk = cfg.fluid.drag(r, None)
+    env = None
+    if wall:
+        def env(m):
+            p = m.truth.position
+            g = wall_drag(p[2] - surface.height(p[0], p[1]) - r, r, bulk)
+            twin.set_drag_schedule(lambda t, g=g: g)
+    delay = delay_samples(twin.effective_loop_delay(), cfg.camera_rate)
+    probe = ScanProbe(twin, cfg.true_drag, delay, estimator_model=_estimator_model(cfg),
+                      noise=cfg.camera_noise, exposure=twin.effective_exposure,
+                      temperature=cfg.temperature,
+                      environment=env, **kwargs)
+    return probe, twin

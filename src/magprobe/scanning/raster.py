@@ -1,0 +1,199 @@
+"""Raster and adaptive topography scans with the force-clamped bead.
+
+Each pixel: move the lateral set-point there (in contact, at ``speed``), let the force
+loop settle for ``settle`` s, then record ``dwell`` s; the pixel height is
+:func:`magprobe.scanning.probe.contact_height` (⟨z⟩ − r − k_B T/⟨F̂⟩) with its block
+standard error.  ``lift`` (m) raises the bead between lines and re-approaches at the
+next line's start.  The adaptive scan measures every other pixel first, then only the
+pixels next to a coarse difference larger than ``threshold`` (the gradient criterion)
+and interpolates the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import as_int, as_positive
+from ..results import FitResult
+from .probe import _check_force, contact_height
+
+
+@dataclass
+class ScanResult(FitResult):
+    """A height map (ny, nx) with per-pixel uncertainty, mean F̂_z and instrument time
+    (SI: m, m, N, s); ``x`` (nx,), ``y`` (ny,) in m; ``truth`` (ny, nx) when known;
+    ``measured`` (ny, nx) bool (False: interpolated by the adaptive scan)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    height: np.ndarray
+    uncertainty: np.ndarray
+    force: np.ndarray
+    time: np.ndarray
+    measured: np.ndarray
+    force_set: float
+    mode: str
+    truth: np.ndarray | None = None
+    true_force: np.ndarray | None = None
+
+    def height_rmse(self) -> float:
+        """Rms of (measured − truth) after removing the mean offset, m."""
+        if self.truth is None:
+            raise ValueError("truth: this scan has no ground truth")
+        e = self.height - self.truth
+        return float(np.sqrt(np.nanmean((e - np.nanmean(e)) ** 2)))
+
+    @property
+    def seconds_per_pixel(self) -> float:
+        """Instrument (simulated) time per measured pixel, s."""
+        return float(np.sum(self.time) / max(1, int(self.measured.sum())))
+
+    def to_dict(self) -> dict:
+        d = {"mode": self.mode, "force_set": self.force_set, "shape": list(self.height.shape),
+             "mean_force": float(np.nanmean(self.force[self.measured])),
+             "force_std": float(np.nanstd(self.force[self.measured])),
+             "seconds_per_pixel": self.seconds_per_pixel,
+             "median_uncertainty": float(np.nanmedian(self.uncertainty)),
+             "measured_fraction": float(self.measured.mean())}
+        if self.truth is not None:
+            d["height_rmse"] = self.height_rmse()
+        return d
+
+    def report(self) -> str:
+        d = self.to_dict()
+        s = (f"{self.mode} scan {d['shape'][1]}×{d['shape'][0]}: F̂ = "
+             f"{d['mean_force'] * 1e12:.3f} ± {d['force_std'] * 1e12:.3f} pN, "
+             f"{d['seconds_per_pixel']:.3f} s/pixel, median σ_h "
+             f"{d['median_uncertainty'] * 1e9:.1f} nm")
+        if "height_rmse" in d:
+            s += f", height RMSE {d['height_rmse'] * 1e9:.1f} nm"
+        return s
+
+    def plot(self):
+        from .output import scan_figure
+        return scan_figure(self)
+
+
+def _grid(pixels, extent):
+    n = as_int(pixels, "pixels", minimum=2)
+    if n > 512:
+        raise ValueError(f"pixels: expected 2..512 per side, got {n}")
+    e = as_positive(extent, "extent")
+    return np.linspace(-e / 2, e / 2, n)
+
+
+def _measure(probe, xy, force_set, speed, settle, dwell, radius):
+    t0 = probe.t
+    probe.run(settle, force_set=force_set, move_to=xy, speed=speed)
+    s = probe.run(dwell, force_set=force_set)
+    h, err = contact_height(s.position[:, 2], s.force[:, 2], radius, probe.temperature)
+    return (h, err, float(np.mean(s.force[:, 2])), probe.t - t0,
+            float(np.nanmean(s.true_force[:, 2])))
+
+
+def raster_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, settle=0.15,
+                dwell=0.3, speed=5e-6, lift=None, radius=2.25e-6, surface=None,
+                progress=False) -> ScanResult:
+    """Line-by-line scan (rows along x, serpentine) of a square ``extent`` (m) centred on
+    the origin with ``pixels`` per side; the probe must be in contact (after
+    :meth:`ScanProbe.approach`).  ``surface``: the twin's truth, for scoring only."""
+    return _scan(probe, _grid(pixels, extent), force_set, settle, dwell, speed, lift,
+                 radius, surface, None, progress)
+
+
+def adaptive_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, threshold=10e-9,
+                  settle=0.15, dwell=0.3, speed=5e-6, radius=2.25e-6, surface=None,
+                  progress=False) -> ScanResult:
+    """Coarse scan of every other pixel, then the full-resolution pixels beside coarse
+    height differences above ``threshold`` (m); the rest are linearly interpolated
+    (uncertainty: the larger of the neighbours' plus half the coarse difference)."""
+    thr = as_positive(threshold, "threshold")
+    return _scan(probe, _grid(pixels, extent), force_set, settle, dwell, speed, None,
+                 radius, surface, thr, progress)
+
+
+def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr, progress):
+    force_set = _check_force(force_set)
+    settle = as_positive(settle, "settle")
+    dwell = as_positive(dwell, "dwell")
+    speed = as_positive(speed, "speed")
+    n = x.size
+    shape = (n, n)
+    H, U, F, T, FT = (np.full(shape, np.nan) for _ in range(5))
+    meas = np.zeros(shape, bool)
+
+    def visit(order):
+        for iy, row in order:
+            if lift is not None and iy > 0:
+                probe.setpoint[2] += as_positive(lift, "lift")
+                probe.run(0.1, move_to=(x[row[0]], x[iy]), speed=speed)
+                probe.approach(force_set=force_set, dwell=settle, radius=radius,
+                               backoff=lift)
+            for ix in row:
+                H[iy, ix], U[iy, ix], F[iy, ix], T[iy, ix], FT[iy, ix] = _measure(
+                    probe, (x[ix], x[iy]), force_set, speed, settle, dwell, radius)
+                meas[iy, ix] = True
+
+    def serpentine(rows):
+        return [(iy, cols if k % 2 == 0 else cols[::-1]) for k, (iy, cols) in
+                enumerate(rows) if len(cols)]
+    if thr is None:
+        visit(serpentine([(iy, list(range(n))) for iy in range(n)]))
+        mode = "raster"
+    else:
+        coarse = np.arange(0, n, 2)
+        visit(serpentine([(iy, list(coarse)) for iy in coarse]))
+        want = np.zeros(shape, bool)
+        hc = H[np.ix_(coarse, coarse)]
+        big_x = np.abs(np.diff(hc, axis=1)) > thr
+        big_y = np.abs(np.diff(hc, axis=0)) > thr
+        for a, b in zip(*np.nonzero(big_x), strict=True):
+            want[coarse[a], coarse[b]:coarse[b + 1] + 1] = True
+            want[max(0, coarse[a] - 1):coarse[a] + 2, coarse[b] + 1] = True
+        for a, b in zip(*np.nonzero(big_y), strict=True):
+            want[coarse[a]:coarse[a + 1] + 1, coarse[b]] = True
+            want[coarse[a] + 1, max(0, coarse[b] - 1):coarse[b] + 2] = True
+        want &= ~meas
+        visit(serpentine([(iy, list(np.nonzero(want[iy])[0])) for iy in range(n)]))
+        _fill(H, U, F, meas, x)
+        mode = "adaptive"
+    truth = None
+    if surface is not None:
+        xx, yy = np.meshgrid(x, x)
+        truth = surface.height(xx, yy)
+    T[~meas] = 0.0
+    return ScanResult(x=x, y=x.copy(), height=H, uncertainty=U, force=F, time=T,
+                      measured=meas, force_set=force_set, mode=mode, truth=truth,
+                      true_force=FT)
+
+
+def _fill(H, U, F, meas, x):
+    from scipy.interpolate import griddata
+    yy, xx = np.meshgrid(x, x, indexing="ij")
+    pts = np.column_stack([xx[meas], yy[meas]])
+    miss = ~meas
+    for arr in (H, F):
+        lin = griddata(pts, arr[meas], (xx[miss], yy[miss]), method="linear")
+        near = griddata(pts, arr[meas], (xx[miss], yy[miss]), method="nearest")
+        arr[miss] = np.where(np.isfinite(lin), lin, near)
+    U[miss] = np.nanmax(U[meas])
+
+
+def step_heights(scan, heights, edge_margin=0.4e-6):
+    """Measured terrace-to-base heights (m) of a :meth:`Surface.steps` scan: terraces
+    are equal bands along x; pixels within ``edge_margin`` (m) of an edge are dropped;
+    each terrace level is the median of its pixels minus the base terrace's."""
+    x = scan.x
+    k = len(heights) + 1
+    e = x[-1] - x[0]
+    w = e / k
+    lev = []
+    for i in range(k):
+        lo, hi = x[0] + i * w + edge_margin, x[0] + (i + 1) * w - edge_margin
+        cols = (x >= lo) & (x <= hi)
+        if not cols.any():
+            raise ValueError("edge_margin: no pixels left inside a terrace")
+        lev.append(np.nanmedian(scan.height[:, cols]))
+    return np.array(lev[1:]) - lev[0]

@@ -1,0 +1,61 @@
+"""One complete scan on the twin (the ``magprobe scan`` command and the pipeline stage)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .._validation import as_int, as_positive
+
+STEP_HEIGHTS = (20e-9, 50e-9, 100e-9)
+BASE = -3.5e-6          # surface base height in {m}, m (the bead starts at z = 0)
+
+
+def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
+              extent=8e-6, adaptive=False):
+    """Approach, touchdown and a raster (or adaptive) scan of ``surface`` on the fast
+    twin.  Returns (ScanResult, Touchdown, metrics dict)."""
+    from ..twin.surfaces import Surface, surface_by_name
+    from .probe import twin_probe
+    from .raster import adaptive_scan, raster_scan, step_heights
+    pixels = as_int(pixels, "pixels", minimum=2)
+    f = as_positive(force_pN, "force") * 1e-12
+    if surface == "steps":
+        surf = Surface.steps(extent, heights=STEP_HEIGHTS, base=BASE)
+    else:
+        surf = surface_by_name(surface, extent, base=BASE)
+    probe, _ = twin_probe(surf, seed=seed, wall=False)
+    probe.setpoint[:2] = (-extent / 2, -extent / 2)
+    probe.run(0.3)
+    td = probe.approach(speed=1e-6, force_set=f, dwell=0.5)
+    dwell, settle = (0.25, 0.15) if quick else (0.6, 0.3)
+    fn = adaptive_scan if adaptive else raster_scan
+    sc = fn(probe, pixels=pixels, extent=extent, force_set=f, dwell=dwell, settle=settle,
+            surface=surf)
+    d = sc.to_dict()
+    metrics = {"scan.height_rmse_nm": round(d["height_rmse"] * 1e9, 2),
+               "scan.mean_force_pN": round(d["mean_force"] * 1e12, 4),
+               "scan.true_mean_force_pN": round(float(np.nanmean(sc.true_force)) * 1e12, 4),
+               "scan.force_std_pN": round(d["force_std"] * 1e12, 4),
+               "scan.seconds_per_pixel": round(d["seconds_per_pixel"], 3),
+               "scan.touchdown_height_nm": round(td.height * 1e9, 1),
+               "scan.touchdown_stderr_nm": round(td.stderr * 1e9, 1)}
+    if surface == "steps":
+        err = step_heights(sc, STEP_HEIGHTS) - np.array(STEP_HEIGHTS)
+        metrics["scan.step_height_error_nm"] = np.round(err * 1e9, 1).tolist()
+    return sc, td, metrics
+
+
+def write_outputs(out, scan, metrics) -> Path:
+    """height.gsf, scan.h5, metrics.json into ``out``."""
+    from .output import write_gsf, write_scan_h5
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    e = scan.x[-1] - scan.x[0]
+    write_gsf(out / "height.gsf", scan.height, e, e, title="magprobe bead scan")
+    write_scan_h5(out / "scan.h5", scan)
+    from ..results import write_text_atomic
+    write_text_atomic(out / "metrics.json", json.dumps(metrics, indent=2))
+    return out
