@@ -48,6 +48,28 @@ def cmd_summary(args):
     return 0
 
 
+def cmd_scan(args):
+    from pathlib import Path
+
+    from .scanning.run import scan_twin, write_outputs
+    surf = args.surface
+    if surf not in ("steps", "sinus", "bumps", "flat"):
+        if not surf.endswith(".npy") or not Path(surf).is_file():
+            raise CLIError(f"--surface: expected steps, sinus, bumps, flat or an existing "
+                           f"FILE.npy, got {surf!r}")
+    if not 2 <= args.pixels <= 512:
+        raise CLIError(f"--pixels: expected 2..512 pixels per side, got {args.pixels}")
+    if not 0.02 <= args.force <= 5.0:
+        raise CLIError(f"--force: expected a contact force in [0.02, 5] pN, got {args.force}")
+    sc, td, metrics = scan_twin(surf, pixels=args.pixels, force_pN=args.force, quick=args.quick,
+                                seed=args.seed, adaptive=args.adaptive)
+    out = write_outputs(args.out, sc, metrics)
+    print(td.report())
+    print(sc.report())
+    print(f"wrote {out / 'height.gsf'}, {out / 'scan.h5'}, {out / 'metrics.json'}")
+    return 0
+
+
 def cmd_run(args):
     from .experiments.pipeline import STAGES, run_all
     if args.config is not None:
@@ -256,6 +278,17 @@ def build_parser():
     e.add_argument("--json", metavar="FILE", help="write the estimate summary as JSON")
     e.add_argument("--plot", metavar="FILE.png", help="save force and drag against time")
     e.set_defaults(func=cmd_estimate)
+
+    c = sub.add_parser("scan", help="topography scan with the force-clamped bead on the twin")
+    c.add_argument("--surface", default="steps", help="steps|sinus|bumps|flat|FILE.npy "
+                   "(heights in m over 8 µm; default steps of 20/50/100 nm)")
+    c.add_argument("--pixels", type=int, default=12, help="pixels per side (default 12)")
+    c.add_argument("--force", type=float, default=0.15, help="contact force, pN (0.15)")
+    c.add_argument("--adaptive", action="store_true", help="adaptive (gradient) scan")
+    c.add_argument("--quick", action="store_true", help="short dwell per pixel")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", default="scan_out", help="output folder (default scan_out)")
+    c.set_defaults(func=cmd_scan)
 
     m = sub.add_parser("summary", help="field and force at the centre per unit coil current")
     m.add_argument("--config", metavar="ACTUATOR.toml", help="actuator description (TOML)")

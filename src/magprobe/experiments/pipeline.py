@@ -255,12 +255,18 @@ def stage_estimation(ctx: RunContext):
     return run(ctx)
 
 
+def stage_scanning(ctx: RunContext):
+    from .stage_scanning import stage_scanning as run
+    return run(ctx)
+
+
 STAGES = {"models": stage_models, "trapping": stage_trapping, "psd": stage_psd,
           "tracking": stage_tracking, "stabilization": stage_stabilization, "hall": stage_hall,
-          "estimation": stage_estimation}
+          "estimation": stage_estimation, "scanning": stage_scanning}
 #: Submission order for the process pool: longest stages first, so that two workers
 #: finish at about the same time (the report keeps the order of STAGES).
-_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "estimation", "psd", "hall",
+_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "scanning", "estimation", "psd",
+                  "hall",
                   "models")
 
 

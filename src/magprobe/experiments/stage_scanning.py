@@ -1,0 +1,35 @@
+"""The ``scanning`` stage of ``magprobe run``: the bead as a force-clamped scanning probe."""
+
+from __future__ import annotations
+
+
+def stage_scanning(ctx):
+    """Touchdown and a raster scan of 20/50/100 nm steps on the fast twin."""
+    from ..scanning.run import scan_twin
+    from .pipeline import _m
+    pixels = 8 if ctx.quick else 16
+    sc, td, raw = scan_twin("steps", pixels=pixels, force_pN=0.15, quick=ctx.quick,
+                            seed=ctx.seed + 41)
+    notes = {
+        "scan.height_rmse_nm": ("nm", "rms of measured − truth after the mean offset; goal "
+                                "≤ 10 nm; optical probe (Phillips et al. 2012) ~11 nm"),
+        "scan.mean_force_pN": ("pN", "mean estimated contact force F̂_z; goal ≤ 0.15 pN; "
+                               "optical probe ~0.14 pN"),
+        "scan.true_mean_force_pN": ("pN", "truth: mean −F_MT,z (balances the contact)"),
+        "scan.force_std_pN": ("pN", "std over pixels of the per-pixel mean F̂_z"),
+        "scan.seconds_per_pixel": ("s", "instrument (simulated) time per pixel"),
+        "scan.touchdown_height_nm": ("nm", "surface under the bead at touchdown; true "
+                                     "−3500 nm"),
+        "scan.touchdown_stderr_nm": ("nm", "statistical standard error"),
+        "scan.step_height_error_nm": ("nm", "terrace height − truth (20, 50, 100 nm); goal "
+                                      "within 5 nm"),
+    }
+    metrics = {k: _m(v, *notes[k]) for k, v in raw.items()}
+    text = (f"{td.report()}. {sc.report()}. The bead (radius 2.25 µm) is pressed on the "
+            "sample by an integral force loop around a soft vertical position loop, "
+            "using the joint Kalman estimate of the external force; each pixel's height "
+            "is ⟨z⟩ − r − k_BT/⟨F̂⟩ (mean thermal gap above a hard wall). Truth scores only.")
+    return metrics, {"title": "Scanning probe: force-clamped topography",
+                     "figures": [(sc.plot(), "Truth, measured height, error and contact "
+                                             "force of the step sample")],
+                     "text": text}
