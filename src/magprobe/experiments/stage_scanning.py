@@ -7,7 +7,7 @@ def stage_scanning(ctx):
     """Touchdown and a raster scan of 20/50/100 nm steps on the fast twin."""
     from ..scanning.run import scan_twin
     from .pipeline import _m
-    pixels = 8 if ctx.quick else 16
+    pixels = 6 if ctx.quick else 12
     sc, td, raw = scan_twin("steps", pixels=pixels, force_pN=0.15, quick=ctx.quick,
                             seed=ctx.seed + 41)
     notes = {

@@ -35,16 +35,45 @@ def block_stderr(x, blocks=8) -> float:
     return float(np.std(means, ddof=1) / np.sqrt(b))
 
 
-def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE):
+def mean_gap(force, stiffness=0.0, temperature=ROOM_TEMPERATURE):
+    """Mean thermal gap (m) above a hard wall of a bead pushed with mean contact force
+    ``force`` (N) by F0 + k·g (a push F0 at contact stiffening with ``stiffness`` k, N/m,
+    the soft vertical position loop).
+
+    Boltzmann p(g) ∝ exp(−(F0 g + k g²/2)/k_BT), g ≥ 0.  Integrating U′ e^{−U/k_BT} by
+    parts gives ⟨F0 + k g⟩ = k_BT p(0) = k_BT/Z with Z = √(πk_BT/2k)·erfcx(F0/√(2k k_BT)),
+    solved for F0; ⟨g⟩ = (⟨F⟩ − F0)/k (→ k_BT/⟨F⟩ as k → 0).
+    """
+    from scipy.optimize import brentq
+    from scipy.special import erfcx
+    f = as_positive(force, "force")
+    k = as_positive(stiffness, "stiffness", allow_zero=True)
+    kt = BOLTZMANN * as_positive(temperature, "temperature")
+    if k == 0.0 or k * kt / f**2 < 1e-6:
+        return kt / f
+    s = np.sqrt(2 * k * kt)
+
+    def resid(f0):
+        return kt / (np.sqrt(np.pi * kt / (2 * k)) * erfcx(f0 / s)) - f
+    lo = -10 * s
+    while resid(lo) > 0:
+        lo *= 2
+    f0 = brentq(resid, lo, f, xtol=1e-18, rtol=1e-12)
+    return float((f - f0) / k)
+
+
+def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0):
     """Surface height (m) and its standard error from centre heights ``z`` (m) and
-    estimated contact forces ``force`` (N, > 0) over a dwell: ⟨z⟩ − r − k_B T/⟨F⟩."""
+    estimated contact forces ``force`` (N, > 0) over a dwell: ⟨z⟩ − r − ⟨g⟩ with the
+    mean thermal gap ⟨g⟩ of :func:`mean_gap` (k_BT/⟨F⟩ for a constant push)."""
     fm = float(np.nanmean(force))
     if not fm > 0:
         raise ValueError(f"force: expected a positive mean contact force, got {fm} N")
-    kt = BOLTZMANN * temperature
-    h = float(np.nanmean(z)) - radius - kt / fm
+    g = mean_gap(fm, stiffness, temperature)
+    h = float(np.nanmean(z)) - radius - g
+    dg = g - mean_gap(fm * 1.01, stiffness, temperature)
     ef = block_stderr(force)
-    return h, float(np.hypot(block_stderr(z), kt * ef / fm**2))
+    return h, float(np.hypot(block_stderr(z), dg / (0.01 * fm) * ef))
 
 
 @dataclass
@@ -168,7 +197,7 @@ class ScanProbe:
 
     # ------------------------------------------------------------ approach
     def approach(self, speed=0.5e-6, force_set=0.15e-12, threshold=None, max_travel=5e-6,
-                 dwell=1.0, radius=2.25e-6, fine_speed=50e-9, backoff=300e-9) -> Touchdown:
+                 dwell=1.0, radius=2.25e-6, fine_speed=100e-9, backoff=150e-9) -> Touchdown:
         """Lower z_d at ``speed`` (m/s) until F̂_z exceeds ``threshold`` (N, default
         max(2 F_set, 0.25 pN)), then clamp at ``force_set`` for ``dwell`` s.
 
@@ -211,7 +240,7 @@ class ScanProbe:
         clamp = self.run(dwell, force_set=force_set)
         half = clamp.t.size // 2
         h, err = contact_height(clamp.position[half:, 2], clamp.force[half:, 2], radius,
-                                self.temperature)
+                                self.temperature, self.kz)
         return Touchdown(height=h, stderr=err, contact_time=tc,
                          changepoint_height=hc - radius, changepoint_stderr=hc_err,
                          mean_force=float(np.mean(clamp.force[half:, 2])),
@@ -251,7 +280,10 @@ def _hinge_fit(t, z, speed):
         return h + s * np.maximum(tc - tt, 0.0)
     p0 = (float(np.mean(z[-max(5, z.size // 20):])), speed, float(t[-1] - 0.1))
     try:
-        p, cov = curve_fit(f, t, z, p0=p0)
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            p, cov = curve_fit(f, t, z, p0=p0)
     except RuntimeError:
         return float("nan"), float("nan"), float("nan")
     return float(p[2]), float(p[0]), float(np.sqrt(cov[0, 0]))
@@ -337,7 +369,9 @@ def twin_probe(surface, *, config=None, seed=0, stiffness=None, wall=True, **kwa
     from ..estimation.studies import _estimator_model
     from ..twin import Twin, TwinConfig
     from ..twin.surfaces import HARD_STIFFNESS, wall_drag
-    cfg = TwinConfig.seed_1606(mode="fast") if config is None else config
+    # 31 bead steps per frame: a free step's thermal spread (~2 nm) stays far below the
+    # contact physics (one step per frame lets the bead sink ~9 nm into a hard wall)
+    cfg = TwinConfig.seed_1606(mode="fast", fast_substeps=31) if config is None else config
     twin = Twin(cfg, seed=seed)
     spec = surface.contact(HARD_STIFFNESS if stiffness is None else stiffness)
     twin.set_external_force(spec)

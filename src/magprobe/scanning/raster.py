@@ -86,9 +86,11 @@ def _grid(pixels, extent):
 
 def _measure(probe, xy, force_set, speed, settle, dwell, radius):
     t0 = probe.t
-    probe.run(settle, force_set=force_set, move_to=xy, speed=speed)
+    travel = float(np.hypot(*(np.asarray(xy) - probe.setpoint[:2])))
+    probe.run(travel / speed + settle, force_set=force_set, move_to=xy, speed=speed)
     s = probe.run(dwell, force_set=force_set)
-    h, err = contact_height(s.position[:, 2], s.force[:, 2], radius, probe.temperature)
+    h, err = contact_height(s.position[:, 2], s.force[:, 2], radius, probe.temperature,
+                            probe.kz)
     return (h, err, float(np.mean(s.force[:, 2])), probe.t - t0,
             float(np.nanmean(s.true_force[:, 2])))
 
