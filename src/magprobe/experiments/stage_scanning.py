@@ -28,7 +28,8 @@ def stage_scanning(ctx):
     text = (f"{td.report()}. {sc.report()}. The bead (radius 2.25 µm) is pressed on the "
             "sample by an integral force loop around a soft vertical position loop, "
             "using the joint Kalman estimate of the external force; each pixel's height "
-            "is ⟨z⟩ − r − k_BT/⟨F̂⟩ (mean thermal gap above a hard wall). Truth scores only.")
+            "is the lower edge of the bead's thermal height distribution (an exponentially "
+            "modified Gaussian fit, minus the radius). Truth scores only.")
     return metrics, {"title": "Scanning probe: force-clamped topography",
                      "figures": [(sc.plot(), "Truth, measured height, error and contact "
                                              "force of the step sample")],

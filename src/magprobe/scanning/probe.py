@@ -9,8 +9,8 @@ between the set contact force and the estimated external force F̂_z of a
 
 Contact-height physics: a bead pushed with a constant force F on a hard wall
 fluctuates above it with an exponential gap distribution of mean k_B T/F (the
-Boltzmann factor of the potential F·g), so the surface under the centre is
-H = ⟨z⟩ − r − k_B T/⟨F̂⟩.
+Boltzmann factor of the potential F·g); :func:`contact_height` finds the wall from the
+lower edge of the measured heights (an exponentially modified Gaussian fit).
 """
 
 from __future__ import annotations
@@ -62,18 +62,44 @@ def mean_gap(force, stiffness=0.0, temperature=ROOM_TEMPERATURE):
     return float((f - f0) / k)
 
 
-def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0):
-    """Surface height (m) and its standard error from centre heights ``z`` (m) and
-    estimated contact forces ``force`` (N, > 0) over a dwell: ⟨z⟩ − r − ⟨g⟩ with the
-    mean thermal gap ⟨g⟩ of :func:`mean_gap` (k_BT/⟨F⟩ for a constant push)."""
+def _edge(z):
+    from scipy import stats
+    sd = max(float(np.std(z)), 1e-12)
+    k, loc, scale = stats.exponnorm.fit(z, 2.0, loc=float(np.min(z)) + sd / 4, scale=sd / 4)
+    return loc, k * scale
+
+
+def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0,
+                   method="edge", blocks=4):
+    """Surface height (m) under the bead and its standard error from the centre heights
+    ``z`` (m) and estimated contact forces ``force`` (N) of one clamped dwell.
+
+    ``method="edge"`` (default): z = H + r + g + n with the thermal gap g ≥ 0
+    exponential (Boltzmann for a constant push) and n Gaussian (camera noise, exposure
+    blur), i.e. an exponentially modified Gaussian whose location is H + r
+    (``scipy.stats.exponnorm`` fit); the lower edge of the distribution fixes the wall
+    whatever the push.  ``method="boltzmann"``: ⟨z⟩ − r − :func:`mean_gap` (needs the
+    true contact force and an exactly Boltzmann gap).  The standard error is the spread
+    of ``blocks`` block estimates / √blocks.
+    """
+    z = np.asarray(z, dtype=float)
+    z = z[np.isfinite(z)]
     fm = float(np.nanmean(force))
     if not fm > 0:
         raise ValueError(f"force: expected a positive mean contact force, got {fm} N")
-    g = mean_gap(fm, stiffness, temperature)
-    h = float(np.nanmean(z)) - radius - g
-    dg = g - mean_gap(fm * 1.01, stiffness, temperature)
-    ef = block_stderr(force)
-    return h, float(np.hypot(block_stderr(z), dg / (0.01 * fm) * ef))
+    if method == "boltzmann":
+        g = mean_gap(fm, stiffness, temperature)
+        dg = g - mean_gap(fm * 1.01, stiffness, temperature)
+        ef = block_stderr(force)
+        return (float(np.mean(z)) - radius - g,
+                float(np.hypot(block_stderr(z), dg / (0.01 * fm) * ef)))
+    if method != "edge":
+        raise ValueError(f"method: expected 'edge' or 'boltzmann', got {method!r}")
+    if z.size < 8 * blocks:
+        raise ValueError(f"z: expected at least {8 * blocks} finite samples, got {z.size}")
+    loc, _ = _edge(z)
+    parts = np.array([_edge(c)[0] for c in np.array_split(z, blocks)])
+    return float(loc - radius), float(np.std(parts, ddof=1) / np.sqrt(blocks))
 
 
 @dataclass

@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from magprobe.scanning import raster_scan, step_heights, twin_probe
+from magprobe.scanning.probe import mean_gap
+from magprobe.twin.surfaces import Surface
+
+BASE = -3.5e-6
+
+
+@pytest.fixture(scope="module")
+def touched():
+    surf = Surface.flat(10e-6, base=BASE)
+    probe, _ = twin_probe(surf, seed=3)
+    probe.run(0.2)
+    td = probe.approach(speed=1e-6, force_set=0.15e-12, dwell=1.5)
+    return probe, td
+
+
+def test_touchdown_flat_within_uncertainty(touched):
+    _, td = touched
+    assert 0 < td.stderr < 10e-9
+    assert abs(td.height - BASE) < 3 * td.stderr, td.report()
+    assert td.mean_force == pytest.approx(0.15e-12, rel=0.2)
+
+
+def test_force_clamp_holds_and_steps(touched):
+    probe, _ = touched
+    fc = probe.force_clamp(0.15e-12, 2.0, step_to=0.3e-12, step_time=0.6)
+    mean, std, true = fc.statistics(start=0.7)
+    # the set force within the estimate's noise (standard error of the mean of a
+    # 4.4 Hz-bandwidth estimate over 0.7 s is about std/2)
+    assert abs(mean - 0.3e-12) < std
+    assert abs(true - 0.3e-12) < 2 * std + 0.03e-12
+    s = fc.samples
+    before = s.force[(s.t > s.t[0] + 0.2) & (s.t < fc.step_time), 2]
+    assert abs(before.mean() - 0.15e-12) < before.std()
+
+
+def test_mean_gap_limits():
+    kt = 1.380649e-23 * 295
+    assert mean_gap(0.2e-12, 0.0, 295) == pytest.approx(kt / 0.2e-12)
+    # a stiffer push leaves a smaller gap; very stiff: a half-Gaussian, √(2kT/πk)
+    assert mean_gap(0.2e-12, 1e-6, 295) < kt / 0.2e-12
+    k = 1e-3
+    assert mean_gap(np.sqrt(2 * kt * k / np.pi), k, 295) == pytest.approx(
+        np.sqrt(2 * kt / (np.pi * k)), rel=1e-3)
+
+
+def test_bad_scan_options(touched):
+    probe, _ = touched
+    with pytest.raises(ValueError, match="force_set"):
+        probe.force_clamp(10e-12, 0.1)
+    with pytest.raises(ValueError, match="pixels"):
+        raster_scan(probe, pixels=1)
+    with pytest.raises(ValueError, match="extent"):
+        raster_scan(probe, pixels=4, extent=-1.0)
+    with pytest.raises(ValueError, match="dwell"):
+        raster_scan(probe, pixels=4, dwell=0.0)
+
+
+@pytest.mark.slow
+def test_scan_recovers_step_heights():
+    heights = (20e-9, 50e-9, 100e-9)
+    surf = Surface.steps(8e-6, heights=heights, base=BASE)
+    probe, _ = twin_probe(surf, seed=5)
+    probe.setpoint[:2] = (-4e-6, -4e-6)
+    probe.run(0.2)
+    probe.approach(speed=1e-6, force_set=0.15e-12, dwell=0.5)
+    sc = raster_scan(probe, pixels=7, extent=8e-6, dwell=0.4, settle=0.15, speed=10e-6,
+                     surface=surf)
+    err = step_heights(sc, heights) - np.array(heights)
+    assert np.all(np.abs(err) < 8e-9), err
+    assert sc.height_rmse() < 15e-9
+    assert np.all(np.isfinite(sc.uncertainty)) and np.all(sc.measured)
