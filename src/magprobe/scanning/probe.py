@@ -166,6 +166,7 @@ class ScanProbe:
         self.environment = environment
         self.setpoint = np.zeros(3)
         self.force = np.zeros(3)
+        self.force_offset = np.zeros(3)
         self.position = np.zeros(3)
         self.t = 0.0
 
@@ -188,7 +189,7 @@ class ScanProbe:
         out = self.estimator.update(m.position if m.frame_ok else np.full(3, np.nan), mf)
         f = out[:, 0]
         if np.all(np.isfinite(f)):
-            self.force = f.copy()
+            self.force = f - self.force_offset
         self.t = m.t
         if record is not None:
             tr = m.truth
@@ -223,7 +224,7 @@ class ScanProbe:
 
     # ------------------------------------------------------------ approach
     def approach(self, speed=0.5e-6, force_set=0.15e-12, threshold=None, max_travel=5e-6,
-                 dwell=1.0, radius=2.25e-6, fine_speed=100e-9, backoff=150e-9) -> Touchdown:
+                 dwell=1.0, radius=2.25e-6, fine_speed=300e-9, backoff=150e-9, tare=0.0) -> Touchdown:
         """Lower z_d at ``speed`` (m/s) until F̂_z exceeds ``threshold`` (N, default
         max(2 F_set, 0.25 pN)), then clamp at ``force_set`` for ``dwell`` s.
 
@@ -233,15 +234,41 @@ class ScanProbe:
         Near the wall the drag grows (Brenner) and the moving bead's extra drag reads as
         an external force, so the first trip at ``speed`` only finds the surface
         roughly: the probe backs off by ``backoff`` (m) and repeats at ``fine_speed``.
+        If the fine descent finds nothing (a noise trip), the coarse descent resumes,
+        within ``max_travel`` (m) in all.  With ``tare`` > 0 (s) the free bead's F̂ is
+        first averaged that long and subtracted from then on (a model-error offset;
+        the free bead's F̂ noise makes a short tare cost more than it saves on the twin).
         """
-        self._descend(speed, force_set, threshold, max_travel, None)
-        self.setpoint[2] += as_positive(backoff, "backoff")
-        self.run(0.3)
-        return self._descend(fine_speed, force_set, threshold, 3 * backoff, (dwell, radius))
+        if tare:
+            self.tare(tare)
+        thr = max(2 * force_set, 0.25e-12) if threshold is None else threshold
+        z_start = self.setpoint[2]
+        while True:
+            travel = max_travel - (z_start - self.setpoint[2])
+            self._descend(speed, force_set, threshold, travel, None)
+            self.setpoint[2] = self.position[2] + as_positive(backoff, "backoff")
+            self.run(0.5)
+            try:
+                return self._descend(fine_speed, force_set, threshold,
+                                     backoff + 3 * thr / self.kz, (dwell, radius))
+            except RuntimeError:        # the coarse trip was noise: carry on coarsely
+                continue
+
+    def tare(self, duration=0.5):
+        """Zero the force reading: average F̂ of the free bead over ``duration`` s."""
+        self.force_offset = np.zeros(3)
+        s = self.run(duration)
+        half = s.t.size // 2
+        self.force_offset = np.mean(s.force[half:], axis=0)
+        self.force = self.force - self.force_offset
+        return self.force_offset.copy()
 
     def _descend(self, speed, force_set, threshold, max_travel, finish):
         speed = as_positive(speed, "speed")
         force_set = _check_force(force_set)
+        if max_travel <= 0:
+            raise RuntimeError(f"approach: no contact within the travel from z = "
+                               f"{self.setpoint[2] * 1e6:.3g} µm")
         thr = max(2 * force_set, 0.25e-12) if threshold is None else as_positive(threshold,
                                                                                  "threshold")
         rec = {k: [] for k in ("t", "position", "setpoint", "force", "true_position",
@@ -301,6 +328,8 @@ def _hinge_fit(t, z, speed):
     from scipy.optimize import curve_fit
     ok = np.isfinite(z)
     t, z = t[ok], z[ok]
+    if t.size < 10:
+        return float("nan"), float("nan"), float("nan")
 
     def f(tt, h, s, tc):
         return h + s * np.maximum(tc - tt, 0.0)

@@ -89,8 +89,11 @@ def _measure(probe, xy, force_set, speed, settle, dwell, radius):
     travel = float(np.hypot(*(np.asarray(xy) - probe.setpoint[:2])))
     probe.run(travel / speed + settle, force_set=force_set, move_to=xy, speed=speed)
     s = probe.run(dwell, force_set=force_set)
-    h, err = contact_height(s.position[:, 2], s.force[:, 2], radius, probe.temperature,
-                            probe.kz)
+    try:
+        h, err = contact_height(s.position[:, 2], s.force[:, 2], radius, probe.temperature,
+                                probe.kz)
+    except ValueError:      # no contact during the dwell (e.g. on a step edge): no height
+        h, err = np.nan, np.nan
     return (h, err, float(np.mean(s.force[:, 2])), probe.t - t0,
             float(np.nanmean(s.true_force[:, 2])))
 
@@ -129,14 +132,14 @@ def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr,
     def visit(order):
         for iy, row in order:
             if lift is not None and iy > 0:
-                probe.setpoint[2] += as_positive(lift, "lift")
+                probe.setpoint[2] = probe.position[2] + as_positive(lift, "lift")
                 probe.run(0.1, move_to=(x[row[0]], x[iy]), speed=speed)
                 probe.approach(force_set=force_set, dwell=settle, radius=radius,
                                backoff=lift)
             for ix in row:
                 H[iy, ix], U[iy, ix], F[iy, ix], T[iy, ix], FT[iy, ix] = _measure(
                     probe, (x[ix], x[iy]), force_set, speed, settle, dwell, radius)
-                meas[iy, ix] = True
+                meas[iy, ix] = np.isfinite(H[iy, ix])
 
     def serpentine(rows):
         return [(iy, cols if k % 2 == 0 else cols[::-1]) for k, (iy, cols) in
@@ -183,7 +186,7 @@ def _fill(H, U, F, meas, x):
     U[miss] = np.nanmax(U[meas])
 
 
-def step_heights(scan, heights, edge_margin=0.4e-6):
+def step_heights(scan, heights, edge_margin=0.3e-6):
     """Measured terrace-to-base heights (m) of a :meth:`Surface.steps` scan: terraces
     are equal bands along x; pixels within ``edge_margin`` (m) of an edge are dropped;
     each terrace level is the median of its pixels minus the base terrace's."""
@@ -194,7 +197,7 @@ def step_heights(scan, heights, edge_margin=0.4e-6):
     lev = []
     for i in range(k):
         lo, hi = x[0] + i * w + edge_margin, x[0] + (i + 1) * w - edge_margin
-        cols = (x >= lo) & (x <= hi)
+        cols = (x >= lo - 1e-12) & (x <= hi + 1e-12)
         if not cols.any():
             raise ValueError("edge_margin: no pixels left inside a terrace")
         lev.append(np.nanmedian(scan.height[:, cols]))
