@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 
 
-
 def _map(h):
     h = np.asarray(h, dtype=float)
     if h.ndim != 2:

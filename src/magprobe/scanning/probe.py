@@ -224,7 +224,8 @@ class ScanProbe:
 
     # ------------------------------------------------------------ approach
     def approach(self, speed=0.5e-6, force_set=0.15e-12, threshold=None, max_travel=5e-6,
-                 dwell=1.0, radius=2.25e-6, fine_speed=300e-9, backoff=150e-9, tare=0.0) -> Touchdown:
+                 dwell=1.0, radius=2.25e-6, fine_speed=300e-9, backoff=150e-9,
+                 tare=0.0) -> Touchdown:
         """Lower z_d at ``speed`` (m/s) until F̂_z exceeds ``threshold`` (N, default
         max(2 F_set, 0.25 pN)), then clamp at ``force_set`` for ``dwell`` s.
 

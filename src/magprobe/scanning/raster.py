@@ -3,10 +3,10 @@
 Each pixel: move the lateral set-point there (in contact, at ``speed``), let the force
 loop settle for ``settle`` s, then record ``dwell`` s; the pixel height is
 :func:`magprobe.scanning.probe.contact_height` (the lower edge of the height
-distribution) with its block standard error.  ``lift`` (m) raises the bead between lines and re-approaches at the
-next line's start.  The adaptive scan measures every other pixel first, then only the
-pixels next to a coarse difference larger than ``threshold`` (the gradient criterion)
-and interpolates the rest.
+distribution) with its block standard error.  ``lift`` (m) raises the bead between
+lines and re-approaches at the next line's start.  The adaptive scan measures every
+other pixel first, then only the pixels next to a coarse difference larger than
+``threshold`` (the gradient criterion) and interpolates the rest.
 """
 
 from __future__ import annotations
