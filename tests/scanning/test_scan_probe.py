@@ -67,7 +67,7 @@ def test_scan_recovers_step_heights():
     probe.setpoint[:2] = (-4e-6, -4e-6)
     probe.run(0.2)
     probe.approach(speed=1e-6, force_set=0.15e-12, dwell=0.5)
-    sc = raster_scan(probe, pixels=8, extent=8e-6, dwell=0.4, settle=0.15, speed=10e-6,
+    sc = raster_scan(probe, pixels=8, extent=8e-6, dwell=0.4, settle=0.15, speed=4e-6,
                      surface=surf)
     err = step_heights(sc, heights) - np.array(heights)
     assert np.all(np.abs(err) < 8e-9), err

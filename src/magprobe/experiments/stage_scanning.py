@@ -4,11 +4,12 @@ from __future__ import annotations
 
 
 def stage_scanning(ctx):
-    """Touchdown and a raster scan of 20/50/100 nm steps on the fast twin."""
+    """Touchdown and a raster scan of 20/50/100 nm steps on the fast twin at 0.14 pN
+    (the optical probe's contact force)."""
     from ..scanning.run import scan_twin
     from .pipeline import _m
     pixels = 6 if ctx.quick else 12
-    sc, td, raw = scan_twin("steps", pixels=pixels, force_pN=0.15, quick=ctx.quick,
+    sc, td, raw = scan_twin("steps", pixels=pixels, force_pN=0.14, quick=ctx.quick,
                             seed=ctx.seed + 41)
     notes = {
         "scan.height_rmse_nm": ("nm", "rms of measured − truth after the mean offset; goal "

@@ -180,7 +180,9 @@ class ScanProbe:
         p = m.position if m.frame_ok else self.position
         self.position = p
         if force_set is not None:
-            err = force_set - self.force[2]
+            # error clipped to ±F_set: z_d moves at most 2π f_loop F_set/k_z (no wind-up
+            # from a force transient at an edge lifting the bead off by microns)
+            err = min(max(force_set - self.force[2], -force_set), force_set)
             self.setpoint[2] -= self.dt * 2 * np.pi * self.f_loop * err / self.kz
         f_d = self.controller.update(self.setpoint - p, self.dt)
         u = np.asarray(self.allocator.solve(p, f_d), dtype=float)

@@ -33,7 +33,7 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
     dwell, settle = (0.3, 0.15) if quick else (0.6, 0.3)
     fn = adaptive_scan if adaptive else raster_scan
     sc = fn(probe, pixels=pixels, extent=extent, force_set=f, dwell=dwell, settle=settle,
-            speed=10e-6, surface=surf)
+            speed=4e-6, surface=surf)
     d = sc.to_dict()
     metrics = {"scan.height_rmse_nm": round(d["height_rmse"] * 1e9, 2),
                "scan.mean_force_pN": round(d["mean_force"] * 1e12, 4),
