@@ -158,8 +158,11 @@ class ScanProbe:
         self.controller = PController(kp)
         self.allocator = make_allocator("optimal", controller_model())
         self.model = self.allocator.model
+        # drag held at its calibrated value: in contact the bead hardly moves, 1/γ is
+        # unobservable and a random walk of it scales F̂ without bound
         self.estimator = JointEstimator(1.0 / self.dt, delay, g, temperature, noise=noise,
                                         exposure=exposure, force_bandwidth=force_bandwidth,
+                                        drag_walk=0.0, drag_uncertainty=1e-3,
                                         model=estimator_model)
         self.temperature = temperature
         self.f_loop = as_positive(force_loop_bandwidth, "force_loop_bandwidth")
