@@ -17,6 +17,7 @@ def touched():
     return probe, td
 
 
+@pytest.mark.slow
 def test_touchdown_flat_within_uncertainty(touched):
     _, td = touched
     assert 0 < td.stderr < 10e-9
@@ -24,6 +25,7 @@ def test_touchdown_flat_within_uncertainty(touched):
     assert td.mean_force == pytest.approx(0.15e-12, rel=0.2)
 
 
+@pytest.mark.slow
 def test_force_clamp_holds_and_steps(touched):
     probe, _ = touched
     fc = probe.force_clamp(0.15e-12, 2.8, step_to=0.3e-12, step_time=0.6)
@@ -47,8 +49,8 @@ def test_mean_gap_limits():
         np.sqrt(2 * kt / (np.pi * k)), rel=1e-3)
 
 
-def test_bad_scan_options(touched):
-    probe, _ = touched
+def test_bad_scan_options():
+    probe, _ = twin_probe(Surface.flat(10e-6, base=BASE), seed=0)
     with pytest.raises(ValueError, match="force_set"):
         probe.force_clamp(10e-12, 0.1)
     with pytest.raises(ValueError, match="pixels"):
