@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .._validation import as_array
 from ..force import ForceModel
+from ..results import FitResult
 
 
 def check_model(model) -> ForceModel:
@@ -50,12 +50,12 @@ def relative_force_error(f_ach, f_des):
 
 
 @dataclass
-class AllocationResult:
+class AllocationResult(FitResult):
     """What an allocator returns besides the inputs (arrays have the leading shape).
 
     Attributes
     ----------
-    inputs : ndarray (..., 6)
+    inputs : ndarray (..., n)
         Currents (A) or Hall set-points (V); after saturation when ``saturate=True``.
     force : ndarray (..., 3)
         Force the model produces with ``inputs``, N (model frame).
@@ -105,7 +105,8 @@ class AllocationResult:
         for k, v in (extra or {}).items():
             v = np.asarray(v)
             out_extra[k] = rs(v, v.shape[1:])
-        return cls(inputs=rs(inputs, (6,)), force=rs(fa, (3,)), desired=rs(desired, (3,)),
+        return cls(inputs=rs(inputs, np.shape(inputs)[1:]), force=rs(fa, (3,)),
+                   desired=rs(desired, (3,)),
                    force_error=rs(relative_force_error(fa, desired)), feasible=rs(feasible),
                    saturated=rs(saturated), kkt_residual=rs(kkt), certified=rs(cert),
                    limit=limit, extra=out_extra)
@@ -133,8 +134,9 @@ class AllocationResult:
                 f"certified {100 * s['certified_fraction']:.1f} %, max |u| "
                 f"{s['max_abs_input']:.4g} (limit {s['limit']:.4g})")
 
-    def to_json(self) -> str:
-        return json.dumps(self.summary())
+    def to_dict(self) -> dict:
+        """Plain-JSON form: the scalar :meth:`summary` (what ``to_json`` writes)."""
+        return self.summary()
 
 
 def apply_limit(u, limit, saturate):

@@ -17,10 +17,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control.controllers import PController, stability_limit
+from ..allocation.wrappers import OffsetAllocator
+from ..control.controllers import PController
 from ..control.loop import run_loop
 from ..control.safety import SafetyMonitor
-from .common import config_attrs, controller_model, make_allocator, maybe_log
+from .common import config_attrs, make_allocator, maybe_log
+from .settings import TrapSettings
 
 SETPOINTS = ((0.0, 0.0, 0.0), (10e-6, 0.0, 0.0), (0.0, -10e-6, 5e-6))
 
@@ -54,18 +56,6 @@ def place_bead(plant, p):
     plant.set_position(p)
 
 
-class _OffsetAllocator:
-    """Adds the estimated Hall offsets to the set-points of a Hall-based allocator."""
-
-    def __init__(self, inner, offsets):
-        self.inner = inner
-        self.offsets = np.asarray(offsets, dtype=float)
-        self.model = getattr(inner, "model", None)
-
-    def solve(self, p, f):
-        return np.asarray(self.inner.solve(p, f)) + self.offsets
-
-
 @dataclass
 class HallComparison:
     """Steady trapping error per set-point with current drive and with the Hall loop (SI)."""
@@ -97,10 +87,15 @@ class HallComparison:
 
 def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle=1.0,
                              kp_fraction=0.4, seed=0, log_dir=None,
-                             progress=False) -> HallComparison:
+                             progress=False, settings: TrapSettings | None = None
+                             ) -> HallComparison:
     """Trap at ``setpoints`` with current drive and with the Hall inner loop, after the
     iron has been magnetized; return the steady errors (means over the last
-    ``dwell − settle`` s of each set-point)."""
+    ``dwell − settle`` s of each set-point).
+
+    ``settings`` (default: nominal priors) supply K_p = ``kp_fraction`` πγ̂/(2τ̂_D) and
+    the current- and Hall-input controller models.
+    """
     from ..control import trajectories as tj
     from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
@@ -110,9 +105,10 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
     path = tj.setpoints(setpoints, dwell)
     offsets, stds, results = {}, {}, {}
     remanent = None
-    kp = None
-    models = {"current": controller_model(inputs="current"),
-              "hall": controller_model(inputs="hall")}
+    if settings is None:
+        settings = TrapSettings.nominal(config.camera_rate)
+    models = {"current": settings.current_model, "hall": settings.hall_model}
+    kp = settings.kp(kp_fraction)
     for drive in ("current", "hall"):
         plant = Twin(config, seed=seed)
         plant.degauss()
@@ -121,11 +117,10 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
         if remanent is None:
             remanent = plant.measure().flux.copy()
         place_bead(plant, setpoints[0])
-        kp = kp_fraction * stability_limit(config.true_drag, plant.effective_loop_delay())
         alloc = make_allocator("optimal", models[drive])
         if drive == "hall":
             plant.set_drive("hall")
-            alloc = _OffsetAllocator(alloc, hall_offsets)
+            alloc = OffsetAllocator(alloc, hall_offsets)
         attrs = config_attrs(config, experiment="hall_vs_current", drive=drive, kp=kp)
         with maybe_log(log_dir, f"hall_trapping_{drive}", attrs, seed) as log:
             res = run_loop(plant, PController(kp), alloc, path, path.duration, log=log,

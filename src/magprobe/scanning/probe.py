@@ -437,7 +437,8 @@ def twin_probe(surface, *, config=None, seed=0, stiffness=None, wall=True, **kwa
     spec = surface.contact(HARD_STIFFNESS if stiffness is None else stiffness)
     twin.set_external_force(spec)
     r = cfg.bead.radius
-    bulk = cfg.fluid.drag(r, None)
+    from ..fluid import stokes_drag
+    bulk = stokes_drag(cfg.fluid.medium.viscosity, r)
     env = None
     if wall:
         def env(m):

@@ -14,7 +14,8 @@ import types
 import numba
 from numba.core.registry import CPUDispatcher
 
-from .plant import Twin, advance_kernel
+from .kernel import advance_kernel
+from .plant import Twin
 
 _MEMO: dict = {}
 
@@ -48,6 +49,9 @@ class ReferencePlant(Twin):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._kernel = pure_python(advance_kernel)
+        # interpreted code reads row 0 of the tables by attribute: pass the named views
+        self._state_arg = self._st
+        self._params_arg = self._par
 
 
 __all__ = ["ReferencePlant", "pure_python", "numba"]
