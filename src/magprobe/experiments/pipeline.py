@@ -281,6 +281,11 @@ def stage_estimation(ctx: RunContext):
     return run(ctx)
 
 
+def stage_scanning(ctx: RunContext):
+    from .stage_scanning import stage_scanning as run
+    return run(ctx)
+
+
 def stage_stability_map(ctx: RunContext):
     from .stage_sweep import stage_stability_map as run
     return run(ctx)
@@ -300,13 +305,14 @@ STAGES = {"calibration": stage_calibration, "models": stage_models,
           "trapping": stage_trapping, "psd": stage_psd, "tracking": stage_tracking,
           "stabilization": stage_stabilization, "hall": stage_hall,
           "calibration_studies": stage_calibration_studies, "estimation": stage_estimation,
-          "stability_map": stage_stability_map}
+          "stability_map": stage_stability_map, "scanning": stage_scanning}
 #: Stages that run alone before the others (their files feed every later stage).
 FIRST = ("calibration",)
 #: Submission order for the process pool: longest stages first, so that two workers
 #: finish at about the same time (the report keeps the order of STAGES).
 _LONGEST_FIRST = ("calibration", "stabilization", "calibration_studies", "tracking",
-                  "trapping", "estimation", "psd", "stability_map", "hall", "models")
+                  "trapping", "scanning", "estimation", "psd", "stability_map", "hall",
+                  "models")
 
 
 #: Files a run writes into its output folder (``--force`` removes them, and ``logs/*.h5``).
