@@ -5,6 +5,15 @@
 moves code, so the same seed must give the same numbers: values are compared with a
 relative tolerance of 1e-9 (identical is expected; the tolerance only forgives the
 last bits of a reordered floating-point sum), booleans and strings exactly.
+
+The stage-level part of this check (the trapping, psd and hall stages at quick size
+against the same file) passed when the redesign was merged (merge commit 473a9d2 of branch
+``arch``).  Issue 10 then changed those numbers on purpose: the main job became
+truth-blind (gains and models from the calibration stage instead of the twin's
+configuration) and the twin's true Hall gains became the seed's recalibrated ones, so
+the stored stage numbers no longer describe today's default run.  What stays pinned:
+the model/allocation keys here, and the twin's measurements byte for byte
+(``tests/twin/test_twin_golden.py``).
 """
 
 import json
@@ -14,13 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from magprobe.experiments.pipeline import (
-    RunContext,
-    model_metrics,
-    stage_hall,
-    stage_psd,
-    stage_trapping,
-)
+from magprobe.experiments.pipeline import RunContext, model_metrics
 
 BEFORE = json.loads((Path(__file__).parent / "data" / "metrics_quick_seed0_before_issue8.json")
                     .read_text(encoding="utf-8"))
@@ -63,18 +66,3 @@ def test_model_and_allocation_numbers_unchanged(tmp_path):
                                           progress=False))
     compare(metrics, ["model.absB_G_coil1_1A", "model.Fx_pN_coil1_1A",
                       "allocation.norm_A_10pN_x", "allocation.norm_A_10pN_111"])
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("stage, keys", [
-    (stage_trapping, ["trapping.std_nm_1606", "trapping.std_nm_200", "trapping.delay_ms_1606",
-                      "trapping.delay_ms_200", "trapping.theory_std_nm_1606",
-                      "trapping.theory_std_nm_200", "trapping.ratio_200_to_1606",
-                      "trapping.unstable_above_limit_1606"]),
-    (stage_psd, ["psd.stiffness", "psd.drag", "psd.delay", "psd.max_relative_error"]),
-    (stage_hall, ["hall.steady_error_nm_current_drive", "hall.steady_error_nm_hall_loop",
-                  "hall.remanence_fraction_of_full_scale", "hall.rise_time_ms"]),
-], ids=["trapping", "psd", "hall"])
-def test_quick_stages_unchanged(tmp_path, stage, keys):
-    metrics, _ = stage(RunContext(out=str(tmp_path), quick=True, seed=0, progress=False))
-    compare(metrics, keys)
