@@ -345,7 +345,10 @@ class SurfaceContact(ExternalForce):
     x0, y0 : float, m
     dx, dy : float, m
     stiffness : float, N/m
-        Penalty stiffness along the surface normal.
+        Penalty stiffness along the surface normal; ``math.inf``: a hard wall (the twin
+        reflects each bead step exactly at the local plane, so a bead pushed against it
+        by a constant force has the one-sided Boltzmann height distribution; the wall
+        force is then a constraint and ``__call__`` returns zero).
     radius : float, m, optional
         Contact radius (default: the twin's bead radius).
     """
@@ -369,7 +372,9 @@ class SurfaceContact(ExternalForce):
         object.__setattr__(self, "y0", as_finite(self.y0, "y0"))
         object.__setattr__(self, "dx", as_positive(self.dx, "dx"))
         object.__setattr__(self, "dy", as_positive(self.dy, "dy"))
-        object.__setattr__(self, "stiffness", as_positive(self.stiffness, "stiffness"))
+        if not (isinstance(self.stiffness, (int, float)) and math.isinf(self.stiffness)
+                and self.stiffness > 0):
+            object.__setattr__(self, "stiffness", as_positive(self.stiffness, "stiffness"))
         if self.radius is not None:
             object.__setattr__(self, "radius", as_positive(self.radius, "radius"))
 
@@ -383,8 +388,9 @@ class SurfaceContact(ExternalForce):
         if r is None:
             raise ValueError("radius: SurfaceContact needs a radius (none given)")
         out = np.empty(3)
+        k = 0.0 if math.isinf(self.stiffness) else self.stiffness
         contact_force(np.asarray(p, float), self.height_map, self.x0, self.y0, self.dx,
-                      self.dy, self.stiffness, float(r), out)
+                      self.dy, k, float(r), out)
         return out
 
 

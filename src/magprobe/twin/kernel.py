@@ -99,7 +99,9 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
                                thermal[pt, 2 * a + 1])
             pa[a] = p1                    # pa, ff reused: end position and step average
             ff[a] = pbar
-    if par.contact != 0 and not frozen:
+    if par.contact != 0 and not frozen and math.isinf(par.contact_k):
+        _hard_wall(st, par, hmap, drags[di], h, thermal[pt, 5], pa, ff)
+    elif par.contact != 0 and not frozen:
         # contact: if the bead touches the surface at the start, or would at the end of
         # the free step, redo the step with the penalty force linearized at the start
         # (local stiffness kc·n_a² per axis, integrated exactly by the OU step; the
@@ -173,6 +175,48 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
             st.force_last[a] = st.force_sum[a] / period
             st.force_sum[a] = 0.0
             st.exposure_sum[a] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _hard_wall(st, par, hmap, drag, h, z2, pa, ff):
+    """Reflect the free step (start ``st.position``, end ``pa``, average ``ff``) at a hard
+    wall: the gap g = n·(p − surface) − radius is a Brownian motion with drift whose
+    variance rate is σ_n² = Σ n_a² 2k_BT/γ_a; the reflected end is X + max(0, −min g)
+    (Skorokhod), with min g the exact minimum of the Brownian bridge between the free
+    step's end gaps, min = (g0 + g1 − √((g1 − g0)² − 2σ_n² h ln U))/2, pushed along the
+    conormal D n / (n·D n).  U = Φ(z2) reuses the normal of the step average (independent
+    of the end point), so the end position's law is exact for a constant force; the
+    step average gets half the push (approximate)."""
+    x0 = par.contact_origin[0]
+    y0 = par.contact_origin[1]
+    dx = par.contact_spacing[0]
+    dy = par.contact_spacing[1]
+    rad = par.contact_radius
+    dummy = np.empty(3)
+    _, n0, n1, n2, g1 = contact_force(pa, hmap, x0, y0, dx, dy, 1.0, rad, dummy)
+    g0 = 0.0
+    sn2 = 0.0
+    nd = 0.0
+    for a in range(3):
+        na = n0 if a == 0 else (n1 if a == 1 else n2)
+        g0 += na * (st.position[a] - pa[a])
+        sn2 += na * na * 2.0 * par.kt / drag[a]
+        nd += na * na / drag[a]
+    g0 += g1                               # gap at the start, same (local) plane
+    if g0 < 0.0:
+        g0 = 0.0
+    u = 0.5 * math.erfc(-z2 / math.sqrt(2.0))
+    if u < 1e-300:
+        u = 1e-300
+    dg = g1 - g0
+    gmin = 0.5 * (g0 + g1 - math.sqrt(dg * dg - 2.0 * sn2 * h * math.log(u)))
+    if gmin < 0.0:
+        push = -gmin
+        for a in range(3):
+            na = n0 if a == 0 else (n1 if a == 1 else n2)
+            ca = na / drag[a] / nd         # conormal, scaled so that n·c = 1
+            pa[a] += push * ca
+            ff[a] += 0.5 * push * ca
 
 
 @numba.njit(cache=True)
