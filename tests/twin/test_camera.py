@@ -6,7 +6,7 @@ import pytest
 from magprobe.twin import Twin, TwinConfig
 
 
-@pytest.mark.parametrize("preset,delay", [("seed_1606", 3), ("seed_200", 2)])
+@pytest.mark.parametrize("preset,delay", [("seed_1606", 3), ("seed_200", 1)])
 @pytest.mark.parametrize("mode", ["fast", "full"])
 def test_step_in_true_position_appears_after_delay(preset, delay, mode):
     cfg = getattr(TwinConfig, preset)(mode=mode, drag=np.full(3, 1e3), camera_noise=np.zeros(3))
@@ -83,4 +83,5 @@ def test_fast_mode_exposure_substeps():
     assert abs(plant.effective_exposure - 0.3) <= 0.02
     T = plant.camera_period
     assert plant.effective_loop_delay() == pytest.approx(
-        (3 + plant.effective_exposure / 2 + 0.5) * T + 1 / (2 * np.pi * 10e3))
+        (3 + plant.effective_exposure / 2 + 0.5) * T + plant.command_latency
+        + 1 / (2 * np.pi * 10e3))

@@ -10,7 +10,7 @@ from magprobe.twin.electronics import cascade_end, default_hall_gains, pi_step
 
 
 def test_amplifier_first_order_and_saturation():
-    cfg = TwinConfig.seed_1606(hysteresis=False)
+    cfg = TwinConfig.seed_1606(hysteresis=False, magnetization_lag=0.0)
     plant = Twin(cfg, seed=1)
     tau = 1 / (2 * np.pi * cfg.amplifier_bandwidth)
     n = int(round(tau / plant.inner_period))

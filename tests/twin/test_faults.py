@@ -131,7 +131,9 @@ def test_open_coil_detected_after_coil_samples():
     assert k == judged_detection(res, mon, k0, pole=0)
     assert_stopped_safely(res, plant, Flags.COIL_FAULT, k)
     assert "coil(s) [0]" in res.stop_reason and "open" in res.stop_reason
-    assert np.all(np.abs(res.currents[k0 + 1:, 0]) < 1e-12)    # A: the amplifier lag decays
+    # A: the zeroed input waits out the command latency (0.37 ms), then the amplifier
+    # lag decays (1.7e-8 A one frame after onset, 2e-25 A two frames after)
+    assert np.all(np.abs(res.currents[k0 + 2:, 0]) < 1e-12)
 
 
 def test_amplifier_saturation_detected():

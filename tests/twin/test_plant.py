@@ -57,7 +57,7 @@ def test_deterministic_drift_matches_an_ode_solution(mode):
     a comparison with the same kernels run uncompiled, which only checked numba.)"""
     from scipy.integrate import solve_ivp
     cfg = TwinConfig.seed_1606(mode=mode, temperature=1e-9, camera_noise=np.zeros(3),
-                               hysteresis=False)
+                               hysteresis=False, magnetization_lag=0.0)
     plant = Twin(cfg, seed=0)
     m0 = plant.measure()
     p0, t0 = m0.true_position.copy(), m0.t
@@ -121,10 +121,14 @@ def test_effective_loop_delay():
         T = cfg.camera_period
         tau_a = 1 / (2 * math.pi * cfg.amplifier_bandwidth)
         eddy = cfg.hysteresis and plant.magnetics.params.eddy_time_constant or 0.0
+        latency = round((cfg.camera.processing + cfg.magnetics.lag) * cfg.inner_rate)
+        assert plant.command_latency == pytest.approx(latency / cfg.inner_rate, rel=1e-12)
         expected = (cfg.camera_delay_samples + plant.effective_exposure / 2 + 0.5) * T \
-            + tau_a + eddy
+            + plant.command_latency + tau_a + eddy
         assert plant.effective_loop_delay() == pytest.approx(expected, rel=1e-12)
-    assert 2.4e-3 < Twin(TwinConfig.seed_1606()).effective_loop_delay() < 2.7e-3
+    # the seed's calibrated delays (2.9 ms and 12 ms), within 1 %
+    assert Twin(TwinConfig.seed_1606()).effective_loop_delay() == pytest.approx(2.9e-3, rel=0.01)
+    assert Twin(TwinConfig.seed_200()).effective_loop_delay() == pytest.approx(12e-3, rel=0.01)
 
 
 def test_degauss_removes_remanence():
@@ -206,7 +210,9 @@ def test_default_inner_rate_and_presets():
     assert c.inner_rate == 62 * 1606.0 and c.inner_per_frame == 62
     assert c.camera_delay_samples == 3 and c.hysteresis and c.mode == "full"
     c2 = TwinConfig.seed_200()
-    assert c2.inner_rate == 500 * 200.0 and c2.camera_delay_samples == 2
+    assert c2.inner_rate == 500 * 200.0 and c2.camera_delay_samples == 1
+    assert c2.camera.processing > 0 and c.magnetics.lag == 0.0
+    assert c2.magnetics.lag == TwinConfig.seed_1606().magnetics.lag > 0
     np.testing.assert_allclose(c2.drag, [5.51e-8, 5.51e-8, 1.31e-7])
     c3 = c.replace(camera_rate=200.0)          # derived defaults follow
     assert c3.inner_rate == 100e3 and c3.camera_delay_samples == 2

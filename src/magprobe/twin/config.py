@@ -8,10 +8,10 @@ of the twin, each a small validated frozen dataclass:
 section    class               contents
 ========== =================== ==============================================
 simulation SimulationConfig    mode, inner rate, bead block, fast sub-steps
-camera     CameraConfig        frame rate, delay, exposure, noise, drops
+camera     CameraConfig        frame rate, delay, processing, exposure, noise, drops
 amplifier  AmplifierConfig     bandwidth, saturation, DAC
 hall       HallConfig          Hall noise, offsets, bandwidth, Hall-drive rise time
-magnetics  MagneticsConfig     hysteresis on/off and parameters, measurement coils
+magnetics  MagneticsConfig     hysteresis, magnetization lag, measurement coils
 bead       (Bead)              the TRUE bead, and its magnetization law
 fluid      FluidConfig         drag (or the fluid it follows from), temperature
 surface    SurfaceConfig       bead-centre height above the cover glass
@@ -26,6 +26,24 @@ offsets from the pole count.  The flat keywords of earlier versions
 ``config.replace(dac_bits=...)``) still work and map onto the sections (see
 :data:`FLAT_KEYS`); the same flat names read the resolved values back
 (``config.camera_delay_samples``).
+
+The loop delay τ_D (position to force, what a PSD fit returns) is the sum of named
+latency sources, see :meth:`magprobe.twin.Twin.effective_loop_delay`:
+
+=================== =========================== =========================================
+source              field                       delay
+=================== =========================== =========================================
+exposure            ``camera.exposure``         exposure/2 · T (centroid of the window)
+transfer            ``camera.delay_samples``    whole frames (read-out, transfer, tracking)
+processing          ``camera.processing``       s, from delivery to the command output
+zero-order hold     (the loop)                  T/2
+amplifier           ``amplifier.bandwidth``     τ_a = 1/(2π f_a) (Hall loop τ in Hall drive)
+magnetization lag   ``magnetics.lag``           s, dead time of the pole magnetization
+                    (+ eddy lag)                (first order, with hysteresis on)
+=================== =========================== =========================================
+
+Processing and magnetization lag together delay each command (``Twin.apply``) by a
+whole number of inner steps.
 """
 
 from __future__ import annotations
@@ -60,6 +78,15 @@ DEFAULT_HALL_OFFSETS = 1e-3 * np.array([2.0, -1.5, 1.0, -2.5, 0.5, 1.5])
 #: Seed drags, N·s/m in {m} (the dissertation's water drags at 1606 Hz and 200 Hz).
 SEED_DRAG_1606 = (3.71e-8, 3.71e-8, 6.43e-8)
 SEED_DRAG_200 = (5.51e-8, 5.51e-8, 1.31e-7)
+
+#: Magnetization lag of the seed's poles, s: the part of the calibrated τ_D ≈ 2.9 ms at
+#: 1606 Hz that exposure, transfer, hold and amplifier leave (see TwinConfig.seed_1606).
+SEED_MAGNETIZATION_LAG = 0.375e-3
+
+#: Processing latency of the seed's 200 Hz PC loop, s: the part of the calibrated
+#: τ_D ≈ 12 ms left after exposure, one frame of transfer, hold, amplifier and
+#: magnetization lag (see TwinConfig.seed_200).
+SEED_PROCESSING_200 = 3.575e-3
 
 
 def default_true_actuator() -> Actuator:
@@ -158,7 +185,11 @@ class CameraConfig(_Section):
     rate : float
         Frame rate, Hz (1606 or 200 in the seed).
     delay_samples : int, optional
-        Integer tracker delay, frames (default 3 above 400 Hz, else 2).
+        Integer tracker delay, frames (default 3 above 400 Hz, else 2): image read-out,
+        transfer and tracking, counted in whole frames after the exposure ends.
+    processing : float
+        Processing latency, s (>= 0): from the frame's delivery to the command taking
+        effect (computation not counted in ``delay_samples``); any fraction of a frame.
     exposure : float
         Fraction of the frame period the camera integrates, in (0, 1]; rounded to a
         whole number of bead sub-steps (see ``Twin.effective_exposure``).
@@ -171,6 +202,7 @@ class CameraConfig(_Section):
     KEY = "camera"
     rate: float = 1606.0
     delay_samples: int | None = None
+    processing: float = 0.0
     exposure: float = 1.0
     noise: np.ndarray = field(default_factory=lambda: np.array([0.6e-9, 0.6e-9, 1.2e-9]))
     drop_probability: float = 0.0
@@ -180,6 +212,8 @@ class CameraConfig(_Section):
         if self.delay_samples is not None:
             _set(self, "delay_samples",
                  as_int(self.delay_samples, "camera_delay_samples", minimum=0))
+        _set(self, "processing",
+             as_positive(self.processing, "processing_latency", allow_zero=True))
         ex = as_positive(self.exposure, "exposure")
         if ex > 1.0:
             raise ValueError(f"exposure: expected a fraction of the frame period in (0, 1], "
@@ -266,6 +300,10 @@ class MagneticsConfig(_Section):
         Hysteretic pole magnetics (default True in full mode, False in fast mode).
     params : HysteresisParams, optional
         Parameters of the Preisach poles and the eddy lag (None: their defaults).
+    lag : float
+        Magnetization lag, s (>= 0): a dead time between a command and the poles'
+        flux (the lag of the soft-iron magnetization beyond the amplifier and the eddy
+        currents), in every mode, hysteresis or not.
     measurement_coil_turns : float
         Turns N_m of each measurement coil (EMF = −N_m dΦ/dt).
     """
@@ -273,6 +311,7 @@ class MagneticsConfig(_Section):
     KEY = "magnetics"
     hysteresis: bool | None = None
     params: HysteresisParams | None = None
+    lag: float = 0.0
     measurement_coil_turns: float = 20.0
 
     def __post_init__(self):
@@ -284,6 +323,7 @@ class MagneticsConfig(_Section):
         if self.params is not None and not isinstance(self.params, HysteresisParams):
             raise TypeError(f"hysteresis_params: expected HysteresisParams, got "
                             f"{type(self.params).__name__}")
+        _set(self, "lag", as_positive(self.lag, "magnetization_lag", allow_zero=True))
         _set(self, "measurement_coil_turns",
              as_positive(self.measurement_coil_turns, "measurement_coil_turns"))
 
@@ -377,6 +417,7 @@ FLAT_KEYS = {
     "bead_block": ("simulation", "bead_block"),
     "fast_substeps": ("simulation", "fast_substeps"),
     "camera_rate": ("camera", "rate"), "camera_delay_samples": ("camera", "delay_samples"),
+    "processing_latency": ("camera", "processing"), "magnetization_lag": ("magnetics", "lag"),
     "exposure": ("camera", "exposure"), "camera_noise": ("camera", "noise"),
     "frame_drop_probability": ("camera", "drop_probability"),
     "amplifier_bandwidth": ("amplifier", "bandwidth"),
@@ -526,22 +567,36 @@ class TwinConfig:
     # ------------------------------------------------------------------ presets
     @classmethod
     def seed_1606(cls, **overrides) -> TwinConfig:
-        """The FPGA setup: 1606 Hz camera, 3-frame delay, water drags 3.71e-8/6.43e-8."""
-        kw = dict(camera_rate=1606.0, camera_delay_samples=3, drag=np.array(SEED_DRAG_1606))
+        """The FPGA setup: 1606 Hz camera, water drags 3.71e-8/6.43e-8, τ_D ≈ 2.9 ms.
+
+        The seed counts 1 sample of exposure, 1 of transfer and 1 of computation, half a
+        sample of zero-order hold, and "the actuator (magnetization) adds more"; it
+        calibrated τ_D ≈ 2.9 ms.  Here: full-frame exposure (0.5 T to its centroid), a
+        3-frame delay after the exposure ends, no further processing, the hold (0.5 T),
+        the amplifier (16 µs) and a magnetization lag of :data:`SEED_MAGNETIZATION_LAG`
+        (0.375 ms, the remainder; 37 inner steps), plus the 30 µs eddy lag with
+        hysteresis: τ_D = 2.88 ms (2.91 ms with hysteresis).
+        """
+        kw = dict(camera_rate=1606.0, camera_delay_samples=3,
+                  magnetization_lag=SEED_MAGNETIZATION_LAG, drag=np.array(SEED_DRAG_1606))
         kw.update(overrides)
         return cls(**kw)
 
     @classmethod
     def seed_200(cls, **overrides) -> TwinConfig:
-        """The PC setup: 200 Hz camera, 2-frame delay, drags 5.51e-8/1.31e-7.
+        """The PC setup: 200 Hz camera, drags 5.51e-8/1.31e-7, τ_D ≈ 12 ms.
 
-        The exposure is short (0.2 of the 5 ms frame): the seed calibrated τ_D = 12 ms,
-        2.4 samples, which it explains as 2 samples of measurement delay plus 0.5 of
-        zero-order hold; a full-frame exposure would add another half sample (15 ms).
-        With 0.2 the twin's τ_D is 13.05 ms.
+        The seed calibrated τ_D = 12 ms, 2.4 samples, which it explains as 2 samples of
+        measurement delay plus 0.5 of zero-order hold.  Here: a short exposure (0.2 of
+        the 5 ms frame, 0.5 ms to its centroid), 1 frame of transfer, 3.575 ms of PC
+        processing (:data:`SEED_PROCESSING_200`), the hold (2.5 ms), the amplifier
+        (16 µs) and the same magnetization lag as at 1606 Hz (0.375 ms; latency 395
+        inner steps in all), plus the 30 µs eddy lag with hysteresis: τ_D = 11.97 ms
+        (12.00 ms with hysteresis).
         """
-        kw = dict(camera_rate=200.0, camera_delay_samples=2, exposure=0.2,
-                  drag=np.array(SEED_DRAG_200))
+        kw = dict(camera_rate=200.0, camera_delay_samples=1, exposure=0.2,
+                  processing_latency=SEED_PROCESSING_200,
+                  magnetization_lag=SEED_MAGNETIZATION_LAG, drag=np.array(SEED_DRAG_200))
         kw.update(overrides)
         return cls(**kw)
 

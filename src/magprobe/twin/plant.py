@@ -165,6 +165,10 @@ class Twin:
         self._fast = cfg.mode == "fast"
         self._delay = cfg.camera_delay_samples
         self._last_dt, self._last_n = None, 0
+        # processing + magnetization lag: each command takes effect this many inner
+        # steps after apply(); queued as (inner step, setpoint, flux setpoint)
+        self._latency = int(round((cfg.camera.processing + cfg.magnetics.lag) / dt))
+        self._pending = []
 
     # ------------------------------------------------------------------ properties
     @property
@@ -223,15 +227,24 @@ class Twin:
                                           frame="measurement")
         return self._true_model
 
+    @property
+    def command_latency(self) -> float:
+        """Delay from :meth:`apply` to the command taking effect, s: processing +
+        magnetization lag (``camera.processing + magnetics.lag``) in whole inner steps."""
+        return self._latency * self._dt
+
     def effective_loop_delay(self) -> float:
         """Total delay from true position to force for a measure→apply→advance loop, s.
 
-        (camera_delay_samples + exposure/2 + 1/2) · T + actuator lag, the lag being the
-        amplifier τ_a (current drive) or the Hall loop's closed-loop τ (Hall drive),
-        plus the eddy-current lag of the pole magnetics when hysteresis is on.
+        (camera_delay_samples + exposure/2 + 1/2) · T + command latency + actuator lag:
+        the command latency is processing + magnetization lag (``camera.processing`` +
+        ``magnetics.lag``, rounded to whole inner steps), the actuator lag the amplifier
+        τ_a (current drive) or the Hall loop's closed-loop τ (Hall drive), plus the
+        eddy-current lag of the pole magnetics when hysteresis is on.
         """
         cfg = self._cfg
-        d = (cfg.camera_delay_samples + self._exposure_eff / 2 + 0.5) * cfg.camera_period
+        d = (cfg.camera_delay_samples + self._exposure_eff / 2 + 0.5) * cfg.camera_period \
+            + self.command_latency
         if self._drive == "hall":
             lag = float(np.mean(self._par.tau_closed))
         else:
@@ -257,7 +270,8 @@ class Twin:
         """Choose the drive: "current" (set-points in A) or "hall" (set-points in V).
 
         Hall gains: ``kp`` (A/V) and ``ki`` (A/(V·s)), scalars or (n,).  Switching is
-        bumpless (the set-point becomes the present current / Hall reading).
+        bumpless (the set-point becomes the present current / Hall reading); commands
+        still waiting out the latency are dropped.
         """
         mode = as_choice(mode, "mode", {"current", "hall"})
         unknown = set(gains) - {"kp", "ki"}
@@ -266,6 +280,8 @@ class Twin:
         kp, ki = self.hall_gains
         self._set_gains(gains.get("kp", kp), gains.get("ki", ki))
         st = self._st
+        if mode != self._drive:
+            self._pending.clear()
         if mode == "hall" and self._drive != "hall":
             st.pi_integral[:] = st.currents
             st.setpoint[:] = st.hall_filtered + self._par.hall_offset
@@ -279,6 +295,8 @@ class Twin:
         """Hold inputs u (n,) until the next apply: currents (A) or Hall voltages (V).
 
         Currents beyond ±amplifier_limit saturate; with ``dac_bits`` they are quantized.
+        With a command latency (processing + magnetization lag) the inputs take effect
+        that many inner steps later.
         """
         n = self._n
         try:
@@ -293,11 +311,25 @@ class Twin:
             if self._dac_step > 0:
                 u = el.quantize_array(u, self._dac_step)
             np.minimum(np.maximum(u, -lim, out=u), lim, out=u)     # = np.clip, faster
-            st.flux_setpoint[:] = self._tmat @ u
+            fsp = self._tmat @ u
+        else:
+            fsp = None
+        if self._latency:
+            self._pending.append((int(st.inner_steps) + self._latency, u, fsp))
+            return
+        if fsp is not None:
+            st.flux_setpoint[:] = fsp
         st.setpoint[:] = u
+
+    def _commit(self) -> None:
+        _, u, fsp = self._pending.pop(0)
+        if fsp is not None:
+            self._st.flux_setpoint[:] = fsp
+        self._st.setpoint[:] = u
 
     def zero_currents(self) -> None:
         """Safety stop: current drive with zero set-points, immediately."""
+        self._pending.clear()
         self.set_drive("current")
         self._st.setpoint[:] = 0.0
         self._st.flux_setpoint[:] = 0.0
@@ -357,6 +389,19 @@ class Twin:
         return n
 
     def _run(self, n: int, wave=None) -> None:
+        """Advance n inner steps, committing latency-delayed commands on time."""
+        done = 0
+        pend = self._pending
+        while done < n:
+            while pend and pend[0][0] <= self._st.inner_steps:
+                self._commit()
+            k = n - done if not pend else min(n - done, pend[0][0] - int(self._st.inner_steps))
+            self._run_frames(k, None if wave is None else wave[done:done + k])
+            done += k
+        while pend and pend[0][0] <= self._st.inner_steps:
+            self._commit()
+
+    def _run_frames(self, n: int, wave=None) -> None:
         """Advance n inner steps, in chunks aligned to whole frames."""
         fc = self._frame_chunk
         done = 0
