@@ -87,12 +87,16 @@ def test_hall_inner_loop_removes_the_remanence_offset():
 
 
 def test_hall_inner_loop_step_response():
-    """Rise time of the Hall inner loop ≈ 0.3 ms (seed 0.32 ms), small overshoot, and the
-    rise-time helper is exact on a first-order response."""
+    """The designed (SIMC, τ_c = θ) Hall loop: measured 10–90 % rise between 1 and 3 times
+    the design's τ_c ln 9 (the design ignores the coupling among the poles and the
+    hysteresis; measured 42–64 µs against 37 µs), small overshoot; the rise-time helper is
+    exact on a first-order response."""
     from magprobe.experiments.hall import hall_step_response, rise_time
     r = hall_step_response(TwinConfig.seed_1606(), seed=7)
-    assert np.all((r.rise_time > 0.1e-3) & (r.rise_time < 0.5e-3)), r.rise_time
-    assert np.all(r.overshoot < 0.2)
+    target = (r.model.dead_time + r.model.sample_period) * np.log(9)
+    assert np.all((r.rise_time > target) & (r.rise_time < 3 * target)), (r.rise_time, target)
+    assert np.all(r.overshoot < 0.05)
+    assert np.all(r.kp > 0) and np.all(r.ki > 0)
     t = np.linspace(0, 5e-3, 5001)
     tau = 0.2e-3
     assert rise_time(t, 1 - np.exp(-t / tau), 1.0) == pytest.approx(tau * np.log(9), rel=1e-4)

@@ -486,6 +486,25 @@ class Twin:
             raise ValueError(f"n: expected an integer >= 1, got {n}")
         self._run(n)
 
+    def play_currents(self, wave) -> np.ndarray:
+        """Play current commands ``wave`` (k, n) A, one row per inner step, straight into
+        the amplifiers (the inner loop's own actuator path: no command latency, no Hall
+        PI); return the Hall voltages (k, n) V read after each step (full mode only).
+
+        For identifying the amplifier + coil + Hall response; the set-points are left as
+        they were (the amplifiers return to them afterwards)."""
+        if self._fast:
+            raise ValueError("mode: play_currents expected a full-mode twin (the fast mode "
+                             "has no inner loop), got 'fast'")
+        w = as_array(wave, "wave")
+        if w.ndim != 2 or w.shape[1] != self._n:
+            raise ValueError(f"wave: expected shape (k, {self._n}), got {w.shape}")
+        out = np.empty_like(w)
+        for k in range(w.shape[0]):
+            self._run(1, wave=w[k:k + 1])
+            out[k] = self._st.hall_voltage
+        return out
+
     def step(self) -> Measurement:
         """Advance one camera period and return :meth:`measure`."""
         self._run(self._m)
