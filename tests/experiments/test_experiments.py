@@ -84,6 +84,12 @@ def test_hall_inner_loop_removes_the_remanence_offset():
     assert np.mean(off_h) < 0.3 * np.mean(off_c), (off_c, off_h)
     rem = np.max(np.abs(comp.remanent_flux)) / comp.full_scale_flux
     assert 0.005 < rem < 0.1
+    # degaussed, current drive: the flux-matrix error alone (measured 18 nm); the
+    # remanence part is the rest (19 nm); the Hall loop (3 nm) removes both
+    off_m = np.linalg.norm(comp.offset_model, axis=1)
+    off_r = np.linalg.norm(comp.offset_remanence, axis=1)
+    assert np.mean(off_m) > 8e-9 and np.mean(off_r) > 8e-9, (off_m, off_r)
+    assert np.mean(off_h) < 0.3 * np.mean(off_m), (off_m, off_h)
 
 
 def test_hall_inner_loop_step_response():
