@@ -110,8 +110,10 @@ def test_jacobians_match_central_differences(request, model_name, frame):
 
 
 def test_langevin_reduces_to_linear_at_small_field(lin, lang):
-    p = random_points(20)
-    u = RNG.normal(size=(20, 6)) * 1e-3          # |B| ~ 1e-5 T: a|B| ~ 2e-3
+    # own generator: the draw must not depend on which tests ran before (pytest-xdist)
+    rng = np.random.default_rng(112)
+    p = rng.uniform(-40e-6, 40e-6, size=(20, 3))
+    u = rng.normal(size=(20, 6)) * 1e-3          # |B| ~ 1e-5 T: a|B| ~ 2e-3
     np.testing.assert_allclose(lang.force(p, u), lin.force(p, u), rtol=1e-5)
 
 
