@@ -17,7 +17,9 @@ FIELDS = ("t", "position", "true_position", "desired_position", "desired_force",
 
 
 def _setup(mode="fast", pi=False, seed=3, **cfg_changes):
-    cfg = TwinConfig.seed_1606().replace(mode=mode, **cfg_changes)
+    # no command latency: the compiled step has no command queue (it refuses one)
+    cfg = TwinConfig.seed_1606().replace(mode=mode, processing_latency=0.0,
+                                         magnetization_lag=0.0, **cfg_changes)
     plant = Twin(cfg, seed=seed)
     kp = 0.47 * stability_limit(cfg.true_drag, plant.effective_loop_delay())
     ctrl = PIController(kp, 0.2 * kp / 0.05) if pi else PController(kp)
@@ -130,3 +132,10 @@ def test_plant_failure_matches_python():
     _assert_same(r0, r1)
     assert r1.stopped and r1.flags[-1] & int(Flags.STOPPED)
     assert r1.stop_reason.split(":")[0] == r0.stop_reason.split(":")[0]
+
+
+def test_refuses_a_twin_with_command_latency():
+    plant = Twin(TwinConfig.seed_1606(mode="fast"), seed=0)   # the preset has a 0.375 ms lag
+    with pytest.raises(ValueError, match="command latency"):
+        run_loop_compiled(plant, PController(1e-5), OptimalAllocator(controller_model()).tracker(),
+                          np.zeros(3), 0.01)

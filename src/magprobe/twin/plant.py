@@ -93,6 +93,12 @@ class CompiledStep:
     """
 
     def __init__(self, twin: Twin):
+        if twin._latency:
+            raise ValueError(f"plant: a compiled loop cannot run a command latency (processing "
+                             f"+ magnetization lag = {twin.command_latency * 1e3:.3g} ms; the "
+                             f"compiled step bypasses the twin's command queue): use "
+                             f"engine='python', or a config with processing_latency=0 and "
+                             f"magnetization_lag=0")
         if twin._ext_callable is not None:
             raise ValueError("plant: a compiled loop cannot evaluate a callable external "
                              "force (set a ConstantForce/StepForce/SpringForce/SurfaceContact "
