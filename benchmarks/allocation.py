@@ -65,6 +65,103 @@ def slsqp(m, f, x0):
     return r.x
 
 
+def loop_models(actuator):
+    """The models a loop allocates with: the seed's hexapole with the nominal and the
+    measured flux matrix (camera frame), or the octupole's nominal one."""
+    if actuator != "hexapole":
+        return {"nominal/measurement": mp.ForceModel(mp.Actuator.preset(actuator),
+                                                     mp.Bead.m450(), frame="measurement")}
+    return {f"{k}/measurement": mp.ForceModel(mp.Actuator.hexapole(k), mp.Bead.m450(),
+                                              frame="measurement")
+            for k in ("nominal", "measured")}
+
+
+def global_rates(args, rng):
+    """Exact allocator against the compiled 64-start KKT reference, per model."""
+    from magprobe.allocation import _kernels as kern
+    from magprobe.allocation._base import prepare
+    n = 2000 if args.quick else 40_000
+    out = {}
+    for name, model in loop_models(args.actuator).items():
+        p = rng.uniform(-45e-6, 45e-6, (n, 3))
+        d = rng.normal(size=(n, 3))
+        f = 10e-12 * d / np.linalg.norm(d, axis=1, keepdims=True)
+        alloc = OptimalAllocator(model)
+        alloc.solve(p[:2], f[:2])
+        t0 = time.perf_counter()
+        res = alloc.solve_detailed(p, f)
+        t_ex = time.perf_counter() - t0
+        _, pa, ff, _ = prepare(model, p, f)
+        t0 = time.perf_counter()
+        best, _, _ = kern.multistart_batch(pa, ff, alloc._charges, alloc._t, alloc._alpha,
+                                           alloc._w, 64, 30, args.seed)
+        t_ref = time.perf_counter() - t0
+        ne = np.sum(res.inputs**2, axis=1)
+        excess = ne / np.minimum(best, ne) - 1.0
+        out[name] = {"cases": n, "global_rate": float(np.mean(excess <= 1e-6)),
+                     "not_global": int(np.sum(excess > 1e-6)),
+                     "worst_excess": float(excess.max()),
+                     "reference_worse": int(np.sum(best > ne * (1 + 1e-6))),
+                     "certified_fraction": float(np.mean(res.certified)),
+                     "worst_force_error": float(res.force_error.max()),
+                     "us_per_case": 1e6 * t_ex / n, "reference_us_per_case": 1e6 * t_ref / n}
+    return out
+
+
+def experiment_paths(steps):
+    """A trapping hold (the bead within ±0.3 µm of a set point, PI-like forces of a few
+    pN) and a tracking tour (a 20 µm circle at 0.5 Hz, a rotating 10 pN force)."""
+    t = np.arange(steps) / 1606.0
+    rng = np.random.default_rng(4)
+    walk = np.cumsum(rng.normal(scale=0.02e-6, size=(steps, 3)), axis=0)
+    walk -= walk.mean(axis=0)
+    walk *= 0.3e-6 / max(np.max(np.abs(walk)), 1e-12)
+    ftrap = -2e-12 * walk / 0.3e-6 + 1e-12 * rng.normal(size=(steps, 3)) * 0.2
+    trap = (np.array([5e-6, -3e-6, 2e-6]) + walk, ftrap)
+    tour = (np.stack([20e-6 * np.cos(2 * np.pi * 0.5 * t), 20e-6 * np.sin(2 * np.pi * 0.5 * t),
+                      2e-6 * np.sin(2 * np.pi * t)], 1),
+            10e-12 * np.stack([np.cos(3 * t), np.sin(3 * t), 0.5 + 0 * t], 1))
+    return {"trapping": trap, "tracking": tour}
+
+
+def tracker_runs(args, rng):
+    """Latency and global rate of the trackers along the experiment paths."""
+    steps = 300 if args.quick else 3000
+    out = {}
+    for name, model in loop_models(args.actuator).items():
+        alloc = OptimalAllocator(model)
+        for path, (pt, ft) in experiment_paths(steps).items():
+            ref = alloc.tracker("global")
+            ug = np.array([ref.solve(pt[i], ft[i]) for i in range(steps)])
+            for mode in ("fast", "warm", "global"):
+                trk = alloc.tracker(mode)
+                trk.solve(pt[0], ft[0])
+                trk.solve(pt[1], ft[1])
+                trk.reset()
+                ls, us = [], []
+                for i in range(steps):
+                    t0 = time.perf_counter()
+                    us.append(trk.solve(pt[i], ft[i]))
+                    ls.append(time.perf_counter() - t0)
+                us = np.array(us)
+                nu, ng = np.sum(us**2, axis=1), np.sum(ug**2, axis=1)
+                row = {
+                    "median_latency_us": 1e6 * float(np.median(ls[1:])),
+                    "p99_latency_us": 1e6 * float(np.quantile(ls[1:], 0.99)),
+                    "global_rate": float(np.mean(nu <= ng * (1 + 1e-6))),
+                    "sign_flips": int(np.sum(np.sum(us[1:] * us[:-1], axis=1) < 0)),
+                    "worst_force_error": float(np.max(np.linalg.norm(
+                        model.force(pt, us) - ft, axis=1) / np.linalg.norm(ft, axis=1)))}
+                if mode == "fast":
+                    row["counts"] = dict(trk.counts)
+                out[f"{name}/{path}/{mode}"] = row
+                if mode == "global":
+                    out[f"{name}/{path}/fast"]["median_speedup_vs_global"] = (
+                        row["median_latency_us"]
+                        / out[f"{name}/{path}/fast"]["median_latency_us"])
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small run (100 cases, small table)")
@@ -149,29 +246,11 @@ def main(argv=None):
         "median_latency_us"] / out["exact"]["median_latency_us_single_call"]
     out["speedup_vs_slsqp_8_starts_batch"] = (1e6 * t_multi) / (1e6 * t_batch / n)
 
-    # ---------------------------------------------------------------- in-loop (warm)
-    steps = 2000 if not args.quick else 300
-    t = np.arange(steps) / 1606.0
-    pt = np.stack([20e-6 * np.cos(2 * np.pi * 0.5 * t), 20e-6 * np.sin(2 * np.pi * 0.5 * t),
-                   2e-6 * np.sin(2 * np.pi * t)], 1)
-    ft = 10e-12 * np.stack([np.cos(3 * t), np.sin(3 * t), 0.5 + 0 * t], 1)
-    for mode in ("warm", "global"):
-        trk = alloc.tracker(mode)
-        trk.solve(pt[0], ft[0])
-        trk.solve(pt[1], ft[1])
-        trk.reset()
-        ls, us = [], []
-        for i in range(steps):
-            t0 = time.perf_counter()
-            us.append(trk.solve(pt[i], ft[i]))
-            ls.append(time.perf_counter() - t0)
-        us = np.array(us)
-        out[f"tracker_{mode}"] = {
-            "median_latency_us": 1e6 * float(np.median(ls[1:])),
-            "p99_latency_us": 1e6 * float(np.quantile(ls[1:], 0.99)),
-            "sign_flips": int(np.sum(np.sum(us[1:] * us[:-1], axis=1) < 0)),
-            "worst_force_error": float(np.max(np.linalg.norm(model.force(pt, us) - ft, axis=1))
-                                       / 10e-12)}
+    # ---------------------------------------------------------------- global, every model
+    out["global_vs_64_starts"] = global_rates(args, rng)
+
+    # ---------------------------------------------------------------- in-loop trackers
+    out["trackers"] = tracker_runs(args, rng)
 
     # ---------------------------------------------------------------- compact
     if args.table:
@@ -201,9 +280,15 @@ def main(argv=None):
             line = subprocess.run([str(tmp / "bench"), "10000", "100" if not args.quick else "10"],
                                   check=True, capture_output=True, text=True).stdout.split()
             out["compact_c"] = {"ns_per_evaluation": float(line[0]), "compiler": "cc -O2"}
+    fast = [v for k, v in out["trackers"].items() if k.endswith("/fast")]
     out["targets"] = {
         "speedup_vs_slsqp>=1000": out["speedup_vs_slsqp_single_batch"] >= 1000,
-        "warm_latency_us<=50": out["tracker_warm"]["median_latency_us"] <= 50,
+        "fast_tracker_median_us<=20": max(r["median_latency_us"] for r in fast) <= 20,
+        "fast_tracker_p99_us<=60": max(r["p99_latency_us"] for r in fast) <= 60,
+        "fast_tracker_global": min(r["global_rate"] for r in fast) == 1.0,
+        "exact_global_rate>=0.9999": min(r["global_rate"] for r in
+                                         out["global_vs_64_starts"].values()) >= 0.9999,
+        "compact_worst_force_error<=0.01": out["compact"]["force_error"]["worst"] <= 0.01,
         "compact_evals_per_s>=1e6": out["compact"]["evaluations_per_s"] >= 1e6,
     }
     print(json.dumps(out, indent=2))

@@ -378,10 +378,53 @@ def kkt_newton(m, f, u0, lam0, maxit, reg=0.0):
 
 
 @numba.njit(cache=True)
-def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
+def _keep(cu, cl, cn, cr, u, lam, nn, res):
+    """Insert a converged KKT point into the norm-sorted candidate list (cu (K, n),
+    cl (K, 3), cn (K,), cr (K,)); a point equal to a listed one up to sign (norm and
+    |cos| within 1e-8) is not added twice."""
+    kc = cn.shape[0]
+    for i in range(kc):
+        if cn[i] == np.inf:
+            break
+        if abs(nn - cn[i]) <= 1e-8 * nn:
+            c = abs(_dot(u, cu[i])) / np.sqrt(nn * cn[i])
+            if c >= 1.0 - 1e-8:
+                return
+    pos = kc
+    for i in range(kc):
+        if nn < cn[i]:
+            pos = i
+            break
+    if pos == kc:
+        return
+    for i in range(kc - 1, pos, -1):
+        cu[i] = cu[i - 1]
+        cl[i] = cl[i - 1]
+        cn[i] = cn[i - 1]
+        cr[i] = cr[i - 1]
+    cu[pos] = u
+    cl[pos] = lam
+    cn[pos] = nn
+    cr[pos] = res
+
+
+@numba.njit(cache=True)
+def solve_unit(m, d, n_angles, maxit, dual_maxit=25, sheet_rings=0, sheet_phi=0):
     """Global minimum-norm u for uᵀM_k u = d_k (scaled, |d| = 1).
 
     Returns (u, λ, kkt residual, certified, dual bound on |u|²).
+    """
+    cu, cl, cn, cr, cert, bound = solve_unit_candidates(m, d, n_angles, maxit, dual_maxit,
+                                                        sheet_rings, sheet_phi, 1)
+    return cu[0], cl[0], cr[0], cert, bound
+
+
+@numba.njit(cache=True)
+def solve_unit_candidates(m, d, n_angles, maxit, dual_maxit, sheet_rings, sheet_phi, n_keep):
+    """The search of :func:`solve_unit`, keeping the ``n_keep`` least-norm distinct KKT
+    points (norm-sorted; unused rows have |u|² = inf).
+
+    Returns (u (K, n), λ (K, 3), |u|² (K,), residual (K,), certified, dual bound).
     """
     n = m.shape[1]
     mu, w, v, gnorm, e1, e2 = dual_newton(m, d, dual_maxit)
@@ -390,11 +433,10 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
     lam0 = np.empty(3)
     for k in range(3):
         lam0[k] = (d[k] + mu[0] * e1[k] + mu[1] * e2[k]) / max(lmax, 1e-300)
-    best_u = np.zeros(n)
-    best_l = np.zeros(3)
-    best_n = np.inf
-    best_r = np.inf
-    certified = False
+    cu = np.zeros((n_keep, n))
+    cl = np.zeros((n_keep, 3))
+    cn = np.full(n_keep, np.inf)
+    cr = np.full(n_keep, np.inf)
     gap = w[n - 1] - w[n - 2]
     if gnorm < _CERT_GRAD and gap > _CERT_GAP:
         top = v[:, n - 1].copy()
@@ -404,9 +446,9 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
         u, lam, res = kkt_newton(m, d, top / np.sqrt(tv), lam0, maxit)
         if res < 1e-10:
             nn = _dot(u, u)
+            _keep(cu, cl, cn, cr, u, lam, nn, res)
             if nn <= bound * (1.0 + 1e-9):
-                return u, lam, res, True, bound
-            best_u, best_l, best_n, best_r = u, lam, nn, res
+                return cu, cl, cn, cr, True, bound
     for ia in range(n_angles):
         phi = np.pi * ia / n_angles
         vs = np.cos(phi) * v[:, n - 1] + np.sin(phi) * v[:, n - 2]
@@ -417,10 +459,8 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
             continue
         u, lam, res = kkt_newton(m, d, vs / np.sqrt(tv), lam0, maxit)
         if res < 1e-10:
-            nn = _dot(u, u)
-            if nn < best_n:
-                best_u, best_l, best_n, best_r = u, lam, nn, res
-    if best_n == np.inf:
+            _keep(cu, cl, cn, cr, u, lam, _dot(u, u), res)
+    if cn[0] == np.inf:
         # no start in the top eigenspace converged (seen with four poles: M_z = 0 in
         # their plane, tiny near it): widen the starts to every pair of eigenvectors and
         # regularize the Newton matrix (failure path only: other results are unchanged)
@@ -436,12 +476,57 @@ def solve_unit(m, d, n_angles, maxit, dual_maxit=25):
                         continue
                     u, lam, res = kkt_newton(m, d, vs / np.sqrt(tv), lam0, maxit, _REG)
                     if res < 1e-10:
-                        nn = _dot(u, u)
-                        if nn < best_n:
-                            best_u, best_l, best_n, best_r = u, lam, nn, res
-    if best_n < np.inf:
-        certified = best_n <= bound * (1.0 + 1e-9)
-    return best_u, best_l, best_r, certified, bound
+                        _keep(cu, cl, cn, cr, u, lam, _dot(u, u), res)
+    if sheet_rings > 0:
+        sheet_search(m, d, e1, e2, sheet_rings, sheet_phi, maxit, cu, cl, cn, cr)
+    certified = cn[0] < np.inf and cn[0] <= bound * (1.0 + 1e-9)
+    return cu, cl, cn, cr, certified, bound
+
+
+#: Largest polar angle of the multiplier directions the sheet search visits (tan = 2.75).
+SHEET_THETA_MAX = 1.22
+
+
+@numba.njit(cache=True)
+def sheet_search(m, d, e1, e2, n_rings, n_phi, maxit, cu, cl, cn, cr):
+    """Stationary points on the two outer sheets of det(E − Σλ_k M_k) = 0.
+
+    Multiplier directions ω = cos θ d + sin θ (cos φ e1 + sin φ e2) on a polar grid of
+    the hemisphere ω·d > 0 (θ = θ_max i/n_rings, i = 0..n_rings; n_phi angles per ring,
+    odd rings offset by half a step).  Along each ray λ = ω/σ_j(M(ω)) meets the sheet
+    where σ_j (the top, j = n, or the second, j = n − 1, eigenvalue of M(ω)) equals 1;
+    its eigenvector v, scaled to d·F(v) = 1, satisfies the stationarity u = M(λ)u
+    exactly, and damped KKT Newton moves it onto the constraints.  Converged points
+    go into the candidate list (see :func:`_keep`), updated in place.
+    """
+    n = m.shape[1]
+    md = _combine(m, d)
+    n1 = _combine(m, e1)
+    n2 = _combine(m, e2)
+    lam0 = np.empty(3)
+    for ir in range(n_rings + 1):
+        th = SHEET_THETA_MAX * ir / n_rings
+        nph = 1 if ir == 0 else n_phi
+        for ip in range(nph):
+            ph = 2.0 * np.pi * (ip + 0.5 * (ir % 2)) / nph
+            c0 = np.cos(th)
+            c1 = np.sin(th) * np.cos(ph)
+            c2 = np.sin(th) * np.sin(ph)
+            a = c0 * md + c1 * n1 + c2 * n2
+            ws, vs = eigh_small(a)
+            for j in range(n - 1, n - 3, -1):
+                sj = ws[j]
+                if sj <= 0.0:
+                    continue
+                v = vs[:, j].copy()
+                tv = _quad(v, md)
+                if tv <= 1e-12:
+                    continue
+                for k in range(3):
+                    lam0[k] = (c0 * d[k] + c1 * e1[k] + c2 * e2[k]) / sj
+                u, lam, res = kkt_newton(m, d, v / np.sqrt(tv), lam0, maxit)
+                if res < 1e-10:
+                    _keep(cu, cl, cn, cr, u, lam, _dot(u, u), res)
 
 
 @numba.njit(cache=True)
@@ -461,7 +546,8 @@ def _orient(u, ref, use_ref):
 
 
 @numba.njit(cache=True)
-def solve_batch(pa, f, charges, t, alpha, w, refs, use_ref, n_angles, maxit, dual_maxit):
+def solve_batch(pa, f, charges, t, alpha, w, refs, use_ref, n_angles, maxit, dual_maxit,
+                sheet_rings=3, sheet_phi=8):
     """Batch solve: pa (n, 3) m (actuation frame), f (n, 3) N (model frame).
 
     Returns u (n, n_in), λ (n, 3) (model units, A²/N or V²/N), residual (n,),
@@ -486,7 +572,8 @@ def solve_batch(pa, f, charges, t, alpha, w, refs, use_ref, n_angles, maxit, dua
         ms = mq / sc
         for k in range(3):
             d[k] = f[i, k] / fn
-        u, lam, res, cert, bound = solve_unit(ms, d, n_angles, maxit, dual_maxit)
+        u, lam, res, cert, bound = solve_unit(ms, d, n_angles, maxit, dual_maxit, sheet_rings,
+                                              sheet_phi)
         nn = _dot(u, u)
         go[i] = nn / bound - 1.0 if bound > 0 else np.inf
         u = _orient(u, refs[i], use_ref)
@@ -521,12 +608,86 @@ def solve_warm(pa, f, charges, t, alpha, w, u_prev, lam_prev, maxit):
 
 
 @numba.njit(cache=True)
-def global_unit(pa, d, charges, t, alpha, w, n_angles, maxit, dual_maxit):
+def track_step(pa, f, charges, t, alpha, w, cu, cl, count, maxit):
+    """One tracker step: KKT Newton from each of ``count`` candidates (cu (K, n) inputs,
+    cl (K, 3) multipliers, model units; updated in place, norm-sorted, duplicates and
+    failures dropped).
+
+    Returns (new count, best-candidate Newton ok, λ_max(Σλ_k M_k) of the best in scaled
+    units (≤ 1: certified global), the smallest relative norm gap to a runner-up (inf
+    when there is none)).  ``best ok`` is False when the previous best candidate
+    (row 0) did not converge.
+    """
+    nu = t.shape[1]
+    mq = np.empty((3, nu, nu))
+    quadratic_form_point(pa, charges, t, alpha, w, mq)
+    sc = np.max(np.abs(mq))
+    ms = mq / sc
+    fn = np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+    d = f / fn
+    fac = np.sqrt(fn / sc)
+    kc = cu.shape[0]
+    nu_ = np.zeros((kc, nu))
+    nl = np.zeros((kc, 3))
+    nn = np.full(kc, np.inf)
+    nr = np.full(kc, np.inf)
+    first_ok = False
+    for i in range(count):
+        u, lam, res = kkt_newton(ms, d, cu[i] / fac, cl[i] * sc, maxit)
+        if res < 1e-10:
+            if i == 0:
+                first_ok = True
+            if _dot(u, cu[i]) < 0.0:
+                u = -u
+            _keep(nu_, nl, nn, nr, u, lam, _dot(u, u), res)
+    m = 0
+    for i in range(kc):
+        if nn[i] < np.inf:
+            cu[m] = nu_[i] * fac
+            cl[m] = nl[i] / sc
+            m += 1
+    lmax = np.inf
+    gap = np.inf
+    if m > 0:
+        ws, _ = eigh_small(_combine(ms, nl[0]))
+        lmax = ws[nu - 1]
+        if m > 1:
+            gap = nn[1] / nn[0] - 1.0
+    return m, first_ok, lmax, gap
+
+
+@numba.njit(cache=True)
+def solve_candidates_point(pa, f, charges, t, alpha, w, n_angles, maxit, dual_maxit,
+                           sheet_rings, sheet_phi, n_keep):
+    """Full search at one point keeping ``n_keep`` candidates, in model units.
+
+    Returns (u (K, n), λ (K, 3), count, certified).
+    """
+    nu = t.shape[1]
+    mq = np.empty((3, nu, nu))
+    quadratic_form_point(pa, charges, t, alpha, w, mq)
+    sc = np.max(np.abs(mq))
+    fn = np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+    cu, cl, cn, cr, cert, bound = solve_unit_candidates(mq / sc, f / fn, n_angles, maxit,
+                                                        dual_maxit, sheet_rings, sheet_phi,
+                                                        n_keep)
+    fac = np.sqrt(fn / sc)
+    count = 0
+    for i in range(n_keep):
+        if cn[i] < np.inf:
+            count += 1
+    return cu * fac, cl / sc, count, cert
+
+
+@numba.njit(cache=True)
+def global_unit(pa, d, charges, t, alpha, w, n_angles, maxit, dual_maxit, sheet_rings=3,
+                sheet_phi=8):
     """Global unit solution (|F| = 1 N along d) at pa (actuation frame)."""
     mq = np.empty((3, t.shape[1], t.shape[1]))
     quadratic_form_point(pa, charges, t, alpha, w, mq)
     sc = np.max(np.abs(mq))
-    u, lam, res, cert, bound = solve_unit(mq / sc, d, n_angles, maxit, dual_maxit)
+    u, lam, res, cert, bound = solve_unit(mq / sc, d, n_angles, maxit, dual_maxit, sheet_rings,
+                                          sheet_phi)
     return u / np.sqrt(sc)
 
 
@@ -637,3 +798,73 @@ def fit_cells(dirs, u_nodes, lam_nodes, xs, half, rot, fitmap, charges, t, alpha
                             acc += fitmap[b, q] * vals[q, a]
                         coef[i, j, c, a, b] = acc
     return coef, fails
+
+
+@numba.njit(cache=True)
+def _lsq_multipliers(m, u):
+    """λ (3,) minimizing |u − Σ λ_k M_k u|² (3×3 normal equations)."""
+    n = u.shape[0]
+    a = np.empty((n, 3))
+    for k in range(3):
+        a[:, k] = _matvec(m[k], u)
+    g = np.empty((3, 3))
+    b = np.empty(3)
+    for i in range(3):
+        b[i] = _dot(a[:, i], u)
+        for j in range(3):
+            g[i, j] = _dot(a[:, i], a[:, j])
+        g[i, i] += 1e-14
+    lam, ok = solve_dense(g, b)
+    if not ok:
+        return np.zeros(3)
+    return lam
+
+
+@numba.njit(cache=True)
+def multistart_batch(pa, f, charges, t, alpha, w, n_starts, maxit, seed):
+    """Reference search: KKT Newton from ``n_starts`` random inputs per case.
+
+    Each start u0 ~ N(0, E) is scaled so that d·F(u0) = |d| (flipped in the direction
+    space if d·F(u0) < 0 is not possible: such a start is redrawn once), with
+    least-squares multipliers.  Returns (least |u|² found (n,), inputs (n, n_in),
+    residual (n,)); |u|² = inf where no start converged.  Seeded: same seed, same output.
+    """
+    np.random.seed(seed)    # noqa: NPY002 (numba's own generator: seeded, reproducible)
+    n = pa.shape[0]
+    nu = t.shape[1]
+    best = np.full(n, np.inf)
+    uo = np.zeros((n, nu))
+    ro = np.full(n, np.inf)
+    mq = np.empty((3, nu, nu))
+    d = np.empty(3)
+    for i in range(n):
+        fn = np.sqrt(f[i, 0] ** 2 + f[i, 1] ** 2 + f[i, 2] ** 2)
+        if fn == 0.0:
+            best[i] = 0.0
+            ro[i] = 0.0
+            continue
+        quadratic_form_point(pa[i], charges, t, alpha, w, mq)
+        sc = np.max(np.abs(mq))
+        ms = mq / sc
+        for k in range(3):
+            d[k] = f[i, k] / fn
+        md = _combine(ms, d)
+        for _s in range(n_starts):
+            u0 = np.random.standard_normal(nu)  # noqa: NPY002
+            tv = _quad(u0, md)
+            if tv <= 1e-12:
+                u0 = np.random.standard_normal(nu)  # noqa: NPY002
+                tv = _quad(u0, md)
+                if tv <= 1e-12:
+                    continue
+            u0 /= np.sqrt(tv)
+            u, lam, res = kkt_newton(ms, d, u0, _lsq_multipliers(ms, u0), maxit)
+            if res < 1e-10:
+                nn = _dot(u, u) * fn / sc
+                if nn < best[i]:
+                    best[i] = nn
+                    ro[i] = res
+                    fac = np.sqrt(fn / sc)
+                    for a in range(nu):
+                        uo[i, a] = u[a] * fac
+    return best, uo, ro

@@ -2,20 +2,36 @@
 
 ``OptimalAllocator(model).solve(p, F_d)`` returns the global minimizer of |u|²
 subject to F(p, u) = F_d for a linear-bead :class:`~magprobe.ForceModel` (currents
-or Hall set-points).  The algorithm (compiled, :mod:`._kernels`):
+or Hall set-points, either frame, any pole count).  The problem is a QCQP with three
+quadratic equality constraints uᵀM_k u = F_k; its stationary points satisfy
+(E − Σλ_k M_k)u = 0, so λ lies on the determinant surface det(E − Σλ_k M_k) = 0 and
+|u|² = λ·F there.  The algorithm (compiled, :mod:`._kernels`):
 
 1. scale-invariance: u* = √|F_d| · u*_unit(F_d/|F_d|) (Eq. 2.15);
-2. a few Newton steps on the convex dual min_μ λ_max(M_d + μ₁N₁ + μ₂N₂), whose value
-   bounds |u|² from below; a smooth minimizer certifies the top eigenvector as the
-   global optimum;
-3. otherwise (the usual case: a double top eigenvalue), damped Newton on the KKT
-   system (E − Σλ_k M_k)u = 0, uᵀM_k u = F_k from ``n_starts`` points spread over the
-   dual's top two-dimensional eigenspace; the feasible stationary point of least norm
-   is returned.
+2. **certified** — a few Newton steps on the convex Lagrangian dual
+   min_μ λ_max(M_d + μ₁N₁ + μ₂N₂) (= max λ·F s.t. E − Σλ_k M_k ⪰ 0), whose value bounds
+   |u|² from below.  A KKT point with E − Σλ_k M_k ⪰ 0 (a smooth dual minimizer, or any
+   point found below reaching the bound within 1e-9) is the global optimum, proved:
+   ``certified`` in :meth:`solve_detailed` (≈ 100 % of cases for the nominal K_I, 16–18 %
+   for the measured one in the camera frame);
+3. **searched** — otherwise (the dual is not tight: the global optimum has
+   E − Σλ_k M_k with one negative eigenvalue, i.e. it lies on the second sheet of the
+   determinant surface), damped KKT Newton from
 
-Validated against multi-start SLSQP (tests, benchmarks/allocation.py).  The ± sign
-(±u give the same force) is fixed by the previous solution when one is given, else
-by making the largest-magnitude input positive.
+   a. ``n_starts`` points spread over the dual's top two-dimensional eigenspace, and
+   b. the sheet search: multiplier directions ω on a polar grid of the hemisphere
+      ω·F > 0 (``sheet_rings`` rings × ``sheet_phi`` directions plus the pole); along
+      each ray the outer two sheets are met at λ = ω/σ_j(Σω_k M_k) (σ_j the top and the
+      second eigenvalue), where the eigenvector satisfies the stationarity exactly and
+      Newton only has to meet the constraints,
+
+   and the feasible stationary point of least norm is returned.  The search is not a
+   proof: it is validated against a 64-start reference (KKT Newton from random inputs,
+   itself checked against multi-start SLSQP) on 4×10⁴ random cases per model
+   (tests/allocation/test_allocation_global.py, benchmarks/allocation.py).
+
+The ± sign (±u give the same force) is fixed by the previous solution when one is
+given, else by making the largest-magnitude input positive.
 
 Unreachable forces.  If some weights c with c·F_d > 0 make Σ c_k M_k negative
 semidefinite, no input produces F_d (c·F(u) ≤ 0 for every u): the dual value
@@ -96,9 +112,14 @@ class OptimalAllocator:
         Newton steps on the dual problem (default 5).
     limit : float, optional
         Per-input limit (A or V); default ``model.input_limit``.
+    sheet_rings, sheet_phi : int
+        Polar grid of multiplier directions for the sheet search of uncertified cases
+        (``sheet_rings`` rings of ``sheet_phi`` directions plus the pole; default 3 × 8;
+        ``sheet_rings=0`` turns the search off).
     """
 
-    def __init__(self, model, n_starts: int = 8, dual_iterations: int = 5, limit=None):
+    def __init__(self, model, n_starts: int = 8, dual_iterations: int = 5, limit=None,
+                 sheet_rings: int = 3, sheet_phi: int = 8):
         model = check_model(model)
         if not model.linear:
             raise ValueError("model: expected a linear-bead ForceModel (magnetization='linear'); "
@@ -107,6 +128,8 @@ class OptimalAllocator:
         self.n_starts = as_int(n_starts, "n_starts", minimum=1)
         self.dual_iterations = as_int(dual_iterations, "dual_iterations", minimum=0)
         self.limit = model.input_limit if limit is None else as_positive(limit, "limit")
+        self.sheet_rings = as_int(sheet_rings, "sheet_rings", minimum=0)
+        self.sheet_phi = as_int(sheet_phi, "sheet_phi", minimum=1)
         self._charges = np.ascontiguousarray(model.charges)
         self._t = np.ascontiguousarray(model.input_to_flux)
         self._alpha = float(model.bead.susceptibility)
@@ -130,7 +153,8 @@ class OptimalAllocator:
             use_ref = True
         u, lam, res, cert, gap = kern.solve_batch(pa, f, self._charges, self._t, self._alpha,
                                                   self._w, refs, use_ref, self.n_starts,
-                                                  self._maxit, self.dual_iterations)
+                                                  self._maxit, self.dual_iterations,
+                                                  self.sheet_rings, self.sheet_phi)
         bad = (np.linalg.norm(f, axis=1) > 0) & ~(res < 1e-10)
         if np.any(bad):
             self._raise_failed(pa[bad], f[bad], n)
@@ -229,9 +253,9 @@ class OptimalAllocator:
             raise ValueError("directions: expected non-zero vectors, got a zero vector")
         return self.solve(p, d / nrm)
 
-    def tracker(self, mode: str = "global"):
+    def tracker(self, mode: str = "global", recheck: int = 100, n_keep: int = 4):
         """A stateful single-point solver for control loops (see :class:`AllocationTracker`)."""
-        return AllocationTracker(self, mode=mode)
+        return AllocationTracker(self, mode=mode, recheck=recheck, n_keep=n_keep)
 
 
 class AllocationTracker:
@@ -242,26 +266,77 @@ class AllocationTracker:
     Parameters
     ----------
     allocator : OptimalAllocator
-    mode : {"global", "warm"}
-        ``"global"``: every call runs the global solve, then aligns the sign with the
-        previous solution (always the global optimum).  ``"warm"``: Newton on the KKT
-        system from the previous solution (fastest; follows a local branch
-        continuously and falls back to the global solve when Newton fails or the
-        previous solution is missing; it can stay on a local minimum after the
-        global optimum switched branch).
+    mode : {"global", "fast", "warm"}
+        ``"global"``: every call runs the full global search, then aligns the sign with
+        the previous solution.  ``"fast"``: the last full search's ``n_keep`` least-norm
+        KKT points (the optimum and its runners-up) are each continued by KKT Newton
+        from the previous sample, the least-norm one is returned (so a runner-up
+        overtaking the optimum hands over at once), and it is checked against the dual
+        certificate λ_max(Σλ_k M_k) ≤ 1 (E − Σλ_k M_k ⪰ 0: certified global).  The
+        full search runs again when the optimum's Newton fails, when there is no
+        previous solution, and every ``recheck`` uncertified calls (a branch born inside
+        the tracked set's norm is then found); a recheck that finds a smaller norm
+        than the continued one counts as a ``switch``.  A step that is not smooth (the
+        position moved more than ``STEP_RADIUS`` or the force turned more than
+        ``STEP_ANGLE`` since the last call: trapping, where the feedback force turns
+        at random) starts instead from the candidates of the nearest stored full
+        searches (within ``MEMORY_RADIUS`` and ``MEMORY_ANGLE``; a ring buffer of
+        ``MEMORY``) together with the previous ones, and runs the full search only when
+        none is stored near.  ``"warm"``: Newton from the
+        previous solution only (falls back to the global solve when Newton fails; it
+        can stay on a local minimum after the global optimum switched branch).
+    recheck : int
+        ``"fast"`` mode: uncertified calls between scheduled full searches (default 100).
+    n_keep : int
+        ``"fast"`` mode: candidates continued (default 4).
+
+    Attributes
+    ----------
+    counts : dict
+        ``calls``; ``certified`` (fast: the continued optimum carried the certificate);
+        ``continued`` (fast: uncertified continued optimum accepted); ``remembered``
+        (fast: uncertified, started from stored searches after a jump); ``handovers``
+        (fast: a runner-up became the least norm); ``full`` (full searches);
+        ``fallbacks`` (full searches forced by a failed Newton or no previous
+        solution); ``rechecks`` (scheduled full searches); ``switches`` (a recheck found
+        a norm smaller by more than 1e-9 relative).
     """
 
-    def __init__(self, allocator: OptimalAllocator, mode: str = "global"):
-        if mode not in ("global", "warm"):
-            raise ValueError(f"mode: expected 'global' or 'warm', got {mode!r}")
+    MODES = ("global", "fast", "warm")
+    #: "fast": a step counts as smooth (continue the candidates) within these, m and rad
+    STEP_RADIUS, STEP_ANGLE = 0.2e-6, np.radians(3.0)
+    #: "fast": stored full searches (ring buffer) and how near a jump must land to one
+    MEMORY, MEMORY_RADIUS, MEMORY_ANGLE = 512, 1.0e-6, np.radians(15.0)
+
+    def __init__(self, allocator: OptimalAllocator, mode: str = "global", recheck: int = 100,
+                 n_keep: int = 4):
+        if mode not in self.MODES:
+            raise ValueError(f"mode: expected one of {self.MODES}, got {mode!r}")
         self.allocator = allocator
         self.mode = mode
+        self.recheck = as_int(recheck, "recheck", minimum=1)
+        self.n_keep = as_int(n_keep, "n_keep", minimum=1)
         self.reset()
 
     def reset(self):
-        """Forget the previous solution."""
+        """Forget the previous solution and zero the counters."""
+        k = self.allocator.model.n_poles
         self._u = None
         self._lam = None
+        self._cu = np.zeros((self.n_keep, k))
+        self._cl = np.zeros((self.n_keep, 3))
+        self._count = 0
+        self._since = 0
+        self._last = None
+        mm = self.MEMORY
+        self._mem_p, self._mem_d = np.zeros((mm, 3)), np.zeros((mm, 3))
+        self._mem_u = np.zeros((mm, self.n_keep, k))
+        self._mem_l = np.zeros((mm, self.n_keep, 3))
+        self._mem_c = np.zeros(mm, dtype=int)
+        self._mem_next = 0
+        self.counts = dict.fromkeys(("calls", "certified", "continued", "remembered",
+                                     "handovers", "full", "fallbacks", "rechecks",
+                                     "switches"), 0)
 
     @property
     def previous(self):
@@ -271,6 +346,91 @@ class AllocationTracker:
     def model(self):
         """The allocator's force model (the loop computes the model force with it)."""
         return self.allocator.model
+
+    def _accept(self, u, lam):
+        if self._u is not None and u @ self._u < 0:
+            u = -u
+        self._u, self._lam = u, lam
+        return u.copy()
+
+    def _remember(self, pa, f, cu, cl, count):
+        """Store a full search's candidates as unit solutions (|F| = 1 N) at (p, F̂)."""
+        i = self._mem_next % self.MEMORY
+        fn = np.linalg.norm(f)
+        self._mem_p[i], self._mem_d[i] = pa, f / fn
+        self._mem_u[i], self._mem_l[i], self._mem_c[i] = cu / np.sqrt(fn), cl, count
+        self._mem_next += 1
+
+    def _neighbours(self, pa, f):
+        """Indices of stored searches within MEMORY_RADIUS and MEMORY_ANGLE (nearest
+        directions first, at most two)."""
+        m = min(self._mem_next, self.MEMORY)
+        if m == 0:
+            return []
+        cosang = self._mem_d[:m] @ (f / np.linalg.norm(f))
+        near = np.sum((self._mem_p[:m] - pa) ** 2, axis=1) <= self.MEMORY_RADIUS ** 2
+        ok = np.nonzero(near & (cosang >= np.cos(self.MEMORY_ANGLE)))[0]
+        return ok[np.argsort(-cosang[ok])][:2].tolist()
+
+    def _fast(self, pa, f):
+        a = self.allocator
+        c = self.counts
+        fn = np.linalg.norm(f)
+        warm = None
+        smooth = (self._count > 0 and self._last is not None
+                  and np.sum((pa - self._last[0]) ** 2) <= self.STEP_RADIUS ** 2
+                  and f @ self._last[1] >= np.cos(self.STEP_ANGLE) * fn
+                  * np.linalg.norm(self._last[1]))
+        self._last = (pa.copy(), f.copy())
+        if not smooth:
+            # a jump (or no previous solution): start from the previous candidates and
+            # the stored searches near (p, F̂); none near -> full search
+            idx = self._neighbours(pa, f)
+            if idx:
+                cu = [self._cu[:self._count]] if self._count else []
+                cl = [self._cl[:self._count]] if self._count else []
+                for i in idx:
+                    cu.append(self._mem_u[i, :self._mem_c[i]] * np.sqrt(fn))
+                    cl.append(self._mem_l[i, :self._mem_c[i]])
+                cu, cl = np.concatenate(cu), np.concatenate(cl)
+                m, _, lmax, _ = kern.track_step(pa, f, a._charges, a._t, a._alpha, a._w,
+                                                cu, cl, len(cu), a._maxit)
+                if m > 0:
+                    keep = min(m, self.n_keep)
+                    self._cu[:keep], self._cl[:keep], self._count = cu[:keep], cl[:keep], keep
+                    c["certified" if lmax <= 1.0 + 1e-9 else "remembered"] += 1
+                    return self._accept(cu[0].copy(), cl[0].copy())
+        elif np.any(self._u):
+            before = self._cu[0].copy()
+            m, ok, lmax, _ = kern.track_step(pa, f, a._charges, a._t, a._alpha, a._w,
+                                             self._cu, self._cl, self._count, a._maxit)
+            if m > 0 and ok:
+                self._count = m
+                best = self._cu[0]
+                if abs(best @ before) < 0.999 * np.linalg.norm(best) * np.linalg.norm(before):
+                    c["handovers"] += 1
+                if lmax <= 1.0 + 1e-9:
+                    c["certified"] += 1
+                    return self._accept(best.copy(), self._cl[0].copy())
+                self._since += 1
+                if self._since < self.recheck:
+                    c["continued"] += 1
+                    return self._accept(best.copy(), self._cl[0].copy())
+                warm = best.copy()
+                c["rechecks"] += 1
+        c["full"] += 1
+        if warm is None:
+            c["fallbacks"] += 1
+        cu, cl, count, _ = kern.solve_candidates_point(
+            pa, f, a._charges, a._t, a._alpha, a._w, a.n_starts, a._maxit,
+            a.dual_iterations, a.sheet_rings, a.sheet_phi, self.n_keep)
+        if count == 0:
+            a._raise_failed(pa.reshape(1, 3), f.reshape(1, 3), 1)
+        if warm is not None and cu[0] @ cu[0] < (warm @ warm) * (1.0 - 1e-9):
+            c["switches"] += 1
+        self._remember(pa, f, cu, cl, count)
+        self._cu[:], self._cl[:], self._count, self._since = cu, cl, count, 0
+        return self._accept(cu[0].copy(), cl[0].copy())
 
     def solve(self, p, F_d):
         """Inputs (n,) for one position (3,) m and force (3,) N (model frame)."""
@@ -283,22 +443,24 @@ class AllocationTracker:
             raise ValueError("p, F_d: expected finite values, got NaN/inf")
         pa = a.model.check_position(p)
         k = a.model.n_poles
+        self.counts["calls"] += 1
         if not np.any(f):
             self._u = np.zeros(k)
             self._lam = None
+            self._count = 0
             return np.zeros(k)
+        if self.mode == "fast":
+            return self._fast(pa, f)
         if self.mode == "warm" and self._lam is not None and np.any(self._u):
             u, lam, res = kern.solve_warm(pa, f, a._charges, a._t, a._alpha, a._w,
                                           self._u, self._lam, a._maxit)
             if res < 1e-10:
-                if u @ self._u < 0:
-                    u = -u
-                self._u, self._lam = u, lam
-                return u.copy()
+                return self._accept(u, lam)
         refs = (self._u if self._u is not None else np.zeros(k)).reshape(1, k)
         u, lam, res, _, _ = kern.solve_batch(pa.reshape(1, 3), f.reshape(1, 3), a._charges,
                                              a._t, a._alpha, a._w, refs, self._u is not None,
-                                             a.n_starts, a._maxit, a.dual_iterations)
+                                             a.n_starts, a._maxit, a.dual_iterations,
+                                             a.sheet_rings, a.sheet_phi)
         if not res[0] < 1e-10:
             a._raise_failed(pa.reshape(1, 3), f.reshape(1, 3), 1)
         self._u, self._lam = u[0], lam[0]

@@ -1,0 +1,66 @@
+"""AllocationTracker "fast" mode: warm Newton + certificate + scheduled full search."""
+
+import numpy as np
+import pytest
+
+import magprobe as mp
+from magprobe.allocation import OptimalAllocator
+
+
+@pytest.fixture(scope="module")
+def measured():
+    model = mp.ForceModel(mp.Actuator.hexapole("measured"), mp.Bead.m450(),
+                          frame="measurement")
+    return OptimalAllocator(model)
+
+
+def tour(n):
+    t = np.arange(n) / 1606.0
+    p = np.stack([20e-6 * np.cos(2 * np.pi * 0.5 * t), 20e-6 * np.sin(2 * np.pi * 0.5 * t),
+                  2e-6 * np.sin(2 * np.pi * t)], 1)
+    f = 10e-12 * np.stack([np.cos(3 * t), np.sin(3 * t), 0.5 + 0 * t], 1)
+    return p, f
+
+
+def test_fast_tracker_counts_and_global(measured):
+    p, f = tour(300)
+    fast = measured.tracker("fast", recheck=50)
+    glob = measured.tracker("global")
+    uf = np.array([fast.solve(p[i], f[i]) for i in range(len(p))])
+    ug = np.array([glob.solve(p[i], f[i]) for i in range(len(p))])
+    c = fast.counts
+    assert c["calls"] == len(p)
+    assert c["certified"] + c["continued"] + c["remembered"] + c["full"] == len(p)
+    assert c["fallbacks"] == 1                   # the first call only
+    assert c["rechecks"] == c["full"] - c["fallbacks"]
+    assert c["rechecks"] <= len(p) // 50
+    assert np.all(np.sum(uf[1:] * uf[:-1], axis=1) > 0)           # no sign flip
+    np.testing.assert_allclose(measured.model.force(p, uf), f, rtol=0, atol=1e-9 * 10e-12)
+    nf, ng = np.sum(uf**2, 1), np.sum(ug**2, 1)
+    # global at every sample: the continued candidates follow the optimum's branch
+    np.testing.assert_allclose(nf, ng, rtol=1e-8)
+    assert c["switches"] == 0
+    fast.reset()
+    assert fast.counts["calls"] == 0 and fast.previous is None
+
+
+def test_fast_tracker_certifies_nominal():
+    """Nominal hexapole near the centre: the dual certifies almost every sample, so
+    full searches are rare (the first, and a few where Newton from the previous sample
+    fails at the symmetric, degenerate optimum)."""
+    a = OptimalAllocator(mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450()))
+    trk = a.tracker("fast")
+    rng = np.random.default_rng(3)
+    for i in range(50):
+        trk.solve(rng.normal(scale=0.2e-6, size=3), [10e-12 * np.cos(i / 20), 0, 5e-12])
+    c = trk.counts
+    assert c["full"] == c["fallbacks"] <= 10
+    assert c["certified"] >= 40
+    assert c["certified"] + c["continued"] + c["remembered"] + c["full"] == 50
+
+
+def test_tracker_bad_mode(measured):
+    with pytest.raises(ValueError, match="mode"):
+        measured.tracker("fastest")
+    with pytest.raises(ValueError, match="recheck"):
+        measured.tracker("fast", recheck=0)
