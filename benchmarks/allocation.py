@@ -8,6 +8,14 @@ Baselines (same cases, same run): ``scipy.optimize.minimize(method="SLSQP")`` fr
 random start (what a user would reach for) and from 8 random starts (what it takes
 to find the global minimum).  "global" = the case's norm is within 1e-6 relative of
 the best norm any method found.
+
+``global_vs_64_starts``: the exact allocator against the compiled 64-start KKT
+reference per loop model (nominal and measured K_I, camera frame; 4×10⁴ cases, 2000 in
+--quick).  ``trackers``: latency (median, p99), global rate against the full search at
+every sample, and the "fast" tracker's counts (fallbacks, rechecks, switches) along a
+trapping hold and a tracking tour, for the "fast", "warm" and "global" modes (the
+"global" mode is the baseline of ``median_speedup_vs_global``).  Latencies are wall
+clock per call from Python, on a shared machine.
 """
 
 from __future__ import annotations

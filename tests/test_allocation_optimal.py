@@ -141,7 +141,7 @@ def test_trajectory_keeps_sign_branch(alloc):
     t = np.linspace(0.0, 1.0, 400)
     p = np.stack([20e-6 * np.cos(2 * np.pi * t), 20e-6 * np.sin(2 * np.pi * t), 5e-6 * t], 1)
     f = 10e-12 * np.stack([np.cos(5 * t), np.sin(5 * t), 0.5 + 0 * t], 1)
-    for mode in ("global", "warm"):
+    for mode in ("global", "fast", "warm"):
         trk = alloc.tracker(mode)
         u = np.array([trk.solve(p[i], f[i]) for i in range(len(t))])
         assert np.all(np.sum(u[1:] * u[:-1], axis=1) > 0), mode    # never a sign flip

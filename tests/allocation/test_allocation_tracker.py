@@ -64,3 +64,19 @@ def test_tracker_bad_mode(measured):
         measured.tracker("fastest")
     with pytest.raises(ValueError, match="recheck"):
         measured.tracker("fast", recheck=0)
+
+
+def test_fast_tracker_global_while_trapping(measured):
+    """A trap: the bead within ±0.3 µm, the feedback force turning at random; the fast
+    tracker (stored searches after each jump) matches the full search at every sample."""
+    rng = np.random.default_rng(8)
+    n = 200
+    p = np.array([5e-6, -3e-6, 2e-6]) + rng.uniform(-0.3e-6, 0.3e-6, (n, 3))
+    f = 3e-12 * rng.normal(size=(n, 3))
+    fast = measured.tracker("fast")
+    glob = measured.tracker("global")
+    nf = np.array([np.sum(fast.solve(p[i], f[i]) ** 2) for i in range(n)])
+    ng = np.array([np.sum(glob.solve(p[i], f[i]) ** 2) for i in range(n)])
+    np.testing.assert_allclose(nf, ng, rtol=1e-8)
+    c = fast.counts
+    assert c["remembered"] + c["certified"] > 0 and c["full"] < n

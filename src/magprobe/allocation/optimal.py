@@ -253,7 +253,7 @@ class OptimalAllocator:
             raise ValueError("directions: expected non-zero vectors, got a zero vector")
         return self.solve(p, d / nrm)
 
-    def tracker(self, mode: str = "global", recheck: int = 100, n_keep: int = 4):
+    def tracker(self, mode: str = "fast", recheck: int = 100, n_keep: int = 4):
         """A stateful single-point solver for control loops (see :class:`AllocationTracker`)."""
         return AllocationTracker(self, mode=mode, recheck=recheck, n_keep=n_keep)
 
@@ -266,25 +266,24 @@ class AllocationTracker:
     Parameters
     ----------
     allocator : OptimalAllocator
-    mode : {"global", "fast", "warm"}
-        ``"global"``: every call runs the full global search, then aligns the sign with
-        the previous solution.  ``"fast"``: the last full search's ``n_keep`` least-norm
-        KKT points (the optimum and its runners-up) are each continued by KKT Newton
-        from the previous sample, the least-norm one is returned (so a runner-up
-        overtaking the optimum hands over at once), and it is checked against the dual
-        certificate λ_max(Σλ_k M_k) ≤ 1 (E − Σλ_k M_k ⪰ 0: certified global).  The
-        full search runs again when the optimum's Newton fails, when there is no
-        previous solution, and every ``recheck`` uncertified calls (a branch born inside
-        the tracked set's norm is then found); a recheck that finds a smaller norm
-        than the continued one counts as a ``switch``.  A step that is not smooth (the
-        position moved more than ``STEP_RADIUS`` or the force turned more than
-        ``STEP_ANGLE`` since the last call: trapping, where the feedback force turns
-        at random) starts instead from the candidates of the nearest stored full
-        searches (within ``MEMORY_RADIUS`` and ``MEMORY_ANGLE``; a ring buffer of
-        ``MEMORY``) together with the previous ones, and runs the full search only when
-        none is stored near.  ``"warm"``: Newton from the
-        previous solution only (falls back to the global solve when Newton fails; it
-        can stay on a local minimum after the global optimum switched branch).
+    mode : {"fast", "global", "warm"}
+        Default ``"fast"``. ``"global"``: every call runs the full global search, then
+        aligns the sign with the previous solution. ``"fast"``: the last full search's
+        ``n_keep`` least-norm KKT points (the optimum and its runners-up) are each continued
+        by KKT Newton from the previous sample, the least-norm one is returned (so a
+        runner-up overtaking the optimum hands over at once), and it is checked against the
+        dual certificate λ_max(Σλ_k M_k) ≤ 1 (E − Σλ_k M_k ⪰ 0: certified global). The full
+        search runs again when the optimum's Newton fails, when there is no previous
+        solution, and every ``recheck`` uncertified calls (a branch born inside the tracked
+        set's norm is then found); a recheck that finds a smaller norm than the continued
+        one counts as a ``switch``. A step that is not smooth (the position moved more than
+        ``STEP_RADIUS`` or the force turned more than ``STEP_ANGLE`` since the last call:
+        trapping, where the feedback force turns at random) starts instead from the
+        candidates of the nearest stored full searches (within ``MEMORY_RADIUS`` and
+        ``MEMORY_ANGLE``; a ring buffer of ``MEMORY``) together with the previous ones, and
+        runs the full search only when none is stored near. ``"warm"``: Newton from the
+        previous solution only (falls back to the global solve when Newton fails; it can
+        stay on a local minimum after the global optimum switched branch).
     recheck : int
         ``"fast"`` mode: uncertified calls between scheduled full searches (default 100).
     n_keep : int
@@ -306,9 +305,9 @@ class AllocationTracker:
     #: "fast": a step counts as smooth (continue the candidates) within these, m and rad
     STEP_RADIUS, STEP_ANGLE = 0.2e-6, np.radians(3.0)
     #: "fast": stored full searches (ring buffer) and how near a jump must land to one
-    MEMORY, MEMORY_RADIUS, MEMORY_ANGLE = 512, 1.0e-6, np.radians(15.0)
+    MEMORY, MEMORY_RADIUS, MEMORY_ANGLE = 1024, 1.0e-6, np.radians(10.0)
 
-    def __init__(self, allocator: OptimalAllocator, mode: str = "global", recheck: int = 100,
+    def __init__(self, allocator: OptimalAllocator, mode: str = "fast", recheck: int = 100,
                  n_keep: int = 4):
         if mode not in self.MODES:
             raise ValueError(f"mode: expected one of {self.MODES}, got {mode!r}")
@@ -363,14 +362,14 @@ class AllocationTracker:
 
     def _neighbours(self, pa, f):
         """Indices of stored searches within MEMORY_RADIUS and MEMORY_ANGLE (nearest
-        directions first, at most two)."""
+        directions first, at most three)."""
         m = min(self._mem_next, self.MEMORY)
         if m == 0:
             return []
         cosang = self._mem_d[:m] @ (f / np.linalg.norm(f))
         near = np.sum((self._mem_p[:m] - pa) ** 2, axis=1) <= self.MEMORY_RADIUS ** 2
         ok = np.nonzero(near & (cosang >= np.cos(self.MEMORY_ANGLE)))[0]
-        return ok[np.argsort(-cosang[ok])][:2].tolist()
+        return ok[np.argsort(-cosang[ok])][:3].tolist()
 
     def _fast(self, pa, f):
         a = self.allocator
