@@ -50,11 +50,11 @@ def test_fast_tracker_certifies_nominal():
     fails at the symmetric, degenerate optimum)."""
     a = OptimalAllocator(mp.ForceModel(mp.Actuator.hexapole(), mp.Bead.m450()))
     trk = a.tracker("fast")
-    rng = np.random.default_rng(3)
     for i in range(50):
-        trk.solve(rng.normal(scale=0.2e-6, size=3), [10e-12 * np.cos(i / 20), 0, 5e-12])
+        trk.solve(0.5e-6 * np.array([np.sin(i / 10), np.cos(i / 10), 0.0]),
+                  [10e-12 * np.cos(i / 60), 0, 5e-12])
     c = trk.counts
-    assert c["full"] == c["fallbacks"] <= 10
+    assert c["full"] == c["fallbacks"] <= 5
     assert c["certified"] >= 40
     assert c["certified"] + c["continued"] + c["remembered"] + c["full"] == 50
 
