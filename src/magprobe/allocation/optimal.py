@@ -281,9 +281,10 @@ class AllocationTracker:
         trapping, where the feedback force turns at random) starts instead from the
         candidates of the nearest stored full searches (within ``MEMORY_RADIUS`` and
         ``MEMORY_ANGLE``; a ring buffer of ``MEMORY``) together with the previous ones, and
-        runs the full search only when none is stored near. ``"warm"``: Newton from the
-        previous solution only (falls back to the global solve when Newton fails; it can
-        stay on a local minimum after the global optimum switched branch).
+        runs the full search when none is stored near, or when the result is uncertified and
+        its |u|²/|F| exceeds ``MEMORY_RISE`` times the nearest stored optimum's. ``"warm"``:
+        Newton from the previous solution only (falls back to the global solve when Newton
+        fails; it can stay on a local minimum after the global optimum switched branch).
     recheck : int
         ``"fast"`` mode: uncertified calls between scheduled full searches (default 100).
     n_keep : int
@@ -306,6 +307,9 @@ class AllocationTracker:
     STEP_RADIUS, STEP_ANGLE = 0.2e-6, np.radians(3.0)
     #: "fast": stored full searches (ring buffer) and how near a jump must land to one
     MEMORY, MEMORY_RADIUS, MEMORY_ANGLE = 1024, 1.0e-6, np.radians(10.0)
+    #: "fast": an uncertified result from stored searches is accepted only when its
+    #: |u|²/|F| is at most this multiple of the nearest stored optimum's
+    MEMORY_RISE = 1.1
 
     def __init__(self, allocator: OptimalAllocator, mode: str = "fast", recheck: int = 100,
                  n_keep: int = 4):
@@ -332,6 +336,7 @@ class AllocationTracker:
         self._mem_u = np.zeros((mm, self.n_keep, k))
         self._mem_l = np.zeros((mm, self.n_keep, 3))
         self._mem_c = np.zeros(mm, dtype=int)
+        self._mem_n = np.zeros(mm)
         self._mem_next = 0
         self.counts = dict.fromkeys(("calls", "certified", "continued", "remembered",
                                      "handovers", "full", "fallbacks", "rechecks",
@@ -358,6 +363,7 @@ class AllocationTracker:
         fn = np.linalg.norm(f)
         self._mem_p[i], self._mem_d[i] = pa, f / fn
         self._mem_u[i], self._mem_l[i], self._mem_c[i] = cu / np.sqrt(fn), cl, count
+        self._mem_n[i] = cu[0] @ cu[0] / fn
         self._mem_next += 1
 
     def _neighbours(self, pa, f):
@@ -394,7 +400,11 @@ class AllocationTracker:
                 cu, cl = np.concatenate(cu), np.concatenate(cl)
                 m, _, lmax, _ = kern.track_step(pa, f, a._charges, a._t, a._alpha, a._w,
                                                 cu, cl, len(cu), a._maxit)
-                if m > 0:
+                # the least norm is continuous in (p, F̂): far above the stored optimum
+                # next to it means the optimum's branch was not reached -> full search
+                near = min(self._mem_n[i] for i in idx)
+                if m > 0 and (lmax <= 1.0 + 1e-9
+                              or cu[0] @ cu[0] / fn <= self.MEMORY_RISE * near):
                     keep = min(m, self.n_keep)
                     self._cu[:keep], self._cl[:keep], self._count = cu[:keep], cl[:keep], keep
                     c["certified" if lmax <= 1.0 + 1e-9 else "remembered"] += 1
