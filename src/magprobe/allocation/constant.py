@@ -29,10 +29,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 from .._validation import as_array, as_positive
 from ._base import AllocationResult, apply_limit, check_model, prepare, relative_force_error
+
+
+def _minimize(*args, **kwargs):
+    """scipy.optimize.minimize, imported on first use (keeps `import magprobe` light)."""
+    from scipy.optimize import minimize
+    return minimize(*args, **kwargs)
 
 #: Default constraint direction (pair sums) ∝ (1, 1, −2), normalized.
 C0_DIRECTION = np.array([1.0, 1.0, -2.0]) / np.sqrt(6.0)
@@ -138,8 +143,8 @@ def default_c0(model) -> np.ndarray:
 
     def cost(x):        # scale-free cost, plus a term that keeps |x| near 1
         return _rms_delta(x / np.linalg.norm(x), jdu) / ref + (x @ x - 1.0) ** 2
-    best = min((minimize(cost, x0, method="Nelder-Mead",
-                         options={"xatol": 1e-9, "fatol": 1e-13, "maxiter": 4000})
+    best = min((_minimize(cost, x0, method="Nelder-Mead",
+                          options={"xatol": 1e-9, "fatol": 1e-13, "maxiter": 4000})
                 for x0 in starts), key=lambda r: r.fun)
     c_dir = best.x / np.linalg.norm(best.x)
     c_dir = c_dir if c_dir[np.argmax(np.abs(c_dir))] > 0 else -c_dir
@@ -299,11 +304,11 @@ def optimal_at_centre(model, F_d, *, starts: int = 8) -> CentreOptimum:
         best = None
         for sg in signs[:starts]:
             x0 = s0 * sg * np.array([1.0, 1.1, 1.2])
-            r = minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, x0,
-                         method="BFGS", options={"gtol": 1e-12})
-            r = minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, r.x,
-                         method="Nelder-Mead",
-                         options={"xatol": 1e-12, "fatol": 1e-16, "maxiter": 4000})
+            r = _minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, x0,
+                          method="BFGS", options={"gtol": 1e-12})
+            r = _minimize(lambda c, fi=fi, fn=fn: centre_cost(c, fi, jdu) / fn, r.x,
+                          method="Nelder-Mead",
+                          options={"xatol": 1e-12, "fatol": 1e-16, "maxiter": 4000})
             if best is None or r.fun < best.fun:
                 best = r
         cs[i] = best.x

@@ -58,6 +58,7 @@ from ._base import (
     frame_map,
     prepare,
 )
+from .wrappers import align_sign
 
 #: A failed case counts as unreachable when the dual bound on the least |u| exceeds
 #: this multiple of the input limit times √n (1: every solution breaks the limit).
@@ -352,8 +353,8 @@ class AllocationTracker:
         return self.allocator.model
 
     def _accept(self, u, lam):
-        if self._u is not None and u @ self._u < 0:
-            u = -u
+        if self._u is not None:
+            u = align_sign(u, self._u)
         self._u, self._lam = u, lam
         return u.copy()
 

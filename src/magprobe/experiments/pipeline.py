@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,10 +29,19 @@ class RunContext:
     quick: bool = False
     actuator_path: str | None = None
     progress: bool = True
+    #: Folder holding the calibration stage's files (calibration.toml, …); None: the
+    #: experiments use nominal priors.
+    calibration_dir: str | None = None
 
     @property
     def log_dir(self) -> str:
         return str(Path(self.out) / "logs")
+
+    def settings(self, rate=1606):
+        """The controller's TrapSettings at ``rate``: from the calibration stage's files
+        when there are any, else nominal priors (never the twin's truth)."""
+        from .stage_calibration import load_settings
+        return load_settings(self.calibration_dir, rate)
 
     def twin(self, rate=1606):
         """The twin configuration of the seed's setup at ``rate`` (Hz)."""
@@ -58,8 +67,8 @@ def _nm(a):
 
 # ----------------------------------------------------------------------------- stages
 
-def stage_models(ctx: RunContext):
-    """Field/force magnitudes at the centre and the allocation figures."""
+def model_metrics(ctx: RunContext):
+    """The models stage's headline numbers (no figures), and the force model they use."""
     from ..actuator import Actuator
     from ..allocation import OptimalAllocator
     from ..bead import Bead
@@ -81,7 +90,13 @@ def stage_models(ctx: RunContext):
                                        note="optimal at the centre (PHYSICS.md §6)"),
         "allocation.norm_A_10pN_111": _m(float(np.linalg.norm(i_d)), "A", seed=0.685),
     }
-    from ..allocation import fig_currents_vs_orientation, fig_envelopes
+    return metrics, model
+
+
+def stage_models(ctx: RunContext):
+    """Field/force magnitudes at the centre and the allocation figures."""
+    metrics, model = model_metrics(ctx)
+    from ..report.allocation_figures import fig_currents_vs_orientation, fig_envelopes
     figures = [
         (fig_currents_vs_orientation(model), "Currents per force orientation at the centre "
                                              "(10 pN): optimal vs constant constraints "
@@ -103,20 +118,24 @@ def _trapping(ctx: RunContext, rate):
     fr = (0.3, 0.48, 0.65, 1.3) if ctx.quick else None
     kw = {} if fr is None else {"fractions": fr}
     sw = trapping_sweep(ctx.twin(rate), duration=dur, seed=ctx.seed + rate,
-                        log_dir=ctx.log_dir, progress=ctx.progress, **kw)
-    above = sw.fractions > 1.0
+                        log_dir=ctx.log_dir, progress=ctx.progress,
+                        settings=ctx.settings(rate), **kw)
+    above = np.any(sw.true_fractions > 1.0, axis=1)      # scored against the twin's truth
     metrics = {
         f"trapping.std_nm_{rate}": _m(_nm(sw.min_std), "nm", seed=list(SEED_STD_NM[rate]),
                                       note="per axis (x, y, z of the camera), minimum over "
                                            "the K_p sweep, measured position"),
         f"trapping.theory_std_nm_{rate}": _m(_nm(sw.theory_min_std), "nm",
                                              note="Eq. 3.8 optimum for the twin's γ and τ_D"),
-        f"trapping.delay_ms_{rate}": _m(sw.delay * 1e3, "ms",
+        f"trapping.delay_ms_{rate}": _m(sw.settings["delay_s"] * 1e3, "ms",
                                         seed=2.9 if rate == 1606 else 12.0,
-                                        note="twin's effective loop delay τ_D"),
+                                        true=round(sw.delay * 1e3, 4),
+                                        note=f"τ̂_D the controller used "
+                                             f"({sw.settings['source']}); true: the twin's"),
         f"trapping.unstable_above_limit_{rate}": _m(
             bool(not np.any(sw.stable[above])) if np.any(above) else None, "",
-            note="every K_p above πγ/(2τ_D) went unstable (None: none was tried)"),
+            note="every K_p above the twin's true πγ/(2τ_D) on some axis went "
+                 "unstable (None: none was tried)"),
     }
     return sw, metrics
 
@@ -140,15 +159,17 @@ def stage_trapping(ctx: RunContext):
                      "figures": [(fig, "Brownian standard deviation against K_p at 1606 Hz "
                                        "and 200 Hz; crosses: runs beyond the stability "
                                        "limit")],
-                     "text": "P control with feedback linearization (nominal model, "
-                             "optimal allocator) on the twin; the Eq. 3.8 theory uses "
-                             "the twin's drag and loop delay."}
+                     "text": "P control with feedback linearization (the calibrated "
+                             "model, optimal allocator) on the twin; K_p as fractions of "
+                             "πγ̂/(2τ̂_D) from the calibration stage; the Eq. 3.8 theory "
+                             "(the score) uses the twin's true drag and loop delay."}
 
 
 def stage_psd(ctx: RunContext):
     from .psd_run import psd_calibration_run
     run = psd_calibration_run(ctx.twin(1606), duration=20.0 if ctx.quick else 60.0,
-                              seed=ctx.seed + 7, log_dir=ctx.log_dir, progress=ctx.progress)
+                              seed=ctx.seed + 7, log_dir=ctx.log_dir, progress=ctx.progress,
+                              settings=ctx.settings(1606))
     fit = run.fit
     rel = run.relative_errors()
 
@@ -159,14 +180,17 @@ def stage_psd(ctx: RunContext):
         return np.atleast_1d(q.stderr).tolist()
 
     metrics = {
-        "psd.stiffness": _m(vals(fit.stiffness), "N/m", true=run.true_stiffness.tolist(),
-                            stderr=errs(fit.stiffness)),
-        "psd.drag": _m(vals(fit.drag), "N*s/m", true=run.true_drag.tolist(),
+        "psd.stiffness": _m(vals(fit.stiffness), "N/m", true=run.commanded_stiffness.tolist(),
+                            stderr=errs(fit.stiffness),
+                            note="true: the commanded K_p (delivered = commanded only for "
+                                 "an exact model)"),
+        "psd.drag": _m(vals(fit.drag), "N*s/m", true=run.twin_drag.tolist(),
                        stderr=errs(fit.drag), seed=[3.71e-8, 3.71e-8, 6.43e-8]),
-        "psd.delay": _m(vals(fit.delay), "s", true=run.true_delay, stderr=errs(fit.delay),
+        "psd.delay": _m(vals(fit.delay), "s", true=run.twin_delay, stderr=errs(fit.delay),
                         seed=2.9e-3),
         "psd.max_relative_error": _m(float(max(np.max(np.abs(v)) for v in rel.values())), "",
-                                     note="largest |fit/true − 1| over K_p, γ, τ_D and axes"),
+                                     note="largest |fit/reference − 1| over K_p (vs "
+                                          "commanded), γ, τ_D (vs the twin's truth), axes"),
     }
     figs = [(fit.plot(), "Position PSD of the trapped bead (1606 Hz) and the fitted model")]
     return metrics, {"title": "PSD calibration (Eq. 3.8, Fig. 3.15)", "figures": figs,
@@ -177,7 +201,8 @@ def stage_tracking(ctx: RunContext):
     from ..report.figures import tracking_figure
     from .tracking import SEED_TRACKING_STD_NM, tracking_experiment
     comp = tracking_experiment(ctx.twin(1606), seed=ctx.seed + 11, quick=ctx.quick,
-                               log_dir=ctx.log_dir, progress=ctx.progress)
+                               log_dir=ctx.log_dir, progress=ctx.progress,
+                               settings=ctx.settings(1606))
     metrics = {}
     for k in ("optimal", "constant"):
         std, mean = np.asarray(comp.error_std[k]), np.asarray(comp.error_mean[k])
@@ -209,7 +234,8 @@ def stage_stabilization(ctx: RunContext):
     side, layers = (3, 1) if ctx.quick else (5, 3)
     comp = stabilization_experiment(ctx.twin(1606), dwell=dwell, analysed=analysed,
                                     side=side, layers=layers, seed=ctx.seed + 13,
-                                    log_dir=ctx.log_dir, progress=ctx.progress)
+                                    log_dir=ctx.log_dir, progress=ctx.progress,
+                                    settings=ctx.settings(1606))
     metrics = {}
     for k in ("optimal", "constant"):
         metrics[f"stabilization.brownian_std_nm_{k}"] = _m(
@@ -229,7 +255,7 @@ def stage_hall(ctx: RunContext):
     step = hall_step_response(ctx.twin(1606), seed=ctx.seed + 19)
     comp = hall_vs_current_trapping(ctx.twin(1606), dwell=2.0 if ctx.quick else 3.0,
                                     seed=ctx.seed + 17, log_dir=ctx.log_dir,
-                                    progress=ctx.progress)
+                                    progress=ctx.progress, settings=ctx.settings(1606))
     off = comp.mean_offset_nm
     rem = float(np.max(np.abs(comp.remanent_flux)) / comp.full_scale_flux)
     metrics = {
@@ -255,81 +281,310 @@ def stage_estimation(ctx: RunContext):
     return run(ctx)
 
 
-STAGES = {"models": stage_models, "trapping": stage_trapping, "psd": stage_psd,
-          "tracking": stage_tracking, "stabilization": stage_stabilization, "hall": stage_hall,
-          "estimation": stage_estimation}
+def stage_scanning(ctx: RunContext):
+    from .stage_scanning import stage_scanning as run
+    return run(ctx)
+
+
+def stage_stability_map(ctx: RunContext):
+    from .stage_sweep import stage_stability_map as run
+    return run(ctx)
+
+
+def stage_calibration(ctx: RunContext):
+    from .stage_calibration import stage_calibration as run
+    return run(ctx)
+
+
+def stage_calibration_studies(ctx: RunContext):
+    from .stage_calibration import stage_calibration_studies as run
+    return run(ctx)
+
+
+STAGES = {"calibration": stage_calibration, "models": stage_models,
+          "trapping": stage_trapping, "psd": stage_psd, "tracking": stage_tracking,
+          "stabilization": stage_stabilization, "hall": stage_hall,
+          "calibration_studies": stage_calibration_studies, "estimation": stage_estimation,
+          "stability_map": stage_stability_map, "scanning": stage_scanning}
+#: Stages that run alone before the others (their files feed every later stage).
+FIRST = ("calibration",)
 #: Submission order for the process pool: longest stages first, so that two workers
 #: finish at about the same time (the report keeps the order of STAGES).
-_LONGEST_FIRST = ("stabilization", "tracking", "trapping", "estimation", "psd", "hall",
+_LONGEST_FIRST = ("calibration", "stabilization", "calibration_studies", "tracking",
+                  "trapping", "scanning", "estimation", "psd", "stability_map", "hall",
                   "models")
 
 
+#: Files a run writes into its output folder (``--force`` removes them, and ``logs/*.h5``).
+OWNED_FILES = ("metrics.json", "index.html", "run.json", "calibration.toml",
+               "calibration_hall.toml", "calibration_200Hz.toml")
+
+
+class StageInterrupted(BaseException):
+    """Raised inside a stage (parent or worker) when the run gets SIGINT/SIGTERM.
+
+    A BaseException, like KeyboardInterrupt, so that stage code does not swallow it; the
+    ``with RunLog.create(...)`` blocks it unwinds mark their logs ``interrupted``.
+    ``args = (signum, started)``: ``started`` is False when the stage never began.
+    """
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """``run_all`` was stopped by a signal; partial ``metrics.json`` and report written.
+
+    Attributes: ``signum``, ``metrics`` (the partial metrics), ``finished``,
+    ``interrupted`` and ``not_run`` (stage names), ``out``.
+    """
+
+    def __init__(self, signum, metrics, finished, interrupted, not_run, out):
+        import signal as _signal
+        self.signum, self.metrics, self.out = int(signum), metrics, str(out)
+        self.finished, self.interrupted, self.not_run = finished, interrupted, not_run
+        name = _signal.Signals(self.signum).name
+        super().__init__(f"interrupted by {name}: wrote a partial report to {self.out} "
+                         f"(finished: {', '.join(finished) or 'none'}; interrupted: "
+                         f"{', '.join(interrupted) or 'none'}; not run: "
+                         f"{', '.join(not_run) or 'none'})")
+
+    def __reduce__(self):
+        return (type(self), (self.signum, self.metrics, self.finished, self.interrupted,
+                             self.not_run, self.out))
+
+
+# one per process: the signal seen (0: none) and whether a stage is running here
+_STOP = {"signum": 0, "in_stage": False}
+
+
+#: Seconds between re-raises while a stage has not unwound yet (a raise inside a C
+#: callback, e.g. numba's compiler, is swallowed: the stage would otherwise run on).
+_RERAISE = 0.25
+
+
+def _on_signal(signum, frame):
+    """SIGINT/SIGTERM: remember it; inside a stage, unwind it.  SIGALRM (armed here)
+    repeats the raise until the stage is gone."""
+    import signal
+    if signum == signal.SIGALRM:
+        if _STOP["signum"] and _STOP["in_stage"]:
+            raise StageInterrupted(_STOP["signum"], True)
+        return
+    first = not _STOP["signum"]
+    _STOP["signum"] = signum
+    if first and _STOP["in_stage"]:
+        signal.setitimer(signal.ITIMER_REAL, _RERAISE, _RERAISE)
+        raise StageInterrupted(signum, True)
+
+
+def _worker_init():
+    """Pool initializer: the parent forwards SIGTERM; a terminal's SIGINT is ignored here
+    (it reaches the whole process group, and the parent decides)."""
+    import signal
+    _STOP.update(signum=0, in_stage=False)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGALRM, _on_signal)
+
+
 def _run_stage(name, ctx):
-    import matplotlib
-    matplotlib.use("Agg", force=True)
-    t0 = time.perf_counter()
-    metrics, section = STAGES[name](ctx)
-    # figures cross the process boundary as PNG data URIs
-    from ..report.html import figure_to_data_uri
-    section = dict(section)
-    section["images"] = [(figure_to_data_uri(f), c) for f, c in section.pop("figures", [])]
-    return name, metrics, section, time.perf_counter() - t0
+    if _STOP["signum"]:
+        raise StageInterrupted(_STOP["signum"], False)
+    _STOP["in_stage"] = True
+    try:
+        import matplotlib
+        matplotlib.use("Agg", force=True)
+        t0 = time.perf_counter()
+        metrics, section = STAGES[name](ctx)
+        # figures cross the process boundary as PNG data URIs
+        from ..report.html import figure_to_data_uri
+        section = dict(section)
+        section["images"] = [(figure_to_data_uri(f), c) for f, c in section.pop("figures", [])]
+        return name, metrics, section, time.perf_counter() - t0
+    except Exception as exc:
+        if _STOP["signum"]:        # e.g. a SystemError: the raise landed in compiled code
+            raise StageInterrupted(_STOP["signum"], True) from exc
+        raise
+    finally:
+        _STOP["in_stage"] = False
+        if _STOP["signum"]:
+            import signal
+            signal.setitimer(signal.ITIMER_REAL, 0)
+
+
+def prepare_out(out, force=False) -> Path:
+    """Make ``out`` ready for a run: create it (its parent must exist), or, when it exists
+    and is not empty, refuse unless ``force`` — then remove what a run owns there
+    (:data:`OWNED_FILES` and ``logs/*.h5``), nothing else."""
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise NotADirectoryError(f"{str(out)!r} exists and is not a folder")
+    if not p.parent.is_dir():
+        raise FileNotFoundError(f"the folder {str(p.parent)!r} does not exist (create it first)")
+    if p.is_dir() and any(p.iterdir()):
+        if not force:
+            raise FileExistsError(f"{str(out)!r} exists and is not empty (pass --force to "
+                                  f"replace its report, metrics and logs)")
+        for name in OWNED_FILES:
+            (p / name).unlink(missing_ok=True)
+        logs = p / "logs"
+        if logs.is_dir():
+            for f in logs.glob("*.h5"):
+                f.unlink()
+            if not any(logs.iterdir()):
+                logs.rmdir()
+    p.mkdir(exist_ok=True)
+    return p
+
+
+def _run_parallel(names, ctx, workers, collect):
+    """Run stages in a process pool; on a signal cancel the queue and stop the workers."""
+    import signal
+    from concurrent.futures import FIRST_COMPLETED, wait
+    order = sorted(names, key=lambda n: _LONGEST_FIRST.index(n) if n in _LONGEST_FIRST
+                   else -1)
+    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
+        futs = {pool.submit(_run_stage, n, ctx): n for n in order}
+        pending, forwarded = set(futs), False
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    collect(futs[fut], fut)
+                if _STOP["signum"] and not forwarded:
+                    forwarded = True
+                    for fut in pending:
+                        fut.cancel()
+                    for proc in list(getattr(pool, "_processes", {}).values()):
+                        try:
+                            os.kill(proc.pid, signal.SIGTERM)
+                        except (ProcessLookupError, OSError):
+                            pass
+                    pending = {f for f in pending if not f.cancelled()}
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stages=None,
-            workers=None, progress=True) -> dict:
-    """Run the stages and write ``OUT/metrics.json`` and ``OUT/index.html``.
+            workers=None, progress=True, force=False) -> dict:
+    """Run the stages and write ``OUT/metrics.json``, ``OUT/index.html``, ``OUT/run.json``.
+
+    ``metrics.json`` depends only on the seed, the options and the code (no timings, the
+    same bytes for any ``workers``); timings go to ``run.json``.  SIGINT/SIGTERM stop the
+    run (queued stages are cancelled, running ones unwound in the workers, their logs
+    flushed and marked ``interrupted``), a partial metrics file and report are written
+    and :class:`RunInterrupted` is raised.  An existing non-empty ``out`` needs
+    ``force`` (see :func:`prepare_out`).
 
     Returns the metrics dict.
     """
+    import signal
+    import threading
+
     from tqdm.auto import tqdm
 
     from .. import __version__
+    from .._validation import as_int
     from ..report.html import write_metrics, write_report
+    from ..results import write_text_atomic
     names = list(STAGES) if stages is None else list(stages)
+    if not names:
+        raise ValueError(f"stages: expected at least one name from {list(STAGES)}, got []")
     for n in names:
         if n not in STAGES:
             raise ValueError(f"stages: expected names from {list(STAGES)}, got {n!r}")
+    names = list(dict.fromkeys(names))
+    workers = min(2, os.cpu_count() or 1) if workers is None else as_int(workers, "workers",
+                                                                          minimum=1)
+    prepare_out(out, force=force)
     ctx = RunContext(out=str(out), seed=int(seed), quick=bool(quick),
-                     actuator_path=actuator_path, progress=False)
-    Path(out).mkdir(parents=True, exist_ok=True)
-    workers = workers or min(2, os.cpu_count() or 1)
-    results = {}
+                     actuator_path=actuator_path, progress=False,
+                     calibration_dir=str(out))
+    results, interrupted = {}, []
     t0 = time.perf_counter()
-    with tqdm(total=len(names), desc="magprobe run", unit="stage") as bar:
-        if workers > 1 and len(names) > 1:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                order = sorted(names, key=lambda n: _LONGEST_FIRST.index(n))
-                futs = {pool.submit(_run_stage, n, ctx): n for n in order}
-                for fut in as_completed(futs):
-                    name, metrics, section, dt = fut.result()
-                    results[name] = (metrics, section, dt)
-                    bar.set_postfix_str(f"{name} {dt:.0f} s")
-                    bar.update()
-        else:
-            for n in names:
-                name, metrics, section, dt = _run_stage(n, ctx)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = {}
+    _STOP.update(signum=0, in_stage=False)
+    if main_thread:
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
+            old[sig] = signal.signal(sig, _on_signal)
+    try:
+        with tqdm(total=len(names), desc="magprobe run", unit="stage",
+                  disable=None if progress else True) as bar:
+            def collect(name, fut):
+                try:
+                    _, metrics, section, dt = fut.result()
+                except StageInterrupted as exc:
+                    if len(exc.args) < 2 or exc.args[1]:
+                        interrupted.append(name)
+                    return
                 results[name] = (metrics, section, dt)
                 bar.set_postfix_str(f"{name} {dt:.0f} s")
                 bar.update()
+
+            from concurrent.futures import Future
+
+            def run_here(n):
+                fut = Future()
+                try:
+                    fut.set_result(_run_stage(n, ctx))
+                except StageInterrupted as exc:
+                    fut.set_exception(exc)
+                collect(n, fut)
+
+            for n in [n for n in names if n in FIRST]:     # calibrate first, alone
+                if not _STOP["signum"]:
+                    run_here(n)
+            rest = [n for n in names if n not in FIRST]
+            if workers > 1 and len(rest) > 1 and not _STOP["signum"]:
+                _run_parallel(rest, ctx, workers, collect)
+            else:
+                for n in rest:
+                    if _STOP["signum"]:
+                        break
+                    run_here(n)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    signum = _STOP["signum"]
+    _STOP["signum"] = 0
+    finished = [n for n in names if n in results]
+    interrupted = [n for n in names if n in interrupted]          # in STAGES order
+    not_run = [n for n in names if n not in results and n not in interrupted]
     metrics = {}
     sections = []
-    for n in names:
+    for n in finished:
         m, s, dt = results[n]
         metrics.update(m)
         s["text"] = (s.get("text", "") + f" <span class=note>({dt:.0f} s)</span>")
         sections.append(s)
-    metrics["run.seconds"] = _m(round(time.perf_counter() - t0, 1), "s")
+    status = "interrupted" if signum else "complete"
     metrics["run.seed"] = _m(int(seed), "")
     metrics["run.quick"] = _m(bool(quick), "")
     metrics["run.version"] = _m(__version__, "")
+    metrics["run.status"] = _m(status, "", note="complete, or interrupted by a signal")
+    metrics["run.stages_finished"] = _m(finished, "")
+    if signum:
+        metrics["run.stages_interrupted"] = _m(interrupted, "")
+        metrics["run.stages_not_run"] = _m(not_run, "")
     write_metrics(out, metrics)
     intro = ("The seed's experiments run on magprobe's digital twin of the hexapole "
              "(measured-like K_I, charge bias, Langevin bead, hysteretic poles, delayed "
-             "noisy camera); the controllers use the nominal model. "
+             "noisy camera). The calibration stage runs first on the twin's data (PSD "
+             "at a low K_p for drag and delay, force models from steered motion) and "
+             "writes calibration.toml; every later stage takes its K_p grid and its "
+             "controller model from those files (nominal priors when the calibration "
+             "stage was not run). The twin's truth appears only as scores. "
              f"seed = {seed}, quick = {quick}. Logs: <code>logs/*.h5</code>.")
+    if signum:
+        intro = (f"<b>INTERRUPTED</b> ({signal.Signals(signum).name}): finished stages: "
+                 f"{', '.join(finished) or 'none'}; interrupted: "
+                 f"{', '.join(interrupted) or 'none'}; not run: {', '.join(not_run) or 'none'}."
+                 f" " + intro)
     write_report(out, "magprobe — the seed's story on the digital twin", metrics,
-                        sections, intro)
-    (Path(out) / "run.json").write_text(json.dumps({"seed": seed, "quick": quick,
-                                                    "stages": names}, indent=2))
+                 sections, intro)
+    write_text_atomic(Path(out) / "run.json", json.dumps(
+        {"seed": seed, "quick": quick, "stages": names, "workers": workers,
+         "status": status, "seconds": round(time.perf_counter() - t0, 1),
+         "stage_seconds": {n: round(results[n][2], 1) for n in finished}}, indent=2))
+    if signum:
+        raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics

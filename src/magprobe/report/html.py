@@ -11,13 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
+from ..results import to_jsonable
+
 
 def figure_to_data_uri(fig, dpi=110) -> str:
-    """PNG data URI of a matplotlib figure (the figure is closed)."""
-    import matplotlib.pyplot as plt
+    """PNG data URI of a matplotlib figure (a pyplot-managed figure is also closed)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
+    import sys
+    if "matplotlib.pyplot" in sys.modules:      # only figures made through pyplot need it
+        sys.modules["matplotlib.pyplot"].close(fig)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
@@ -90,24 +93,15 @@ def write_report(out_dir, title, metrics: dict, sections: list, intro="") -> Pat
                          f"<figcaption>{html.escape(caption)}</figcaption></figure>")
     parts.append("</body></html>")
     path = out / "index.html"
-    path.write_text("\n".join(parts), encoding="utf-8")
+    from ..results import write_text_atomic
+    write_text_atomic(path, "\n".join(parts))
     return path
 
 
 def write_metrics(out_dir, metrics: dict) -> Path:
-    """Write ``metrics.json`` (stable keys, plain JSON)."""
-    def plain(v):
-        if isinstance(v, dict):
-            return {k: plain(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [plain(x) for x in v]
-        if isinstance(v, np.ndarray):
-            return plain(v.tolist())
-        if isinstance(v, np.generic):
-            return v.item()
-        if isinstance(v, float) and not np.isfinite(v):
-            return None
-        return v
+    """Write ``metrics.json`` (stable keys, plain JSON; non-finite numbers as null)."""
     path = Path(out_dir) / "metrics.json"
-    path.write_text(json.dumps(plain(metrics), indent=2, sort_keys=True))
+    from ..results import write_text_atomic
+    write_text_atomic(path, json.dumps(to_jsonable(metrics, "metrics", nan_as_none=True),
+                                       indent=2, sort_keys=True) + "\n")
     return path

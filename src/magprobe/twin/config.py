@@ -54,6 +54,12 @@ DEFAULT_TRUE_BIAS = 1e-6 * np.array([
     [-1.1, +1.9, +0.0],
 ])
 
+#: Hall flux gains d_Hi of the TRUE sensors, Wb/V: the seed's recalculated coefficient
+#: d_H = 5.99e-8 (Ch. 4.6.4) with a few % spread between poles.  They differ from the
+#: nominal gains a controller assumes (``actuator.DEFAULT_HALL_GAINS``, ~1.5e-7), so a
+#: Hall-based model has something to calibrate.
+DEFAULT_TRUE_HALL_GAINS = 5.99e-8 * np.array([1.0, 1.04, 0.97, 1.06, 0.95, 1.02])
+
 #: Default Hall-sensor offsets, V (a few mV, as for uncalibrated EQ-730L sensors).
 DEFAULT_HALL_OFFSETS = 1e-3 * np.array([2.0, -1.5, 1.0, -2.5, 0.5, 1.5])
 
@@ -63,8 +69,10 @@ SEED_DRAG_200 = (5.51e-8, 5.51e-8, 1.31e-7)
 
 
 def default_true_actuator() -> Actuator:
-    """The TRUE actuator of the twin: measured K_I (Eq. 2.19) and a nonzero bias."""
-    return Actuator.hexapole(flux_matrix="measured", bias=DEFAULT_TRUE_BIAS.copy())
+    """The TRUE actuator of the twin: measured K_I (Eq. 2.19), a nonzero bias and the
+    true Hall gains (:data:`DEFAULT_TRUE_HALL_GAINS`)."""
+    return Actuator.hexapole(flux_matrix="measured", bias=DEFAULT_TRUE_BIAS.copy(),
+                             hall_gains=DEFAULT_TRUE_HALL_GAINS.copy())
 
 
 def default_inner_rate(camera_rate: float, target: float = 100e3) -> float:
@@ -87,7 +95,13 @@ def _plain(v):
 
 
 class _Section:
-    """Shared TOML helpers of the sections (plain fields; None fields left out)."""
+    """Shared TOML helpers of the sections (plain fields; None fields left out); two
+    sections are equal when their plain data are."""
+
+    def __eq__(self, other):
+        return type(other) is type(self) and self.to_dict() == other.to_dict()
+
+    __hash__ = None
 
     def to_dict(self) -> dict:
         return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
@@ -105,7 +119,7 @@ class _Section:
         return cls(**data)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SimulationConfig(_Section):
     """How the twin is stepped.
 
@@ -143,7 +157,7 @@ class SimulationConfig(_Section):
             _set(self, "fast_substeps", as_int(self.fast_substeps, "fast_substeps", minimum=1))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CameraConfig(_Section):
     """The camera / tracker.
 
@@ -189,7 +203,7 @@ class CameraConfig(_Section):
         _set(self, "drop_probability", p)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class AmplifierConfig(_Section):
     """The current amplifiers (first order, saturating, optional DAC).
 
@@ -216,7 +230,7 @@ class AmplifierConfig(_Section):
             _set(self, "dac_bits", as_int(self.dac_bits, "dac_bits", minimum=2))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HallConfig(_Section):
     """The Hall sensors and the Hall-drive inner loop.
 
@@ -250,7 +264,7 @@ class HallConfig(_Section):
         _set(self, "rise_time", as_positive(self.rise_time, "hall_rise_time"))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MagneticsConfig(_Section):
     """The pole magnetics and the measurement coils.
 
@@ -295,7 +309,7 @@ class MagneticsConfig(_Section):
         return super().from_dict(data)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FluidConfig(_Section):
     """The medium: drag and temperature.
 
@@ -342,7 +356,7 @@ class FluidConfig(_Section):
         return super().from_dict(data)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SurfaceConfig(_Section):
     """The cover glass below the bead.
 
@@ -394,7 +408,7 @@ def _flat_property(name):
     return property(get)
 
 
-@dataclass(frozen=True, init=False)
+@dataclass(frozen=True, init=False, eq=False)
 class TwinConfig:
     """All parameters of the digital twin (SI units), in sections.
 
@@ -511,6 +525,12 @@ class TwinConfig:
                              f"radius ({self.bead.radius} m), got {h} m")
         return out
 
+    def __eq__(self, other):
+        """Equal when every section, the actuator and the bead hold the same data."""
+        return isinstance(other, TwinConfig) and self.to_dict() == other.to_dict()
+
+    __hash__ = None
+
     # ------------------------------------------------------------------ presets
     @classmethod
     def seed_1606(cls, **overrides) -> TwinConfig:
@@ -605,6 +625,8 @@ class TwinConfig:
             raise ValueError(f"twin: unknown keys {sorted(unknown)}; expected a subset of "
                              f"{sorted(allowed)}")
         kw = {}
+        if isinstance(data.get("fluid"), dict) and "viscosity" in data["fluid"]:
+            data["fluid"] = Fluid(**data["fluid"])      # an earlier version's flat fluid
         for key, sec in SECTIONS.items():
             if isinstance(data.get(key), dict):
                 kw[key] = sec.from_dict(data.pop(key))
@@ -618,8 +640,6 @@ class TwinConfig:
         # flat keys of earlier versions
         if data.get("drag") in ("fluid", "medium"):
             data["drag"] = None
-        if isinstance(data.get("fluid"), dict):
-            data["fluid"] = Fluid(**data["fluid"])
         if isinstance(data.get("hysteresis_params"), dict):
             data["hysteresis_params"] = HysteresisParams.from_dict(data["hysteresis_params"])
         return cls(**kw, **data)

@@ -16,6 +16,7 @@ whole bead sub-steps).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .._validation import as_array, as_choice, as_positive, check_finite_result
@@ -28,7 +29,7 @@ from . import electronics as el
 from .config import TwinConfig
 from .dynamics import evaluate_drag_schedule, pack_external_force
 from .kernel import advance_kernel
-from .layout import STATUS_LEFT_REGION, new_params, new_state, record
+from .layout import STATUS_LEFT_REGION, flat_slices, new_params, new_state, view
 from .magnetics import PoleMagnetics, degauss_pattern, degauss_waveform
 from .streams import RandomStreams
 
@@ -59,6 +60,94 @@ def flux_to_current(tmat: np.ndarray) -> tuple[np.ndarray, bool]:
     if np.linalg.matrix_rank(tmat) < tmat.shape[0]:
         return np.linalg.pinv(tmat), True
     return np.linalg.inv(tmat), False
+
+
+@numba.njit(cache=True)
+def measure_kernel(state, ring, ring_ok, initial, delay, position):
+    """The camera position a controller sees now (into ``position`` (3,), m {m});
+    returns whether the frame is new (the compiled twin of :meth:`Twin.measure`)."""
+    idx = state[0].frames - delay - 1
+    if idx < 0:
+        for a in range(3):
+            position[a] = initial[a]
+        return True
+    slot = idx % ring.shape[0]
+    for a in range(3):
+        position[a] = ring[slot, a]
+    return ring_ok[slot] != 0
+
+
+class CompiledStep:
+    """What a compiled loop needs to step a :class:`Twin` without Python per sample.
+
+    Made by :meth:`Twin.compiled_step`.  Attributes: ``advance`` (the numba stepping
+    kernel :func:`.kernel.advance_kernel`), ``measure`` (:func:`measure_kernel`),
+    ``state`` / ``params`` (the twin's live tables, :mod:`.layout`: the loop reads
+    ``frames``, ``inner_steps``, ``position``, ``currents``, ``hall_voltage`` and writes
+    ``setpoint`` / ``flux_setpoint``), ``frame_steps`` (inner steps per camera frame),
+    ``inner_period`` (s), ``tmat`` (T_I, Wb/A), ``current_limit`` (A), ``dac_step`` (A),
+    ``hall_drive`` (bool) and ``measure_args`` (ring, ring_ok, initial, delay).
+    :meth:`prepare` returns the ``advance`` arguments after ``n_steps`` for the next
+    ``n_frames`` frames (random streams reserved); :meth:`finish` hands the stream read
+    positions back to the twin and raises like :meth:`Twin.advance` on a bad status.
+    """
+
+    def __init__(self, twin: Twin):
+        if twin._ext_callable is not None:
+            raise ValueError("plant: a compiled loop cannot evaluate a callable external "
+                             "force (set a ConstantForce/StepForce/SpringForce/SurfaceContact "
+                             "spec, or use engine='python')")
+        if twin.inner_steps % twin._m:
+            raise ValueError(f"plant: expected the twin at a camera-frame boundary, got "
+                             f"{twin.inner_steps % twin._m} inner steps into a frame")
+        self._twin = twin
+        self.advance = advance_kernel
+        self.measure = measure_kernel
+        self.state = twin._state_arg
+        self.params = twin._params_arg
+        self.frame_steps = twin._m
+        self.inner_period = twin._dt
+        self.tmat = twin._tmat
+        self.current_limit = twin._limit
+        self.dac_step = float(twin._dac_step)
+        self.hall_drive = twin._drive == "hall"
+        self.measure_args = (twin._ring, twin._ring_ok, twin._p0, int(twin._delay))
+
+    def prepare(self, n_frames: int) -> tuple:
+        """Reserve the random rows of ``n_frames`` whole frames; the ``advance`` arguments."""
+        tw = self._twin
+        st = tw._st
+        ppf = tw._pieces_per_frame
+        pieces = n_frames * ppf
+        hall_rows = pieces if tw._fast else n_frames * tw._m
+        drops = n_frames if tw._drops_on else 0
+        rs = tw._streams
+        rs.reserve(pieces, hall_rows, n_frames, drops)
+        st.thermal_row = rs.thermal.ptr
+        st.hall_row = rs.hall.ptr
+        st.camera_row = rs.camera.ptr
+        st.drop_row = rs.drops.ptr
+        f0 = tw.inner_steps // tw._m
+        if tw._drag_schedule is None:
+            drags = tw._drags_const
+        else:
+            times = np.arange(f0, f0 + n_frames) * tw._m * tw._dt
+            drags = np.ascontiguousarray(evaluate_drag_schedule(tw._drag_schedule, times))
+        st.drag_frame0 = f0
+        return (tw._state_arg, tw._params_arg, tw._tmat, tw._tinv, tw._charges, tw._rot,
+                drags, tw._steps, tw._hmap, tw._mstate, tw._mparams, rs.thermal.buf,
+                rs.camera.buf, rs.hall.buf, rs.drops.buf, tw._ring, tw._ring_ok,
+                tw._no_wave)
+
+    def finish(self) -> None:
+        """Hand the read positions back to the streams; raise on a bad kernel status."""
+        tw = self._twin
+        st = tw._st
+        rs = tw._streams
+        rs.thermal.ptr, rs.hall.ptr = st.thermal_row, st.hall_row
+        rs.camera.ptr, rs.drops.ptr = st.camera_row, st.drop_row
+        if st.status:
+            tw._raise_status()
 
 
 class Twin:
@@ -113,10 +202,12 @@ class Twin:
 
         self._state = new_state(n)
         self._params = new_params(n)
+        self._flat = self._state.view(np.float64)       # for one-copy snapshots
+        self._slices = flat_slices(self._state.dtype)
         self._state_arg = self._state        # what the kernel gets (see ReferencePlant)
         self._params_arg = self._params
-        st = self._st = record(self._state)
-        par = self._par = record(self._params)
+        st = self._st = view(self._state)
+        par = self._par = view(self._params)
         st.position[:] = p0
         st.last_position[:] = p0
         st.hall_voltage[:] = cfg.hall_offsets
@@ -125,8 +216,10 @@ class Twin:
         par.dt = dt
         par.tau_amplifier = 1.0 / (2 * np.pi * cfg.amplifier_bandwidth)
         par.tau_hall = 1.0 / (2 * np.pi * cfg.hall_bandwidth)
-        par.current_limit = cfg.amplifier_limit
-        par.dac_step = el.dac_step(cfg.amplifier_limit, cfg.dac_bits)
+        self._limit = float(cfg.amplifier_limit)
+        self._dac_step = el.dac_step(cfg.amplifier_limit, cfg.dac_bits)
+        par.current_limit = self._limit
+        par.dac_step = self._dac_step
         par.kt = BOLTZMANN * cfg.temperature
         par.coil_turns = cfg.measurement_coil_turns
         par.saturation_moment = bead.saturation_moment
@@ -134,6 +227,7 @@ class Twin:
         par.susceptibility = bead.susceptibility
         par.camera_sigma[:] = cfg.camera_noise
         par.drop_probability = cfg.frame_drop_probability
+        self._drops_on = cfg.frame_drop_probability > 0
         par.hall_sigma = cfg.hall_noise
         par.hall_gain[:] = act.hall_gains
         par.hall_offset[:] = cfg.hall_offsets
@@ -284,10 +378,10 @@ class Twin:
             u = as_array(u, "u", shape=(n,))            # raises with the standard message
         st = self._st
         if self._drive == "current":
-            lim = self._par.current_limit
-            if self._par.dac_step > 0:
-                u = el.quantize_array(u, self._par.dac_step)
-            np.clip(u, -lim, lim, out=u)
+            lim = self._limit
+            if self._dac_step > 0:
+                u = el.quantize_array(u, self._dac_step)
+            np.minimum(np.maximum(u, -lim, out=u), lim, out=u)     # = np.clip, faster
             st.flux_setpoint[:] = self._tmat @ u
         st.setpoint[:] = u
 
@@ -356,7 +450,7 @@ class Twin:
         fc = self._frame_chunk
         done = 0
         while done < n:
-            n0 = int(self._st.inner_steps)
+            n0 = self._st.inner_steps
             k = min(n - done, (n0 // fc + 1) * fc - n0)
             self._run_chunk(n0, k, None if wave is None else wave[done:done + k])
             done += k
@@ -374,10 +468,10 @@ class Twin:
         pieces = c1 - c0 + (0 if (r1 == 0 or r1 % bsz == 0) else 1)
         frames = n1 // m - n0 // m
         hall_rows = pieces if self._fast else k
-        drops = frames if self._par.drop_probability > 0 else 0
+        drops = frames if self._drops_on else 0
         rs = self._streams
         th, hl, cm, dr = rs.thermal, rs.hall, rs.camera, rs.drops
-        rs.reserve(thermal=pieces, hall=hall_rows, camera=frames, drops=drops)
+        rs.reserve(pieces, hall_rows, frames, drops)
         st.thermal_row = th.ptr
         st.hall_row = hl.ptr
         st.camera_row = cm.ptr
@@ -405,15 +499,13 @@ class Twin:
                      self._ring, self._ring_ok, wave_arr)
         if wave is not None:
             self._par.wave = 0
-        if (st.thermal_row - th.ptr != pieces or st.hall_row - hl.ptr != hall_rows
-                or st.camera_row - cm.ptr != frames or st.drop_row - dr.ptr != drops) \
-                and not st.status:      # pragma: no cover - an internal consistency check
+        pt, ph, pc, pd, status = (st.thermal_row, st.hall_row, st.camera_row, st.drop_row,
+                                  st.status)
+        if (pt - th.ptr != pieces or ph - hl.ptr != hall_rows or pc - cm.ptr != frames
+                or pd - dr.ptr != drops) and not status:  # pragma: no cover - a twin bug
             raise RuntimeError("Twin: random-stream bookkeeping mismatch (a twin bug)")
-        th.ptr = int(st.thermal_row)
-        hl.ptr = int(st.hall_row)
-        cm.ptr = int(st.camera_row)
-        dr.ptr = int(st.drop_row)
-        if st.status:
+        th.ptr, hl.ptr, cm.ptr, dr.ptr = pt, ph, pc, pd
+        if status:
             self._raise_status()
 
     def _raise_status(self):
@@ -448,13 +540,22 @@ class Twin:
         st = self._st
         nfr = int(st.frames)
         pos, ok = cam.delivered(nfr, self._delay, self._ring, self._ring_ok, self._p0)
+        f = self._flat.copy()                  # one snapshot; the fields are views of it
+        o = self._slices
         return Measurement(
             t=int(st.inner_steps) * self._dt, frame_index=nfr,
             flags=0 if ok else int(Flags.FRAME_DROPPED),
-            position=pos, hall_voltages=st.hall_voltage.copy(), currents=st.currents.copy(),
-            emf=st.emf.copy(),
-            truth=Truth(position=st.position.copy(), flux=st.flux.copy(),
-                        force=st.force_last.copy()))
+            position=pos, hall_voltages=f[o["hall_voltage"]], currents=f[o["currents"]],
+            emf=f[o["emf"]],
+            truth=Truth(position=f[o["position"]], flux=f[o["flux"]],
+                        force=f[o["force_last"]]))
+
+    def compiled_step(self) -> CompiledStep:
+        """The kernels and live tables for a compiled closed loop
+        (:func:`magprobe.control.fastloop.run_loop_compiled`); see :class:`CompiledStep`.
+        Raises ``ValueError`` for what a compiled loop cannot run (a callable external
+        force, a twin stopped inside a frame)."""
+        return CompiledStep(self)
 
     def degauss(self, **kwargs) -> None:
         """Decaying alternating currents through the amplifiers, then zero set-points.
