@@ -254,7 +254,7 @@ class OptimalAllocator:
             raise ValueError("directions: expected non-zero vectors, got a zero vector")
         return self.solve(p, d / nrm)
 
-    def tracker(self, mode: str = "fast", recheck: int = 100, n_keep: int = 4):
+    def tracker(self, mode: str = "global", recheck: int = 100, n_keep: int = 4):
         """A stateful single-point solver for control loops (see :class:`AllocationTracker`)."""
         return AllocationTracker(self, mode=mode, recheck=recheck, n_keep=n_keep)
 
@@ -267,25 +267,26 @@ class AllocationTracker:
     Parameters
     ----------
     allocator : OptimalAllocator
-    mode : {"fast", "global", "warm"}
-        Default ``"fast"``. ``"global"``: every call runs the full global search, then
-        aligns the sign with the previous solution. ``"fast"``: the last full search's
-        ``n_keep`` least-norm KKT points (the optimum and its runners-up) are each continued
-        by KKT Newton from the previous sample, the least-norm one is returned (so a
-        runner-up overtaking the optimum hands over at once), and it is checked against the
-        dual certificate λ_max(Σλ_k M_k) ≤ 1 (E − Σλ_k M_k ⪰ 0: certified global). The full
-        search runs again when the optimum's Newton fails, when there is no previous
-        solution, and every ``recheck`` uncertified calls (a branch born inside the tracked
-        set's norm is then found); a recheck that finds a smaller norm than the continued
-        one counts as a ``switch``. A step that is not smooth (the position moved more than
-        ``STEP_RADIUS`` or the force turned more than ``STEP_ANGLE`` since the last call:
-        trapping, where the feedback force turns at random) starts instead from the
-        candidates of the nearest stored full searches (within ``MEMORY_RADIUS`` and
-        ``MEMORY_ANGLE``; a ring buffer of ``MEMORY``) together with the previous ones, and
-        runs the full search when none is stored near, or when the result is uncertified and
-        its |u|²/|F| exceeds ``MEMORY_RISE`` times the nearest stored optimum's. ``"warm"``:
-        Newton from the previous solution only (falls back to the global solve when Newton
-        fails; it can stay on a local minimum after the global optimum switched branch).
+    mode : {"global", "fast", "warm"}
+        Default ``"global"`` (the compiled loop reproduces it). ``"global"``: every call
+        runs the full global search, then aligns the sign with the previous solution.
+        ``"fast"``: the last full search's ``n_keep`` least-norm KKT points (the optimum and
+        its runners-up) are each continued by KKT Newton from the previous sample, the
+        least-norm one is returned (so a runner-up overtaking the optimum hands over at
+        once), and it is checked against the dual certificate λ_max(Σλ_k M_k) ≤ 1 (E − Σλ_k
+        M_k ⪰ 0: certified global). The full search runs again when the optimum's Newton
+        fails, when there is no previous solution, and every ``recheck`` uncertified calls
+        (a branch born inside the tracked set's norm is then found); a recheck that finds a
+        smaller norm than the continued one counts as a ``switch``. A step that is not
+        smooth (the position moved more than ``STEP_RADIUS`` or the force turned more than
+        ``STEP_ANGLE`` since the last call: trapping, where the feedback force turns at
+        random) starts instead from the candidates of the nearest stored full searches
+        (within ``MEMORY_RADIUS`` and ``MEMORY_ANGLE``; a ring buffer of ``MEMORY``)
+        together with the previous ones, and runs the full search when none is stored near,
+        or when the result is uncertified and its |u|²/|F| exceeds ``MEMORY_RISE`` times the
+        nearest stored optimum's. ``"warm"``: Newton from the previous solution only (falls
+        back to the global solve when Newton fails; it can stay on a local minimum after the
+        global optimum switched branch).
     recheck : int
         ``"fast"`` mode: uncertified calls between scheduled full searches (default 100).
     n_keep : int
@@ -312,7 +313,7 @@ class AllocationTracker:
     #: |u|²/|F| is at most this multiple of the nearest stored optimum's
     MEMORY_RISE = 1.1
 
-    def __init__(self, allocator: OptimalAllocator, mode: str = "fast", recheck: int = 100,
+    def __init__(self, allocator: OptimalAllocator, mode: str = "global", recheck: int = 100,
                  n_keep: int = 4):
         if mode not in self.MODES:
             raise ValueError(f"mode: expected one of {self.MODES}, got {mode!r}")
