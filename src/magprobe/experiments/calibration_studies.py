@@ -76,7 +76,7 @@ def psd_settings(config, seed=0, duration=10.0, kp_fraction=0.3, prior=None,
     """
     from .psd_run import psd_calibration_run
     if prior is None:
-        prior = TrapSettings.nominal(config.camera_rate, fluid=config.fluid)
+        prior = TrapSettings.nominal(config.camera_rate, fluid=config.fluid.medium)
     run = psd_calibration_run(config, duration=duration, kp_fraction=kp_fraction, seed=seed,
                               settings=prior, log_dir=log_dir, log_name=log_name)
     fit = run.fit

@@ -185,7 +185,7 @@ class MonteCarlo:
         return {"std": np.std(run.positions, axis=0), "stiffness_error": err["stiffness"],
                 "drag_error": err["drag"], "delay_error": err["delay"],
                 "calibration_error": worst,
-                "true_stiffness": run.true_stiffness, "true_delay": run.true_delay}
+                "commanded_stiffness": run.commanded_stiffness, "twin_delay": run.twin_delay}
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
