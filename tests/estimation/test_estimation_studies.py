@@ -14,7 +14,10 @@ def fast():
     return TwinConfig.seed_1606(mode="fast")
 
 
-@pytest.mark.xfail(strict=False, reason="known since the seed's loop delays landed (issue 12: 0.375 ms command latency): the Kalman drag at the first level reads 8.3 % low in x (5 % bound); open in issue 11")
+@pytest.mark.xfail(strict=False, reason=(
+    "known since the seed's loop delays landed (issue 12: 0.375 ms command latency): "
+    "the Kalman drag at the first level reads 8.3 % low in x (5 % bound); open in "
+    "issue 11"))
 def test_glycerol_thermal_variance_biased_low_unless_noise_free(fast):
     noisy = st.drag_step_study(fast, liquid="glycerol", period=3.0, seed=1)
     clean = st.drag_step_study(fast, liquid="glycerol", period=3.0, noise=0.0, seed=1)

@@ -62,7 +62,9 @@ def test_bad_scan_options():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known after merging with the twin's new delays and contact: step-height errors 5/14/22 nm against the 8 nm bound; open in issue 15")
+@pytest.mark.xfail(strict=False, reason=(
+    "known after merging with the twin's new delays and contact: step-height errors "
+    "5/14/22 nm against the 8 nm bound; open in issue 15"))
 def test_scan_recovers_step_heights():
     heights = (20e-9, 50e-9, 100e-9)
     surf = Surface.steps(8e-6, heights=heights, base=BASE)
