@@ -25,6 +25,8 @@ from magprobe.experiments.pipeline import (
 BEFORE = json.loads((Path(__file__).parent / "data" / "metrics_quick_seed0_before_issue8.json")
                     .read_text(encoding="utf-8"))
 RTOL = 1e-9
+#: The units that replaced an empty unit (issue 13).
+UNIT_FOR_EMPTY = ("1", "bool", "text")
 
 
 def assert_same(key, got, want):
@@ -47,7 +49,12 @@ def compare(metrics, keys):
         assert key in metrics, f"{key} is no longer reported"
         for part in ("value", "true", "unit"):
             if part in BEFORE[key]:
-                assert_same(f"{key}.{part}", metrics[key][part], BEFORE[key][part])
+                want = BEFORE[key][part]
+                if part == "unit" and want == "":
+                    # issue 13: every metric carries a unit ("1" dimensionless, "bool")
+                    assert metrics[key][part] in UNIT_FOR_EMPTY, (key, metrics[key][part])
+                    continue
+                assert_same(f"{key}.{part}", metrics[key][part], want)
 
 
 def test_compare_helper_detects_a_change():

@@ -182,6 +182,7 @@ def cmd_run(args):
                           force=True)
     except RunInterrupted as exc:
         raise CLIError(str(exc), code=128 + exc.signum) from exc
+    from .report.html import format_quantity
     out = Path(args.out)
     print(f"wrote {out / 'index.html'} and {out / 'metrics.json'} "
           f"({time.perf_counter() - t0:.0f} s)")
@@ -192,8 +193,10 @@ def cmd_run(args):
                 "hall.steady_error_nm_hall_loop"):
         if key in metrics:
             m = metrics[key]
-            seed = f"   (seed: {m['seed']})" if "seed" in m else ""
-            print(f"  {key:38s} {m['value']} {m['unit']}{seed}")
+            unit = m["unit"] if m["unit"] != "1" else ""
+            seed = (f"   (seed: {format_quantity(m['seed'], unit)})" if "seed" in m
+                    else f"   ({m['seed_note']})" if "seed_note" in m else "")
+            print(f"  {key:38s} {format_quantity(m['value'], unit)}{seed}")
     return 0
 
 

@@ -10,6 +10,7 @@ into a self-contained ``index.html``.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import time
@@ -44,16 +45,65 @@ class RunContext:
         return cfg
 
 
-def _m(value, unit, seed=None, true=None, stderr=None, note=None) -> dict:
+#: ``seed_note`` for metrics without a seed value (the report shows it in the seed column).
+NOT_IN_SEED = "not in the seed"
+TWIN_ONLY = "twin-only (needs the twin's truth)"
+
+
+def _m(value, unit, seed=None, true=None, stderr=None, note=None, seed_note=None) -> dict:
+    """A headline metric: ``value`` in ``unit`` ("1": dimensionless), the seed's value
+    where the dissertation reports one, otherwise ``seed_note`` saying why not."""
     out = {"value": value, "unit": unit}
-    for k, v in (("seed", seed), ("true", true), ("stderr", stderr), ("note", note)):
+    for k, v in (("seed", seed), ("seed_note", seed_note), ("true", true),
+                 ("stderr", stderr), ("note", note)):
         if v is not None:
             out[k] = v
     return out
 
 
+#: The seed's definition of each compared quantity and what the twin does (stated once in
+#: the report, under the table).
+DEFINITIONS = {
+    "Brownian std (trapping, stabilization)":
+        "Seed (Ch. 3, Fig. 3.16–3.17): standard deviation of the measured bead position "
+        "per camera axis (x, y, z of the camera frame) while the P controller holds it, "
+        "one 20 s window per K_p. The twin reports the same: std of its camera "
+        "measurement (noise and exposure included) in the camera frame, minimum over the "
+        "K_p sweep. The twin models Langevin motion, loop delay, camera noise; it does "
+        "not model stage drift, bead-size spread or slow thermal drift.",
+    "tracking error":
+        "Seed (Ch. 3, Fig. 3.12–3.14): 'standard deviation of the tracking error' per "
+        "axis along the 5 µm/s circles. Two twin readings are shown: "
+        "<code>error_std</code> (std about the mean error, true position) and "
+        "<code>error_rms</code> (RMS about the desired path, steady offsets included). "
+        "The seed's values are listed beside both; the twin reproduces the seed's "
+        "ordering (constant constraints worse than optimal) only for the RMS about the "
+        "path, so the seed's number probably includes the path-following offset. The twin "
+        "has the model mismatch (nominal vs measured-like K_I, charge bias) but no "
+        "hysteresis drift over the 8 min paths and no camera calibration error.",
+    "PSD fit":
+        "Seed (Eq. 3.8, Fig. 3.15): the position power spectrum of the trapped bead per "
+        "camera axis fitted with the delayed-feedback model; drag and delay as fitted. "
+        "The twin's 'true' column is its own γ and τ_D.",
+    "Hall rise time":
+        "Seed (Ch. 4): 10–90 % rise of the Hall voltage after a set-point step of the "
+        "inner loop. The twin steps all poles at once and reports each.",
+}
+
+
 def _nm(a):
     return np.round(np.asarray(a, dtype=float) * 1e9, 2).tolist()
+
+
+def _fill_units_and_seed_notes(metrics):
+    """Every metric gets a unit ("1" for a dimensionless number) and, without a seed
+    value, a ``seed_note`` (default: not in the seed) — for stages built elsewhere."""
+    for m in metrics.values():
+        if not m.get("unit"):
+            m["unit"] = "1"
+        if "seed" not in m and "seed_note" not in m:
+            m["seed_note"] = NOT_IN_SEED
+    return metrics
 
 
 # ----------------------------------------------------------------------------- stages
@@ -76,10 +126,11 @@ def model_metrics(ctx: RunContext):
         "model.absB_G_coil1_1A": _m(float(np.linalg.norm(b) * 1e4), "G", seed=109.0,
                                     note="nominal K_I, b = 0, centre"),
         "model.Fx_pN_coil1_1A": _m(float(f[0] * 1e12), "pN", seed=30.0,
-                                   note="linear M-450 bead (PHYSICS.md §5)"),
+                                   note="linear M-450 bead (docs/physics.md)"),
         "allocation.norm_A_10pN_x": _m(float(np.linalg.norm(i_x)), "A", seed=0.520,
-                                       note="optimal at the centre (PHYSICS.md §6)"),
-        "allocation.norm_A_10pN_111": _m(float(np.linalg.norm(i_d)), "A", seed=0.685),
+                                       note="optimal at the centre (docs/physics.md)"),
+        "allocation.norm_A_10pN_111": _m(float(np.linalg.norm(i_d)), "A", seed=0.685,
+                                         note="optimal at the centre, (1, 1, 1)/√3"),
     }
     return metrics, model
 
@@ -116,12 +167,14 @@ def _trapping(ctx: RunContext, rate):
                                       note="per axis (x, y, z of the camera), minimum over "
                                            "the K_p sweep, measured position"),
         f"trapping.theory_std_nm_{rate}": _m(_nm(sw.theory_min_std), "nm",
+                                             seed_note="theory on the twin's γ and τ_D",
                                              note="Eq. 3.8 optimum for the twin's γ and τ_D"),
         f"trapping.delay_ms_{rate}": _m(sw.delay * 1e3, "ms",
                                         seed=2.9 if rate == 1606 else 12.0,
                                         note="twin's effective loop delay τ_D"),
         f"trapping.unstable_above_limit_{rate}": _m(
-            bool(not np.any(sw.stable[above])) if np.any(above) else None, "",
+            bool(not np.any(sw.stable[above])) if np.any(above) else None, "bool",
+            seed_note="seed: unstable above the limit (Fig. 3.17), no number",
             note="every K_p above πγ/(2τ_D) went unstable (None: none was tried)"),
     }
     return sw, metrics
@@ -135,7 +188,7 @@ def stage_trapping(ctx: RunContext):
     metrics = {**m16, **m2}
     ratio = (sw2.min_std / sw16.min_std)
     theory_ratio = sw2.theory_min_std / sw16.theory_min_std
-    metrics["trapping.ratio_200_to_1606"] = _m(np.round(ratio, 3).tolist(), "",
+    metrics["trapping.ratio_200_to_1606"] = _m(np.round(ratio, 3).tolist(), "1",
                                                true=np.round(theory_ratio, 3).tolist(),
                                                seed=np.round(np.array(SEED_STD_NM[200])
                                                              / np.array(SEED_STD_NM[1606]),
@@ -166,12 +219,14 @@ def stage_psd(ctx: RunContext):
 
     metrics = {
         "psd.stiffness": _m(vals(fit.stiffness), "N/m", true=run.true_stiffness.tolist(),
-                            stderr=errs(fit.stiffness)),
+                            stderr=errs(fit.stiffness),
+                            seed_note="seed fits γ and τ_D; K_p is the set gain"),
         "psd.drag": _m(vals(fit.drag), "N*s/m", true=run.true_drag.tolist(),
                        stderr=errs(fit.drag), seed=[3.71e-8, 3.71e-8, 6.43e-8]),
         "psd.delay": _m(vals(fit.delay), "s", true=run.true_delay, stderr=errs(fit.delay),
                         seed=2.9e-3),
-        "psd.max_relative_error": _m(float(max(np.max(np.abs(v)) for v in rel.values())), "",
+        "psd.max_relative_error": _m(float(max(np.max(np.abs(v)) for v in rel.values())),
+                                     "1", seed_note=TWIN_ONLY,
                                      note="largest |fit/true − 1| over K_p, γ, τ_D and axes"),
     }
     figs = [(fit.plot(), "Position PSD of the trapped bead (1606 Hz) and the fitted model")]
@@ -190,14 +245,17 @@ def stage_tracking(ctx: RunContext):
         metrics[f"tracking.error_std_nm_{k}"] = _m(_nm(std), "nm",
                                                    seed=list(SEED_TRACKING_STD_NM[k]),
                                                    note="per axis, true position, about "
-                                                        "the mean error")
+                                                        "the mean error (see definitions)")
         metrics[f"tracking.error_rms_nm_{k}"] = _m(_nm(np.sqrt(std**2 + mean**2)), "nm",
                                                    seed=list(SEED_TRACKING_STD_NM[k]),
                                                    note="per axis, about the desired path "
                                                         "(steady offsets included)")
         metrics[f"tracking.error_mean_nm_{k}"] = _m(_nm(mean), "nm",
+                                                    seed_note=NOT_IN_SEED,
                                                     note="steady offset per axis")
         metrics[f"tracking.current_norm_A_{k}"] = _m(round(comp.current_norm[k], 4), "A",
+                                                     seed_note="seed: figure only "
+                                                               "(Fig. 3.14), no number",
                                                      note="mean |I| over the path")
     return metrics, {"title": "3-D tracking: optimal vs constant constraints (Fig. 3.12–3.14)",
                      "figures": [(tracking_figure(comp), "Path, tracking error and coil "
@@ -219,9 +277,13 @@ def stage_stabilization(ctx: RunContext):
     metrics = {}
     for k in ("optimal", "constant"):
         metrics[f"stabilization.brownian_std_nm_{k}"] = _m(
-            _nm(comp.error_std[k]), "nm", note=f"mean over {side}×{side}×{layers} points, "
+            _nm(comp.error_std[k]), "nm",
+            seed_note="seed: per-point map only (Fig. 3.8–3.9), no mean",
+            note=f"mean over {side}×{side}×{layers} points, "
                                                f"last {analysed:g} s of {dwell:g} s dwells")
-        metrics[f"stabilization.current_norm_A_{k}"] = _m(round(comp.current_norm[k], 4), "A")
+        metrics[f"stabilization.current_norm_A_{k}"] = _m(
+            round(comp.current_norm[k], 4), "A", seed_note="seed: figure only, no number",
+            note="mean |I| over the dwells")
     return metrics, {"title": "Stabilization grid (Fig. 3.8–3.9)",
                      "figures": [(stabilization_figure(comp), "Brownian std per grid point "
                                                               "and current norms")],
@@ -240,10 +302,15 @@ def stage_hall(ctx: RunContext):
     rem = float(np.max(np.abs(comp.remanent_flux)) / comp.full_scale_flux)
     metrics = {
         "hall.steady_error_nm_current_drive": _m(round(off["current"], 2), "nm",
+                                                 seed_note="seed: qualitative (Fig. 4.25)",
                                                  note="mean |offset| over the set-points "
                                                       "after magnetizing the iron"),
-        "hall.steady_error_nm_hall_loop": _m(round(off["hall"], 2), "nm"),
-        "hall.remanence_fraction_of_full_scale": _m(round(rem, 4), ""),
+        "hall.steady_error_nm_hall_loop": _m(round(off["hall"], 2), "nm",
+                                             seed_note="seed: qualitative (Fig. 4.26)",
+                                             note="the same, Hall voltages driven"),
+        "hall.remanence_fraction_of_full_scale": _m(round(rem, 4), "1", seed_note=TWIN_ONLY,
+                                                    note="largest |remanent flux| over "
+                                                         "the full-scale flux"),
         "hall.rise_time_ms": _m(np.round(step.rise_time * 1e3, 3).tolist(), "ms", seed=0.32,
                                 note="10–90 %, per pole, all set-points stepped at once"),
     }
@@ -508,14 +575,16 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
         s["text"] = (s.get("text", "") + f" <span class=note>({dt:.0f} s)</span>")
         sections.append(s)
     status = "interrupted" if signum else "complete"
-    metrics["run.seed"] = _m(int(seed), "")
-    metrics["run.quick"] = _m(bool(quick), "")
-    metrics["run.version"] = _m(__version__, "")
-    metrics["run.status"] = _m(status, "", note="complete, or interrupted by a signal")
-    metrics["run.stages_finished"] = _m(finished, "")
+    run_m = functools.partial(_m, seed_note="run setting")
+    metrics["run.seed"] = run_m(int(seed), "1", note="random seed of every stream")
+    metrics["run.quick"] = run_m(bool(quick), "bool")
+    metrics["run.version"] = run_m(__version__, "text")
+    metrics["run.status"] = run_m(status, "text", note="complete, or interrupted by a signal")
+    metrics["run.stages_finished"] = run_m(finished, "text")
     if signum:
-        metrics["run.stages_interrupted"] = _m(interrupted, "")
-        metrics["run.stages_not_run"] = _m(not_run, "")
+        metrics["run.stages_interrupted"] = run_m(interrupted, "text")
+        metrics["run.stages_not_run"] = run_m(not_run, "text")
+    _fill_units_and_seed_notes(metrics)
     write_metrics(out, metrics)
     intro = ("The seed's experiments run on magprobe's digital twin of the hexapole "
              "(measured-like K_I, charge bias, Langevin bead, hysteretic poles, delayed "
@@ -527,7 +596,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                  f"{', '.join(interrupted) or 'none'}; not run: {', '.join(not_run) or 'none'}."
                  f" " + intro)
     write_report(out, "magprobe — the seed's story on the digital twin", metrics,
-                 sections, intro)
+                 sections, intro, definitions=DEFINITIONS)
     write_text_atomic(Path(out) / "run.json", json.dumps(
         {"seed": seed, "quick": quick, "stages": names, "workers": workers,
          "status": status, "seconds": round(time.perf_counter() - t0, 1),
