@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import progress as _progress
 from .._validation import as_array, as_positive
 from ..schema import LOOP_FIELDS, FieldSpec, Flags, default_fields
 from .safety import (
@@ -305,6 +306,8 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     u = np.zeros(n_poles)
     zero_u = np.zeros(n_poles)
     k = 0
+    sim_progress = _progress.active()   # simulated seconds to a run-level bar, if any
+    sim_reported = 0                    # samples reported to it
     failed = None                       # (flags, reason) of a failed measure/advance
     t0 = clock()
     try:
@@ -397,6 +400,9 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
                 log.append_row(row | {"time": t, "flags": fl})
             if bar is not None and k % 256 == 0:
                 bar.update(min(256, n - bar.n))
+            if sim_progress and k % 256 == 255:
+                _progress.advance(256 * dt)
+                sim_reported += 256
             if stopped:
                 break
             try:
@@ -408,6 +414,8 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     finally:
         if bar is not None:
             bar.close()
+        if sim_progress:                # the planned duration counts, even after a stop
+            _progress.advance((n - sim_reported) * dt)
     end = k + 1 if n else 0
     if failed is not None:              # the stop row: no measurement, zero inputs
         stopped, (fl, reason) = True, failed

@@ -30,6 +30,9 @@ class RunContext:
     quick: bool = False
     actuator_path: str | None = None
     progress: bool = True
+    #: Where a worker sends ``(stage, simulated seconds so far)`` (a Manager queue or any
+    #: object with ``put``); None: no stage bars.
+    progress_queue: object = None
 
     @property
     def log_dir(self) -> str:
@@ -402,6 +405,11 @@ def _on_signal(signum, frame):
         raise StageInterrupted(signum, True)
 
 
+def _ignore_sigint():
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _worker_init():
     """Pool initializer: the parent forwards SIGTERM; a terminal's SIGINT is ignored here
     (it reaches the whole process group, and the parent decides)."""
@@ -412,10 +420,47 @@ def _worker_init():
     signal.signal(signal.SIGALRM, _on_signal)
 
 
+#: Simulated seconds each stage covers (its loops' planned durations; counted by
+#: ``run.json``'s ``stage_sim_seconds`` on a seed-0 run), ``(stage, quick) -> s``: the
+#: totals of the per-stage bars (no entry: a bar without a total or ETA).
+STAGE_SIM_SECONDS = {}
+
+#: Wall seconds between progress messages from a worker.
+_PROGRESS_EVERY = 0.5
+
+
+def _progress_sink(name, put):
+    """A :mod:`magprobe.progress` sink sending ``(name, simulated s so far)`` through
+    ``put`` at most every :data:`_PROGRESS_EVERY` s; ``sink.flush()`` sends the rest."""
+    state = {"sim": 0.0, "sent": time.perf_counter(), "put": put}
+
+    def send():
+        try:
+            state["put"]((name, state["sim"]))
+        except (OSError, EOFError):     # the parent's queue is gone: progress is optional
+            state["put"] = lambda msg: None
+
+    def sink(seconds):
+        state["sim"] += seconds
+        now = time.perf_counter()
+        if now - state["sent"] >= _PROGRESS_EVERY:
+            state["sent"] = now
+            send()
+
+    sink.flush = send
+    sink.state = state
+    return sink
+
+
 def _run_stage(name, ctx):
     if _STOP["signum"]:
         raise StageInterrupted(_STOP["signum"], False)
     _STOP["in_stage"] = True
+    from .. import progress as sim_progress
+    sink = _progress_sink(name, ctx.progress_queue.put) if ctx.progress_queue else \
+        _progress_sink(name, lambda msg: None)
+    old_sink = sim_progress.set_sink(sink)
+    sink.flush()                        # the parent opens this stage's bar
     try:
         import matplotlib
         matplotlib.use("Agg", force=True)
@@ -425,12 +470,14 @@ def _run_stage(name, ctx):
         from ..report.html import figure_to_data_uri
         section = dict(section)
         section["images"] = [(figure_to_data_uri(f), c) for f, c in section.pop("figures", [])]
-        return name, metrics, section, time.perf_counter() - t0
+        sink.flush()
+        return name, metrics, section, time.perf_counter() - t0, sink.state["sim"]
     except Exception as exc:
         if _STOP["signum"]:        # e.g. a SystemError: the raise landed in compiled code
             raise StageInterrupted(_STOP["signum"], True) from exc
         raise
     finally:
+        sim_progress.set_sink(old_sink)
         _STOP["in_stage"] = False
         if _STOP["signum"]:
             import signal
@@ -462,7 +509,63 @@ def prepare_out(out, force=False) -> Path:
     return p
 
 
-def _run_parallel(names, ctx, workers, collect):
+class StageBars:
+    """One tqdm bar per running stage, in simulated seconds (totals from
+    :data:`STAGE_SIM_SECONDS`), below the run's bar; ``eta_check`` keeps, per stage, the
+    ETA shown once the stage had run :data:`ETA_CHECK_AFTER` s and the time it then
+    really took (``run.json``: the ETA's error on that run)."""
+
+    def __init__(self, quick, enabled=True):
+        self.quick, self.enabled = bool(quick), bool(enabled)
+        self.bars, self.start, self.slots, self.eta_check = {}, {}, {}, {}
+
+    def update(self, name, sim):
+        from tqdm.auto import tqdm
+        now = time.perf_counter()
+        if name not in self.bars:
+            slot = min(set(range(1, len(self.slots) + 2)) - set(self.slots.values()))
+            self.slots[name] = slot
+            self.start[name] = now
+            self.bars[name] = tqdm(total=STAGE_SIM_SECONDS.get((name, self.quick)),
+                                   desc=f"  {name}", unit="sim s", position=slot,
+                                   leave=False, smoothing=0, mininterval=0.5,
+                                   disable=None if self.enabled else True)
+        bar = self.bars[name]
+        bar.update(sim - bar.n)
+        elapsed, total = now - self.start[name], bar.total
+        if total and sim > 0 and elapsed >= ETA_CHECK_AFTER and name not in self.eta_check:
+            self.eta_check[name] = {"at_s": round(elapsed, 1),
+                                    "eta_s": round((total - sim) * elapsed / sim, 1)}
+
+    def done(self, name):
+        if name in self.bars:
+            self.bars.pop(name).close()
+            self.slots.pop(name, None)
+            check = self.eta_check.get(name)
+            if check is not None and "actual_s" not in check:
+                actual = time.perf_counter() - self.start[name] - check["at_s"]
+                check["actual_s"] = round(actual, 1)
+                check["error"] = round(check["eta_s"] / actual - 1, 3) if actual > 0 else None
+
+    def close(self):
+        for name in list(self.bars):
+            self.bars.pop(name).close()
+
+    def drain(self, queue):
+        """Apply every message waiting in ``queue`` (a Manager queue)."""
+        import queue as _queue
+        while True:
+            try:
+                self.update(*queue.get_nowait())
+            except _queue.Empty:
+                return
+
+
+#: Seconds into a stage at which :class:`StageBars` records the ETA it shows.
+ETA_CHECK_AFTER = 60.0
+
+
+def _run_parallel(names, ctx, workers, collect, bars=None):
     """Run stages in a process pool; on a signal cancel the queue and stop the workers."""
     import signal
     from concurrent.futures import FIRST_COMPLETED, wait
@@ -474,6 +577,8 @@ def _run_parallel(names, ctx, workers, collect):
         try:
             while pending:
                 done, pending = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
+                if bars is not None and ctx.progress_queue is not None:
+                    bars.drain(ctx.progress_queue)
                 for fut in done:
                     collect(futs[fut], fut)
                 if _STOP["signum"] and not forwarded:
@@ -524,7 +629,17 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     prepare_out(out, force=force)
     ctx = RunContext(out=str(out), seed=int(seed), quick=bool(quick),
                      actuator_path=actuator_path, progress=False)
-    results, interrupted = {}, []
+    results, interrupted, sims = {}, [], {}
+    bars = StageBars(quick, enabled=progress)
+    manager = None
+    if progress and workers > 1 and len(names) > 1:
+        from multiprocessing.managers import SyncManager
+        manager = SyncManager()
+        manager.start(_ignore_sigint)       # the parent decides on a terminal's SIGINT
+        ctx.progress_queue = manager.Queue()
+    elif progress:
+        import types
+        ctx.progress_queue = types.SimpleNamespace(put=lambda msg: bars.update(*msg))
     t0 = time.perf_counter()
     main_thread = threading.current_thread() is threading.main_thread()
     old = {}
@@ -537,17 +652,21 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                   disable=None if progress else True) as bar:
             def collect(name, fut):
                 try:
-                    _, metrics, section, dt = fut.result()
+                    _, metrics, section, dt, sims[name] = fut.result()
                 except StageInterrupted as exc:
                     if len(exc.args) < 2 or exc.args[1]:
                         interrupted.append(name)
                     return
+                finally:
+                    if ctx.progress_queue is not None and manager is not None:
+                        bars.drain(ctx.progress_queue)
+                    bars.done(name)
                 results[name] = (metrics, section, dt)
                 bar.set_postfix_str(f"{name} {dt:.0f} s")
                 bar.update()
 
             if workers > 1 and len(names) > 1:
-                _run_parallel(names, ctx, workers, collect)
+                _run_parallel(names, ctx, workers, collect, bars)
             else:
                 from concurrent.futures import Future
                 for n in names:
@@ -560,6 +679,10 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                         fut.set_exception(exc)
                     collect(n, fut)
     finally:
+        bars.close()
+        if manager is not None:
+            manager.shutdown()
+        ctx.progress_queue = None
         for sig, handler in old.items():
             signal.signal(sig, handler)
     signum = _STOP["signum"]
@@ -600,7 +723,9 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     write_text_atomic(Path(out) / "run.json", json.dumps(
         {"seed": seed, "quick": quick, "stages": names, "workers": workers,
          "status": status, "seconds": round(time.perf_counter() - t0, 1),
-         "stage_seconds": {n: round(results[n][2], 1) for n in finished}}, indent=2))
+         "stage_seconds": {n: round(results[n][2], 1) for n in finished},
+         "stage_sim_seconds": {n: round(sims[n], 3) for n in finished},
+         "eta_check": bars.eta_check}, indent=2))
     if signum:
         raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics

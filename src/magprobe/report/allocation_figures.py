@@ -19,6 +19,7 @@ from ..allocation.constant import ConstantConstraints
 from ..allocation.envelope import force_envelope, infinity_norm_envelope
 from ..allocation.optimal import OptimalAllocator
 from ..allocation.wrappers import solve_along
+from .style import allocator_color
 
 
 def _color(i: int) -> str:
@@ -77,9 +78,11 @@ def fig_currents_vs_orientation(model, magnitude: float = 10e-12, n: int = 73, c
                                                           else ", dashed constant"))
         ax.legend(ncol=3, fontsize=8)
         ax2 = axes[1, col]
-        ax2.plot(ang, np.linalg.norm(uo, axis=1), label="optimal |u|")
+        ax2.plot(ang, np.linalg.norm(uo, axis=1), color=allocator_color("optimal"),
+                 label="optimal |u|")
         if uc is not None:
-            ax2.plot(ang, np.linalg.norm(uc, axis=1), "--", label="constant constraints |u|")
+            ax2.plot(ang, np.linalg.norm(uc, axis=1), "--", color=allocator_color("constant"),
+                     label="constant constraints |u|")
         ax2.set_xlabel(label)
         ax2.set_ylabel(f"|u| ({unit})")
         ax2.legend(fontsize=8)
@@ -170,11 +173,16 @@ def fig_envelopes(model, positions=((0, 0, 0), (20e-6, 0, 0), (40e-6, 0, 0)),
             if infinity:
                 curves["∞-norm optimal"] = infinity_norm_envelope(model, p, d, lim,
                                                                   starts=starts)[0]
-            for k, (name, fm) in enumerate(curves.items()):
-                ax.plot(closed, np.append(fm, fm[0]) * 1e12, color=f"C{k}", label=name)
-            ax.set_title(f"p = {np.round(p * 1e6, 1).tolist()} µm, limit {lim:g} "
-                         f"{model.input_unit}\n(pN, directions in the {plane} plane)",
+            for name, fm in curves.items():
+                ax.plot(closed, np.append(fm, fm[0]) * 1e12, color=allocator_color(name),
+                        label=name)
+            ax.set_rlabel_position(67.5)          # radial labels between the curves' lobes
+            ax.tick_params(labelsize=7)
+            ax.set_title(f"p = ({', '.join(f'{v:g}' for v in p * 1e6)}) µm, limit {lim:g} "
+                         f"{model.input_unit}\n(|F| in pN, directions in the {plane} plane)",
                          fontsize=9)
-            if i == 0 and j == 0:
-                ax.legend(fontsize=7, loc="lower left")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=9)
+    fig.suptitle("seed Fig. 2.21/3.6 on the twin's model: force envelopes under the current "
+                 "limit", fontsize=11)
     return fig
