@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from magprobe import progress
 from magprobe.control.controllers import PController, PIController, stability_limit
 from magprobe.control.loop import run_loop
 from magprobe.control.safety import (
@@ -145,3 +146,34 @@ def test_reverse_negates_inputs():
     b = run_loop(DoublePlant(p0=(1e-6, 0, 0)), PController(1e-5), ForceAllocator(),
                  np.zeros(3), duration=0.003, reverse=True)
     np.testing.assert_allclose(b.inputs[0], -a.inputs[0])
+
+
+# ------------------------------------------------ simulated-time progress (issue 13)
+
+@pytest.fixture
+def sink():
+    got = []
+    old = progress.set_sink(got.append)
+    yield got
+    progress.set_sink(old)
+
+
+def test_run_loop_reports_its_duration_in_chunks(sink):
+    run_loop(DoublePlant(), PController(2e-5), ForceAllocator(), np.zeros(3), duration=0.6)
+    assert sum(sink) == pytest.approx(0.6)
+    assert sink[:2] == pytest.approx([0.256, 0.256]) and len(sink) == 3
+
+
+def test_a_stopped_run_still_counts_its_planned_duration(sink):
+    plant = DoublePlant(push=np.array([5e-5, 0, 0]))            # runs away
+    res = run_loop(plant, PController(1e-9), ForceAllocator(), np.zeros(3), duration=1.0,
+                   safety=SafetyMonitor(max_radius=1e-6))
+    assert res.stopped and res.t.size < 1000
+    assert sum(sink) == pytest.approx(1.0)
+
+
+def test_no_sink_is_a_no_op_and_a_bad_sink_is_refused():
+    assert not progress.active()
+    progress.advance(1.0)
+    with pytest.raises(TypeError, match="sink"):
+        progress.set_sink(3)
