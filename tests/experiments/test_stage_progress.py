@@ -20,7 +20,7 @@ def test_stage_bars_record_the_eta_and_its_error(monkeypatch):
     assert bars.eta_check == {}
     clock["t"] += 30
     bars.update("fake", 40.0)                   # 60 s, 40 %: ETA 90 s
-    assert bars.eta_check["fake"] == {"at_s": 60.0, "eta_s": 90.0}
+    assert bars.eta_check["fake"] == {"at_s": 60.0, "sim_s": 40.0, "eta_s": 90.0}
     clock["t"] += 120                           # it took 120 s more: ETA 25 % short
     bars.done("fake")
     assert bars.eta_check["fake"]["actual_s"] == 120.0

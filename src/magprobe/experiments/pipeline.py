@@ -323,7 +323,11 @@ def stage_hall(ctx: RunContext):
                                  (hall_figure(comp), "Trapping error with current drive and "
                                                      "with the Hall inner loop")],
                      "text": "Remanence biases the current-driven trap; driving the Hall "
-                             "voltages removes the offset."}
+                             "voltages removes the offset. The current drive's smoothed "
+                             "error sits on a plateau between set-point changes: that "
+                             "plateau is the remanence-induced steady offset "
+                             "(<code>hall.steady_error_nm_current_drive</code>); the Hall "
+                             "loop's stays at the Brownian residue of the 1 s average."}
 
 
 def stage_estimation(ctx: RunContext):
@@ -533,9 +537,11 @@ class StageBars:
         bar = self.bars[name]
         bar.update(sim - bar.n)
         elapsed, total = now - self.start[name], bar.total
-        if total and sim > 0 and elapsed >= ETA_CHECK_AFTER and name not in self.eta_check:
-            self.eta_check[name] = {"at_s": round(elapsed, 1),
-                                    "eta_s": round((total - sim) * elapsed / sim, 1)}
+        if sim > 0 and elapsed >= ETA_CHECK_AFTER and name not in self.eta_check:
+            check = {"at_s": round(elapsed, 1), "sim_s": round(sim, 3)}
+            if total:
+                check["eta_s"] = round((total - sim) * elapsed / sim, 1)
+            self.eta_check[name] = check
 
     def done(self, name):
         if name in self.bars:
@@ -545,7 +551,8 @@ class StageBars:
             if check is not None and "actual_s" not in check:
                 actual = time.perf_counter() - self.start[name] - check["at_s"]
                 check["actual_s"] = round(actual, 1)
-                check["error"] = round(check["eta_s"] / actual - 1, 3) if actual > 0 else None
+                if "eta_s" in check and actual > 0:
+                    check["error"] = round(check["eta_s"] / actual - 1, 3)
 
     def close(self):
         for name in list(self.bars):

@@ -113,7 +113,9 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
         plant = Twin(config, seed=seeds[i])
         ctl = PController(kp[i])
         alloc = make_allocator(allocator, model)
-        name = f"trapping_{config.camera_rate:.0f}Hz_kp{i}"
+        # the file name carries K_p's value: mean over the axes, pN/µm, and the fraction
+        name = (f"trapping_{config.camera_rate:.0f}Hz_kp{np.mean(kp[i]) * 1e6:.3g}pN_um"
+                f"_f{fractions[i]:.2f}")
         attrs = config_attrs(config, experiment="trapping", kp=kp[i], fraction=fractions[i],
                              allocator=allocator)
         with maybe_log(log_dir, name, attrs, seeds[i]) as log:

@@ -159,12 +159,13 @@ def hall_figure(comparison):
     axs[0].legend(fontsize=7)
     k = np.arange(len(comparison.setpoints))
     w = 0.35
-    axs[1].bar(k - w / 2, np.linalg.norm(comparison.offset_current, axis=1) * 1e9, w,
-               color="tab:red", label="current drive")
-    axs[1].bar(k + w / 2, np.linalg.norm(comparison.offset_hall, axis=1) * 1e9, w,
-               color="tab:blue", label="Hall inner loop")
+    for dk, off, c, label in ((-w / 2, comparison.offset_current, "tab:red", "current drive"),
+                              (w / 2, comparison.offset_hall, "tab:blue", "Hall inner loop")):
+        bars = axs[1].bar(k + dk, np.linalg.norm(off, axis=1) * 1e9, w, color=c, label=label)
+        axs[1].bar_label(bars, fmt="%.3g", fontsize=7)     # small bars stay readable
     axs[1].set_xticks(k, [f"P{i + 1}" for i in k])
     axs[1].set_ylabel("|steady error| (nm)")
+    axs[1].set_xlabel("set-point (one per dwell)")
     axs[1].legend(fontsize=7)
     fig.tight_layout()
     return fig
