@@ -427,7 +427,11 @@ def _worker_init():
 #: Simulated seconds each stage covers (its loops' planned durations; counted by
 #: ``run.json``'s ``stage_sim_seconds`` on a seed-0 run), ``(stage, quick) -> s``: the
 #: totals of the per-stage bars (no entry: a bar without a total or ETA).
-STAGE_SIM_SECONDS = {}
+STAGE_SIM_SECONDS = {
+    ("trapping", True): 52.0, ("psd", True): 20.5, ("tracking", True): 116.258,
+    ("stabilization", True): 70.314, ("hall", True): 12.0, ("estimation", True): 22.5,
+    ("stability_map", True): 15.0,
+}
 
 #: Wall seconds between progress messages from a worker.
 _PROGRESS_EVERY = 0.5
