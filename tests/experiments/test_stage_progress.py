@@ -3,6 +3,7 @@ time and its error once the stage ends."""
 
 from __future__ import annotations
 
+import json
 import types
 
 import pytest
@@ -41,3 +42,22 @@ def test_progress_sink_throttles_and_flushes(monkeypatch):
     assert sent == [("s", 3.0)]
     sink.flush()
     assert sent[-1] == ("s", 7.0)
+
+
+def _sim_stage(ctx):
+    from magprobe import progress
+    for _ in range(4):
+        progress.advance(0.5)
+    return {"fake.n": {"value": 1.0, "unit": ""}}, {"title": "fake", "figures": []}
+
+
+def test_run_all_counts_simulated_seconds_through_the_worker_queue(tmp_path, monkeypatch):
+    from magprobe.experiments import pipeline
+    monkeypatch.setitem(pipeline.STAGES, "sim_a", _sim_stage)
+    monkeypatch.setitem(pipeline.STAGES, "sim_b", _sim_stage)
+    monkeypatch.setitem(pipeline.STAGE_SIM_SECONDS, ("sim_a", False), 2.0)
+    out = tmp_path / "r"
+    metrics = pipeline.run_all(out, stages=["sim_a", "sim_b"], workers=2, progress=True)
+    run = json.loads((out / "run.json").read_text(encoding="utf-8"))
+    assert run["stage_sim_seconds"] == {"sim_a": 2.0, "sim_b": 2.0}
+    assert metrics["fake.n"]["unit"] == "1" and metrics["fake.n"]["seed_note"]
