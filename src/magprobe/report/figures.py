@@ -17,7 +17,7 @@ def trapping_sweep_figure(sweeps, seed_std_nm=None):
     """Brownian std vs K_p per axis and rate (seed Fig. 3.16–3.17); unstable runs above
     :data:`CLIP_NM` are drawn at the top edge as clipped, labelled with their std."""
     sweeps = list(sweeps)
-    fig = Figure(figsize=(5.2 * len(sweeps), 3.8))
+    fig = Figure(figsize=(6.0 * len(sweeps), 4.8))
     axs = fig.subplots(1, len(sweeps), squeeze=False)
     for ax, sw in zip(axs[0], sweeps, strict=True):
         for a in range(3):
@@ -37,9 +37,9 @@ def trapping_sweep_figure(sweeps, seed_std_nm=None):
                         label=f"{AXES[a]} unstable")
                 for kx, v in zip(sw.kp[bad, a] * 1e6, y, strict=True):
                     if v > CLIP_NM:
-                        ax.annotate(f"↑ {v:.0f} nm (clipped)", (kx, CLIP_NM), fontsize=7,
-                                    color=COLORS[a], rotation=90, ha="center", va="top",
-                                    xytext=(4 * (a - 1), -4), textcoords="offset points")
+                        ax.annotate(f"{AXES[a]}: {v:.0f} nm ↑ (clipped)", (kx, CLIP_NM),
+                                    fontsize=8, color=COLORS[a], ha="right", va="top",
+                                    xytext=(-6, -4 - 12 * a), textcoords="offset points")
         if seed_std_nm and int(round(sw.rate)) in seed_std_nm:
             for a, v in enumerate(seed_std_nm[int(round(sw.rate))]):
                 ax.axhline(v, color=COLORS[a], ls="--", lw=0.8)
@@ -50,7 +50,7 @@ def trapping_sweep_figure(sweeps, seed_std_nm=None):
         ax.set_title(f"seed Fig. {fig_no} on the twin — {sw.rate:.0f} Hz, τ_D = "
                      f"{sw.delay * 1e3:.2f} ms\n(lines: Eq. 3.8; dashed: seed; dotted: "
                      "πγ/2τ_D)", fontsize=10)
-        ax.legend(fontsize=8, ncol=2)
+        ax.legend(fontsize=8, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.14))
     fig.tight_layout()
     return fig
 
