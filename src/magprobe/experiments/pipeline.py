@@ -10,6 +10,7 @@ into a self-contained ``index.html``.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import time
@@ -32,6 +33,9 @@ class RunContext:
     #: Folder holding the calibration stage's files (calibration.toml, …); None: the
     #: experiments use nominal priors.
     calibration_dir: str | None = None
+    #: Where a worker sends ``(stage, simulated seconds so far)`` (a Manager queue or any
+    #: object with ``put``); None: no stage bars.
+    progress_queue: object = None
 
     @property
     def log_dir(self) -> str:
@@ -53,16 +57,65 @@ class RunContext:
         return cfg
 
 
-def _m(value, unit, seed=None, true=None, stderr=None, note=None) -> dict:
+#: ``seed_note`` for metrics without a seed value (the report shows it in the seed column).
+NOT_IN_SEED = "not in the seed"
+TWIN_ONLY = "twin-only (needs the twin's truth)"
+
+
+def _m(value, unit, seed=None, true=None, stderr=None, note=None, seed_note=None) -> dict:
+    """A headline metric: ``value`` in ``unit`` ("1": dimensionless), the seed's value
+    where the dissertation reports one, otherwise ``seed_note`` saying why not."""
     out = {"value": value, "unit": unit}
-    for k, v in (("seed", seed), ("true", true), ("stderr", stderr), ("note", note)):
+    for k, v in (("seed", seed), ("seed_note", seed_note), ("true", true),
+                 ("stderr", stderr), ("note", note)):
         if v is not None:
             out[k] = v
     return out
 
 
+#: The seed's definition of each compared quantity and what the twin does (stated once in
+#: the report, under the table).
+DEFINITIONS = {
+    "Brownian std (trapping, stabilization)":
+        "Seed (Ch. 3, Fig. 3.16–3.17): standard deviation of the measured bead position "
+        "per camera axis (x, y, z of the camera frame) while the P controller holds it, "
+        "one 20 s window per K_p. The twin reports the same: std of its camera "
+        "measurement (noise and exposure included) in the camera frame, minimum over the "
+        "K_p sweep. The twin models Langevin motion, loop delay, camera noise; it does "
+        "not model stage drift, bead-size spread or slow thermal drift.",
+    "tracking error":
+        "Seed (Ch. 3, Fig. 3.12–3.14): 'standard deviation of the tracking error' per "
+        "axis along the 5 µm/s circles. Two twin readings are shown: "
+        "<code>error_std</code> (std about the mean error, true position) and "
+        "<code>error_rms</code> (RMS about the desired path, steady offsets included). "
+        "The seed's values are listed beside both; the twin reproduces the seed's "
+        "ordering (constant constraints worse than optimal) only for the RMS about the "
+        "path, so the seed's number probably includes the path-following offset. The twin "
+        "has the model mismatch (nominal vs measured-like K_I, charge bias) but no "
+        "hysteresis drift over the 8 min paths and no camera calibration error.",
+    "PSD fit":
+        "Seed (Eq. 3.8, Fig. 3.15): the position power spectrum of the trapped bead per "
+        "camera axis fitted with the delayed-feedback model; drag and delay as fitted. "
+        "The twin's 'true' column is its own γ and τ_D.",
+    "Hall rise time":
+        "Seed (Ch. 4): 10–90 % rise of the Hall voltage after a set-point step of the "
+        "inner loop. The twin steps all poles at once and reports each.",
+}
+
+
 def _nm(a):
     return np.round(np.asarray(a, dtype=float) * 1e9, 2).tolist()
+
+
+def _fill_units_and_seed_notes(metrics):
+    """Every metric gets a unit ("1" for a dimensionless number) and, without a seed
+    value, a ``seed_note`` (default: not in the seed) — for stages built elsewhere."""
+    for m in metrics.values():
+        if not m.get("unit"):
+            m["unit"] = "1"
+        if "seed" not in m and "seed_note" not in m:
+            m["seed_note"] = NOT_IN_SEED
+    return metrics
 
 
 # ----------------------------------------------------------------------------- stages
@@ -85,10 +138,11 @@ def model_metrics(ctx: RunContext):
         "model.absB_G_coil1_1A": _m(float(np.linalg.norm(b) * 1e4), "G", seed=109.0,
                                     note="nominal K_I, b = 0, centre"),
         "model.Fx_pN_coil1_1A": _m(float(f[0] * 1e12), "pN", seed=30.0,
-                                   note="linear M-450 bead (PHYSICS.md §5)"),
+                                   note="linear M-450 bead (docs/physics.md)"),
         "allocation.norm_A_10pN_x": _m(float(np.linalg.norm(i_x)), "A", seed=0.520,
-                                       note="optimal at the centre (PHYSICS.md §6)"),
-        "allocation.norm_A_10pN_111": _m(float(np.linalg.norm(i_d)), "A", seed=0.685),
+                                       note="optimal at the centre (docs/physics.md)"),
+        "allocation.norm_A_10pN_111": _m(float(np.linalg.norm(i_d)), "A", seed=0.685,
+                                         note="optimal at the centre, (1, 1, 1)/√3"),
     }
     return metrics, model
 
@@ -126,6 +180,7 @@ def _trapping(ctx: RunContext, rate):
                                       note="per axis (x, y, z of the camera), minimum over "
                                            "the K_p sweep, measured position"),
         f"trapping.theory_std_nm_{rate}": _m(_nm(sw.theory_min_std), "nm",
+                                             seed_note="theory on the twin's γ and τ_D",
                                              note="Eq. 3.8 optimum for the twin's γ and τ_D"),
         f"trapping.delay_ms_{rate}": _m(sw.settings["delay_s"] * 1e3, "ms",
                                         seed=2.9 if rate == 1606 else 12.0,
@@ -133,7 +188,8 @@ def _trapping(ctx: RunContext, rate):
                                         note=f"τ̂_D the controller used "
                                              f"({sw.settings['source']}); true: the twin's"),
         f"trapping.unstable_above_limit_{rate}": _m(
-            bool(not np.any(sw.stable[above])) if np.any(above) else None, "",
+            bool(not np.any(sw.stable[above])) if np.any(above) else None, "bool",
+            seed_note="seed: unstable above the limit (Fig. 3.17), no number",
             note="every K_p above the twin's true πγ/(2τ_D) on some axis went "
                  "unstable (None: none was tried)"),
     }
@@ -148,7 +204,7 @@ def stage_trapping(ctx: RunContext):
     metrics = {**m16, **m2}
     ratio = (sw2.min_std / sw16.min_std)
     theory_ratio = sw2.theory_min_std / sw16.theory_min_std
-    metrics["trapping.ratio_200_to_1606"] = _m(np.round(ratio, 3).tolist(), "",
+    metrics["trapping.ratio_200_to_1606"] = _m(np.round(ratio, 3).tolist(), "1",
                                                true=np.round(theory_ratio, 3).tolist(),
                                                seed=np.round(np.array(SEED_STD_NM[200])
                                                              / np.array(SEED_STD_NM[1606]),
@@ -182,13 +238,15 @@ def stage_psd(ctx: RunContext):
     metrics = {
         "psd.stiffness": _m(vals(fit.stiffness), "N/m", true=run.commanded_stiffness.tolist(),
                             stderr=errs(fit.stiffness),
+                            seed_note="seed fits γ and τ_D; K_p is the set gain",
                             note="true: the commanded K_p (delivered = commanded only for "
                                  "an exact model)"),
         "psd.drag": _m(vals(fit.drag), "N*s/m", true=run.twin_drag.tolist(),
                        stderr=errs(fit.drag), seed=[3.71e-8, 3.71e-8, 6.43e-8]),
         "psd.delay": _m(vals(fit.delay), "s", true=run.twin_delay, stderr=errs(fit.delay),
                         seed=2.9e-3),
-        "psd.max_relative_error": _m(float(max(np.max(np.abs(v)) for v in rel.values())), "",
+        "psd.max_relative_error": _m(float(max(np.max(np.abs(v)) for v in rel.values())),
+                                     "1", seed_note=TWIN_ONLY,
                                      note="largest |fit/reference − 1| over K_p (vs "
                                           "commanded), γ, τ_D (vs the twin's truth), axes"),
     }
@@ -209,14 +267,17 @@ def stage_tracking(ctx: RunContext):
         metrics[f"tracking.error_std_nm_{k}"] = _m(_nm(std), "nm",
                                                    seed=list(SEED_TRACKING_STD_NM[k]),
                                                    note="per axis, true position, about "
-                                                        "the mean error")
+                                                        "the mean error (see definitions)")
         metrics[f"tracking.error_rms_nm_{k}"] = _m(_nm(np.sqrt(std**2 + mean**2)), "nm",
                                                    seed=list(SEED_TRACKING_STD_NM[k]),
                                                    note="per axis, about the desired path "
                                                         "(steady offsets included)")
         metrics[f"tracking.error_mean_nm_{k}"] = _m(_nm(mean), "nm",
+                                                    seed_note=NOT_IN_SEED,
                                                     note="steady offset per axis")
         metrics[f"tracking.current_norm_A_{k}"] = _m(round(comp.current_norm[k], 4), "A",
+                                                     seed_note="seed: figure only "
+                                                               "(Fig. 3.14), no number",
                                                      note="mean |I| over the path")
     return metrics, {"title": "3-D tracking: optimal vs constant constraints (Fig. 3.12–3.14)",
                      "figures": [(tracking_figure(comp), "Path, tracking error and coil "
@@ -239,9 +300,13 @@ def stage_stabilization(ctx: RunContext):
     metrics = {}
     for k in ("optimal", "constant"):
         metrics[f"stabilization.brownian_std_nm_{k}"] = _m(
-            _nm(comp.error_std[k]), "nm", note=f"mean over {side}×{side}×{layers} points, "
+            _nm(comp.error_std[k]), "nm",
+            seed_note="seed: per-point map only (Fig. 3.8–3.9), no mean",
+            note=f"mean over {side}×{side}×{layers} points, "
                                                f"last {analysed:g} s of {dwell:g} s dwells")
-        metrics[f"stabilization.current_norm_A_{k}"] = _m(round(comp.current_norm[k], 4), "A")
+        metrics[f"stabilization.current_norm_A_{k}"] = _m(
+            round(comp.current_norm[k], 4), "A", seed_note="seed: figure only, no number",
+            note="mean |I| over the dwells")
     return metrics, {"title": "Stabilization grid (Fig. 3.8–3.9)",
                      "figures": [(stabilization_figure(comp), "Brownian std per grid point "
                                                               "and current norms")],
@@ -260,10 +325,15 @@ def stage_hall(ctx: RunContext):
     rem = float(np.max(np.abs(comp.remanent_flux)) / comp.full_scale_flux)
     metrics = {
         "hall.steady_error_nm_current_drive": _m(round(off["current"], 2), "nm",
+                                                 seed_note="seed: qualitative (Fig. 4.25)",
                                                  note="mean |offset| over the set-points "
                                                       "after magnetizing the iron"),
-        "hall.steady_error_nm_hall_loop": _m(round(off["hall"], 2), "nm"),
-        "hall.remanence_fraction_of_full_scale": _m(round(rem, 4), ""),
+        "hall.steady_error_nm_hall_loop": _m(round(off["hall"], 2), "nm",
+                                             seed_note="seed: qualitative (Fig. 4.26)",
+                                             note="the same, Hall voltages driven"),
+        "hall.remanence_fraction_of_full_scale": _m(round(rem, 4), "1", seed_note=TWIN_ONLY,
+                                                    note="largest |remanent flux| over "
+                                                         "the full-scale flux"),
         "hall.rise_time_ms": _m(np.round(step.rise_time * 1e3, 3).tolist(), "ms", seed=0.32,
                                 note="10–90 %, per pole, all set-points stepped at once"),
     }
@@ -273,7 +343,11 @@ def stage_hall(ctx: RunContext):
                                  (hall_figure(comp), "Trapping error with current drive and "
                                                      "with the Hall inner loop")],
                      "text": "Remanence biases the current-driven trap; driving the Hall "
-                             "voltages removes the offset."}
+                             "voltages removes the offset. The current drive's smoothed "
+                             "error sits on a plateau between set-point changes: that "
+                             "plateau is the remanence-induced steady offset "
+                             "(<code>hall.steady_error_nm_current_drive</code>); the Hall "
+                             "loop's stays at the Brownian residue of the 1 s average."}
 
 
 def stage_estimation(ctx: RunContext):
@@ -375,6 +449,11 @@ def _on_signal(signum, frame):
         raise StageInterrupted(signum, True)
 
 
+def _ignore_sigint():
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _worker_init():
     """Pool initializer: the parent forwards SIGTERM; a terminal's SIGINT is ignored here
     (it reaches the whole process group, and the parent decides)."""
@@ -385,10 +464,54 @@ def _worker_init():
     signal.signal(signal.SIGALRM, _on_signal)
 
 
+#: Simulated seconds each stage covers (its loops' planned durations; counted by
+#: ``run.json``'s ``stage_sim_seconds`` on a seed-0 run), ``(stage, quick) -> s``: the
+#: totals of the per-stage bars (no entry: a bar without a total or ETA).
+STAGE_SIM_SECONDS = {
+    ("trapping", True): 52.0, ("psd", True): 20.5, ("tracking", True): 116.258,
+    ("stabilization", True): 70.314, ("hall", True): 12.0, ("estimation", True): 22.5,
+    ("stability_map", True): 15.0,
+    ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
+    ("stabilization", False): 663.882, ("hall", False): 18.0, ("estimation", False): 118.0,
+    ("stability_map", False): 90.007,
+}
+
+#: Wall seconds between progress messages from a worker.
+_PROGRESS_EVERY = 0.5
+
+
+def _progress_sink(name, put):
+    """A :mod:`magprobe.progress` sink sending ``(name, simulated s so far)`` through
+    ``put`` at most every :data:`_PROGRESS_EVERY` s; ``sink.flush()`` sends the rest."""
+    state = {"sim": 0.0, "sent": time.perf_counter(), "put": put}
+
+    def send():
+        try:
+            state["put"]((name, state["sim"]))
+        except (OSError, EOFError):     # the parent's queue is gone: progress is optional
+            state["put"] = lambda msg: None
+
+    def sink(seconds):
+        state["sim"] += seconds
+        now = time.perf_counter()
+        if now - state["sent"] >= _PROGRESS_EVERY:
+            state["sent"] = now
+            send()
+
+    sink.flush = send
+    sink.state = state
+    return sink
+
+
 def _run_stage(name, ctx):
     if _STOP["signum"]:
         raise StageInterrupted(_STOP["signum"], False)
     _STOP["in_stage"] = True
+    from .. import progress as sim_progress
+    sink = _progress_sink(name, ctx.progress_queue.put) if ctx.progress_queue else \
+        _progress_sink(name, lambda msg: None)
+    old_sink = sim_progress.set_sink(sink)
+    sink.flush()                        # the parent opens this stage's bar
     try:
         import matplotlib
         matplotlib.use("Agg", force=True)
@@ -398,12 +521,14 @@ def _run_stage(name, ctx):
         from ..report.html import figure_to_data_uri
         section = dict(section)
         section["images"] = [(figure_to_data_uri(f), c) for f, c in section.pop("figures", [])]
-        return name, metrics, section, time.perf_counter() - t0
+        sink.flush()
+        return name, metrics, section, time.perf_counter() - t0, sink.state["sim"]
     except Exception as exc:
         if _STOP["signum"]:        # e.g. a SystemError: the raise landed in compiled code
             raise StageInterrupted(_STOP["signum"], True) from exc
         raise
     finally:
+        sim_progress.set_sink(old_sink)
         _STOP["in_stage"] = False
         if _STOP["signum"]:
             import signal
@@ -435,7 +560,66 @@ def prepare_out(out, force=False) -> Path:
     return p
 
 
-def _run_parallel(names, ctx, workers, collect):
+class StageBars:
+    """One tqdm bar per running stage, in simulated seconds (totals from
+    :data:`STAGE_SIM_SECONDS`), below the run's bar; ``eta_check`` keeps, per stage, the
+    ETA shown once the stage had run :data:`ETA_CHECK_AFTER` s and the time it then
+    really took (``run.json``: the ETA's error on that run)."""
+
+    def __init__(self, quick, enabled=True):
+        self.quick, self.enabled = bool(quick), bool(enabled)
+        self.bars, self.start, self.slots, self.eta_check = {}, {}, {}, {}
+
+    def update(self, name, sim):
+        from tqdm.auto import tqdm
+        now = time.perf_counter()
+        if name not in self.bars:
+            slot = min(set(range(1, len(self.slots) + 2)) - set(self.slots.values()))
+            self.slots[name] = slot
+            self.start[name] = now
+            self.bars[name] = tqdm(total=STAGE_SIM_SECONDS.get((name, self.quick)),
+                                   desc=f"  {name}", unit="sim s", position=slot,
+                                   leave=False, smoothing=0, mininterval=0.5,
+                                   disable=None if self.enabled else True)
+        bar = self.bars[name]
+        bar.update(sim - bar.n)
+        elapsed, total = now - self.start[name], bar.total
+        if sim > 0 and elapsed >= ETA_CHECK_AFTER and name not in self.eta_check:
+            check = {"at_s": round(elapsed, 1), "sim_s": round(sim, 3)}
+            if total:
+                check["eta_s"] = round((total - sim) * elapsed / sim, 1)
+            self.eta_check[name] = check
+
+    def done(self, name):
+        if name in self.bars:
+            self.bars.pop(name).close()
+            self.slots.pop(name, None)
+            check = self.eta_check.get(name)
+            if check is not None and "actual_s" not in check:
+                actual = time.perf_counter() - self.start[name] - check["at_s"]
+                check["actual_s"] = round(actual, 1)
+                if "eta_s" in check and actual > 0:
+                    check["error"] = round(check["eta_s"] / actual - 1, 3)
+
+    def close(self):
+        for name in list(self.bars):
+            self.bars.pop(name).close()
+
+    def drain(self, queue):
+        """Apply every message waiting in ``queue`` (a Manager queue)."""
+        import queue as _queue
+        while True:
+            try:
+                self.update(*queue.get_nowait())
+            except _queue.Empty:
+                return
+
+
+#: Seconds into a stage at which :class:`StageBars` records the ETA it shows.
+ETA_CHECK_AFTER = 60.0
+
+
+def _run_parallel(names, ctx, workers, collect, bars=None):
     """Run stages in a process pool; on a signal cancel the queue and stop the workers."""
     import signal
     from concurrent.futures import FIRST_COMPLETED, wait
@@ -447,6 +631,8 @@ def _run_parallel(names, ctx, workers, collect):
         try:
             while pending:
                 done, pending = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
+                if bars is not None and ctx.progress_queue is not None:
+                    bars.drain(ctx.progress_queue)
                 for fut in done:
                     collect(futs[fut], fut)
                 if _STOP["signum"] and not forwarded:
@@ -498,7 +684,17 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     ctx = RunContext(out=str(out), seed=int(seed), quick=bool(quick),
                      actuator_path=actuator_path, progress=False,
                      calibration_dir=str(out))
-    results, interrupted = {}, []
+    results, interrupted, sims = {}, [], {}
+    bars = StageBars(quick, enabled=progress)
+    manager = None
+    if progress and workers > 1 and len(names) > 1:
+        from multiprocessing.managers import SyncManager
+        manager = SyncManager()
+        manager.start(_ignore_sigint)       # the parent decides on a terminal's SIGINT
+        ctx.progress_queue = manager.Queue()
+    elif progress:
+        import types
+        ctx.progress_queue = types.SimpleNamespace(put=lambda msg: bars.update(*msg))
     t0 = time.perf_counter()
     main_thread = threading.current_thread() is threading.main_thread()
     old = {}
@@ -511,11 +707,15 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                   disable=None if progress else True) as bar:
             def collect(name, fut):
                 try:
-                    _, metrics, section, dt = fut.result()
+                    _, metrics, section, dt, sims[name] = fut.result()
                 except StageInterrupted as exc:
                     if len(exc.args) < 2 or exc.args[1]:
                         interrupted.append(name)
                     return
+                finally:
+                    if ctx.progress_queue is not None and manager is not None:
+                        bars.drain(ctx.progress_queue)
+                    bars.done(name)
                 results[name] = (metrics, section, dt)
                 bar.set_postfix_str(f"{name} {dt:.0f} s")
                 bar.update()
@@ -535,13 +735,17 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                     run_here(n)
             rest = [n for n in names if n not in FIRST]
             if workers > 1 and len(rest) > 1 and not _STOP["signum"]:
-                _run_parallel(rest, ctx, workers, collect)
+                _run_parallel(rest, ctx, workers, collect, bars)
             else:
                 for n in rest:
                     if _STOP["signum"]:
                         break
                     run_here(n)
     finally:
+        bars.close()
+        if manager is not None:
+            manager.shutdown()
+        ctx.progress_queue = None
         for sig, handler in old.items():
             signal.signal(sig, handler)
     signum = _STOP["signum"]
@@ -557,14 +761,16 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
         s["text"] = (s.get("text", "") + f" <span class=note>({dt:.0f} s)</span>")
         sections.append(s)
     status = "interrupted" if signum else "complete"
-    metrics["run.seed"] = _m(int(seed), "")
-    metrics["run.quick"] = _m(bool(quick), "")
-    metrics["run.version"] = _m(__version__, "")
-    metrics["run.status"] = _m(status, "", note="complete, or interrupted by a signal")
-    metrics["run.stages_finished"] = _m(finished, "")
+    run_m = functools.partial(_m, seed_note="run setting")
+    metrics["run.seed"] = run_m(int(seed), "1", note="random seed of every stream")
+    metrics["run.quick"] = run_m(bool(quick), "bool")
+    metrics["run.version"] = run_m(__version__, "text")
+    metrics["run.status"] = run_m(status, "text", note="complete, or interrupted by a signal")
+    metrics["run.stages_finished"] = run_m(finished, "text")
     if signum:
-        metrics["run.stages_interrupted"] = _m(interrupted, "")
-        metrics["run.stages_not_run"] = _m(not_run, "")
+        metrics["run.stages_interrupted"] = run_m(interrupted, "text")
+        metrics["run.stages_not_run"] = run_m(not_run, "text")
+    _fill_units_and_seed_notes(metrics)
     write_metrics(out, metrics)
     intro = ("The seed's experiments run on magprobe's digital twin of the hexapole "
              "(measured-like K_I, charge bias, Langevin bead, hysteretic poles, delayed "
@@ -580,11 +786,13 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                  f"{', '.join(interrupted) or 'none'}; not run: {', '.join(not_run) or 'none'}."
                  f" " + intro)
     write_report(out, "magprobe — the seed's story on the digital twin", metrics,
-                 sections, intro)
+                 sections, intro, definitions=DEFINITIONS)
     write_text_atomic(Path(out) / "run.json", json.dumps(
         {"seed": seed, "quick": quick, "stages": names, "workers": workers,
          "status": status, "seconds": round(time.perf_counter() - t0, 1),
-         "stage_seconds": {n: round(results[n][2], 1) for n in finished}}, indent=2))
+         "stage_seconds": {n: round(results[n][2], 1) for n in finished},
+         "stage_sim_seconds": {n: round(sims[n], 3) for n in finished},
+         "eta_check": bars.eta_check}, indent=2))
     if signum:
         raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics
