@@ -103,7 +103,8 @@ def test_hall_drive_anti_windup():
     ok = v0.copy()
     ok[1] += 0.3
     plant.apply(ok)
-    plant.advance_steps(150)                            # 1.5 ms
+    # 1.5 ms after the command takes effect (the preset's command latency delays it)
+    plant.advance_steps(150 + round(plant.command_latency / plant.inner_period))
     assert plant.measure().hall_voltages[1] == pytest.approx(ok[1], abs=0.01)
 
 
