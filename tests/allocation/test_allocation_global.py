@@ -78,6 +78,7 @@ MODELS = [(k, fr) for k in ("nominal", "measured", "parametric", "calibrated")
 
 
 @pytest.mark.slow
+@pytest.mark.acceptance
 @pytest.mark.parametrize("kind,frame", MODELS)
 def test_global_every_hexapole_model(kind, frame):
     model = hexapole_models()[kind](frame)
@@ -87,6 +88,7 @@ def test_global_every_hexapole_model(kind, frame):
 
 
 @pytest.mark.slow
+@pytest.mark.acceptance
 def test_global_octupole():
     model = mp.ForceModel(mp.Actuator.octupole(), mp.Bead.m450(), frame="actuation")
     n = 40_000
