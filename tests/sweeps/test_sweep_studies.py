@@ -137,7 +137,12 @@ def test_monte_carlo_spread_over_seeds(tmp_path):
     res = load_spec(spec).run(progress=False)
     err = res.outputs["stiffness_error"]
     assert err.shape == (3, 3) and np.all(np.isfinite(err))
-    assert np.all(np.abs(err) < 0.3)
+    # the PSD run traps with the nominal priors (truth-blind): the nominal model delivers
+    # 0.54-0.71 of the commanded stiffness (issue 10's delivered/commanded numbers), so
+    # the fitted K_p sits below the commanded one: -0.24 ... -0.47 measured
+    assert np.all((err < 0.0) & (err > -0.6)), err
+    assert np.all(np.abs(res.outputs["drag_error"]) < 0.1)
+    assert np.all(np.abs(res.outputs["delay_error"]) < 0.1)
     assert len({e.tobytes() for e in err}) == 3          # different seeds, different runs
     delay = np.broadcast_to(res.outputs["delay_error"].reshape(3, -1), (3, 3))
     worst = np.max(np.abs(np.stack([err, res.outputs["drag_error"], delay])), axis=0)
