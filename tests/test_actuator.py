@@ -85,9 +85,9 @@ def test_actuator_bad_input(tmp_path):
 
 def test_bead():
     b = mp.Bead.m450()
-    assert b.susceptibility == pytest.approx(1.50e-12 * 227.8 / 3)
+    assert b.susceptibility == pytest.approx(1.50e-12 * 227.8125 / 3)
     r = mp.Bead.m450_recalibrated()
-    assert (r.saturation_moment, r.langevin_a) == (1.40e-12, 244.2)
+    assert (r.saturation_moment, r.langevin_a) == (1.40e-12, 244.234)
     bb = np.array([[1e-6, 0, 0], [0, 0.026, 0], [0, 0, 0]])
     m = b.moment(bb)
     x = b.langevin_a * 1e-6          # m = α B (1 − x²/15 + …) at small x = a|B|

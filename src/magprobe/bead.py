@@ -28,7 +28,7 @@ class Bead:
 
     radius: float = 2.25e-6
     saturation_moment: float = 1.50e-12
-    langevin_a: float = 227.8
+    langevin_a: float = 227.8125
     name: str = "Dynabeads M-450 Epoxy"
 
     def __post_init__(self):
@@ -39,13 +39,20 @@ class Bead:
 
     @classmethod
     def m450(cls) -> Bead:
-        """Nominal M-450: r = 2.25 µm, m_s = 1.50e-12 A·m², a = 227.8 1/T."""
+        """Nominal M-450: r = 2.25 µm, m_s = 1.50e-12 A·m², a = 227.8125 1/T.
+
+        The slope as printed in F. Long (2016), Ch. 4.6.1.
+        """
         return cls()
 
     @classmethod
     def m450_recalibrated(cls) -> Bead:
-        """The dissertation's recalibrated M-450: m_s = 1.40e-12 A·m², a = 244.2 1/T."""
-        return cls(saturation_moment=1.40e-12, langevin_a=244.2,
+        """The dissertation's recalibrated M-450: m_s = 1.40e-12 A·m², a = 244.234 1/T.
+
+        As printed in F. Long (2016), Ch. 4.6.4 (recalculated from the calibrated
+        Langevin gain; the same section gives the Hall-sensor coefficient d_H = 5.99e-8).
+        """
+        return cls(saturation_moment=1.40e-12, langevin_a=244.234,
                    name="Dynabeads M-450 Epoxy (recalibrated)")
 
     @property
