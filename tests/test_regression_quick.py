@@ -14,6 +14,13 @@ configuration) and the twin's true Hall gains became the seed's recalibrated one
 the stored stage numbers no longer describe today's default run.  What stays pinned:
 the model/allocation keys here, and the twin's measurements byte for byte
 (``tests/twin/test_twin_golden.py``).
+
+Issue 12 (item 7) then set the nominal bead's Langevin slope to the value the
+dissertation prints, a = 227.8125 1/T instead of the rounded 227.8 the stored file was
+made with.  The linear bead's force is F = (m_s a / 3) ∇|B|²/2, so the stored model
+forces scale by exactly 227.8125/227.8 and the minimum-norm inputs (u ∝ √(F/(m_s a)))
+by √(227.8/227.8125); the comparison applies these factors (``SCALE``) and keeps the
+1e-9 tolerance.
 """
 
 import json
@@ -30,6 +37,12 @@ BEFORE = json.loads((Path(__file__).parent / "data" / "metrics_quick_seed0_befor
 RTOL = 1e-9
 #: The units that replaced an empty unit (issue 13).
 UNIT_FOR_EMPTY = ("1", "bool", "text")
+#: Langevin slope of the nominal bead when the stored file was made, and now (1/T).
+A_STORED, A_NOW = 227.8, 227.8125
+#: Exact factor by which the slope change moves a stored value (linear bead).
+SCALE = {"model.Fx_pN_coil1_1A": A_NOW / A_STORED,
+         "allocation.norm_A_10pN_x": math.sqrt(A_STORED / A_NOW),
+         "allocation.norm_A_10pN_111": math.sqrt(A_STORED / A_NOW)}
 
 
 def assert_same(key, got, want):
@@ -57,6 +70,8 @@ def compare(metrics, keys):
                     # issue 13: every metric carries a unit ("1" dimensionless, "bool")
                     assert metrics[key][part] in UNIT_FOR_EMPTY, (key, metrics[key][part])
                     continue
+                if part == "value" and key in SCALE:
+                    want = want * SCALE[key]
                 assert_same(f"{key}.{part}", metrics[key][part], want)
 
 
@@ -66,6 +81,11 @@ def test_compare_helper_detects_a_change():
     with pytest.raises(AssertionError):
         assert_same("k", True, None)
     assert_same("k", [1.0, 2.0 * (1 + 1e-12)], [1.0, 2.0])
+
+
+def test_scale_uses_the_beads_slope():
+    from magprobe.bead import Bead
+    assert Bead.m450().langevin_a == A_NOW != A_STORED
 
 
 def test_model_and_allocation_numbers_unchanged(tmp_path):

@@ -3,7 +3,12 @@
 ``python tests/twin/twin_golden_scenario.py`` (with ``src`` on the path) rewrites
 ``data/twin_golden.npz``; the stored file was made with the twin of main at commit
 b042ba2, before the twin was split into a named layout, kernels, streams and a
-wrapper.  ``test_twin_golden.py`` replays the same scenario and requires the same
+wrapper.  It was regenerated once on purpose (issue 12, item 7), when the bead's
+Langevin slopes became the values the dissertation prints (227.8 -> 227.8125 1/T
+nominal, 244.2 -> 244.234 1/T recalibrated): only the bead-dependent fields moved
+(position and true_position by <= 7.1e-5, true_force by <= 1.4e-4 of their largest
+value); t, frame_index, flags, hall_voltages, currents, emf and true_flux stayed
+byte-identical.  ``test_twin_golden.py`` replays the same scenario and requires the same
 bytes.  Only the public Twin API is used, so the scenario runs on both versions.
 """
 
