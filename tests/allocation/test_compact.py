@@ -13,7 +13,8 @@ from magprobe.allocation.compact import orientation_vectors
 
 @pytest.fixture(scope="module")
 def coarse(model):
-    return CompactAllocator.fit(model, n_theta=7, n_phi=12, n_grid=3)
+    return CompactAllocator.fit(model, n_theta=7, n_phi=12, n_grid=3, basis="quadratic",
+                                flag_tolerance=None)
 
 
 def cube_cases(n, seed, h=45e-6):
@@ -34,7 +35,8 @@ def test_node_direction_matches_c_matrices(model, coarse):
     np.testing.assert_allclose(u, 2e-6 * np.einsum("i,aij,j->a", pbar, c, pbar), rtol=1e-10)
     # at the centre it reproduces the exact solution there (LS on a grid through 0 is
     # not exact, but the Taylor form is)
-    tay = CompactAllocator.fit(model, n_theta=7, n_phi=12, method="taylor")
+    tay = CompactAllocator.fit(model, n_theta=7, n_phi=12, method="taylor", basis="quadratic",
+                               flag_tolerance=None)
     ex = OptimalAllocator(model).solve(np.zeros(3), 4e-12 * d)
     ut = tay.solve(np.zeros(3), 4e-12 * d)
     np.testing.assert_allclose(np.abs(ut), np.abs(ex), rtol=1e-9, atol=1e-12)
@@ -43,13 +45,15 @@ def test_node_direction_matches_c_matrices(model, coarse):
 def test_accuracy_improves_with_grid(model, coarse):
     """Force errors over the cube shrink with a finer orientation grid; LS beats Taylor
     in the corners (the seed's Fig. 3.3 observation).  Statistical: 3000 seeded cases."""
-    finer = CompactAllocator.fit(model, n_theta=13, n_phi=24, n_grid=4)
+    finer = CompactAllocator.fit(model, n_theta=13, n_phi=24, n_grid=4, basis="quadratic",
+                                 flag_tolerance=None)
     s1, _ = coarse.force_errors(n=3000, seed=1)
     s2, _ = finer.force_errors(n=3000, seed=1)
     assert s2["p99"] < s1["p99"] and s2["median"] < s1["median"]
     s3, _ = finer.force_errors(n=3000, seed=1, refine=2)
     assert s3["median"] < s2["median"] / 10
-    tay = CompactAllocator.fit(model, n_theta=13, n_phi=24, method="taylor")
+    tay = CompactAllocator.fit(model, n_theta=13, n_phi=24, method="taylor", basis="quadratic",
+                               flag_tolerance=None)
     st, _ = tay.force_errors(n=3000, seed=1)
     assert s2["worst"] < st["worst"]
     # √|F| scaling is exact
@@ -85,7 +89,9 @@ def test_outside_cube_and_bad_input(model, coarse):
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 @pytest.mark.parametrize("basis", ["quadratic", "quartic"])
 def test_c_export_matches_python(tmp_path, model, basis):
-    comp = CompactAllocator.fit(model, n_theta=5, n_phi=8, n_grid=4, basis=basis)
+    comp = CompactAllocator.fit(model, n_theta=5, n_phi=8, n_grid=4, basis=basis,
+                                flag_tolerance=0.3, flag_samples=2)
+    assert 0 < comp.flagged_fraction < 1
     h, c = comp.to_c(tmp_path, name="mpc")
     lib = tmp_path / "libmpc.so"
     subprocess.run(["cc", "-std=c99", "-O2", "-Wall", "-Werror", "-pedantic", "-shared", "-fPIC",
@@ -96,11 +102,14 @@ def test_c_export_matches_python(tmp_path, model, basis):
     f[1] = [0, 0, 1e-11]                      # a pole of the orientation grid
     f[2] = [-1e-11, 0, 0]                     # φ = π, the seam
     out = np.zeros((len(p), 6))
+    status = np.full(len(p), -1, dtype=np.intc)
     dp = ctypes.POINTER(ctypes.c_double)
     bad = so.mpc_solve_batch(len(p), np.ascontiguousarray(p).ctypes.data_as(dp),
-                             np.ascontiguousarray(f).ctypes.data_as(dp), out.ctypes.data_as(dp))
-    assert bad == 0
-    ref = comp.solve(p, f)
+                             np.ascontiguousarray(f).ctypes.data_as(dp), out.ctypes.data_as(dp),
+                             status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+    ref, want = comp.evaluate(np.ascontiguousarray(p), np.ascontiguousarray(f))
+    np.testing.assert_array_equal(status, want)            # the same blocks are flagged
+    assert bad == np.count_nonzero(want) and 0 < bad < len(p)
     scale = np.max(np.abs(ref), axis=1, keepdims=True)
     assert np.all(np.abs(out - ref) <= 1e-9 * np.maximum(scale, 1e-300))
     one = np.zeros(6)
@@ -121,3 +130,40 @@ def test_measurement_frame_fit(model):
         u = comp.solve(p, d)
         err = np.linalg.norm(mm.force(p, u) - d) / 1e-11
         assert err < 1e-4, (r, err)
+
+
+def test_switch_mask_hands_misses_to_the_exact_solver(tmp_path, model):
+    """The validation mask flags the blocks where the fit misses: on independent cases
+    the unflagged ones stay near the tolerance, the flagged ones are solved exactly
+    (flagged="exact", the default with a model) or keep the estimate ("accept")."""
+    comp = CompactAllocator.fit(model, n_theta=7, n_phi=12, n_grid=3, basis="quadratic",
+                                flag_tolerance=0.08, flag_samples=4)
+    plain = CompactAllocator(comp.coef, comp.half_width, basis=comp.basis, model=model)
+    assert comp.flagged == "exact" and plain.flagged_fraction == 0.0
+    assert 0.05 < comp.flagged_fraction < 0.95
+    s_all, _ = plain.force_errors(n=3000, seed=5)
+    s_mask, err = comp.force_errors(n=3000, seed=5)
+    assert s_all["worst"] > 0.08                           # the plain fit misses somewhere
+    assert s_mask["worst_unflagged"] < s_all["worst"] and s_mask["worst"] < s_all["worst"]
+    p, f = cube_cases(3000, seed=5)
+    _, status = comp.evaluate(np.ascontiguousarray(p), np.ascontiguousarray(f))
+    hand = status == 3
+    assert 0 < hand.sum() < len(p) and abs(hand.mean() - s_mask["flagged_fraction"]) < 1e-12
+    assert err[hand].max() < 1e-9                          # exact where flagged
+    np.testing.assert_allclose(comp.solve(p[hand], f[hand]),
+                               OptimalAllocator(model).solve(p[hand], f[hand]), atol=1e-12)
+    keep = CompactAllocator(comp.coef, comp.half_width, basis=comp.basis, model=model,
+                            mask=comp.mask, flagged="accept")
+    np.testing.assert_array_equal(keep.solve(p, f), plain.solve(p, f))
+    # the mask survives save/load; a table without one loads with nothing flagged
+    back = CompactAllocator.load(comp.save(tmp_path / "t.npz"), model=model)
+    np.testing.assert_array_equal(back.mask, comp.mask)
+    np.savez(tmp_path / "old.npz", coef=comp.coef, meta=np.array(
+        '{"half_width": 4.5e-05, "basis": "quadratic", "method": "ls", "limit": 3.0, '
+        '"meta": {}, "format": "magprobe-compact-1"}'))
+    assert CompactAllocator.load(tmp_path / "old.npz").flagged_fraction == 0.0
+    with pytest.raises(ValueError, match="mask"):
+        CompactAllocator(comp.coef, comp.half_width, basis="quadratic",
+                          mask=np.zeros((2, 2), dtype=np.int64))
+    with pytest.raises(TypeError, match="mask"):
+        CompactAllocator(comp.coef, comp.half_width, basis="quadratic", mask=comp.mask * 1.0)

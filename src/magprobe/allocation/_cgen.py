@@ -11,6 +11,9 @@ _HEADER = """\
  * Model: bilinear interpolation over force orientations (theta, phi) of per-input
  * polynomial coefficients in the scaled position p/h (method {method}, basis {basis},
  * grid {nt} x {np_}, cube half-width h = {h:.6g} m), scaled by sqrt(|F|).
+ * Switch regions: per orientation cell a 64-bit mask over the 4 x 4 x 4 position
+ * blocks of the cube; a flagged block (fit error above {tol} in validation) returns 3
+ * with the compact estimate in u: hand such a case to the exact solver.
  * Units: p in m, f in N (model frame: {frame}), u in {unit}.
  */
 #ifndef {guard}
@@ -23,11 +26,13 @@ extern "C" {{
 #define {upper}_N_INPUTS {nu}
 #define {upper}_HALF_WIDTH {h:.17g}
 
-/* 0: ok; 1: p outside the fitted cube (u untouched); 2: non-finite input. */
+/* 0: ok; 1: p outside the fitted cube (u untouched); 2: non-finite input;
+ * 3: a flagged switch-region block (u holds the compact estimate). */
 int {name}_solve(const double p[3], const double f[3], double u[{nu}]);
 
-/* n points, row-major p (n x 3), f (n x 3), u (n x {nu}); returns the number of failures. */
-int {name}_solve_batch(int n, const double *p, const double *f, double *u);
+/* n points, row-major p (n x 3), f (n x 3), u (n x {nu}); status (n) receives each
+ * point's code when not NULL; returns the number of points with a non-zero code. */
+int {name}_solve_batch(int n, const double *p, const double *f, double *u, int *status);
 
 #ifdef __cplusplus
 }}
@@ -45,7 +50,11 @@ _SOURCE = """\
 #define NB {nb}
 #define NU {nu}
 static const double HALF = {h:.17g};
+#define BLOCKS 4
 static const int EXPS[NB][3] = {{{exps}}};
+static const unsigned long long MASK[(NT - 1) * NP] = {{
+{masks}
+}};
 static const double COEF[(NT - 1) * NP * 4 * NU * NB] = {{
 {table}
 }};
@@ -58,7 +67,7 @@ int {name}_solve(const double p[3], const double f[3], double u[NU])
     double x, y, z, fn, sz, th, ph, ti, tj, jf, wt, wp;
     double w0, w1, w2, w3, sf;
     double xb[NB];
-    int i0, j0, a, b, q;
+    int i0, j0, a, b, q, bx, by, bz;
     for (a = 0; a < 3; ++a)
         if (!isfinite(p[a]) || !isfinite(f[a])) return 2;
     x = p[0] / HALF;
@@ -84,6 +93,12 @@ int {name}_solve(const double p[3], const double f[3], double u[NU])
     wp = tj - jf;
     j0 = ((int)jf) % NP;
     if (j0 < 0) j0 += NP;
+    bx = (int)((x + 1.0) * 0.5 * BLOCKS);
+    by = (int)((y + 1.0) * 0.5 * BLOCKS);
+    bz = (int)((z + 1.0) * 0.5 * BLOCKS);
+    if (bx > BLOCKS - 1) bx = BLOCKS - 1;
+    if (by > BLOCKS - 1) by = BLOCKS - 1;
+    if (bz > BLOCKS - 1) bz = BLOCKS - 1;
     w0 = (1.0 - wt) * (1.0 - wp);
     w1 = wt * (1.0 - wp);
     w2 = (1.0 - wt) * wp;
@@ -103,14 +118,17 @@ int {name}_solve(const double p[3], const double f[3], double u[NU])
                     + w2 * C(i0, j0, 2, a, b) + w3 * C(i0, j0, 3, a, b)) * xb[b];
         u[a] = sf * acc;
     }}
-    return 0;
+    return (int)((MASK[i0 * NP + j0] >> ((bx * BLOCKS + by) * BLOCKS + bz)) & 1ULL) * 3;
 }}
 
-int {name}_solve_batch(int n, const double *p, const double *f, double *u)
+int {name}_solve_batch(int n, const double *p, const double *f, double *u, int *status)
 {{
-    int k, bad = 0;
-    for (k = 0; k < n; ++k)
-        if ({name}_solve(p + 3 * k, f + 3 * k, u + NU * k) != 0) ++bad;
+    int k, code, bad = 0;
+    for (k = 0; k < n; ++k) {{
+        code = {name}_solve(p + 3 * k, f + 3 * k, u + NU * k);
+        if (status) status[k] = code;
+        if (code != 0) ++bad;
+    }}
     return bad;
 }}
 """
@@ -127,11 +145,15 @@ def write_c(compact, directory: Path, name: str):
     for k in range(0, len(vals), 4):
         lines.append("    " + ", ".join(f"{v:.17g}" for v in vals[k:k + 4]) + ",")
     exps = ", ".join("{%d, %d, %d}" % tuple(e) for e in compact._exps)
+    words = compact.mask.ravel().view("uint64")
+    masks = "\n".join("    " + ", ".join(f"0x{int(v):016x}ULL" for v in words[k:k + 4]) + ","
+                      for k in range(0, len(words), 4))
     fmt = dict(name=name, upper=name.upper(), guard=name.upper() + "_H", nt=nt, np_=np_, nb=nb,
                nu=compact.n_poles,
                h=compact.half_width, method=compact.method, basis=compact.basis,
                frame=compact.meta.get("frame", "?"), unit=compact.meta.get("input_unit", "A"),
-               exps=exps, table="\n".join(lines))
+               exps=exps, table="\n".join(lines), masks=masks,
+               tol=compact.meta.get("flag_tolerance", "none"))
     h_path = directory / f"{name}.h"
     c_path = directory / f"{name}.c"
     h_path.write_text(_HEADER.format(**fmt))

@@ -66,13 +66,22 @@ def basis_matrix(x, basis: str):
     return np.prod(x[..., None, :] ** ex, axis=-1)
 
 
+#: Position blocks per axis of the switch-region mask (BLOCKS³ = 64 bits per cell).
+BLOCKS = 4
+#: ``status`` codes of :meth:`CompactAllocator.evaluate` (the C export returns the same).
+OK, OUTSIDE, NONFINITE, FLAGGED = 0, 1, 2, 3
+
+
 @numba.njit(cache=True)
-def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, out):
-    """Evaluate the compact model: p (n,3) m, f (n,3) N -> out (n, n_in).  Returns the
-    count of entries outside the cube (left as NaN; the wrapper raises or falls back).
+def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, mask, out, status):
+    """Evaluate the compact model: p (n,3) m, f (n,3) N -> out (n, n_in), status (n,).
+    Returns the count of entries outside the cube (left as NaN; the wrapper raises or
+    falls back).  Status: 0 ok, 1 outside, 3 in a flagged block (out holds the estimate).
 
     coef (n_theta-1, n_phi, 4, n_in, nb): per orientation cell, the coefficients of its
-    four corners (00, 10, 01, 11 in (θ, φ)), all on one continuous branch.
+    four corners (00, 10, 01, 11 in (θ, φ)), all on one continuous branch.  mask
+    (n_theta-1, n_phi) int64: bit (bx·4 + by)·4 + bz set where the position block
+    (bx, by, bz) of the 4×4×4 split of the cube is flagged for that cell.
     """
     n = p.shape[0]
     nu = coef.shape[3]
@@ -87,9 +96,11 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, out):
         z = p[k, 2] / half
         if abs(x) > 1.0 or abs(y) > 1.0 or abs(z) > 1.0:
             outside += 1
+            status[k] = 1
             for a in range(nu):
                 out[k, a] = np.nan
             continue
+        status[k] = 0
         fn = np.sqrt(f[k, 0] * f[k, 0] + f[k, 1] * f[k, 1] + f[k, 2] * f[k, 2])
         if fn == 0.0:
             for a in range(nu):
@@ -113,6 +124,11 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, out):
         jf = np.floor(tj)
         wp = tj - jf
         j0 = int(jf) % n_phi
+        bx = min(int((x + 1.0) * 0.5 * BLOCKS), BLOCKS - 1)
+        by = min(int((y + 1.0) * 0.5 * BLOCKS), BLOCKS - 1)
+        bz = min(int((z + 1.0) * 0.5 * BLOCKS), BLOCKS - 1)
+        if (mask[i0, j0] >> ((bx * BLOCKS + by) * BLOCKS + bz)) & 1:
+            status[k] = 3
         w0 = (1.0 - wt) * (1.0 - wp)
         w1 = wt * (1.0 - wp)
         w2 = (1.0 - wt) * wp
@@ -153,10 +169,18 @@ class CompactAllocator:
         Half-width h of the fitted cube, m.
     basis : {"quadratic", "cubic", "quartic"}
     method : {"ls", "taylor"}
+    mask : ndarray (n_theta - 1, n_phi) of int64
+        Switch-region flags: bit (bx·4 + by)·4 + bz of a cell is set where the fit's
+        validation found a force error above ``meta["flag_tolerance"]`` in position
+        block (bx, by, bz) of the 4×4×4 split of the cube (zeros: nothing flagged).
+    flagged : {"exact", "accept"}
+        What :meth:`solve` does with inputs in a flagged block: hand them to the exact
+        :class:`OptimalAllocator` (needs the model; the default when one is given) or
+        keep the compact estimate.
     """
 
     def __init__(self, coef, half_width, basis="quadratic", method="ls", limit=3.0,
-                 meta=None, model=None, outside="raise"):
+                 meta=None, model=None, outside="raise", mask=None, flagged=None):
         self.coef = np.ascontiguousarray(as_array(coef, "coef"))
         self.basis = as_choice(basis, "basis", set(BASES))
         nb = len(BASES[self.basis])
@@ -173,10 +197,20 @@ class CompactAllocator:
         self.meta = dict(meta or {})
         self.outside = as_choice(outside, "outside", {"raise", "exact"})
         self.model = model
+        cells = self.coef.shape[:2]
+        self.mask = np.zeros(cells, dtype=np.int64) if mask is None else np.asarray(mask)
+        if self.mask.dtype.kind not in "iu":
+            raise TypeError(f"mask: expected an integer bit mask, got dtype {self.mask.dtype}")
+        self.mask = np.ascontiguousarray(self.mask).view(np.int64)
+        if self.mask.shape != cells:
+            raise ValueError(f"mask: expected shape {cells}, got {self.mask.shape}")
+        self.flagged = as_choice("exact" if flagged is None and model is not None
+                                 else flagged or "accept", "flagged", {"exact", "accept"})
         self._exact = None
-        if self.outside == "exact":
+        if self.outside == "exact" or self.flagged == "exact":
             if model is None:
-                raise ValueError("model: outside='exact' needs the ForceModel for the fallback")
+                raise ValueError("model: outside='exact' and flagged='exact' need the "
+                                 "ForceModel for the fallback")
             self._exact = OptimalAllocator(model)
         self._exps = np.ascontiguousarray(np.array(BASES[self.basis], dtype=np.int64))
 
@@ -200,9 +234,10 @@ class CompactAllocator:
     # ------------------------------------------------------------------ fitting
     @classmethod
     def fit(cls, model, *, half_width: float = 45e-6, n_theta: int = 37, n_phi: int = 72,
-            n_grid: int = 7, method: str = "ls", basis: str = "quadratic",
+            n_grid: int = 7, method: str = "ls", basis: str = "quartic",
             taylor_step: float = 1e-6, outside: str = "raise", allocator=None,
-            continuation_steps: int = 3):
+            continuation_steps: int = 3, flag_tolerance: float | None = 0.005,
+            flag_samples: int = 8, flag_seed: int = 0):
         """Fit the compact model to the exact minimum-norm solutions.
 
         Parameters
@@ -228,6 +263,17 @@ class CompactAllocator:
             Newton continuation steps from the centre (and from the cell's reference
             orientation) to each fitted point; where continuation fails the global
             solution is used (counted in ``meta["continuation_fallbacks"]``).
+        flag_tolerance : float or None
+            After the fit, ``flag_samples`` seeded random cases per position block
+            (4×4×4 blocks of the cube) and orientation cell, each at a random orientation
+            inside the cell, are checked against the forward model; blocks where any
+            relative force error exceeds ``flag_tolerance`` are flagged (``mask``), and
+            :meth:`solve` hands their cases to the exact solver.  These are the regions
+            where the optimum switches branch (the fitted branch folds inside the
+            cube).  Half the 1 % target by default, a margin for what the samples miss;
+            ``None`` flags nothing.
+        flag_samples, flag_seed : int
+            Cases per block and cell, and the seed of their generator.
         """
         model = check_model(model)
         h = as_positive(half_width, "half_width")
@@ -281,24 +327,41 @@ class CompactAllocator:
                 "continuation_fallbacks": int(fails),
                 "input_unit": model.input_unit, "frame": model.frame,
                 "inputs": model.inputs, "model": repr(model)}
-        return cls(coef, h, basis=basis, method=method, limit=exact.limit, meta=meta,
+        comp = cls(coef, h, basis=basis, method=method, limit=exact.limit, meta=meta,
                    model=model, outside=outside)
+        if flag_tolerance is not None:
+            tol = as_positive(flag_tolerance, "flag_tolerance")
+            comp.mask = switch_mask(comp, model, tol, as_int(flag_samples, "flag_samples",
+                                                                minimum=1),
+                                    as_int(flag_seed, "flag_seed", minimum=0))
+            comp.meta.update(flag_tolerance=tol, flag_samples=flag_samples,
+                             flag_seed=flag_seed, flagged_fraction=comp.flagged_fraction)
+        return comp
+
+    @property
+    def flagged_fraction(self) -> float:
+        """Fraction of (orientation cell, position block) pairs that are flagged."""
+        bits = np.unpackbits(self.mask.view(np.uint8))
+        return float(bits.sum() / bits.size)
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, p, F_d):
         """Raw evaluation without validation: p (n,3) m, F_d (n,3) N (C-contiguous float64)
-        -> inputs (n, n_in) and the count of points outside the cube (NaN rows)."""
+        -> inputs (n, n_in) and a status (n,) int8: ``OK`` (0), ``OUTSIDE`` (1, NaN row)
+        or ``FLAGGED`` (3, a switch-region block: the row holds the compact estimate)."""
         out = np.empty((p.shape[0], self.n_poles))
-        n_out = _eval_kernel(p, F_d, self.coef, self._exps, self.half_width,
-                             self.n_theta, self.n_phi, out)
-        return out, n_out
+        status = np.empty(p.shape[0], dtype=np.int8)
+        _eval_kernel(p, F_d, self.coef, self._exps, self.half_width, self.n_theta,
+                     self.n_phi, self.mask, out, status)
+        return out, status
 
     def solve(self, p, F_d, *, saturate: bool = False, full_output: bool = False,
               refine: int = 0):
         """Inputs (..., n) for forces F_d (..., 3) N at positions p (..., 3) m (model frame).
 
         Raises ``ValueError`` for positions outside the fitted cube unless the
-        allocator was built with ``outside="exact"``.
+        allocator was built with ``outside="exact"``.  Cases in a flagged block
+        (``mask``) are solved exactly when ``flagged="exact"``.
 
         ``refine=k`` (Python only; needs the model) runs k fixed-point corrections
         F_c ← F_c + (F_d − F(p, u(F_c))) with the forward model: the median force error
@@ -330,10 +393,15 @@ class CompactAllocator:
                                       self.limit, shape)
 
     def _solve_flat(self, pl, fl):
-        u, n_out = self.evaluate(pl, fl)
-        if n_out:
-            bad = np.any(np.abs(pl) > self.half_width, axis=1)
-            if self._exact is None:
+        u, status = self.evaluate(pl, fl)
+        if self.flagged == "exact":
+            hand = status == FLAGGED
+            if np.any(hand):
+                u[hand] = self._exact.solve(pl[hand], fl[hand])
+        bad = status == OUTSIDE
+        if np.any(bad):
+            n_out = int(np.count_nonzero(bad))
+            if self.outside == "raise":
                 worst = np.max(np.abs(pl[bad])) * 1e6
                 raise ValueError(f"p: expected positions inside the fitted cube |p_i| <= "
                                  f"{self.half_width * 1e6:.1f} µm, got {n_out} outside "
@@ -371,8 +439,12 @@ class CompactAllocator:
         f = magnitude * d / np.linalg.norm(d, axis=1, keepdims=True)
         u = self.solve(p, f, refine=refine)
         err = relative_force_error(model.force(p, u), f)
+        own = self.evaluate(np.ascontiguousarray(p), np.ascontiguousarray(f))[1] == OK
         stats = {"worst": float(err.max()), "p99": float(np.quantile(err, 0.99)),
-                 "median": float(np.median(err)), "mean": float(err.mean()), "n": n}
+                 "median": float(np.median(err)), "mean": float(err.mean()), "n": n,
+                 "flagged_fraction": float(1.0 - own.mean()),
+                 "worst_unflagged": float(err[own].max()) if own.any() else 0.0,
+                 "p99_unflagged": float(np.quantile(err[own], 0.99)) if own.any() else 0.0}
         return stats, err
 
     # ------------------------------------------------------------------ persistence
@@ -380,24 +452,28 @@ class CompactAllocator:
         """Write the table as .npz (coefficients + JSON metadata)."""
         path = Path(path)
         meta = {"half_width": self.half_width, "basis": self.basis, "method": self.method,
-                "limit": self.limit, "meta": self.meta, "format": "magprobe-compact-1"}
-        np.savez(path, coef=self.coef, meta=np.array(json.dumps(meta)))
+                "limit": self.limit, "meta": self.meta, "format": "magprobe-compact-2"}
+        np.savez(path, coef=self.coef, mask=self.mask, meta=np.array(json.dumps(meta)))
         return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
 
     @classmethod
-    def load(cls, path, model=None, outside: str = "raise") -> CompactAllocator:
-        """Read a table written by :meth:`save` (pass ``model`` for full_output or
-        ``outside="exact"``)."""
+    def load(cls, path, model=None, outside: str = "raise",
+             flagged: str | None = None) -> CompactAllocator:
+        """Read a table written by :meth:`save` (pass ``model`` for full_output,
+        ``outside="exact"`` or ``flagged="exact"``, the default with a model).  Tables
+        of format 1 (before the switch-region mask) load with nothing flagged."""
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"path: expected an existing .npz file, got {str(path)!r}")
         with np.load(path, allow_pickle=False) as z:
             coef = z["coef"]
+            mask = z["mask"] if "mask" in z.files else None
             meta = json.loads(str(z["meta"]))
-        if meta.get("format") != "magprobe-compact-1":
+        if meta.get("format") not in ("magprobe-compact-1", "magprobe-compact-2"):
             raise ValueError(f"path: not a magprobe compact table ({path})")
         return cls(coef, meta["half_width"], basis=meta["basis"], method=meta["method"],
-                   limit=meta["limit"], meta=meta["meta"], model=model, outside=outside)
+                   limit=meta["limit"], meta=meta["meta"], model=model, outside=outside,
+                   mask=mask, flagged=flagged)
 
     def to_c(self, directory, name: str = "magprobe_compact") -> tuple[Path, Path]:
         """Write ``<name>.h`` and ``<name>.c`` (C99, self-contained, needs only <math.h>).
@@ -410,6 +486,40 @@ class CompactAllocator:
         """
         from ._cgen import write_c
         return write_c(self, Path(directory), name)
+
+
+def switch_mask(comp, model, tolerance, samples, seed, chunk=200_000):
+    """Flag the (orientation cell, position block) pairs where the compact model misses.
+
+    ``samples`` seeded random cases per pair (uniform in the cell's θ, φ and in the
+    block) are evaluated with the (unmasked) table and the forward ``model``; a pair is
+    flagged where any relative force error exceeds ``tolerance``.  Returns the mask
+    (n_theta - 1, n_phi) int64 (see :class:`CompactAllocator`).
+    """
+    nt, nph = comp.n_theta, comp.n_phi
+    nblk = BLOCKS**3
+    rng = np.random.default_rng(seed)
+    cells = (nt - 1) * nph
+    total = cells * nblk * samples
+    bad = np.zeros(cells * nblk, dtype=bool)
+    free = CompactAllocator(comp.coef, comp.half_width, basis=comp.basis, method=comp.method,
+                            limit=comp.limit, flagged="accept")
+    for start in range(0, total, chunk):
+        idx = np.arange(start, min(start + chunk, total))
+        pair = idx // samples
+        cell, blk = pair // nblk, pair % nblk
+        th = -np.pi / 2 + (cell // nph + rng.uniform(size=idx.size)) * np.pi / (nt - 1)
+        ph = -np.pi + (cell % nph + rng.uniform(size=idx.size)) * 2 * np.pi / nph
+        d = orientation_vectors(th, ph)
+        b3 = np.stack([blk // BLOCKS**2, (blk // BLOCKS) % BLOCKS, blk % BLOCKS], -1)
+        x = -1.0 + (b3 + rng.uniform(size=(idx.size, 3))) * (2.0 / BLOCKS)
+        p = np.ascontiguousarray(x * comp.half_width)
+        f = np.ascontiguousarray(10e-12 * d)
+        u, _ = free.evaluate(p, f)
+        err = relative_force_error(model.force(p, u), f)
+        np.logical_or.at(bad, pair, ~(err <= tolerance))
+    bits = bad.reshape(cells, nblk).astype(np.uint64) << np.arange(nblk, dtype=np.uint64)
+    return np.bitwise_or.reduce(bits, axis=1).view(np.int64).reshape(nt - 1, nph)
 
 
 def _taylor_stencil(step):
