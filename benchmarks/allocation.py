@@ -16,6 +16,14 @@ every sample, and the "fast" tracker's counts (fallbacks, rechecks, switches) al
 trapping hold and a tracking tour, for the "fast", "warm" and "global" modes (the
 "global" mode is the baseline of ``median_speedup_vs_global``).  Latencies are wall
 clock per call from Python, on a shared machine.
+
+``compact``: the default ``CompactAllocator.fit(model)`` (also in --quick; or --table):
+raw evaluations/s of the compiled kernel and of ``solve()`` with the flagged
+switch-region cases handed to the exact solver (baseline: the exact allocator's batch
+rate, same run), and the force errors at 10 pN over the ±45 µm cube (20k cases, seed 1,
+independent of the fit's validation cases): ``worst``/``p99`` of ``solve()``,
+``worst_unflagged`` of the cases the table answers itself, ``flagged_fraction``.
+``--compact-only`` runs just this part.
 """
 
 from __future__ import annotations
@@ -52,7 +60,7 @@ int main(int argc, char **argv) {
     }
     clock_gettime(CLOCK_MONOTONIC, &t0);
     for (r = 0; r < reps; ++r) {
-        bad += mpc_solve_batch(n, p, f, u);
+        bad += mpc_solve_batch(n, p, f, u, NULL);
         acc += u[r % (MPC_N_INPUTS * n)];
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
@@ -170,14 +178,63 @@ def tracker_runs(args, rng):
     return out
 
 
+def compact_run(args, model, rng, exact_rate=None):
+    """The compact section (see the module docstring)."""
+    out = {}
+    if args.table:
+        comp = CompactAllocator.load(args.table, model=model)
+    else:
+        t0 = time.perf_counter()
+        comp = CompactAllocator.fit(model)
+        out["compact_fit_s"] = time.perf_counter() - t0
+    nn = 200_000 if args.quick else 2_000_000
+    pc = np.ascontiguousarray(rng.uniform(-40e-6, 40e-6, (nn, 3)))
+    fc = np.ascontiguousarray(rng.normal(size=(nn, 3)) * 1e-11)
+    comp.evaluate(pc[:10], fc[:10])
+    t0 = time.perf_counter()
+    comp.evaluate(pc, fc)
+    t_c = time.perf_counter() - t0
+    ns = 20_000 if args.quick else 200_000
+    t0 = time.perf_counter()
+    comp.solve(pc[:ns], fc[:ns])
+    t_s = time.perf_counter() - t0
+    stats, _ = comp.force_errors(n=20000, seed=1)
+    out["compact"] = {"table": repr(comp), "evaluations_per_s": nn / t_c,
+                      "solves_per_s_with_handoff": ns / t_s,
+                      "fit_flagged_fraction": comp.flagged_fraction,
+                      "flag_tolerance": comp.meta.get("flag_tolerance"),
+                      "force_error": stats}
+    if exact_rate:
+        out["compact"]["handoff_speedup_vs_exact_batch"] = ns / t_s / exact_rate
+    if shutil.which("cc"):
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            comp.to_c(tmp, name="mpc")
+            (tmp / "driver.c").write_text(DRIVER)
+            subprocess.run(["cc", "-std=c99", "-O2", "-o", str(tmp / "bench"),
+                            str(tmp / "driver.c"), str(tmp / "mpc.c"), "-lm"], check=True)
+            line = subprocess.run([str(tmp / "bench"), "10000", "100" if not args.quick else "10"],
+                                  check=True, capture_output=True, text=True).stdout.split()
+            out["compact_c"] = {"ns_per_evaluation": float(line[0]), "compiler": "cc -O2",
+                                "flagged_or_outside": int(line[1])}
+    return out
+
+
+def compact_targets(out):
+    return {"compact_worst_force_error<=0.01": out["compact"]["force_error"]["worst"] <= 0.01,
+            "compact_evals_per_s>=1e6": out["compact"]["evaluations_per_s"] >= 1e6}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="small run (100 cases, small table)")
+    ap.add_argument("--quick", action="store_true",
+                    help="small run (100 cases; the compact table is still the default fit)")
     ap.add_argument("--cases", type=int, default=None, help="cases (default 1000; quick 100)")
     ap.add_argument("--table", default=None, help="a saved CompactAllocator table (.npz)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--actuator", choices=("hexapole", "octupole"), default="hexapole",
                     help="actuator preset (default the seed's hexapole)")
+    ap.add_argument("--compact-only", action="store_true", help="only the compact section")
     args = ap.parse_args(argv)
     n = args.cases or (100 if args.quick else 1000)
     rng = np.random.default_rng(args.seed)
@@ -188,6 +245,11 @@ def main(argv=None):
     f = 10e-12 * d / np.linalg.norm(d, axis=1, keepdims=True)
     m = model.quadratic_form(p)
     out = {"cases": n, "seed": args.seed, "actuator": args.actuator, "n_poles": k}
+    if args.compact_only:
+        out.update(compact_run(args, model, rng))
+        out["targets"] = compact_targets(out)
+        print(json.dumps(out, indent=2))
+        return out
 
     # ---------------------------------------------------------------- exact allocator
     alloc = OptimalAllocator(model)
@@ -261,33 +323,7 @@ def main(argv=None):
     out["trackers"] = tracker_runs(args, rng)
 
     # ---------------------------------------------------------------- compact
-    if args.table:
-        comp = CompactAllocator.load(args.table, model=model)
-    else:
-        grid = (7, 12, 3) if args.quick else (19, 36, 5)
-        t0 = time.perf_counter()
-        comp = CompactAllocator.fit(model, n_theta=grid[0], n_phi=grid[1], n_grid=grid[2])
-        out["compact_fit_s"] = time.perf_counter() - t0
-    nn = 200_000 if args.quick else 2_000_000
-    pc = np.ascontiguousarray(rng.uniform(-40e-6, 40e-6, (nn, 3)))
-    fc = np.ascontiguousarray(rng.normal(size=(nn, 3)) * 1e-11)
-    comp.evaluate(pc[:10], fc[:10])
-    t0 = time.perf_counter()
-    comp.evaluate(pc, fc)
-    t_c = time.perf_counter() - t0
-    stats, _ = comp.force_errors(n=5000 if args.quick else 20000, seed=1)
-    out["compact"] = {"table": repr(comp), "evaluations_per_s": nn / t_c,
-                      "force_error": stats}
-    if shutil.which("cc"):
-        with tempfile.TemporaryDirectory() as tmp:
-            tmp = Path(tmp)
-            comp.to_c(tmp, name="mpc")
-            (tmp / "driver.c").write_text(DRIVER)
-            subprocess.run(["cc", "-std=c99", "-O2", "-o", str(tmp / "bench"),
-                            str(tmp / "driver.c"), str(tmp / "mpc.c"), "-lm"], check=True)
-            line = subprocess.run([str(tmp / "bench"), "10000", "100" if not args.quick else "10"],
-                                  check=True, capture_output=True, text=True).stdout.split()
-            out["compact_c"] = {"ns_per_evaluation": float(line[0]), "compiler": "cc -O2"}
+    out.update(compact_run(args, model, rng, exact_rate=out["exact"]["solves_per_s_batch"]))
     fast = [v for k, v in out["trackers"].items() if k.endswith("/fast")]
     out["targets"] = {
         "speedup_vs_slsqp>=1000": out["speedup_vs_slsqp_single_batch"] >= 1000,
@@ -296,8 +332,7 @@ def main(argv=None):
         "fast_tracker_global": min(r["global_rate"] for r in fast) == 1.0,
         "exact_global_rate>=0.9999": min(r["global_rate"] for r in
                                          out["global_vs_64_starts"].values()) >= 0.9999,
-        "compact_worst_force_error<=0.01": out["compact"]["force_error"]["worst"] <= 0.01,
-        "compact_evals_per_s>=1e6": out["compact"]["evaluations_per_s"] >= 1e6,
+        **compact_targets(out),
     }
     print(json.dumps(out, indent=2))
     return out
