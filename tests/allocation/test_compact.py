@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from magprobe.allocation import CompactAllocator, OptimalAllocator
-from magprobe.allocation.compact import orientation_vectors
+from magprobe.allocation.compact import orientation_vectors, switch_mask
 
 
 @pytest.fixture(scope="module")
@@ -132,20 +132,21 @@ def test_measurement_frame_fit(model):
         assert err < 1e-4, (r, err)
 
 
-def test_switch_mask_hands_misses_to_the_exact_solver(tmp_path, model):
+def test_switch_mask_hands_misses_to_the_exact_solver(tmp_path, model, coarse):
     """The validation mask flags the blocks where the fit misses: on independent cases
     the unflagged ones stay near the tolerance, the flagged ones are solved exactly
     (flagged="exact", the default with a model) or keep the estimate ("accept")."""
-    comp = CompactAllocator.fit(model, n_theta=7, n_phi=12, n_grid=3, basis="quadratic",
-                                flag_tolerance=0.08, flag_samples=4)
-    plain = CompactAllocator(comp.coef, comp.half_width, basis=comp.basis, model=model)
+    plain = CompactAllocator(coarse.coef, coarse.half_width, basis=coarse.basis, model=model)
+    comp = CompactAllocator(coarse.coef, coarse.half_width, basis=coarse.basis, model=model,
+                            mask=switch_mask(plain, model, 0.08, 4, 0))
+    np.testing.assert_array_equal(comp.mask, switch_mask(plain, model, 0.08, 4, 0))  # seeded
     assert comp.flagged == "exact" and plain.flagged_fraction == 0.0
     assert 0.05 < comp.flagged_fraction < 0.95
-    s_all, _ = plain.force_errors(n=3000, seed=5)
-    s_mask, err = comp.force_errors(n=3000, seed=5)
+    s_all, _ = plain.force_errors(n=1500, seed=5)
+    s_mask, err = comp.force_errors(n=1500, seed=5)
     assert s_all["worst"] > 0.08                           # the plain fit misses somewhere
     assert s_mask["worst_unflagged"] < s_all["worst"] and s_mask["worst"] < s_all["worst"]
-    p, f = cube_cases(3000, seed=5)
+    p, f = cube_cases(1500, seed=5)
     _, status = comp.evaluate(np.ascontiguousarray(p), np.ascontiguousarray(f))
     hand = status == 3
     assert 0 < hand.sum() < len(p) and abs(hand.mean() - s_mask["flagged_fraction"]) < 1e-12

@@ -66,7 +66,7 @@ int {name}_solve(const double p[3], const double f[3], double u[NU])
     const double pi = 3.14159265358979323846;
     double x, y, z, fn, sz, th, ph, ti, tj, jf, wt, wp;
     double w0, w1, w2, w3, sf;
-    double xb[NB];
+    double xb[NB], pw[3][5];
     int i0, j0, a, b, q, bx, by, bz;
     for (a = 0; a < 3; ++a)
         if (!isfinite(p[a]) || !isfinite(f[a])) return 2;
@@ -103,13 +103,14 @@ int {name}_solve(const double p[3], const double f[3], double u[NU])
     w1 = wt * (1.0 - wp);
     w2 = (1.0 - wt) * wp;
     w3 = wt * wp;
-    for (b = 0; b < NB; ++b) {{
-        double v = 1.0;
-        for (q = 0; q < EXPS[b][0]; ++q) v *= x;
-        for (q = 0; q < EXPS[b][1]; ++q) v *= y;
-        for (q = 0; q < EXPS[b][2]; ++q) v *= z;
-        xb[b] = v;
+    pw[0][0] = pw[1][0] = pw[2][0] = 1.0;
+    for (q = 1; q < 5; ++q) {{
+        pw[0][q] = pw[0][q - 1] * x;
+        pw[1][q] = pw[1][q - 1] * y;
+        pw[2][q] = pw[2][q - 1] * z;
     }}
+    for (b = 0; b < NB; ++b)
+        xb[b] = pw[0][EXPS[b][0]] * pw[1][EXPS[b][1]] * pw[2][EXPS[b][2]];
     sf = sqrt(fn);
     for (a = 0; a < NU; ++a) {{
         double acc = 0.0;

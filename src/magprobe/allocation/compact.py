@@ -90,6 +90,7 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, mask, out, status):
     dph = 2.0 * np.pi / n_phi
     outside = 0
     xb = np.empty(nb)
+    pw = np.ones((3, 5))                  # powers 0..4 of x, y, z
     for k in range(n):
         x = p[k, 0] / half
         y = p[k, 1] / half
@@ -133,15 +134,12 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, mask, out, status):
         w1 = wt * (1.0 - wp)
         w2 = (1.0 - wt) * wp
         w3 = wt * wp
+        for q in range(1, 5):
+            pw[0, q] = pw[0, q - 1] * x
+            pw[1, q] = pw[1, q - 1] * y
+            pw[2, q] = pw[2, q - 1] * z
         for b in range(nb):
-            v = 1.0
-            for _q in range(exps[b, 0]):
-                v *= x
-            for _q in range(exps[b, 1]):
-                v *= y
-            for _q in range(exps[b, 2]):
-                v *= z
-            xb[b] = v
+            xb[b] = pw[0, exps[b, 0]] * pw[1, exps[b, 1]] * pw[2, exps[b, 2]]
         sf = np.sqrt(fn)
         for a in range(nu):
             acc = 0.0
@@ -237,7 +235,7 @@ class CompactAllocator:
             n_grid: int = 7, method: str = "ls", basis: str = "quartic",
             taylor_step: float = 1e-6, outside: str = "raise", allocator=None,
             continuation_steps: int = 3, flag_tolerance: float | None = 0.005,
-            flag_samples: int = 8, flag_seed: int = 0):
+            flag_samples: int = 24, flag_seed: int = 0):
         """Fit the compact model to the exact minimum-norm solutions.
 
         Parameters
