@@ -191,15 +191,16 @@ def compact_run(args, model, rng, exact_rate=None):
     pc = np.ascontiguousarray(rng.uniform(-40e-6, 40e-6, (nn, 3)))
     fc = np.ascontiguousarray(rng.normal(size=(nn, 3)) * 1e-11)
     comp.evaluate(pc[:10], fc[:10])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     comp.evaluate(pc, fc)
-    t_c = time.perf_counter() - t0
+    t_c, c_c = time.perf_counter() - t0, time.process_time() - c0
     ns = 20_000 if args.quick else 200_000
     t0 = time.perf_counter()
     comp.solve(pc[:ns], fc[:ns])
     t_s = time.perf_counter() - t0
     stats, _ = comp.force_errors(n=20000, seed=1)
     out["compact"] = {"table": repr(comp), "evaluations_per_s": nn / t_c,
+                      "evaluations_per_cpu_s": nn / c_c,
                       "solves_per_s_with_handoff": ns / t_s,
                       "fit_flagged_fraction": comp.flagged_fraction,
                       "flag_tolerance": comp.meta.get("flag_tolerance"),
