@@ -52,20 +52,23 @@ int main(int argc, char **argv) {
     int n = atoi(argv[1]), reps = atoi(argv[2]), k, r, bad = 0;
     double *p = malloc(sizeof(double) * 3 * n), *f = malloc(sizeof(double) * 3 * n);
     double *u = malloc(sizeof(double) * MPC_N_INPUTS * n), acc = 0.0;
-    struct timespec t0, t1;
+    struct timespec t0, t1, c0, c1;
     srand(1);
     for (k = 0; k < 3 * n; ++k) {
         p[k] = 40e-6 * (2.0 * rand() / RAND_MAX - 1.0);
         f[k] = 1e-11 * (2.0 * rand() / RAND_MAX - 1.0);
     }
     clock_gettime(CLOCK_MONOTONIC, &t0);
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
     for (r = 0; r < reps; ++r) {
         bad += mpc_solve_batch(n, p, f, u, NULL);
         acc += u[r % (MPC_N_INPUTS * n)];
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
-    printf("%.6f %d %g\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec))
-           / ((double)n * reps), bad, acc);
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
+    printf("%.6f %d %g %.6f\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec))
+           / ((double)n * reps), bad, acc,
+           ((c1.tv_sec - c0.tv_sec) * 1e9 + (c1.tv_nsec - c0.tv_nsec)) / ((double)n * reps));
     return 0;
 }
 """
@@ -216,14 +219,16 @@ def compact_run(args, model, rng, exact_rate=None):
                             str(tmp / "driver.c"), str(tmp / "mpc.c"), "-lm"], check=True)
             line = subprocess.run([str(tmp / "bench"), "10000", "100" if not args.quick else "10"],
                                   check=True, capture_output=True, text=True).stdout.split()
-            out["compact_c"] = {"ns_per_evaluation": float(line[0]), "compiler": "cc -O2",
+            out["compact_c"] = {"ns_per_evaluation": float(line[0]),
+                                "cpu_ns_per_evaluation": float(line[3]), "compiler": "cc -O2",
                                 "flagged_or_outside": int(line[1])}
     return out
 
 
 def compact_targets(out):
     return {"compact_worst_force_error<=0.01": out["compact"]["force_error"]["worst"] <= 0.01,
-            "compact_evals_per_s>=1e6": out["compact"]["evaluations_per_s"] >= 1e6}
+            "compact_evals_per_s>=1e6": out["compact"]["evaluations_per_s"] >= 1e6,
+            "compact_evals_per_cpu_s>=1e6": out["compact"]["evaluations_per_cpu_s"] >= 1e6}
 
 
 def main(argv=None):
