@@ -16,11 +16,21 @@ the fitted cube raise ``ValueError`` (``outside="raise"``, default) or are solve
 the exact :class:`OptimalAllocator` (``outside="exact"``).  The same evaluation is
 written as a self-contained C99 file by :meth:`CompactAllocator.to_c`.
 
-Accuracy (nominal hexapole, 10 pN, 90 µm cube): the LS form keeps the 99th-percentile
-force error near 1–2 % on a 5° orientation grid and under 1 % on a 2.5° grid with a
-cubic or quartic basis; the worst cases (a few %) sit at orientations where the
-global optimum switches branch, where the continued branch folds inside the cube.
-The Taylor form is accurate near the centre (error ∝ r³) and diverges in the corners.
+Switch regions: where the global optimum switches branch inside the cube (the
+fitted branch folds, e.g. near the symmetric orientations θ ∈ {0, ±45°},
+φ ∈ {k·45°} of the hexapole) no smooth fit is accurate.  :meth:`CompactAllocator.fit`
+therefore checks the table against the forward model at seeded random cases (24 per
+position block of a 4×4×4 split of the cube and per orientation cell) and flags the
+blocks whose worst relative force error exceeds ``flag_tolerance`` (0.5 %) in
+``mask``; :meth:`~CompactAllocator.solve` hands those cases to the exact solver and the
+C export returns 3 for them (the caller's exact solver or tracker takes over).
+
+Accuracy of the default ``fit(model)`` (nominal hexapole, quartic basis, 37×72
+orientations, 10 pN, ±45 µm cube, 20k cases independent of the validation cases):
+worst relative force error 0.67 %, p99 0.39 %, median 0.14 %, with 14.8 % of the
+cases flagged (11.1 % of the blocks).  Without the mask the same table's worst case
+is 9.2 % (the quadratic basis: 8.8 %, p99 1.8 %).  The Taylor form is accurate near
+the centre (error ∝ r³) and diverges in the corners.
 """
 
 from __future__ import annotations
