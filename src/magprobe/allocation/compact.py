@@ -422,7 +422,7 @@ class CompactAllocator:
         force, P̄ = [x, y, z, 1] in m: shape (n_theta-1, n_phi, 4, n, 4, 4) (quadratic basis
         only; per cell and corner)."""
         if self.basis != "quadratic":
-            raise ValueError("basis: c_matrices needs the quadratic basis, got 'cubic'")
+            raise ValueError(f"basis: c_matrices needs the quadratic basis, got {self.basis!r}")
         h = self.half_width
         c = self.coef
         out = np.zeros(c.shape[:4] + (4, 4))
