@@ -182,7 +182,7 @@ def test_quadrupole_cannot_push_along_z():
 @pytest.mark.slow
 def test_octupole_compact_and_c_export(tmp_path):
     m = model_of("octupole")
-    comp = CompactAllocator.fit(m, n_theta=5, n_phi=8, n_grid=4)
+    comp = CompactAllocator.fit(m, n_theta=5, n_phi=8, n_grid=4, flag_tolerance=None)
     assert comp.coef.shape[3] == 8 and comp.n_poles == 8
     p, f = planar_cases(500, seed=9, h=40e-6)
     u = comp.solve(p, f)
@@ -201,7 +201,8 @@ def test_octupole_compact_and_c_export(tmp_path):
     out = np.zeros((len(p), 8))
     dp = ctypes.POINTER(ctypes.c_double)
     bad = so.oct_solve_batch(len(p), np.ascontiguousarray(p).ctypes.data_as(dp),
-                             np.ascontiguousarray(f).ctypes.data_as(dp), out.ctypes.data_as(dp))
+                             np.ascontiguousarray(f).ctypes.data_as(dp), out.ctypes.data_as(dp),
+                             None)
     assert bad == 0
     scale = np.max(np.abs(u), axis=1, keepdims=True)
     assert np.all(np.abs(out - u) <= 1e-9 * scale)

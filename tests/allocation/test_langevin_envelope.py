@@ -70,7 +70,8 @@ def test_figures(model):
         fig_force_error_vs_radius,
     )
     f1 = fig_currents_vs_orientation(model, n=9)
-    comp = CompactAllocator.fit(model, n_theta=5, n_phi=8, n_grid=3)
+    comp = CompactAllocator.fit(model, n_theta=5, n_phi=8, n_grid=3, basis="quadratic",
+                                flag_tolerance=None)
     f2 = fig_force_error_vs_radius({"LS": comp}, model, n=500, bins=4)
     f3 = fig_envelopes(model, positions=[np.zeros(3)], limits=[3.0], n_directions=8, starts=1)
     for f in (f1, f2, f3):
