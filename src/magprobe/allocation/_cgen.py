@@ -66,8 +66,8 @@ int {name}_solve(const double p[3], const double f[3], double u[NU])
     const double pi = 3.14159265358979323846;
     double x, y, z, fn, sz, th, ph, ti, tj, jf, wt, wp;
     double w0, w1, w2, w3, sf;
-    double xb[NB], pw[3][5];
-    int i0, j0, a, b, q, bx, by, bz;
+    double xb[NB], pw[3][5], wb[4][NB];
+    int i0, j0, a, b, c, q, bx, by, bz;
     for (a = 0; a < 3; ++a)
         if (!isfinite(p[a]) || !isfinite(f[a])) return 2;
     x = p[0] / HALF;
@@ -112,12 +112,18 @@ int {name}_solve(const double p[3], const double f[3], double u[NU])
     for (b = 0; b < NB; ++b)
         xb[b] = pw[0][EXPS[b][0]] * pw[1][EXPS[b][1]] * pw[2][EXPS[b][2]];
     sf = sqrt(fn);
+    for (b = 0; b < NB; ++b) {{
+        wb[0][b] = sf * w0 * xb[b];
+        wb[1][b] = sf * w1 * xb[b];
+        wb[2][b] = sf * w2 * xb[b];
+        wb[3][b] = sf * w3 * xb[b];
+    }}
     for (a = 0; a < NU; ++a) {{
         double acc = 0.0;
-        for (b = 0; b < NB; ++b)
-            acc += (w0 * C(i0, j0, 0, a, b) + w1 * C(i0, j0, 1, a, b)
-                    + w2 * C(i0, j0, 2, a, b) + w3 * C(i0, j0, 3, a, b)) * xb[b];
-        u[a] = sf * acc;
+        for (c = 0; c < 4; ++c)
+            for (b = 0; b < NB; ++b)
+                acc += C(i0, j0, c, a, b) * wb[c][b];
+        u[a] = acc;
     }}
     return (int)((MASK[i0 * NP + j0] >> ((bx * BLOCKS + by) * BLOCKS + bz)) & 1ULL) * 3;
 }}

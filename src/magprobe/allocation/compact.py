@@ -101,6 +101,7 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, mask, out, status):
     outside = 0
     xb = np.empty(nb)
     pw = np.ones((3, 5))                  # powers 0..4 of x, y, z
+    wb = np.empty((4, nb))
     for k in range(n):
         x = p[k, 0] / half
         y = p[k, 1] / half
@@ -151,12 +152,18 @@ def _eval_kernel(p, f, coef, exps, half, n_theta, n_phi, mask, out, status):
         for b in range(nb):
             xb[b] = pw[0, exps[b, 0]] * pw[1, exps[b, 1]] * pw[2, exps[b, 2]]
         sf = np.sqrt(fn)
+        for b in range(nb):                 # corner weights × √|F| folded into the basis
+            wb[0, b] = sf * w0 * xb[b]
+            wb[1, b] = sf * w1 * xb[b]
+            wb[2, b] = sf * w2 * xb[b]
+            wb[3, b] = sf * w3 * xb[b]
+        cell = coef[i0, j0]
         for a in range(nu):
             acc = 0.0
-            for b in range(nb):
-                acc += (w0 * coef[i0, j0, 0, a, b] + w1 * coef[i0, j0, 1, a, b]
-                        + w2 * coef[i0, j0, 2, a, b] + w3 * coef[i0, j0, 3, a, b]) * xb[b]
-            out[k, a] = sf * acc
+            for c in range(4):
+                for b in range(nb):
+                    acc += cell[c, a, b] * wb[c, b]
+            out[k, a] = acc
     return outside
 
 
