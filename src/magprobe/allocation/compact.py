@@ -269,7 +269,9 @@ class CompactAllocator:
             Eq. 3.6 (least squares over the cube) or Eq. 3.5 (Taylor at the centre,
             by central differences of the exact solution with ``taylor_step`` m).
         basis : {"quadratic", "cubic", "quartic"}
-            P̄ᵀCP̄ (10 terms), the full cubic (20) or quartic (35) polynomial.
+            P̄ᵀCP̄ (10 terms, the seed's Eq. 3.5–3.6 form), the full cubic (20) or quartic
+            (35, the default: at the default grid, before the mask, median force error
+            0.17 % against the quadratic's 0.27 %) polynomial.
         outside : {"raise", "exact"}
             What :meth:`solve` does outside the cube.
         allocator : OptimalAllocator, optional
