@@ -168,3 +168,17 @@ def test_switch_mask_hands_misses_to_the_exact_solver(tmp_path, model, coarse):
                           mask=np.zeros((2, 2), dtype=np.int64))
     with pytest.raises(TypeError, match="mask"):
         CompactAllocator(comp.coef, comp.half_width, basis="quadratic", mask=comp.mask * 1.0)
+
+
+@pytest.mark.slow
+def test_default_fit_worst_case_within_one_percent(model):
+    """Issue 12 item 6: the default fit (quartic, 37x72, switch-region mask) keeps every
+    one of 20k cases at 10 pN in the ±45 µm cube within 1 % force error (cases drawn
+    independently of the fit's validation cases); about 15 % go to the exact solver
+    (measured 14.8 %, worst 0.67 %)."""
+    comp = CompactAllocator.fit(model)
+    assert comp.basis == "quartic" and comp.meta["flag_tolerance"] == 0.005
+    stats, _ = comp.force_errors(n=20000, seed=1)
+    assert stats["worst"] <= 0.01, stats
+    assert stats["worst_unflagged"] == stats["worst"]      # flagged cases are exact
+    assert 0.0 < stats["flagged_fraction"] < 0.25, stats
