@@ -38,11 +38,13 @@ def _truth(name):
         act = mp.Actuator.hexapole(flux_matrix=k)
         return mp.ForceModel(act, bead, frame="measurement", gain=[1.3, 0.8, 1.1]), 1.0, \
             {"gain_x": 1.3, "gain_y": 0.8, "gain_z": 1.1, "c": 1.2}
-    if name == "current-parametric":
+    if name.startswith("current-parametric"):
+        # "current-parametric": δ at the gauge δ ≡ 0 (exact model); "…-offgauge": δ = 0.02
+        delta = 0.02 if name.endswith("offgauge") else 0.0
         kk = [0.6, 0.93, 0.63, 0.9, 0.9, 0.61]
-        act = mp.Actuator.hexapole(flux_matrix=parametric_flux_matrix(kk, 0.15, 0.07, 0.02),
+        act = mp.Actuator.hexapole(flux_matrix=parametric_flux_matrix(kk, 0.15, 0.07, delta),
                                    bias=DEFAULT_TRUE_BIAS)
-        exp = {f"k[{i}]": v for i, v in enumerate(kk)} | {"m": 0.15, "s": 0.07, "delta": 0.02}
+        exp = {f"k[{i}]": v for i, v in enumerate(kk)} | {"m": 0.15, "s": 0.07}
         exp |= BIAS
         return mp.ForceModel(act, bead, frame="measurement"), 1.0, exp
     act = mp.Actuator.hexapole(hall_gains=HALL_TRUE, bias=DEFAULT_TRUE_BIAS)
@@ -68,9 +70,9 @@ def _recording(name, seconds=10.0, seed=1):
 
 @pytest.mark.parametrize("name", mp.calibration.VARIANTS)
 def test_exact_recovery_on_noise_free_synthetic_data(name):
-    # current-parametric is ill-conditioned along K + c·11ᵀ (equal extra flux in every
-    # pole moves the force only at O(|p|/ρ)³): it needs the longer excursion
-    rec, exp, _ = _recording(name, seconds=12.0 if name == "current-parametric" else 10.0)
+    # current-parametric: with the gauge δ = δ₀ fixed the fit is identifiable (before the
+    # gauge, K + c·11ᵀ left it ill-conditioned)
+    rec, exp, _ = _recording(name)
     fit = mp.fit_force_model(rec, name, drag=DRAG)
     assert fit.success
     assert set(fit.params) == set(exp)
@@ -79,6 +81,28 @@ def test_exact_recovery_on_noise_free_synthetic_data(name):
         assert abs(float(fit.params[k].value) - v) <= tol, (k, fit.params[k], v)
     # noise-free data with the true model structure: the residual is numerical only
     assert fit.error_per_point < 1e-4 * np.sqrt(np.mean(fit.measured**2))
+
+
+def test_parametric_gauge_recovers_the_gauge_invariant_combinations():
+    """Truth δ = 0.02 ≠ 0 (the gauge): the fit returns the same K_I moved along K + c·11ᵀ with
+    c = δ (k_i + c, m − c, s − c), within the common mode's weak O(|p|²/ρ²)
+    signature; stated tolerances 2e-3 on the K_I parameters (absolute, against
+    values 0.07–0.93) and 0.2 µm on the bias; the force fit stays within 1e-3 of the rms
+    force.  The condition number is what the gauge buys (the un-gauged 9-parameter fit
+    was singular along the common mode)."""
+    rec, exp, _ = _recording("current-parametric-offgauge")
+    fit = mp.fit_force_model(rec, "current-parametric", drag=DRAG)
+    assert fit.success
+    c = 0.02
+    assert set(fit.params) == set(exp)
+    for k, v in exp.items():
+        if k.startswith("b["):
+            assert abs(float(fit.params[k].value) - v) <= 0.2e-6, (k, fit.params[k], v)
+        else:
+            shift = c if k.startswith("k[") else -c
+            assert abs(float(fit.params[k].value) - (v + shift)) <= 2e-3, (k, fit.params[k])
+    assert fit.error_per_point < 1e-3 * np.sqrt(np.mean(fit.measured**2))
+    print("condition", fit.condition)
 
 
 def test_nominal_model_on_measured_truth_leaves_an_error():

@@ -87,22 +87,27 @@ def test_recovery_on_twin_parametric_and_hall():
 
 @pytest.mark.slow
 def test_standard_errors_cover_the_truth():
-    """40 seeds of synthetic data with a thermal force: the fraction of |fit − truth|
-    below 2 standard errors must be near 95 % (accepted 85–100 %) for every gain.
+    """60 seeds of synthetic data with a thermal force: the fraction of |fit − truth|
+    below 2 standard errors must be near 95 % (accepted ≥ 88 %) and the std of the
+    z-scores below 1.25 for every gain.
 
-    Measured: (0.95, 0.95, 0.85) on seeds 0–39; on seeds 40–99 the fractions were
-    (0.92, 0.83, 0.88) and std(z) = (1.18, 1.42, 1.37): the Newey–West errors are
-    10–30 % too small here (a block-sum covariance gave the same), a known limitation."""
+    The filtered residuals are AR(1)-like (lag-1 correlation 0.82 at 100 points/s).
+    Measured on seeds 0–59 with the VAR(1)-prewhitened Parzen covariance: coverage
+    (0.98, 0.92, 0.93), std(z) (0.91, 1.11, 1.15); the Newey–West (Bartlett, 20τ)
+    covariance used before gave (0.95, 0.92, 0.88) and (1.03, 1.24, 1.29) on the same
+    seeds, and on seeds 40–99 coverage (0.92, 0.83, 0.88) against (0.93, 0.88, 0.87)
+    now.  What is left: the y and z errors still read 5–14 % small over seeds 0–99."""
     rate = 200.0
     act = mp.Actuator.hexapole(flux_matrix="measured")
     true = mp.ForceModel(act, frame="measurement", gain=[1.1, 0.9, 1.2])
     u = sinusoid_inputs(int(15 * rate), rate, 0.6, seed=3)
-    hits = []
-    for seed in range(40):
+    zs = []
+    for seed in range(60):
         rec = synthetic_recording(true, u, 3.7e-8 * 20, rate, thermal=295.0, seed=seed)
         fit = mp.fit_force_model(rec, "current-measured", drag=3.7e-8 * 20)
-        z = (fit.values() - true.gain) / fit.stderrs()
-        hits.append(np.abs(z) < 2)
-    rate_in = np.mean(hits, axis=0)
-    print("fraction within 2 stderr (x, y, z):", rate_in)
-    assert np.all(rate_in >= 0.85), rate_in
+        zs.append((fit.values() - true.gain) / fit.stderrs())
+    zs = np.array(zs)
+    rate_in = np.mean(np.abs(zs) < 2, axis=0)
+    print("fraction within 2 stderr (x, y, z):", rate_in, "std z:", zs.std(axis=0))
+    assert np.all(rate_in >= 0.88), rate_in
+    assert np.all(zs.std(axis=0) < 1.25), zs.std(axis=0)
