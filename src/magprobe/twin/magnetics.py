@@ -155,6 +155,14 @@ class HysteresisParams:
     stack_depth : int, default 128
         Maximum number of reversal points kept per pole (≥ 2·24 + 8 = 56; the
         demagnetised start state uses 49).
+    degauss_residual : float, default 0.0
+        Incomplete degauss, in [0, 1]: the degauss ends with one half-sine pulse of
+        this fraction of its amplitude in the degauss pattern, leaving the remanence
+        of that excursion (measured with the defaults: 1 leaves 3.6–4.2 % of full
+        scale in every pole, 0.33 leaves 1.6–2.9 %; 0: the ideal degauss, < 0.1 %).
+        Long 2016 §4.5.2 (Fig. 4.25: the flux does not start from zero "due to
+        remnant magnetization")
+        and §4.4.1 (Fig. 4.5: most current→Hall curves biased during trapping).
 
     Notes
     -----
@@ -172,6 +180,7 @@ class HysteresisParams:
     distribution: str = "logistic"
     eddy_time_constant: float = 30e-6
     stack_depth: int = 128
+    degauss_residual: float = 0.0
 
     def __post_init__(self):
         for name in _PER_POLE:
@@ -198,6 +207,10 @@ class HysteresisParams:
                                        allow_zero=True))
         depth = as_int(self.stack_depth, "stack_depth", minimum=2 * _DEMAG_STEPS + 8)
         object.__setattr__(self, "stack_depth", depth)
+        res = as_positive(self.degauss_residual, "degauss_residual", allow_zero=True)
+        if res > 1.0:
+            raise ValueError(f"degauss_residual: expected a value in [0, 1], got {res}")
+        object.__setattr__(self, "degauss_residual", res)
 
     def per_pole(self, name: str, n_poles: int = 6) -> np.ndarray:
         """The (n_poles,) array of a per-pole field (``weight``, ``coercive_field``,
@@ -622,13 +635,15 @@ class PoleMagnetics:
         return out
 
     def degauss(self, amplitude=None, cycles=40, frequency=100.0, rate=100e3, **kwargs):
-        """Apply :func:`degauss_waveform` (amplitude default: the current limit).
+        """Apply :func:`degauss_waveform` (amplitude default: the current limit; the
+        ``residual`` default: ``params.degauss_residual``).
 
         Returns the flux history (steps, n), Wb.
         """
         if amplitude is None:
             amplitude = self.actuator.current_limit
         kwargs.setdefault("pattern", degauss_pattern(self.n_poles))
+        kwargs.setdefault("residual", self.params.degauss_residual)
         cur = degauss_waveform(amplitude, cycles, frequency, rate, **kwargs)
         return self.simulate(cur, 1.0 / rate)
 
@@ -645,7 +660,7 @@ def degauss_pattern(n_poles: int) -> np.ndarray:
 
 
 def degauss_waveform(amplitude, cycles=40, frequency=100.0, rate=100e3, decay="linear",
-                     pattern=DEGAUSS_PATTERN, ratio=0.85) -> np.ndarray:
+                     pattern=DEGAUSS_PATTERN, ratio=0.85, residual=0.0) -> np.ndarray:
     """Decaying alternating coil currents that end at zero (a degauss procedure).
 
     Parameters
@@ -666,6 +681,10 @@ def degauss_waveform(amplitude, cycles=40, frequency=100.0, rate=100e3, decay="l
         the hexapole; see :func:`degauss_pattern` for other pole counts).
     ratio : float
         Amplitude ratio per cycle for ``decay="exponential"`` (0 < ratio < 1).
+    residual : float
+        Incomplete degauss, in [0, 1]: a final half-sine pulse of ``residual`` ·
+        ``amplitude`` lasting one period (0: none; see
+        :attr:`HysteresisParams.degauss_residual`).
 
     Returns
     -------
@@ -697,6 +716,14 @@ def degauss_waveform(amplitude, cycles=40, frequency=100.0, rate=100e3, decay="l
         env = (ratio ** (s * cycles) - floor) / (1.0 - floor)
     wave = amplitude * env * np.sin(2.0 * np.pi * frequency * t)
     wave[-1] = 0.0
+    residual = as_positive(residual, "residual", allow_zero=True)
+    if residual > 1.0:
+        raise ValueError(f"residual: expected a value in [0, 1], got {residual}")
+    if residual > 0:
+        m = int(round(rate / frequency)) + 1
+        pulse = residual * amplitude * np.sin(np.pi * np.arange(m) / (m - 1))
+        pulse[-1] = 0.0
+        wave = np.concatenate([wave, pulse[1:]])
     return wave[:, None] * pattern[None, :]
 
 

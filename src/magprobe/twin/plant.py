@@ -631,15 +631,17 @@ class Twin:
         """Decaying alternating currents through the amplifiers, then zero set-points.
 
         Uses :func:`magnetics.degauss_waveform` (amplitude: the amplifier limit; pattern:
-        alternating signs over the poles; keyword arguments are passed on) sampled at the
-        inner rate; the bead is held in place while the poles are cycled.  In fast mode
+        alternating signs over the poles; residual pulse: the hysteresis parameters'
+        ``degauss_residual``; keyword arguments are passed on) sampled at the inner
+        rate; the bead is held in place while the poles are cycled.  In fast mode
         (no hysteresis) this only zeroes the currents.  Ends in current drive.
         """
         self.zero_currents()
         if self._par.fast:
             return
         kw = dict(amplitude=self._cfg.amplifier_limit, rate=self._cfg.inner_rate,
-                  pattern=degauss_pattern(self._n))
+                  pattern=degauss_pattern(self._n),
+                  residual=self._magnetics.params.degauss_residual)
         kw.update(kwargs)
         wave = degauss_waveform(**kw)
         # pad to whole frames so the camera grid stays aligned
