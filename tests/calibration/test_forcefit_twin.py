@@ -51,12 +51,13 @@ def test_recovery_on_twin_scaled_measured_matrix():
 def test_recovery_on_twin_parametric_and_hall():
     """Twin truth: parametric K_I, the twin's charge bias, Hall gains off nominal.
 
-    current-parametric: K_I + c·11ᵀ (the same extra flux in every pole) changes the force
-    only at O(|p|³/ρ³) near the centre, so motion within 50 µm barely constrains that
-    direction and, with thermal noise, the fitted K_I drifts along it (measured: all
-    entries ≈ +0.9).  What must hold: the fitted model explains the data as well as the
-    twin's true model (error per point within 5 % of the truth's).  hall recovers the d_H
-    ratios (2 %) and the transverse bias within 4 standard errors."""
+    current-parametric fixes the gauge δ ≡ 0 (K_I + c·11ᵀ, the same extra flux in every
+    pole, changes the force only at O(|p|²/ρ²) near the centre; before the gauge the
+    fitted K_I drifted along it, all entries ≈ +0.9), so it must find the gauge-invariant
+    (k_i + δ, m − δ, s − δ) and explain the data as well as the twin's true model (error
+    per point within 5 % of the truth's), stated tolerances 0.01 on the K_I parameters and
+    2.5 µm on each transverse bias component, both within 4 standard errors.  hall
+    recovers the d_H ratios (2 %) and the transverse bias within 4 standard errors."""
     kk = np.array([0.6, 0.93, 0.63, 0.9, 0.9, 0.61])
     k_true = parametric_flux_matrix(kk, 0.15, 0.07, 0.02)
     act = mp.Actuator.hexapole(flux_matrix=k_true, bias=DEFAULT_TRUE_BIAS,
@@ -66,6 +67,22 @@ def test_recovery_on_twin_parametric_and_hall():
     truth = evaluate_force_model(rec, mp.ForceModel(act, frame="measurement"), drag=G,
                                  delay=delay)
     assert par.error_per_point <= 1.05 * truth.error_per_point
+    names = [f"k[{i}]" for i in range(6)] + ["m", "s"]
+    got = np.array([float(par.params[n].value) for n in names])
+    se = np.array([float(par.params[n].stderr) for n in names])
+    want = np.r_[kk + 0.02, 0.15 - 0.02, 0.07 - 0.02]
+    print("parametric K_I error:", np.round(got - want, 4).tolist(), "z:",
+          np.round((got - want) / se, 2).tolist())
+    keys = [(i, j) for i in range(6) for j in range(3) if j != i // 2]   # transverse
+    bp = np.array([float(par.params[f"b[{i},{j}]"].value) for i, j in keys])
+    bse = np.array([float(par.params[f"b[{i},{j}]"].stderr) for i, j in keys])
+    b_true = np.array([DEFAULT_TRUE_BIAS[i, j] for i, j in keys])
+    print("parametric bias error (µm):", np.round((bp - b_true) * 1e6, 2).tolist(), "z:",
+          np.round((bp - b_true) / bse, 2).tolist())
+    # measured: K_I errors ≤ 0.0035, bias errors ≤ 1.6 µm (true components 1.1–2.6 µm)
+    np.testing.assert_allclose(got, want, atol=0.01)
+    assert np.max(np.abs(bp - b_true)) < 2.5e-6
+    assert np.max(np.abs((got - want) / se)) < 4 and np.max(np.abs((bp - b_true) / bse)) < 4
     hall = mp.fit_force_model(rec, "hall", drag=G, delay=delay)
     ratio = np.array([float(hall.params[f"d_H[{i}]"].value) for i in range(1, 6)])
     ratio /= mp.Actuator.hexapole().hall_gains[0]
@@ -92,11 +109,13 @@ def test_standard_errors_cover_the_truth():
     z-scores below 1.25 for every gain.
 
     The filtered residuals are AR(1)-like (lag-1 correlation 0.82 at 100 points/s).
-    Measured on seeds 0–59 with the VAR(1)-prewhitened Parzen covariance: coverage
-    (0.98, 0.92, 0.93), std(z) (0.91, 1.11, 1.15); the Newey–West (Bartlett, 20τ)
+    Measured on seeds 0–59 with the AR(1)-prewhitened Parzen covariance: coverage
+    (0.98, 0.93, 0.93), std(z) (0.88, 1.05, 1.14); the Newey–West (Bartlett, 20τ)
     covariance used before gave (0.95, 0.92, 0.88) and (1.03, 1.24, 1.29) on the same
-    seeds, and on seeds 40–99 coverage (0.92, 0.83, 0.88) against (0.93, 0.88, 0.87)
-    now.  What is left: the y and z errors still read 5–14 % small over seeds 0–99."""
+    seeds.  Over seeds 0–99: coverage (0.97, 0.93, 0.90) against (0.93, 0.88, 0.87),
+    empirical/estimated error (1.00, 1.05, 1.15) against (1.07, 1.18, 1.23): the z
+    errors still read ~15 % small (seeds 40–99: z coverage 0.87).
+    """
     rate = 200.0
     act = mp.Actuator.hexapole(flux_matrix="measured")
     true = mp.ForceModel(act, frame="measurement", gain=[1.1, 0.9, 1.2])

@@ -45,11 +45,11 @@ fitted.  A true K_I with opposite coupling δ is represented by (k_i + δ, m −
 Standard errors
 come from the Jacobian at the solution with a HAC (sandwich) covariance of the
 scores, because the filtered residuals are correlated over ~τ (AR(1)-like, lag-1
-correlation 0.82 at 100 points/s): the scores are prewhitened by a VAR(1) and the
+correlation 0.82 at 100 points/s): the scores are prewhitened by an AR(1) and the
 rest is taken with a Parzen window of 2τ (Andrews & Monahan 1992).  On 100 seeds of
 synthetic thermal data this brought the 2σ coverage from (0.93, 0.88, 0.87) with
-Newey–West over 20τ to (0.96, 0.91, 0.90), std of the z-scores (1.15, 1.31, 1.36) →
-(1.04, 1.13, 1.20).
+Newey–West over 20τ to (0.97, 0.93, 0.90), std of the z-scores (1.15, 1.31, 1.36) →
+(1.01, 1.09, 1.19).
 """
 
 from __future__ import annotations
@@ -622,26 +622,26 @@ def _hac_covariance(jac, resid, seg_lengths, lag, prewhiten=True):
 
     jac (N, 3, P) and resid (N, 3) in SI; rows are time samples grouped in segments.
     The scores s_n = J_nᵀ r_n are correlated over ~τ (the low-pass of Eq. 4.9).  With
-    ``prewhiten`` (default) they are first whitened by a VAR(1) fitted over all
-    segments, s_n = A s_{n−1} + e_n (Andrews & Monahan 1992; eigenvalues of A capped at
-    0.97), the long-run covariance of e is taken with Parzen weights over ``lag``
-    samples and recoloured, Ω = (1 − A)⁻¹ Ω_e (1 − A)⁻ᵀ.  Without it: Newey–West
-    (Bartlett weights) on the raw scores.
+    ``prewhiten`` (default) they are first whitened by an AR(1) with one coefficient ρ
+    for all components (the correlation is the filter's, common to all; pooled over
+    the segments, capped to [0, 0.97]), s_n = ρ s_{n−1} + e_n (prewhitening of Andrews
+    & Monahan 1992), the long-run covariance of e is taken with Parzen weights over
+    ``lag`` samples and recoloured, Ω = Ω_e / (1 − ρ)².  (A full VAR(1) matrix was
+    unstable for the 20-parameter fits: collinear scores made (1 − A)⁻¹ blow up the
+    errors 2–5×.)  Without it: Newey–West (Bartlett weights) on the raw scores.
     """
     p = jac.shape[2]
     a = np.einsum("nkp,nkq->pq", jac, jac)
     scores = np.einsum("nkp,nk->np", jac, resid)
     bounds = np.cumsum([0] + list(seg_lengths))
     segs = [scores[i0:i1] for i0, i1 in zip(bounds[:-1], bounds[1:], strict=True)]
-    recolour = np.eye(p)
+    recolour = 1.0
     if prewhiten:
-        x = np.concatenate([q[:-1] for q in segs if len(q) > 1])
-        y = np.concatenate([q[1:] for q in segs if len(q) > 1])
-        coef = np.linalg.lstsq(x, y, rcond=None)[0].T                 # y ≈ x Aᵀ
-        u_, sv, vt = np.linalg.svd(coef)
-        coef = (u_ * np.minimum(sv, 0.97)) @ vt
-        segs = [np.vstack([q[:1], q[1:] - q[:-1] @ coef.T]) for q in segs]
-        recolour = np.linalg.inv(np.eye(p) - coef)
+        num = sum(float(np.sum(q[1:] * q[:-1])) for q in segs if len(q) > 1)
+        den = sum(float(np.sum(q[:-1] * q[:-1])) for q in segs if len(q) > 1)
+        rho = min(max(num / den if den > 0 else 0.0, 0.0), 0.97)
+        segs = [np.vstack([q[:1], q[1:] - rho * q[:-1]]) for q in segs]
+        recolour = 1.0 / (1.0 - rho)
     meat = np.zeros((p, p))
     for q in segs:
         n = len(q)
@@ -650,7 +650,7 @@ def _hac_covariance(jac, resid, seg_lengths, lag, prewhiten=True):
             w = float(_parzen(l_ / (lag + 1.0))) if prewhiten else 1.0 - l_ / (lag + 1.0)
             c = q[l_:].T @ q[:-l_]
             meat += w * (c + c.T)
-    meat = recolour @ meat @ recolour.T
+    meat = meat * recolour**2
     ainv = np.linalg.pinv(a)
     return ainv @ meat @ ainv, float(np.linalg.cond(a))
 
@@ -984,7 +984,7 @@ def fit_force_model(recordings, model="current-nominal", *, drag, actuator=None,
     theta = sol.x * var.scale
     pred, jmat = prob._eval(theta, True)
     resid = pred - prob.measured
-    # the filtered residuals are AR(1)-like over ~τ: VAR(1)-prewhitened scores, Parzen
+    # the filtered residuals are AR(1)-like over ~τ: AR(1)-prewhitened scores, Parzen
     # window of 2τ on what is left (see _hac_covariance; plain Newey–West with a 20τ
     # window gave 10–30 % too small errors, coverage 0.83–0.95 of the 2σ intervals)
     step = segs[0].keep[1] - segs[0].keep[0] if len(segs[0].keep) > 1 else 1
