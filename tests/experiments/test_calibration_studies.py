@@ -144,15 +144,54 @@ def test_water_circles_hall_model_is_not_worse_and_gaussian(water_study):
     # at the thermal floor: √(4k_BTγ·B) with B = 1/(4τ) for the τ = 0.05 s low-pass
     floor = np.sqrt(4 * 1.380649e-23 * 295 * np.mean(st.drag) / (4 * 0.05)) * 1e12
     assert e_h < 3 * floor, (e_h, floor)
+    # why (ii) does not reproduce the seed after the twin's ideal degauss: the true-K_I
+    # current model is off by only ~0.011 pN after the low-pass (the currents, ~0.07 A
+    # rms, stay in the Rayleigh region of the Preisach poles), far under the thermal
+    # floor (~0.059 pN); the seed's current-based excess is √(0.179² − 0.087²) = 0.156 pN
+    b = st.info["hysteresis_budget"]
+    print(b)
+    assert b["force_error_lowpassed_pN"] < 0.3 * b["thermal_floor_pN"], b
+    assert b["thermal_floor_pN"] == pytest.approx(floor, rel=1e-6)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="on the twin the hysteresis error of the current-"
-                   "based model in water (≈ 0.37 pN forces) is far below the thermal floor "
-                   "(measured: both ≈ 0.059 pN per point, ratio 1.00; seed 0.087 vs 0.179)")
+@pytest.mark.xfail(strict=True, reason="after the twin's ideal degauss the hysteresis error "
+                   "of the current-based model in water is far below the thermal floor "
+                   "(measured: both ≈ 0.059 pN per point, ratio 1.00; the true-K_I current "
+                   "model's error after the low-pass 0.011 pN; seed 0.087 vs 0.179)")
 def test_water_circles_hall_beats_current_based_by_two(water_study):
     ok, text = water_study.checks["Hall ≥ 2× better than current-based"]
     assert ok, text
+
+
+@pytest.mark.slow
+def test_water_circles_after_an_incomplete_degauss_show_the_hall_advantage():
+    """(ii) on a twin whose degauss leaves the remanence of a full-scale excursion
+    (``degauss_residual=1``: 3.6–4.2 % of full scale per pole; the dissertation's flux
+    "does not start from zero due to remnant magnetization", Fig. 4.25, and its trapping
+    current→Hall curves are biased, Fig. 4.5).  The remanence does not reverse with the
+    currents, so the two runs' force errors differ and the joint current-based fit
+    cannot absorb them; after the ideal degauss the Preisach poles are odd-symmetric
+    and the reversed run is an exact mirror.
+
+    Measured (quick, seed 1): hall 0.0615 vs current-scaled 0.1229 pN per point, ratio
+    2.00 (seed 0.087 vs 0.179, 2.06; the issue's "≥ 2×" check misses by 1e-4 pN); Hall
+    residuals Gaussian (skew 0.015, excess kurtosis −0.04, K² p = 0.46), current-based
+    not (K² p = 5e-24); the true-K_I current model is off by 0.27 pN after the low-pass
+    (floor 0.061 pN)."""
+    from magprobe.experiments.calibration_studies import water_circles_study
+    from magprobe.twin.magnetics import HysteresisParams
+    cfg = TwinConfig.seed_1606(hysteresis_params=HysteresisParams(degauss_residual=1.0))
+    st = water_circles_study(cfg, quick=True, seed=1)
+    print(st.report())
+    e_h, e_c = st.error_pN("hall"), st.error_pN("current-scaled")
+    assert e_c > 1.9 * e_h, (e_h, e_c)
+    ok, text = st.checks["Hall residuals close to Gaussian, current-based not"]
+    assert ok, text
+    assert st.fits["hall"].normality["pvalue"] > 0.01
+    assert st.fits["current-scaled"].normality["pvalue"] < 1e-6
+    b = st.info["hysteresis_budget"]
+    assert b["force_error_lowpassed_pN"] > 2 * b["thermal_floor_pN"], b
 
 
 @pytest.mark.slow

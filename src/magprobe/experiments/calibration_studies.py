@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control.controllers import PController
-from ..control.loop import run_loop
+from ..control.loop import loop_fields, run_loop
 from ..control.safety import SafetyMonitor
 from ..fluid import Fluid
 from .common import config_attrs, make_allocator, maybe_log, spawn_seeds
@@ -90,12 +90,13 @@ def psd_settings(config, seed=0, duration=10.0, kp_fraction=0.3, prior=None,
 
 
 def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_dir=None,
-          drive="current", settle=0.2):
+          drive="current", settle=0.2, observers=()):
     """Degauss, hold ``settle`` s at the path's start, steer along ``path`` with P control.
 
     Returns ``(LoopResult, t0)``: the run (plant clock: the degauss takes time) and the
     time the path starts.  ``path.reversed_currents`` passes negate every input.
-    ``drive="hall"`` uses the Hall model and the twin's Hall inner loop.
+    ``drive="hall"`` uses the Hall model and the twin's Hall inner loop.  ``observers``
+    go to :func:`~magprobe.control.loop.run_loop` (their outputs in ``LoopResult.extras``).
     """
     from ..control import trajectories as tj
     from ..twin import Twin
@@ -109,9 +110,10 @@ def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_di
     kp = settings.kp(kp_fraction)
     attrs = config_attrs(config, experiment=name, kp=kp, settings=settings.source,
                          drive=drive)
-    with maybe_log(log_dir, name, attrs, seed) as log:
+    fields = loop_fields(config.actuator.n_poles, observers) if observers else None
+    with maybe_log(log_dir, name, attrs, seed, fields=fields) as log:
         res = run_loop(plant, PController(kp), make_allocator("optimal", model), full,
-                       path.duration + settle, log=log,
+                       path.duration + settle, log=log, observers=observers,
                        safety=SafetyMonitor(max_radius=80e-6), max_input=model.input_limit)
     if res.stopped:
         raise RuntimeError(f"{name}: the steered run stopped: {res.stop_reason}")
@@ -300,6 +302,16 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
     0.179 pN); Hall residuals close to Gaussian (|skew| < 0.3 and |excess kurtosis| < 1),
     the current-based ones further from it than the Hall ones.
 
+    ``info["hysteresis_budget"]`` (twin truth, scores only; see
+    :func:`~magprobe.experiments.twin_truth.hysteresis_force_budget`) says why the check
+    does or does not pass.  After the twin's ideal degauss the currents (≈ 0.07 A rms)
+    stay in the Rayleigh region of the Preisach poles, whose symmetric state makes the
+    reversed run an exact mirror: the true-K_I current model is off by only ≈ 0.011 pN
+    after the low-pass, under the thermal floor (≈ 0.059 pN), and both models read
+    ≈ 0.06 pN.  With ``HysteresisParams(degauss_residual=1)`` (the remanence the
+    dissertation's curves show, Fig. 4.5 and 4.25) the quick study gives hall 0.0615
+    vs current-scaled 0.1229 pN (ratio 2.00; seed 2.06).
+
     ``fit_bias`` (default False): in water the forces (≈ 0.4 pN) leave the charge bias
     undetermined (measured: stderr ≈ 20 µm per component against a true bias of ~2 µm,
     fitted values up to 43 µm, which made the Hall-loop trap off-centre unstable), so
@@ -318,20 +330,29 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
         path = tj.tracking_tour(speed=10e-6, diameter=20e-6, small_centers=[(0, 0, 0)])
     else:
         path = tj.tracking_tour(speed=10e-6, diameter=50e-6)
-    recs = []
+    from .twin_truth import TwinTruthObserver, hysteresis_force_budget
+    recs, runs = [], []
     for k, (p, s) in enumerate(((path, s1), (path.with_reversed_currents(True), s2))):
         res, t0 = steer(config, p, settings, seed=s, name=f"water_circles_{k}",
-                        log_dir=log_dir)
+                        log_dir=log_dir, observers=(TwinTruthObserver(),))
         recs.append(_recording(res, t0))
+        runs.append((res, t0))
     fits = _fit_all(recs, (current_model, "hall", "hall-langevin"), settings.drag,
                     settings.delay, fit_bias=fit_bias, hall_actuator=hall_actuator(recs))
     st = CalibrationStudy("(ii) water, circles at 10 µm/s, reversed currents", fits=fits,
                           drag=settings.drag, seed_errors={
                               "hall": 0.087, current_model: 0.179})
     e_c, e_h = st.error_pN(current_model), st.error_pN("hall")
+    # twin truth (scores only): how large the hysteresis error of a current model is
+    budget = hysteresis_force_budget(config, runs, tau=TAU, drag=settings.drag)
+    st.info["hysteresis_budget"] = budget
     st.checks["Hall ≥ 2× better than current-based"] = (
         e_h * 2 <= e_c, f"hall {e_h:.4f} pN vs {current_model} {e_c:.4f} pN, ratio "
-                        f"{e_c / e_h:.2f} (seed 0.087 vs 0.179 pN, 2.06)")
+                        f"{e_c / e_h:.2f} (seed 0.087 vs 0.179 pN, 2.06); twin truth: the "
+                        f"hysteresis error of the true-K_I current model after the low-pass "
+                        f"{budget['force_error_lowpassed_pN']:.4f} pN per component against "
+                        f"a thermal floor of {budget['thermal_floor_pN']:.4f} pN (seed: "
+                        f"√(0.179² − 0.087²) = 0.156 pN)")
     nh, nc = fits["hall"].normality, fits[current_model].normality
 
     def dev(n):

@@ -41,3 +41,80 @@ def twin_truth_settings(config, plant=None):
                       frame="measurement")
     return TrapSettings(drag=twin_truth_drag(config), delay=twin_truth_delay(plant),
                         current_model=current, hall_model=hall, source="twin truth")
+
+
+class TwinTruthObserver:
+    """Loop observer recording the twin's true pole fluxes and force (scores only).
+
+    Fields ``twin_flux`` (n,) Wb and ``twin_force`` (3,) N (camera frame), from
+    ``Measurement.truth``; NaN when the plant reports no truth.
+    """
+
+    def __init__(self, n_poles: int = 6):
+        from ..schema import FieldSpec
+        self.n = int(n_poles)
+        self.fields = {"twin_flux": FieldSpec((self.n,), "Wb", description="twin truth: "
+                                              "pole fluxes"),
+                       "twin_force": FieldSpec((3,), "N", description="twin truth: "
+                                               "magnetic force")}
+
+    def observe(self, measurement, inputs, model_force):
+        t = measurement.truth
+        if t is None:
+            return {"twin_flux": np.full(self.n, np.nan), "twin_force": np.full(3, np.nan)}
+        return {"twin_flux": t.flux, "twin_force": t.force}
+
+
+def hysteresis_force_budget(config, runs, *, tau=0.05, drag=None) -> dict:
+    """How far the twin's hysteretic force is from its own linear current model (scores).
+
+    ``runs``: (LoopResult, t0) pairs recorded with :class:`TwinTruthObserver`; samples
+    from t0 on.  Compares the true force with the force of the twin's own model (true
+    K_I, bead and bias; Φ = T_I I), raw and after the Eq. 4.9 low-pass of time constant
+    ``tau`` — the best any current-based model could do is no worse than that.  Also
+    the flux error Φ_true − T_I I relative to the rms flux, raw and low-passed, and the
+    thermal floor √(4k_BTγ·B), B = 1/(4τ), for the mean of ``drag`` (the fits' drag).
+
+    Returns
+    -------
+    dict of floats: ``flux_error_frac``, ``flux_error_lowpassed_frac``,
+    ``flux_offset_frac`` (|mean error| / rms flux, largest pole), ``force_rms_pN``,
+    ``force_error_pN``, ``force_error_lowpassed_pN`` (rms per component),
+    ``thermal_floor_pN``.
+    """
+    from scipy.signal import lfilter
+
+    from ..calibration.forcefit import lowpass_filters
+    from ..constants import BOLTZMANN
+    from ..twin import Twin
+    model = twin_truth_model(Twin(config.replace(hysteresis=False), seed=0))
+    t_mat = config.actuator.current_to_flux
+    dphi, phil, ef, el, fl = [], [], [], [], []
+    for res, t0 in runs:
+        k = res.t >= t0
+        cur, p = res.currents[k], res.true_position[k]
+        phi, force = res.extras["twin_flux"][k], res.extras["twin_force"][k]
+        (b, a), _ = lowpass_filters(tau, res.rate)
+        lin = cur @ t_mat.T
+        err = force - model.force(p, cur)
+        dphi.append(phi - lin)
+        phil.append(lin)
+        ef.append(err)
+        el.append(lfilter(b, a, err, axis=0)[int(4 * tau * res.rate):])
+        fl.append(lfilter(b, a, force, axis=0)[int(4 * tau * res.rate):])
+    dphi, phil = np.concatenate(dphi), np.concatenate(phil)
+
+    def rms(x):
+        return float(np.sqrt(np.mean(np.square(x))))
+    (b, a), _ = lowpass_filters(tau, runs[0][0].rate)
+    drag = np.mean(twin_truth_drag(config) if drag is None else drag)
+    temp = float(config.temperature)
+    return {"flux_error_frac": rms(dphi) / rms(phil),
+            "flux_error_lowpassed_frac": rms(lfilter(b, a, dphi, axis=0))
+            / rms(lfilter(b, a, phil, axis=0)),
+            "flux_offset_frac": float(np.max(np.abs(dphi.mean(axis=0)))) / rms(phil),
+            "force_rms_pN": rms(np.concatenate(fl)) * 1e12,
+            "force_error_pN": rms(np.concatenate(ef)) * 1e12,
+            "force_error_lowpassed_pN": rms(np.concatenate(el)) * 1e12,
+            "thermal_floor_pN": float(np.sqrt(4 * BOLTZMANN * temp * drag / (4 * tau)))
+            * 1e12}
