@@ -90,6 +90,13 @@ def hysteresis_force_budget(config, runs, *, tau=0.05, drag=None) -> dict:
     model = twin_truth_model(Twin(config.replace(hysteresis=False), seed=0))
     t_mat = config.actuator.current_to_flux
     dphi, phil, ef, el, fl = [], [], [], [], []
+    if not runs:
+        raise ValueError("runs: expected at least one (LoopResult, t0) pair, got none")
+    for i, (res, _t0) in enumerate(runs):
+        missing = {"twin_flux", "twin_force"} - set(res.extras)
+        if missing:
+            raise ValueError(f"runs[{i}]: expected a run recorded with TwinTruthObserver "
+                             f"(extras 'twin_flux', 'twin_force'), missing {sorted(missing)}")
     for res, t0 in runs:
         k = res.t >= t0
         cur, p = res.currents[k], res.true_position[k]
