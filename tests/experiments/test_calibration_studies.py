@@ -145,9 +145,10 @@ def test_water_circles_hall_model_is_not_worse_and_gaussian(water_study):
     floor = np.sqrt(4 * 1.380649e-23 * 295 * np.mean(st.drag) / (4 * 0.05)) * 1e12
     assert e_h < 3 * floor, (e_h, floor)
     # why (ii) does not reproduce the seed after the twin's ideal degauss: the true-K_I
-    # current model is off by only ~0.011 pN after the low-pass (the currents, ~0.07 A
-    # rms, stay in the Rayleigh region of the Preisach poles), far under the thermal
-    # floor (~0.059 pN); the seed's current-based excess is √(0.179² − 0.087²) = 0.156 pN
+    # current model is off by only 0.009 pN after the low-pass (measured, seed 1; the
+    # currents, ~0.07 A rms, stay in the Rayleigh region of the Preisach poles), far
+    # under the thermal floor (0.061 pN); the seed's current-based excess is
+    # √(0.179² − 0.087²) = 0.156 pN
     b = st.info["hysteresis_budget"]
     print(b)
     assert b["force_error_lowpassed_pN"] < 0.3 * b["thermal_floor_pN"], b
@@ -157,8 +158,9 @@ def test_water_circles_hall_model_is_not_worse_and_gaussian(water_study):
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="after the twin's ideal degauss the hysteresis error "
                    "of the current-based model in water is far below the thermal floor "
-                   "(measured: both ≈ 0.059 pN per point, ratio 1.00; the true-K_I current "
-                   "model's error after the low-pass 0.011 pN; seed 0.087 vs 0.179)")
+                   "(measured, seed 1: hall 0.0606 vs current-scaled 0.0605 pN per point, "
+                   "ratio 1.00; the true-K_I current model's error after the low-pass "
+                   "0.009 pN, thermal floor 0.061 pN; seed 0.087 vs 0.179)")
 def test_water_circles_hall_beats_current_based_by_two(water_study):
     ok, text = water_study.checks["Hall ≥ 2× better than current-based"]
     assert ok, text
