@@ -731,3 +731,282 @@ def multistart_batch(pa, f, charges, t, alpha, w, n_starts, maxit, seed):
                     for a in range(nu):
                         uo[i, a] = u[a] * fac
     return best, uo, ro
+
+
+# ---------------------------------------------------------------------- the fast tracker
+# One compiled decision per sample for AllocationTracker("fast") and the compiled loop
+# (magprobe.control.fastloop): the state lives in arrays owned by the tracker.
+
+#: ``ts`` (int64) slots: candidates kept, uncertified calls since the last full search,
+#: whether (last_p, last_f) is set, memory entries written, whether u_prev is set
+TS_COUNT, TS_SINCE, TS_HAVE_LAST, TS_MEM_NEXT, TS_HAVE_U = 0, 1, 2, 3, 4
+TS_SIZE = 5
+#: ``counts`` (int64) slots, in AllocationTracker.COUNT_NAMES order
+(C_CALLS, C_CERTIFIED, C_CONTINUED, C_REMEMBERED, C_HANDOVERS, C_FULL, C_FALLBACKS,
+ C_RECHECKS, C_SWITCHES) = range(9)
+#: ``tp`` (float) slots: step radius (m), cos step angle, memory radius (m), cos memory
+#: angle, memory rise, recheck, n_starts, maxit, dual iterations, sheet rings, sheet phi,
+#: frame rotation flag (1: p is in the camera frame, rotate with ``arot``), valid radius
+#: (m), the lazy factor of :func:`_continue`
+(TP_STEP_R, TP_STEP_COS, TP_MEM_R, TP_MEM_COS, TP_RISE, TP_RECHECK, TP_STARTS, TP_MAXIT,
+ TP_DUAL, TP_RINGS, TP_PHI, TP_ROTATE, TP_VALID, TP_LAZY) = range(14)
+TP_SIZE = 14
+#: tracker_solve return codes
+TRACK_OK, TRACK_FAILED, TRACK_OUTSIDE = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def certified_psd(ms, lam, slack):
+    """Whether (1 + slack) I − Σ λ_k ms_k is positive definite (Cholesky; scaled units).
+
+    Equivalent to λ_max(Σ λ_k ms_k) < 1 + slack: the Lagrangian certificate that a KKT
+    point with multipliers λ is the global minimum-norm solution (weak duality).
+    """
+    n = ms.shape[1]
+    a = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            a[i, j] = -(lam[0] * ms[0, i, j] + lam[1] * ms[1, i, j] + lam[2] * ms[2, i, j])
+        a[i, i] += 1.0 + slack
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        if not s > 0.0:
+            return False
+        dj = np.sqrt(s)
+        a[j, j] = dj
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= a[i, k] * a[j, k]
+            a[i, j] = s / dj
+    return True
+
+
+@numba.njit(cache=True)
+def _continue(ms, d, fac, sc, su, sl, count, maxit, lazy, cu, cl, cn):
+    """KKT Newton from ``count`` starts (su (·, n) inputs, sl (·, 3) multipliers, model
+    units, norm-sorted); the points go norm-sorted and deduplicated into cu, cl (model
+    units) and cn (scaled |u|²; inf = unused).  Returns (kept, whether start 0
+    converged).
+
+    Start 0 is solved to convergence.  When it carries the certificate (global, proved)
+    the runners-up are not needed this sample; otherwise every start whose |u|² is
+    within a factor 1 + ``lazy`` of start 0's is converged too.  The others (a runner-up
+    further above cannot overtake the optimum within one sample) get one Newton step and
+    are kept, behind the converged points, as the next sample's starts: they stay
+    tracked at the price of one step and are converged again once they come near.
+    """
+    kc = cu.shape[0]
+    nu = cu.shape[1]
+    wu = np.zeros((kc, nu))
+    wl = np.zeros((kc, 3))
+    wr = np.full(kc, np.inf)
+    for i in range(kc):
+        cn[i] = np.inf
+    n0 = _dot(su[0], su[0]) / (fac * fac)
+    u, lam, res = kkt_newton(ms, d, su[0] / fac, sl[0] * sc, maxit)
+    first_ok = res < 1e-10
+    cert = False
+    ref = n0
+    if first_ok:
+        if _dot(u, su[0]) < 0.0:
+            u = -u
+        ref = _dot(u, u)
+        _keep(wu, wl, cn, wr, u, lam, ref, res)
+        cert = certified_psd(ms, lam, 1e-9)
+    for i in range(1, count):
+        far = cert or _dot(su[i], su[i]) / (fac * fac) > (1.0 + lazy) * n0
+        u, lam, res = kkt_newton(ms, d, su[i] / fac, sl[i] * sc, 1 if far else maxit)
+        if res < 1e-10 or (far and np.isfinite(res)):
+            if _dot(u, su[i]) < 0.0:
+                u = -u
+            nn = _dot(u, u)
+            if far:
+                nn = max(nn, (1.0 + lazy) * ref)      # stays behind the converged ones
+            _keep(wu, wl, cn, wr, u, lam, nn, res)
+    m = 0
+    for i in range(kc):
+        if cn[i] < np.inf:
+            cu[m] = wu[i] * fac
+            cl[m] = wl[i] / sc
+            cn[m] = cn[i]
+            m += 1
+    for i in range(m, kc):
+        cn[i] = np.inf
+    return m, first_ok
+
+
+@numba.njit(cache=True)
+def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev,
+                  mem_p, mem_d, mem_u, mem_l, mem_c, mem_n, counts, out):
+    """One call of the fast tracker (``AllocationTracker`` mode "fast", which documents
+    the decision): inputs for force f (3,) N at position p (3,) m (model frame) into
+    ``out`` (n,); the state arrays are updated in place.
+
+    State: ``ts`` (TS_*), ``cu`` (K, n) / ``cl`` (K, 3) the tracked candidates (model
+    units), ``last`` (6,) the previous (p_a, f), ``u_prev`` (n,), the memory ring
+    ``mem_p``, ``mem_d`` (MM, 3) positions and force directions, ``mem_u`` (MM, K, n)
+    unit solutions (|F| = 1 N), ``mem_l`` (MM, K, 3), ``mem_c`` (MM,) counts, ``mem_n``
+    (MM,) the optimum's |u|²/|F|; ``counts`` (C_*); ``tp`` parameters (TP_*).
+
+    Returns TRACK_OK, TRACK_FAILED (the full search found no KKT point) or
+    TRACK_OUTSIDE (p outside the valid radius).
+    """
+    nu = t.shape[1]
+    kc = cu.shape[0]
+    counts[C_CALLS] += 1
+    pa = np.empty(3)
+    r2 = 0.0
+    for j in range(3):
+        if tp[TP_ROTATE] != 0.0:
+            s = p[0] * arot[0, j] + p[1] * arot[1, j] + p[2] * arot[2, j]
+        else:
+            s = p[j]
+        pa[j] = s
+        r2 += s * s
+    if not np.sqrt(r2) <= tp[TP_VALID]:
+        return TRACK_OUTSIDE
+    fn = np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+    if fn == 0.0:
+        for a in range(nu):
+            out[a] = 0.0
+            u_prev[a] = 0.0
+        ts[TS_HAVE_U] = 1
+        ts[TS_COUNT] = 0
+        return TRACK_OK
+    mq = np.empty((3, nu, nu))
+    quadratic_form_point(pa, charges, t, alpha, w, mq)
+    sc = np.max(np.abs(mq))
+    ms = mq / sc
+    d = f / fn
+    fac = np.sqrt(fn / sc)
+    count = ts[TS_COUNT]
+    smooth = False
+    if count > 0 and ts[TS_HAVE_LAST] == 1:
+        dp = 0.0
+        fl = 0.0
+        nl = 0.0
+        for a in range(3):
+            dp += (pa[a] - last[a]) ** 2
+            fl += f[a] * last[3 + a]
+            nl += last[3 + a] ** 2
+        smooth = dp <= tp[TP_STEP_R] ** 2 and fl >= tp[TP_STEP_COS] * fn * np.sqrt(nl)
+    cos_prev = -2.0
+    if count > 0 and ts[TS_HAVE_LAST] == 1 and not smooth:
+        nl = np.sqrt(last[3] ** 2 + last[4] ** 2 + last[5] ** 2)
+        dp = (pa[0] - last[0]) ** 2 + (pa[1] - last[1]) ** 2 + (pa[2] - last[2]) ** 2
+        if dp <= tp[TP_MEM_R] ** 2 and nl > 0.0:
+            cos_prev = (d[0] * last[3] + d[1] * last[4] + d[2] * last[5]) / nl
+    for a in range(3):
+        last[a] = pa[a]
+        last[3 + a] = f[a]
+    ts[TS_HAVE_LAST] = 1
+    have_u = ts[TS_HAVE_U] == 1
+    nz = False
+    if have_u:
+        for a in range(nu):
+            if u_prev[a] != 0.0:
+                nz = True
+    cn = np.empty(kc)
+    nc_u = np.empty((kc, nu))
+    nc_l = np.empty((kc, 3))
+    warm = np.zeros(nu)
+    warm_set = False
+    done = False
+    if not smooth:
+        # a jump: start from the nearest stored search (or the previous candidates when
+        # they are nearer in direction); no stored search near -> full search
+        mm = min(ts[TS_MEM_NEXT], mem_p.shape[0])
+        best = -1
+        best_c = -2.0
+        rr = tp[TP_MEM_R] ** 2
+        for i in range(mm):
+            q = (mem_p[i, 0] - pa[0]) ** 2 + (mem_p[i, 1] - pa[1]) ** 2 \
+                + (mem_p[i, 2] - pa[2]) ** 2
+            if q <= rr:
+                c = mem_d[i, 0] * d[0] + mem_d[i, 1] * d[1] + mem_d[i, 2] * d[2]
+                if c >= tp[TP_MEM_COS] and c > best_c:
+                    best = i
+                    best_c = c
+        if best >= 0:
+            sf = np.sqrt(fn)
+            if cos_prev > best_c:
+                m, _ = _continue(ms, d, fac, sc, cu, cl, count, int(tp[TP_MAXIT]),
+                                 tp[TP_LAZY], nc_u, nc_l, cn)
+            else:
+                m, _ = _continue(ms, d, fac, sc, mem_u[best] * sf, mem_l[best],
+                                 mem_c[best], int(tp[TP_MAXIT]), tp[TP_LAZY], nc_u, nc_l,
+                                 cn)
+            if m > 0:
+                cert = certified_psd(ms, nc_l[0] * sc, 1e-9)
+                # the least norm is continuous in (p, F̂): far above the stored optimum
+                # next to it means the optimum's branch was not reached -> full search
+                if cert or cn[0] * fac * fac / fn <= tp[TP_RISE] * mem_n[best]:
+                    cu[:m] = nc_u[:m]
+                    cl[:m] = nc_l[:m]
+                    ts[TS_COUNT] = m
+                    if cert:
+                        counts[C_CERTIFIED] += 1
+                    else:
+                        counts[C_REMEMBERED] += 1
+                    done = True
+    elif nz:
+        m, ok = _continue(ms, d, fac, sc, cu, cl, count, int(tp[TP_MAXIT]), tp[TP_LAZY],
+                          nc_u, nc_l, cn)
+        if m > 0 and ok:
+            b0 = _dot(nc_u[0], cu[0])
+            if abs(b0) < 0.999 * np.sqrt(_dot(nc_u[0], nc_u[0]) * _dot(cu[0], cu[0])):
+                counts[C_HANDOVERS] += 1
+            cu[:m] = nc_u[:m]
+            cl[:m] = nc_l[:m]
+            ts[TS_COUNT] = m
+            if certified_psd(ms, nc_l[0] * sc, 1e-9):
+                counts[C_CERTIFIED] += 1
+                done = True
+            else:
+                ts[TS_SINCE] += 1
+                if ts[TS_SINCE] < tp[TP_RECHECK]:
+                    counts[C_CONTINUED] += 1
+                    done = True
+                else:
+                    warm[:] = cu[0]
+                    warm_set = True
+                    counts[C_RECHECKS] += 1
+    if not done:
+        counts[C_FULL] += 1
+        if not warm_set:
+            counts[C_FALLBACKS] += 1
+        fu, fl_, fcount, _ = solve_candidates_point(
+            pa, f, charges, t, alpha, w, int(tp[TP_STARTS]), int(tp[TP_MAXIT]),
+            int(tp[TP_DUAL]), int(tp[TP_RINGS]), int(tp[TP_PHI]), kc)
+        if fcount == 0:
+            return TRACK_FAILED
+        if warm_set and _dot(fu[0], fu[0]) < _dot(warm, warm) * (1.0 - 1e-9):
+            counts[C_SWITCHES] += 1
+        i = ts[TS_MEM_NEXT] % mem_p.shape[0]
+        sf = np.sqrt(fn)
+        for a in range(3):
+            mem_p[i, a] = pa[a]
+            mem_d[i, a] = d[a]
+        for r in range(kc):
+            for a in range(nu):
+                mem_u[i, r, a] = fu[r, a] / sf
+            for a in range(3):
+                mem_l[i, r, a] = fl_[r, a]
+        mem_c[i] = fcount
+        mem_n[i] = _dot(fu[0], fu[0]) / fn
+        ts[TS_MEM_NEXT] += 1
+        cu[:] = fu
+        cl[:] = fl_
+        ts[TS_COUNT] = fcount
+        ts[TS_SINCE] = 0
+    s = 1.0
+    if have_u and _dot(cu[0], u_prev) < 0.0:
+        s = -1.0
+    for a in range(nu):
+        out[a] = s * cu[0, a]
+        u_prev[a] = out[a]
+    ts[TS_HAVE_U] = 1
+    return TRACK_OK

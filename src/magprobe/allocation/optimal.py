@@ -47,6 +47,8 @@ returning a wrong answer.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .._validation import as_array, as_int, as_positive
@@ -305,6 +307,9 @@ class AllocationTracker:
     """
 
     MODES = ("global", "fast", "warm")
+    #: names of :attr:`counts`, in the order of the compiled counter array
+    COUNT_NAMES = ("calls", "certified", "continued", "remembered", "handovers", "full",
+                   "fallbacks", "rechecks", "switches")
     #: "fast": a step counts as smooth (continue the candidates) within these, m and rad
     STEP_RADIUS, STEP_ANGLE = 0.2e-6, np.radians(3.0)
     #: "fast": stored full searches (ring buffer) and how near a jump must land to one
@@ -312,6 +317,9 @@ class AllocationTracker:
     #: "fast": an uncertified result from stored searches is accepted only when its
     #: |u|²/|F| is at most this multiple of the nearest stored optimum's
     MEMORY_RISE = 1.1
+    #: "fast": runners-up more than this relative |u|² above the optimum get one Newton
+    #: step per sample instead of a converged solve (see :func:`._kernels._continue`)
+    LAZY = 0.25
 
     def __init__(self, allocator: OptimalAllocator, mode: str = "global", recheck: int = 100,
                  n_keep: int = 4):
@@ -321,6 +329,19 @@ class AllocationTracker:
         self.mode = mode
         self.recheck = as_int(recheck, "recheck", minimum=1)
         self.n_keep = as_int(n_keep, "n_keep", minimum=1)
+        a = allocator
+        model = a.model
+        rot = model.frame == "measurement"
+        self._arot = np.ascontiguousarray(model._rot if rot else np.eye(3))
+        tp = np.zeros(kern.TP_SIZE)
+        tp[[kern.TP_STEP_R, kern.TP_STEP_COS, kern.TP_MEM_R, kern.TP_MEM_COS, kern.TP_RISE,
+            kern.TP_RECHECK, kern.TP_STARTS, kern.TP_MAXIT, kern.TP_DUAL, kern.TP_RINGS,
+            kern.TP_PHI, kern.TP_ROTATE, kern.TP_VALID, kern.TP_LAZY]] = (
+            self.STEP_RADIUS, np.cos(self.STEP_ANGLE), self.MEMORY_RADIUS,
+            np.cos(self.MEMORY_ANGLE), self.MEMORY_RISE, self.recheck, a.n_starts, a._maxit,
+            a.dual_iterations, a.sheet_rings, a.sheet_phi, float(rot),
+            model.actuator.valid_radius, self.LAZY)
+        self._tp = tp
         self.reset()
 
     def reset(self):
@@ -328,24 +349,25 @@ class AllocationTracker:
         k = self.allocator.model.n_poles
         self._u = None
         self._lam = None
-        self._cu = np.zeros((self.n_keep, k))
-        self._cl = np.zeros((self.n_keep, 3))
-        self._count = 0
-        self._since = 0
-        self._last = None
-        mm = self.MEMORY
-        self._mem_p, self._mem_d = np.zeros((mm, 3)), np.zeros((mm, 3))
-        self._mem_u = np.zeros((mm, self.n_keep, k))
-        self._mem_l = np.zeros((mm, self.n_keep, 3))
-        self._mem_c = np.zeros(mm, dtype=int)
-        self._mem_n = np.zeros(mm)
-        self._mem_next = 0
-        self.counts = dict.fromkeys(("calls", "certified", "continued", "remembered",
-                                     "handovers", "full", "fallbacks", "rechecks",
-                                     "switches"), 0)
+        mm, kk = self.MEMORY, self.n_keep
+        # the "fast" state, in arrays the compiled decision (kern.tracker_solve) updates
+        self._ts = np.zeros(kern.TS_SIZE, dtype=np.int64)
+        self._cu, self._cl = np.zeros((kk, k)), np.zeros((kk, 3))
+        self._last, self._uprev = np.zeros(6), np.zeros(k)
+        self._mem = (np.zeros((mm, 3)), np.zeros((mm, 3)), np.zeros((mm, kk, k)),
+                     np.zeros((mm, kk, 3)), np.zeros(mm, dtype=np.int64), np.zeros(mm))
+        self._counts = np.zeros(len(self.COUNT_NAMES), dtype=np.int64)
+        self._out = np.zeros(k)
+
+    @property
+    def counts(self) -> dict:
+        """The counters (see the class docstring), as a dict of ints."""
+        return dict(zip(self.COUNT_NAMES, self._counts.tolist(), strict=True))
 
     @property
     def previous(self):
+        if self.mode == "fast":
+            return self._uprev.copy() if self._ts[kern.TS_HAVE_U] else None
         return None if self._u is None else self._u.copy()
 
     @property
@@ -353,95 +375,26 @@ class AllocationTracker:
         """The allocator's force model (the loop computes the model force with it)."""
         return self.allocator.model
 
+    def fast_state(self) -> tuple:
+        """The "fast" state arrays in :func:`._kernels.tracker_solve` argument order
+        (from ``tp`` to ``counts``), for a compiled loop that calls the same decision."""
+        return (self._tp, self._ts, self._cu, self._cl, self._last, self._uprev,
+                *self._mem, self._counts)
+
     def _accept(self, u, lam):
         if self._u is not None:
             u = align_sign(u, self._u)
         self._u, self._lam = u, lam
         return u.copy()
 
-    def _remember(self, pa, f, cu, cl, count):
-        """Store a full search's candidates as unit solutions (|F| = 1 N) at (p, F̂)."""
-        i = self._mem_next % self.MEMORY
-        fn = np.linalg.norm(f)
-        self._mem_p[i], self._mem_d[i] = pa, f / fn
-        self._mem_u[i], self._mem_l[i], self._mem_c[i] = cu / np.sqrt(fn), cl, count
-        self._mem_n[i] = cu[0] @ cu[0] / fn
-        self._mem_next += 1
-
-    def _neighbours(self, pa, f):
-        """Indices of stored searches within MEMORY_RADIUS and MEMORY_ANGLE (nearest
-        directions first, at most three)."""
-        m = min(self._mem_next, self.MEMORY)
-        if m == 0:
-            return []
-        cosang = self._mem_d[:m] @ (f / np.linalg.norm(f))
-        near = np.sum((self._mem_p[:m] - pa) ** 2, axis=1) <= self.MEMORY_RADIUS ** 2
-        ok = np.nonzero(near & (cosang >= np.cos(self.MEMORY_ANGLE)))[0]
-        return ok[np.argsort(-cosang[ok])][:3].tolist()
-
-    def _fast(self, pa, f):
+    def _fast(self, p, f):
         a = self.allocator
-        c = self.counts
-        fn = np.linalg.norm(f)
-        warm = None
-        smooth = (self._count > 0 and self._last is not None
-                  and np.sum((pa - self._last[0]) ** 2) <= self.STEP_RADIUS ** 2
-                  and f @ self._last[1] >= np.cos(self.STEP_ANGLE) * fn
-                  * np.linalg.norm(self._last[1]))
-        self._last = (pa.copy(), f.copy())
-        if not smooth:
-            # a jump (or no previous solution): start from the previous candidates and
-            # the stored searches near (p, F̂); none near -> full search
-            idx = self._neighbours(pa, f)
-            if idx:
-                cu = [self._cu[:self._count]] if self._count else []
-                cl = [self._cl[:self._count]] if self._count else []
-                for i in idx:
-                    cu.append(self._mem_u[i, :self._mem_c[i]] * np.sqrt(fn))
-                    cl.append(self._mem_l[i, :self._mem_c[i]])
-                cu, cl = np.concatenate(cu), np.concatenate(cl)
-                m, _, lmax, _ = kern.track_step(pa, f, a._charges, a._t, a._alpha, a._w,
-                                                cu, cl, len(cu), a._maxit)
-                # the least norm is continuous in (p, F̂): far above the stored optimum
-                # next to it means the optimum's branch was not reached -> full search
-                near = min(self._mem_n[i] for i in idx)
-                if m > 0 and (lmax <= 1.0 + 1e-9
-                              or cu[0] @ cu[0] / fn <= self.MEMORY_RISE * near):
-                    keep = min(m, self.n_keep)
-                    self._cu[:keep], self._cl[:keep], self._count = cu[:keep], cl[:keep], keep
-                    c["certified" if lmax <= 1.0 + 1e-9 else "remembered"] += 1
-                    return self._accept(cu[0].copy(), cl[0].copy())
-        elif np.any(self._u):
-            before = self._cu[0].copy()
-            m, ok, lmax, _ = kern.track_step(pa, f, a._charges, a._t, a._alpha, a._w,
-                                             self._cu, self._cl, self._count, a._maxit)
-            if m > 0 and ok:
-                self._count = m
-                best = self._cu[0]
-                if abs(best @ before) < 0.999 * np.linalg.norm(best) * np.linalg.norm(before):
-                    c["handovers"] += 1
-                if lmax <= 1.0 + 1e-9:
-                    c["certified"] += 1
-                    return self._accept(best.copy(), self._cl[0].copy())
-                self._since += 1
-                if self._since < self.recheck:
-                    c["continued"] += 1
-                    return self._accept(best.copy(), self._cl[0].copy())
-                warm = best.copy()
-                c["rechecks"] += 1
-        c["full"] += 1
-        if warm is None:
-            c["fallbacks"] += 1
-        cu, cl, count, _ = kern.solve_candidates_point(
-            pa, f, a._charges, a._t, a._alpha, a._w, a.n_starts, a._maxit,
-            a.dual_iterations, a.sheet_rings, a.sheet_phi, self.n_keep)
-        if count == 0:
+        code = kern.tracker_solve(p, f, a._charges, a._t, a._alpha, a._w, self._arot,
+                                  *self.fast_state(), self._out)
+        if code != kern.TRACK_OK:
+            pa = a.model.check_position(p)             # raises outside the valid region
             a._raise_failed(pa.reshape(1, 3), f.reshape(1, 3), 1)
-        if warm is not None and cu[0] @ cu[0] < (warm @ warm) * (1.0 - 1e-9):
-            c["switches"] += 1
-        self._remember(pa, f, cu, cl, count)
-        self._cu[:], self._cl[:], self._count, self._since = cu, cl, count, 0
-        return self._accept(cu[0].copy(), cl[0].copy())
+        return self._out.copy()
 
     def solve(self, p, F_d):
         """Inputs (n,) for one position (3,) m and force (3,) N (model frame)."""
@@ -450,18 +403,17 @@ class AllocationTracker:
         f = np.asarray(F_d, dtype=float)
         if p.shape != (3,) or f.shape != (3,):
             raise ValueError(f"p, F_d: expected shapes (3,) and (3,), got {p.shape} and {f.shape}")
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(f))):
+        if not math.isfinite(float(p.sum() + f.sum())):        # NaN or inf anywhere
             raise ValueError("p, F_d: expected finite values, got NaN/inf")
+        if self.mode == "fast":
+            return self._fast(p, f)
         pa = a.model.check_position(p)
         k = a.model.n_poles
-        self.counts["calls"] += 1
+        self._counts[0] += 1
         if not np.any(f):
             self._u = np.zeros(k)
             self._lam = None
-            self._count = 0
             return np.zeros(k)
-        if self.mode == "fast":
-            return self._fast(pa, f)
         if self.mode == "warm" and self._lam is not None and np.any(self._u):
             u, lam, res = kern.solve_warm(pa, f, a._charges, a._t, a._alpha, a._w,
                                           self._u, self._lam, a._maxit)
