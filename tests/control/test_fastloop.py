@@ -134,8 +134,57 @@ def test_plant_failure_matches_python():
     assert r1.stop_reason.split(":")[0] == r0.stop_reason.split(":")[0]
 
 
-def test_refuses_a_twin_with_command_latency():
-    plant = Twin(TwinConfig.seed_1606(mode="fast"), seed=0)   # the preset has a 0.375 ms lag
-    with pytest.raises(ValueError, match="command latency"):
-        run_loop_compiled(plant, PController(1e-5), OptimalAllocator(controller_model()).tracker(),
-                          np.zeros(3), 0.01)
+def _preset_run(compiled, mode="fast", duration=0.08, seed=5, safety=None, **changes):
+    """The default 1606 Hz preset (command latency 37 inner steps: processing +
+    magnetization lag), PI with the fast tracker, hold then a 1 µm step."""
+    cfg = TwinConfig.seed_1606().replace(mode=mode, **changes)
+    plant = Twin(cfg, seed=seed)
+    kp = 0.47 * stability_limit(cfg.true_drag, plant.effective_loop_delay())
+    ctrl = PIController(kp, 0.2 * kp / 0.05)
+    trk = OptimalAllocator(controller_model()).tracker("fast")
+    target = lambda t: np.array([0.0, 1e-6, 0.0]) * (t > 0.03)  # noqa: E731
+    if compiled:
+        res = run_loop_compiled(plant, ctrl, trk, target, duration, block=29, safety=safety)
+    else:
+        res = run_loop(plant, ctrl, trk, target, duration, safety=safety)
+    return plant, trk, res
+
+
+def test_preset_latency_and_fast_tracker_equal_python_loop():
+    """With the preset's command latency (the command queue) and the fast tracker (the
+    same compiled decision), the compiled loop reproduces the Python loop (1e-11 of each
+    field's scale: T_I u is summed in another order than NumPy's; flags, tracker
+    decisions and counts identical), hands the queued commands back to the twin and
+    leaves the tracker where the Python loop leaves it."""
+    p0, t0, r0 = _preset_run(False)
+    p1, t1, r1 = _preset_run(True)
+    assert 0 < p0._latency < p0._m and not r0.stopped
+    _assert_same(r0, r1)
+    assert t1.counts == t0.counts and t1.counts["calls"] == len(r0)
+    assert int(r1.extras["allocation_searches"]) == t0.counts["full"]
+    np.testing.assert_allclose(t1.previous, t0.previous, rtol=1e-11)
+    # a latency longer than a frame (1.5 ms processing): commands still queued at the end
+    # (no safety monitor: the Python loop's coil detector, which the compiled loop does
+    # not run, reads the delayed currents as a coil fault)
+    p0, t0, r0 = _preset_run(False, duration=0.03, safety=False, processing_latency=1.5e-3)
+    p1, t1, r1 = _preset_run(True, duration=0.03, safety=False, processing_latency=1.5e-3)
+    assert p0._latency > 2 * p0._m
+    _assert_same(r0, r1)
+    assert [d for d, _, _ in p1._pending] == [d for d, _, _ in p0._pending] != []
+    for (_, u0, f0), (_, u1, f1) in zip(p0._pending, p1._pending, strict=True):
+        np.testing.assert_allclose(u1, u0, rtol=1e-11)
+        np.testing.assert_allclose(f1, f0, rtol=1e-11)
+    for p in (p0, p1):                      # Python stepping commits the handed-back queue
+        p.advance(p.camera_period)
+    np.testing.assert_allclose(p1._st.setpoint, p0._st.setpoint, rtol=1e-11)
+    np.testing.assert_allclose(p1.measure().true_position, p0.measure().true_position,
+                               rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_preset_latency_full_twin_equals_python_loop():
+    """The same with the full twin (hysteresis, 100 kHz inner loop)."""
+    _, t0, r0 = _preset_run(False, mode="full", duration=0.06)
+    _, t1, r1 = _preset_run(True, mode="full", duration=0.06)
+    _assert_same(r0, r1)
+    assert t1.counts == t0.counts

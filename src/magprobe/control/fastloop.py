@@ -67,7 +67,7 @@ FLAG_INFEASIBLE = int(Flags.INFEASIBLE)
 FLAG_HALL_FAULT = int(Flags.HALL_FAULT)
 
 #: Allocation modes of the compiled loop (see the module docstring).
-ALLOCATION_MODES = {"global": 0, "certified": 1}
+ALLOCATION_MODES = {"global": 0, "certified": 1, "fast": 2}
 #: Relative slack of the Lagrangian certificate (|u|² global within this factor).
 CERT_SLACK = 1e-9
 #: Samples per kernel call (the log is appended once per block).
@@ -78,40 +78,29 @@ _RUN, _TRIP, _ALLOC_FAIL, _OUTSIDE, _PLANT = 0, 1, 2, 3, 4
 
 
 @numba.njit(cache=True)
-def _certified(ms, lam, slack):
-    """Whether (1 + slack) I − Σ λ_k ms_k is positive definite (Cholesky)."""
-    n = ms.shape[1]
-    a = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            a[i, j] = -(lam[0] * ms[0, i, j] + lam[1] * ms[1, i, j] + lam[2] * ms[2, i, j])
-        a[i, i] += 1.0 + slack
-    for j in range(n):
-        s = a[j, j]
-        for k in range(j):
-            s -= a[j, k] * a[j, k]
-        if not s > 0.0:
-            return False
-        d = math.sqrt(s)
-        a[j, j] = d
-        for i in range(j + 1, n):
-            s = a[i, j]
-            for k in range(j):
-                s -= a[i, k] * a[j, k]
-            a[i, j] = s / d
-    return True
-
-
-@numba.njit(cache=True)
-def _allocate(p, f, ac, u_prev, lam_prev, mem, out_u, counts):
+def _allocate(p, f, ac, fs, u_prev, lam_prev, mem, out_u, counts):
     """Exact allocation of force f (3,) N at camera-frame position p (3,) m into out_u.
 
     ``ac`` = (charges, t, alpha, w, arot, valid_radius, n_starts, maxit, dual_maxit,
-    mode); ``mem`` int64 [have_u, have_lam]; ``counts`` int64 [global, warm].
+    mode); ``fs`` the fast tracker's state (``AllocationTracker.fast_state()``, used in
+    mode "fast"); ``mem`` int64 [have_u, have_lam]; ``counts`` int64 [global, warm].
     Returns 0, or _OUTSIDE / _ALLOC_FAIL.
     """
     charges, t, alpha, w, arot, vr, n_starts, maxit, dual_maxit, mode = ac
     nu = t.shape[1]
+    if mode == 2:
+        (tp, ts, cu, cl, last, up, mem_p, mem_d, mem_u, mem_l, mem_c, mem_n,
+         tcounts) = fs
+        code = kern.tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, up,
+                                  mem_p, mem_d, mem_u, mem_l, mem_c, mem_n, tcounts, out_u)
+        if code == kern.TRACK_OUTSIDE:
+            return _OUTSIDE
+        if code != kern.TRACK_OK:
+            return _ALLOC_FAIL
+        for a in range(nu):
+            u_prev[a] = out_u[a]
+        mem[0] = 1
+        return 0
     pa = np.empty(3)
     r2 = 0.0
     for j in range(3):
@@ -143,7 +132,7 @@ def _allocate(p, f, ac, u_prev, lam_prev, mem, out_u, counts):
             d = f / fn
             fac = math.sqrt(fn / sc)
             u, lam, res = kern.kkt_newton(ms, d, u_prev / fac, lam_prev * sc, maxit)
-            if res < 1e-10 and _certified(ms, lam, CERT_SLACK):
+            if res < 1e-10 and kern.certified_psd(ms, lam, CERT_SLACK):
                 s = 0.0
                 for a in range(nu):
                     s += u[a] * u_prev[a]
@@ -231,11 +220,17 @@ def _safety(pos, err, ok, hall, sp, ss, sf, last_pos, info):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev, ac, u_prev,
-                lam_prev, mem, counts, max_input, sign, desired,
+def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev, ac, fs, u_prev,
+                lam_prev, mem, counts, max_input, sign, desired, queue, qi,
                 safety_on, sp, stop_flags, ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o,
                 cur_o, hall_o, fl_o):
-    """Run up to n samples; returns (samples written, stop code)."""
+    """Run up to n samples; returns (samples written, stop code).
+
+    ``queue`` = (due (Q,) int64 inner step, u (Q, n), flux set-point (Q, n), has flux
+    set-point (Q,) bool) and ``qi`` int64 [head, count, latency in inner steps]: the
+    twin's command queue (:meth:`Twin.apply` with a command latency), as a ring.
+    """
+    q_due, q_u, q_f, q_hf = queue
     (state, params, tmat, tinv, charges, rot, drags, steps, hmap, mstate, mparams, thermal,
      camn, halln, dropu, ring, ring_ok, wave) = adv
     m_ring, m_ok, initial, delay = meas
@@ -247,6 +242,7 @@ def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev,
     fd = np.empty(3)
     u = np.empty(npl)
     q = np.empty(npl)
+    fsp = np.zeros(npl)
     cand = np.empty(3)
     st = state[0]
     for i in range(n):
@@ -287,7 +283,7 @@ def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev,
                 _clip(fd, force_limit)
         for a in range(3):
             fd_o[i, a] = fd[a]
-        code = _allocate(pos, fd, ac, u_prev, lam_prev, mem, u, counts)
+        code = _allocate(pos, fd, ac, fs, u_prev, lam_prev, mem, u, counts)
         if code != 0:
             fl_o[i] = fl | FLAG_INFEASIBLE | FLAG_STOPPED
             for j in range(npl):
@@ -307,10 +303,11 @@ def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev,
             u[j] = sign[i] * u[j]
             u_o[i, j] = u[j]
         fl_o[i] = fl
-        # apply (Twin.apply): Hall set-points as given; currents quantized and clipped
+        # apply (Twin.apply): Hall set-points as given; currents quantized and clipped;
+        # with a command latency they join the queue and take effect that much later
         if hall_drive:
             for j in range(npl):
-                st.setpoint[j] = u[j]
+                q[j] = u[j]
         else:
             for j in range(npl):
                 v = u[j]
@@ -321,13 +318,48 @@ def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev,
                 s = 0.0
                 for k in range(npl):
                     s += tmat[j, k] * q[k]
-                st.flux_setpoint[j] = s
+                fsp[j] = s
+        if qi[2] > 0:
+            slot = (qi[0] + qi[1]) % q_due.shape[0]
+            q_due[slot] = st.inner_steps + qi[2]
+            q_hf[slot] = not hall_drive
+            for j in range(npl):
+                q_u[slot, j] = q[j]
+                q_f[slot, j] = fsp[j]
+            qi[1] += 1
+        else:
+            for j in range(npl):
                 st.setpoint[j] = q[j]
-        advance(frame_steps, state, params, tmat, tinv, charges, rot, drags, steps, hmap,
-                mstate, mparams, thermal, camn, halln, dropu, ring, ring_ok, wave)
-        if st.status != 0:
-            return i + 1, _PLANT
+                if not hall_drive:
+                    st.flux_setpoint[j] = fsp[j]
+        # advance one frame (Twin._run): split where a queued command falls due
+        left = frame_steps
+        while left > 0:
+            _commit_due(st, queue, qi)
+            k = left
+            if qi[1] > 0:
+                k = min(left, q_due[qi[0]] - st.inner_steps)
+            advance(k, state, params, tmat, tinv, charges, rot, drags, steps, hmap,
+                    mstate, mparams, thermal, camn, halln, dropu, ring, ring_ok, wave)
+            if st.status != 0:
+                return i + 1, _PLANT
+            left -= k
+        _commit_due(st, queue, qi)
     return n, _RUN
+
+
+@numba.njit(cache=True)
+def _commit_due(st, queue, qi):
+    """Commit the queued commands due by now (Twin._commit), oldest first."""
+    q_due, q_u, q_f, q_hf = queue
+    while qi[1] > 0 and q_due[qi[0]] <= st.inner_steps:
+        h = qi[0]
+        for j in range(q_u.shape[1]):
+            if q_hf[h]:
+                st.flux_setpoint[j] = q_f[h, j]
+            st.setpoint[j] = q_u[h, j]
+        qi[0] = (h + 1) % q_due.shape[0]
+        qi[1] -= 1
 
 
 @numba.njit(cache=True)
@@ -381,18 +413,20 @@ def _stop_reason(trip, info, monitor):
 
 
 def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log=None,
-                      safety=None, reverse=None, max_input=None, allocation="certified",
+                      safety=None, reverse=None, max_input=None, allocation=None,
                       block=BLOCK) -> LoopResult:
     """Run the closed loop for ``duration`` s in compiled blocks (see the module docstring).
 
     Same parameters and result as :func:`magprobe.control.loop.run_loop` (no observers,
     progress bar or real-time pacing), plus:
 
-    allocation : {"certified", "global"}
-        How the exact allocator runs per sample (module docstring).  The result's
+    allocation : {"fast", "certified", "global"}, optional
+        How the exact allocator runs per sample (module docstring).  Default "fast" for
+        an ``AllocationTracker`` in mode "fast", else "certified".  The result's
         ``extras`` hold, as 0-d int arrays, ``allocation_searches`` (samples that ran
         the global search) and ``allocation_certified`` (warm solutions certified
-        global).
+        global); in mode "fast" the tracker's own ``counts`` are updated instead (and
+        ``allocation_searches`` = its full searches in this run).
     block : int
         Samples per kernel call (and per log append).
 
@@ -404,6 +438,13 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     if not callable(hook_fn):
         raise TypeError(f"plant: the compiled loop needs a plant with compiled_step() (the "
                         f"twin), got {type(plant).__name__} (use engine='python')")
+    fast_tracker = getattr(allocator, "mode", None) == "fast" and hasattr(allocator,
+                                                                           "fast_state")
+    if allocation is None:
+        allocation = "fast" if fast_tracker else "certified"
+    if allocation == "fast" and not fast_tracker:
+        raise ValueError("allocation: 'fast' runs an OptimalAllocator's tracker('fast'), "
+                         f"got {type(allocator).__name__}")
     if allocation not in ALLOCATION_MODES:
         raise ValueError(f"allocation: expected one of {sorted(ALLOCATION_MODES)}, got "
                          f"{allocation!r}")
@@ -433,8 +474,10 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     ac = (alloc._charges, alloc._t, float(alloc._alpha), alloc._w, arot,
           float(model.actuator.valid_radius), int(alloc.n_starts), int(alloc._maxit),
           int(alloc.dual_iterations), ALLOCATION_MODES[allocation])
-    prev = getattr(allocator, "_u", None)
-    lam = getattr(allocator, "_lam", None)
+    fs = (allocator if fast_tracker else alloc.tracker("fast")).fast_state()
+    full0 = int(fs[-1][5])
+    prev = allocator.previous if fast_tracker else getattr(allocator, "_u", None)
+    lam = None if fast_tracker else getattr(allocator, "_lam", None)
     u_prev = np.zeros(npl) if prev is None else np.array(prev, dtype=float)
     lam_prev = np.zeros(3) if lam is None else np.array(lam, dtype=float)
     mem = np.array([prev is not None, lam is not None], dtype=np.int64)
@@ -451,6 +494,7 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     last_pos = np.zeros(3)
     info = np.zeros(5)
     sat_prev = np.array([bool(getattr(controller, "saturated", False))])
+    queue, qi = _take_queue(hook, npl)
     n = int(round(duration / dt))
     nb = n + 1
     t_arr = np.zeros(nb)
@@ -475,8 +519,8 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
         sl = slice(done, done + k)
         w, code = _loop_block(
             k, hook.advance, hook.measure, adv, hook.measure_args, drive, ctrl, integral,
-            sat_prev, ac, u_prev, lam_prev, mem, counts, max_input,
-            sign, desired, bool(safety), sp, stop_flags, ss, last_pos, info, t_arr[sl],
+            sat_prev, ac, fs, u_prev, lam_prev, mem, counts, max_input,
+            sign, desired, queue, qi, bool(safety), sp, stop_flags, ss, last_pos, info, t_arr[sl],
             buf["position"][sl], buf["true_position"][sl], buf["desired_force"][sl],
             buf["inputs"][sl], buf["currents"][sl], buf["hall_voltages"][sl], flags[sl])
         buf["desired_position"][sl][:w] = desired[:w]
@@ -485,6 +529,8 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
             hook.finish()
         except (RuntimeError, OSError) as exc:
             failure = exc
+        if code != _RUN:
+            qi[1] = 0                   # zero_currents drops the queue (a stop)
         if code == _TRIP:
             plant.zero_currents()
             trip = int(flags[done + w - 1]) & stop_flags
@@ -504,9 +550,12 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
             _stop_row(buf, {}, t_arr, flags, done, t, bits, np.asarray(pos_of_t(t), dtype=float))
             _log_rows(log, buf, t_arr, flags, done, done + 1)
             done += 1
+    _give_queue(hook, queue, qi)
     if isinstance(controller, PIController):
         controller.saturated = bool(sat_prev[0])
-    if hasattr(allocator, "_u"):                    # a tracker continues from here
+    if fast_tracker:
+        counts[0] = int(fs[-1][5]) - full0
+    elif hasattr(allocator, "_u"):                  # a tracker continues from here
         allocator._u = u_prev.copy() if mem[0] else None
         allocator._lam = lam_prev.copy() if mem[1] else None
     sl = slice(0, done)
@@ -515,6 +564,30 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
                       extras={"allocation_searches": np.array(counts[0]),
                               "allocation_certified": np.array(counts[1])},
                       **{key: v[sl] for key, v in buf.items()})
+
+
+def _take_queue(hook, npl):
+    """The twin's command queue as the kernel's ring (see :func:`_loop_block`)."""
+    lat = int(getattr(hook, "latency", 0))
+    pending = hook.take_pending() if lat else []
+    size = len(pending) + lat // int(hook.frame_steps) + 2
+    due = np.zeros(size, dtype=np.int64)
+    qu, qf = np.zeros((size, npl)), np.zeros((size, npl))
+    hf = np.zeros(size, dtype=np.bool_)
+    for i, (d, u, f) in enumerate(pending):
+        due[i], qu[i], hf[i] = d, u, f is not None
+        if f is not None:
+            qf[i] = f
+    return (due, qu, qf, hf), np.array([0, len(pending), lat], dtype=np.int64)
+
+
+def _give_queue(hook, queue, qi):
+    """Hand the commands still queued back to the twin."""
+    due, qu, qf, hf = queue
+    size = due.shape[0]
+    rows = [(qi[0] + i) % size for i in range(int(qi[1]))]
+    if rows:
+        hook.give_pending([(due[r], qu[r], qf[r] if hf[r] else None) for r in rows])
 
 
 def _log_rows(log, buf, t_arr, flags, start, stop):

@@ -86,19 +86,15 @@ class CompiledStep:
     ``frames``, ``inner_steps``, ``position``, ``currents``, ``hall_voltage`` and writes
     ``setpoint`` / ``flux_setpoint``), ``frame_steps`` (inner steps per camera frame),
     ``inner_period`` (s), ``tmat`` (T_I, Wb/A), ``current_limit`` (A), ``dac_step`` (A),
-    ``hall_drive`` (bool) and ``measure_args`` (ring, ring_ok, initial, delay).
+    ``hall_drive`` (bool), ``measure_args`` (ring, ring_ok, initial, delay) and
+    ``latency`` (the command latency in inner steps: the loop queues each command that
+    long, :meth:`take_pending` / :meth:`give_pending` hand the twin's queue over).
     :meth:`prepare` returns the ``advance`` arguments after ``n_steps`` for the next
     ``n_frames`` frames (random streams reserved); :meth:`finish` hands the stream read
     positions back to the twin and raises like :meth:`Twin.advance` on a bad status.
     """
 
     def __init__(self, twin: Twin):
-        if twin._latency:
-            raise ValueError(f"plant: a compiled loop cannot run a command latency (processing "
-                             f"+ magnetization lag = {twin.command_latency * 1e3:.3g} ms; the "
-                             f"compiled step bypasses the twin's command queue): use "
-                             f"engine='python', or a config with processing_latency=0 and "
-                             f"magnetization_lag=0")
         if twin._ext_callable is not None:
             raise ValueError("plant: a compiled loop cannot evaluate a callable external "
                              "force (set a ConstantForce/StepForce/SpringForce/SurfaceContact "
@@ -118,13 +114,29 @@ class CompiledStep:
         self.dac_step = float(twin._dac_step)
         self.hall_drive = twin._drive == "hall"
         self.measure_args = (twin._ring, twin._ring_ok, twin._p0, int(twin._delay))
+        self.latency = int(twin._latency)
+
+    def take_pending(self) -> list:
+        """The twin's queued commands [(due inner step, u, flux set-point or None)],
+        oldest first, removed from the twin (the compiled loop queues them itself)."""
+        out = list(self._twin._pending)
+        self._twin._pending.clear()
+        return out
+
+    def give_pending(self, commands) -> None:
+        """Queue commands [(due inner step, u, flux set-point or None)] on the twin again
+        (after a compiled run, so that Python stepping commits them on time)."""
+        self._twin._pending.extend((int(d), np.array(u, dtype=float),
+                                    None if f is None else np.array(f, dtype=float))
+                                   for d, u, f in commands)
 
     def prepare(self, n_frames: int) -> tuple:
         """Reserve the random rows of ``n_frames`` whole frames; the ``advance`` arguments."""
         tw = self._twin
         st = tw._st
         ppf = tw._pieces_per_frame
-        pieces = n_frames * ppf
+        # a command falling due inside a frame splits it: at most one more bead step
+        pieces = n_frames * (ppf + (1 if tw._latency else 0))
         hall_rows = pieces if tw._fast else n_frames * tw._m
         drops = n_frames if tw._drops_on else 0
         rs = tw._streams
