@@ -13,9 +13,12 @@ the best norm any method found.
 reference per loop model (nominal and measured K_I, camera frame; 4×10⁴ cases, 2000 in
 --quick).  ``trackers``: latency (median, p99), global rate against the full search at
 every sample, and the "fast" tracker's counts (fallbacks, rechecks, switches) along a
-trapping hold and a tracking tour, for the "fast", "warm" and "global" modes (the
-"global" mode is the baseline of ``median_speedup_vs_global``).  Latencies are wall
-clock per call from Python, on a shared machine.
+trapping hold and a tracking tour (6000 samples each, ``--tracker-steps``), for the
+"fast", "warm" and "global" modes (the "global" mode is the baseline of
+``median_speedup_vs_global``).  Latencies per call from Python: wall clock and the
+thread's CPU time (on a shared machine the wall clock adds preemption), over all
+samples and after the first 1000 (the fast tracker's memory fills there).
+``--trackers-only`` runs that section alone.
 """
 
 from __future__ import annotations
@@ -61,6 +64,10 @@ int main(int argc, char **argv) {
     return 0;
 }
 """
+
+
+#: tracker samples before the "after warm-up" percentiles (the memory fills there)
+WARMUP = 1000
 
 
 def slsqp(m, f, x0):
@@ -133,8 +140,16 @@ def experiment_paths(steps):
 
 
 def tracker_runs(args, rng):
-    """Latency and global rate of the trackers along the experiment paths."""
-    steps = 300 if args.quick else 3000
+    """Latency and global rate of the trackers along the experiment paths.
+
+    Per call: wall-clock latency from Python (``*_latency_us``) and the CPU time of this
+    thread (``*_cpu_us``: what the call costs on a core; on a shared machine the wall
+    clock adds preemption).  ``p99_after_warmup_*``: the same over the samples after the
+    first ``WARMUP`` (the fast tracker's memory of full searches fills there).  The
+    global rate is against the full search (the "global" tracker) at every sample.
+    """
+    steps = 300 if args.quick else args.tracker_steps
+    warm = min(WARMUP, steps // 3)
     out = {}
     for name, model in loop_models(args.actuator).items():
         alloc = OptimalAllocator(model)
@@ -146,28 +161,55 @@ def tracker_runs(args, rng):
                 trk.solve(pt[0], ft[0])
                 trk.solve(pt[1], ft[1])
                 trk.reset()
-                ls, us = [], []
+                ls, cs, us = [], [], []
                 for i in range(steps):
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.thread_time()
                     us.append(trk.solve(pt[i], ft[i]))
+                    cs.append(time.thread_time() - c0)
                     ls.append(time.perf_counter() - t0)
                 us = np.array(us)
+                ls, cs = 1e6 * np.array(ls[1:]), 1e6 * np.array(cs[1:])
                 nu, ng = np.sum(us**2, axis=1), np.sum(ug**2, axis=1)
                 row = {
-                    "median_latency_us": 1e6 * float(np.median(ls[1:])),
-                    "p99_latency_us": 1e6 * float(np.quantile(ls[1:], 0.99)),
+                    "samples": steps,
+                    "median_latency_us": float(np.median(ls)),
+                    "p99_latency_us": float(np.quantile(ls, 0.99)),
+                    "median_cpu_us": float(np.median(cs)),
+                    "p99_cpu_us": float(np.quantile(cs, 0.99)),
+                    "p99_after_warmup_latency_us": float(np.quantile(ls[warm:], 0.99)),
+                    "p99_after_warmup_cpu_us": float(np.quantile(cs[warm:], 0.99)),
+                    "warmup_samples": warm,
                     "global_rate": float(np.mean(nu <= ng * (1 + 1e-6))),
+                    "not_global": int(np.sum(nu > ng * (1 + 1e-6))),
+                    "worst_excess": float(np.max(nu / ng) - 1.0),
                     "sign_flips": int(np.sum(np.sum(us[1:] * us[:-1], axis=1) < 0)),
                     "worst_force_error": float(np.max(np.linalg.norm(
                         model.force(pt, us) - ft, axis=1) / np.linalg.norm(ft, axis=1)))}
                 if mode == "fast":
                     row["counts"] = dict(trk.counts)
+                    row["full_search_fraction"] = trk.counts["full"] / steps
                 out[f"{name}/{path}/{mode}"] = row
                 if mode == "global":
-                    out[f"{name}/{path}/fast"]["median_speedup_vs_global"] = (
-                        row["median_latency_us"]
-                        / out[f"{name}/{path}/fast"]["median_latency_us"])
+                    fast = out[f"{name}/{path}/fast"]
+                    fast["median_speedup_vs_global"] = (row["median_latency_us"]
+                                                        / fast["median_latency_us"])
+                    fast["median_cpu_speedup_vs_global"] = (row["median_cpu_us"]
+                                                            / fast["median_cpu_us"])
     return out
+
+
+def _tracker_targets(trackers):
+    """Issue 12's tracker targets (median ≤ 20 µs, p99 ≤ 60 µs, global), worst path."""
+    fast = [v for k, v in trackers.items() if k.endswith("/fast")]
+    return {
+        "fast_tracker_median_us<=20": max(r["median_latency_us"] for r in fast) <= 20,
+        "fast_tracker_median_cpu_us<=20": max(r["median_cpu_us"] for r in fast) <= 20,
+        "fast_tracker_p99_us<=60": max(r["p99_latency_us"] for r in fast) <= 60,
+        "fast_tracker_p99_cpu_us<=60": max(r["p99_cpu_us"] for r in fast) <= 60,
+        "fast_tracker_p99_after_warmup_cpu_us<=60": max(
+            r["p99_after_warmup_cpu_us"] for r in fast) <= 60,
+        "fast_tracker_global": min(r["global_rate"] for r in fast) == 1.0,
+    }
 
 
 def main(argv=None):
@@ -178,7 +220,16 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--actuator", choices=("hexapole", "octupole"), default="hexapole",
                     help="actuator preset (default the seed's hexapole)")
+    ap.add_argument("--tracker-steps", type=int, default=6000,
+                    help="samples per tracker path (default 6000; quick 300)")
+    ap.add_argument("--trackers-only", action="store_true",
+                    help="run only the in-loop tracker section")
     args = ap.parse_args(argv)
+    if args.trackers_only:
+        out = {"trackers": tracker_runs(args, None), "targets": {}}
+        out["targets"] = _tracker_targets(out["trackers"])
+        print(json.dumps(out, indent=2))
+        return out
     n = args.cases or (100 if args.quick else 1000)
     rng = np.random.default_rng(args.seed)
     model = mp.ForceModel(mp.Actuator.preset(args.actuator), mp.Bead.m450())
@@ -288,12 +339,9 @@ def main(argv=None):
             line = subprocess.run([str(tmp / "bench"), "10000", "100" if not args.quick else "10"],
                                   check=True, capture_output=True, text=True).stdout.split()
             out["compact_c"] = {"ns_per_evaluation": float(line[0]), "compiler": "cc -O2"}
-    fast = [v for k, v in out["trackers"].items() if k.endswith("/fast")]
     out["targets"] = {
         "speedup_vs_slsqp>=1000": out["speedup_vs_slsqp_single_batch"] >= 1000,
-        "fast_tracker_median_us<=20": max(r["median_latency_us"] for r in fast) <= 20,
-        "fast_tracker_p99_us<=60": max(r["p99_latency_us"] for r in fast) <= 60,
-        "fast_tracker_global": min(r["global_rate"] for r in fast) == 1.0,
+        **_tracker_targets(out["trackers"]),
         "exact_global_rate>=0.9999": min(r["global_rate"] for r in
                                          out["global_vs_64_starts"].values()) >= 0.9999,
         "compact_worst_force_error<=0.01": out["compact"]["force_error"]["worst"] <= 0.01,

@@ -3,23 +3,28 @@
     python benchmarks/loop.py [--seconds 5] [--quick]
 
 Prints JSON: loop steps per second and the ratio to real time at 1606 Hz, for the full
-twin (100 kHz magnetic inner loop with hysteresis) and the fast camera-rate twin:
+twin (100 kHz magnetic inner loop with hysteresis) and the fast camera-rate twin, both
+the default 1606 Hz preset (its command latency included: processing + magnetization
+lag), with a PI controller on feedback linearization (the exact allocator inverts the
+force model):
 
-* ``python_*``: today's Python ``run_loop`` with the optimal allocator (its global
-  tracker) and the constant-constraint baseline — the named baseline;
-* ``compiled_*``: :func:`magprobe.control.fastloop.run_loop_compiled` (the same P
-  controller, exact allocator and twin in one numba kernel per block), with the
-  allocator's global search every sample (``global``) or certified warm starts with
-  the global search as fallback (``certified``), and how many samples needed the
-  search;
+* ``python_*``: the Python ``run_loop`` with the optimal allocator's global tracker (a
+  full search every sample: the loop of the issue, the named baseline), with its fast
+  tracker, and with the constant-constraint baseline;
+* ``compiled_*``: :func:`magprobe.control.fastloop.run_loop_compiled` (the same PI
+  controller, exact allocator and twin in one numba kernel per block): ``fast`` (the
+  fast tracker's compiled decision, the same as the Python fast tracker's), ``certified``
+  (certified warm starts, the global search as fallback) and ``global`` (the global
+  search every sample), with the allocation counts;
 * ``plant_only_*``: the twin's stepping kernel alone per frame (the ceiling).
 
 Every compiled case reports ``vs_python`` (its steps/s over the Python loop's with the
-optimal allocator on the same twin mode, measured in this run) and ``real_time_ratio``
-(simulated / wall time), and the same per CPU second of this process (``*_cpu``: the
-time the loop had a core, which is what "on one core" means on a shared machine);
-the target is ``target_steps_per_second`` (48k steps/s = 30× real time) on one core,
-judged on the CPU-time rate.  ``load_average`` says how busy the machine was.
+global tracker on the same twin mode, measured in this run), ``vs_python_fast`` (over
+the Python loop with the same fast tracker) and ``real_time_ratio`` (simulated / wall
+time), and the same per CPU second of this process (``*_cpu``: the time the loop had a
+core, which is what "on one core" means on a shared machine); the target is
+``target_steps_per_second`` (48k steps/s = 30× real time) on one core, judged on the
+CPU-time rate.  ``load_average`` says how busy the machine was.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ import time
 import numpy as np
 from _util import emit
 
-from magprobe.control.controllers import PController, stability_limit
+from magprobe.allocation import OptimalAllocator
+from magprobe.control.controllers import PIController, stability_limit
 from magprobe.control.fastloop import run_loop_compiled
 from magprobe.control.loop import run_loop
 from magprobe.experiments.common import controller_model, make_allocator
@@ -40,28 +46,34 @@ from magprobe.twin import Twin, TwinConfig
 TARGET = 48_000.0
 
 
-def one(mode, allocator, seconds, engine="python", allocation="global"):
+def one(mode, allocator, seconds, engine="python", allocation=None):
     cfg = TwinConfig.seed_1606().replace(mode=mode)
     model = controller_model()
 
     def run(duration):
         plant = Twin(cfg, seed=0)
         kp = 0.47 * stability_limit(cfg.true_drag, plant.effective_loop_delay())
-        alloc = make_allocator(allocator, model)
+        ctrl = PIController(kp, 0.2 * kp / 0.05)
+        if allocator == "fast":
+            alloc = OptimalAllocator(model).tracker("fast")
+        else:
+            alloc = make_allocator(allocator, model)
         if engine == "python":
-            return run_loop(plant, PController(kp), alloc, np.zeros(3), duration)
-        return run_loop_compiled(plant, PController(kp), alloc, np.zeros(3), duration,
-                                 allocation=allocation)
+            return run_loop(plant, ctrl, alloc, np.zeros(3), duration), alloc
+        return run_loop_compiled(plant, ctrl, alloc, np.zeros(3), duration,
+                                 allocation=allocation), alloc
 
     run(0.05)                                                   # compile / warm up
     t0, c0 = time.perf_counter(), time.process_time()
-    res = run(seconds)
+    res, alloc = run(seconds)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    out = {"steps": len(res), "wall_s": wall, "cpu_s": cpu,
+    out = {"steps": len(res), "wall_s": wall, "cpu_s": cpu, "stopped": bool(res.stopped),
            "steps_per_second": len(res) / wall, "real_time_ratio": seconds / wall,
            "steps_per_cpu_second": len(res) / cpu, "real_time_ratio_cpu": seconds / cpu}
     if engine == "compiled":
         out |= {k: int(v) for k, v in res.extras.items()}
+    if allocator == "fast":
+        out["tracker_counts"] = alloc.counts
     return out
 
 
@@ -87,19 +99,25 @@ def main(argv=None):
     load0 = os.getloadavg()[0]
     cases = {}
     for mode in ("full", "fast"):
-        for alloc in ("optimal", "constant"):
+        for alloc in ("optimal", "fast", "constant"):
             cases[f"python_{mode}_{alloc}"] = one(mode, alloc, secs)
         cases[f"plant_only_{mode}"] = plant_only(mode)
-        base = cases[f"python_{mode}_optimal"]["steps_per_second"]
-        base_cpu = cases[f"python_{mode}_optimal"]["steps_per_cpu_second"]
-        for allocation in ("global", "certified"):
-            c = one(mode, "optimal", secs, "compiled", allocation)
-            c["vs_python"] = c["steps_per_second"] / base
-            c["vs_python_cpu"] = c["steps_per_cpu_second"] / base_cpu
+        base = cases[f"python_{mode}_optimal"]
+        base_fast = cases[f"python_{mode}_fast"]
+        for allocation in ("fast", "certified", "global"):
+            c = one(mode, "fast" if allocation == "fast" else "optimal", secs, "compiled",
+                    allocation)
+            c["vs_python"] = c["steps_per_second"] / base["steps_per_second"]
+            c["vs_python_cpu"] = c["steps_per_cpu_second"] / base["steps_per_cpu_second"]
+            c["vs_python_fast_cpu"] = (c["steps_per_cpu_second"]
+                                       / base_fast["steps_per_cpu_second"])
             c["meets_target"] = c["steps_per_cpu_second"] >= TARGET
             cases[f"compiled_{mode}_{allocation}"] = c
     emit("loop", {"camera_rate_Hz": 1606.0,
-                  "baseline": "python run_loop with the optimal allocator (same twin mode)",
+                  "twin": "TwinConfig.seed_1606() (command latency included), seed 0",
+                  "controller": "PIController on the exact allocator (feedback linearization)",
+                  "baseline": "python run_loop with the optimal allocator's global tracker "
+                              "(same twin mode)",
                   "target_steps_per_second": TARGET, "simulated_seconds": secs,
                   "load_average": [load0, os.getloadavg()[0]], "cpus": os.cpu_count(),
                   "cases": cases})

@@ -275,18 +275,28 @@ class AllocationTracker:
         ``"fast"``: the last full search's ``n_keep`` least-norm KKT points (the optimum and
         its runners-up) are each continued by KKT Newton from the previous sample, the
         least-norm one is returned (so a runner-up overtaking the optimum hands over at
-        once), and it is checked against the dual certificate λ_max(Σλ_k M_k) ≤ 1 (E − Σλ_k
-        M_k ⪰ 0: certified global). The full search runs again when the optimum's Newton
-        fails, when there is no previous solution, and every ``recheck`` uncertified calls
-        (a branch born inside the tracked set's norm is then found); a recheck that finds a
-        smaller norm than the continued one counts as a ``switch``. A step that is not
-        smooth (the position moved more than ``STEP_RADIUS`` or the force turned more than
-        ``STEP_ANGLE`` since the last call: trapping, where the feedback force turns at
-        random) starts instead from the candidates of the nearest stored full searches
-        (within ``MEMORY_RADIUS`` and ``MEMORY_ANGLE``; a ring buffer of ``MEMORY``)
-        together with the previous ones, and runs the full search when none is stored near,
-        or when the result is uncertified and its |u|²/|F| exceeds ``MEMORY_RISE`` times the
-        nearest stored optimum's. ``"warm"``: Newton from the previous solution only (falls
+        once), and it is checked against the Lagrangian certificate (1 + 1e-9) E − Σλ_k
+        M_k ≻ 0 (a Cholesky factorization; certified global). When the optimum carries
+        the certificate, or for runners-up more than ``LAZY`` above it in |u|², the
+        runners-up get one Newton step only (they stay tracked as starts; none of them
+        can be below a certified optimum). The full search runs again when the
+        optimum's Newton fails, when there is no previous solution, and every ``recheck``
+        uncertified calls (a branch born inside the tracked set's norm is then found); a
+        recheck that finds a smaller norm than the continued one counts as a ``switch``.
+        A step that is not smooth (the position moved more than ``STEP_RADIUS`` or the
+        force turned more than ``STEP_ANGLE`` since the last call: trapping, where the
+        feedback force turns at random) starts instead from the candidates of the
+        nearest stored full search in force direction (within ``MEMORY_RADIUS`` and
+        ``MEMORY_ANGLE``; a ring buffer of ``MEMORY``; the unit solution depends only on
+        (p, F̂) and scales as √|F|), or from the previous candidates when the previous
+        force is nearer in direction, and runs the full search when none is stored
+        near, or when the result is uncertified and its |u|²/|F| exceeds
+        ``MEMORY_RISE`` times the nearest stored optimum's.  The whole decision is one
+        compiled function, :func:`._kernels.tracker_solve`, with the state in arrays
+        (:meth:`fast_state`); the compiled loop
+        (:func:`magprobe.control.fastloop.run_loop_compiled`) calls the same function
+        on the same arrays, so both loops make the same decisions.
+        ``"warm"``: Newton from the previous solution only (falls
         back to the global solve when Newton fails; it can stay on a local minimum after the
         global optimum switched branch).
     recheck : int

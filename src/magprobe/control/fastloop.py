@@ -11,6 +11,10 @@ only:
 * a :class:`~magprobe.control.controllers.PController` or
   :class:`~magprobe.control.controllers.PIController`;
 * an :class:`~magprobe.allocation.OptimalAllocator` or its tracker;
+* the twin's command latency (processing + magnetization lag of the presets): each
+  command joins a queue and takes effect that many inner steps later, the frame's
+  stepping split where one falls due, exactly as :meth:`Twin.apply`/``advance`` do
+  (commands still queued at the end go back to the twin);
 * the essential trips of a :class:`~magprobe.control.safety.SafetyMonitor`.
 
 Samples are written into preallocated arrays and appended to the run log in blocks
@@ -19,11 +23,17 @@ custom controllers, allocators, observers and real-time pacing.
 
 Allocation (``allocation=``):
 
+``"fast"`` (default for ``OptimalAllocator(model).tracker("fast")``)
+    The fast tracker's compiled decision (:func:`magprobe.allocation._kernels.
+    tracker_solve`: continued candidates, the Lagrangian certificate, the memory of
+    full searches, the full search when needed) on the tracker's own state arrays: the
+    same decisions as the tracker in the Python loop, and the tracker's ``counts``
+    count them (fallbacks, rechecks, switches).
 ``"global"``
     Every sample runs the global search of the exact allocator (the compiled
     ``solve_batch``), its sign aligned with the previous inputs: the same arithmetic
     as ``OptimalAllocator(model).tracker("global")`` in the Python loop.
-``"certified"`` (default)
+``"certified"`` (default for other allocators and trackers)
     Newton on the KKT system from the previous sample's (u, λ), accepted only when
     the Lagrangian certificate holds (else the global search): with u = M(λ) u and I − M(λ) ⪰ 0
     (checked as a Cholesky factorization of (1 + 1e-9) I − M(λ) in the allocator's
