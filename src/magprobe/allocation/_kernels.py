@@ -25,7 +25,7 @@ import numpy as np
 
 from ..field import distribution_point
 from ._linalg import dot as _dot
-from ._linalg import eigh_jacobi, solve_dense
+from ._linalg import eigh_jacobi, solve_dense, solve_inplace
 from ._linalg import matvec as _matvec
 from ._linalg import quad as _quad
 
@@ -171,19 +171,27 @@ def dual_newton(m, d, maxit):
 
 
 @numba.njit(cache=True)
-def _kkt_residual(m, f, u, lam, r):
+def _kkt_residual_into(m, f, u, lam, r, mu):
+    """KKT residual r = (u − Σλ_k M_k u, uᵀM_k u − f_k) into r (n + 3,), M_k u into mu
+    (3, n); returns |r|."""
     n = u.shape[0]
-    mu = np.empty((3, n))
     for k in range(3):
-        mu[k] = _matvec(m[k], u)
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += m[k, i, j] * u[j]
+            mu[k, i] = acc
     nr = 0.0
     for a in range(n):
         r[a] = u[a] - lam[0] * mu[0, a] - lam[1] * mu[1, a] - lam[2] * mu[2, a]
         nr += r[a] * r[a]
     for k in range(3):
-        r[n + k] = _dot(u, mu[k]) - f[k]
+        acc = 0.0
+        for i in range(n):
+            acc += u[i] * mu[k, i]
+        r[n + k] = acc - f[k]
         nr += r[n + k] * r[n + k]
-    return np.sqrt(nr), mu
+    return np.sqrt(nr)
 
 
 @numba.njit(cache=True)
@@ -193,21 +201,30 @@ def kkt_newton(m, f, u0, lam0, maxit, reg=0.0):
     ``reg`` > 0 puts −reg on the multiplier block of the Newton matrix, so that a
     constraint with M_k = 0 (a quadrupole's M_z in its plane) leaves the step defined;
     the residual and hence the solution are those of the unregularized system.
+    Work arrays are allocated once per call (the loop allocates nothing).
     """
     n = u0.shape[0]
     u = u0.copy()
     lam = lam0.copy()
     r = np.empty(n + 3)
-    nr, mu = _kkt_residual(m, f, u, lam, r)
+    mu = np.empty((3, n))
+    nr = _kkt_residual_into(m, f, u, lam, r, mu)
     jac = np.empty((n + 3, n + 3))
     r2 = np.empty(n + 3)
+    mu2 = np.empty((3, n))
+    step = np.empty(n + 3)
+    un = np.empty(n)
+    ln = np.empty(3)
     for _ in range(maxit):
         if nr < _KKT_TOL:
             break
-        ml = _combine(m, lam)
         for a in range(n):
             for b in range(n):
-                jac[a, b] = -ml[a, b]
+                acc = 0.0
+                acc += lam[0] * m[0, a, b]
+                acc += lam[1] * m[1, a, b]
+                acc += lam[2] * m[2, a, b]
+                jac[a, b] = -acc
             jac[a, a] += 1.0
             for k in range(3):
                 jac[a, n + k] = -mu[k, a]
@@ -217,25 +234,35 @@ def kkt_newton(m, f, u0, lam0, maxit, reg=0.0):
                 jac[n + k, n + q] = 0.0
             if reg != 0.0:
                 jac[n + k, n + k] = -reg
-        step, det_ok = solve_dense(jac, -r)
-        if not det_ok or not np.all(np.isfinite(step)):
+        for i in range(n + 3):
+            step[i] = -r[i]
+        if not solve_inplace(jac, step):
+            break
+        finite = True
+        for i in range(n + 3):
+            if not np.isfinite(step[i]):
+                finite = False
+        if not finite:
             break
         t = 1.0
         ok = False
+        nrn = nr
         for _ls in range(8):
-            un = u + t * step[:n]
-            ln = lam + t * step[n:]
-            nrn, mun = _kkt_residual(m, f, un, ln, r2)
+            for i in range(n):
+                un[i] = u[i] + t * step[i]
+            for k in range(3):
+                ln[k] = lam[k] + t * step[n + k]
+            nrn = _kkt_residual_into(m, f, un, ln, r2, mu2)
             if nrn < (1.0 - 1e-4 * t) * nr:
                 ok = True
                 break
             t *= 0.5
         if not ok:
             break
-        u = un
-        lam = ln
+        u[:] = un
+        lam[:] = ln
         nr = nrn
-        mu = mun
+        mu[:, :] = mu2
         r[:] = r2
     return u, lam, nr
 

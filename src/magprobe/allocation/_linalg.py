@@ -5,7 +5,8 @@ called millions of times from compiled loops: hand-written loops avoid LAPACK's
 workspace queries and allocations.  Checked against NumPy/LAPACK in the tests.
 
 * :func:`eigh_jacobi` — symmetric eigen-decomposition by cyclic Jacobi rotations;
-* :func:`solve_dense` — Gaussian elimination with partial pivoting (reports singularity);
+* :func:`solve_dense` — Gaussian elimination with partial pivoting (reports singularity;
+  :func:`solve_inplace` without copies);
 * :func:`dot`, :func:`matvec`, :func:`quad` — vᵀw, A x, vᵀ A v.
 """
 
@@ -77,9 +78,15 @@ def eigh_jacobi(a_in):
 @numba.njit(cache=True)
 def solve_dense(a_in, b_in):
     """Solve a x = b (n×n, partial pivoting).  Returns (x, ok)."""
-    n = a_in.shape[0]
-    a = a_in.copy()
     b = b_in.copy()
+    ok = solve_inplace(a_in.copy(), b)
+    return b, ok
+
+
+@numba.njit(cache=True)
+def solve_inplace(a, b):
+    """Solve a x = b in place (``a`` is destroyed, ``b`` becomes x); returns ok."""
+    n = a.shape[0]
     scale = 0.0
     for i in range(n):
         for j in range(n):
@@ -90,7 +97,7 @@ def solve_dense(a_in, b_in):
             if abs(a[r, c]) > abs(a[piv, c]):
                 piv = r
         if abs(a[piv, c]) <= 1e-300 + 1e-15 * scale:
-            return b, False
+            return False
         if piv != c:
             for j in range(n):
                 tmp = a[c, j]
@@ -110,7 +117,7 @@ def solve_dense(a_in, b_in):
         for j in range(c + 1, n):
             acc -= a[c, j] * b[j]
         b[c] = acc / a[c, c]
-    return b, True
+    return True
 
 
 @numba.njit(cache=True)
@@ -144,4 +151,4 @@ def quad(v, a):
     return acc
 
 
-__all__ = ["dot", "eigh_jacobi", "matvec", "quad", "solve_dense"]
+__all__ = ["dot", "eigh_jacobi", "matvec", "quad", "solve_dense", "solve_inplace"]
