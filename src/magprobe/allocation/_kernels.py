@@ -944,30 +944,62 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
     done = False
     if not smooth:
         # a jump: start from the nearest stored search (or the previous candidates when
-        # they are nearer in direction); no stored search near -> full search
+        # they are nearer in direction); no stored search near -> full search.  An
+        # uncertified result is widened: the three nearest stored searches and the
+        # previous candidates together, before the rise test
         mm = min(ts[TS_MEM_NEXT], mem_p.shape[0])
-        best = -1
-        best_c = -2.0
+        near = np.full(3, -1)
+        near_c = np.full(3, -2.0)
         rr = tp[TP_MEM_R] ** 2
         for i in range(mm):
             q = (mem_p[i, 0] - pa[0]) ** 2 + (mem_p[i, 1] - pa[1]) ** 2 \
                 + (mem_p[i, 2] - pa[2]) ** 2
             if q <= rr:
                 c = mem_d[i, 0] * d[0] + mem_d[i, 1] * d[1] + mem_d[i, 2] * d[2]
-                if c >= tp[TP_MEM_COS] and c > best_c:
-                    best = i
-                    best_c = c
+                if c >= tp[TP_MEM_COS] and c > near_c[2]:
+                    j = 2
+                    while j > 0 and c > near_c[j - 1]:
+                        near[j] = near[j - 1]
+                        near_c[j] = near_c[j - 1]
+                        j -= 1
+                    near[j] = i
+                    near_c[j] = c
+        best = near[0]
         if best >= 0:
             sf = np.sqrt(fn)
-            if cos_prev > best_c:
-                m, _ = _continue(ms, d, fac, sc, cu, cl, count, int(tp[TP_MAXIT]),
-                                 tp[TP_LAZY], nc_u, nc_l, cn)
+            maxit = int(tp[TP_MAXIT])
+            if cos_prev > near_c[0]:
+                m, _ = _continue(ms, d, fac, sc, cu, cl, count, maxit, tp[TP_LAZY], nc_u,
+                                 nc_l, cn)
             else:
                 m, _ = _continue(ms, d, fac, sc, mem_u[best] * sf, mem_l[best],
-                                 mem_c[best], int(tp[TP_MAXIT]), tp[TP_LAZY], nc_u, nc_l,
-                                 cn)
+                                 mem_c[best], maxit, tp[TP_LAZY], nc_u, nc_l, cn)
+            cert = m > 0 and certified_psd(ms, nc_l[0] * sc, 1e-9)
+            if not cert:
+                wu = np.zeros((5 * kc, nu))
+                wl = np.zeros((5 * kc, 3))
+                nw = 0
+                for r in range(m):
+                    wu[nw] = nc_u[r]
+                    wl[nw] = nc_l[r]
+                    nw += 1
+                for j in range(3):
+                    e = near[j]
+                    if e >= 0 and not (j == 0 and cos_prev <= near_c[0]):
+                        for r in range(mem_c[e]):
+                            wu[nw] = mem_u[e, r] * sf
+                            wl[nw] = mem_l[e, r]
+                            nw += 1
+                if cos_prev > -2.0 and cos_prev <= near_c[0]:
+                    for r in range(count):
+                        wu[nw] = cu[r]
+                        wl[nw] = cl[r]
+                        nw += 1
+                if nw > m:
+                    m, _ = _continue(ms, d, fac, sc, wu, wl, nw, maxit, tp[TP_LAZY], nc_u,
+                                     nc_l, cn)
+                    cert = m > 0 and certified_psd(ms, nc_l[0] * sc, 1e-9)
             if m > 0:
-                cert = certified_psd(ms, nc_l[0] * sc, 1e-9)
                 # the least norm is continuous in (p, F̂): far above the stored optimum
                 # next to it means the optimum's branch was not reached -> full search
                 if cert or cn[0] * fac * fac / fn <= tp[TP_RISE] * mem_n[best]:
