@@ -58,6 +58,8 @@ def test_refuses_what_it_cannot_run():
         run_loop_compiled(object(), ctrl, alloc, np.zeros(3), 0.01)
     with pytest.raises(ValueError, match="allocation"):
         run_loop_compiled(plant, ctrl, alloc, np.zeros(3), 0.01, allocation="local")
+    with pytest.raises(ValueError, match="allocation"):     # "fast" needs a fast tracker
+        run_loop_compiled(plant, ctrl, alloc, np.zeros(3), 0.01, allocation="fast")
     with pytest.raises(ValueError, match="engine"):
         run_loop(plant, ctrl, alloc, np.zeros(3), 0.01, engine="compiled", observers=[object()])
     with pytest.raises(ValueError, match="engine"):

@@ -778,6 +778,8 @@ TS_SIZE = 5
 (TP_STEP_R, TP_STEP_COS, TP_MEM_R, TP_MEM_COS, TP_RISE, TP_RECHECK, TP_STARTS, TP_MAXIT,
  TP_DUAL, TP_RINGS, TP_PHI, TP_ROTATE, TP_VALID, TP_LAZY) = range(14)
 TP_SIZE = 14
+#: tracker_solve: a widening start this aligned with a point already found is skipped
+WIDEN_COS = 0.995
 #: tracker_solve return codes
 TRACK_OK, TRACK_FAILED, TRACK_OUTSIDE = 0, 1, 2
 
@@ -983,17 +985,39 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
                     wu[nw] = nc_u[r]
                     wl[nw] = nc_l[r]
                     nw += 1
-                for j in range(3):
-                    e = near[j]
-                    if e >= 0 and not (j == 0 and cos_prev <= near_c[0]):
-                        for r in range(mem_c[e]):
-                            wu[nw] = mem_u[e, r] * sf
-                            wl[nw] = mem_l[e, r]
-                            nw += 1
-                if cos_prev > -2.0 and cos_prev <= near_c[0]:
-                    for r in range(count):
-                        wu[nw] = cu[r]
-                        wl[nw] = cl[r]
+                nbest = _dot(nc_u[0], nc_u[0]) if m > 0 else np.inf
+                for j in range(4):
+                    if j < 3:
+                        e = near[j]
+                        if e < 0 or (j == 0 and cos_prev <= near_c[0]):
+                            continue
+                        kn = mem_c[e]
+                    else:
+                        if not (cos_prev > -2.0 and cos_prev <= near_c[0]):
+                            continue
+                        kn = count
+                    for r in range(kn):
+                        if j < 3:
+                            su = mem_u[e, r] * sf
+                            sl = mem_l[e, r]
+                        else:
+                            su = cu[r].copy()
+                            sl = cl[r].copy()
+                        # a start well above the optimum found, or on a branch already
+                        # converged (|cos| > WIDEN_COS), adds nothing
+                        ns = _dot(su, su)
+                        if ns > (1.0 + tp[TP_LAZY]) * nbest:
+                            continue
+                        same = False
+                        for q in range(nw):
+                            cq = _dot(su, wu[q])
+                            if cq * cq > WIDEN_COS ** 2 * ns * _dot(wu[q], wu[q]):
+                                same = True
+                                break
+                        if same:
+                            continue
+                        wu[nw] = su
+                        wl[nw] = sl
                         nw += 1
                 if nw > m:
                     m, _ = _continue(ms, d, fac, sc, wu, wl, nw, maxit, tp[TP_LAZY], nc_u,
