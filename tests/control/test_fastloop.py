@@ -17,7 +17,7 @@ FIELDS = ("t", "position", "true_position", "desired_position", "desired_force",
 
 
 def _setup(mode="fast", pi=False, seed=3, **cfg_changes):
-    # no command latency: the compiled step has no command queue (it refuses one)
+    # no command latency (the tests of the command queue use the preset: _preset_run)
     cfg = TwinConfig.seed_1606().replace(mode=mode, processing_latency=0.0,
                                          magnetization_lag=0.0, **cfg_changes)
     plant = Twin(cfg, seed=seed)
