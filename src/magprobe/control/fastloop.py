@@ -43,6 +43,11 @@ Allocation (``allocation=``):
     eigenvalue is double) the full global search runs.  ``LoopResult.extras
     ["allocation_fallbacks"]`` counts the samples that needed it.
 
+Compile cost: the block kernel takes the plant's numba kernels as arguments (control/
+imports nothing from the twin), and numba types a function argument by its dispatcher
+object, so the kernel's on-disk cache does not match in a new process: the first
+compiled run of each process compiles it (≈ 20 s on a loaded 2-core machine).
+
 Safety in the compiled path: escape (|P| > ``max_radius``, or a move of more than
 ``max_step`` away from the target between delivered frames), a non-finite measured
 position or Hall voltage, lost frames (``max_lost_frames`` in a row), divergence
