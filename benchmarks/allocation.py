@@ -19,6 +19,14 @@ trapping hold and a tracking tour (6000 samples each, ``--tracker-steps``), for 
 thread's CPU time (on a shared machine the wall clock adds preemption), over all
 samples and after the first 1000 (the fast tracker's memory fills there).
 ``--trackers-only`` runs that section alone.
+
+``compact``: the default ``CompactAllocator.fit(model)`` (also in --quick; or --table):
+raw evaluations/s of the compiled kernel and of ``solve()`` with the flagged
+switch-region cases handed to the exact solver (baseline: the exact allocator's batch
+rate, same run), and the force errors at 10 pN over the ±45 µm cube (20k cases, seed 1,
+independent of the fit's validation cases): ``worst``/``p99`` of ``solve()``,
+``worst_unflagged`` of the cases the table answers itself, ``flagged_fraction``.
+``--compact-only`` runs just this part.
 """
 
 from __future__ import annotations
@@ -47,20 +55,23 @@ int main(int argc, char **argv) {
     int n = atoi(argv[1]), reps = atoi(argv[2]), k, r, bad = 0;
     double *p = malloc(sizeof(double) * 3 * n), *f = malloc(sizeof(double) * 3 * n);
     double *u = malloc(sizeof(double) * MPC_N_INPUTS * n), acc = 0.0;
-    struct timespec t0, t1;
+    struct timespec t0, t1, c0, c1;
     srand(1);
     for (k = 0; k < 3 * n; ++k) {
         p[k] = 40e-6 * (2.0 * rand() / RAND_MAX - 1.0);
         f[k] = 1e-11 * (2.0 * rand() / RAND_MAX - 1.0);
     }
     clock_gettime(CLOCK_MONOTONIC, &t0);
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
     for (r = 0; r < reps; ++r) {
-        bad += mpc_solve_batch(n, p, f, u);
+        bad += mpc_solve_batch(n, p, f, u, NULL);
         acc += u[r % (MPC_N_INPUTS * n)];
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
-    printf("%.6f %d %g\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec))
-           / ((double)n * reps), bad, acc);
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
+    printf("%.6f %d %g %.6f\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec))
+           / ((double)n * reps), bad, acc,
+           ((c1.tv_sec - c0.tv_sec) * 1e9 + (c1.tv_nsec - c0.tv_nsec)) / ((double)n * reps));
     return 0;
 }
 """
@@ -212,9 +223,60 @@ def _tracker_targets(trackers):
     }
 
 
+def compact_run(args, model, rng, exact_rate=None):
+    """The compact section (see the module docstring)."""
+    out = {}
+    if args.table:
+        comp = CompactAllocator.load(args.table, model=model)
+    else:
+        t0 = time.perf_counter()
+        comp = CompactAllocator.fit(model)
+        out["compact_fit_s"] = time.perf_counter() - t0
+    nn = 200_000 if args.quick else 2_000_000
+    pc = np.ascontiguousarray(rng.uniform(-40e-6, 40e-6, (nn, 3)))
+    fc = np.ascontiguousarray(rng.normal(size=(nn, 3)) * 1e-11)
+    comp.evaluate(pc[:10], fc[:10])
+    t0, c0 = time.perf_counter(), time.process_time()
+    comp.evaluate(pc, fc)
+    t_c, c_c = time.perf_counter() - t0, time.process_time() - c0
+    ns = 20_000 if args.quick else 200_000
+    t0 = time.perf_counter()
+    comp.solve(pc[:ns], fc[:ns])
+    t_s = time.perf_counter() - t0
+    stats, _ = comp.force_errors(n=20000, seed=1)
+    out["compact"] = {"table": repr(comp), "evaluations_per_s": nn / t_c,
+                      "evaluations_per_cpu_s": nn / c_c,
+                      "solves_per_s_with_handoff": ns / t_s,
+                      "fit_flagged_fraction": comp.flagged_fraction,
+                      "flag_tolerance": comp.meta.get("flag_tolerance"),
+                      "force_error": stats}
+    if exact_rate:
+        out["compact"]["handoff_speedup_vs_exact_batch"] = ns / t_s / exact_rate
+    if shutil.which("cc"):
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            comp.to_c(tmp, name="mpc")
+            (tmp / "driver.c").write_text(DRIVER)
+            subprocess.run(["cc", "-std=c99", "-O2", "-o", str(tmp / "bench"),
+                            str(tmp / "driver.c"), str(tmp / "mpc.c"), "-lm"], check=True)
+            line = subprocess.run([str(tmp / "bench"), "10000", "100" if not args.quick else "10"],
+                                  check=True, capture_output=True, text=True).stdout.split()
+            out["compact_c"] = {"ns_per_evaluation": float(line[0]),
+                                "cpu_ns_per_evaluation": float(line[3]), "compiler": "cc -O2",
+                                "flagged_or_outside": int(line[1])}
+    return out
+
+
+def compact_targets(out):
+    return {"compact_worst_force_error<=0.01": out["compact"]["force_error"]["worst"] <= 0.01,
+            "compact_evals_per_s>=1e6": out["compact"]["evaluations_per_s"] >= 1e6,
+            "compact_evals_per_cpu_s>=1e6": out["compact"]["evaluations_per_cpu_s"] >= 1e6}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="small run (100 cases, small table)")
+    ap.add_argument("--quick", action="store_true",
+                    help="small run (100 cases; the compact table is still the default fit)")
     ap.add_argument("--cases", type=int, default=None, help="cases (default 1000; quick 100)")
     ap.add_argument("--table", default=None, help="a saved CompactAllocator table (.npz)")
     ap.add_argument("--seed", type=int, default=0)
@@ -224,6 +286,7 @@ def main(argv=None):
                     help="samples per tracker path (default 6000; quick 300)")
     ap.add_argument("--trackers-only", action="store_true",
                     help="run only the in-loop tracker section")
+    ap.add_argument("--compact-only", action="store_true", help="only the compact section")
     args = ap.parse_args(argv)
     if args.trackers_only:
         out = {"trackers": tracker_runs(args, None), "targets": {}}
@@ -239,6 +302,11 @@ def main(argv=None):
     f = 10e-12 * d / np.linalg.norm(d, axis=1, keepdims=True)
     m = model.quadratic_form(p)
     out = {"cases": n, "seed": args.seed, "actuator": args.actuator, "n_poles": k}
+    if args.compact_only:
+        out.update(compact_run(args, model, rng))
+        out["targets"] = compact_targets(out)
+        print(json.dumps(out, indent=2))
+        return out
 
     # ---------------------------------------------------------------- exact allocator
     alloc = OptimalAllocator(model)
@@ -312,40 +380,13 @@ def main(argv=None):
     out["trackers"] = tracker_runs(args, rng)
 
     # ---------------------------------------------------------------- compact
-    if args.table:
-        comp = CompactAllocator.load(args.table, model=model)
-    else:
-        grid = (7, 12, 3) if args.quick else (19, 36, 5)
-        t0 = time.perf_counter()
-        comp = CompactAllocator.fit(model, n_theta=grid[0], n_phi=grid[1], n_grid=grid[2])
-        out["compact_fit_s"] = time.perf_counter() - t0
-    nn = 200_000 if args.quick else 2_000_000
-    pc = np.ascontiguousarray(rng.uniform(-40e-6, 40e-6, (nn, 3)))
-    fc = np.ascontiguousarray(rng.normal(size=(nn, 3)) * 1e-11)
-    comp.evaluate(pc[:10], fc[:10])
-    t0 = time.perf_counter()
-    comp.evaluate(pc, fc)
-    t_c = time.perf_counter() - t0
-    stats, _ = comp.force_errors(n=5000 if args.quick else 20000, seed=1)
-    out["compact"] = {"table": repr(comp), "evaluations_per_s": nn / t_c,
-                      "force_error": stats}
-    if shutil.which("cc"):
-        with tempfile.TemporaryDirectory() as tmp:
-            tmp = Path(tmp)
-            comp.to_c(tmp, name="mpc")
-            (tmp / "driver.c").write_text(DRIVER)
-            subprocess.run(["cc", "-std=c99", "-O2", "-o", str(tmp / "bench"),
-                            str(tmp / "driver.c"), str(tmp / "mpc.c"), "-lm"], check=True)
-            line = subprocess.run([str(tmp / "bench"), "10000", "100" if not args.quick else "10"],
-                                  check=True, capture_output=True, text=True).stdout.split()
-            out["compact_c"] = {"ns_per_evaluation": float(line[0]), "compiler": "cc -O2"}
+    out.update(compact_run(args, model, rng, exact_rate=out["exact"]["solves_per_s_batch"]))
     out["targets"] = {
         "speedup_vs_slsqp>=1000": out["speedup_vs_slsqp_single_batch"] >= 1000,
         **_tracker_targets(out["trackers"]),
         "exact_global_rate>=0.9999": min(r["global_rate"] for r in
                                          out["global_vs_64_starts"].values()) >= 0.9999,
-        "compact_worst_force_error<=0.01": out["compact"]["force_error"]["worst"] <= 0.01,
-        "compact_evals_per_s>=1e6": out["compact"]["evaluations_per_s"] >= 1e6,
+        **compact_targets(out),
     }
     print(json.dumps(out, indent=2))
     return out
