@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import magprobe.estimation.studies as estimation_studies
 import magprobe.experiments as experiments_pkg
 from magprobe.experiments.delivered import delivered_force
 from magprobe.experiments.settings import TrapSettings, pipeline_delay
@@ -35,6 +36,7 @@ def test_nothing_in_experiments_reads_the_twin_truth_to_set_a_gain():
     folder = Path(experiments_pkg.__file__).parent
     files = sorted(folder.glob("*.py"))
     assert len(files) > 5
+    files.append(Path(estimation_studies.__file__))      # the force-sensing studies too
     found = []
     for f in files:
         if f.name in SCORING_MODULES:

@@ -81,20 +81,21 @@ def residual_motion(positions, model_forces, drag, rate, delay) -> np.ndarray:
     return r
 
 
-def allan_drag(residual, rate, temperature=ROOM_TEMPERATURE, *, max_window=None,
-               n_windows=24) -> Quantity:
-    """Drag γ = k_BT/D, N·s/m, from the Allan variance of a residual trajectory.
+def allan_fit(residual, rate, *, max_window=None, n_windows=24):
+    """Weighted least-squares fit of σ²(m) = D τ_s (2m² + 1)/(3m) + b/m + c m².
 
     Parameters
     ----------
     residual : (n,) or (n, A), m — e.g. :func:`residual_motion`
     rate : float, Hz
-    temperature : float, K
     max_window : int, samples — longest window (default n/10)
     n_windows : int — log-spaced window lengths from 1 to ``max_window``
 
-    Returns a Quantity (per axis for 2-D input) whose stderr comes from the weighted
-    fit (weights: the Allan variance's relative error ≈ √(2/(n/m))).
+    Returns
+    -------
+    (coef, cov) : arrays (A, 3) and (A, 3, 3)
+        [D (m²/s), b (m²), c (m²)] per axis and their covariance (weights: the Allan
+        variance's relative error ≈ √(2/(n/m))).
     """
     r = as_array(residual, "residual")
     n = r.shape[0]
@@ -105,18 +106,61 @@ def allan_drag(residual, rate, temperature=ROOM_TEMPERATURE, *, max_window=None,
     tau = 1.0 / rate
     design = np.column_stack([tau * (2 * m**2 + 1) / (3 * m), 1.0 / m, m.astype(float)**2])
     rel = np.sqrt(2.0 * m / n)                              # relative error of each point
-    kt = BOLTZMANN * as_positive(temperature, "temperature")
-    g, se = np.empty(av.shape[1]), np.empty(av.shape[1])
+    coef = np.empty((av.shape[1], 3))
+    cov = np.empty((av.shape[1], 3, 3))
     for a in range(av.shape[1]):
-        w = 1.0 / (rel * av[:, a])
-        coef, *_ = np.linalg.lstsq(design * w[:, None], av[:, a] * w, rcond=None)
-        cov = np.linalg.inv((design * w[:, None]).T @ (design * w[:, None]))
-        dcoef = coef[0]
-        g[a] = kt / dcoef if dcoef > 0 else np.nan
-        se[a] = kt * np.sqrt(cov[0, 0]) / dcoef**2 if dcoef > 0 else np.nan
-    if r.ndim == 1:
+        dw = design / (rel * av[:, a])[:, None]
+        coef[a], *_ = np.linalg.lstsq(dw, 1.0 / rel, rcond=None)
+        cov[a] = np.linalg.inv(dw.T @ dw)
+    return coef, cov
+
+
+def allan_drag(residual, rate, temperature=ROOM_TEMPERATURE, *, max_window=None,
+               n_windows=24) -> Quantity:
+    """Drag γ = k_BT/D, N·s/m, from the Allan variance of a residual trajectory.
+
+    Parameters are those of :func:`allan_fit` and the temperature (K).  Returns a
+    Quantity (per axis for 2-D input) whose stderr comes from the weighted fit.
+    """
+    coef, cov = allan_fit(residual, rate, max_window=max_window, n_windows=n_windows)
+    kt = BOLTZMANN * as_positive(temperature, "temperature")
+    dcoef = coef[:, 0]
+    ok = dcoef > 0
+    g = np.where(ok, kt / np.where(ok, dcoef, 1.0), np.nan)
+    se = np.where(ok, kt * np.sqrt(cov[:, 0, 0]) / np.where(ok, dcoef, 1.0) ** 2, np.nan)
+    if np.ndim(residual) == 1:
         return Quantity(float(g[0]), float(se[0]), "N*s/m")
     return Quantity(g, se, "N*s/m")
+
+
+def measurement_noise(residual, rate, exposure=0.0, *, max_window=16,
+                      n_windows=12) -> Quantity:
+    """Rms white position-measurement noise σ_v (m) from the Allan fit of a residual.
+
+    With a camera that integrates over a fraction ``exposure`` of the frame, the
+    fitted ``b`` of :func:`allan_fit` is σ_v² − D τ_s e/3 (the exposure blur lowers the
+    short-window variance: the lag-1 Allan variance of box-averaged diffusion is
+    D τ_s (1 − e/3)), so σ_v² = b + D τ_s e/3, clipped at 0.  Short windows
+    (``max_window``) carry the information and keep a slow drift or a drag error in
+    the residual out of the fit.  Returns a Quantity (per axis for 2-D input); the
+    stderr is that of σ_v by the delta method (inf at σ_v = 0); like the fit's, it
+    treats the overlapping Allan points as independent and is optimistic (on simulated
+    glycerol data the errors were about twice it).
+    """
+    e = float(as_positive(exposure, "exposure", allow_zero=True))
+    if e > 1.0:
+        raise ValueError(f"exposure: expected a fraction of the frame in [0, 1], got {e}")
+    coef, cov = allan_fit(residual, rate, max_window=max_window, n_windows=n_windows)
+    tau = 1.0 / as_positive(rate, "rate")
+    lin = np.array([tau * e / 3.0, 1.0, 0.0])
+    var = coef @ lin
+    var_se = np.sqrt(np.einsum("i,aij,j->a", lin, cov, lin))
+    sig = np.sqrt(np.maximum(var, 0.0))
+    with np.errstate(divide="ignore"):
+        se = np.where(sig > 0, var_se / (2.0 * np.where(sig > 0, sig, 1.0)), np.inf)
+    if np.ndim(residual) == 1:
+        return Quantity(float(sig[0]), float(se[0]), "m")
+    return Quantity(sig, se, "m")
 
 
 def allan_drag_of_motion(positions, model_forces, rate, delay, drag0,
@@ -143,4 +187,5 @@ def allan_drag_of_motion(positions, model_forces, rate, delay, drag0,
     return q
 
 
-__all__ = ["allan_drag", "allan_drag_of_motion", "allan_variance", "residual_motion"]
+__all__ = ["allan_drag", "allan_drag_of_motion", "allan_fit", "allan_variance",
+           "measurement_noise", "residual_motion"]

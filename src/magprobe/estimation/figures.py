@@ -47,7 +47,7 @@ def drag_steps_figure(study):
     r = study.run
     fig, (ax_f, ax_g) = _figure(2)
     _force_drag_axes(ax_f, ax_g, r.t, r.force[:, :1], r.drag[:, :1], r.thermal_drag[:, :1],
-                     r.true_force[:, :1], r.true_drag[:, :1])
+                     r.twin_force[:, :1], r.twin_drag[:, :1])
     ax_g.set_yscale("log")
     ax_g.set_xlabel("time (s)")
     noise = r.settings["noise"]
@@ -60,12 +60,12 @@ def force_drag_figure(study):
     """Simultaneous drag and 1 pN force step (Fig. 5.7), fixed and adaptive Q."""
     r = study.run
     fig, (ax_f, ax_a, ax_g) = _figure(3)
-    _force_drag_axes(ax_f, ax_g, r.t, r.force, r.drag, None, r.true_force, r.true_drag)
+    _force_drag_axes(ax_f, ax_g, r.t, r.force, r.drag, None, r.twin_force, r.twin_drag)
     ax_a.plot(r.t, np.nanmean(r.force, axis=1) * 1e12, lw=0.8,
               label=f"fixed Q ({study.force_bandwidth:.2f} Hz)")
     ax_a.plot(r.t, np.nanmean(study.adaptive["force"], axis=1) * 1e12, lw=0.8,
               label=f"adaptive ({study.adaptive['force_bandwidth']:.2f} Hz)")
-    ax_a.plot(r.t, r.true_force[:, 0] * 1e12, "k--", lw=1, label="true")
+    ax_a.plot(r.t, r.twin_force[:, 0] * 1e12, "k--", lw=1, label="true")
     ax_a.set_ylabel("axis-mean F̂_E (pN)")
     ax_a.legend(fontsize=7)
     ax_f.set_title(f"force bandwidth {study.force_bandwidth:.2f} Hz, drag bandwidth "
@@ -83,7 +83,7 @@ def hall_current_figure(study):
         for a in range(3):
             ax_f.plot(r.t, ex[f"{k}_force"][:, a] * 1e12, ls, lw=0.7, label=f"{k} {AXES[a]}")
             ax_g.plot(r.t, ex[f"{k}_drag"][:, a], ls, lw=0.8, label=f"{k} {AXES[a]}")
-    ax_g.plot(r.t, r.true_drag[:, 0], "k--", lw=1, label="true x")
+    ax_g.plot(r.t, r.twin_drag[:, 0], "k--", lw=1, label="true x")
     ax_f.set_ylabel("external force (pN)")
     ax_g.set_ylabel("drag (N·s/m)")
     ax_g.set_xlabel("time (s)")

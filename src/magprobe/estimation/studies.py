@@ -1,15 +1,23 @@
 """The seed's force-sensing studies (§5.3–5.4) on the digital twin.
 
-Every run traps the bead at the centre with P control (the nominal model and the
-optimal allocator, as the seed's controller) and runs the :class:`JointEstimator`
-filter over the recorded samples (the compiled batch path, identical to the online
-observer; ``twin_run(online=True)`` runs it in the loop).  The estimator sees only
-what a user has: measured
-positions, a calibrated force model of the inputs (the calibration work's model
-stands in as the twin's own actuator and bead; with hysteresis off the current-based
-one is exact), the camera noise and exposure, and the loop delay ``d`` from
-:meth:`magprobe.twin.Twin.effective_loop_delay` (the τ_D a PSD fit returns).  The
-twin's truth (drag schedule, external force) is used only to score.
+Every run traps the bead at the centre with P control (K_p a fraction of the
+calibrated stability limit πγ̂/(2τ̂_D), the calibrated current model in the optimal
+allocator) and runs the :class:`JointEstimator` filter over the recorded samples
+(the compiled batch path, identical to the online observer; ``twin_run(online=True)``
+runs it in the loop).  The estimator sees only what a user has (truth-blind):
+
+* a calibration (:class:`~magprobe.experiments.settings.TrapSettings`): the force
+  model of the measured currents or Hall voltages, the initial drag γ̂ and the loop
+  delay τ̂_D (``d = τ̂_D·rate − 1/2`` samples, :func:`~.joint.delay_samples`).  Inside
+  ``magprobe run`` it is the calibration stage's; as a library function the default
+  is :func:`calibrate_settings` — a PSD fit on the twin's data (drag, delay) with the
+  *nominal* force models (no steered calibration: a gain error of the nominal model
+  shows up one-to-one in the Kalman drag);
+* the tracking noise of a stuck bead (:func:`tracking_noise`), the camera exposure
+  and the temperature (the user's settings).
+
+The twin's truth (drag schedule, external force, its base drag) only defines the
+scenario and scores (:mod:`magprobe.experiments.twin_truth`).
 
 * :func:`drag_step_study` — drag stepping every ``period`` s (water or glycerol);
   the Kalman drag, the thermal-variance drag (Eq. 5.11–5.12) and the Allan drag.
@@ -49,8 +57,8 @@ class StudyRun:
     drag: np.ndarray               # Kalman γ̂, N·s/m
     thermal_drag: np.ndarray       # Eq. 5.11–5.12, N·s/m
     nis: np.ndarray
-    true_drag: np.ndarray          # twin's schedule, N·s/m
-    true_force: np.ndarray         # twin's external force, N
+    twin_drag: np.ndarray          # twin's schedule, N·s/m (scores only)
+    twin_force: np.ndarray         # twin's external force, N (scores only)
     rate: float
     delay: int
     temperature: float
@@ -58,10 +66,74 @@ class StudyRun:
     extras: dict = field(default_factory=dict)
 
 
-def _estimator_model(config, inputs="current"):
-    from ..force import ForceModel
-    return ForceModel(config.actuator, config.bead, inputs=inputs,
-                      magnetization=config.magnetization, frame="measurement")
+def calibrate_settings(config, seed=0, duration=10.0, prior=None, models=True):
+    """A calibration made from the twin's data with the calibration code (no truth).
+
+    Drag per axis and loop delay: a
+    :func:`magprobe.experiments.calibration_studies.psd_settings` run of ``duration``
+    s at 0.3 of the ``prior``'s stability limit (default: nominal priors for the
+    twin's stated fluid).  ``models=True``: the force models fitted to steered water
+    circles (:func:`~magprobe.experiments.calibration_studies.water_circles_study`,
+    quick tour, on the hysteretic full twin; what the ``calibration`` stage of
+    ``magprobe run`` does, minutes of simulation); ``models=False`` keeps the prior's
+    models (nominal: their gain and bias errors then show up one-to-one in the
+    Kalman drag and as a constant "external" force).  Returns a TrapSettings.
+    """
+    from ..experiments.calibration_studies import psd_settings
+    st, _ = psd_settings(config, seed=seed, duration=duration, prior=prior,
+                         log_name="estimation_psd")
+    if not models:
+        return st
+    from ..calibration import Calibration
+    from ..experiments.calibration_studies import water_circles_study
+    from ..experiments.settings import TrapSettings
+    from ..experiments.stage_calibration import CONTROLLER_CURRENT_MODEL
+    study = water_circles_study(config.replace(mode="full", hysteresis=True), settings=st,
+                                quick=True, seed=seed + 1,
+                                current_model=CONTROLLER_CURRENT_MODEL)
+    cal = {k: Calibration.from_fit(study.fits[k], drag=st.drag, loop_delay=st.delay,
+                                   seed=seed) for k in (CONTROLLER_CURRENT_MODEL, "hall")}
+    out = TrapSettings.from_calibration(cal[CONTROLLER_CURRENT_MODEL], cal["hall"])
+    return TrapSettings(out.drag, out.delay, out.current_model, out.hall_model,
+                        source="calibration (PSD fit, steered water circles)")
+
+
+def liquid_settings(config, settings, seed=0, duration=10.0, stated_drag=GLYCEROL_DRAG):
+    """``settings`` (the setup's calibration) with the drag re-measured in another
+    liquid: a PSD fit on ``config`` (the twin filled with it) trapped at 0.3 of the
+    limit for the stated drag ``stated_drag`` (N·s/m, scalar or (3,)).  The delay
+    and the force models stay those of ``settings`` (same hardware)."""
+    from ..experiments.settings import TrapSettings
+    prior = TrapSettings(drag=np.broadcast_to(np.asarray(stated_drag, float), (3,)),
+                         delay=settings.delay, current_model=settings.current_model,
+                         hall_model=settings.hall_model, source="stated liquid drag")
+    fit = calibrate_settings(config, seed=seed, duration=duration, prior=prior,
+                             models=False)
+    return TrapSettings(drag=fit.drag, delay=settings.delay,
+                        current_model=settings.current_model,
+                        hall_model=settings.hall_model,
+                        source=f"{settings.source}; drag: PSD fit in the liquid")
+
+
+def tracking_noise(config, seed=0, duration=1.0) -> np.ndarray:
+    """Rms tracking noise per camera axis (3,), m, measured on a stuck bead.
+
+    The user's calibration of the tracker: a bead immobilised on the glass (here the
+    twin with a drag of 1 N·s/m, so thermal motion is below 1e-13 m per frame) and
+    the coils off; σ_v = the std of ``duration`` s of measured positions.
+    """
+    from ..twin import Twin
+    plant = Twin(config.replace(drag=np.ones(3)), seed=seed)
+    plant.zero_currents()
+    n = max(int(round(duration / plant.camera_period)), 10)
+    x = np.empty((n, 3))
+    for k in range(n):
+        x[k] = plant.measure().position
+        plant.advance(plant.camera_period)
+    keep = x[config.camera_delay_samples + 1:]        # frames before the first delivery
+    t = np.arange(keep.shape[0], dtype=float)
+    trend = np.polynomial.polynomial.polyfit(t, keep, 1)     # stage drift, as a user would
+    return np.std(keep - np.polynomial.polynomial.polyval(t, trend).T, axis=0)
 
 
 def _model_forces(model, res, hall_offsets=None):
@@ -73,16 +145,19 @@ def _model_forces(model, res, hall_offsets=None):
     return model.force(res.position, u)
 
 
-def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=0,
-             kp_fraction=0.6, trajectory=None, estimators=None, allocator="optimal",
-             online=False, prepare=None, progress=False):
+def twin_run(config, duration, *, settings=None, tracking_noise_m=None, drag_schedule=None,
+             external_force=None, seed=0, kp_fraction=0.6, trajectory=None, estimators=None,
+             allocator="optimal", online=False, prepare=None, progress=False):
     """Trap (or steer) on the twin for ``duration`` s and run the estimators.
 
+    ``settings``: the calibration (TrapSettings; default :func:`calibrate_settings`
+    on the twin's data with nominal force models); ``tracking_noise_m``: rms tracking
+    noise (3,) m (default :func:`tracking_noise`, a stuck-bead measurement);
     ``drag_schedule``: a :class:`magprobe.twin.dynamics.DragSteps` (or None);
     ``external_force``: a twin force spec; ``estimators``: dict name → keyword
-    arguments of :class:`JointEstimator` (default: one estimator on a current-input
-    model of the measured currents); ``allocator``: "optimal" or "constant".  K_p is
-    ``kp_fraction`` of the stability limit for the initial drag (the joint filter's γ̂
+    arguments of :class:`JointEstimator` (default: one estimator on the calibrated
+    current model of the measured currents); ``allocator``: "optimal" or "constant".
+    K_p is ``kp_fraction`` of the calibrated stability limit (the joint filter's γ̂
     has a closed-loop bias that grows as the trap softens: see
     :mod:`magprobe.estimation.joint`).  ``online=True`` runs the estimators as loop
     observers; the default runs the same filter over the recorded samples with the
@@ -92,23 +167,27 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
     iron); the dict it returns updates every estimator's keyword arguments.
     Returns (StudyRun of the first estimator, LoopResult).
     """
-    from ..control.controllers import PController, stability_limit
+    from ..control.controllers import PController
     from ..control.loop import run_loop
-    from ..experiments.common import controller_model, make_allocator
+    from ..experiments.common import make_allocator
+    from ..experiments.twin_truth import twin_truth_drag
     from ..twin import Twin
     from ..twin.dynamics import evaluate_drag_schedule
+    if settings is None:
+        settings = calibrate_settings(config, seed=seed + 1)
+    if tracking_noise_m is None:
+        tracking_noise_m = tracking_noise(config, seed=seed + 2)
     plant = Twin(config, seed=seed)
     if drag_schedule is not None:
         plant.set_drag_schedule(drag_schedule)
     if external_force is not None:
         plant.set_external_force(external_force)
     rate = config.camera_rate
-    tau_d = plant.effective_loop_delay()
-    d = delay_samples(tau_d, rate)
-    g0 = np.asarray(config.true_drag, dtype=float)
+    d = delay_samples(settings.delay, rate)
+    g0 = np.asarray(settings.drag, dtype=float)
     base = dict(rate=rate, delay=d, drag=g0, temperature=config.temperature,
-                noise=config.camera_noise, exposure=plant.effective_exposure,
-                model=_estimator_model(config))
+                noise=np.asarray(tracking_noise_m, float), exposure=plant.effective_exposure,
+                model=settings.current_model)
     extra = prepare(plant) if prepare is not None else None
     specs = {name: base | kw for name, kw in (estimators or {"kalman": {}}).items()}
     if extra:
@@ -116,10 +195,10 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
                              if k != "hall_offsets" or kw["model"].inputs == "hall"}
                  for name, kw in specs.items()}
     obs = [JointEstimator(**(kw | {"name": name})) for name, kw in specs.items()]
-    kp = kp_fraction * stability_limit(g0, tau_d)
     traj = np.zeros(3) if trajectory is None else trajectory
-    res = run_loop(plant, PController(kp), make_allocator(allocator, controller_model()),
-                   traj, duration, observers=obs if online else (), progress=progress,
+    res = run_loop(plant, PController(settings.kp(kp_fraction)),
+                   make_allocator(allocator, settings.current_model), traj, duration,
+                   observers=obs if online else (), progress=progress,
                    desc="estimator study")
     if res.stopped:
         raise RuntimeError(f"twin_run: the loop stopped at t = {res.t[-1]:.3f} s "
@@ -136,12 +215,13 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
                       if k not in ("model", "hall_offsets", "rate", "delay", "drag",
                                    "temperature")}
             est = estimate_force_and_drag(x, f, rate, measured_input_delay(d),
-                                          config.temperature, drag=g0, **tuning)
+                                          config.temperature, drag=kw["drag"], **tuning)
             ex.update({f"{name}_force": est.force, f"{name}_drag": est.drag,
                        f"{name}_thermal_drag": est.thermal_drag, f"{name}_nis": est.nis,
                        f"{name}_model_force": f})
+    # scores only: the twin's drag and external force
     true_drag = (evaluate_drag_schedule(drag_schedule, t) if drag_schedule is not None
-                 else np.broadcast_to(g0, (t.size, 3)).copy())
+                 else np.broadcast_to(twin_truth_drag(config), (t.size, 3)).copy())
     fe = np.zeros((t.size, 3))
     if external_force is not None:
         fe = np.array([external_force(tt, p) for tt, p in zip(t, res.true_position,
@@ -150,9 +230,10 @@ def twin_run(config, duration, *, drag_schedule=None, external_force=None, seed=
     run = StudyRun(t=t, position=x, model_force=ex[f"{name}_model_force"],
                    force=ex[f"{name}_force"], drag=ex[f"{name}_drag"],
                    thermal_drag=ex[f"{name}_thermal_drag"], nis=ex[f"{name}_nis"],
-                   true_drag=true_drag, true_force=fe, rate=rate,
+                   twin_drag=true_drag, twin_force=fe, rate=rate,
                    delay=obs[0].settings["delay"],
-                   temperature=config.temperature, settings=obs[0].settings, extras=ex)
+                   temperature=config.temperature, settings=obs[0].settings,
+                   extras=ex | {"calibration": settings.to_dict()})
     return run, res
 
 
@@ -193,7 +274,7 @@ def _drag_estimates(run, start):
                                  skip=int(np.argmax(m)))
     return {"kalman": np.nanmean(run.drag[m], axis=0),
             "thermal": np.nanmean(run.thermal_drag[m], axis=0),
-            "allan": np.asarray(allan.value), "true": run.true_drag[m].mean(axis=0)}
+            "allan": np.asarray(allan.value), "true": run.twin_drag[m].mean(axis=0)}
 
 
 # ----------------------------------------------------------------------------- studies
@@ -215,17 +296,23 @@ class DragStepStudy:
         return drag_steps_figure(self)
 
 
-def drag_step_study(config, *, liquid="water", period=10.0, factors=(1.0, 2.0, 1.5),
-                    settle=0.5, seed=0, noise=None, progress=False) -> DragStepStudy:
+def drag_step_study(config, *, settings=None, liquid="water", period=10.0,
+                    factors=(1.0, 2.0, 1.5), settle=0.5, seed=0, noise=None,
+                    tracking_noise_m=None, progress=False) -> DragStepStudy:
     """The seed's §5.3.1–5.3.2: drag × ``factors`` every ``period`` s, no external force.
 
     The drag bandwidth is the first-order fit of the axis-mean γ̂/γ response to the
     first step (at ``period``).
 
     ``liquid``: "water" (the config's drag) or "glycerol" (8.5e-6 N·s/m);
-    ``noise``: camera noise override (m; 0 for the seed's Fig. 5.6).  Each step is
-    scored over its last ``period − settle`` s (the Allan fit needs the window).
+    ``noise``: the twin's camera noise override (m; 0 for the seed's Fig. 5.6).
+    ``settings``: the calibration for the study's liquid (in glycerol: e.g.
+    :func:`liquid_settings`; default: :func:`calibrate_settings` on the twin filled
+    with the liquid, trapped on the stated drag); ``tracking_noise_m``: the
+    estimator's tracking noise (default: :func:`tracking_noise` of this twin).  Each
+    step is scored over its last ``period − settle`` s (the Allan fit needs the window).
     """
+    from ..experiments.twin_truth import twin_truth_drag
     from ..twin.dynamics import DragSteps
     if liquid == "glycerol":
         config = config.replace(drag=np.full(3, GLYCEROL_DRAG))
@@ -233,10 +320,15 @@ def drag_step_study(config, *, liquid="water", period=10.0, factors=(1.0, 2.0, 1
         raise ValueError(f"liquid: expected 'water' or 'glycerol', got {liquid!r}")
     if noise is not None:
         config = config.replace(camera_noise=np.broadcast_to(noise, (3,)).astype(float))
-    g0 = np.asarray(config.true_drag)
+    if settings is None and liquid == "glycerol":
+        from ..experiments.settings import TrapSettings
+        settings = liquid_settings(config, TrapSettings.nominal(config.camera_rate),
+                                   seed=seed + 1)
+    g0 = twin_truth_drag(config)                     # the scenario: the twin's drag × factors
     factors = np.asarray(factors, dtype=float)
     sched = DragSteps.every(period, factors[:, None] * g0[None, :])
-    run, _ = twin_run(config, period * factors.size, drag_schedule=sched, seed=seed,
+    run, _ = twin_run(config, period * factors.size, settings=settings,
+                      tracking_noise_m=tracking_noise_m, drag_schedule=sched, seed=seed,
                       progress=progress)
     rel = {k: [] for k in ("kalman", "thermal", "allan")}
     for i in range(factors.size):
@@ -246,7 +338,7 @@ def drag_step_study(config, *, liquid="water", period=10.0, factors=(1.0, 2.0, 1
             rel[k].append(est[k] / est["true"] - 1)
     bw = se = np.nan
     if factors.size > 1:
-        rel_drag = np.nanmean(run.drag / run.true_drag[0], axis=1)   # steps 1 → factor
+        rel_drag = np.nanmean(run.drag / run.twin_drag[0], axis=1)   # steps 1 → factor
         bw, _, se = first_order_bandwidth(run.t, rel_drag, period, 0.9 * period)
     return DragStepStudy(run=run, liquid=liquid, period=period, factors=factors,
                          relative={k: np.array(v) for k, v in rel.items()},
@@ -256,7 +348,7 @@ def drag_step_study(config, *, liquid="water", period=10.0, factors=(1.0, 2.0, 1
 def _window_run(run, start, stop):
     m = (run.t >= start) & (run.t < stop)
     kw = {k: getattr(run, k)[m] for k in ("t", "position", "model_force", "force", "drag",
-                                          "thermal_drag", "nis", "true_drag", "true_force")}
+                                          "thermal_drag", "nis", "twin_drag", "twin_force")}
     return StudyRun(**kw, rate=run.rate, delay=run.delay, temperature=run.temperature,
                     settings=run.settings)
 
@@ -300,25 +392,27 @@ def _step_scores(t, force, drag, true_drag, step_time, force_step, settle_force,
     return (bw_f, se_f), (bw_d, se_d), err, drag_err, noise, ratio
 
 
-def force_drag_step_study(config, *, duration=20.0, step_time=10.0, force_step=1e-12,
-                          drag_factor=1.5, seed=0, adaptive=0.98,
-                          progress=False) -> ForceDragStudy:
+def force_drag_step_study(config, *, settings=None, tracking_noise_m=None, duration=20.0,
+                          step_time=10.0, force_step=1e-12, drag_factor=1.5, seed=0,
+                          adaptive=0.98, progress=False) -> ForceDragStudy:
     """Drag × ``drag_factor`` and a ``force_step`` (N, every axis) at ``step_time``.
 
     Bandwidths: first-order fits of the axis-mean force response and of the
     axis-mean relative drag response.  The adaptive variant (innovation-based q_E,
     factor ``adaptive``) runs offline on the same logged positions and model forces.
+    ``settings``, ``tracking_noise_m``: as for :func:`twin_run`.
     """
+    from ..experiments.twin_truth import twin_truth_drag
     from ..twin.dynamics import DragSteps, StepForce
-    g0 = np.asarray(config.true_drag)
+    g0 = twin_truth_drag(config)                     # the scenario (scores only)
     sched = DragSteps(np.array([0.0, step_time]), np.vstack([g0, drag_factor * g0]))
     fe = StepForce(np.full(3, force_step), step_time)
-    run, _ = twin_run(config, duration, drag_schedule=sched, external_force=fe, seed=seed,
-                      progress=progress)
+    run, _ = twin_run(config, duration, settings=settings, tracking_noise_m=tracking_noise_m,
+                      drag_schedule=sched, external_force=fe, seed=seed, progress=progress)
     settle_f, settle_d = 1.0, min(3.0, (duration - step_time) / 2)
     pre = max(1.0, step_time - 6.0)
     (bw_f, se_f), (bw_d, se_d), err, derr, noise, ratio = _step_scores(
-        run.t, run.force, run.drag, run.true_drag, step_time, force_step, settle_f,
+        run.t, run.force, run.drag, run.twin_drag, step_time, force_step, settle_f,
         settle_d, run.temperature, pre)
     nis = nis_in_band_fraction(run.nis[run.t >= pre], window=100)
     st = run.settings
@@ -328,7 +422,7 @@ def force_drag_step_study(config, *, duration=20.0, step_time=10.0, force_step=1
                                  run.temperature, drag=st["drag"], adaptive=adaptive,
                                  **tuning)
     a_bw_f, a_bw_d, a_err, a_derr, a_noise, a_ratio = _step_scores(
-        run.t, ad.force, ad.drag, run.true_drag, step_time, force_step, settle_f, settle_d,
+        run.t, ad.force, ad.drag, run.twin_drag, step_time, force_step, settle_f, settle_d,
         run.temperature, pre)
     a_bw_f, a_bw_d = a_bw_f[0], a_bw_d[0]
     adaptive_out = {"factor": adaptive, "force_bandwidth": a_bw_f, "drag_bandwidth": a_bw_d,
@@ -359,22 +453,27 @@ class HallCurrentStudy:
         return hall_current_figure(self)
 
 
-def hall_vs_current_study(config, *, duration=8.0, settle=2.0, seed=0, diameter=20e-6,
-                          speed=10e-6, magnetize=True, progress=False) -> HallCurrentStudy:
+def hall_vs_current_study(config, *, settings=None, tracking_noise_m=None, duration=8.0,
+                          settle=2.0, seed=0, diameter=20e-6, speed=10e-6, magnetize=True,
+                          progress=False) -> HallCurrentStudy:
     """Steer a circle on the hysteretic twin; two estimators on the same samples.
 
-    "hall": Hall-input model of the true actuator on ``hall_voltages − offsets``
-    (offsets measured at zero current after a degauss, as a user would); "current":
-    current-input model of the same actuator on the measured currents (it cannot see
-    the iron's hysteresis).  ``magnetize``: drive a current excursion before the run
-    (remanence, as in the seed's experiments between calibrations).
+    "hall": the calibrated Hall-input model (``settings.hall_model``) on
+    ``hall_voltages − offsets`` (offsets measured at zero current after a degauss, as
+    a user would); "current": the calibrated current-input model on the measured
+    currents (it cannot see the iron's hysteresis).  ``magnetize``: drive a current
+    excursion before the run (remanence, as in the seed's experiments between
+    calibrations).  ``settings``, ``tracking_noise_m``: as for :func:`twin_run`
+    (made on the non-hysteretic twin by default).
     """
     from ..control.trajectories import circle
     cfg = config.replace(mode="full", hysteresis=True)
     traj = circle(np.zeros(3), diameter, speed, "xy", turns=10.0,
                   approach_from=np.zeros(3))
-    specs = {"hall": {"model": _estimator_model(cfg, "hall")},
-             "current": {"model": _estimator_model(cfg, "current")}}
+    if settings is None:
+        settings = calibrate_settings(cfg.replace(hysteresis=False), seed=seed + 1)
+    specs = {"hall": {"model": settings.hall_model},
+             "current": {"model": settings.current_model}}
 
     def prepare(plant):
         from ..experiments import hall as hx
@@ -385,10 +484,11 @@ def hall_vs_current_study(config, *, duration=8.0, settle=2.0, seed=0, diameter=
         hx.place_bead(plant, np.zeros(3))
         return {"hall_offsets": offsets}
 
-    run, res = twin_run(cfg, duration, seed=seed, trajectory=traj, estimators=specs,
-                        prepare=prepare, progress=progress)
+    run, res = twin_run(cfg, duration, settings=settings, tracking_noise_m=tracking_noise_m,
+                        seed=seed, trajectory=traj, estimators=specs, prepare=prepare,
+                        progress=progress)
     m = run.t >= settle
-    g = run.true_drag[m].mean(axis=0)
+    g = run.twin_drag[m].mean(axis=0)
     ex = run.extras
     drag_rel = {k: np.nanmean(ex[f"{k}_drag"][m], axis=0) / g - 1 for k in specs}
     force_rms = {k: np.sqrt(np.nanmean(ex[f"{k}_force"][m] ** 2, axis=0)) for k in specs}
@@ -396,6 +496,7 @@ def hall_vs_current_study(config, *, duration=8.0, settle=2.0, seed=0, diameter=
 
 
 __all__ = ["DragStepStudy", "ForceDragStudy", "GLYCEROL_DRAG", "HallCurrentStudy",
-           "SEED_DRAG_BANDWIDTH", "SEED_FORCE_BANDWIDTH", "StudyRun", "drag_step_study",
-           "first_order_bandwidth", "force_drag_step_study", "hall_vs_current_study",
-           "thermal_limit", "twin_run"]
+           "SEED_DRAG_BANDWIDTH", "SEED_FORCE_BANDWIDTH", "StudyRun", "calibrate_settings",
+           "drag_step_study", "first_order_bandwidth", "force_drag_step_study",
+           "hall_vs_current_study", "liquid_settings", "thermal_limit", "tracking_noise",
+           "twin_run"]

@@ -15,15 +15,31 @@ def stage_estimation(ctx):
     from .pipeline import _m
     quick = ctx.quick
     fast = ctx.twin(1606).replace(mode="fast")
+    # truth-blind: the calibration stage's drag, delay and force models; the tracking
+    # noise of a stuck bead; in glycerol the drag re-measured by a PSD fit
+    cal = ctx.settings(1606)
+    noise = st.tracking_noise(fast, seed=ctx.seed + 36)
+    gly_cfg = fast.replace(drag=np.full(3, st.GLYCEROL_DRAG))
+    cal_gly = st.liquid_settings(gly_cfg, cal, seed=ctx.seed + 37,
+                                 duration=5.0 if quick else 10.0)
+    noise_gly0 = st.tracking_noise(gly_cfg.replace(camera_noise=np.zeros(3)),
+                                   seed=ctx.seed + 38)
     # quick: shorter runs than the seed's (steps at 3 s, drag steps every 1.5 s)
     dur, t_step = (6.0, 3.0) if quick else (20.0, 10.0)
     period = 1.5 if quick else 10.0
-    fd = st.force_drag_step_study(fast, duration=dur, step_time=t_step, seed=ctx.seed + 31)
-    water = st.drag_step_study(fast, liquid="water", period=period, seed=ctx.seed + 32)
-    gly = st.drag_step_study(fast, liquid="glycerol", period=period, seed=ctx.seed + 33)
-    gly0 = st.drag_step_study(fast, liquid="glycerol", period=period, noise=0.0,
+    fd = st.force_drag_step_study(fast, settings=cal, tracking_noise_m=noise, duration=dur,
+                                  step_time=t_step, seed=ctx.seed + 31)
+    water = st.drag_step_study(fast, settings=cal, tracking_noise_m=noise, liquid="water",
+                               period=period, seed=ctx.seed + 32)
+    gly = st.drag_step_study(fast, settings=cal_gly, tracking_noise_m=noise,
+                             liquid="glycerol", period=period, seed=ctx.seed + 33)
+    gly0 = st.drag_step_study(fast, settings=cal_gly, tracking_noise_m=noise_gly0,
+                              liquid="glycerol", period=period, noise=0.0,
                               seed=ctx.seed + 34)
-    hc = st.hall_vs_current_study(ctx.twin(1606), duration=3.0 if quick else 8.0,
+    hc = st.hall_vs_current_study(ctx.twin(1606), settings=cal,
+                                  tracking_noise_m=st.tracking_noise(ctx.twin(1606),
+                                                                     seed=ctx.seed + 39),
+                                  duration=3.0 if quick else 8.0,
                                   settle=1.0 if quick else 2.0, seed=ctx.seed + 35)
     ad = fd.adaptive
 
@@ -87,9 +103,12 @@ def stage_estimation(ctx):
     ]
     text = ("The joint state–parameter Kalman estimator runs online in the loop as an "
             "observer (state [Δx_E[k], Δx_E[k−1], 1/γ], Joseph form, R from the thermal "
-            "step and the camera noise). It uses the twin's actuator and bead as a "
-            "stand-in for a calibrated model, measured currents or Hall voltages, the "
-            "camera noise and exposure, and the delay from the loop's τ_D; the twin's "
-            "truth only scores.")
+            "step and the tracking noise). It uses only calibrated quantities "
+            f"({cal.source}): the force model of the measured currents or Hall voltages, "
+            f"the initial drag γ̂ and the delay from τ̂_D = {cal.delay * 1e3:.3f} ms; the "
+            "tracking noise of a stuck bead "
+            f"({np.round(noise * 1e9, 2).tolist()} nm); in glycerol the drag from a PSD "
+            f"fit ({np.round(cal_gly.drag, 9).tolist()} N·s/m). The twin's truth only "
+            "scores.")
     return metrics, {"title": "Force sensing: joint Kalman estimator (Ch. 5)",
                      "figures": figures, "text": text}
