@@ -29,14 +29,24 @@ Defaults of the process noise (documented tuning, not fitted):
   q_E, β = 0.9 gave a 14 Hz step response with 0.14 pN noise (1.6× the thermal
   limit at that bandwidth), β = 0 gave 5–6 Hz at 0.055 pN (≈ 1.0×).
 
-Closed-loop bias of γ̂.  In a trap the model force is fed back from past positions,
-so it is correlated with past thermal steps; the random-walk model of F_E lets the
-filter assign the slow part of the magnetically driven motion to Δx_E, and γ̂ comes
-out low.  Measured on :func:`magprobe.estimation.simulate_trap` data (no modelling
-error, 4.4 Hz force bandwidth, 3-sample delay, 30 s): γ̂/γ − 1 ≈ −22 %, −8 %, −2 %,
-+2 % at K_p = 0.1, 0.3, 0.6, 0.9 of the stability limit πγ/(2τ_D); it shrinks with a
-lower ``force_bandwidth`` (−2 % at 0.5 Hz, K_p = 0.3).  F̂_E is not affected (the
-mean motion balance fixes it whatever γ̂ is).
+Closed-loop bias of γ̂ (cause).  In a trap the model force is fed back from past
+positions, i.e. from past thermal steps: F_model[k−1−d] is anti-correlated with the
+steps before k−1−d.  The random-walk model of F_E makes the filter's prediction of
+Δx_E a running average of past innovations (memory ≈ 1/(2πB) for the force
+bandwidth B), which is correlated with the same past steps, so the regression of the
+increment on F_model inherits a positive correlation: θ̂ = 1/γ̂ comes out high, γ̂
+low.  This is the closed-loop identification result (Ljung): with noise-only
+excitation the direct estimate is consistent only when the noise model is right,
+and a random walk of F_E with the q_E of a 4.4 Hz bandwidth is not (the true force
+is constant or stepwise).  The bias grows with B over the trap corner
+K_p/(2πγ).  Measured on :func:`magprobe.estimation.simulate_trap` data (no modelling
+error, 4-sample delay, 1606 Hz, 20 s): γ̂/γ − 1 = −3 % at K_p = 0.6 of the stability
+limit πγ/(2τ_D) and −7 % at 0.4 (what a 1.5× drag step makes of a 0.6 trap) with
+B = 4.4 Hz; −0.5 % and −2 % with B = 0.5 Hz; after a simultaneous 1 pN step −10 %.
+It is not the delay model (integer vs fractional d, exposure or command latency
+change it by < 2 % on the twin) nor the tracking noise (zero noise: the same).
+Neither β (0…0.95 at equal step bandwidth) nor the innovation-adaptive q_E removes
+it.  F̂_E is not affected (the mean motion balance fixes it whatever γ̂ is).
 
 Reference: F. Long, "Three-Dimensional Motion Control and Dynamic Force Sensing of a
 Magnetically Propelled Micro Particle Using a Hexapole Magnetic Actuator", PhD

@@ -218,7 +218,7 @@ def twin_run(config, duration, *, settings=None, tracking_noise_m=None, drag_sch
                                           config.temperature, drag=kw["drag"], **tuning)
             ex.update({f"{name}_force": est.force, f"{name}_drag": est.drag,
                        f"{name}_thermal_drag": est.thermal_drag, f"{name}_nis": est.nis,
-                       f"{name}_model_force": f})
+                       f"{name}_model_force": f, f"{name}_innovation": est.innovation})
     # scores only: the twin's drag and external force
     true_drag = (evaluate_drag_schedule(drag_schedule, t) if drag_schedule is not None
                  else np.broadcast_to(twin_truth_drag(config), (t.size, 3)).copy())
@@ -367,12 +367,26 @@ class ForceDragStudy:
     drag_rel_error: np.ndarray      # (3,), mean after settling / true − 1
     force_noise: np.ndarray         # (3,) N, std of F̂_E before the step
     noise_to_thermal_limit: np.ndarray   # (3,)
-    nis_in_band_fraction: np.ndarray     # (3,)
+    nis_in_band_fraction: np.ndarray     # (3,) from 6 s before the step to the end
     adaptive: dict                  # bandwidth, noise ratio and NIS of the adaptive variant
+    nis_steady: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    #: (3,) the same over the stationary window before the step
+    innovation_lag1: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    #: (3,) lag-1 autocorrelation of the innovations before the step (0 if white)
 
     def plot(self):
         from .figures import force_drag_figure
         return force_drag_figure(self)
+
+
+def _lag1(innovation, mask):
+    """Lag-1 autocorrelation per axis of the finite innovations in ``mask`` (NaN: none)."""
+    if innovation is None:
+        return np.full(3, np.nan)
+    y = innovation[mask]
+    ok = np.all(np.isfinite(y), axis=1)
+    y = y[ok] - y[ok].mean(axis=0)
+    return np.sum(y[1:] * y[:-1], axis=0) / np.sum(y * y, axis=0)
 
 
 def _step_scores(t, force, drag, true_drag, step_time, force_step, settle_force, settle_drag,
@@ -415,6 +429,8 @@ def force_drag_step_study(config, *, settings=None, tracking_noise_m=None, durat
         run.t, run.force, run.drag, run.twin_drag, step_time, force_step, settle_f,
         settle_d, run.temperature, pre)
     nis = nis_in_band_fraction(run.nis[run.t >= pre], window=100)
+    steady = (run.t >= pre) & (run.t < step_time)
+    nis_steady = nis_in_band_fraction(run.nis[steady], window=100)
     st = run.settings
     tuning = {k: st[k] for k in ("noise", "exposure", "beta", "force_bandwidth",
                                  "drag_walk", "forgetting")}
@@ -436,7 +452,9 @@ def force_drag_step_study(config, *, settings=None, tracking_noise_m=None, durat
                           bandwidth_stderr=(se_f, se_d), force_step_error=err,
                           drag_rel_error=derr, force_noise=noise,
                           noise_to_thermal_limit=ratio, nis_in_band_fraction=nis,
-                          adaptive=adaptive_out)
+                          adaptive=adaptive_out, nis_steady=nis_steady,
+                          innovation_lag1=_lag1(run.extras.get("kalman_innovation"),
+                                                steady))
 
 
 @dataclass

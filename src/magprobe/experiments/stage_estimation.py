@@ -71,6 +71,14 @@ def stage_estimation(ctx):
                                               note="100-sample blocks whose mean NIS is "
                                                    "in its 95 % χ² band (0.95 if "
                                                    "consistent)"),
+        "estimation.nis_in_band_fraction_steady": _m(
+            _r(fd.nis_steady, 3), "", note="the same before the steps (stationary); 0.93 "
+                                           "on simulated data without modelling error"),
+        "estimation.innovation_lag1": _m(_r(fd.innovation_lag1, 3), "",
+                                         note="lag-1 autocorrelation of the innovations "
+                                              "before the step: 0 for a consistent filter; "
+                                              "full-frame exposure averaging alone "
+                                              "correlates the thermal increments by 0.25"),
         "estimation.adaptive_bandwidth_gain": _m(round(ad["bandwidth_gain"], 3), "",
                                                  note=f"adaptive q_E (α = {ad['factor']}) "
                                                       "force bandwidth / fixed"),
