@@ -233,8 +233,38 @@ def twin_run(config, duration, *, settings=None, tracking_noise_m=None, drag_sch
                    twin_drag=true_drag, twin_force=fe, rate=rate,
                    delay=obs[0].settings["delay"],
                    temperature=config.temperature, settings=obs[0].settings,
-                   extras=ex | {"calibration": settings.to_dict()})
+                   extras=ex | {"calibration": settings.to_dict(),
+                                "kp": settings.kp(kp_fraction), "loop_delay": d})
     return run, res
+
+
+def closed_loop_drag_bias(kp, drag, rate, delay, temperature=295.0, *, duration=30.0,
+                          seed=0, **tuning) -> np.ndarray:
+    """The joint filter's closed-loop drag bias γ̂/γ − 1 (3,) for a trap, by simulation.
+
+    :func:`magprobe.estimation.simulate_trap` with P control ``kp`` (N/m, (3,)), drag
+    ``drag`` (N·s/m), ``delay`` (samples from the applied force, rounded) and the
+    tracking noise ``tuning["noise"]``; the filter runs with the same ``tuning``
+    (point samples: no exposure) and starts at the true drag.  Everything here is known
+    to a user (the controller's gain, the calibrated delay, the current γ̂), so
+    ``γ̂/(1 + bias)`` is a bias-corrected drag (see :mod:`magprobe.estimation.joint`
+    for the cause).  The statistical error is ≈ 1 % for 30 s.
+    """
+    from .simulate import simulate_trap
+    d = int(round(float(delay)))
+    g = np.broadcast_to(np.asarray(drag, float), (3,))
+    tune = {k: v for k, v in tuning.items() if k not in ("exposure", "adaptive")}
+    run = simulate_trap(duration, rate, g, delay=d, stiffness=kp,
+                        noise=tune.get("noise", 0.0), temperature=temperature, seed=seed)
+    est = estimate_force_and_drag(run.position, run.model_force, rate, d, temperature,
+                                  drag=g, **tune)
+    m = run.t >= min(2.0, duration / 4)
+    return np.nanmean(est.drag[m], axis=0) / g - 1
+
+
+def _filter_tuning(settings):
+    return {k: settings[k] for k in ("noise", "beta", "force_bandwidth", "drag_walk",
+                                     "forgetting")}
 
 
 # ----------------------------------------------------------------------------- fits
@@ -290,6 +320,9 @@ class DragStepStudy:
     relative: dict                  # estimator -> (n_steps, 3) estimate/true − 1
     bandwidth: float = np.nan       # Hz, first-order fit of the Kalman drag at step 1
     bandwidth_stderr: float = np.nan
+    #: (n_steps, 3) closed-loop bias expected at each level (:func:`closed_loop_drag_bias`
+    #: at the controller's K_p and the level's γ̂); relative["kalman_corrected"] uses it
+    predicted_bias: np.ndarray | None = None
 
     def plot(self):
         from .figures import drag_steps_figure
@@ -330,10 +363,16 @@ def drag_step_study(config, *, settings=None, liquid="water", period=10.0,
     run, _ = twin_run(config, period * factors.size, settings=settings,
                       tracking_noise_m=tracking_noise_m, drag_schedule=sched, seed=seed,
                       progress=progress)
-    rel = {k: [] for k in ("kalman", "thermal", "allan")}
+    rel = {k: [] for k in ("kalman", "thermal", "allan", "kalman_corrected")}
+    bias = []
     for i in range(factors.size):
         sub = _window_run(run, i * period + settle, (i + 1) * period)
         est = _drag_estimates(sub, sub.t[0])
+        bias.append(closed_loop_drag_bias(run.extras["kp"], est["kalman"], run.rate,
+                                          run.extras["loop_delay"], run.temperature,
+                                          seed=seed + 100 + i,
+                                          **_filter_tuning(run.settings)))
+        est["kalman_corrected"] = est["kalman"] / (1 + bias[-1])
         for k in rel:
             rel[k].append(est[k] / est["true"] - 1)
     bw = se = np.nan
@@ -342,7 +381,7 @@ def drag_step_study(config, *, settings=None, liquid="water", period=10.0,
         bw, _, se = first_order_bandwidth(run.t, rel_drag, period, 0.9 * period)
     return DragStepStudy(run=run, liquid=liquid, period=period, factors=factors,
                          relative={k: np.array(v) for k, v in rel.items()},
-                         bandwidth=bw, bandwidth_stderr=se)
+                         bandwidth=bw, bandwidth_stderr=se, predicted_bias=np.array(bias))
 
 
 def _window_run(run, start, stop):
@@ -373,6 +412,10 @@ class ForceDragStudy:
     #: (3,) the same over the stationary window before the step
     innovation_lag1: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     #: (3,) lag-1 autocorrelation of the innovations before the step (0 if white)
+    drag_bias_predicted: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    #: (3,) closed-loop bias expected after the step (:func:`closed_loop_drag_bias`)
+    drag_rel_error_corrected: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    #: (3,) drag_rel_error of γ̂/(1 + predicted bias)
 
     def plot(self):
         from .figures import force_drag_figure
@@ -431,6 +474,12 @@ def force_drag_step_study(config, *, settings=None, tracking_noise_m=None, durat
     nis = nis_in_band_fraction(run.nis[run.t >= pre], window=100)
     steady = (run.t >= pre) & (run.t < step_time)
     nis_steady = nis_in_band_fraction(run.nis[steady], window=100)
+    after = run.t >= step_time + settle_d
+    g_after = np.nanmean(run.drag[after], axis=0)
+    bias = closed_loop_drag_bias(run.extras["kp"], g_after, run.rate, run.extras["loop_delay"],
+                                 run.temperature, seed=seed + 100,
+                                 **_filter_tuning(run.settings))
+    corrected = (1 + derr) / (1 + bias) - 1
     st = run.settings
     tuning = {k: st[k] for k in ("noise", "exposure", "beta", "force_bandwidth",
                                  "drag_walk", "forgetting")}
@@ -453,6 +502,7 @@ def force_drag_step_study(config, *, settings=None, tracking_noise_m=None, durat
                           drag_rel_error=derr, force_noise=noise,
                           noise_to_thermal_limit=ratio, nis_in_band_fraction=nis,
                           adaptive=adaptive_out, nis_steady=nis_steady,
+                          drag_bias_predicted=bias, drag_rel_error_corrected=corrected,
                           innovation_lag1=_lag1(run.extras.get("kalman_innovation"),
                                                 steady))
 

@@ -50,6 +50,12 @@ def stage_estimation(ctx):
         "estimation.drag_rel_error": _m(_r(fd.drag_rel_error, 4), "",
                                         note="Kalman γ̂/γ − 1 per axis, ≥ 3 s after the "
                                              "drag step (calibrated current model)"),
+        "estimation.drag_bias_predicted": _m(_r(fd.drag_bias_predicted, 4), "",
+                                             note="closed-loop bias of γ̂ expected for this "
+                                                  "trap (simulated, no model error): the "
+                                                  "cause, see estimation.joint"),
+        "estimation.drag_rel_error_corrected": _m(_r(fd.drag_rel_error_corrected, 4), "",
+                                                  note="γ̂/(1 + predicted bias)/γ − 1"),
         "estimation.force_step_error_pN": _m(_r(fd.force_step_error * 1e12), "pN",
                                              note="mean F̂_E − 1 pN per axis, ≥ 1 s after "
                                                   "the step; seed: free-moving F̂_E < 0.2 pN"),

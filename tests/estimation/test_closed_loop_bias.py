@@ -1,0 +1,38 @@
+"""The joint filter's closed-loop drag bias: its cause and the simulated correction."""
+
+import numpy as np
+import pytest
+
+from magprobe.estimation.offline import estimate_force_and_drag
+from magprobe.estimation.simulate import simulate_trap
+from magprobe.estimation.studies import closed_loop_drag_bias
+
+RATE = 1606.0
+G = np.array([3.71e-8, 3.71e-8, 6.43e-8])
+NOISE = np.array([0.6e-9, 0.6e-9, 1.2e-9])
+KP = 0.4 * np.pi * G / (2 * 4.5 / RATE)         # 0.4 of the limit of a 4-sample delay
+
+
+def test_the_bias_comes_from_the_force_bandwidth_and_vanishes_without_it():
+    wide = closed_loop_drag_bias(KP, G, RATE, 4, noise=NOISE, force_bandwidth=4.4,
+                                 duration=20.0, seed=1)
+    narrow = closed_loop_drag_bias(KP, G, RATE, 4, noise=NOISE, force_bandwidth=0.2,
+                                   duration=20.0, seed=1)
+    assert np.all(wide < -0.03)                  # γ̂ low in a soft trap at 4.4 Hz
+    assert np.all(np.abs(narrow) < 0.025)        # the random walk of F_E is the cause
+
+
+@pytest.mark.slow
+def test_the_predicted_bias_corrects_an_independent_run():
+    run = simulate_trap(20.0, RATE, G, delay=4, stiffness=KP, noise=NOISE, seed=7)
+    est = estimate_force_and_drag(run.position, run.model_force, RATE, 4, drag=G,
+                                  noise=NOISE, force_bandwidth=4.4)
+    g_hat = np.nanmean(est.drag[run.t >= 2.0], axis=0)
+    bias = closed_loop_drag_bias(KP, g_hat, RATE, 4, noise=NOISE, force_bandwidth=4.4,
+                                 duration=60.0, seed=8)
+    raw, corrected = g_hat / G - 1, g_hat / (1 + bias) / G - 1
+    assert raw.mean() < -0.04                    # measured −6.5 % (seeds 7, 9, 11: −6…−6.5 %)
+    # each axis within 4 % (the 20 s estimate scatters by ~2 %), the mean within 2 %
+    # (seeds 7, 9, 11: −1.4, −1.3, −0.2 %)
+    assert np.all(np.abs(corrected) < 0.04)
+    assert abs(corrected.mean()) < 0.02
