@@ -26,29 +26,39 @@ def cal_glycerol(fast, cal):
                               duration=5.0)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known since the seed's loop delays landed (issue 12: 0.375 ms command latency): "
-    "the Kalman drag at the first level reads 8.3 % low in x (5 % bound); open in "
-    "issue 11"))
-def test_glycerol_thermal_variance_biased_low_unless_noise_free(fast, cal_glycerol):
+@pytest.fixture(scope="module")
+def glycerol(fast, cal_glycerol):
     noisy = st.drag_step_study(fast, settings=cal_glycerol, liquid="glycerol", period=3.0,
                                seed=1)
     clean = st.drag_step_study(fast, settings=cal_glycerol, liquid="glycerol", period=3.0,
                                noise=0.0, seed=1)
+    return noisy, clean
+
+
+def test_glycerol_thermal_variance_biased_low_unless_noise_free(glycerol):
+    noisy, clean = glycerol
     assert np.all(noisy.relative["thermal"] < -0.5)          # the seed's Fig. 5.5
     assert np.all(np.abs(clean.relative["thermal"]) < 0.1)   # Fig. 5.6
-    # Fig. 5.4: the Kalman drag is not biased by the noise.  At the first drag (trap at
-    # 0.6 of its stability limit) within 5 %; after the 2x and 1.5x steps the trap is
-    # relatively softer and the closed-loop bias of γ̂ (see estimation.joint) grows to
-    # ~10-20 %, still far below the thermal-variance bias.
-    assert np.all(np.abs(noisy.relative["kalman"][0]) < 0.05)
+    # Fig. 5.4: the Kalman drag is far less biased by the noise than the thermal one
     assert np.all(np.abs(noisy.relative["kalman"]) < 0.5 * np.abs(noisy.relative["thermal"]))
     assert np.all(np.abs(noisy.relative["allan"]) < 0.2)
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "model error, not the filter: the calibration stage's current model has a linear "
+    "bead fitted at water forces; at the glycerol trap's currents (0.3 A rms) it "
+    "overestimates the force and γ̂ reads +9…+21 % (with the twin's own Langevin model "
+    "+2/−4/+5 %); needs a current model valid over that range (calibration)"))
+def test_glycerol_kalman_drag_within_5_percent_at_the_first_level(glycerol):
+    noisy, _ = glycerol
+    assert np.all(np.abs(noisy.relative["kalman"][0]) < 0.05)
 
 
 def test_force_step_and_bandwidth_with_a_simultaneous_drag_change(fast, cal):
     s = st.force_drag_step_study(fast, settings=cal, duration=10.0, step_time=5.0, seed=2)
     assert np.all(np.abs(s.force_step_error) < 0.1e-12)
+    # the closed-loop bias of γ̂ (estimation.joint) is predicted: the correction helps
+    assert np.mean(np.abs(s.drag_rel_error_corrected)) < np.mean(np.abs(s.drag_rel_error))
     assert 2.0 < s.force_bandwidth < 10.0                     # seed: 4.42 Hz
     assert np.all(s.noise_to_thermal_limit < 1.5)             # the goal
     assert s.adaptive["bandwidth_gain"] > 1.0

@@ -47,6 +47,11 @@ It is not the delay model (integer vs fractional d, exposure or command latency
 change it by < 2 % on the twin) nor the tracking noise (zero noise: the same).
 Neither β (0…0.95 at equal step bandwidth) nor the innovation-adaptive q_E removes
 it.  F̂_E is not affected (the mean motion balance fixes it whatever γ̂ is).
+:func:`magprobe.estimation.studies.closed_loop_drag_bias` predicts it for a given
+trap by simulation.  A force-model error enters γ̂ one-to-one on top: in glycerol the
+stiff trap needs ~0.3 A rms, where a linear-bead model calibrated at water forces
+overestimates the force and γ̂ reads 10–20 % high (the twin's own Langevin model:
+within 5 %).
 
 Reference: F. Long, "Three-Dimensional Motion Control and Dynamic Force Sensing of a
 Magnetically Propelled Micro Particle Using a Hexapole Magnetic Actuator", PhD
