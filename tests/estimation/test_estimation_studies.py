@@ -44,12 +44,9 @@ def test_glycerol_thermal_variance_biased_low_unless_noise_free(glycerol):
     assert np.all(np.abs(noisy.relative["allan"]) < 0.2)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "model error, not the filter: the calibration stage's current model has a linear "
-    "bead fitted at water forces; at the glycerol trap's currents (0.3 A rms) it "
-    "overestimates the force and γ̂ reads +9…+21 % (with the twin's own Langevin model "
-    "+2/−4/+5 %); needs a current model valid over that range (calibration)"))
 def test_glycerol_kalman_drag_within_5_percent_at_the_first_level(glycerol):
+    # the estimator's model has a saturating bead (studies.estimator_model): with the
+    # calibration's linear bead the glycerol trap's currents made γ̂ read +9…+21 %
     noisy, _ = glycerol
     assert np.all(np.abs(noisy.relative["kalman"][0]) < 0.05)
 

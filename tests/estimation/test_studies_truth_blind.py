@@ -42,7 +42,8 @@ def test_twin_run_uses_the_calibration_it_is_given():
     assert s["delay"] == pytest.approx(delay_samples(cal.delay, 1606.0) - 1.0, abs=1e-12)
     # the model force is the calibration's model of the measured currents
     np.testing.assert_allclose(run.model_force,
-                               cal.current_model.force(res.position, res.currents))
+                               st.estimator_model(cal.current_model).force(res.position,
+                                                                           res.currents))
     assert run.extras["calibration"]["source"] == "test calibration"
     assert np.all(run.twin_drag == cfg.true_drag)                 # scores: the twin's
 

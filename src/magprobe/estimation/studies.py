@@ -7,7 +7,8 @@ allocator) and runs the :class:`JointEstimator` filter over the recorded samples
 runs it in the loop).  The estimator sees only what a user has (truth-blind):
 
 * a calibration (:class:`~magprobe.experiments.settings.TrapSettings`): the force
-  model of the measured currents or Hall voltages, the initial drag γ̂ and the loop
+  model of the measured currents or Hall voltages (with a saturating bead,
+  :func:`estimator_model`), the initial drag γ̂ and the loop
   delay τ̂_D (``d = τ̂_D·rate − 1/2`` samples, :func:`~.joint.delay_samples`).  Inside
   ``magprobe run`` it is the calibration stage's; as a library function the default
   is :func:`calibrate_settings` — a PSD fit on the twin's data (drag, delay) with the
@@ -136,6 +137,20 @@ def tracking_noise(config, seed=0, duration=1.0) -> np.ndarray:
     return np.std(keep - np.polynomial.polynomial.polyval(t, trend).T, axis=0)
 
 
+def estimator_model(model):
+    """The estimator's force model: a calibrated ``model`` with a saturating (Langevin)
+    bead of the same nominal parameters, the fitted actuator and gains kept.
+
+    The calibration fits a linear bead at water forces, where the two agree; the stiff
+    glycerol trap needs ~0.3 A rms, where the linear bead overestimates the force and
+    the Kalman drag read 10–20 % high (measured on the twin; with this model within
+    5 %).  The Langevin parameters are the bead's catalogue values, not the twin's.
+    """
+    from ..force import ForceModel
+    return ForceModel(model.actuator, model.bead, inputs=model.inputs,
+                      magnetization="langevin", gain=model.gain, frame=model.frame)
+
+
 def _model_forces(model, res, hall_offsets=None):
     """Model forces (n, 3) N of a Hall- or current-input model for a loop's samples."""
     if model.inputs == "hall":
@@ -187,7 +202,7 @@ def twin_run(config, duration, *, settings=None, tracking_noise_m=None, drag_sch
     g0 = np.asarray(settings.drag, dtype=float)
     base = dict(rate=rate, delay=d, drag=g0, temperature=config.temperature,
                 noise=np.asarray(tracking_noise_m, float), exposure=plant.effective_exposure,
-                model=settings.current_model)
+                model=estimator_model(settings.current_model))
     extra = prepare(plant) if prepare is not None else None
     specs = {name: base | kw for name, kw in (estimators or {"kalman": {}}).items()}
     if extra:
@@ -526,7 +541,8 @@ def hall_vs_current_study(config, *, settings=None, tracking_noise_m=None, durat
                           progress=False) -> HallCurrentStudy:
     """Steer a circle on the hysteretic twin; two estimators on the same samples.
 
-    "hall": the calibrated Hall-input model (``settings.hall_model``) on
+    "hall": the calibrated Hall-input model (``settings.hall_model``, with the
+    :func:`estimator_model` bead) on
     ``hall_voltages − offsets`` (offsets measured at zero current after a degauss, as
     a user would); "current": the calibrated current-input model on the measured
     currents (it cannot see the iron's hysteresis).  ``magnetize``: drive a current
@@ -540,8 +556,8 @@ def hall_vs_current_study(config, *, settings=None, tracking_noise_m=None, durat
                   approach_from=np.zeros(3))
     if settings is None:
         settings = calibrate_settings(cfg.replace(hysteresis=False), seed=seed + 1)
-    specs = {"hall": {"model": settings.hall_model},
-             "current": {"model": settings.current_model}}
+    specs = {"hall": {"model": estimator_model(settings.hall_model)},
+             "current": {"model": estimator_model(settings.current_model)}}
 
     def prepare(plant):
         from ..experiments import hall as hx
@@ -565,6 +581,6 @@ def hall_vs_current_study(config, *, settings=None, tracking_noise_m=None, durat
 
 __all__ = ["DragStepStudy", "ForceDragStudy", "GLYCEROL_DRAG", "HallCurrentStudy",
            "SEED_DRAG_BANDWIDTH", "SEED_FORCE_BANDWIDTH", "StudyRun", "calibrate_settings",
-           "drag_step_study", "first_order_bandwidth", "force_drag_step_study",
+           "drag_step_study", "estimator_model", "first_order_bandwidth", "force_drag_step_study",
            "hall_vs_current_study", "liquid_settings", "thermal_limit", "tracking_noise",
            "twin_run"]
