@@ -49,7 +49,8 @@ def stage_estimation(ctx):
     metrics = {
         "estimation.drag_rel_error": _m(_r(fd.drag_rel_error, 4), "",
                                         note="Kalman γ̂/γ − 1 per axis, ≥ 3 s after the "
-                                             "drag step (calibrated current model)"),
+                                             "drag step (calibrated current model, "
+                                             "saturating bead)"),
         "estimation.drag_bias_predicted": _m(_r(fd.drag_bias_predicted, 4), "",
                                              note="closed-loop bias of γ̂ expected for this "
                                                   "trap (simulated, no model error): the "
