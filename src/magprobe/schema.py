@@ -43,27 +43,53 @@ def flag_bits() -> dict[str, int]:
 
 @dataclass(frozen=True)
 class FieldSpec:
-    """Per-sample shape (without the time axis), unit, dtype and description of a field."""
+    """Per-sample shape (without the time axis), unit, dtype and description of a field.
+
+    ``quantum`` (SI unit of the field, optional): a run log stores the field as integer
+    counts of this step (fixed point, ``stored_as`` int32 or int64) instead of float64;
+    readers give float64 back.  ``1 / quantum`` must be an integer (1e-11, 2e-16, ...) so
+    that a stored count decodes to the float nearest its exact decimal value.
+    """
 
     shape: tuple[int, ...] = ()
     unit: str = ""
     dtype: str = "float64"
     description: str = ""
+    quantum: float | None = None
+    stored_as: str = "int32"
+
+
+#: Fixed-point steps of the standard fields (see docs/formats.md, "Storage"): each
+#: step's rms rounding error (step/sqrt(12)) is at most 1 % of the channel's noise floor
+#: (camera 0.6 nm, Hall sensor 1 mV, the force that 0.6 nm of camera noise commands) or,
+#: for the currents, about one least-significant bit of a 16-bit converter over ±3 A.
+QUANTA = {"time": 1e-12, "position_measured": 1e-11, "position_true": 1e-11,
+          "position_desired": 1e-11, "force_desired": 2e-16, "current_commanded": 1e-4,
+          "current_actual": 1e-4, "hall_voltage": 2e-5}
 
 
 def default_fields(n_poles: int = 6) -> dict[str, FieldSpec]:
-    """The standard run-log fields for an actuator of ``n_poles`` poles."""
+    """The standard run-log fields for an actuator of ``n_poles`` poles (with the
+    fixed-point steps of :data:`QUANTA`)."""
     n = int(n_poles)
+    q = QUANTA
     return {
-        "time": FieldSpec((), "s", description="sample time"),
-        "position_measured": FieldSpec((3,), "m", description="measured bead position"),
-        "position_true": FieldSpec((3,), "m", description="true bead position (simulator only)"),
-        "position_desired": FieldSpec((3,), "m", description="desired position (trajectory)"),
-        "force_desired": FieldSpec((3,), "N", description="desired force from the controller"),
+        "time": FieldSpec((), "s", description="sample time", quantum=q["time"],
+                          stored_as="int64"),
+        "position_measured": FieldSpec((3,), "m", description="measured bead position",
+                                       quantum=q["position_measured"]),
+        "position_true": FieldSpec((3,), "m", description="true bead position (simulator only)",
+                                   quantum=q["position_true"]),
+        "position_desired": FieldSpec((3,), "m", description="desired position (trajectory)",
+                                      quantum=q["position_desired"]),
+        "force_desired": FieldSpec((3,), "N", description="desired force from the controller",
+                                   quantum=q["force_desired"]),
         "current_commanded": FieldSpec((n,), "A", description="commanded pole inputs (A, or V "
-                                       "for Hall set-points)"),
-        "current_actual": FieldSpec((n,), "A", description="actual pole currents"),
-        "hall_voltage": FieldSpec((n,), "V", description="Hall sensor voltages"),
+                                       "for Hall set-points)", quantum=q["current_commanded"]),
+        "current_actual": FieldSpec((n,), "A", description="actual pole currents",
+                                    quantum=q["current_actual"]),
+        "hall_voltage": FieldSpec((n,), "V", description="Hall sensor voltages",
+                                  quantum=q["hall_voltage"]),
         "flags": FieldSpec((), "", "int32", description="bitfield, see flag_bits"),
     }
 
@@ -80,5 +106,5 @@ LOOP_FIELDS = {"t": "time", "position": "position_measured", "true_position": "p
                "inputs": "current_commanded", "currents": "current_actual",
                "hall_voltages": "hall_voltage", "flags": "flags"}
 
-__all__ = ["DEFAULT_FIELDS", "FieldSpec", "Flags", "LOOP_FIELDS", "TRUTH_FIELDS",
+__all__ = ["DEFAULT_FIELDS", "FieldSpec", "Flags", "LOOP_FIELDS", "QUANTA", "TRUTH_FIELDS",
            "default_fields", "describe_flags", "flag_bits"]

@@ -139,11 +139,12 @@ def test_run_log_hdf5_and_its_csv_form(tmp_path):
     rec = mp.read_recording(path)
     assert _digest(path) == before
     assert rec.nan_ranges == ((7, 8),)            # the dropped frame's repeated position
-    np.testing.assert_array_equal(rec.currents, cur)
+    np.testing.assert_allclose(rec.currents, cur, rtol=0, atol=0.5e-4)  # 1e-4 A steps
     csv_path = tmp_path / "log.csv"
     mp.RunLog.load(path).to_csv(csv_path)
     rec2 = mp.read_recording(csv_path)
-    np.testing.assert_array_equal(rec2.hall_voltages, hv)
+    np.testing.assert_array_equal(rec2.hall_voltages, mp.RunLog.load(path).hall_voltage)
+    np.testing.assert_allclose(rec2.hall_voltages, hv, rtol=0, atol=1e-5)    # 2e-5 V steps
     assert rec2.attrs["format"] == "runlog"
 
 

@@ -16,6 +16,15 @@ import pytest
 
 import magprobe
 from magprobe.io import DEFAULT_FIELDS, Flags, RunLog
+from magprobe.schema import QUANTA
+
+
+def stored(name, values):
+    """What a log gives back for a standard field: the value rounded to its fixed-point
+    step (``QUANTA``), exactly ``round(v / step) * step`` as the nearest float."""
+    per = round(1 / QUANTA[name]) if name in QUANTA else None
+    v = np.asarray(values, dtype=float)
+    return v if per is None else np.rint(v * per) / per
 
 
 def make_row(i, rate=1000.0):
@@ -47,7 +56,10 @@ def test_write_load_roundtrip(tmp_path):
     data = RunLog.load(path)
     assert len(data) == 2500 and data.complete
     for k in DEFAULT_FIELDS:
-        np.testing.assert_array_equal(data[k], np.array([r[k] for r in rows]))
+        exact = np.array([r[k] for r in rows])
+        np.testing.assert_array_equal(data[k], stored(k, exact))
+        if k in QUANTA:       # rounded to the step, never further
+            assert np.max(np.abs(data[k] - exact)) <= 0.5 * QUANTA[k] * (1 + 1e-9)
     np.testing.assert_array_equal(data.stiffness, np.full(2500, 1e-5))
     assert data.units["time"] == "s" and data.units["position_measured"] == "m"
     assert data.units["current_actual"] == "A" and data.units["hall_voltage"] == "V"
@@ -147,7 +159,7 @@ def test_survives_kill_9(tmp_path):
     # flushes came at least every 0.05 s of logged time (51 samples at 1 kHz)
     assert np.all(np.diff([0] + flushed) <= 51)
     for k in DEFAULT_FIELDS:
-        np.testing.assert_array_equal(data[k], np.array([make_row(i)[k] for i in range(n)]))
+        np.testing.assert_array_equal(data[k], stored(k, [make_row(i)[k] for i in range(n)]))
     assert data.parameters == {"rate": 1000.0} and data.seed == 7
     assert data.units["position_true"] == "m"
 

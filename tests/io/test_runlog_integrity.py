@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from magprobe.io import RunLog, RunLogError, RunLogWarning, load_csv, nan_runs
-from magprobe.schema import Flags
+from magprobe.schema import QUANTA, Flags
 
 N = 3000
 
@@ -38,10 +38,15 @@ def test_compressed_checksummed_lossless(tmp_path):
         assert ds.compression == "gzip" and ds.shuffle and ds.fletcher32
         assert f.attrs["status"] == "complete" and f.attrs["complete"]
         assert f.attrs["last_time"] == pytest.approx((N - 1) / 1606.0)
-    a, b = RunLog.load(path), RunLog.load(raw)
+    exact = write(tmp_path / "exact.h5", quantize=False)
+    a, b, c = RunLog.load(path), RunLog.load(raw), RunLog.load(exact)
     for k, v in columns().items():
-        np.testing.assert_array_equal(a[k], v)
-        np.testing.assert_array_equal(b[k], v)
+        np.testing.assert_array_equal(a[k], b[k])       # the compression is lossless
+        np.testing.assert_array_equal(c[k], v)          # quantize=False: bit-exact float64
+        if k in QUANTA:                                 # fixed point: within half a step
+            assert np.max(np.abs(a[k] - v)) <= 0.5 * QUANTA[k] * (1 + 1e-9)
+        else:
+            np.testing.assert_array_equal(a[k], v)
     assert path.stat().st_size < raw.stat().st_size
     with pytest.raises(ValueError, match="compression"):
         RunLog.create(tmp_path / "c.h5", compression="zip")
@@ -70,17 +75,22 @@ def test_truncated_and_corrupt_files_are_named(tmp_path):
 
 
 def test_missing_field_and_bad_time(tmp_path):
-    p = write(tmp_path / "a.h5")
+    p = write(tmp_path / "fx.h5")       # fixed point: time stored as residual counts
+    with h5py.File(p, "r+") as f:
+        f["time"][100] = -10 ** 12      # a step of -1 s
+    with pytest.raises(RunLogError, match="non-monotonic time: sample 100"):
+        RunLog.load(p)
+    p = write(tmp_path / "a.h5", quantize=False)
     with h5py.File(p, "r+") as f:
         del f["time"]
     with pytest.raises(RunLogError, match="missing field 'time'"):
         RunLog.load(p)
-    p = write(tmp_path / "b.h5")
+    p = write(tmp_path / "b.h5", quantize=False)
     with h5py.File(p, "r+") as f:
         f["time"][100] = 5.0
     with pytest.raises(RunLogError, match="non-monotonic time: sample 101"):
         RunLog.load(p)
-    p = write(tmp_path / "c.h5")
+    p = write(tmp_path / "c.h5", quantize=False)
     with h5py.File(p, "r+") as f:
         f["time"][7] = np.nan
     with pytest.raises(RunLogError, match="time: NaN/inf in samples 7"):

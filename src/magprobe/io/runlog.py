@@ -1,20 +1,26 @@
 """Run log: every control sample written to HDF5 as it happens (SWMR, chunked, flushed).
 
-Schema (``schema = "magprobe-runlog"``, ``schema_version = 1``)::
+Schema (``schema = "magprobe-runlog"``, ``schema_version = 2``)::
 
     /                       attrs: parameters (JSON), seed, magprobe_version, schema,
                                    schema_version, flag_bits (JSON), flush_every (s),
                                    status ("running" until closed, then "complete",
                                    "interrupted" or "failed"), complete (True only for
                                    "complete"), last_time (s, last flushed sample)
-    /time                   (n,)    float64, unit "s"
-    /position_measured      (n, 3)  float64, unit "m"
+    /time                   (n,)    s
+    /position_measured      (n, 3)  m
     /position_true          (n, 3)  m         /position_desired  (n, 3) m
     /force_desired          (n, 3)  N
     /current_commanded      (n, 6)  A         /current_actual    (n, 6) A
     /hall_voltage           (n, 6)  V
     /flags                  (n,)    int32 bitfield (:class:`Flags`)
     /<extra>                any extra field declared at creation
+
+Standard fields are stored in fixed point (:mod:`magprobe.io.fixedpoint`): integer
+counts of a step far below the channel's noise floor (dataset attributes ``quantum``,
+``counts_per_unit``, the reserved ``nan_code``/``posinf_code``/``neginf_code``, and
+``predictor`` when the counts are stored as the residual from a field's previous row);
+readers return float64.  Version-1 logs (float64 datasets) read as before.
 
 Every dataset is chunked and resizable along its first axis, compressed losslessly (byte
 shuffle + gzip, with a Fletcher-32 checksum per chunk so that a damaged block is
@@ -52,9 +58,10 @@ import numpy as np
 from .._validation import as_finite, as_positive
 from ..results import to_jsonable
 from ..schema import DEFAULT_FIELDS, FieldSpec, Flags, default_fields  # noqa: F401
+from . import fixedpoint as fxp
 
 SCHEMA = "magprobe-runlog"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 STATUSES = ("running", "complete", "interrupted", "failed")
 
 
@@ -129,6 +136,27 @@ def _is_interruption(exc) -> bool:
     return False
 
 
+def _codecs(specs):
+    """Fixed-point fields of a new log: name → (counts per unit, storage dtype,
+    predictor field or None)."""
+    out = {}
+    for k, s in specs.items():
+        if s.quantum is None:
+            continue
+        if np.dtype(s.dtype).kind != "f":
+            raise ValueError(f"fields[{k!r}]: a quantum needs a float field, got dtype "
+                             f"{s.dtype!r}")
+        if s.stored_as not in fxp.STORAGE_TYPES:
+            raise ValueError(f"fields[{k!r}].stored_as: expected one of "
+                             f"{list(fxp.STORAGE_TYPES)}, got {s.stored_as!r}")
+        out[k] = [fxp.codes_per_unit(s.quantum, f"fields[{k!r}].quantum"), s.stored_as, None]
+    for k, c in out.items():
+        ref = fxp.PREDICTORS.get(k)
+        if ref in out and out[ref][:2] == c[:2] and specs[ref].shape == specs[k].shape:
+            c[2] = ref
+    return {k: tuple(c) for k, c in out.items()}
+
+
 class RunLog:
     """Incremental HDF5 writer of control samples; use :meth:`create` as a context manager.
 
@@ -139,9 +167,13 @@ class RunLog:
     >>> data = RunLog.load("run.h5")                                          # doctest: +SKIP
     """
 
-    def __init__(self, file, specs, flush_every, buffer_rows):
+    def __init__(self, file, specs, flush_every, buffer_rows, codecs=None):
         self._file = file
         self._specs = specs
+        # fixed-point fields: name -> (counts per unit, storage dtype, predictor or None)
+        self._codecs = codecs or {}
+        self._last_codes = {k: np.zeros(specs[k].shape, dtype=c[1])
+                            for k, c in self._codecs.items()}
         self.flush_every = flush_every
         self._cap = buffer_rows
         self._buf = {k: np.empty((buffer_rows, *s.shape), dtype=s.dtype) for k, s in
@@ -157,7 +189,7 @@ class RunLog:
     @classmethod
     def create(cls, path, fields=None, attrs=None, seed=None, flush_every=1.0, *,
                extra_fields=None, buffer_rows=4096, chunk_rows=128, overwrite=True,
-               compression="gzip"):
+               compression="gzip", quantize=True):
         """Open a new log for writing.
 
         Parameters
@@ -188,6 +220,11 @@ class RunLog:
         compression : {"gzip", "lzf", None}
             Lossless chunk filter (always with byte shuffle and a Fletcher-32 checksum);
             None stores the chunks raw (still checksummed).
+        quantize : bool
+            Store fields whose spec has a ``quantum`` (the standard fields) as integer
+            counts of it (fixed point, some as residuals from a predictor; see
+            :mod:`magprobe.io.fixedpoint`); readers return float64 rounded to the
+            step.  False: every field as given (float64, bit-exact).
         """
         if compression not in ("gzip", "lzf", None):
             raise ValueError(f"compression: expected 'gzip', 'lzf' or None, got {compression!r}")
@@ -208,6 +245,7 @@ class RunLog:
             if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", k):
                 raise ValueError(f"fields: expected names of letters, digits and _, got {k!r}")
             np.dtype(s.dtype)
+        codecs = _codecs(specs) if quantize else {}
         params = json.dumps(to_jsonable(attrs or {}, "attrs"), sort_keys=True)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise TypeError(f"seed: expected an int or None, got {type(seed).__name__}")
@@ -232,16 +270,26 @@ class RunLog:
             if compression == "gzip":
                 filt["compression_opts"] = 4
             for k, s in specs.items():
+                codec = codecs.get(k)
                 ds = f.create_dataset(k, shape=(0, *s.shape), maxshape=(None, *s.shape),
-                                      chunks=(chunk_rows, *s.shape), dtype=s.dtype,
+                                      chunks=(chunk_rows, *s.shape),
+                                      dtype=s.dtype if codec is None else codec[1],
                                       track_times=False, **filt)
                 ds.attrs["unit"] = s.unit
                 ds.attrs["description"] = s.description
+                if codec is not None:
+                    per, dtype, ref = codec
+                    ds.attrs["quantum"] = float(s.quantum)
+                    ds.attrs["counts_per_unit"] = np.int64(per)
+                    for name, code in fxp.reserved(dtype).items():
+                        ds.attrs[f"{name}_code"] = np.dtype(dtype).type(code)
+                    if ref is not None:
+                        ds.attrs["predictor"] = ref
             f.swmr_mode = True
         except BaseException:
             f.close()
             raise
-        return cls(f, specs, flush_every, int(buffer_rows))
+        return cls(f, specs, flush_every, int(buffer_rows), codecs)
 
     # ------------------------------------------------------------------ writing
     @property
@@ -337,10 +385,20 @@ class RunLog:
     def _write(self, cols, n):
         if n == 0:
             return
+        codes = {k: fxp.encode(cols[k][:n], per, dtype)
+                 for k, (per, dtype, _) in self._codecs.items()}
         for k in self._specs:
             ds = self._file[k]
             ds.resize(self._rows + n, axis=0)
-            ds[self._rows:self._rows + n] = cols[k][:n]
+            if k in codes:
+                ref = self._codecs[k][2]
+                stored = codes[k] if ref is None else fxp.residual(
+                    codes[k], codes[ref], self._last_codes[ref])
+            else:
+                stored = cols[k][:n]
+            ds[self._rows:self._rows + n] = stored
+        for k, c in codes.items():
+            self._last_codes[k] = c[-1]
         self._rows += n
         self._file.flush()
 
@@ -516,6 +574,8 @@ def _superblock(path):
         head = fh.read(64)
     if not head.startswith(b"\x89HDF\r\n\x1a\n"):
         raise RunLogError(f"{path}: not an HDF5 file (no HDF5 signature)")
+    if len(head) < 12:
+        raise RunLogError(f"{path}: truncated: {len(head)} bytes, no HDF5 superblock")
     version = head[8]
     if version in (2, 3):
         size_off = head[9]
@@ -609,7 +669,7 @@ def load_hdf5(path, *, warn=True):
             raise RunLogError(f"{path}: corrupt block in the root attributes ({exc})") from exc
         if schema not in (SCHEMA, SCHEMA.encode()):
             raise RunLogError(f"{path}: not a magprobe run log (no schema attribute)")
-        data, units = {}, {}
+        data, units, codecs = {}, {}, {}
         n = None
         try:
             names = list(f)
@@ -622,7 +682,11 @@ def load_hdf5(path, *, warn=True):
                     continue
                 arr = ds[()]
                 unit = str(ds.attrs.get("unit", ""))
+                if "counts_per_unit" in ds.attrs:
+                    codecs[k] = _stored_codec(ds, path, k)
             except (OSError, RuntimeError, KeyError, ValueError) as exc:
+                if isinstance(exc, RunLogError):
+                    raise
                 raise RunLogError(f"{path}: corrupt block in field {k!r} ({exc})") from exc
             data[k] = arr
             units[k] = unit
@@ -635,6 +699,7 @@ def load_hdf5(path, *, warn=True):
         raise RunLogError(f"{path}: missing field 'time' (fields: {sorted(data)})")
     # a kill between resizing two datasets can leave them one write apart: trim
     data = {k: v[:n] for k, v in data.items()}
+    data.update(_decode(data, codecs, path))
     _check_time(data["time"], path)
     if warn:
         _warn_problems(data, attrs, path)
@@ -642,6 +707,48 @@ def load_hdf5(path, *, warn=True):
     order += sorted(k for k in data if k not in order)
     return RunData({k: data[k] for k in order if k in data}, {k: units[k] for k in order
                                                               if k in units}, attrs)
+
+
+def _stored_codec(ds, path, name):
+    """(counts per unit, predictor or None) of a fixed-point dataset, checked."""
+    per = int(ds.attrs["counts_per_unit"])
+    if ds.dtype.kind != "i" or per < 1:
+        raise RunLogError(f"{path}: field {name!r}: fixed-point attributes on a "
+                          f"{ds.dtype} dataset (counts_per_unit = {per})")
+    ref = ds.attrs.get("predictor")
+    if isinstance(ref, bytes):
+        ref = ref.decode()
+    return per, (str(ref) if ref is not None else None)
+
+
+def _decode(data, codecs, path):
+    """Float64 values of the fixed-point fields (residuals resolved first)."""
+    counts, busy = {}, set()
+
+    def codes(k):
+        if k in counts:
+            return counts[k]
+        if k in busy or k not in codecs:
+            raise RunLogError(f"{path}: field {k!r}: its predictor chain is broken "
+                              f"(missing or circular fixed-point field)")
+        busy.add(k)
+        ref = codecs[k][1]
+        stored = data[k]
+        if ref is None:
+            c = stored
+        elif ref == k:
+            c = fxp.unresidual(stored)
+        else:
+            r = codes(ref)
+            if r.shape != stored.shape or r.dtype != stored.dtype:
+                raise RunLogError(f"{path}: field {k!r}: predictor {ref!r} has shape "
+                                  f"{r.shape} {r.dtype}, expected {stored.shape} "
+                                  f"{stored.dtype}")
+            c = fxp.unresidual(stored, r)
+        counts[k] = c
+        return c
+
+    return {k: fxp.decode(codes(k), codecs[k][0]) for k in codecs}
 
 
 _VEC = re.compile(r"^(.*)_(\d+)$")

@@ -1,0 +1,165 @@
+"""Fixed-point run-log storage: exact integer codec, error far below each channel's noise
+floor, PSD fits unchanged, the size it saves, old float64 logs still read."""
+
+import warnings
+
+import h5py
+import numpy as np
+import pytest
+
+from magprobe.calibration import fit_log_psd
+from magprobe.io import RunLog
+from magprobe.io import fixedpoint as fxp
+from magprobe.schema import QUANTA, FieldSpec
+
+RATE = 1606.0
+#: Noise floor of each standard channel (the seed's camera noise 0.6 nm; the twin's Hall
+#: noise 1 mV; the force 0.6 nm of camera noise commands at K_p ~ 1.2e-5 N/m; for the
+#: currents, one LSB of a 16-bit converter over ±3 A) and the largest rms rounding error
+#: the storage may add, as a fraction of it (docs/formats.md, "Storage").
+FLOORS = {"position_measured": (0.6e-9, 0.01), "position_true": (0.6e-9, 0.01),
+          "position_desired": (0.6e-9, 0.01), "force_desired": (7e-15, 0.01),
+          "hall_voltage": (1e-3, 0.01), "current_commanded": (6 / 2 ** 16, 0.32),
+          "current_actual": (6 / 2 ** 16, 0.32), "time": (1 / RATE, 1e-8)}
+
+
+def test_codec_is_exact_and_keeps_nan_inf():
+    per = fxp.codes_per_unit(1e-11)
+    assert per == 10 ** 11
+    x = np.array([0.0, 1e-9, -3.3333e-8, 2.5e-11, np.nan, np.inf, -np.inf, 1.0, -1.0])
+    c = fxp.encode(x, per)
+    assert c.dtype == np.int32
+    back = fxp.decode(c, per)
+    np.testing.assert_array_equal(back[:4], np.rint(x[:4] * per) / per)
+    assert np.isnan(back[4]) and back[5] == np.inf and back[6] == -np.inf
+    assert back[7] == np.inf and back[8] == -np.inf       # beyond ±21 mm: stored as ±inf
+    big = fxp.encode(np.array([1e300, -1e300]), per, "int64")
+    assert list(fxp.decode(big, per)) == [np.inf, -np.inf]
+    # residual coding is one to one, also across reserved codes and integer wrap-around
+    rng = np.random.default_rng(1)
+    for dtype in ("int32", "int64"):
+        info = np.iinfo(dtype)
+        codes = rng.integers(info.min, info.max, size=(200, 3), dtype=dtype, endpoint=True)
+        codes[5] = info.min
+        ref = rng.integers(info.min, info.max, size=(200, 3), dtype=dtype, endpoint=True)
+        zero = np.zeros(3, dtype)
+        np.testing.assert_array_equal(fxp.unresidual(fxp.residual(codes, codes, zero)), codes)
+        np.testing.assert_array_equal(
+            fxp.unresidual(fxp.residual(codes, ref, zero), ref), codes)
+    for bad in (3e-5, 0.0, -1e-3, np.nan, 1e-17):
+        with pytest.raises(ValueError, match="quantum"):
+            fxp.codes_per_unit(bad)
+    with pytest.raises(TypeError, match="quantum"):
+        fxp.codes_per_unit("1e-9")
+
+
+def _noisy_columns(n, seed=0):
+    """A trapped-bead-like log: 30 nm wander + the channels' own noise."""
+    rng = np.random.default_rng(seed)
+    wander = np.cumsum(rng.normal(size=(n, 3)), axis=0) * 1e-9
+    wander -= wander.mean(axis=0)
+    cur = rng.normal(size=(n, 6)) * 0.07
+    return dict(time=np.arange(n) / RATE,
+                position_measured=wander + rng.normal(size=(n, 3)) * 0.6e-9,
+                position_true=wander, position_desired=np.zeros((n, 3)),
+                force_desired=-1.2e-5 * wander,
+                current_commanded=cur, current_actual=np.vstack([np.zeros((1, 6)), cur[:-1]]),
+                hall_voltage=0.13 * cur + rng.normal(size=(n, 6)) * 1e-3,
+                flags=np.zeros(n, np.int32))
+
+
+def test_rounding_error_is_far_below_each_noise_floor(tmp_path):
+    cols = _noisy_columns(8000)
+    with RunLog.create(tmp_path / "q.h5", flush_every=0.3) as log:     # several writes
+        for i in range(0, 8000, 1000):
+            log.extend(**{k: v[i:i + 1000] for k, v in cols.items()})
+    data = RunLog.load(tmp_path / "q.h5")
+    assert set(FLOORS) <= set(QUANTA) | {"time"}
+    for k, (floor, frac) in FLOORS.items():
+        err = data[k] - cols[k]       # half a step, plus the float rounding of v / step
+        assert np.all(np.abs(err) <= 0.5 * QUANTA[k] + 4 * np.spacing(np.abs(cols[k]))), k
+        rms = float(np.sqrt(np.mean(err ** 2)))
+        assert rms <= frac * floor, (k, rms / floor)
+    np.testing.assert_array_equal(np.diff(data.time) > 0, True)
+    rate = 1 / np.median(np.diff(data.time))
+    assert abs(rate / RATE - 1) < 1e-8
+
+
+def test_storage_is_small_and_old_float64_logs_still_read(tmp_path):
+    n = 8000
+    cols = _noisy_columns(n, seed=2)
+    sizes = {}
+    for name, quantize in (("fixed", True), ("float64", False)):
+        with RunLog.create(tmp_path / f"{name}.h5", quantize=quantize) as log:
+            log.extend(**cols)
+        sizes[name] = (tmp_path / f"{name}.h5").stat().st_size / n
+    # float64 noise hardly compresses (~200 B/sample); fixed point: under 70 B/sample
+    assert sizes["float64"] > 150 and sizes["fixed"] < 70, sizes
+    with h5py.File(tmp_path / "fixed.h5") as f:
+        assert f["hall_voltage"].dtype == np.int32 and f["time"].dtype == np.int64
+        assert f["current_actual"].attrs["predictor"] == "current_commanded"
+        assert f["position_measured"].attrs["quantum"] == QUANTA["position_measured"]
+        assert f["flags"].dtype == np.int32 and "quantum" not in f["flags"].attrs
+    # a version-1 log (float64 datasets, no fixed-point attributes) reads bit-exact
+    with h5py.File(tmp_path / "float64.h5", "r+") as f:
+        f.attrs["schema_version"] = 1
+        assert "quantum" not in f["position_measured"].attrs
+    old = RunLog.load(tmp_path / "float64.h5")
+    for k, v in cols.items():
+        np.testing.assert_array_equal(old[k], v)
+
+
+def test_extra_fields_with_a_quantum_and_bad_specs(tmp_path):
+    spec = FieldSpec((2,), "N/m", quantum=1e-9, description="stiffness")
+    with RunLog.create(tmp_path / "x.h5", fields=["time", "flags"],
+                       extra_fields={"k": spec, "raw": ((), "1")}) as log:
+        log.extend(time=np.arange(5) / 10, k=np.full((5, 2), 1.23456789e-5),
+                   raw=np.full(5, np.pi))
+    d = RunLog.load(tmp_path / "x.h5")
+    np.testing.assert_array_equal(d.k, np.full((5, 2), 1.2346e-5))
+    assert d.raw[0] == np.pi                       # no quantum: float64, bit-exact
+    for bad, match in ((FieldSpec((), "m", quantum=3e-5), "quantum"),
+                       (FieldSpec((), "m", quantum=1e-9, stored_as="int8"), "stored_as"),
+                       (FieldSpec((), "", "int32", quantum=1e-9), "float field")):
+        with pytest.raises(ValueError, match=match):
+            RunLog.create(tmp_path / "bad.h5", fields=["time"], extra_fields={"b": bad})
+
+
+def _trapped(n, seed):
+    """Positions of a discrete P loop at RATE (stiffness 1.2e-5 N/m, drag 4.2e-8 N s/m,
+    3-sample delay) + 0.6 nm camera noise."""
+    rng = np.random.default_rng(seed)
+    dt, gamma, kp, delay = 1 / RATE, 4.2e-8, 1.2e-5, 3
+    kick = np.sqrt(2 * 1.380649e-23 * 296.15 * dt / gamma)
+    x = np.zeros((n + delay, 3))
+    for k in range(delay, n + delay - 1):
+        x[k + 1] = x[k] - kp * dt / gamma * x[k - delay] + kick * rng.normal(size=3)
+    return x[delay:] + rng.normal(size=(n, 3)) * 0.6e-9
+
+
+@pytest.mark.slow
+def test_psd_fit_unchanged_by_fixed_point_storage(tmp_path):
+    """The rounding adds white noise of variance q²/12 = 8e-24 m², 2.3e-5 of the camera
+    noise variance (0.6 nm)²: fits may move by that fraction, and far less than their
+    standard errors."""
+    n = 8192
+    x = _trapped(n, seed=3)[:, :1]
+    fits = {}
+    for name, quantize in (("fixed", True), ("float64", False)):
+        with RunLog.create(tmp_path / f"{name}.h5", fields=["time", "position_measured"],
+                           quantize=quantize) as log:
+            log.extend(time=np.arange(n) / RATE, position_measured=np.repeat(x, 3, axis=1))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data = RunLog.load(tmp_path / f"{name}.h5")
+        fits[name] = fit_log_psd({"time": data.time, "position_measured":
+                                  data.position_measured[:, :1]}, model="discrete",
+                                 exposure=1.0)
+    implied = QUANTA["position_measured"] ** 2 / 12 / 0.6e-9 ** 2
+    a, b = fits["fixed"], fits["float64"]
+    for attr in ("stiffness", "drag"):
+        qa, qb = getattr(a, attr), getattr(b, attr)
+        va, vb = float(np.ravel(qa.value)[0]), float(np.ravel(qb.value)[0])
+        assert np.isfinite(vb) and va != vb          # the rounding is seen, ...
+        assert abs(va / vb - 1) < implied, (attr, va / vb - 1)       # ... and is tiny
+        assert abs(va - vb) < 1e-3 * float(np.ravel(qb.stderr)[0])
