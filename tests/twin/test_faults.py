@@ -8,10 +8,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from magprobe.allocation.wrappers import OffsetAllocator
 from magprobe.control.controllers import PController, stability_limit
 from magprobe.control.loop import loop_fields, run_loop
 from magprobe.control.safety import SafetyMonitor
 from magprobe.experiments.common import controller_model, make_allocator
+from magprobe.experiments.hall import estimate_hall_offsets
+from magprobe.experiments.settings import TrapSettings
 from magprobe.io import RunLog
 from magprobe.plant import Plant
 from magprobe.schema import Flags
@@ -73,11 +76,12 @@ def assert_stopped_safely(res, plant, flag, k):
     assert np.all(res.inputs[-1] == 0) and plant.zeroed == 1
 
 
-def judged_detection(res, mon, k0, pole=None):
+def judged_detection(res, mon, k0, pole=None, threshold=None):
     """Sample at which the coil check must trip: the coil_samples-th sample after the
-    onset whose previous command on the faulty coil(s) was at least coil_min."""
+    onset whose previous command on the faulty coil(s) was at least coil_min (Hall
+    drive: ``threshold`` = hall_min V)."""
     prev = np.abs(res.inputs[k0:-1]) if pole is None else np.abs(res.inputs[k0:-1, [pole]])
-    judged = np.flatnonzero(np.any(prev >= mon.coil_min, axis=1))
+    judged = np.flatnonzero(np.any(prev >= (threshold or mon.coil_min), axis=1))
     return k0 + 1 + int(judged[mon.coil_samples - 1])
 
 
@@ -134,6 +138,35 @@ def test_open_coil_detected_after_coil_samples():
     # A: the zeroed input waits out the command latency (0.37 ms), then the amplifier
     # lag decays (1.7e-8 A one frame after onset, 2e-25 A two frames after)
     assert np.all(np.abs(res.currents[k0 + 2:, 0]) < 1e-12)
+
+
+def run_hall_drive(faults, duration, seed=3):
+    """A Hall-driven trap (the seed's inner loop, nominal models, offsets measured first)."""
+    twin = Twin(CFG, seed=seed)
+    twin.degauss()
+    offsets = estimate_hall_offsets(twin)
+    twin.set_drive("hall")
+    plant = RecordingPlant(twin, FaultSchedule(faults))
+    settings = TrapSettings.nominal(CFG.camera_rate)
+    alloc = OffsetAllocator(make_allocator("optimal", settings.hall_model), offsets)
+    mon = SafetyMonitor()
+    res = run_loop(plant, PController(settings.kp(0.48)), alloc, np.zeros(3), duration,
+                   safety=mon, max_input=settings.hall_model.input_limit
+                   + np.max(np.abs(offsets)))
+    onset = int(np.searchsorted(res.t, min(f.start for f in faults))) if faults else 0
+    return res, mon, plant, onset
+
+
+def test_open_coil_detected_under_hall_drive():
+    """In Hall drive the inputs are Hall set-points: an open coil's flux (its Hall
+    voltage) does not follow its set-point; a healthy loop is never flagged."""
+    res, *_ = run_hall_drive([], 0.6)
+    assert not res.stopped and not np.any(res.flags & int(Flags.COIL_FAULT))
+    res, mon, plant, k0 = run_hall_drive([OpenCoil(pole=1, start=ONSET)], 0.45)
+    k = first(res, Flags.COIL_FAULT)
+    assert k == judged_detection(res, mon, k0, pole=1, threshold=mon.hall_min)
+    assert_stopped_safely(res, plant, Flags.COIL_FAULT, k)
+    assert "coil(s) [1] give no flux" in res.stop_reason
 
 
 def test_amplifier_saturation_detected():

@@ -347,7 +347,8 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
                 seen = safety.check(m.position, err, m.frame_ok,
                                     hall_voltages=getattr(m, "hall_voltages", None),
                                     currents=m.currents if current_drive else None,
-                                    commanded=u if current_drive else None)
+                                    commanded=u if current_drive else None,
+                                    setpoints=None if current_drive else u)
                 trip = seen & safety.stop_flags
                 fl |= seen & ~safety.stop_flags
             else:

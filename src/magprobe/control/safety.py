@@ -28,6 +28,10 @@ open coil          a coil commanded above ``coil_min`` A gives      yes   ``coil
 amplifier          a coil gives clearly less than commanded (not    yes   one sample later)
 saturation         ~0) for ``coil_samples`` samples
                    (``COIL_FAULT | SATURATED``)
+open coil,         a pole whose Hall set-point is at least          yes   ``coil_samples``
+Hall drive         ``hall_min`` V reads less than ``hall_follow``        judged samples
+                   of it (its flux does not follow its input) for        (+1, as above)
+                   ``coil_samples`` such samples (``COIL_FAULT``)
 drag jump          the mean square of the error increments          no    ~``drag_window``
                    (EWMA over ``drag_window`` samples) leaves                (≈ 1.4 windows
                    [1/``drag_ratio``, ``drag_ratio``] × its                  for a ×3 jump)
@@ -41,9 +45,12 @@ non-finite         a NaN/inf position or error (``LOST``)           yes   1
 
 A set-point jump (the target moves more than ``max_step`` in one sample) restarts the
 drag and oscillation statistics, so that the approach transient is not taken for a
-fault.  The coil check runs only when the loop passes the commanded and measured currents
-(current drive), and only once some coil has followed a command (a plant that measures
-no currents is not judged); likewise a Hall sensor is judged stuck only after it varied.
+fault.  The coil check compares the measured currents with the commanded ones in current
+drive, and the Hall voltages with their set-points in Hall drive (the inner loop settles
+within a camera period, so a live pole reads ≥ 0.6 of a set-point ≥ ``hall_min``: the
+seed twin's worst case at 0.04 V); it judges only once some coil has followed a command
+(a plant that measures nothing is not judged); a Hall sensor is judged stuck only after
+it varied.
 The monitor imports nothing from the twin: it works on any plant.
 """
 
@@ -102,6 +109,10 @@ class SafetyMonitor:
         Relative shortfall |I| < (1 − tolerance)·|I_cmd| that counts as saturation.
     coil_samples : int
         Faulty coil samples (without a good one in between) before tripping.
+    hall_min : float, V
+        Hall drive: set-points below this are not used to judge a coil.
+    hall_follow : float
+        Hall drive: a pole reading less than this fraction of its set-point is faulty.
     drag_window, drag_settle, drag_reference : int
         EWMA length of the drag detector, samples ignored at the start, and samples
         that form its reference level (also after each detected jump).
@@ -125,6 +136,8 @@ class SafetyMonitor:
     coil_open_fraction: float = 0.1
     coil_tolerance: float = 0.2
     coil_samples: int = 3
+    hall_min: float = 0.04
+    hall_follow: float = 0.5
     drag_window: int = 100
     drag_settle: int = 400
     drag_reference: int = 400
@@ -134,13 +147,14 @@ class SafetyMonitor:
     stop_flags: int = DEFAULT_STOP_FLAGS
 
     def __post_init__(self):
-        for name in ("max_radius", "max_error", "max_step", "coil_min", "max_std"):
+        for name in ("max_radius", "max_error", "max_step", "coil_min", "max_std",
+                     "hall_min"):
             setattr(self, name, as_positive(getattr(self, name), name))
         for name in ("error_samples", "max_lost_frames", "stuck_samples", "coil_samples",
                      "drag_window", "drag_reference", "osc_window"):
             setattr(self, name, as_int(getattr(self, name), name, minimum=1))
         self.drag_settle = as_int(self.drag_settle, "drag_settle", minimum=0)
-        for name in ("coil_open_fraction", "coil_tolerance"):
+        for name in ("coil_open_fraction", "coil_tolerance", "hall_follow"):
             v = as_positive(getattr(self, name), name)
             if v >= 1:
                 raise ValueError(f"{name}: expected a fraction in (0, 1), got {v}")
@@ -201,21 +215,11 @@ class SafetyMonitor:
         i = np.asarray(currents, dtype=float)
         if not np.all(np.isfinite(i)):
             return FLAG_COIL_FAULT, "non-finite measured coil currents"
-        if self._coil_bad is None or self._coil_bad.shape != u.shape:
-            self._coil_bad = np.zeros(u.shape, dtype=int)
-            self._coil_alive = False
         judged = u >= self.coil_min
         ia = np.abs(i)
         short = judged & (ia < (1 - self.coil_tolerance) * u)
-        good = judged & ~short
-        # a plant whose currents never followed a command measures none: not judged
-        self._coil_alive = self._coil_alive or bool(np.any(good))
-        if not self._coil_alive:
-            return 0, ""
-        self._coil_bad = np.where(short, self._coil_bad + 1, np.where(good, 0,
-                                                                      self._coil_bad))
-        bad = self._coil_bad >= self.coil_samples
-        if not np.any(bad):
+        bad = self._count_bad(judged, short)
+        if bad is None:
             return 0, ""
         poles = np.flatnonzero(bad).tolist()
         open_ = bad & (ia < self.coil_open_fraction * np.maximum(u, self.coil_min))
@@ -224,6 +228,42 @@ class SafetyMonitor:
                                      f"current (open coil or dead amplifier)")
         return FLAG_COIL_FAULT | FLAG_SATURATED, (f"coil(s) {poles} give less current than "
                                                   f"commanded (amplifier saturation)")
+
+    def _count_bad(self, judged, short):
+        """Count faulty samples per coil (a good judged sample resets it) → the coils at
+        ``coil_samples``, or None when none is (or nothing followed a command yet)."""
+        if self._coil_bad is None or self._coil_bad.shape != judged.shape:
+            self._coil_bad = np.zeros(judged.shape, dtype=int)
+            self._coil_alive = False
+        good = judged & ~short
+        # a plant whose coils never followed a command measures nothing: not judged
+        self._coil_alive = self._coil_alive or bool(np.any(good))
+        if not self._coil_alive:
+            return None
+        self._coil_bad = np.where(short, self._coil_bad + 1, np.where(good, 0,
+                                                                      self._coil_bad))
+        bad = self._coil_bad >= self.coil_samples
+        return bad if np.any(bad) else None
+
+    def _hall_coils(self, setpoints, hall):
+        """Hall drive: each pole's Hall voltage must follow its set-point."""
+        v = np.asarray(setpoints, dtype=float)
+        h = np.asarray(hall, dtype=float)
+        if v.shape != h.shape or not np.all(np.isfinite(h)):
+            return 0, ""                        # a Hall dropout is the Hall check's
+        judged = np.abs(v) >= self.hall_min
+        follow = np.divide(h, v, out=np.ones_like(h), where=judged)
+        bad = self._count_bad(judged, judged & (follow < self.hall_follow))
+        if bad is None:
+            return 0, ""
+        open_ = bad & (np.abs(follow) < self.coil_open_fraction)
+        if np.any(open_):
+            return FLAG_COIL_FAULT, (f"coil(s) {np.flatnonzero(open_).tolist()} give no "
+                                     f"flux for their Hall set-point (open coil or dead "
+                                     f"amplifier)")
+        return FLAG_COIL_FAULT | FLAG_SATURATED, (
+            f"coil(s) {np.flatnonzero(bad).tolist()} do not follow their Hall set-points "
+            f"(amplifier saturation or a failing coil)")
 
     def _drag(self, err, frame_ok):
         last = self._last_err
@@ -284,7 +324,7 @@ class SafetyMonitor:
 
     # ------------------------------------------------------------------ the check
     def check(self, position, error, frame_ok=True, *, hall_voltages=None, currents=None,
-              commanded=None) -> int:
+              commanded=None, setpoints=None) -> int:
         """Flags detected in one sample (0 when all is well).
 
         Parameters
@@ -298,6 +338,9 @@ class SafetyMonitor:
         currents, commanded : (n_poles,) A, optional
             Measured coil currents and the currents commanded one sample before (the
             ones these currents answer); coil checks skipped when either is None.
+        setpoints : (n_poles,) V, optional
+            Hall drive: the Hall set-points commanded one sample before; with
+            ``hall_voltages``, the coils are judged by whether their flux follows.
 
         Bits in :attr:`stop_flags` trip the monitor (:attr:`tripped`, :attr:`reason`);
         :attr:`detected` maps each flag seen to the first sample index it was seen at.
@@ -352,9 +395,13 @@ class SafetyMonitor:
                 reasons.append(r)
         if currents is not None and commanded is not None:
             f, r = self._coils(commanded, currents)
-            flags |= f
-            if r:
-                reasons.append(r)
+        elif setpoints is not None and hall_voltages is not None:
+            f, r = self._hall_coils(setpoints, hall_voltages)
+        else:
+            f, r = 0, ""
+        flags |= f
+        if r:
+            reasons.append(r)
         for bit in Flags:
             if flags & int(bit) and bit.name not in self.detected:
                 self.detected[bit.name] = self._k
