@@ -270,7 +270,7 @@ def cmd_simulate(args):
                          controller_actuator=None if act is None else act.to_dict(),
                          settings=settings.source, calibration=args.calibration or "",
                          faults=None if faults is None else faults.to_dict())
-    with RunLog.create(out, attrs=attrs, seed=args.seed,
+    with RunLog.create(out, attrs=attrs, seed=args.seed, quantize=not args.float64,
                        fields=loop_fields(model.n_poles, ())) as log:
         res = run_loop(plant, PController(kp), allocator, traj,
                        args.duration, log=log, progress=sys.stderr.isatty(), desc="simulate",
@@ -723,6 +723,9 @@ def build_parser():
     s.add_argument("--seed", type=int_at_least(0), default=0)
     s.add_argument("--out", default="run.h5", help="run log to write (default run.h5)")
     s.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    s.add_argument("--float64", action="store_true",
+                   help="log every field as float64 (bit-exact, ~4x larger; default: "
+                        "fixed point at steps far below each channel's noise)")
     s.add_argument("--calibration", default=None, metavar="FILE",
                    help="a calibration file (TOML/JSON, e.g. OUT/calibration.toml of "
                         "`magprobe run`): drag, loop delay and the calibrated controller "

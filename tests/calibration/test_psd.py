@@ -422,14 +422,17 @@ def test_fit_from_run_log(tmp_path):
     n = y.shape[0]
     setpoint = np.array([1e-6, -2e-6, 5e-6])
     path = tmp_path / "trap.h5"
-    with RunLog.create(path, fields=["time", "position_measured", "position_desired"],
-                       attrs={"rate": rate}) as log:
-        log.extend(time=np.arange(n) / rate, position_measured=y + setpoint,
-                   position_desired=np.broadcast_to(setpoint, (n, 3)))
-    data = RunLog.load(path)
-    fit = fit_log_psd(data)
     direct = fit_position_psd(y, rate)
-    np.testing.assert_allclose(fit.stiffness.value, direct.stiffness.value, rtol=1e-6)
+    # float64 log: the same numbers; fixed point (1e-11 m steps, the default): within
+    # the 2e-5 that the rounding noise (q²/12 against the 0.6 nm camera noise) implies
+    for quantize, rtol in ((False, 1e-6), (True, 2e-5)):
+        with RunLog.create(path, fields=["time", "position_measured", "position_desired"],
+                           attrs={"rate": rate}, quantize=quantize) as log:
+            log.extend(time=np.arange(n) / rate, position_measured=y + setpoint,
+                       position_desired=np.broadcast_to(setpoint, (n, 3)))
+        data = RunLog.load(path)
+        fit = fit_log_psd(data)
+        np.testing.assert_allclose(fit.stiffness.value, direct.stiffness.value, rtol=rtol)
     half = fit_log_psd(data, start=0.0, stop=10.0)
     assert half.frequency.size < fit.frequency.size or half.bin_shape[0] < fit.bin_shape[0]
     data.data["position_measured"][100, 0] = np.nan

@@ -35,7 +35,7 @@ def slow(name):
         with RunLog.create(Path(ctx.log_dir) / f"{name}.h5", flush_every=0.01,
                            fields=["time", "position_measured"]) as log:
             for i in range(10**8):
-                log.append(time=i * 1e-3, position_measured=np.full(3, float(i)))
+                log.append(time=i * 1e-3, position_measured=np.full(3, i * 1e-9))
                 if i % 20 == 0:
                     time.sleep(0.002)
         return {}, {"title": name, "text": ""}
@@ -100,7 +100,8 @@ def test_signal_stops_run_and_writes_partial_report(tmp_path, workers, sig):
             data = RunLog.load(out / "logs" / f"{n}.h5")
         assert data.attrs["status"] == "interrupted" and len(data) > 50
         assert data.attrs["last_time"] == data.time[-1]
-        np.testing.assert_array_equal(data["position_measured"][:, 0], np.arange(len(data)))
+        np.testing.assert_allclose(data["position_measured"][:, 0], np.arange(len(data)) * 1e-9,
+                                   rtol=0, atol=0.5e-11)        # fixed point, 1e-11 m steps
     assert not (out / "logs" / "slow_c.h5").exists()
 
 

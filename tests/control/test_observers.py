@@ -53,7 +53,8 @@ def test_observer_outputs_reach_extras_and_the_log(tmp_path, controller_force_mo
     for name in ob.fields:
         np.testing.assert_array_equal(data[name], res.extras[name])
     assert data["obs_count"].dtype == np.int64
-    np.testing.assert_array_equal(data["position_true"], res.true_position)
+    # stored in fixed point: 1e-11 m steps
+    np.testing.assert_allclose(data["position_true"], res.true_position, rtol=0, atol=0.5e-11)
 
 
 class TruthlessPlant:

@@ -23,7 +23,7 @@ def logged_run(tmp_path_factory):
     est = JointEstimator(cfg.camera_rate, d, g, noise=cfg.camera_noise,
                          exposure=plant.effective_exposure)
     path = tmp_path_factory.mktemp("est") / "run.h5"
-    with RunLog.create(path, fields=loop_fields(6, [est])) as log:
+    with RunLog.create(path, fields=loop_fields(6, [est]), quantize=False) as log:  # exact
         res = run_loop(plant, PController(0.5 * stability_limit(g, tau_d)),
                        make_allocator("optimal", controller_model()), np.zeros(3), 1.0,
                        log=log, observers=[est])

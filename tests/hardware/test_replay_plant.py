@@ -27,8 +27,9 @@ def twin_run(tmp_path_factory):
     """A 0.3 s trap on the fast twin (dropped frames included), logged."""
     path = tmp_path_factory.mktemp("replay") / "trap.h5"
     model, kp = _parts()
+    # bit-for-bit replay needs the exact float64 log (fixed point rounds the positions)
     with RunLog.create(path, fields=loop_fields(6), attrs={"twin": CFG.to_dict()},
-                       seed=7) as log:
+                       seed=7, quantize=False) as log:
         res = run_loop(Twin(CFG, seed=7), PController(kp), make_allocator("optimal", model),
                        np.zeros(3), 0.3, log=log, max_input=model.input_limit)
     return path, res
@@ -110,12 +111,19 @@ def test_cli_replay_of_a_simulated_log(tmp_path, capsys):
     cfg_path = tmp_path / "fast.toml"
     TwinConfig.seed_1606(mode="fast").save(cfg_path)
     log = tmp_path / "run.h5"
-    assert main(["simulate", "--twin-config", str(cfg_path), "--duration", "0.2",
-                 "--trajectory", "circle", "--out", str(log)]) == 0
+    fixed = tmp_path / "fixed.h5"
+    for path, extra in ((log, ["--float64"]), (fixed, [])):
+        assert main(["simulate", "--twin-config", str(cfg_path), "--duration", "0.2",
+                     "--trajectory", "circle", "--out", str(path), *extra]) == 0
     capsys.readouterr()
     assert main(["replay", str(log)]) == 0
     out = capsys.readouterr().out
     assert "largest |replayed - logged| command: 0 A" in out
+    # a fixed-point log: the commands (1e-4 A steps) and the positions the controller
+    # sees (1e-11 m) are rounded, so the replay agrees to a few steps, not bit for bit
+    assert main(["replay", str(fixed)]) == 0
+    diff = float(capsys.readouterr().out.split("command: ")[1].split()[0])
+    assert 0 < diff < 5e-4
     assert main(["replay", str(log), "--allocator", "constant"]) == 0
     out = capsys.readouterr().out
     assert "different controller" in out and "command: 0 A" not in out

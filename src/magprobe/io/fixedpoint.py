@@ -56,8 +56,9 @@ def encode(values, per_unit, dtype="int32") -> np.ndarray:
     """
     dtype = np.dtype(dtype)
     codes = reserved(dtype)
+    a = np.array(values, dtype=float)           # a copy (also of a 0-d value)
     with np.errstate(over="ignore"):
-        a = np.asarray(values, dtype=float) * float(per_unit)
+        a *= float(per_unit)
     out = np.full(a.shape, codes["nan"], dtype=dtype)
     hi, lo = codes["posinf"] - 1, codes["neginf"] + 1
     with np.errstate(invalid="ignore"):
@@ -73,7 +74,8 @@ def decode(counts, per_unit) -> np.ndarray:
     """Integer counts → float64 values ``counts / per_unit`` (reserved codes → NaN, ±inf)."""
     c = np.asarray(counts)
     codes = reserved(c.dtype)
-    out = c.astype(np.float64) / float(per_unit)
+    out = np.array(c, dtype=np.float64)
+    out /= float(per_unit)
     out[c == codes["nan"]] = np.nan
     out[c == codes["posinf"]] = np.inf
     out[c == codes["neginf"]] = -np.inf

@@ -431,10 +431,14 @@ class RunLog:
             self._closed = True
         import h5py
 
+        last = self._last_time if self._rows else np.nan
+        if "time" in self._codecs and self._rows:      # as the readers will see it
+            per, dtype, _ = self._codecs["time"]
+            last = float(fxp.decode(fxp.encode(last, per, dtype), per))
         with h5py.File(self.path, "r+", libver="latest") as f:
             f.attrs["complete"] = status == "complete"
             f.attrs["status"] = status
-            f.attrs["last_time"] = self._last_time if self._rows else np.nan
+            f.attrs["last_time"] = last
             if status != "complete" and self._rows and "flags" in f:
                 ds = f["flags"]
                 ds[self._rows - 1] = ds[self._rows - 1] | int(Flags.INTERRUPTED)
