@@ -6,6 +6,8 @@ Without ``--run-dir`` it runs ``magprobe run --quick`` into a temporary folder f
 Every log of the run is read back and rewritten three ways by :class:`RunLog` itself, in
 blocks of its flush interval (1 s of logged time, as the loop writes them): ``fixed``
 (the default: fixed-point steps of ``schema.QUANTA``, residual coding, shuffle + gzip),
+``pipeline`` (``fixed`` without ``position_true``, which ``magprobe run``'s logs no longer
+store: every stage scores the truth in memory),
 ``float64`` (``quantize=False``: the lossless float64 layout of schema version 1) and
 ``raw`` (float64, no filter: the layout the issue's 493 MB was measured in).  The
 baseline is ``raw`` of the same run; ratios are to it.  Prints JSON: sizes, bytes per
@@ -45,17 +47,19 @@ def stage_of(name):
     return next(stage for prefix, stage in STAGE_OF if name.startswith(prefix))
 
 
-def rewrite(data, path, **kw):
-    """Write RunData ``data`` with RunLog.create(path, **kw) in 1-s blocks → bytes."""
-    fields = [k for k in data.fields if k in DEFAULT_FIELDS]
-    extra = {k: (data[k].shape[1:], data.units.get(k, "")) for k in data.fields
+def rewrite(data, path, drop=(), **kw):
+    """Write RunData ``data`` (without the fields ``drop``) with RunLog.create(path, **kw)
+    in 1-s blocks → (file bytes, {field: stored bytes})."""
+    names = [k for k in data.fields if k not in drop]
+    fields = [k for k in names if k in DEFAULT_FIELDS]
+    extra = {k: (data[k].shape[1:], data.units.get(k, "")) for k in names
              if k not in DEFAULT_FIELDS}
     t = data.time
     with RunLog.create(path, fields=fields, extra_fields=extra, **kw) as log:
         edges = np.searchsorted(t, np.arange(t[0], t[-1] + 1.0, 1.0)[1:])
         for a, b in zip(np.r_[0, edges], np.r_[edges, t.size], strict=True):
             if b > a:
-                log.extend(**{k: data[k][a:b] for k in data.fields})
+                log.extend(**{k: data[k][a:b] for k in names})
     sizes = {}
     with h5py.File(path) as f:
         for k in f:
@@ -74,7 +78,8 @@ def main():
         subprocess.run([sys.executable, "-m", "magprobe", "run", "--quick", "--out",
                         str(run_dir)], check=True, stdout=subprocess.DEVNULL)
     logs = sorted((run_dir / "logs").glob("*.h5"))
-    kinds = {"fixed": {}, "float64": {"quantize": False},
+    kinds = {"pipeline": {"drop": ("position_true",)}, "fixed": {},
+             "float64": {"quantize": False},
              "raw": {"quantize": False, "compression": None}}
     total = dict.fromkeys(kinds, 0)
     field_bytes: dict[str, dict[str, float]] = {k: {} for k in kinds}

@@ -163,3 +163,22 @@ def test_psd_fit_unchanged_by_fixed_point_storage(tmp_path):
         assert np.isfinite(vb) and va != vb          # the rounding is seen, ...
         assert abs(va / vb - 1) < implied, (attr, va / vb - 1)       # ... and is tiny
         assert abs(va - vb) < 1e-3 * float(np.ravel(qb.stderr)[0])
+
+
+def test_pipeline_logs_leave_out_the_truth(tmp_path, fast_twin_config,
+                                           controller_force_model):
+    """Stages score the twin's truth in memory; their logs (maybe_log) do not store it,
+    and the loop then writes every other field of a truth-reporting plant."""
+    import magprobe as mp
+    from magprobe.control.controllers import PController
+    from magprobe.control.loop import run_loop
+    from magprobe.experiments.common import maybe_log
+
+    alloc = mp.OptimalAllocator(controller_force_model).tracker()
+    with maybe_log(tmp_path, "trap", {"kp": 5e-6}, 0) as log:
+        res = run_loop(mp.Twin(fast_twin_config, seed=0), PController(5e-6), alloc,
+                       np.zeros(3), 0.05, log=log)
+    data = RunLog.load(tmp_path / "trap.h5")
+    assert res.has_truth and "position_true" not in data and len(data) == len(res)
+    np.testing.assert_allclose(data.position_measured, res.position, rtol=0, atol=0.5e-11)
+    np.testing.assert_allclose(data.current_commanded, res.inputs, rtol=0, atol=0.5e-4)

@@ -305,6 +305,8 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     lateness = np.full(nb, np.nan) if realtime else None
     clock = time.perf_counter
     log_latency = realtime and LATENCY_FIELD in getattr(log, "fields", ())
+    # truth goes to the log when the plant reports it and the log has the field
+    log_truth = LOG_NAMES["true_position"] in getattr(log, "fields", (LOG_NAMES["true_position"],))
     saturated_flag = hasattr(controller, "saturated")
     stopped, reason = False, ""
     has_truth = None
@@ -403,7 +405,7 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
                     extras[name][k] = out[name]
             if log is not None:
                 row = {LOG_NAMES[key]: v[k] for key, v in buf.items()
-                       if has_truth or key != "true_position"}
+                       if key != "true_position" or (has_truth and log_truth)}
                 row.update({name: v[k] for name, v in extras.items()})
                 if log_latency:
                     row[LATENCY_FIELD] = latency[k]

@@ -55,12 +55,17 @@ def make_allocator(kind: str, model: ForceModel):
 def maybe_log(log_dir, name, attrs, seed, fields=None):
     """Open a RunLog at ``log_dir/name.h5`` (or yield None when log_dir is None).
 
-    ``fields``: the log's field specs (default the hexapole's standard fields; pass
-    ``loop_fields(n_poles, observers)`` for another number of poles)."""
+    ``fields``: the log's field specs (default the hexapole's standard fields without
+    the twin's truth ``position_true``: every stage scores the truth in memory, so the
+    pipeline's logs do not store it; pass ``loop_fields(n_poles, observers)`` for
+    another number of poles, or with truth)."""
     if log_dir is None:
         yield None
         return
     from ..io import RunLog
+    if fields is None:
+        from ..control.loop import loop_fields
+        fields = loop_fields(6, truth=False)
     path = Path(log_dir)
     path.mkdir(parents=True, exist_ok=True)
     with RunLog.create(path / f"{name}.h5", fields=fields, attrs=attrs, seed=seed) as log:
