@@ -287,11 +287,8 @@ class Actuator:
 
         Parameters
         ----------
-        flux_matrix : {"nominal"} or array (4, 4)
-        bias : array (4, 3), optional
-            Charge bias vectors, m (default zero).
-        **kwargs
-            Any other field of :class:`Actuator`.
+        flux_matrix, bias, **kwargs
+            As for :meth:`octupole`, with arrays (4, 4) and (4, 3).
         """
         kwargs.setdefault("rotation", np.eye(3))
         return cls._preset(QUADRUPOLE_DIRECTIONS, flux_matrix, bias, kwargs)

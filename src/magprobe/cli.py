@@ -421,6 +421,27 @@ def cmd_serve(args):
     return 0
 
 
+def _add_camera_preset(p):
+    """--rate (the twin's camera preset) and --twin-config."""
+    p.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
+                   help="camera preset, Hz (default 1606)")
+    p.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
+
+
+def _add_log_input(p):
+    """The LOG argument, --rate (sampling rate of the log) and --temperature."""
+    p.add_argument("log", metavar="LOG", help="run log (.h5 from magprobe, or .csv)")
+    p.add_argument("--rate", type=positive_float,
+                   help="sampling rate, Hz (default: from the times)")
+    p.add_argument("--temperature", type=positive_float, default=295.0, help="K (default 295)")
+
+
+def _add_outputs(p, json_help, plot_help):
+    """--json FILE and --plot FILE.png."""
+    p.add_argument("--json", metavar="FILE", help=json_help)
+    p.add_argument("--plot", metavar="FILE.png", help=plot_help)
+
+
 def add_hardware_parsers(sub, parents=()):
     r = sub.add_parser("replay", parents=list(parents),
                        help="replay a run log through its controller (open loop) "
@@ -443,9 +464,7 @@ def add_hardware_parsers(sub, parents=()):
     v.add_argument("--plant", choices=("twin",), default="twin", help="what to serve")
     v.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
     v.add_argument("--port", type=int, default=5555, help="TCP port (0: a free one)")
-    v.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
-                   help="camera preset, Hz (default 1606)")
-    v.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
+    _add_camera_preset(v)
     v.add_argument("--mode", choices=("full", "fast"), help="twin mode (default: config's)")
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--watchdog", type=float, metavar="S",
@@ -496,12 +515,18 @@ def cmd_psd(args):
                                model=args.model)
     except ValueError as exc:
         raise CLIError(f"psd: {exc}") from exc
-    print(fit.report())
+    return _report_and_save(fit, js, png)
+
+
+def _report_and_save(result, js, png):
+    """Print a result's report, write it as JSON to ``js`` and its figure to ``png``
+    (either may be None) → exit code 0."""
+    print(result.report())
     if js is not None:
-        fit.to_json(js)
+        result.to_json(js)
         print(f"wrote {js}")
     if png is not None:
-        fit.plot().savefig(png, dpi=120, bbox_inches="tight")
+        result.plot().savefig(png, dpi=120, bbox_inches="tight")
         print(f"wrote {png}")
     return 0
 
@@ -604,14 +629,7 @@ def cmd_estimate(args):
                                       exposure=args.exposure, adaptive=args.adaptive)
     except (ValueError, TypeError) as exc:
         raise CLIError(f"estimate: {exc}") from exc
-    print(est.report())
-    if js is not None:
-        est.to_json(js)
-        print(f"wrote {js}")
-    if png is not None:
-        est.plot().savefig(png, dpi=120, bbox_inches="tight")
-        print(f"wrote {png}")
-    return 0
+    return _report_and_save(est, js, png)
 
 
 
@@ -670,8 +688,7 @@ def add_calibrate_parser(sub, parents=()):
                    help="base actuator (TOML; default the nominal hexapole)")
     c.add_argument("--seed", type=int, default=None, help="seed recorded in the calibration")
     c.add_argument("--out", default="cal.toml", help="calibration to write (.toml or .json)")
-    c.add_argument("--json", metavar="FILE", help="also write the full fit as JSON")
-    c.add_argument("--plot", metavar="FILE.png", help="save the fit figure")
+    _add_outputs(c, "also write the full fit as JSON", "save the fit figure")
     c.set_defaults(func=cmd_calibrate)
     return c
 
@@ -705,9 +722,7 @@ def build_parser():
 
     s = sub.add_parser("simulate", parents=[common],
                        help="one closed-loop run on the twin -> HDF5 run log")
-    s.add_argument("--rate", type=int, choices=(1606, 200), default=1606,
-                   help="camera preset, Hz (default 1606)")
-    s.add_argument("--twin-config", metavar="TWIN.toml", help="twin configuration (TOML)")
+    _add_camera_preset(s)
     s.add_argument("--config", metavar="ACTUATOR.toml",
                    help="actuator (TOML, any number of poles) for the twin and the controller's "
                         "model; replaces the twin configuration's actuator")
@@ -735,22 +750,18 @@ def build_parser():
 
     p = sub.add_parser("psd", parents=[common],
                        help="fit the position PSD of a run log (HDF5 or CSV)")
-    p.add_argument("log", metavar="LOG", help="run log (.h5 from magprobe, or .csv)")
-    p.add_argument("--rate", type=positive_float,
-                   help="sampling rate, Hz (default: from the times)")
+    _add_log_input(p)
     p.add_argument("--skip", type=nonnegative_float, default=0.5,
                    help="skip the first seconds (0.5)")
-    p.add_argument("--temperature", type=positive_float, default=295.0, help="K (default 295)")
     p.add_argument("--exclude", action="append", metavar="F1:F2",
                    help="exclude a frequency band, Hz (repeatable), e.g. 70:73")
     p.add_argument("--model", choices=("discrete", "continuous"), default="discrete")
-    p.add_argument("--json", metavar="FILE", help="write the fit as JSON")
-    p.add_argument("--plot", metavar="FILE.png", help="save the spectrum and fit")
+    _add_outputs(p, "write the fit as JSON", "save the spectrum and fit")
     p.set_defaults(func=cmd_psd)
 
     e = sub.add_parser("estimate", parents=[common], help="external force and drag of a run "
                        "log (joint Kalman estimator, offline)")
-    e.add_argument("log", metavar="LOG", help="run log (.h5 from magprobe, or .csv)")
+    _add_log_input(e)
     e.add_argument("--delay", type=nonnegative_float,
                    help="loop delay, samples (default: PSD fit)")
     e.add_argument("--drag", type=positive_float, help="initial drag, N*s/m (default: PSD fit)")
@@ -760,11 +771,7 @@ def build_parser():
                    help="camera exposure fraction (1)")
     e.add_argument("--adaptive", type=nonnegative_float, default=0.0,
                    help="innovation-adaptive q_E factor in [0, 1); 0: fixed Q")
-    e.add_argument("--rate", type=positive_float,
-                   help="sampling rate, Hz (default: from the times)")
-    e.add_argument("--temperature", type=positive_float, default=295.0, help="K (default 295)")
-    e.add_argument("--json", metavar="FILE", help="write the estimate summary as JSON")
-    e.add_argument("--plot", metavar="FILE.png", help="save force and drag against time")
+    _add_outputs(e, "write the estimate summary as JSON", "save force and drag against time")
     e.set_defaults(func=cmd_estimate)
 
     c = sub.add_parser("scan", parents=[common],
