@@ -12,8 +12,9 @@ store: every stage scores the truth in memory),
 ``raw`` (float64, no filter: the layout the issue's 493 MB was measured in).  The
 baseline is ``raw`` of the same run; ratios are to it.  Prints JSON: sizes, bytes per
 sample and field, the projected full-run size two ways (the issue's 493 MB times the
-ratio; the samples of each stage scaled by the full/quick simulated seconds of
-``pipeline.STAGE_SIM_SECONDS``), and the flags seen per log.
+ratio; the samples of each log scaled by the full/quick simulated seconds of its stage,
+``pipeline.STAGE_SIM_SECONDS``, or for the calibration stages' logs by the full/quick
+durations of their PSD runs and paths), and the flags seen per log.
 """
 
 from __future__ import annotations
@@ -37,10 +38,27 @@ from magprobe.schema import describe_flags
 STAGE_OF = (("calibration_psd", "calibration"), ("trapping", "trapping"),
             ("psd_calibration", "psd"), ("tracking", "tracking"),
             ("stabilization", "stabilization"), ("hall", "hall"), ("", "calibration_studies"))
-#: Full/quick duration ratio assumed for stages without planned seconds (calibration,
-#: calibration_studies: their full runs are 2–3× the quick ones, e.g. PSD 10 → 30 s,
-#: 6 → 12 glycerol lines); the largest is taken.
-OTHER_RATIO = 3.0
+
+
+def study_ratios():
+    """Full/quick duration of each log of the calibration stages (no planned seconds
+    there): the PSD runs' durations and the quick/full paths of the studies' code."""
+    from magprobe.control import trajectories as tj
+    from magprobe.experiments.calibration_studies import prediction_path
+
+    def tour(speed, d, small):
+        return tj.tracking_tour(speed=speed, diameter=d, **small).duration
+
+    centre = {"small_centers": [(0, 0, 0)]}
+    return {"calibration_psd_1606Hz": 30 / 10, "calibration_psd_200Hz": 60 / 30,
+            "psd_delivered_nominal": 30 / 10, "psd_delivered_calibrated": 30 / 10,
+            "psd_glycerol_lines": 20 / 8, "psd_large_force": 20 / 8, "psd_water": 30 / 10,
+            "glycerol_lines": (tj.star_lines(length=40e-6, speed=6.5e-6, n_lines=12).duration
+                               / tj.star_lines(length=20e-6, speed=6.5e-6, n_lines=6).duration),
+            "water_circles_0": tour(10e-6, 50e-6, {}) / tour(10e-6, 20e-6, centre),
+            "water_circles_1": tour(10e-6, 50e-6, {}) / tour(10e-6, 20e-6, centre),
+            "large_force": tour(6.5e-6, 50e-6, centre) / tour(6.5e-6, 20e-6, centre),
+            "prediction": prediction_path(False).duration / prediction_path(True).duration}
 
 
 def stage_of(name):
@@ -84,6 +102,7 @@ def main():
     total = dict.fromkeys(kinds, 0)
     field_bytes: dict[str, dict[str, float]] = {k: {} for k in kinds}
     samples, full_samples, full_bytes = 0, 0.0, dict.fromkeys(kinds, 0.0)
+    ratios = study_ratios()
     flags, per_log = {}, {}
     for p in logs:
         with warnings.catch_warnings():
@@ -93,7 +112,7 @@ def main():
         samples += n
         stage = stage_of(p.stem)
         quick, full = (STAGE_SIM_SECONDS.get((stage, q)) for q in (True, False))
-        scale = full / quick if quick and full else OTHER_RATIO
+        scale = full / quick if quick and full else ratios.get(p.stem, max(ratios.values()))
         full_samples += n * scale
         row = {"samples": n, "stage": stage, "full_scale": round(scale, 3)}
         for kind, kw in kinds.items():
