@@ -1,12 +1,20 @@
-"""Run-log size: the compressed logs of a run against the same data stored raw.
+"""Run-log size: fixed-point storage against float64 (lossless) and raw, on one run's logs.
 
     PYTHONPATH=src python benchmarks/logsize.py [--run-dir DIR] [--full-mb 493]
 
 Without ``--run-dir`` it runs ``magprobe run --quick`` into a temporary folder first.
-Baseline (same run): every log rewritten with ``compression=None`` (the pre-issue-9
-layout: chunked, no filter).  Prints JSON: sizes, the ratio, the projected size of the
-full ``magprobe run`` (``--full-mb``: its raw size, 493 MB as measured for issue 9), the
-flags seen per log, and the bytes per sample of each field.
+Every log of the run is read back and rewritten three ways by :class:`RunLog` itself, in
+blocks of its flush interval (1 s of logged time, as the loop writes them): ``fixed``
+(the default: fixed-point steps of ``schema.QUANTA``, residual coding, shuffle + gzip),
+``pipeline`` (``fixed`` without ``position_true``, which ``magprobe run``'s logs no longer
+store: every stage scores the truth in memory),
+``float64`` (``quantize=False``: the lossless float64 layout of schema version 1) and
+``raw`` (float64, no filter: the layout the issue's 493 MB was measured in).  The
+baseline is ``raw`` of the same run; ratios are to it.  Prints JSON: sizes, bytes per
+sample and field, the projected full-run size two ways (the issue's 493 MB times the
+ratio; the samples of each log scaled by the full/quick simulated seconds of its stage,
+``pipeline.STAGE_SIM_SECONDS``, or for the calibration stages' logs by the full/quick
+durations of their PSD runs and paths), and the flags seen per log.
 """
 
 from __future__ import annotations
@@ -22,18 +30,59 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from magprobe.io import RunLog
+from magprobe.experiments.pipeline import STAGE_SIM_SECONDS
+from magprobe.io import DEFAULT_FIELDS, RunLog
 from magprobe.schema import describe_flags
 
+#: Log-name prefix → pipeline stage (the first match wins).
+STAGE_OF = (("calibration_psd", "calibration"), ("trapping", "trapping"),
+            ("psd_calibration", "psd"), ("tracking", "tracking"),
+            ("stabilization", "stabilization"), ("hall", "hall"), ("", "calibration_studies"))
 
-def raw_copy(src, dst):
-    with h5py.File(src, "r") as f, h5py.File(dst, "w", libver="latest") as g:
-        for k, v in f.attrs.items():
-            g.attrs[k] = v
+
+def study_ratios():
+    """Full/quick duration of each log of the calibration stages (no planned seconds
+    there): the PSD runs' durations and the quick/full paths of the studies' code."""
+    from magprobe.control import trajectories as tj
+    from magprobe.experiments.calibration_studies import prediction_path
+
+    def tour(speed, d, small):
+        return tj.tracking_tour(speed=speed, diameter=d, **small).duration
+
+    centre = {"small_centers": [(0, 0, 0)]}
+    return {"calibration_psd_1606Hz": 30 / 10, "calibration_psd_200Hz": 60 / 30,
+            "psd_delivered_nominal": 30 / 10, "psd_delivered_calibrated": 30 / 10,
+            "psd_glycerol_lines": 20 / 8, "psd_large_force": 20 / 8, "psd_water": 30 / 10,
+            "glycerol_lines": (tj.star_lines(length=40e-6, speed=6.5e-6, n_lines=12).duration
+                               / tj.star_lines(length=20e-6, speed=6.5e-6, n_lines=6).duration),
+            "water_circles_0": tour(10e-6, 50e-6, {}) / tour(10e-6, 20e-6, centre),
+            "water_circles_1": tour(10e-6, 50e-6, {}) / tour(10e-6, 20e-6, centre),
+            "large_force": tour(6.5e-6, 50e-6, centre) / tour(6.5e-6, 20e-6, centre),
+            "prediction": prediction_path(False).duration / prediction_path(True).duration}
+
+
+def stage_of(name):
+    return next(stage for prefix, stage in STAGE_OF if name.startswith(prefix))
+
+
+def rewrite(data, path, drop=(), **kw):
+    """Write RunData ``data`` (without the fields ``drop``) with RunLog.create(path, **kw)
+    in 1-s blocks → (file bytes, {field: stored bytes})."""
+    names = [k for k in data.fields if k not in drop]
+    fields = [k for k in names if k in DEFAULT_FIELDS]
+    extra = {k: (data[k].shape[1:], data.units.get(k, "")) for k in names
+             if k not in DEFAULT_FIELDS}
+    t = data.time
+    with RunLog.create(path, fields=fields, extra_fields=extra, **kw) as log:
+        edges = np.searchsorted(t, np.arange(t[0], t[-1] + 1.0, 1.0)[1:])
+        for a, b in zip(np.r_[0, edges], np.r_[edges, t.size], strict=True):
+            if b > a:
+                log.extend(**{k: data[k][a:b] for k in names})
+    sizes = {}
+    with h5py.File(path) as f:
         for k in f:
-            ds = f[k]
-            g.create_dataset(k, data=ds[()], chunks=ds.chunks, maxshape=ds.maxshape,
-                             track_times=False)
+            sizes[k] = f[k].id.get_storage_size()
+    return Path(path).stat().st_size, sizes
 
 
 def main():
@@ -47,33 +96,50 @@ def main():
         subprocess.run([sys.executable, "-m", "magprobe", "run", "--quick", "--out",
                         str(run_dir)], check=True, stdout=subprocess.DEVNULL)
     logs = sorted((run_dir / "logs").glob("*.h5"))
-    comp = raw = samples = 0
-    field_bytes: dict[str, float] = {}
-    flags = {}
+    kinds = {"pipeline": {"drop": ("position_true",)}, "fixed": {},
+             "float64": {"quantize": False},
+             "raw": {"quantize": False, "compression": None}}
+    total = dict.fromkeys(kinds, 0)
+    field_bytes: dict[str, dict[str, float]] = {k: {} for k in kinds}
+    samples, full_samples, full_bytes = 0, 0.0, dict.fromkeys(kinds, 0.0)
+    ratios = study_ratios()
+    flags, per_log = {}, {}
     for p in logs:
-        r = Path(tmp.name) / ("raw_" + p.name)
-        raw_copy(p, r)
-        comp += p.stat().st_size
-        raw += r.stat().st_size
-        with h5py.File(p) as f:
-            n = f["time"].shape[0]
-            samples += n
-            for k in f:
-                field_bytes[k] = field_bytes.get(k, 0) + f[k].id.get_storage_size()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            fl = RunLog.load(p).flags
-        flags[p.stem] = sorted({name for v in np.unique(fl) for name in describe_flags(v)})
-    ratio = comp / raw
+            data = RunLog.load(p)
+        n = len(data)
+        samples += n
+        stage = stage_of(p.stem)
+        quick, full = (STAGE_SIM_SECONDS.get((stage, q)) for q in (True, False))
+        scale = full / quick if quick and full else ratios.get(p.stem, max(ratios.values()))
+        full_samples += n * scale
+        row = {"samples": n, "stage": stage, "full_scale": round(scale, 3)}
+        for kind, kw in kinds.items():
+            size, sizes = rewrite(data, Path(tmp.name) / f"{kind}_{p.name}", **kw)
+            total[kind] += size
+            full_bytes[kind] += size * scale
+            row[f"{kind}_B_per_sample"] = round(size / n, 2)
+            for k, v in sizes.items():
+                field_bytes[kind][k] = field_bytes[kind].get(k, 0) + v
+        per_log[p.stem] = row
+        flags[p.stem] = sorted({name for v in np.unique(data.flags)
+                                for name in describe_flags(v)})
+    raw = total["raw"]
     out = {"benchmark": "logsize", "run_dir": str(run_dir) if args.run_dir else "quick run",
            "logs": len(logs), "samples": samples,
-           "baseline": "the same logs rewritten raw (chunked, no filter)",
-           "raw_MB": raw / 1e6, "compressed_MB": comp / 1e6,
-           "ratio_compressed_to_raw": ratio,
-           "bytes_per_sample": {"raw": raw / samples, "compressed": comp / samples},
-           "field_bytes_per_sample": {k: v / samples for k, v in sorted(field_bytes.items())},
-           "projected_full_run_MB": args.full_mb * ratio, "target_MB": 150.0,
-           "flags_seen": flags}
+           "baseline": "raw: the same logs rewritten as float64 without a filter",
+           "MB": {k: v / 1e6 for k, v in total.items()},
+           "ratio_to_raw": {k: v / raw for k, v in total.items()},
+           "bytes_per_sample": {k: v / samples for k, v in total.items()},
+           "field_bytes_per_sample": {kind: {k: round(v / samples, 3) for k, v in
+                                             sorted(fb.items())}
+                                      for kind, fb in field_bytes.items()},
+           "projected_full_run_MB": {
+               "issue_raw_times_ratio": {k: args.full_mb * v / raw for k, v in total.items()},
+               "stage_seconds_scaled": {k: v / 1e6 for k, v in full_bytes.items()},
+               "full_run_samples_scaled": int(full_samples)},
+           "target_MB": 150.0, "per_log": per_log, "flags_seen": flags}
     print(json.dumps(out, indent=2))
 
 
