@@ -113,11 +113,13 @@ def test_stability_boundary_agrees_with_nyquist_limit(tmp_path, capsys):
     assert res.timing["computed"] == 0 and res.timing["skipped"] == 4
     summ = stability_summary(res)
     assert summ.agrees, summ.report()
+    assert summ.agrees_with_truth, summ.report()     # the twin's own πγ/(2τ_D) scores it
     assert np.all(summ.lower == 0.8) and np.all(summ.upper == 1.2)
     assert summ.delay[1, 0] > summ.delay[0, 0]        # τ_D grows with the delay frames
     ds = res.to_xarray()
-    ratio = ds["std"].sel(kp_fraction=0.8) / ds["theory_std"].sel(kp_fraction=0.8)
-    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio.values   # Eq. 3.8 spread
+    ratio = (np.asarray(ds["std"].sel(kp_fraction=0.8).values)
+             / np.asarray(ds["theory_std"].sel(kp_fraction=0.8).values))   # per axis
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio           # Eq. 3.8 spread
 
 
 @pytest.mark.slow
@@ -127,6 +129,41 @@ def test_stability_boundary_fine_grid_two_rates():
     summ = stability_summary(mp.sweep(StabilityMap(), grid, backend="serial",
                                       progress=False))
     assert summ.agrees, summ.report()
+    assert summ.agrees_with_truth, summ.report()
+
+
+@pytest.mark.slow
+def test_nominal_priors_move_the_boundary():
+    """Nominal priors (the nominal model delivers 0.5-0.7 of its commanded K_p) keep
+    stable what the calibrated map calls unstable: the boundary sits above 1.2."""
+    grid = {"kp_fraction": [0.8, 1.2], "delay_samples": [2], "camera_rate": [400.0]}
+    summ = stability_summary(mp.sweep(StabilityMap(settings="nominal"), grid,
+                                      backend="serial", progress=False))
+    assert not summ.agrees and np.all(summ.stable), summ.report()
+
+
+def test_frame_delay_plus_one_latency_is_the_twins_delay_at_every_setup():
+    """The map's delay model: the twin's effective loop delay minus the camera's frames
+    is the same latency at every (rate, frames) of the map, so one calibration at the
+    settings' setup carries over."""
+    from magprobe.sweeps.studies import SETTINGS_SETUP, frame_delay
+    from magprobe.twin import Twin
+    study = StabilityMap()
+    latency = [Twin(study.config(r, d), seed=0).effective_loop_delay() - frame_delay(r, d)
+               for r, d in ((SETTINGS_SETUP[0], SETTINGS_SETUP[1]), (200.0, 1), (400.0, 4),
+                            (1606.0, 1))]
+    # the twin rounds its command latency to whole inner steps (≤ 10 µs apart)
+    np.testing.assert_allclose(latency, latency[0], rtol=0, atol=1e-5)
+    assert 0 < latency[0] < 1e-3
+
+
+def test_map_settings_are_checked(tmp_path):
+    with pytest.raises(TypeError, match="settings"):
+        StabilityMap(settings=3.0)
+    with pytest.raises(ValueError, match="settings.*existing calibration file"):
+        StabilityMap(settings=str(tmp_path / "missing.toml"))
+    st, gain = StabilityMap(settings="nominal").controller_settings()
+    assert st.source == "nominal" and np.all(gain == 1.0)
 
 
 @pytest.mark.slow

@@ -483,11 +483,11 @@ _PROGRESS_EVERY = 0.5
 def _progress_sink(name, put):
     """A :mod:`magprobe.progress` sink sending ``(name, simulated s so far)`` through
     ``put`` at most every :data:`_PROGRESS_EVERY` s; ``sink.flush()`` sends the rest."""
-    state = {"sim": 0.0, "sent": time.perf_counter(), "put": put}
+    state = {"sim": 0.0, "sent": time.perf_counter(), "put": put, "cpu0": time.process_time()}
 
     def send():
         try:
-            state["put"]((name, state["sim"]))
+            state["put"]((name, state["sim"], time.process_time() - state["cpu0"]))
         except (OSError, EOFError):     # the parent's queue is gone: progress is optional
             state["put"] = lambda msg: None
 
@@ -569,8 +569,9 @@ class StageBars:
     def __init__(self, quick, enabled=True):
         self.quick, self.enabled = bool(quick), bool(enabled)
         self.bars, self.start, self.slots, self.eta_check = {}, {}, {}, {}
+        self.trace = {}
 
-    def update(self, name, sim):
+    def update(self, name, sim, cpu=None):
         from tqdm.auto import tqdm
         now = time.perf_counter()
         if name not in self.bars:
@@ -584,6 +585,10 @@ class StageBars:
         bar = self.bars[name]
         bar.update(sim - bar.n)
         elapsed, total = now - self.start[name], bar.total
+        trace = self.trace.setdefault(name, [])
+        if not trace or sim != trace[-1][1] or elapsed - trace[-1][0] >= 5.0:
+            trace.append([round(elapsed, 2), round(sim, 4),
+                          None if cpu is None else round(cpu, 2)])
         if sim > 0 and elapsed >= ETA_CHECK_AFTER and name not in self.eta_check:
             check = {"at_s": round(elapsed, 1), "sim_s": round(sim, 3)}
             if total:
@@ -792,7 +797,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
          "status": status, "seconds": round(time.perf_counter() - t0, 1),
          "stage_seconds": {n: round(results[n][2], 1) for n in finished},
          "stage_sim_seconds": {n: round(sims[n], 3) for n in finished},
-         "eta_check": bars.eta_check}, indent=2))
+         "eta_check": bars.eta_check, "stage_trace": bars.trace}, indent=2))
     if signum:
         raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics

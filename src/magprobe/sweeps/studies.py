@@ -4,10 +4,11 @@ Each study is a frozen dataclass whose instances are the sweep's ``fn(point, rng
 (picklable, so they run on Dask workers); its fields are the study's options.
 
 ``stability_map``
-    P control of the twin at K_p = ``kp_fraction`` × πγ/(2τ_D) (per axis, τ_D the
-    twin's effective loop delay) for each ``delay_samples`` (camera delay, frames) and
-    ``camera_rate`` (Hz): trapping std, growth and stable/unstable against Eq. 3.8 and
-    the continuous-loop limit πγ/(2τ_D) (F. Long, PhD dissertation, The Ohio State
+    P control of the twin at K_p = ``kp_fraction`` × πγ̂/(2τ̂_D) (per axis, γ̂ and τ̂_D
+    from a calibration on the twin's data, never its truth) for each ``delay_samples``
+    (camera delay, frames) and ``camera_rate`` (Hz): trapping std, growth and
+    stable/unstable against Eq. 3.8 and the continuous-loop limit πγ̂/(2τ̂_D), scored
+    against the twin's own πγ/(2τ_D) (F. Long, PhD dissertation, The Ohio State
     University, 2016, ch. 3, Eq. 3.8).
 ``monte_carlo``
     Repeated PSD calibrations (:func:`magprobe.experiments.psd_run.psd_calibration_run`)
@@ -21,6 +22,8 @@ Each study is a frozen dataclass whose instances are the sweep's ``fn(point, rng
 
 from __future__ import annotations
 
+import functools
+import os
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -32,9 +35,36 @@ def _twin_seed(rng) -> int:
     return int(rng.integers(0, 2**63 - 1))
 
 
+#: The camera setup the map's controller settings are calibrated at (the seed's FPGA
+#: tracker, :meth:`magprobe.twin.TwinConfig.seed_1606`): rate (Hz), delay frames after
+#: the exposure, exposure (fraction of a frame).
+SETTINGS_SETUP = (1606.0, 3, 1.0)
+
+
+def frame_delay(rate, delay_samples, exposure=1.0) -> float:
+    """The camera's documented share of the loop delay, s: ``delay_samples`` frames after
+    the exposure, half the exposure (to its centroid) and half a frame of hold."""
+    return (delay_samples + 0.5 * exposure + 0.5) / rate
+
+
+@functools.lru_cache(maxsize=8)
+def _psd_calibration(mode, duration, seed):
+    """(drag (3,), delay, stiffness gain (3,)) from a PSD at a low K_p on the map's twin
+    at :data:`SETTINGS_SETUP`, trapped with nominal priors (truth-blind; cached per
+    process: the same bytes on every worker)."""
+    from ..experiments.calibration_studies import psd_settings
+    from ..twin import TwinConfig
+    st, run = psd_settings(TwinConfig.seed_1606(mode=mode), seed=seed, duration=duration)
+    return st, np.asarray(run.stiffness_ratio, float)
+
+
 @dataclass(frozen=True)
 class StabilityMap:
     """Stability of the delayed P loop on the twin at one (K_p fraction, delay, rate).
+
+    Truth-blind: the controller's drag γ̂, loop delay τ̂_D and force model come from
+    ``settings``, never from the twin; the twin's truth (πγ/(2τ_D) with its own drag and
+    effective delay) is recorded beside them only to score the boundary.
 
     Parameters
     ----------
@@ -43,11 +73,21 @@ class StabilityMap:
     settle : float, s
     mode : {"fast", "full"}
         Twin mode (fast: closed-form electronics, no hysteresis).
-    controller : {"calibrated", "nominal"}
-        "calibrated": the allocator uses the twin's own (linear-bead, no-hysteresis)
-        force model, so the delivered stiffness equals the commanded K_p and Eq. 3.8
-        applies as is; "nominal": the seed's nominal camera-frame model (experiments/
-        common.py), whose force gain differs from the twin's — the boundary moves.
+    settings : {"psd", "nominal"}, str path, or TrapSettings
+        The controller's knowledge, valid at :data:`SETTINGS_SETUP` (1606 Hz, 3 frames):
+        "psd" (default): a PSD calibration on the twin's data (``calibration_duration``
+        s at a low K_p with nominal priors: γ̂ per axis, τ̂_D, and the delivered/commanded
+        stiffness per axis, which the map divides out of its K_p); "nominal": nominal
+        priors (the nominal model delivers ≈ 0.5–0.7 of its commanded stiffness, so the
+        boundary moves up to ≈ 1.3–1.5); a path: a calibration file
+        (``magprobe calibrate`` / ``magprobe run``'s ``calibration.toml``); or a
+        :class:`~magprobe.experiments.settings.TrapSettings`.  At each point
+        τ̂_D = :func:`frame_delay` (rate, frames) + the settings' latency beyond the camera
+        (τ̂ − :func:`frame_delay` at the settings' setup, ≥ 0).
+    calibration_duration : float, s
+        Record of the "psd" calibration.
+    calibration_seed : int
+        Seed of the "psd" calibration's twin.
     growth : float
         A run counts as unstable when it stopped (escaped/diverged), when on some axis
         the std of the second half of the record exceeds ``growth`` × that of the first,
@@ -55,40 +95,63 @@ class StabilityMap:
         limit cycle held by the current limit).
     amplitude : float
 
-    Point keys: ``kp_fraction`` (of πγ/(2τ_D)), ``delay_samples`` (int, frames),
+    Point keys: ``kp_fraction`` (of πγ̂/(2τ̂_D)), ``delay_samples`` (int, frames),
     ``camera_rate`` (Hz).
     """
 
     duration: float = 1.0
     settle: float = 0.25
     mode: str = "fast"
-    controller: str = "calibrated"
+    settings: object = "psd"
+    calibration_duration: float = 5.0
+    calibration_seed: int = 0
     growth: float = 2.0
     amplitude: float = 10.0
 
     keys = ("kp_fraction", "delay_samples", "camera_rate")
 
     def __post_init__(self):
+        from ..experiments.settings import TrapSettings
         as_positive(self.duration, "duration")
         as_positive(self.settle, "settle", allow_zero=True)
         as_choice(self.mode, "mode", {"fast", "full"})
-        as_choice(self.controller, "controller", {"calibrated", "nominal"})
+        as_positive(self.calibration_duration, "calibration_duration")
+        as_int(self.calibration_seed, "calibration_seed", minimum=0)
+        s = self.settings
+        if not isinstance(s, (str, os.PathLike, TrapSettings)):
+            raise TypeError(f"settings: expected 'psd', 'nominal', a calibration file path "
+                            f"or TrapSettings, got {type(s).__name__}")
+        if isinstance(s, (str, os.PathLike)) and str(s) not in ("psd", "nominal") \
+                and not os.path.isfile(s):
+            raise ValueError(f"settings: expected 'psd', 'nominal' or an existing "
+                             f"calibration file, got {str(s)!r}")
         if as_positive(self.growth, "growth") <= 1.0:
             raise ValueError(f"growth: expected a ratio > 1, got {self.growth}")
         if as_positive(self.amplitude, "amplitude") <= 1.0:
             raise ValueError(f"amplitude: expected a ratio > 1, got {self.amplitude}")
 
     def config(self, camera_rate, delay_samples):
-        """The twin configuration of one point (seed drags, linear bead, no hysteresis)."""
-        from ..actuator import Actuator
-        from ..bead import Bead
+        """The twin configuration of one point (the seed's 1606 Hz twin, full-frame
+        exposure, at ``camera_rate`` with ``delay_samples`` frames of camera delay)."""
         from ..twin import TwinConfig
-        kw = dict(mode=self.mode, camera_rate=float(camera_rate),
-                  camera_delay_samples=int(delay_samples), hysteresis=False)
-        if self.controller == "calibrated":
-            kw.update(magnetization="linear", bead=Bead.m450(),
-                      actuator=Actuator.hexapole(flux_matrix="measured"))
-        return TwinConfig.seed_1606(**kw)
+        return TwinConfig.seed_1606(mode=self.mode, camera_rate=float(camera_rate),
+                                    camera_delay_samples=int(delay_samples))
+
+    def controller_settings(self):
+        """(TrapSettings, stiffness gain (3,)): what the controller knows at
+        :data:`SETTINGS_SETUP`; the gain is delivered/commanded K_p (1 unless "psd")."""
+        from ..calibration import Calibration
+        from ..experiments.settings import TrapSettings
+        s, one = self.settings, np.ones(3)
+        if isinstance(s, TrapSettings):
+            return s, one
+        if str(s) == "nominal":
+            rate, frames, _ = SETTINGS_SETUP
+            return TrapSettings.nominal(rate, delay_samples=frames), one
+        if str(s) == "psd":
+            return _psd_calibration(self.mode, float(self.calibration_duration),
+                                    int(self.calibration_seed))
+        return TrapSettings.from_calibration(Calibration.load(s)), one
 
     def __call__(self, point, rng) -> dict:
         from ..allocation import OptimalAllocator
@@ -96,25 +159,21 @@ class StabilityMap:
         from ..control.controllers import PController
         from ..control.loop import run_loop
         from ..control.safety import SafetyMonitor
-        from ..experiments.common import controller_model
-        from ..force import ForceModel
         from ..twin import Twin
         frac = as_positive(point["kp_fraction"], "kp_fraction")
-        cfg = self.config(as_positive(point["camera_rate"], "camera_rate"),
-                          as_int(point["delay_samples"], "delay_samples", minimum=0))
+        rate = as_positive(point["camera_rate"], "camera_rate")
+        frames = as_int(point["delay_samples"], "delay_samples", minimum=0)
+        settings, gain = self.controller_settings()
+        latency = max(settings.delay - frame_delay(*SETTINGS_SETUP), 0.0)
+        delay_hat = frame_delay(rate, frames) + latency
+        drag_hat = np.asarray(settings.drag, dtype=float)
+        limit_hat = np.asarray(stability_limit(drag_hat, delay_hat), dtype=float)
+        kp = frac * limit_hat                       # the stiffness the map means to deliver
+        model = settings.current_model
+        cfg = self.config(rate, frames)
         plant = Twin(cfg, seed=_twin_seed(rng))
-        drag = np.asarray(cfg.true_drag, dtype=float)
-        delay = float(plant.effective_loop_delay())
-        limit = np.asarray(stability_limit(drag, delay), dtype=float)
-        kp = frac * limit
-        if self.controller == "calibrated":
-            tm = plant.true_model
-            model = ForceModel(tm.actuator, tm.bead, magnetization="linear",
-                               frame="measurement")
-        else:
-            model = controller_model()
-        res = run_loop(plant, PController(kp), OptimalAllocator(model).tracker(), np.zeros(3),
-                       self.settle + self.duration,
+        res = run_loop(plant, PController(kp / gain), OptimalAllocator(model).tracker(),
+                       np.zeros(3), self.settle + self.duration,
                        safety=SafetyMonitor(max_radius=20e-6, max_error=3e-6,
                                             error_samples=50),
                        max_input=model.input_limit)
@@ -126,14 +185,19 @@ class StabilityMap:
             half = len(x) // 2
             std = np.std(x, axis=0)
             growth = np.std(x[half:], axis=0) / np.std(x[:half], axis=0)
-        _, std_min = optimal_trapping(drag, delay, cfg.temperature)
+        _, std_min = optimal_trapping(drag_hat, delay_hat, cfg.temperature)
         stable = bool(not res.stopped and np.all(growth < self.growth)
                       and np.all(std < self.amplitude * std_min))
-        theory = (np.sqrt(closed_loop_variance(kp, drag, delay, cfg.temperature))
+        theory = (np.sqrt(closed_loop_variance(kp, drag_hat, delay_hat, cfg.temperature))
                   if frac < 1.0 else nan3)
-        return {"delay": delay, "kp": kp, "limit_kp": limit, "std": std, "growth": growth,
-                "theory_std": theory, "theory_min_std": std_min, "stable": stable,
-                "theory_stable": bool(frac < 1.0), "stopped": bool(res.stopped)}
+        # scores only: the twin's own limit πγ/(2τ_D)
+        true_delay = float(plant.effective_loop_delay())
+        true_limit = np.asarray(stability_limit(np.asarray(cfg.true_drag, float), true_delay))
+        return {"delay": delay_hat, "kp": kp, "limit_kp": limit_hat, "std": std,
+                "growth": growth, "theory_std": theory, "theory_min_std": std_min,
+                "stable": stable, "theory_stable": bool(frac < 1.0),
+                "stopped": bool(res.stopped), "true_delay": true_delay,
+                "true_limit_kp": true_limit}
 
 
 @dataclass(frozen=True)
