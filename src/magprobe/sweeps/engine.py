@@ -166,15 +166,22 @@ class _Dask:
         print(f"dask dashboard: {self.dashboard}", file=sys.stderr, flush=True)
 
     def run(self, fn, seed, batches):
+        """Submit every batch in one message (``client.map``), gather finished results in
+        groups (``as_completed(..., with_results=True).batches()``) and cancel what is
+        left in one call: per task, one scheduler round trip instead of three."""
         from dask.distributed import as_completed
-        futures = [self.client.submit(run_points, fn, seed, b, pure=False)
-                   for b in batches]
+        if not batches:
+            return
+        futures = self.client.map(run_points, [fn] * len(batches), [seed] * len(batches),
+                                  batches, pure=False)
         try:
-            for fut in as_completed(futures):
-                yield fut.result()
+            for group in as_completed(futures, with_results=True).batches():
+                for _, res in group:
+                    yield res
         finally:
-            for fut in futures:
-                fut.cancel()
+            left = [f for f in futures if not f.done()]
+            if left:
+                self.client.cancel(left)
 
     def close(self):
         self.client.close()
