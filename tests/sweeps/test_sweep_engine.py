@@ -208,3 +208,26 @@ def test_two_worker_process_cluster_gives_the_serial_bytes(tmp_path):
     assert par.timing["workers"] == 2
     assert _bytes(par) == _bytes(ser)
     assert _store_bytes(tmp_path / "par.h5") == _store_bytes(tmp_path / "ser.h5")
+
+
+def _clash(point, rng):
+    return {"a": 1.0}
+
+
+def test_output_named_like_a_grid_key_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="apart from the grid keys"):
+        mp.sweep(_clash, {"a": [1, 2]}, backend="serial", store=tmp_path / "c.h5",
+                 progress=False)
+
+
+def test_store_flush_is_throttled_and_close_writes_everything(tmp_path, monkeypatch):
+    from magprobe.sweeps import store
+    monkeypatch.setattr(store, "FLUSH_SECONDS", 1e9)          # no flush but the last
+    path = tmp_path / "t.h5"
+    res = mp.sweep(noisy, GRID, backend="serial", store=path, seed=2, batch=1,
+                   progress=False)
+    ds = open_sweep(path)
+    assert np.asarray(ds["_done"].values).all()
+    np.testing.assert_array_equal(np.asarray(ds["x"].values).reshape(res.outputs["x"].shape),
+                                  res.outputs["x"])
+    ds.close()

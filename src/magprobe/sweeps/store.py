@@ -12,6 +12,7 @@ Open it with ``xarray.open_dataset(path, engine="h5netcdf")`` or
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,8 @@ from .grid import POINT_DIM, Grid
 
 DONE = "_done"
 FINGERPRINT = "magprobe_sweep"
+#: Shortest interval between two writes of a store's arrays to its file, s.
+FLUSH_SECONDS = 1.0
 
 
 def output_dims(name: str, shape: tuple) -> tuple:
@@ -45,6 +48,10 @@ class MemoryStore:
     def ensure_outputs(self, sample: dict) -> None:
         """Allocate (or check against) the outputs of the first point seen."""
         if not self.outputs:
+            clash = set(sample) & (set(self.grid.names) | set(self.grid.dims) | {DONE})
+            if clash:
+                raise ValueError(f"fn: expected outputs named apart from the grid keys "
+                                 f"{list(self.grid.names)}, got {sorted(clash)}")
             for k, v in sample.items():
                 self.outputs[k] = np.full((self.grid.size, *v.shape), _fill(v.dtype),
                                           dtype=v.dtype)
@@ -78,13 +85,19 @@ class MemoryStore:
 class H5Store(MemoryStore):
     """Results streamed into a netCDF-4/HDF5 file (resumable).
 
-    The arrays are mirrored in memory; each :meth:`write` also goes to the file and
-    :meth:`flush` makes it durable, so an interrupted sweep keeps its finished points.
+    The arrays live in memory; :meth:`flush` (called after every task, acting at most
+    every :data:`FLUSH_SECONDS`) and :meth:`close` write them to the file and make it
+    durable, so an interrupted sweep keeps its finished points but the last second's.
+    (Writing each point's slice through h5netcdf cost ~4 ms per variable per point.)
     """
+
+    _dirty = False
+    _flushed = 0.0
 
     def __init__(self, path, grid: Grid, seed: int):
         import h5netcdf
         super().__init__(grid, seed)
+        self._flushed = time.perf_counter()
         self.path = Path(path)
         fp = fingerprint(grid, seed)
         if self.path.exists():
@@ -135,18 +148,29 @@ class H5Store(MemoryStore):
 
     def write(self, index: int, outputs: dict) -> None:
         super().write(index, outputs)
-        at = self.grid.index(index)
-        for k, v in outputs.items():
-            self._f.variables[k][at] = v.astype("u1") if v.dtype == bool else v
-        self._f.variables[DONE][at] = 1
+        self._dirty = True
 
-    def flush(self) -> None:
-        self._f.flush()
+    def flush(self, force=False) -> None:
+        """Write the in-memory arrays to the file (one HDF5 write per variable) and make
+        them durable — at most every :data:`FLUSH_SECONDS` unless ``force``."""
+        now = time.perf_counter()
+        if not self._dirty or (not force and now - self._flushed < FLUSH_SECONDS):
+            return
+        f, shape = self._f, self.grid.shape
+        for k, arr in self.outputs.items():
+            data = arr.astype("u1") if arr.dtype == bool else arr
+            f.variables[k][...] = data.reshape(shape + arr.shape[1:])
+        f.variables[DONE][...] = self.done.reshape(shape).astype("u1")
+        f.flush()
+        self._dirty, self._flushed = False, time.perf_counter()
 
     def close(self) -> None:
         if self._f is not None:
-            self._f.close()
-            self._f = None
+            try:
+                self.flush(force=True)
+            finally:
+                self._f.close()
+                self._f = None
 
 
 def _coord_array(values):
