@@ -27,3 +27,114 @@ def advance(seconds) -> None:
     sink = _SINK[0]
     if sink is not None and seconds > 0:
         sink(float(seconds))
+
+
+class StageCost:
+    """What a stage costs: cumulative CPU seconds of its process against the simulated
+    seconds it has covered, as piecewise-linear knots measured on a reference run.
+
+    Stages are not uniform: a stage compiles and imports before its first simulated
+    second, fits and draws figures after its last, and its experiments cost different
+    CPU per simulated second (the global tracker, the full twin, the Hall loop). A knot
+    pair with the same simulated time and rising CPU (a plateau) is such work.
+
+    Parameters
+    ----------
+    sim : sequence of float, s
+        Simulated seconds at the knots (non-decreasing, from 0).
+    cpu : sequence of float, s
+        CPU seconds at the knots (non-decreasing, from 0).
+    source : str
+        Where the knots were measured (run, date, machine).
+    """
+
+    def __init__(self, sim, cpu, source=""):
+        import numpy as np
+        s, c = np.asarray(sim, float), np.asarray(cpu, float)
+        if s.ndim != 1 or s.shape != c.shape or s.size < 2:
+            raise ValueError(f"sim, cpu: expected two 1-D sequences of the same length ≥ 2, "
+                             f"got shapes {s.shape} and {c.shape}")
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(c))):
+            raise ValueError("sim, cpu: expected finite knots, got NaN or inf")
+        if np.any(np.diff(s) < 0) or np.any(np.diff(c) < 0) or s[0] != 0 or c[0] != 0:
+            raise ValueError(f"sim, cpu: expected non-decreasing knots from 0, got sim {s}, "
+                             f"cpu {c}")
+        if c[-1] <= 0:
+            raise ValueError(f"cpu: expected a positive total, got {c[-1]}")
+        self.sim, self.cpu, self.source = s, c, str(source)
+
+    @property
+    def total_sim(self) -> float:
+        return float(self.sim[-1])
+
+    @property
+    def total_cpu(self) -> float:
+        return float(self.cpu[-1])
+
+    def span(self, sim) -> tuple[float, float]:
+        """Reference CPU seconds (first, last) at which the stage stood at ``sim``: equal
+        inside a segment, the ends of the plateau at a repeated knot."""
+        import numpy as np
+        s, c = self.sim, self.cpu
+        x = min(max(float(sim), 0.0), float(s[-1]))
+        i = int(np.searchsorted(s, x, "left"))
+        j = int(np.searchsorted(s, x, "right"))
+        if i < s.size and s[i] == x:
+            return float(c[i]), float(c[j - 1])
+        lo = float(c[i - 1] + (c[i] - c[i - 1]) * (x - s[i - 1]) / (s[i] - s[i - 1]))
+        return lo, lo
+
+    def remaining_cpu(self, sim, cpu, min_fraction=0.05) -> float:
+        """CPU seconds left for a run that stands at ``sim`` after ``cpu`` CPU seconds.
+
+        The run's speed against the reference, k = ``cpu`` at this point / the reference's,
+        scales the reference's remaining CPU; k = 1 until the reference had done
+        ``min_fraction`` of its CPU (start-up noise).  Inside a plateau the run's own
+        CPU since the plateau began counts as progress, up to the plateau's length.
+        """
+        first, last = self.span(sim)
+        k = cpu / first if first >= min_fraction * self.total_cpu and cpu > 0 else 1.0
+        k = min(max(k, 0.2), 5.0)
+        done = min(max(cpu / k, first), last)
+        return max(k * (self.total_cpu - done), 0.0)
+
+
+class EtaClock:
+    """The wall seconds left of a stage from its :class:`StageCost` (None: the plain
+    rate estimate) and the wall/CPU ratio of the last ``window`` s (the machine's
+    current load: 1 on an idle core, more when cores are shared).
+
+    ``update(wall, sim, cpu)`` with the stage's elapsed wall s, simulated s and CPU s;
+    returns the ETA in s (None before any estimate)."""
+
+    def __init__(self, cost=None, total_sim=None, window=30.0):
+        if cost is not None and not isinstance(cost, StageCost):
+            raise TypeError(f"cost: expected a StageCost or None, got {type(cost).__name__}")
+        self.cost, self.window = cost, float(window)
+        self.total_sim = cost.total_sim if total_sim is None and cost else total_sim
+        self._hist = []             # (wall, sim, cpu) samples of the last 4 windows
+
+    def wall_per_cpu(self) -> float:
+        """Wall s per CPU s over the last ``window`` s (1 when not measurable yet)."""
+        h = self._hist
+        if len(h) < 2:
+            return 1.0
+        w1, _, c1 = h[-1]
+        w0, _, c0 = h[0]
+        for w, _, c in h:                      # the latest sample ≥ window s back
+            if w1 - w >= self.window:
+                w0, c0 = w, c
+        if c0 is None or c1 is None:
+            return 1.0
+        dw, dc = w1 - w0, c1 - c0
+        return dw / dc if dc > 1e-3 and dw > 0 else 1.0
+
+    def update(self, wall, sim, cpu=None):
+        self._hist.append((float(wall), float(sim), None if cpu is None else float(cpu)))
+        while len(self._hist) > 2 and self._hist[1][0] < wall - 4 * self.window:
+            self._hist.pop(0)
+        if cpu is not None and self.cost is not None:
+            return self.cost.remaining_cpu(sim, cpu) * self.wall_per_cpu()
+        if self.total_sim and sim > 0:
+            return (self.total_sim - sim) * wall / sim
+        return None

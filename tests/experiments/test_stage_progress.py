@@ -21,7 +21,8 @@ def test_stage_bars_record_the_eta_and_its_error(monkeypatch):
     assert bars.eta_check == {}
     clock["t"] += 30
     bars.update("fake", 40.0)                   # 60 s, 40 %: ETA 90 s
-    assert bars.eta_check["fake"] == {"at_s": 60.0, "sim_s": 40.0, "eta_s": 90.0}
+    assert bars.eta_check["fake"] == {"at_s": 60.0, "sim_s": 40.0, "eta_s": 90.0,
+                                      "rate_eta_s": 90.0}   # no cost model: the rate
     clock["t"] += 120                           # it took 120 s more: ETA 25 % short
     bars.done("fake")
     assert bars.eta_check["fake"]["actual_s"] == 120.0
@@ -32,16 +33,51 @@ def test_stage_bars_record_the_eta_and_its_error(monkeypatch):
 def test_progress_sink_throttles_and_flushes(monkeypatch):
     from magprobe.experiments import pipeline
     clock = {"t": 0.0}
-    monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=lambda: clock["t"]))
+    monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=lambda: clock["t"],
+                                                                process_time=lambda: 0.0))
     sent = []
     sink = pipeline._progress_sink("s", sent.append)
     sink(1.0)
     clock["t"] = 1.0
     sink(2.0)
     sink(4.0)
-    assert sent == [("s", 3.0)]
+    assert sent == [("s", 3.0, 0.0)]
     sink.flush()
-    assert sent[-1] == ("s", 7.0)
+    assert sent[-1] == ("s", 7.0, 0.0)
+
+
+def test_stage_bars_use_the_stage_cost_model(monkeypatch):
+    """With a cost model the ETA follows the CPU profile and the current wall/CPU ratio,
+    not the rate of the first minute (which includes the start-up plateau)."""
+    from magprobe.experiments import pipeline, stage_costs
+    from magprobe.progress import StageCost
+    clock = {"t": 0.0}
+    monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=lambda: clock["t"]))
+    # reference: 20 CPU s of start-up, 1 CPU s per sim s for 40 sim s, 10 CPU s of fits
+    monkeypatch.setitem(stage_costs.STAGE_COSTS, ("fake2", False),
+                        StageCost([0, 0, 40, 40], [0, 20, 60, 70], "test"))
+    monkeypatch.setitem(pipeline.STAGE_SIM_SECONDS, ("fake2", False), 40.0)
+    bars = pipeline.StageBars(quick=False, enabled=False)
+    # this run: 1.5× the reference's CPU, two jobs per core (wall = 2 × CPU)
+    for w in range(0, 241):
+        cpu = w / 2
+        ref = cpu / 1.5
+        sim = min(max(ref - 20.0, 0.0), 40.0)
+        clock["t"] = float(w)
+        bars.update("fake2", sim, cpu)
+        if w == 60:
+            break
+    check = bars.eta_check["fake2"]
+    # at 60 s: CPU 30 = reference 20 (end of start-up), sim 0 → k = 1 until 5 % is done:
+    # 50 CPU s × 2; the rate estimate has nothing (sim 0)
+    assert check["eta_s"] == pytest.approx(100.0)
+    clock["t"] = 90.0
+    bars.update("fake2", (45 / 1.5) - 20, 45.0)     # sim 10, CPU 45: k = 1.5 now
+    eta = bars.clocks["fake2"].update(90.0, 10.0, 45.0)
+    assert eta == pytest.approx(2 * 1.5 * (70 - 30))    # exact: 120 s left
+    clock["t"] = 210.0
+    bars.done("fake2")
+    assert check["actual_s"] == 150.0 and check["error"] == round(100 / 150 - 1, 3)
 
 
 def _sim_stage(ctx):

@@ -562,37 +562,53 @@ def prepare_out(out, force=False) -> Path:
 
 class StageBars:
     """One tqdm bar per running stage, in simulated seconds (totals from
-    :data:`STAGE_SIM_SECONDS`), below the run's bar; ``eta_check`` keeps, per stage, the
-    ETA shown once the stage had run :data:`ETA_CHECK_AFTER` s and the time it then
-    really took (``run.json``: the ETA's error on that run)."""
+    :data:`STAGE_SIM_SECONDS`), below the run's bar, with an ETA from the stage's CPU cost
+    model (:data:`~magprobe.experiments.stage_costs.STAGE_COSTS`, through
+    :class:`magprobe.progress.EtaClock`; the plain rate estimate for a stage without
+    one); ``eta_check`` keeps, per stage, the ETA shown once the stage had run
+    :data:`ETA_CHECK_AFTER` s (and the rate estimate) and the time it then really took
+    (``run.json``: the ETA's error on that run); ``trace`` the (wall, sim, CPU) samples."""
 
     def __init__(self, quick, enabled=True):
         self.quick, self.enabled = bool(quick), bool(enabled)
         self.bars, self.start, self.slots, self.eta_check = {}, {}, {}, {}
-        self.trace = {}
+        self.trace, self.clocks = {}, {}
 
     def update(self, name, sim, cpu=None):
         from tqdm.auto import tqdm
+
+        from ..progress import EtaClock
+        from .stage_costs import STAGE_COSTS
         now = time.perf_counter()
+        key = (name, self.quick)
         if name not in self.bars:
             slot = min(set(range(1, len(self.slots) + 2)) - set(self.slots.values()))
             self.slots[name] = slot
             self.start[name] = now
-            self.bars[name] = tqdm(total=STAGE_SIM_SECONDS.get((name, self.quick)),
+            self.clocks[name] = EtaClock(STAGE_COSTS.get(key), STAGE_SIM_SECONDS.get(key))
+            self.bars[name] = tqdm(total=STAGE_SIM_SECONDS.get(key),
                                    desc=f"  {name}", unit="sim s", position=slot,
                                    leave=False, smoothing=0, mininterval=0.5,
+                                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s "
+                                              "[{elapsed}{postfix}]",
                                    disable=None if self.enabled else True)
         bar = self.bars[name]
         bar.update(sim - bar.n)
         elapsed, total = now - self.start[name], bar.total
+        eta = self.clocks[name].update(elapsed, sim, cpu)
+        if eta is not None:
+            bar.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
         trace = self.trace.setdefault(name, [])
         if not trace or sim != trace[-1][1] or elapsed - trace[-1][0] >= 5.0:
             trace.append([round(elapsed, 2), round(sim, 4),
                           None if cpu is None else round(cpu, 2)])
-        if sim > 0 and elapsed >= ETA_CHECK_AFTER and name not in self.eta_check:
+        if (sim > 0 or eta is not None) and elapsed >= ETA_CHECK_AFTER \
+                and name not in self.eta_check:
             check = {"at_s": round(elapsed, 1), "sim_s": round(sim, 3)}
-            if total:
-                check["eta_s"] = round((total - sim) * elapsed / sim, 1)
+            if eta is not None:
+                check["eta_s"] = round(eta, 1)
+            if total and sim > 0:
+                check["rate_eta_s"] = round((total - sim) * elapsed / sim, 1)
             self.eta_check[name] = check
 
     def done(self, name):
@@ -605,6 +621,8 @@ class StageBars:
                 check["actual_s"] = round(actual, 1)
                 if "eta_s" in check and actual > 0:
                     check["error"] = round(check["eta_s"] / actual - 1, 3)
+                if "rate_eta_s" in check and actual > 0:
+                    check["rate_error"] = round(check["rate_eta_s"] / actual - 1, 3)
 
     def close(self):
         for name in list(self.bars):

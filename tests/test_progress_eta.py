@@ -1,0 +1,83 @@
+"""magprobe.progress: the stage cost model and the ETA clock (fake clock: the wall
+seconds are arguments)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from magprobe.progress import EtaClock, StageCost
+
+
+def _ref():
+    # start-up 20 CPU s, then 2 CPU s per sim s for 10 sim s, 0.5 for 20 sim s, 10 of fits
+    return StageCost([0, 0, 10, 30, 30], [0, 20, 40, 50, 60], "synthetic")
+
+
+def test_span_inside_segments_and_at_plateaus():
+    c = _ref()
+    assert c.span(0) == (0.0, 20.0)
+    assert c.span(5) == (30.0, 30.0)
+    assert c.span(10) == (40.0, 40.0)
+    assert c.span(30) == (50.0, 60.0)
+    assert c.span(99) == (50.0, 60.0)
+    assert c.total_cpu == 60.0 and c.total_sim == 30.0
+
+
+@pytest.mark.parametrize("sim, cpu, match", [
+    ([0, 1], [0], "same length"),
+    ([0, 2, 1], [0, 1, 2], "non-decreasing"),
+    ([1, 2], [0, 1], "from 0"),
+    ([0, np.nan], [0, 1], "finite"),
+    ([0, 1], [0, 0], "positive total"),
+])
+def test_bad_knots(sim, cpu, match):
+    with pytest.raises(ValueError, match=match):
+        StageCost(sim, cpu)
+
+
+def test_bad_cost_type():
+    with pytest.raises(TypeError, match="cost"):
+        EtaClock(cost=[0, 1])
+
+
+def _run(speed, load, ref, until):
+    """Samples (wall, sim, CPU) every second of a run ``speed`` × the reference's CPU on
+    a machine giving it 1/``load`` of a core, up to wall ``until``."""
+    out = []
+    for w in range(0, int(until) + 1):
+        cpu = w / load
+        r = cpu / speed
+        # invert the reference's CPU → sim
+        s = float(np.interp(r, ref.cpu[1:4], ref.sim[1:4])) if r > 20 else 0.0
+        out.append((float(w), min(s, 30.0), cpu))
+    return out
+
+
+@pytest.mark.parametrize("speed, load", [(1.0, 1.0), (1.7, 1.0), (0.8, 2.5)])
+def test_eta_is_exact_for_a_uniformly_slower_run_after_the_startup(speed, load):
+    ref = _ref()
+    total_wall = 60.0 * speed * load
+    samples = _run(speed, load, ref, until=0.9 * total_wall)
+    clock, rate = EtaClock(ref), EtaClock(None, total_sim=30.0)
+    errors, rate_errors = [], []
+    for w, s, c in samples:
+        eta, plain = clock.update(w, s, c), rate.update(w, s, None)
+        if c / speed > 0.4 * 60 and s < 30:     # after the start-up, before the last fits
+            errors.append(eta / (total_wall - w) - 1)
+            rate_errors.append(plain / (total_wall - w) - 1)
+    assert errors and np.max(np.abs(errors)) < 0.02, errors
+    # the first-minute rate estimate is far off on this profile
+    assert np.max(np.abs(rate_errors)) > 0.3
+
+
+def test_wall_per_cpu_follows_the_recent_load():
+    clock = EtaClock(_ref(), window=10.0)
+    cpu = 0.0
+    for w in range(0, 61):
+        cpu += 1.0 if w <= 30 else 0.25           # the load quadruples at 30 s
+        clock.update(float(w), 0.0, cpu)
+    assert clock.wall_per_cpu() == pytest.approx(4.0)
+    # no CPU samples (old 2-field messages): the plain rate
+    plain = EtaClock(None, total_sim=10.0)
+    assert plain.update(5.0, 0.0) is None and plain.update(10.0, 2.0) == pytest.approx(40.0)
