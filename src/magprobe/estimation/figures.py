@@ -7,10 +7,32 @@ import numpy as np
 AXES = ("x", "y", "z")
 
 
+#: Font sizes (pt) for a figure shown at the report's content width (≈ 1100 px for
+#: 8 in at 100 dpi, 1.4× the print size): ticks, labels, legends, titles.
+FONTS = {"xtick.labelsize": 11, "ytick.labelsize": 11, "axes.labelsize": 12,
+         "legend.fontsize": 10, "axes.titlesize": 12}
+
+
 def _figure(rows, height=2.2):
     from matplotlib.figure import Figure
-    fig = Figure(figsize=(8, height * rows), layout="constrained")
+    fig = Figure(figsize=(8, max(height, 2.6) * rows), layout="constrained")
     return fig, fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+
+
+def _styled(fig):
+    """``fig`` with the :data:`FONTS` sizes on every axes (ticks, labels, legend, title)."""
+    for ax in fig.axes:
+        ax.tick_params(labelsize=FONTS["xtick.labelsize"])
+        ax.xaxis.label.set_size(FONTS["axes.labelsize"])
+        ax.yaxis.label.set_size(FONTS["axes.labelsize"])
+        ax.title.set_size(FONTS["axes.titlesize"])
+        leg = ax.get_legend()
+        if leg is not None:
+            for text in leg.get_texts():
+                text.set_size(FONTS["legend.fontsize"])
+    if fig._suptitle is not None:
+        fig._suptitle.set_size(FONTS["axes.titlesize"] + 1)
+    return fig
 
 
 def _force_drag_axes(ax_f, ax_g, t, force, drag, thermal=None, true_force=None,
@@ -39,7 +61,7 @@ def estimate_figure(est, true_force=None, true_drag=None):
     _force_drag_axes(ax_f, ax_g, est.t, est.force, est.drag, est.thermal_drag,
                      true_force, true_drag)
     ax_g.set_xlabel("time (s)")
-    return fig
+    return _styled(fig)
 
 
 def drag_steps_figure(study):
@@ -53,7 +75,7 @@ def drag_steps_figure(study):
     noise = r.settings["noise"]
     ax_f.set_title(f"{study.liquid}, drag steps every {study.period:g} s, camera noise "
                    f"{np.round(np.asarray(noise) * 1e9, 2).tolist()} nm (x shown)")
-    return fig
+    return _styled(fig)
 
 
 def force_drag_figure(study):
@@ -71,7 +93,7 @@ def force_drag_figure(study):
     ax_f.set_title(f"force bandwidth {study.force_bandwidth:.2f} Hz, drag bandwidth "
                    f"{study.drag_bandwidth:.2f} Hz (first-order fits)")
     ax_g.set_xlabel("time (s)")
-    return fig
+    return _styled(fig)
 
 
 def hall_current_figure(study):
@@ -90,4 +112,4 @@ def hall_current_figure(study):
     ax_f.legend(fontsize=7, ncol=6)
     ax_g.legend(fontsize=7, ncol=4)
     ax_f.set_title("hysteretic poles, steered circle: Hall-based vs current-based model")
-    return fig
+    return _styled(fig)

@@ -163,6 +163,8 @@ class HallComparison:
     offset_model: np.ndarray = None
     hall_kp: np.ndarray = None         # (6,) A/V, designed Hall PI gains
     hall_ki: np.ndarray = None         # (6,) A/(V·s)
+    dwell: float = None                # s per set-point
+    settle: float = None               # s at the start of each dwell left out of the means
 
     @property
     def offset_remanence(self) -> np.ndarray:
@@ -258,6 +260,7 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
                           offset_hall=offsets["hall"], std_current=stds["current"],
                           std_hall=stds["hall"], remanent_flux=remanent,
                           full_scale_flux=full_scale, kp=np.asarray(kp), results=results,
+                          dwell=float(dwell), settle=float(settle),
                           offset_model=offsets["model"], hall_kp=hall_kp, hall_ki=hall_ki)
 
 

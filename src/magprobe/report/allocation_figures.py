@@ -131,6 +131,28 @@ def fig_force_error_vs_radius(compacts: dict, model, n: int = 20000, seed: int =
     return fig
 
 
+def _clear_radial_labels(fig, label_angle=67.5, fontsize=8):
+    """Radial tick labels of every polar axes of ``fig`` along ``label_angle`` (deg) on a
+    white box, hiding each label whose box a curve crosses on the drawn figure (its
+    pixel path against the label's extent), so no label and curve overlap."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    polar = [ax for ax in fig.axes if ax.name == "polar"]
+    for ax in polar:
+        ax.set_rlabel_position(label_angle)
+        ax.tick_params(labelsize=fontsize)
+        for lab in ax.get_yticklabels():
+            lab.set_bbox({"facecolor": "white", "edgecolor": "none", "pad": 0.6,
+                          "alpha": 0.85})
+    canvas = fig.canvas if hasattr(fig.canvas, "get_renderer") else FigureCanvasAgg(fig)
+    canvas.draw()
+    for ax in polar:
+        for lab in ax.get_yticklabels():
+            box = lab.get_window_extent().padded(2)
+            if any(line.get_transform().transform_path(line.get_path()).intersects_bbox(
+                    box, filled=False) for line in ax.lines):
+                lab.set_visible(False)
+
+
 def fig_envelopes(model, positions=((0, 0, 0), (20e-6, 0, 0), (40e-6, 0, 0)),
                   limits=(3.0, 1.5), n_directions: int = 72, plane: str = "xy",
                   infinity: bool = True, starts: int = 4):
@@ -176,8 +198,6 @@ def fig_envelopes(model, positions=((0, 0, 0), (20e-6, 0, 0), (40e-6, 0, 0)),
             for name, fm in curves.items():
                 ax.plot(closed, np.append(fm, fm[0]) * 1e12, color=allocator_color(name),
                         label=name)
-            ax.set_rlabel_position(67.5)          # radial labels between the curves' lobes
-            ax.tick_params(labelsize=7)
             ax.set_title(f"p = ({', '.join(f'{v:g}' for v in p * 1e6)}) µm, limit {lim:g} "
                          f"{model.input_unit}\n(|F| in pN, directions in the {plane} plane)",
                          fontsize=9)
@@ -185,4 +205,5 @@ def fig_envelopes(model, positions=((0, 0, 0), (20e-6, 0, 0), (40e-6, 0, 0)),
     fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=9)
     fig.suptitle("seed Fig. 2.21/3.6 on the twin's model: force envelopes under the current "
                  "limit", fontsize=11)
+    _clear_radial_labels(fig)
     return fig

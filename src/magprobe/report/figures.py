@@ -140,32 +140,70 @@ def stabilization_figure(comparison):
 
 
 def hall_figure(comparison):
-    """Steady trapping errors under hysteresis: current drive vs the Hall inner loop."""
+    """Steady trapping errors under hysteresis: current drive vs the Hall inner loop.
+
+    Left: |error| averaged over 0.25 s inside each dwell's steady window only (the
+    averages never straddle a set-point change, so no transit leaks into them); the
+    dwells are shaded and labelled P1…Pk.  Right: the steady error of every dwell (the
+    means the metrics use), with current drive from the degaussed iron beside them.
+    """
     fig = Figure(figsize=(11, 3.8))
     axs = fig.subplots(1, 2)
-    for name, c in (("current", "tab:red"), ("hall", "tab:blue")):
-        r = comparison.results[name]
+    k_sp = len(comparison.setpoints)
+    dwell, settle = comparison.dwell, comparison.settle
+    runs = (("current", "tab:red", "current drive"), ("hall", "tab:blue", "Hall inner loop"))
+    top = 0.0
+    for name, c, label in runs:
+        r = comparison.results.get(name)
+        if r is None:
+            continue
         e = r.tracking_error() * 1e9
-        # a 1 s moving average shows the steady offset under the Brownian motion
-        k = max(1, int(round(r.rate)))
-        smooth = np.array([np.convolve(e[:, a], np.ones(k) / k, mode="same") for a in range(3)]).T
-        axs[0].plot(r.t, np.linalg.norm(smooth, axis=1), color=c, lw=1,
-                    label=f"{name} drive (1 s average)")
-    axs[0].set_ylim(0, 60)
+        n = max(1, int(round(0.25 * r.rate)))
+        first = True
+        for i in range(k_sp):
+            lo = i * dwell + settle if dwell else r.t[0]
+            hi = (i + 1) * dwell if dwell else r.t[-1]
+            w = np.flatnonzero(r.window(lo, hi))
+            if w.size < n:
+                continue
+            avg = np.array([np.convolve(e[w, a], np.ones(n) / n, mode="valid")
+                            for a in range(3)]).T
+            tt = r.t[w][n // 2: n // 2 + len(avg)]
+            y = np.linalg.norm(avg, axis=1)
+            top = max(top, float(np.max(y)))
+            axs[0].plot(tt, y, color=c, lw=1, label=f"{label} (0.25 s average)" if first
+                        else None)
+            first = False
+    if dwell:
+        for i in range(k_sp):
+            axs[0].axvspan(i * dwell + settle, (i + 1) * dwell, color="0.93", zorder=0)
+            axs[0].text((i + 0.5) * dwell + 0.5 * settle, 1.0, f"P{i + 1}", ha="center",
+                        va="bottom", fontsize=9, transform=axs[0].get_xaxis_transform())
+    axs[0].set_ylim(0, 1.15 * top if top > 0 else 1.0)
     axs[0].set_xlabel("t (s)")
     axs[0].set_ylabel("|mean P − P_d| (nm)")
-    axs[0].set_title("seed Fig. 4.25–4.26: set-point changes every dwell (transients "
-                     "clipped at 60 nm)", fontsize=10)
-    axs[0].legend(fontsize=7)
-    k = np.arange(len(comparison.setpoints))
-    w = 0.35
-    for dk, off, c, label in ((-w / 2, comparison.offset_current, "tab:red", "current drive"),
-                              (w / 2, comparison.offset_hall, "tab:blue", "Hall inner loop")):
-        bars = axs[1].bar(k + dk, np.linalg.norm(off, axis=1) * 1e9, w, color=c, label=label)
-        axs[1].bar_label(bars, fmt="%.3g", fontsize=7)     # small bars stay readable
-    axs[1].set_xticks(k, [f"P{i + 1}" for i in k])
+    axs[0].set_title("seed Fig. 4.25–4.26: steady window of each dwell\n(transits "
+                     "between set-points left out)", fontsize=10, pad=14)
+    axs[0].legend(fontsize=7, loc="upper right")
+    k = np.arange(k_sp)
+    bars = [(comparison.offset_current, "tab:red", "current drive (magnetized iron)"),
+            (comparison.offset_hall, "tab:blue", "Hall inner loop")]
+    if comparison.offset_model is not None:
+        bars.append((comparison.offset_model, "0.6", "current drive, degaussed (model "
+                                                      "error alone)"))
+    w = 0.8 / len(bars)
+    for j, (off, c, label) in enumerate(bars):
+        x, h = k + (j - (len(bars) - 1) / 2) * w, np.linalg.norm(off, axis=1) * 1e9
+        b = axs[1].bar(x, np.nan_to_num(h), w, color=c, label=label)
+        axs[1].bar_label(b, labels=[f"{v:.3g}" if np.isfinite(v) else "" for v in h],
+                         fontsize=7)                     # small bars stay readable
+        for xi in x[~np.isfinite(h)]:                    # a dwell the run did not reach
+            axs[1].text(xi, 0, " run stopped", rotation=90, ha="center", va="bottom",
+                        fontsize=7, color=c)
+    axs[1].set_xticks(k, [f"P{i + 1}\n({', '.join(f'{v * 1e6:g}' for v in p)}) µm"
+                          for i, p in enumerate(comparison.setpoints)], fontsize=8)
     axs[1].set_ylabel("|steady error| (nm)")
-    axs[1].set_xlabel("set-point (one per dwell)")
+    axs[1].set_xlabel(f"set-point (every one of the {k_sp} dwells)")
     axs[1].legend(fontsize=7)
     fig.tight_layout()
     return fig
