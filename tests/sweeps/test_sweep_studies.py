@@ -94,6 +94,7 @@ def test_force_envelope_optimal_beats_constant():
     assert abs(d.mean(axis=0)).max() < 0.05
 
 
+@pytest.mark.slow      # the map first calibrates by PSD on the twin's data (5 s simulated)
 def test_stability_boundary_agrees_with_nyquist_limit(tmp_path, capsys):
     """The spec example of docs/formats.md through `magprobe sweep`: the measured
     boundary brackets πγ/(2τ_D) on a 0.4-wide grid; a re-run resumes from the store."""
