@@ -81,3 +81,11 @@ def test_wall_per_cpu_follows_the_recent_load():
     # no CPU samples (old 2-field messages): the plain rate
     plain = EtaClock(None, total_sim=10.0)
     assert plain.update(5.0, 0.0) is None and plain.update(10.0, 2.0) == pytest.approx(40.0)
+
+
+def test_stretched_scales_the_simulated_segments_and_keeps_the_plateaus():
+    full = _ref().stretched(90.0)
+    np.testing.assert_allclose(full.sim, [0, 0, 30, 90, 90])
+    np.testing.assert_allclose(np.diff(full.cpu), [20, 60, 30, 10])
+    with pytest.raises(ValueError, match="total_sim"):
+        _ref().stretched(-1.0)

@@ -71,6 +71,20 @@ class StageCost:
     def total_cpu(self) -> float:
         return float(self.cpu[-1])
 
+    def stretched(self, total_sim, source=None) -> StageCost:
+        """The same stage run for ``total_sim`` simulated seconds (an estimate): the
+        simulated knots and the CPU of the segments that advance simulated time scale by
+        ``total_sim / self.total_sim``; plateaus (start-up, fits) keep their CPU."""
+        import numpy as np
+        f = float(total_sim) / self.total_sim
+        if not np.isfinite(f) or f <= 0:
+            raise ValueError(f"total_sim: expected a positive number of seconds, got "
+                             f"{total_sim}")
+        dc = np.diff(self.cpu)
+        dc = np.where(np.diff(self.sim) > 0, dc * f, dc)
+        return StageCost(self.sim * f, np.concatenate([[0.0], np.cumsum(dc)]),
+                         source or f"{self.source}, stretched ×{f:.3g}")
+
     def span(self, sim) -> tuple[float, float]:
         """Reference CPU seconds (first, last) at which the stage stood at ``sim``: equal
         inside a segment, the ends of the plateau at a repeated knot."""
