@@ -14,6 +14,7 @@ import functools
 import json
 import os
 import time
+import types
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -470,7 +471,8 @@ def _worker_init():
 STAGE_SIM_SECONDS = {
     ("trapping", True): 52.0, ("psd", True): 20.5, ("tracking", True): 116.258,
     ("stabilization", True): 70.314, ("hall", True): 12.0, ("estimation", True): 22.5,
-    ("stability_map", True): 15.0,
+    ("stability_map", True): 15.0, ("calibration", True): 120.529,
+    ("calibration_studies", True): 139.932,
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
     ("stabilization", False): 663.882, ("hall", False): 18.0, ("estimation", False): 118.0,
     ("stability_map", False): 90.007,
@@ -716,7 +718,6 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
         manager.start(_ignore_sigint)       # the parent decides on a terminal's SIGINT
         ctx.progress_queue = manager.Queue()
     elif progress:
-        import types
         ctx.progress_queue = types.SimpleNamespace(put=lambda msg: bars.update(*msg))
     t0 = time.perf_counter()
     main_thread = threading.current_thread() is threading.main_thread()
@@ -747,10 +748,16 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
 
             def run_here(n):
                 fut = Future()
+                queue = ctx.progress_queue
+                if manager is not None:     # this process: straight to the bars, live
+                    ctx.progress_queue = types.SimpleNamespace(
+                        put=lambda msg: bars.update(*msg))
                 try:
                     fut.set_result(_run_stage(n, ctx))
                 except StageInterrupted as exc:
                     fut.set_exception(exc)
+                finally:
+                    ctx.progress_queue = queue
                 collect(n, fut)
 
             for n in [n for n in names if n in FIRST]:     # calibrate first, alone
