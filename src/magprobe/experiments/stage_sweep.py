@@ -1,11 +1,11 @@
 """The ``stability_map`` stage of ``magprobe run``: a small stability map on the twin.
 
-P control at K_p = fraction × πγ̂/(2τ̂_D) (the calibration stage's drag, delay and
-controller model, or a PSD calibration on the twin's data when that stage did not run)
-for a few loop delays (camera delay frames) and camera rates, run through
-:func:`magprobe.sweep` (serial: the pipeline already runs two stages at once) into a
-resumable store under ``OUT/sweeps``; the figure sets the measured stable and unstable
-points against K_p/γ̂ = π/(2τ̂_D) (Eq. 3.8's limit) and marks the twin's own limit.
+P control at K_p = fraction × πγ̂/(2τ̂_D) (γ̂, τ̂_D and the delivered/commanded
+stiffness from a PSD calibration of the map's own twin setup, truth-blind) for a few
+loop delays (camera delay frames) and camera rates, run through :func:`magprobe.sweep`
+(serial: the pipeline already runs two stages at once) into a resumable store under
+``OUT/sweeps``; the figure sets the measured stable and unstable points against
+K_p/γ̂ = π/(2τ̂_D) (Eq. 3.8's limit) and marks the twin's own limit.
 """
 
 from __future__ import annotations
@@ -40,9 +40,11 @@ def stability_map_run(out, seed=0, quick=False, progress=False, settings="psd"):
 
 def stage_stability_map(ctx):
     """``magprobe run`` stage: metrics and the map figure."""
-    settings = ctx.settings(1606)
-    if settings.source == "nominal":        # no calibration stage: calibrate by PSD here
-        settings = "psd"
+    # The map's twin is the fast one (no hysteresis): the calibration stage's force model,
+    # fitted on the hysteretic twin, delivers ≈ 0.8 of its commanded stiffness there (the
+    # boundary measured at 1.1-1.4 of the twin's limit), so the map calibrates its own
+    # setup by PSD (drag, delay and delivered/commanded stiffness), truth-blind.
+    settings = "psd"
     res, summ = stability_map_run(ctx.out, seed=ctx.seed + 14, quick=ctx.quick,
                                   settings=settings)
     source = settings if isinstance(settings, str) else settings.source
