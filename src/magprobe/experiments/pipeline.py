@@ -470,7 +470,7 @@ def _worker_init():
 #: totals of the per-stage bars (no entry: a bar without a total or ETA).
 STAGE_SIM_SECONDS = {
     ("trapping", True): 52.0, ("psd", True): 20.5, ("tracking", True): 116.258,
-    ("stabilization", True): 70.314, ("hall", True): 12.0, ("estimation", True): 22.5,
+    ("stabilization", True): 70.314, ("hall", True): 18.0, ("estimation", True): 22.5,
     ("stability_map", True): 20.0, ("calibration", True): 120.529,
     ("calibration_studies", True): 139.932,
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
