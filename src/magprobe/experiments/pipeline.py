@@ -14,6 +14,7 @@ import functools
 import json
 import os
 import time
+import types
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -469,11 +470,12 @@ def _worker_init():
 #: totals of the per-stage bars (no entry: a bar without a total or ETA).
 STAGE_SIM_SECONDS = {
     ("trapping", True): 52.0, ("psd", True): 20.5, ("tracking", True): 116.258,
-    ("stabilization", True): 70.314, ("hall", True): 12.0, ("estimation", True): 28.0,
-    ("stability_map", True): 15.0,
+    ("stabilization", True): 70.314, ("hall", True): 18.0, ("estimation", True): 28.0,
+    ("stability_map", True): 20.0, ("calibration", True): 120.529,
+    ("calibration_studies", True): 139.932,
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
     ("stabilization", False): 663.882, ("hall", False): 18.0, ("estimation", False): 128.5,
-    ("stability_map", False): 90.007,
+    ("stability_map", False): 95.007,
 }
 
 #: Wall seconds between progress messages from a worker.
@@ -483,11 +485,11 @@ _PROGRESS_EVERY = 0.5
 def _progress_sink(name, put):
     """A :mod:`magprobe.progress` sink sending ``(name, simulated s so far)`` through
     ``put`` at most every :data:`_PROGRESS_EVERY` s; ``sink.flush()`` sends the rest."""
-    state = {"sim": 0.0, "sent": time.perf_counter(), "put": put}
+    state = {"sim": 0.0, "sent": time.perf_counter(), "put": put, "cpu0": time.process_time()}
 
     def send():
         try:
-            state["put"]((name, state["sim"]))
+            state["put"]((name, state["sim"], time.process_time() - state["cpu0"]))
         except (OSError, EOFError):     # the parent's queue is gone: progress is optional
             state["put"] = lambda msg: None
 
@@ -562,32 +564,53 @@ def prepare_out(out, force=False) -> Path:
 
 class StageBars:
     """One tqdm bar per running stage, in simulated seconds (totals from
-    :data:`STAGE_SIM_SECONDS`), below the run's bar; ``eta_check`` keeps, per stage, the
-    ETA shown once the stage had run :data:`ETA_CHECK_AFTER` s and the time it then
-    really took (``run.json``: the ETA's error on that run)."""
+    :data:`STAGE_SIM_SECONDS`), below the run's bar, with an ETA from the stage's CPU cost
+    model (:data:`~magprobe.experiments.stage_costs.STAGE_COSTS`, through
+    :class:`magprobe.progress.EtaClock`; the plain rate estimate for a stage without
+    one); ``eta_check`` keeps, per stage, the ETA shown once the stage had run
+    :data:`ETA_CHECK_AFTER` s (and the rate estimate) and the time it then really took
+    (``run.json``: the ETA's error on that run); ``trace`` the (wall, sim, CPU) samples."""
 
     def __init__(self, quick, enabled=True):
         self.quick, self.enabled = bool(quick), bool(enabled)
         self.bars, self.start, self.slots, self.eta_check = {}, {}, {}, {}
+        self.trace, self.clocks = {}, {}
 
-    def update(self, name, sim):
+    def update(self, name, sim, cpu=None):
         from tqdm.auto import tqdm
+
+        from ..progress import EtaClock
+        from .stage_costs import STAGE_COSTS
         now = time.perf_counter()
+        key = (name, self.quick)
         if name not in self.bars:
             slot = min(set(range(1, len(self.slots) + 2)) - set(self.slots.values()))
             self.slots[name] = slot
             self.start[name] = now
-            self.bars[name] = tqdm(total=STAGE_SIM_SECONDS.get((name, self.quick)),
+            self.clocks[name] = EtaClock(STAGE_COSTS.get(key), STAGE_SIM_SECONDS.get(key))
+            self.bars[name] = tqdm(total=STAGE_SIM_SECONDS.get(key),
                                    desc=f"  {name}", unit="sim s", position=slot,
                                    leave=False, smoothing=0, mininterval=0.5,
+                                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s "
+                                              "[{elapsed}{postfix}]",
                                    disable=None if self.enabled else True)
         bar = self.bars[name]
         bar.update(sim - bar.n)
         elapsed, total = now - self.start[name], bar.total
-        if sim > 0 and elapsed >= ETA_CHECK_AFTER and name not in self.eta_check:
+        eta = self.clocks[name].update(elapsed, sim, cpu)
+        if eta is not None:
+            bar.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
+        trace = self.trace.setdefault(name, [])
+        if not trace or sim != trace[-1][1] or elapsed - trace[-1][0] >= 5.0:
+            trace.append([round(elapsed, 2), round(sim, 4),
+                          None if cpu is None else round(cpu, 2)])
+        if (sim > 0 or eta is not None) and elapsed >= ETA_CHECK_AFTER \
+                and name not in self.eta_check:
             check = {"at_s": round(elapsed, 1), "sim_s": round(sim, 3)}
-            if total:
-                check["eta_s"] = round((total - sim) * elapsed / sim, 1)
+            if eta is not None:
+                check["eta_s"] = round(eta, 1)
+            if total and sim > 0:
+                check["rate_eta_s"] = round((total - sim) * elapsed / sim, 1)
             self.eta_check[name] = check
 
     def done(self, name):
@@ -600,6 +623,8 @@ class StageBars:
                 check["actual_s"] = round(actual, 1)
                 if "eta_s" in check and actual > 0:
                     check["error"] = round(check["eta_s"] / actual - 1, 3)
+                if "rate_eta_s" in check and actual > 0:
+                    check["rate_error"] = round(check["rate_eta_s"] / actual - 1, 3)
 
     def close(self):
         for name in list(self.bars):
@@ -693,7 +718,6 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
         manager.start(_ignore_sigint)       # the parent decides on a terminal's SIGINT
         ctx.progress_queue = manager.Queue()
     elif progress:
-        import types
         ctx.progress_queue = types.SimpleNamespace(put=lambda msg: bars.update(*msg))
     t0 = time.perf_counter()
     main_thread = threading.current_thread() is threading.main_thread()
@@ -724,10 +748,16 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
 
             def run_here(n):
                 fut = Future()
+                queue = ctx.progress_queue
+                if manager is not None:     # this process: straight to the bars, live
+                    ctx.progress_queue = types.SimpleNamespace(
+                        put=lambda msg: bars.update(*msg))
                 try:
                     fut.set_result(_run_stage(n, ctx))
                 except StageInterrupted as exc:
                     fut.set_exception(exc)
+                finally:
+                    ctx.progress_queue = queue
                 collect(n, fut)
 
             for n in [n for n in names if n in FIRST]:     # calibrate first, alone
@@ -792,7 +822,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
          "status": status, "seconds": round(time.perf_counter() - t0, 1),
          "stage_seconds": {n: round(results[n][2], 1) for n in finished},
          "stage_sim_seconds": {n: round(sims[n], 3) for n in finished},
-         "eta_check": bars.eta_check}, indent=2))
+         "eta_check": bars.eta_check, "stage_trace": bars.trace}, indent=2))
     if signum:
         raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics
