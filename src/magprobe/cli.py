@@ -158,7 +158,7 @@ def cmd_summary(args):
 def cmd_scan(args):
     from pathlib import Path
 
-    from .scanning.run import scan_twin, write_outputs
+    from .scanning.run import probe_settings, scan_twin, write_outputs
     surf = args.surface
     if surf not in ("steps", "sinus", "bumps", "flat"):
         if not surf.endswith(".npy") or not Path(surf).is_file():
@@ -166,10 +166,24 @@ def cmd_scan(args):
                            f"FILE.npy, got {surf!r}")
     if not 2 <= args.pixels <= 512:
         raise CLIError(f"--pixels: expected 2..512 pixels per side, got {args.pixels}")
-    if not 0.02 <= args.force <= 5.0:
-        raise CLIError(f"--force: expected a contact force in [0.02, 5] pN, got {args.force}")
-    sc, td, metrics = scan_twin(surf, pixels=args.pixels, force_pN=args.force, quick=args.quick,
-                                seed=args.seed, adaptive=args.adaptive)
+    if args.old_force is not None:
+        raise CLIError("--force: scan's contact force is now --contact-force PN (--force "
+                       "means overwrite elsewhere)")
+    f = args.contact_force
+    if not 0.02 <= f <= 5.0:
+        raise CLIError(f"--contact-force: expected a contact force in [0.02, 5] pN, got {f}")
+    cal = args.calibration
+    if cal not in ("psd", "nominal") and not Path(cal).is_file():
+        raise CLIError(f"--calibration: expected psd, nominal or an existing calibration "
+                       f"file, got {cal!r}")
+    if cal not in ("psd", "nominal"):
+        try:
+            cal = probe_settings(cal)
+        except (ValueError, TypeError, KeyError, OSError) as exc:
+            raise CLIError(f"--calibration: {exc}") from exc
+    sc, td, metrics = scan_twin(surf, pixels=args.pixels, force_pN=f, quick=args.quick,
+                                seed=args.seed, adaptive=args.adaptive, calibration=cal)
+    print(f"probe settings: {metrics['scan.settings']}")
     out = write_outputs(args.out, sc, metrics)
     print(td.report())
     print(sc.report())
@@ -769,7 +783,12 @@ def build_parser():
     c.add_argument("--surface", default="steps", help="steps|sinus|bumps|flat|FILE.npy "
                    "(heights in m over 8 µm; default steps of 20/50/100 nm)")
     c.add_argument("--pixels", type=int, default=12, help="pixels per side (default 12)")
-    c.add_argument("--force", type=float, default=0.15, help="contact force, pN (0.15)")
+    c.add_argument("--contact-force", type=float, default=0.15, metavar="PN",
+                   help="contact force, pN (0.15)")
+    c.add_argument("--force", dest="old_force", default=None, help=argparse.SUPPRESS)
+    c.add_argument("--calibration", default="psd", metavar="FILE|psd|nominal",
+                   help="probe drag, delay and model: a calibration file, psd (default: "
+                   "a quick PSD calibration on the twin's data) or nominal priors")
     c.add_argument("--adaptive", action="store_true", help="adaptive (gradient) scan")
     c.add_argument("--quick", action="store_true", help="short dwell per pixel")
     c.add_argument("--seed", type=int, default=0)

@@ -9,8 +9,10 @@ from magprobe.cli import main
     (["--surface", "cheese"], "--surface"),
     (["--surface", "missing.npy"], "--surface"),
     (["--pixels", "1"], "--pixels"),
-    (["--force", "10"], "--force"),
-    (["--force", "-0.1"], "--force"),
+    (["--contact-force", "10"], "--contact-force"),
+    (["--contact-force", "-0.1"], "--contact-force"),
+    (["--force", "0.15"], "--contact-force"),       # the old spelling says what replaced it
+    (["--calibration", "missing.toml"], "--calibration"),
 ])
 def test_bad_scan_options_are_one_line_errors(capsys, tmp_path, args, word):
     assert main(["scan", *args, "--out", str(tmp_path / "o")]) == 2
@@ -22,8 +24,9 @@ def test_bad_scan_options_are_one_line_errors(capsys, tmp_path, args, word):
 @pytest.mark.slow
 def test_scan_command_writes_outputs(tmp_path, capsys):
     out = tmp_path / "s"
-    assert main(["scan", "--quick", "--pixels", "4", "--surface", "bumps", "--out",
-                 str(out)]) == 0
+    assert main(["scan", "--quick", "--pixels", "4", "--surface", "bumps",
+                 "--contact-force", "0.2", "--calibration", "nominal", "--out", str(out)]) == 0
+    assert "probe settings: nominal" in capsys.readouterr().out
     m = json.loads((out / "metrics.json").read_text())
     for k in ("scan.height_rmse_nm", "scan.mean_force_pN", "scan.force_std_pN",
               "scan.seconds_per_pixel"):

@@ -15,6 +15,7 @@ lower edge of the measured heights (an exponentially modified Gaussian fit).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,9 +128,11 @@ class ScanProbe:
         Calibrated drag (PSD fit); sets the lateral gain and the estimator's γ₀.
     delay : float, samples
         Loop delay (a PSD fit's τ_D × rate); the estimator's ``delay``.
+    model : magprobe.ForceModel, optional
+        The controller's (calibrated or nominal) current-input model in {m} for the
+        allocator (default: the nominal hexapole model).
     estimator_model : magprobe.ForceModel, optional
-        Calibrated model of the measured currents for the estimator (default: the
-        controller model of the applied inputs).
+        Model of the measured currents for the estimator (default: ``model``).
     kp_fraction : float
         Lateral gain as a fraction of the stability limit πγ/(2τ_D).
     kz : float, N/m
@@ -138,14 +141,12 @@ class ScanProbe:
         Crossover of the integral force loop (below the estimator's bandwidth).
     force_bandwidth : float, Hz
         The estimator's force bandwidth.
-    environment : callable(measurement) -> None, optional
-        Plant-side hook per sample (e.g. the wall drag of the twin); not part of control.
     noise, exposure, temperature : estimator settings (m, fraction, K).
     """
 
-    def __init__(self, plant, drag, delay, *, estimator_model=None, kp_fraction=0.3,
-                 kz=1e-6, force_loop_bandwidth=1.0, force_bandwidth=4.4, environment=None,
-                 noise=0.0, exposure=0.0, temperature=ROOM_TEMPERATURE):
+    def __init__(self, plant, drag, delay, *, model=None, estimator_model=None, kp_fraction=0.3,
+                 kz=1e-6, force_loop_bandwidth=1.0, force_bandwidth=4.4, noise=0.0,
+                 exposure=0.0, temperature=ROOM_TEMPERATURE):
         from ..control.controllers import PController, stability_limit
         from ..estimation.joint import JointEstimator
         from ..experiments.common import controller_model, make_allocator
@@ -156,30 +157,40 @@ class ScanProbe:
         self.kz = as_positive(kz, "kz")
         kp = np.array([kp[0], kp[1], self.kz])
         self.controller = PController(kp)
-        self.allocator = make_allocator("optimal", controller_model())
+        self.allocator = make_allocator("optimal", controller_model() if model is None
+                                        else model)
         self.model = self.allocator.model
         # drag held at its calibrated value: in contact the bead hardly moves, 1/γ is
         # unobservable and a random walk of it scales F̂ without bound
         self.estimator = JointEstimator(1.0 / self.dt, delay, g, temperature, noise=noise,
                                         exposure=exposure, force_bandwidth=force_bandwidth,
                                         drag_walk=0.0, drag_uncertainty=1e-3,
-                                        model=estimator_model)
+                                        model=self.model if estimator_model is None
+                                        else estimator_model)
         self.temperature = temperature
         self.f_loop = as_positive(force_loop_bandwidth, "force_loop_bandwidth")
-        self.environment = environment
         self.setpoint = np.zeros(3)
         self.force = np.zeros(3)
         self.force_offset = np.zeros(3)
         self.position = np.zeros(3)
         self.t = 0.0
 
+    @classmethod
+    def from_settings(cls, plant, settings, **kwargs) -> ScanProbe:
+        """A probe with the drag, loop delay and current model of ``settings`` (a
+        :class:`magprobe.experiments.settings.TrapSettings`: a calibration made from data
+        or nominal priors, never the twin's truth); τ_D becomes the estimator's delay in
+        samples (:func:`magprobe.estimation.joint.delay_samples`)."""
+        from ..estimation.joint import delay_samples
+        rate = 1.0 / as_positive(plant.camera_period, "plant.camera_period")
+        return cls(plant, settings.drag, delay_samples(settings.delay, rate),
+                   model=settings.model("current"), **kwargs)
+
     # ------------------------------------------------------------ one sample
     def step(self, record=None, force_set=None):
         """One camera sample; with ``force_set`` (N, upward contact force) the force loop
         moves z_d.  Appends to ``record`` (dict of lists) when given."""
         m = self.plant.measure()
-        if self.environment is not None:
-            self.environment(m)
         p = m.position if m.frame_ok else self.position
         self.position = p
         if force_set is not None:
@@ -419,35 +430,47 @@ class ForceClamp(FitResult):
         return fig
 
 
-def twin_probe(surface, *, config=None, seed=0, stiffness=None, wall=True, **kwargs):
-    """A fresh twin (fast mode of the seed's 1606 Hz setup by default) with ``surface``
-    (a :class:`magprobe.twin.surfaces.Surface`) as its sample, and a :class:`ScanProbe`
-    on it with the calibrated stand-ins the estimator studies use (the twin's drag and
-    loop delay as a PSD fit returns them, the calibrated current model).  ``wall``:
-    update the twin's drag every sample from the true gap (Faxén/Brenner); plant side.
-    Returns (probe, twin)."""
-    from ..estimation.joint import delay_samples
-    from ..estimation.studies import _estimator_model
-    from ..twin import Twin, TwinConfig
-    from ..twin.surfaces import HARD_STIFFNESS, wall_drag
-    # 31 bead steps per frame: a free step's thermal spread (~2 nm) stays far below the
-    # contact physics (one step per frame lets the bead sink ~9 nm into a hard wall)
-    cfg = TwinConfig.seed_1606(mode="fast", fast_substeps=31) if config is None else config
-    twin = Twin(cfg, seed=seed)
-    spec = surface.contact(HARD_STIFFNESS if stiffness is None else stiffness)
-    twin.set_external_force(spec)
-    r = cfg.bead.radius
+def probe_config(config=None, wall=True):
+    """The twin configuration of a scan: ``config`` or the fast mode of the seed's
+    1606 Hz setup with 31 bead steps per frame (a free step's thermal spread, ~2 nm,
+    stays far below the contact physics); with ``wall`` its drag is the Stokes drag of
+    its fluid (the bulk value the near-wall factors multiply)."""
     from ..fluid import stokes_drag
-    bulk = stokes_drag(cfg.fluid.medium.viscosity, r)
-    env = None
+    from ..twin import TwinConfig
+    cfg = TwinConfig.seed_1606(mode="fast", fast_substeps=31) if config is None else config
     if wall:
-        def env(m):
-            p = m.truth.position
-            g = wall_drag(p[2] - surface.height(p[0], p[1]) - r, r, bulk)
-            twin.set_drag_schedule(lambda t, g=g: g)
-    delay = delay_samples(twin.effective_loop_delay(), cfg.camera_rate)
-    probe = ScanProbe(twin, cfg.true_drag, delay, estimator_model=_estimator_model(cfg),
-                      noise=cfg.camera_noise, exposure=twin.effective_exposure,
-                      temperature=cfg.temperature,
-                      environment=env, **kwargs)
+        cfg = cfg.replace(drag=np.full(3, stokes_drag(cfg.fluid.medium.viscosity,
+                                                      cfg.bead.radius)))
+    return cfg
+
+
+def twin_probe(surface, *, settings=None, config=None, seed=0, stiffness=math.inf,
+               wall=True, noise=1e-9, **kwargs):
+    """A fresh twin (fast mode of the seed's 1606 Hz setup by default) with ``surface``
+    (a :class:`magprobe.twin.surfaces.Surface`) as its sample, and a
+    :class:`ScanProbe` on it.
+
+    Truth-blind: the probe's drag, loop delay and current model come from ``settings``
+    (a :class:`~magprobe.experiments.settings.TrapSettings`: the pipeline's
+    ``ctx.settings(rate)``, a calibration file, or by default the nominal priors of
+    :meth:`TrapSettings.nominal` for the twin's stated fluid); the estimator's camera
+    noise is the tracker's stated ``noise`` (m rms, default 1 nm) and its exposure the
+    camera's configured exposure fraction (instrument settings).  The twin's truth only
+    scores (``Samples.true_*``).
+
+    ``stiffness``: the sample's contact stiffness (N/m; default ``math.inf``, the twin's
+    exact one-sided hard wall).  ``wall``: the twin's drag grows near the sample
+    (Faxén/Brenner, :meth:`magprobe.twin.surfaces.Surface.contact` with
+    ``wall_drag=True``, including the Itô drift k_BT ∇·D) from the Stokes drag of its
+    fluid far away; twin physics, not part of control.  Returns (probe, twin)."""
+    from ..experiments.settings import TrapSettings
+    from ..twin import Twin
+    cfg = probe_config(config, wall)
+    twin = Twin(cfg, seed=seed)
+    twin.set_external_force(surface.contact(stiffness, wall_drag=wall))
+    if settings is None:
+        settings = TrapSettings.nominal(cfg.camera_rate, fluid=cfg.fluid.medium)
+    probe = ScanProbe.from_settings(twin, settings, noise=noise,
+                                    exposure=cfg.camera.exposure,
+                                    temperature=cfg.temperature, **kwargs)
     return probe, twin

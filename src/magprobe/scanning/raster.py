@@ -84,14 +84,14 @@ def _grid(pixels, extent):
     return np.linspace(-e / 2, e / 2, n)
 
 
-def _measure(probe, xy, force_set, speed, settle, dwell, radius):
+def _measure(probe, xy, force_set, speed, settle, dwell, radius, method):
     t0 = probe.t
     travel = float(np.hypot(*(np.asarray(xy) - probe.setpoint[:2])))
     probe.run(travel / speed + settle, force_set=force_set, move_to=xy, speed=speed)
     s = probe.run(dwell, force_set=force_set)
     try:
         h, err = contact_height(s.position[:, 2], s.force[:, 2], radius, probe.temperature,
-                                probe.kz)
+                                probe.kz, method=method)
     except ValueError:      # no contact during the dwell (e.g. on a step edge): no height
         h, err = np.nan, np.nan
     return (h, err, float(np.mean(s.force[:, 2])), probe.t - t0,
@@ -100,26 +100,31 @@ def _measure(probe, xy, force_set, speed, settle, dwell, radius):
 
 def raster_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, settle=0.15,
                 dwell=0.3, speed=5e-6, lift=None, radius=2.25e-6, surface=None,
-                progress=False) -> ScanResult:
+                progress=False, height_method="edge") -> ScanResult:
     """Line-by-line scan (rows along x, serpentine) of a square ``extent`` (m) centred on
     the origin with ``pixels`` per side; the probe must be in contact (after
-    :meth:`ScanProbe.approach`).  ``surface``: the twin's truth, for scoring only."""
+    :meth:`ScanProbe.approach`).  ``surface``: the twin's truth, for scoring only;
+    ``height_method``: the ``method`` of :func:`~magprobe.scanning.probe.contact_height`
+    ("edge", or "boltzmann" when the contact force is known accurately)."""
     return _scan(probe, _grid(pixels, extent), force_set, settle, dwell, speed, lift,
-                 radius, surface, None, progress)
+                 radius, surface, None, progress, height_method)
 
 
 def adaptive_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, threshold=10e-9,
                   settle=0.15, dwell=0.3, speed=5e-6, radius=2.25e-6, surface=None,
-                  progress=False) -> ScanResult:
+                  progress=False, height_method="edge") -> ScanResult:
     """Coarse scan of every other pixel, then the full-resolution pixels beside coarse
-    height differences above ``threshold`` (m); the rest are linearly interpolated
-    (uncertainty: the larger of the neighbours' plus half the coarse difference)."""
+    height differences above ``threshold`` (m); each remaining pixel is the mean of the
+    measured neighbour pair (left–right, up–down or diagonal) that differs least, so
+    that no fill averages across an edge (uncertainty: the pair's larger one plus half
+    their difference)."""
     thr = as_positive(threshold, "threshold")
     return _scan(probe, _grid(pixels, extent), force_set, settle, dwell, speed, None,
-                 radius, surface, thr, progress)
+                 radius, surface, thr, progress, height_method)
 
 
-def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr, progress):
+def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr, progress,
+          method="edge"):
     force_set = _check_force(force_set)
     settle = as_positive(settle, "settle")
     dwell = as_positive(dwell, "dwell")
@@ -138,7 +143,7 @@ def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr,
                                backoff=lift)
             for ix in row:
                 H[iy, ix], U[iy, ix], F[iy, ix], T[iy, ix], FT[iy, ix] = _measure(
-                    probe, (x[ix], x[iy]), force_set, speed, settle, dwell, radius)
+                    probe, (x[ix], x[iy]), force_set, speed, settle, dwell, radius, method)
                 meas[iy, ix] = np.isfinite(H[iy, ix])
 
     def serpentine(rows):
@@ -162,7 +167,7 @@ def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr,
             want[coarse[a] + 1, max(0, coarse[b] - 1):coarse[b] + 2] = True
         want &= ~meas
         visit(serpentine([(iy, list(np.nonzero(want[iy])[0])) for iy in range(n)]))
-        _fill(H, U, F, meas, x)
+        _fill(H, U, F, meas)
         mode = "adaptive"
     truth = None
     if surface is not None:
@@ -174,16 +179,32 @@ def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr,
                       true_force=FT)
 
 
-def _fill(H, U, F, meas, x):
-    from scipy.interpolate import griddata
-    yy, xx = np.meshgrid(x, x, indexing="ij")
-    pts = np.column_stack([xx[meas], yy[meas]])
-    miss = ~meas
-    for arr in (H, F):
-        lin = griddata(pts, arr[meas], (xx[miss], yy[miss]), method="linear")
-        near = griddata(pts, arr[meas], (xx[miss], yy[miss]), method="nearest")
-        arr[miss] = np.where(np.isfinite(lin), lin, near)
-    U[miss] = np.nanmax(U[meas])
+def _fill(H, U, F, meas):
+    """Fill the unmeasured pixels of an adaptive scan in place from measured neighbour
+    pairs (the one with the smallest height difference), else the nearest measured
+    pixel along the row or column."""
+    ny, nx = H.shape
+    pairs = (((0, -1), (0, 1)), ((-1, 0), (1, 0)), ((-1, -1), (1, 1)), ((-1, 1), (1, -1)))
+
+    def ok(i, j):
+        return 0 <= i < ny and 0 <= j < nx and meas[i, j]
+    for i, j in zip(*np.nonzero(~meas), strict=True):
+        best = None
+        for (a, b), (c, d) in pairs:
+            if ok(i + a, j + b) and ok(i + c, j + d):
+                diff = abs(H[i + a, j + b] - H[i + c, j + d])
+                if best is None or diff < best[0]:
+                    best = (diff, (i + a, j + b), (i + c, j + d))
+        if best is None:
+            near = [(abs(i - p) + abs(j - q), p, q) for p, q in zip(*np.nonzero(meas),
+                                                                     strict=True)]
+            _, p, q = min(near)
+            H[i, j], F[i, j], U[i, j] = H[p, q], F[p, q], U[p, q]
+            continue
+        diff, p, q = best
+        H[i, j] = 0.5 * (H[p] + H[q])
+        F[i, j] = 0.5 * (F[p] + F[q])
+        U[i, j] = max(U[p], U[q]) + 0.5 * diff
 
 
 def step_heights(scan, heights, edge_margin=0.3e-6):

@@ -13,12 +13,40 @@ STEP_HEIGHTS = (20e-9, 50e-9, 100e-9)
 BASE = -3.5e-6          # surface base height in {m}, m (the bead starts at z = 0)
 
 
+def probe_settings(calibration="psd", config=None, seed=0):
+    """The probe's drag, loop delay and current model (a
+    :class:`~magprobe.experiments.settings.TrapSettings`), never the twin's truth:
+
+    * a :class:`~magprobe.experiments.settings.TrapSettings` (e.g. the pipeline's
+      ``ctx.settings(rate)``): used as it is;
+    * ``"psd"``: a quick calibration made from the twin's data, drag per axis and loop
+      delay from the PSD of 5 s of a bead trapped at a low K_p under nominal priors
+      (:func:`magprobe.experiments.calibration_studies.psd_settings`), nominal model;
+    * ``"nominal"``: nominal priors (Stokes drag of the stated fluid, the tracker's
+      documented delay, the nominal hexapole model);
+    * a path: a calibration file (``magprobe calibrate`` or the ``calibration`` stage).
+    """
+    from ..experiments.settings import TrapSettings
+    from .probe import probe_config
+    if isinstance(calibration, TrapSettings):
+        return calibration
+    cfg = probe_config(config) if config is None else config
+    if calibration == "nominal":
+        return TrapSettings.nominal(cfg.camera_rate, fluid=cfg.fluid.medium)
+    if calibration == "psd":
+        from ..experiments.calibration_studies import psd_settings
+        return psd_settings(cfg, seed=seed, duration=5.0)[0]
+    from ..calibration import Calibration
+    return TrapSettings.from_calibration(Calibration.load(Path(calibration)))
+
+
 def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
-              extent=8e-6, adaptive=False):
+              extent=8e-6, adaptive=False, calibration="psd", wall=True):
     """Approach, touchdown and a raster (or adaptive) scan of ``surface`` on the fast
-    twin.  Returns (ScanResult, Touchdown, metrics dict)."""
+    twin with the probe settings of :func:`probe_settings` (``calibration``); ``wall``:
+    the twin's near-wall drag.  Returns (ScanResult, Touchdown, metrics dict)."""
     from ..twin.surfaces import Surface, surface_by_name
-    from .probe import twin_probe
+    from .probe import probe_config, twin_probe
     from .raster import adaptive_scan, raster_scan, step_heights
     pixels = as_int(pixels, "pixels", minimum=2)
     f = as_positive(force_pN, "force") * 1e-12
@@ -26,7 +54,9 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
         surf = Surface.steps(extent, heights=STEP_HEIGHTS, base=BASE)
     else:
         surf = surface_by_name(surface, extent, base=BASE)
-    probe, _ = twin_probe(surf, seed=seed, wall=False)
+    cfg = probe_config(wall=wall)
+    settings = probe_settings(calibration, cfg, seed=seed + 1)
+    probe, _ = twin_probe(surf, settings=settings, config=cfg, seed=seed, wall=wall)
     probe.setpoint[:2] = (-extent / 2, -extent / 2)
     probe.run(0.3)
     td = probe.approach(speed=1e-6, force_set=f, dwell=0.5)
@@ -41,7 +71,8 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
                "scan.force_std_pN": round(d["force_std"] * 1e12, 4),
                "scan.seconds_per_pixel": round(d["seconds_per_pixel"], 3),
                "scan.touchdown_height_nm": round(td.height * 1e9, 1),
-               "scan.touchdown_stderr_nm": round(td.stderr * 1e9, 1)}
+               "scan.touchdown_stderr_nm": round(td.stderr * 1e9, 1),
+               "scan.settings": settings.source}
     if surface == "steps":
         err = step_heights(sc, STEP_HEIGHTS) - np.array(STEP_HEIGHTS)
         metrics["scan.step_height_error_nm"] = np.round(err * 1e9, 1).tolist()

@@ -174,6 +174,31 @@ def contact_force(p, hmap, x0, y0, dx, dy, stiffness, radius, out):
     return (0.0, n0, n1, n2, gap)
 
 
+@numba.njit(cache=True)
+def wall_factors(gap, radius, min_gap):
+    """Near-wall drag factors of a sphere ``gap`` (m) above a plane (closed forms).
+
+    Returns (f_par, f_perp, dinv): γ∥/γ0 (Faxén), γ⊥/γ0 (Schäffer et al. 2007, within
+    0.1 % of Brenner's series for h/r ≥ 1.1) at the centre height h = radius +
+    max(gap, min_gap), and d(γ0/γ⊥)/dh (1/m; zero below the floor, where the drag is
+    held), so that the perpendicular diffusivity D⊥ = k_BT/(γ0 f_perp) has the
+    gradient k_BT·dinv/γ0 (the Itô drift of the Brownian step).
+    """
+    g = gap if gap > min_gap else min_gap
+    e = radius / (radius + g)
+    e2 = e * e
+    e3 = e2 * e
+    e4 = e3 * e
+    e5 = e4 * e
+    e10 = e5 * e5
+    f_par = 1.0 / (1.0 - 9.0 / 16.0 * e + e3 / 8.0 - 45.0 / 256.0 * e4 - e5 / 16.0)
+    pp = (1.0 - 9.0 / 8.0 * e + 0.5 * e3 - 0.57 * e4 + 0.2 * e5 + 0.035 * e10 * e
+          - 0.04 * e10 * e2)
+    dp = -9.0 / 8.0 + 1.5 * e2 - 2.28 * e3 + e4 + 0.385 * e10 - 0.48 * e10 * e
+    dinv = 0.0 if gap <= min_gap else -dp * e2 / radius
+    return f_par, 1.0 / pp, dinv
+
+
 # ---------------------------------------------------------------------------- drag
 
 def _as_drag(value, name):
@@ -351,6 +376,18 @@ class SurfaceContact(ExternalForce):
         force is then a constraint and ``__call__`` returns zero).
     radius : float, m, optional
         Contact radius (default: the twin's bead radius).
+    wall_drag : bool
+        The bead's drag grows near the surface: each bead step uses the twin's drag
+        (taken as the bulk drag) times the wall factors of :func:`wall_factors` at the
+        step's gap along the local normal n (γ_a = γ_a,bulk (f∥ (1 − n_a²) + f⊥ n_a²)),
+        and adds the Itô drift k_BT ∇·D = (dD⊥/dg) n of the position-dependent
+        diffusivity, so that the height distribution stays Boltzmann.
+    min_gap : float, m
+        Floor of the gap in the wall factors (the series diverge at contact; the floor
+        stands for surface roughness).
+    wall_drift : bool
+        False drops the Itô drift (wrong: the bead then samples e^{−U/k_BT}/D instead
+        of Boltzmann; kept to show the term's effect).
     """
 
     height_map: np.ndarray
@@ -360,6 +397,9 @@ class SurfaceContact(ExternalForce):
     dy: float = 1e-6
     stiffness: float = 1e-4
     radius: float | None = None
+    wall_drag: bool = False
+    min_gap: float = 1e-8
+    wall_drift: bool = True
 
     def __post_init__(self):
         h = as_array(self.height_map, "height_map")
@@ -377,11 +417,12 @@ class SurfaceContact(ExternalForce):
             object.__setattr__(self, "stiffness", as_positive(self.stiffness, "stiffness"))
         if self.radius is not None:
             object.__setattr__(self, "radius", as_positive(self.radius, "radius"))
+        object.__setattr__(self, "min_gap", as_positive(self.min_gap, "min_gap"))
 
     @classmethod
-    def flat(cls, z, stiffness=1e-4, radius=None) -> SurfaceContact:
-        """A flat surface at height z (m, {m})."""
-        return cls(np.full((1, 1), float(z)), stiffness=stiffness, radius=radius)
+    def flat(cls, z, stiffness=1e-4, radius=None, **kwargs) -> SurfaceContact:
+        """A flat surface at height z (m, {m}); ``kwargs``: the wall-drag fields."""
+        return cls(np.full((1, 1), float(z)), stiffness=stiffness, radius=radius, **kwargs)
 
     def __call__(self, t, p, radius=None):
         r = self.radius if self.radius is not None else radius
@@ -427,14 +468,15 @@ class PackedForce:
     anchor: np.ndarray            # (3,) m
     contact: bool
     hmap: np.ndarray              # (nx, ny) m
-    contact_params: np.ndarray    # x0, y0, dx, dy, stiffness, radius
+    contact_params: np.ndarray    # x0, y0, dx, dy, stiffness, radius, wall mode, min gap
     callable_: object | None      # a plain callable held per frame, or None
 
 
 def pack_external_force(f, bead_radius: float) -> PackedForce:
     """Flatten ``f`` (None, a spec, a sum of specs or a callable (t, p) -> (3,) N)."""
     out = PackedForce(np.zeros(3), np.zeros((0, 4)), np.zeros(3), np.zeros(3), False,
-                      np.zeros((1, 1)), np.array([0.0, 0.0, 1.0, 1.0, 0.0, bead_radius]), None)
+                      np.zeros((1, 1)), np.array([0.0, 0.0, 1.0, 1.0, 0.0, bead_radius, 0.0, 1e-8]),
+                      None)
     if f is None:
         return out
     if not isinstance(f, ExternalForce):
@@ -459,8 +501,9 @@ def pack_external_force(f, bead_radius: float) -> PackedForce:
             out.contact = True
             out.hmap = part.height_map
             r = part.radius if part.radius is not None else bead_radius
+            wall = (1.0 if part.wall_drift else 2.0) if part.wall_drag else 0.0
             out.contact_params = np.array([part.x0, part.y0, part.dx, part.dy,
-                                           part.stiffness, r])
+                                           part.stiffness, r, wall, part.min_gap])
         else:
             raise TypeError(f"f: unsupported spec {type(part).__name__}")
     out.steps = np.array(steps, dtype=float).reshape(-1, 4)

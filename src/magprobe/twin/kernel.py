@@ -33,7 +33,7 @@ import numpy as np
 from ..field import force_point
 from . import camera as cam
 from . import electronics as el
-from .dynamics import contact_force, ou_coefficients, ou_step
+from .dynamics import contact_force, ou_coefficients, ou_step, wall_factors
 from .layout import STATUS_LEFT_REGION, STATUS_NONFINITE
 from .magnetics import magnetics_step
 
@@ -68,14 +68,19 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
         di = drags.shape[0] - 1
     pt = st.thermal_row
     in_window = pos0 >= par.window_start
-    if h != st.ou_step or drags[di, 0] != st.ou_drag[0] or drags[di, 1] != st.ou_drag[1] \
-            or drags[di, 2] != st.ou_drag[2]:
-        for a in range(3):
-            ou_coefficients(drags[di, a], par.spring_k[a], h, par.kt,
-                            st.ou_coef[5 * a:5 * a + 5])
-            st.ou_drag[a] = drags[di, a]
-        st.ou_step = h
     frozen = par.frozen != 0
+    drag = drags[di]
+    drift0 = 0.0
+    drift1 = 0.0
+    drift2 = 0.0
+    if par.contact != 0 and par.wall_drag != 0 and not frozen:
+        drag, drift0, drift1, drift2 = _wall_drag(st, par, hmap, drags[di])
+    if h != st.ou_step or drag[0] != st.ou_drag[0] or drag[1] != st.ou_drag[1] \
+            or drag[2] != st.ou_drag[2]:
+        for a in range(3):
+            ou_coefficients(drag[a], par.spring_k[a], h, par.kt, st.ou_coef[5 * a:5 * a + 5])
+            st.ou_drag[a] = drag[a]
+        st.ou_step = h
     # free step (magnetic + held external forces, spring exact)
     for a in range(3):
         fmag = 0.0
@@ -84,7 +89,8 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
         bb[a] = fmag                      # magnetic force in {m}
     for a in range(3):
         fmag = bb[a]
-        fext = par.force_const[a] + st.force_held[a]
+        fext = par.force_const[a] + st.force_held[a] + (
+            drift0 if a == 0 else (drift1 if a == 1 else drift2))
         for q in range(steps.shape[0]):
             if t0 >= steps[q, 0]:
                 fext += steps[q, 1 + a]
@@ -100,7 +106,7 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
             pa[a] = p1                    # pa, ff reused: end position and step average
             ff[a] = pbar
     if par.contact != 0 and not frozen and math.isinf(par.contact_k):
-        _hard_wall(st, par, hmap, drags[di], h, thermal[pt, 5], pa, ff)
+        _hard_wall(st, par, hmap, drag, h, thermal[pt, 5], pa, ff)
     elif par.contact != 0 and not frozen:
         # contact: if the bead touches the surface at the start, or would at the end of
         # the free step, redo the step with the penalty force linearized at the start
@@ -129,14 +135,14 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
             ck = st.contact_stiffness
             cd = st.contact_drag
             if h != st.contact_step or kk0 != ck[0] or kk1 != ck[1] or kk2 != ck[2] or \
-                    drags[di, 0] != cd[0] or drags[di, 1] != cd[1] or drags[di, 2] != cd[2]:
+                    drag[0] != cd[0] or drag[1] != cd[1] or drag[2] != cd[2]:
                 ck[0] = kk0
                 ck[1] = kk1
                 ck[2] = kk2
                 for a in range(3):
-                    ou_coefficients(drags[di, a], ck[a], h, par.kt,
+                    ou_coefficients(drag[a], ck[a], h, par.kt,
                                     st.contact_coef[5 * a:5 * a + 5])
-                    cd[a] = drags[di, a]
+                    cd[a] = drag[a]
                 st.contact_step = h
             f_c[0] = -kc * gap0 * n0_
             f_c[1] = -kc * gap0 * n1_
@@ -175,6 +181,30 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
             st.force_last[a] = st.force_sum[a] / period
             st.force_sum[a] = 0.0
             st.exposure_sum[a] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _wall_drag(st, par, hmap, bulk):
+    """Drag (3,) N·s/m near the contact surface and the Itô drift force (N, {m}).
+
+    At the gap g of the step's start along the local normal n: γ_a = γ_a,bulk
+    (f∥ (1 − n_a²) + f⊥ n_a²) (:func:`.dynamics.wall_factors`, the diagonal of the
+    wall tensor γ∥(E − nnᵀ) + γ⊥nnᵀ), and the drift velocity ∇·D = (dD⊥/dg) n with
+    D⊥ = k_BT/(γ⊥ of the normal) (mode 2: no drift), returned as γ_a times it."""
+    dummy = np.empty(3)
+    _, n0, n1, n2, gap = contact_force(st.position, hmap, par.contact_origin[0],
+                                       par.contact_origin[1], par.contact_spacing[0],
+                                       par.contact_spacing[1], 1.0, par.contact_radius,
+                                       dummy)
+    fpar, fperp, dinv = wall_factors(gap, par.contact_radius, par.wall_min_gap)
+    out = np.empty(3)
+    g0n = 0.0
+    for a in range(3):
+        na = n0 if a == 0 else (n1 if a == 1 else n2)
+        out[a] = bulk[a] * (fpar * (1.0 - na * na) + fperp * na * na)
+        g0n += na * na * bulk[a]
+    v = par.kt * dinv / g0n if par.wall_drag == 1 else 0.0
+    return out, out[0] * v * n0, out[1] * v * n1, out[2] * v * n2
 
 
 @numba.njit(cache=True, inline="always")

@@ -437,11 +437,13 @@ class Twin:
         par.force_const[:] = pk.constant
         par.spring_k[:] = pk.stiffness
         par.anchor[:] = pk.anchor
-        x0, y0, dx, dy, kc, radius = pk.contact_params
+        x0, y0, dx, dy, kc, radius, wall, min_gap = pk.contact_params
         par.contact_origin[:] = (x0, y0)
         par.contact_spacing[:] = (dx, dy)
         par.contact_k = kc
         par.contact_radius = radius
+        par.wall_drag = int(wall)
+        par.wall_min_gap = min_gap
         par.contact = 1 if pk.contact else 0
         self._steps = np.ascontiguousarray(pk.steps)
         self._hmap = np.ascontiguousarray(pk.hmap)

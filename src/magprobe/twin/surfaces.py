@@ -3,15 +3,17 @@
 A :class:`Surface` is a height map on a regular grid (m) with generators for the
 test samples of a scanning probe (flat, tilted plane, steps of known heights, a
 sinusoid, a grid of bumps, an array or a ``.npy`` image).  :meth:`Surface.contact`
-turns it into the twin's penalty contact (:class:`magprobe.twin.dynamics.SurfaceContact`,
-a hard wall with the bead radius for a large stiffness, a soft sample for a small one),
-and :func:`wall_drag` gives the drag of the bead near it (Faxén parallel, Brenner
-perpendicular, :mod:`magprobe.fluid`), floored at a lubrication gap because the
-series diverge at contact.
+turns it into the twin's contact (:class:`magprobe.twin.dynamics.SurfaceContact`: the
+exact one-sided hard wall with the bead radius by default, a soft penalty sample for a
+finite stiffness, optionally with the near-wall drag and its Itô drift inside the
+twin's Brownian step), and :func:`wall_drag` gives the drag of the bead near it
+(Faxén parallel, Brenner's exact series perpendicular, :mod:`magprobe.fluid`), floored
+at a lubrication gap because the series diverge at contact.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,9 +22,6 @@ import numpy as np
 from .._validation import as_array, as_finite, as_positive
 from ..fluid import brenner_factor, faxen_factor
 from .dynamics import SurfaceContact
-
-#: Hard-wall penalty stiffness, N/m (0.15 pN → 0.15 nm indentation).
-HARD_STIFFNESS = 1e-3
 
 
 @dataclass(frozen=True)
@@ -152,11 +151,15 @@ class Surface:
         return (h[i, j] * (1 - tx) * (1 - ty) + h[i + 1, j] * tx * (1 - ty)
                 + h[i, j + 1] * (1 - tx) * ty + h[i + 1, j + 1] * tx * ty)
 
-    def contact(self, stiffness=HARD_STIFFNESS, radius=None) -> SurfaceContact:
-        """The twin's contact spec (hard wall by default; a soft sample for a smaller
-        ``stiffness`` in N/m); ``radius`` (m) defaults to the twin's bead radius."""
+    def contact(self, stiffness=math.inf, radius=None, wall_drag=False,
+                min_gap=1e-8) -> SurfaceContact:
+        """The twin's contact spec: by default the exact one-sided hard wall
+        (``stiffness=math.inf``); a finite ``stiffness`` (N/m) makes a soft (penalty)
+        sample.  ``radius`` (m) defaults to the twin's bead radius; ``wall_drag``: the
+        drag grows near the surface (Faxén/Brenner, with the Itô drift k_BT ∇·D; see
+        :class:`~magprobe.twin.dynamics.SurfaceContact`), floored at ``min_gap`` (m)."""
         return SurfaceContact(self.height_map, self.x0, self.y0, self.dx, self.dy,
-                              as_positive(stiffness, "stiffness"), radius)
+                              stiffness, radius, wall_drag=bool(wall_drag), min_gap=min_gap)
 
 
 def wall_drag(gap, radius, bulk_drag, min_gap=1e-8) -> np.ndarray:
@@ -187,4 +190,4 @@ def surface_by_name(name, extent, base=0.0) -> Surface:
     return gens[name](extent, base=base)
 
 
-__all__ = ["HARD_STIFFNESS", "Surface", "surface_by_name", "wall_drag"]
+__all__ = ["Surface", "surface_by_name", "wall_drag"]
