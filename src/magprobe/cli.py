@@ -173,10 +173,10 @@ def cmd_scan(args):
     if not 0.02 <= f <= 5.0:
         raise CLIError(f"--contact-force: expected a contact force in [0.02, 5] pN, got {f}")
     cal = args.calibration
-    if cal not in ("psd", "nominal") and not Path(cal).is_file():
-        raise CLIError(f"--calibration: expected psd, nominal or an existing calibration "
-                       f"file, got {cal!r}")
-    if cal not in ("psd", "nominal"):
+    if cal not in ("quick", "psd", "nominal") and not Path(cal).is_file():
+        raise CLIError(f"--calibration: expected quick, psd, nominal or an existing "
+                       f"calibration file, got {cal!r}")
+    if cal not in ("quick", "psd", "nominal"):
         try:
             cal = probe_settings(cal)
         except (ValueError, TypeError, KeyError, OSError) as exc:
@@ -786,9 +786,10 @@ def build_parser():
     c.add_argument("--contact-force", type=float, default=0.15, metavar="PN",
                    help="contact force, pN (0.15)")
     c.add_argument("--force", dest="old_force", default=None, help=argparse.SUPPRESS)
-    c.add_argument("--calibration", default="psd", metavar="FILE|psd|nominal",
-                   help="probe drag, delay and model: a calibration file, psd (default: "
-                   "a quick PSD calibration on the twin's data) or nominal priors")
+    c.add_argument("--calibration", default="quick", metavar="FILE|quick|psd|nominal",
+                   help="probe drag, delay and force model: a calibration file, quick "
+                   "(default: PSD + a short steered tour on the twin's data), psd (PSD "
+                   "only, nominal model) or nominal priors")
     c.add_argument("--adaptive", action="store_true", help="adaptive (gradient) scan")
     c.add_argument("--quick", action="store_true", help="short dwell per pixel")
     c.add_argument("--seed", type=int, default=0)

@@ -2,16 +2,23 @@ import numpy as np
 import pytest
 
 from magprobe.scanning import raster_scan, step_heights, twin_probe
-from magprobe.scanning.probe import mean_gap
+from magprobe.scanning.probe import mean_gap, probe_config
+from magprobe.scanning.run import probe_settings
 from magprobe.twin.surfaces import Surface
 
 BASE = -3.5e-6
 
 
 @pytest.fixture(scope="module")
-def touched():
+def settings():
+    """Truth-blind probe settings: the quick calibration made from the twin's data."""
+    return probe_settings("quick", probe_config(), seed=11)
+
+
+@pytest.fixture(scope="module")
+def touched(settings):
     surf = Surface.flat(10e-6, base=BASE)
-    probe, _ = twin_probe(surf, seed=3)
+    probe, _ = twin_probe(surf, settings=settings, seed=3)
     probe.run(0.2)
     td = probe.approach(speed=1e-6, force_set=0.15e-12, dwell=1.5)
     return probe, td
@@ -62,20 +69,19 @@ def test_bad_scan_options():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason=(
-    "known after merging with the twin's new delays and contact: step-height errors "
-    "5/14/22 nm against the 8 nm bound; open in issue 15"))
-def test_scan_recovers_step_heights():
+def test_scan_recovers_step_heights(settings):
+    """The 8 × 8 raster of 20/50/100 nm steps on the hard wall, truth-blind (the sticky
+    penalty contact of before read 5/14/22 nm step errors and 9–28 nm edge pixels)."""
     heights = (20e-9, 50e-9, 100e-9)
     surf = Surface.steps(8e-6, heights=heights, base=BASE)
-    probe, _ = twin_probe(surf, seed=5)
+    probe, _ = twin_probe(surf, settings=settings, seed=5, wall=False)
     probe.setpoint[:2] = (-4e-6, -4e-6)
     probe.run(0.2)
     probe.approach(speed=1e-6, force_set=0.15e-12, dwell=0.5)
     sc = raster_scan(probe, pixels=8, extent=8e-6, dwell=0.4, settle=0.15, speed=4e-6,
                      surface=surf)
     err = step_heights(sc, heights) - np.array(heights)
-    assert np.all(np.abs(err) < 8e-9), err
-    # the full-map RMSE (edge pixels included) is reported, not asserted: 9–28 nm measured
-    assert np.isfinite(sc.height_rmse())
+    assert np.all(np.abs(err) < 5e-9), err              # the issue's goal
+    assert sc.height_rmse() < 10e-9, sc.report()        # edge pixels included
+    assert np.nanmean(sc.force) < 0.16e-12
     assert np.mean(sc.measured) > 0.9

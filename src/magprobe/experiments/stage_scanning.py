@@ -9,8 +9,10 @@ def stage_scanning(ctx):
     from ..scanning.run import scan_twin
     from .pipeline import _m
     pixels = 6 if ctx.quick else 12
+    settings = ctx.settings(1606)           # the calibration stage's files (truth-blind)
     sc, td, raw = scan_twin("steps", pixels=pixels, force_pN=0.14, quick=ctx.quick,
-                            seed=ctx.seed + 41)
+                            seed=ctx.seed + 41, calibration=settings)
+    source = raw.pop("scan.settings")
     notes = {
         "scan.height_rmse_nm": ("nm", "rms of measured − truth after the mean offset; goal "
                                 "≤ 10 nm; optical probe (Phillips et al. 2012) ~11 nm"),
@@ -30,7 +32,8 @@ def stage_scanning(ctx):
             "sample by an integral force loop around a soft vertical position loop, "
             "using the joint Kalman estimate of the external force; each pixel's height "
             "is the lower edge of the bead's thermal height distribution (an exponentially "
-            "modified Gaussian fit, minus the radius). Truth scores only.")
+            "modified Gaussian fit, minus the radius). The probe's drag, loop delay and force "
+            f"model: {source} (the calibration stage's files); truth scores only.")
     return metrics, {"title": "Scanning probe: force-clamped topography",
                      "figures": [(sc.plot(), "Truth, measured height, error and contact "
                                              "force of the step sample")],

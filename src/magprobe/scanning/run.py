@@ -13,15 +13,20 @@ STEP_HEIGHTS = (20e-9, 50e-9, 100e-9)
 BASE = -3.5e-6          # surface base height in {m}, m (the bead starts at z = 0)
 
 
-def probe_settings(calibration="psd", config=None, seed=0):
+def probe_settings(calibration="quick", config=None, seed=0):
     """The probe's drag, loop delay and current model (a
     :class:`~magprobe.experiments.settings.TrapSettings`), never the twin's truth:
 
     * a :class:`~magprobe.experiments.settings.TrapSettings` (e.g. the pipeline's
       ``ctx.settings(rate)``): used as it is;
-    * ``"psd"``: a quick calibration made from the twin's data, drag per axis and loop
-      delay from the PSD of 5 s of a bead trapped at a low K_p under nominal priors
-      (:func:`magprobe.experiments.calibration_studies.psd_settings`), nominal model;
+    * ``"quick"``: a quick calibration made from the twin's data: drag per axis and
+      loop delay from the PSD of 5 s of a bead trapped at a low K_p under nominal priors
+      (:func:`magprobe.experiments.calibration_studies.psd_settings`), then the
+      ``current-scaled`` force model fitted to a short steered tour (10 µm xy circles in
+      three planes and 6 µm yz/xz circles at 10 µm/s,
+      :func:`magprobe.calibration.fit_force_model`) — the nominal model delivers only
+      ~40 % of a commanded vertical push, which no contact-force loop survives;
+    * ``"psd"``: the PSD part only (nominal force model);
     * ``"nominal"``: nominal priors (Stokes drag of the stated fluid, the tracker's
       documented delay, the nominal hexapole model);
     * a path: a calibration file (``magprobe calibrate`` or the ``calibration`` stage).
@@ -33,15 +38,31 @@ def probe_settings(calibration="psd", config=None, seed=0):
     cfg = probe_config(config) if config is None else config
     if calibration == "nominal":
         return TrapSettings.nominal(cfg.camera_rate, fluid=cfg.fluid.medium)
-    if calibration == "psd":
+    if calibration in ("psd", "quick"):
         from ..experiments.calibration_studies import psd_settings
-        return psd_settings(cfg, seed=seed, duration=5.0)[0]
+        st = psd_settings(cfg, seed=seed, duration=5.0)[0]
+        return st if calibration == "psd" else _quick_model(cfg, st, seed + 1)
     from ..calibration import Calibration
     return TrapSettings.from_calibration(Calibration.load(Path(calibration)))
 
 
+def _quick_model(cfg, settings, seed):
+    """``settings`` with the current-scaled model fitted to a short steered tour."""
+    from ..calibration import fit_force_model
+    from ..control import trajectories as tj
+    from ..experiments.calibration_studies import TAU, _recording, steer
+    from ..experiments.settings import TrapSettings
+    path = tj.tracking_tour(speed=10e-6, diameter=10e-6, layer_spacing=2e-6,
+                            small_diameter=6e-6, small_centers=[(0, 0, 0)])
+    res, t0 = steer(cfg, path, settings, seed=seed, name="scan_calibration")
+    fit = fit_force_model([_recording(res, t0)], "current-scaled", drag=settings.drag,
+                          delay=settings.delay, tau=TAU)
+    return TrapSettings(settings.drag, settings.delay, fit.model, settings.hall_model,
+                        source="quick calibration (PSD, steered tour)")
+
+
 def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
-              extent=8e-6, adaptive=False, calibration="psd", wall=True):
+              extent=8e-6, adaptive=False, calibration="quick", wall=True):
     """Approach, touchdown and a raster (or adaptive) scan of ``surface`` on the fast
     twin with the probe settings of :func:`probe_settings` (``calibration``); ``wall``:
     the twin's near-wall drag.  Returns (ScanResult, Touchdown, metrics dict)."""
