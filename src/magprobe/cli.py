@@ -182,7 +182,8 @@ def cmd_scan(args):
         except (ValueError, TypeError, KeyError, OSError) as exc:
             raise CLIError(f"--calibration: {exc}") from exc
     sc, td, metrics = scan_twin(surf, pixels=args.pixels, force_pN=f, quick=args.quick,
-                                seed=args.seed, adaptive=args.adaptive, calibration=cal)
+                                seed=args.seed, adaptive=args.adaptive, calibration=cal,
+                                wall=args.wall_drag)
     print(f"probe settings: {metrics['scan.settings']}")
     out = write_outputs(args.out, sc, metrics)
     print(td.report())
@@ -791,6 +792,8 @@ def build_parser():
                    "(default: PSD + a short steered tour on the twin's data), psd (PSD "
                    "only, nominal model) or nominal priors")
     c.add_argument("--adaptive", action="store_true", help="adaptive (gradient) scan")
+    c.add_argument("--wall-drag", action="store_true",
+                   help="near-wall drag in the twin (the gap then relaxes in ~0.6 s)")
     c.add_argument("--quick", action="store_true", help="short dwell per pixel")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", default="scan_out", help="output folder (default scan_out)")

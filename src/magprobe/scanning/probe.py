@@ -1,8 +1,9 @@
 """The bead as a scanning probe: the sample loop, approach/touchdown and the force clamp.
 
 :class:`ScanProbe` runs the twin (any :class:`magprobe.plant.Plant`) sample by sample:
-a P position loop with feedback linearization (nominal controller model, optimal
-allocator) holds x, y at the set-point; z has a soft gain ``kz`` so that a force loop
+a P position loop with feedback linearization (the calibrated controller model of a
+:class:`~magprobe.experiments.settings.TrapSettings`, optimal allocator) holds x, y at
+the set-point; z has a soft gain ``kz`` so that a force loop
 around it can press the bead on the sample: the set-point z_d integrates the error
 between the set contact force and the estimated external force F̂_z of a
 :class:`magprobe.estimation.JointEstimator` (the controller never sees the truth).
@@ -10,7 +11,10 @@ between the set contact force and the estimated external force F̂_z of a
 Contact-height physics: a bead pushed with a constant force F on a hard wall
 fluctuates above it with an exponential gap distribution of mean k_B T/F (the
 Boltzmann factor of the potential F·g); :func:`contact_height` finds the wall from the
-lower edge of the measured heights (an exponentially modified Gaussian fit).
+lower edge of the measured heights (an exponentially modified Gaussian fit).  Near
+the wall the drag grows (Brenner: γ⊥/γ0 ≈ r/gap), so the gap relaxes in about
+r γ0/F (≈ 0.6 s at 0.15 pN for the 4.5 µm bead in water), whatever the push: a pixel
+needs a dwell of several of those for an unbiased edge.
 """
 
 from __future__ import annotations

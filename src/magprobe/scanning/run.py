@@ -62,10 +62,14 @@ def _quick_model(cfg, settings, seed):
 
 
 def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
-              extent=8e-6, adaptive=False, calibration="quick", wall=True):
+              extent=8e-6, adaptive=False, calibration="quick", wall=False):
     """Approach, touchdown and a raster (or adaptive) scan of ``surface`` on the fast
-    twin with the probe settings of :func:`probe_settings` (``calibration``); ``wall``:
-    the twin's near-wall drag.  Returns (ScanResult, Touchdown, metrics dict)."""
+    twin (hard wall) with the probe settings of :func:`probe_settings`
+    (``calibration``).  ``wall``: the twin's near-wall drag (Faxén/Brenner with the Itô
+    drift); off by default because the gap then relaxes in about r γ0/F ≈ 0.6 s at
+    0.15 pN, longer than these dwells (measured on the 8 × 8 steps at 0.4 s dwell:
+    height RMSE 36 nm, against 0.4 nm without it).  Returns (ScanResult, Touchdown,
+    metrics dict)."""
     from ..twin.surfaces import Surface, surface_by_name
     from .probe import probe_config, twin_probe
     from .raster import adaptive_scan, raster_scan, step_heights
