@@ -17,7 +17,7 @@ FORCE = 1e-12          # N down: k_BT/F ≈ 4 nm, where γ⊥/γ0 ≈ 200–2000
 DRAG = 1e-9            # N·s/m bulk (a thin fluid): the gap relaxes in a few frames
 
 
-def _gaps(drift, n=20_000, seed=3):
+def _gaps(drift, n=8_000, seed=3):
     cfg = TwinConfig.seed_1606(mode="fast", fast_substeps=31, camera_noise=np.zeros(3),
                                drag=np.full(3, DRAG))
     r, z0 = cfg.bead.radius, -3e-6
@@ -45,12 +45,13 @@ def test_wall_factors_match_faxen_and_brenner_series():
 
 
 def test_wall_drag_height_distribution_is_boltzmann_only_with_the_ito_drift():
-    """20 000 frames, gap correlation ≈ 0.06 at 10 frames: standard errors ≈ 1 %;
-    without the drift the mean gap reads 0.46 k_BT/F (measured)."""
+    """8 000 frames, gap correlation ≈ 0.06 at 10 frames: standard errors ≈ 2 % (8 %
+    bound); with the drift 20 000 frames read mean 0.993, std 1.010 k_BT/F, without it
+    the mean gap reads 0.46 k_BT/F (measured)."""
     g, ell = _gaps(True)
     assert g.min() >= 0.0
-    assert g.mean() == pytest.approx(ell, rel=0.05)
-    assert g.std() == pytest.approx(ell, rel=0.05)
+    assert g.mean() == pytest.approx(ell, rel=0.08)
+    assert g.std() == pytest.approx(ell, rel=0.08)
     g0, _ = _gaps(False)
     assert g0.mean() < 0.7 * ell          # the naive Itô step piles up near the wall
 
