@@ -11,14 +11,15 @@ BASE = -3.5e-6
 
 @pytest.fixture(scope="module")
 def settings():
-    """Truth-blind probe settings: the quick calibration made from the twin's data."""
-    return probe_settings("quick", probe_config(), seed=11)
+    """Truth-blind probe settings: the quick calibration made from the twin's data
+    (the scan twin without near-wall drag, the seed's drags)."""
+    return probe_settings("quick", probe_config(wall=False), seed=11)
 
 
 @pytest.fixture(scope="module")
 def touched(settings):
     surf = Surface.flat(10e-6, base=BASE)
-    probe, _ = twin_probe(surf, settings=settings, seed=3)
+    probe, _ = twin_probe(surf, settings=settings, seed=3, wall=False)
     probe.run(0.2)
     td = probe.approach(speed=1e-6, force_set=0.15e-12, dwell=1.5)
     return probe, td
