@@ -70,8 +70,8 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
     0.15 pN, longer than these dwells (measured, 20/50/100 nm steps, seed 5, the
     calibration stage's settings: 8 × 8 at 0.15 s settle + 0.4 s dwell, height RMSE
     36 nm and step errors 9/9/49 nm, against 0.4 nm and ≤ 0.1 nm without it; 6 × 6 at
-    0.8 s + 1.5 s, 2.7 s per pixel: 14 nm, step errors 2.2/−0.2/−7.7 nm).  Returns (ScanResult, Touchdown,
-    metrics dict)."""
+    0.8 s + 1.5 s, 2.7 s per pixel: 14 nm, step errors 2.2/−0.2/−7.7 nm).
+    Returns (ScanResult, Touchdown, metrics dict)."""
     from ..twin.surfaces import Surface, surface_by_name
     from .probe import probe_config, twin_probe
     from .raster import adaptive_scan, raster_scan, step_heights
