@@ -11,15 +11,17 @@ BASE = -3.5e-6
 
 @pytest.fixture(scope="module")
 def settings():
-    """Truth-blind probe settings: the quick calibration made from the twin's data
-    (the scan twin without near-wall drag, the seed's drags)."""
-    return probe_settings("quick", probe_config(wall=False), seed=11)
+    """Truth-blind probe settings: the quick calibration made from the data of the
+    twin with the Stokes (bulk) drag that the near-wall factors multiply; the step scan
+    below runs on the twin with the seed's drags and no wall drag, as scan_twin does by
+    default (the same settings serve both: the heights do not need the drag)."""
+    return probe_settings("quick", probe_config(wall=True), seed=11)
 
 
 @pytest.fixture(scope="module")
 def touched(settings):
     surf = Surface.flat(10e-6, base=BASE)
-    probe, _ = twin_probe(surf, settings=settings, seed=3, wall=False)
+    probe, _ = twin_probe(surf, settings=settings, seed=3, wall=True)
     probe.run(0.2)
     td = probe.approach(speed=1e-6, force_set=0.15e-12, dwell=1.5)
     return probe, td
