@@ -13,12 +13,67 @@ STEP_HEIGHTS = (20e-9, 50e-9, 100e-9)
 BASE = -3.5e-6          # surface base height in {m}, m (the bead starts at z = 0)
 
 
+def probe_settings(calibration="quick", config=None, seed=0):
+    """The probe's drag, loop delay and current model (a
+    :class:`~magprobe.experiments.settings.TrapSettings`), never the twin's truth:
+
+    * a :class:`~magprobe.experiments.settings.TrapSettings` (e.g. the pipeline's
+      ``ctx.settings(rate)``): used as it is;
+    * ``"quick"``: a quick calibration made from the twin's data: drag per axis and
+      loop delay from the PSD of 5 s of a bead trapped at a low K_p under nominal priors
+      (:func:`magprobe.experiments.calibration_studies.psd_settings`), then the
+      ``current-scaled`` force model fitted to a short steered tour (10 µm xy circles in
+      three planes and 6 µm yz/xz circles at 10 µm/s,
+      :func:`magprobe.calibration.fit_force_model`) — the nominal model delivers only
+      ~40 % of a commanded vertical push, which no contact-force loop survives;
+    * ``"psd"``: the PSD part only (nominal force model);
+    * ``"nominal"``: nominal priors (Stokes drag of the stated fluid, the tracker's
+      documented delay, the nominal hexapole model);
+    * a path: a calibration file (``magprobe calibrate`` or the ``calibration`` stage).
+    """
+    from ..experiments.settings import TrapSettings
+    from .probe import probe_config
+    if isinstance(calibration, TrapSettings):
+        return calibration
+    cfg = probe_config(config) if config is None else config
+    if calibration == "nominal":
+        return TrapSettings.nominal(cfg.camera_rate, fluid=cfg.fluid.medium)
+    if calibration in ("psd", "quick"):
+        from ..experiments.calibration_studies import psd_settings
+        st = psd_settings(cfg, seed=seed, duration=5.0)[0]
+        return st if calibration == "psd" else _quick_model(cfg, st, seed + 1)
+    from ..calibration import Calibration
+    return TrapSettings.from_calibration(Calibration.load(Path(calibration)))
+
+
+def _quick_model(cfg, settings, seed):
+    """``settings`` with the current-scaled model fitted to a short steered tour."""
+    from ..calibration import fit_force_model
+    from ..control import trajectories as tj
+    from ..experiments.calibration_studies import TAU, _recording, steer
+    from ..experiments.settings import TrapSettings
+    path = tj.tracking_tour(speed=10e-6, diameter=10e-6, layer_spacing=2e-6,
+                            small_diameter=6e-6, small_centers=[(0, 0, 0)])
+    res, t0 = steer(cfg, path, settings, seed=seed, name="scan_calibration")
+    fit = fit_force_model([_recording(res, t0)], "current-scaled", drag=settings.drag,
+                          delay=settings.delay, tau=TAU)
+    return TrapSettings(settings.drag, settings.delay, fit.model, settings.hall_model,
+                        source="quick calibration (PSD, steered tour)")
+
+
 def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
-              extent=8e-6, adaptive=False):
+              extent=8e-6, adaptive=False, calibration="quick", wall=False):
     """Approach, touchdown and a raster (or adaptive) scan of ``surface`` on the fast
-    twin.  Returns (ScanResult, Touchdown, metrics dict)."""
+    twin (hard wall) with the probe settings of :func:`probe_settings`
+    (``calibration``).  ``wall``: the twin's near-wall drag (Faxén/Brenner with the Itô
+    drift); off by default because the gap then relaxes in about r γ0/F ≈ 0.6 s at
+    0.15 pN, longer than these dwells (measured, 20/50/100 nm steps, seed 5, the
+    calibration stage's settings: 8 × 8 at 0.15 s settle + 0.4 s dwell, height RMSE
+    36 nm and step errors 9/9/49 nm, against 0.4 nm and ≤ 0.1 nm without it; 6 × 6 at
+    0.8 s + 1.5 s, 2.7 s per pixel: 14 nm, step errors 2.2/−0.2/−7.7 nm).
+    Returns (ScanResult, Touchdown, metrics dict)."""
     from ..twin.surfaces import Surface, surface_by_name
-    from .probe import twin_probe
+    from .probe import probe_config, twin_probe
     from .raster import adaptive_scan, raster_scan, step_heights
     pixels = as_int(pixels, "pixels", minimum=2)
     f = as_positive(force_pN, "force") * 1e-12
@@ -26,7 +81,9 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
         surf = Surface.steps(extent, heights=STEP_HEIGHTS, base=BASE)
     else:
         surf = surface_by_name(surface, extent, base=BASE)
-    probe, _ = twin_probe(surf, seed=seed, wall=False)
+    cfg = probe_config(wall=wall)
+    settings = probe_settings(calibration, cfg, seed=seed + 1)
+    probe, _ = twin_probe(surf, settings=settings, config=cfg, seed=seed, wall=wall)
     probe.setpoint[:2] = (-extent / 2, -extent / 2)
     probe.run(0.3)
     td = probe.approach(speed=1e-6, force_set=f, dwell=0.5)
@@ -41,7 +98,8 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
                "scan.force_std_pN": round(d["force_std"] * 1e12, 4),
                "scan.seconds_per_pixel": round(d["seconds_per_pixel"], 3),
                "scan.touchdown_height_nm": round(td.height * 1e9, 1),
-               "scan.touchdown_stderr_nm": round(td.stderr * 1e9, 1)}
+               "scan.touchdown_stderr_nm": round(td.stderr * 1e9, 1),
+               "scan.settings": settings.source}
     if surface == "steps":
         err = step_heights(sc, STEP_HEIGHTS) - np.array(STEP_HEIGHTS)
         metrics["scan.step_height_error_nm"] = np.round(err * 1e9, 1).tolist()

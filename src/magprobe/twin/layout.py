@@ -93,6 +93,7 @@ PARAM_FIELDS = _fields("""
     contact_spacing     2  f  height-map spacing (dx, dy), m
     contact_k           0  f  contact penalty stiffness, N/m
     contact_radius      0  f  contact radius, m
+    wall_min_gap        0  f  gap floor of the wall drag factors, m
     valid_radius        0  f  radius of the valid region of the field model, m
     window_time         0  f  length of the exposure window, s
     frame_steps         0  i  inner steps per camera frame
@@ -104,6 +105,7 @@ PARAM_FIELDS = _fields("""
     hall_drive          0  i  1: Hall drive (PI on the Hall voltages)
     langevin            0  i  1: Langevin bead, 0: linear
     contact             0  i  1: a surface contact is active
+    wall_drag           0  i  1: near-wall drag with the Ito drift, 2: without it, 0: off
     frozen              0  i  1: the bead is held in place (degauss)
     wave                0  i  1: coil currents come from a waveform table
     project             0  i  1: T_I is singular; fast Hall drive uses its pseudo-inverse
