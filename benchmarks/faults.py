@@ -20,7 +20,7 @@ import json
 import numpy as np
 
 from magprobe.allocation.wrappers import OffsetAllocator
-from magprobe.control.controllers import PController, stability_limit
+from magprobe.control.controllers import PController
 from magprobe.control.loop import run_loop
 from magprobe.control.safety import SafetyMonitor
 from magprobe.experiments.common import controller_model, make_allocator
@@ -72,7 +72,7 @@ def loop(faults, duration, seed, fraction=0.48, hall=False):
         alloc = OffsetAllocator(make_allocator("optimal", model), offsets)
         max_input = model.input_limit + np.max(np.abs(offsets))
     else:
-        kp = fraction * stability_limit(CFG.true_drag, twin.effective_loop_delay())
+        kp = TrapSettings.nominal(CFG.camera_rate).kp(fraction)   # priors, not the twin's truth
         model = controller_model()
         alloc, max_input = make_allocator("optimal", model), model.input_limit
     return run_loop(FaultSchedule(faults).wrap(twin), PController(kp), alloc, np.zeros(3),

@@ -37,10 +37,11 @@ import numpy as np
 from _util import emit
 
 from magprobe.allocation import OptimalAllocator
-from magprobe.control.controllers import PIController, stability_limit
+from magprobe.control.controllers import PIController
 from magprobe.control.fastloop import run_loop_compiled
 from magprobe.control.loop import run_loop
 from magprobe.experiments.common import controller_model, make_allocator
+from magprobe.experiments.settings import TrapSettings
 from magprobe.twin import Twin, TwinConfig
 
 TARGET = 48_000.0
@@ -52,7 +53,7 @@ def one(mode, allocator, seconds, engine="python", allocation=None):
 
     def run(duration):
         plant = Twin(cfg, seed=0)
-        kp = 0.47 * stability_limit(cfg.true_drag, plant.effective_loop_delay())
+        kp = TrapSettings.nominal(cfg.camera_rate).kp(0.47)   # priors, not the twin's truth
         ctrl = PIController(kp, 0.2 * kp / 0.05)
         if allocator == "fast":
             alloc = OptimalAllocator(model).tracker("fast")

@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 from _util import emit
 
-from magprobe.control.controllers import PController, stability_limit
+from magprobe.control.controllers import PController
 from magprobe.control.loop import run_loop
 from magprobe.experiments.common import controller_model, make_allocator
+from magprobe.experiments.settings import TrapSettings
 from magprobe.plants import RemotePlant
 from magprobe.twin import Twin, TwinConfig
 
@@ -69,7 +70,7 @@ def sample_times(plant, n):
 
 def paced(plant, cfg, seconds):
     model = controller_model()
-    kp = 0.48 * stability_limit(cfg.true_drag, Twin(cfg).effective_loop_delay())
+    kp = TrapSettings.nominal(cfg.camera_rate).kp(0.48)   # priors, not the twin's truth
     alloc = make_allocator("optimal", model)
     run_loop(Twin(cfg), PController(kp), alloc, np.zeros(3), 0.05)     # compile / warm up
     res = run_loop(plant, PController(kp), make_allocator("optimal", model), np.zeros(3),

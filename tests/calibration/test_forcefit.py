@@ -102,7 +102,9 @@ def test_parametric_gauge_recovers_the_gauge_invariant_combinations():
             shift = c if k.startswith("k[") else -c
             assert abs(float(fit.params[k].value) - (v + shift)) <= 2e-3, (k, fit.params[k])
     assert fit.error_per_point < 1e-3 * np.sqrt(np.mean(fit.measured**2))
-    print("condition", fit.condition)
+    # identifiable: the scaled Jacobian's condition stays finite and moderate (3.9e3
+    # measured) where the un-gauged fit was singular along the common mode
+    assert fit.condition < 1e5, fit.condition
 
 
 def test_nominal_model_on_measured_truth_leaves_an_error():

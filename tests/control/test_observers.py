@@ -125,3 +125,22 @@ def test_observer_field_clash_and_bad_observer_are_rejected():
         loop_fields(6, [Clash()])
     with pytest.raises(TypeError, match="observers"):
         loop_fields(6, [object()])
+
+
+def test_observer_without_log_fields_stays_in_extras(tmp_path, controller_force_model,
+                                                     fast_twin_config):
+    """A log created without an observer's fields (a scores-only observer, e.g. the
+    twin's truth) gets none of them; the outputs stay in LoopResult.extras."""
+    from magprobe.experiments.twin_truth import TwinTruthObserver
+    ob = TwinTruthObserver()
+    assert ob.scores_only
+    twin = mp.Twin(fast_twin_config, seed=0)
+    alloc = mp.OptimalAllocator(controller_force_model).tracker()
+    path = tmp_path / "instrument.h5"
+    with RunLog.create(path, fields=loop_fields(6, [], truth=False), seed=0) as log:
+        res = run_loop(twin, PController(5e-6), alloc, np.zeros(3), 0.03, log=log,
+                       observers=[ob])
+    assert np.all(np.isfinite(res.extras["twin_force"]))
+    data = load_hdf5(path)
+    for name in ("position_true", "twin_flux", "twin_force"):
+        assert name not in data

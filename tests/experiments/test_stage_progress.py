@@ -97,3 +97,21 @@ def test_run_all_counts_simulated_seconds_through_the_worker_queue(tmp_path, mon
     run = json.loads((out / "run.json").read_text(encoding="utf-8"))
     assert run["stage_sim_seconds"] == {"sim_a": 2.0, "sim_b": 2.0}
     assert metrics["fake.n"]["unit"] == "1" and metrics["fake.n"]["seed_note"]
+
+
+@pytest.mark.parametrize("total, sims", [(None, [0.5, 3.0]), (2.0, [1.0, 2.4, 5.0])])
+def test_stage_bar_draws_without_a_total_and_past_it(total, sims):
+    """A drawn bar (a terminal) must not fail when a stage has no simulated-second
+    total, nor once the simulated seconds pass the total (tqdm then drops the total)."""
+    import io
+
+    from tqdm import tqdm
+
+    from magprobe.experiments.pipeline import BAR_FORMAT
+    out = io.StringIO()
+    bar = tqdm(total=total, bar_format=BAR_FORMAT, file=out, disable=False, mininterval=0)
+    for sim in sims:
+        bar.update(sim - bar.n)
+        bar.refresh()
+    bar.close()
+    assert "sim s" in out.getvalue()

@@ -497,9 +497,11 @@ class CompactAllocator:
 
         API: ``int <name>_solve(const double p[3], const double f[3], double u[N])``
         with N = ``<NAME>_N_INPUTS`` (the number of poles)
-        returns 0 on success, 1 outside the cube (u unchanged), 2 for non-finite input;
-        ``int <name>_solve_batch(int n, const double *p, const double *f, double *u)``
-        returns the number of failures.  Units as in Python (m, N, A or V).
+        returns 0 on success, 1 outside the cube (u unchanged), 2 for non-finite input,
+        3 in a flagged switch-region block (u holds the estimate: hand the case to the
+        exact solver); ``int <name>_solve_batch(int n, const double *p, const double *f,
+        double *u, signed char *status)`` returns the number of cases not solved (status
+        per case as above; ``status`` may be NULL).  Units as in Python (m, N, A or V).
         """
         from ._cgen import write_c
         return write_c(self, Path(directory), name)

@@ -47,8 +47,6 @@ returning a wrong answer.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .._validation import as_array, as_int, as_positive
@@ -413,7 +411,7 @@ class AllocationTracker:
         f = np.asarray(F_d, dtype=float)
         if p.shape != (3,) or f.shape != (3,):
             raise ValueError(f"p, F_d: expected shapes (3,) and (3,), got {p.shape} and {f.shape}")
-        if not math.isfinite(float(p.sum() + f.sum())):        # NaN or inf anywhere
+        if not (np.isfinite(p).all() and np.isfinite(f).all()):
             raise ValueError("p, F_d: expected finite values, got NaN/inf")
         if self.mode == "fast":
             return self._fast(p, f)

@@ -1,4 +1,4 @@
-"""Force-model calibration from steered motion (PHYSICS.md §10; seed §2.5, §4.4.2, §4.6.3).
+"""Force-model calibration from steered motion (docs/physics.md; seed §2.5, §4.4.2, §4.6.3).
 
 While the bead is steered slowly the magnetic force balances the drag, F = γ v
 (Eq. 2.18, 4.8).  Filtering both sides with the same first-order low-pass
@@ -986,7 +986,7 @@ def fit_force_model(recordings, model="current-nominal", *, drag, actuator=None,
     resid = pred - prob.measured
     # the filtered residuals are AR(1)-like over ~τ: AR(1)-prewhitened scores, Parzen
     # window of 2τ on what is left (see _hac_covariance; plain Newey–West with a 20τ
-    # window gave 10–30 % too small errors, coverage 0.83–0.95 of the 2σ intervals)
+    # window gave 10–30 % too small errors, coverage 0.87–0.93 of the 2σ intervals)
     step = segs[0].keep[1] - segs[0].keep[0] if len(segs[0].keep) > 1 else 1
     lag = int(np.ceil(2 * tau * rates[0] / step))
     cov, _ = _hac_covariance(jmat, resid, [len(s.keep) for s in segs], lag)

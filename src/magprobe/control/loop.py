@@ -307,6 +307,11 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     log_latency = realtime and LATENCY_FIELD in getattr(log, "fields", ())
     # truth goes to the log when the plant reports it and the log has the field
     log_truth = LOG_NAMES["true_position"] in getattr(log, "fields", (LOG_NAMES["true_position"],))
+    # observer outputs go to the log when it has their fields (a scores-only observer's
+    # outputs may stay in LoopResult.extras)
+    log_extras = getattr(log, "fields", None)
+    if log_extras is None:
+        log_extras = {name for specs in ob_specs for name in specs}
     saturated_flag = hasattr(controller, "saturated")
     stopped, reason = False, ""
     has_truth = None
@@ -406,7 +411,8 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
             if log is not None:
                 row = {LOG_NAMES[key]: v[k] for key, v in buf.items()
                        if key != "true_position" or (has_truth and log_truth)}
-                row.update({name: v[k] for name, v in extras.items()})
+                row.update({name: v[k] for name, v in extras.items()
+                            if name in log_extras})
                 if log_latency:
                     row[LATENCY_FIELD] = latency[k]
                 log.append_row(row | {"time": t, "flags": fl})

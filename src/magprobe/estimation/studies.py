@@ -354,11 +354,12 @@ def drag_step_study(config, *, settings=None, liquid="water", period=10.0,
 
     ``liquid``: "water" (the config's drag) or "glycerol" (8.5e-6 N·s/m);
     ``noise``: the twin's camera noise override (m; 0 for the seed's Fig. 5.6).
-    ``settings``: the calibration for the study's liquid (in glycerol: e.g.
-    :func:`liquid_settings`; default: :func:`calibrate_settings` on the twin filled
-    with the liquid, trapped on the stated drag); ``tracking_noise_m``: the
-    estimator's tracking noise (default: :func:`tracking_noise` of this twin).  Each
-    step is scored over its last ``period − settle`` s (the Allan fit needs the window).
+    ``settings``: the calibration for the study's liquid (default in water:
+    :func:`calibrate_settings`; in glycerol: :func:`liquid_settings` on nominal priors —
+    the glycerol drag re-measured by a PSD fit, the nominal delay and models);
+    ``tracking_noise_m``: the estimator's tracking noise (default:
+    :func:`tracking_noise` of this twin).  Each step is scored over its last
+    ``period − settle`` s (the Allan fit needs the window).
     """
     from ..experiments.twin_truth import twin_truth_drag
     from ..twin.dynamics import DragSteps
@@ -548,7 +549,8 @@ def hall_vs_current_study(config, *, settings=None, tracking_noise_m=None, durat
     currents (it cannot see the iron's hysteresis).  ``magnetize``: drive a current
     excursion before the run (remanence, as in the seed's experiments between
     calibrations).  ``settings``, ``tracking_noise_m``: as for :func:`twin_run`
-    (made on the non-hysteretic twin by default).
+    (default :func:`calibrate_settings`: the PSD on the non-hysteretic twin, the force
+    models fitted on the hysteretic one).
     """
     from ..control.trajectories import circle
     cfg = config.replace(mode="full", hysteresis=True)

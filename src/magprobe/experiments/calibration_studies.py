@@ -33,7 +33,7 @@ from ..fluid import Fluid
 from .common import config_attrs, make_allocator, maybe_log, spawn_seeds
 from .settings import TrapSettings
 
-#: The seed's errors per point (pN) per study and model, PHYSICS.md §10.
+#: The seed's errors per point (pN) per study and model, docs/physics.md.
 SEED_ERROR_PN = {"lines": {"current-nominal": 12.42, "current-measured": 10.04,
                            "current-scaled": 8.25},
                  "water": {"hall": 0.087, "current": 0.179},
@@ -110,7 +110,10 @@ def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_di
     kp = settings.kp(kp_fraction)
     attrs = config_attrs(config, experiment=name, kp=kp, settings=settings.source,
                          drive=drive)
-    fields = loop_fields(config.actuator.n_poles, observers) if observers else None
+    # scores-only observers (the twin's truth) stay in memory: the log keeps what an
+    # instrument records, without position_true (docs/formats.md)
+    logged = [ob for ob in observers if not getattr(ob, "scores_only", False)]
+    fields = loop_fields(config.actuator.n_poles, logged, truth=False) if observers else None
     with maybe_log(log_dir, name, attrs, seed, fields=fields) as log:
         res = run_loop(plant, PController(kp), make_allocator("optimal", model), full,
                        path.duration + settle, log=log, observers=observers,

@@ -478,6 +478,10 @@ STAGE_SIM_SECONDS = {
     ("stability_map", False): 95.007,
 }
 
+#: Per-stage bar layout.  ``{total_fmt}`` (a string), not ``{total:.1f}``: tqdm passes
+#: ``total=None`` for a stage without a total and once ``n`` passes ``total + 0.5``.
+BAR_FORMAT = "{l_bar}{bar}| {n:.1f}/{total_fmt} sim s [{elapsed}{postfix}]"
+
 #: Wall seconds between progress messages from a worker.
 _PROGRESS_EVERY = 0.5
 
@@ -591,8 +595,7 @@ class StageBars:
             self.bars[name] = tqdm(total=STAGE_SIM_SECONDS.get(key),
                                    desc=f"  {name}", unit="sim s", position=slot,
                                    leave=False, smoothing=0, mininterval=0.5,
-                                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s "
-                                              "[{elapsed}{postfix}]",
+                                   bar_format=BAR_FORMAT,
                                    disable=None if self.enabled else True)
         bar = self.bars[name]
         bar.update(sim - bar.n)

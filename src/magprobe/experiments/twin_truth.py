@@ -47,8 +47,11 @@ class TwinTruthObserver:
     """Loop observer recording the twin's true pole fluxes and force (scores only).
 
     Fields ``twin_flux`` (n,) Wb and ``twin_force`` (3,) N (camera frame), from
-    ``Measurement.truth``; NaN when the plant reports no truth.
+    ``Measurement.truth``; NaN when the plant reports no truth.  ``scores_only``: its
+    outputs stay in ``LoopResult.extras`` and are not written to the stage logs.
     """
+
+    scores_only = True
 
     def __init__(self, n_poles: int = 6):
         from ..schema import FieldSpec

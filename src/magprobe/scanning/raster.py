@@ -182,7 +182,10 @@ def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr,
 def _fill(H, U, F, meas):
     """Fill the unmeasured pixels of an adaptive scan in place from measured neighbour
     pairs (the one with the smallest height difference), else the nearest measured
-    pixel along the row or column."""
+    pixel (Manhattan distance)."""
+    if not np.any(meas):
+        raise ValueError("adaptive scan: no pixel was measured (no contact anywhere); "
+                         "nothing to fill the height map from")
     ny, nx = H.shape
     pairs = (((0, -1), (0, 1)), ((-1, 0), (1, 0)), ((-1, -1), (1, 1)), ((-1, 1), (1, -1)))
 

@@ -76,7 +76,7 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
     from .probe import probe_config, twin_probe
     from .raster import adaptive_scan, raster_scan, step_heights
     pixels = as_int(pixels, "pixels", minimum=2)
-    f = as_positive(force_pN, "force") * 1e-12
+    f = as_positive(force_pN, "force_pN") * 1e-12
     if surface == "steps":
         surf = Surface.steps(extent, heights=STEP_HEIGHTS, base=BASE)
     else:
