@@ -115,3 +115,13 @@ def test_stage_bar_draws_without_a_total_and_past_it(total, sims):
         bar.refresh()
     bar.close()
     assert "sim s" in out.getvalue()
+
+
+def test_stage_cost_entries_end_at_the_stage_totals():
+    """Each measured cost entry spans its stage's simulated-second total (a stale entry
+    would give a zero ETA before the stage ends)."""
+    from magprobe.experiments.pipeline import STAGE_SIM_SECONDS
+    from magprobe.experiments.stage_costs import STAGE_COSTS
+    for key, cost in STAGE_COSTS.items():
+        if key in STAGE_SIM_SECONDS:
+            assert cost.sim[-1] == pytest.approx(STAGE_SIM_SECONDS[key], abs=2e-3), key

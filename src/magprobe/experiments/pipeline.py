@@ -471,7 +471,7 @@ def _worker_init():
 STAGE_SIM_SECONDS = {
     ("trapping", True): 52.0, ("psd", True): 20.5, ("tracking", True): 116.258,
     ("stabilization", True): 70.314, ("hall", True): 18.0, ("estimation", True): 28.0,
-    ("stability_map", True): 20.0, ("calibration", True): 120.529,
+    ("stability_map", True): 20.5, ("calibration", True): 120.529,
     ("calibration_studies", True): 139.932,
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
     ("stabilization", False): 663.882, ("hall", False): 18.0, ("estimation", False): 128.5,

@@ -23,6 +23,11 @@ from ..progress import StageCost
 SOURCE = ("magprobe run --quick, seed 0, 2026-12-15, x86_64 with 2 cores shared by ~8 "
           "jobs (load average 7-20), numba cache cold at the start")
 
+#: Where the estimation entry was re-measured, after that stage gained its glycerol PSD
+#: run and stuck-bead runs (28 simulated s quick).
+SOURCE_ESTIMATION = ("magprobe run --quick, seed 0, 2026-12-15, x86_64 with 2 idle cores, "
+                     "2 workers")
+
 #: (stage, quick) -> StageCost: quick entries measured (``SOURCE``); full entries are
 #: the quick ones stretched to the full run's simulated totals (an estimate, not
 #: measured: see :meth:`magprobe.progress.StageCost.stretched`).
@@ -56,10 +61,10 @@ STAGE_COSTS: dict = {
         [0.0, 0.0],
         [0.0, 58.47], SOURCE),
     ('estimation', True): StageCost(
-        [0.0, 1.594, 3.029, 4.782, 6.159, 7.753, 9.347, 10.978, 12.572, 14.166, 15.797,
-         17.391, 19.145, 20.616, 22.21, 22.5],
-        [0.0, 2.63, 5.26, 7.93, 10.85, 13.3, 15.85, 18.44, 20.91, 23.39, 26.01, 28.62, 31.3,
-         33.95, 36.61, 39.03], SOURCE),
+        [0.0, 2.55, 5.26, 7.572, 10.123, 12.456, 15.007, 16.797, 18.71, 20.659, 23.05,
+         25.159, 27.232, 28.0],
+        [0.0, 2.15, 4.32, 6.72, 9.08, 11.45, 13.8, 16.16, 18.02, 20.5, 22.73, 25.25, 27.34,
+         29.58], SOURCE_ESTIMATION),
     ('psd', True): StageCost(
         [0.0, 1.275, 2.55, 3.985, 5.42, 6.854, 8.289, 9.723, 11.158, 12.593, 14.027, 15.462,
          16.897, 18.331, 19.766, 20.5],
