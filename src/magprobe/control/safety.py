@@ -31,7 +31,9 @@ saturation         ~0) for ``coil_samples`` samples
 open coil,         a pole whose Hall set-point is at least          yes   ``coil_samples``
 Hall drive         ``hall_min`` V reads less than ``hall_follow``        judged samples
                    of it (its flux does not follow its input) for        (+1, as above)
-                   ``coil_samples`` such samples (``COIL_FAULT``)
+                   ``coil_samples`` such samples (``COIL_FAULT``;
+                   ``COIL_FAULT | SATURATED`` when it reads some but
+                   too little flux: saturation or a failing coil)
 drag jump          the mean square of the error increments          no    ~``drag_window``
                    (EWMA over ``drag_window`` samples) leaves                (≈ 1.4 windows
                    [1/``drag_ratio``, ``drag_ratio``] × its                  for a ×3 jump)
