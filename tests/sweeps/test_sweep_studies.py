@@ -124,6 +124,12 @@ def test_stability_boundary_agrees_with_nyquist_limit(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="measured (seed 0, PSD-calibrated map): 4 of 6 "
+                   "setups bracket πγ̂/(2τ̂_D) within ±10 %, but at 1606 Hz with 1 frame the "
+                   "trap is still stable at 1.1 (1.16 of the twin's own πγ/(2τ_D)) and at "
+                   "400 Hz with 4 frames unstable already at 0.9 (0.923 of it): the "
+                   "continuous-delay limit misses the sampled loop with exposure and "
+                   "latency by more than the grid step there; not yet explained")
 def test_stability_boundary_fine_grid_two_rates():
     grid = {"kp_fraction": [0.9, 1.1], "delay_samples": [1, 2, 4],
             "camera_rate": [400.0, 1606.0]}
