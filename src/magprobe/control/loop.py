@@ -232,7 +232,10 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
         the run-log field names of :data:`magprobe.schema.LOOP_FIELDS` plus the
         observers' fields (create the log with ``fields=loop_fields(n, observers)``).
         With a Hall-drive allocator ``current_commanded`` holds the Hall set-points (V).
-        ``position_true`` is written only when the plant reports truth.
+        ``position_true`` is written only when the plant reports truth and the log has
+        the field; an observer's outputs only for the fields the log has (a log made
+        without them, e.g. for a scores-only observer, keeps them out; they stay in
+        ``LoopResult.extras``).
     safety : SafetyMonitor, optional
         Default: ``SafetyMonitor()``; pass ``False`` to disable.
     reverse : bool, optional
