@@ -478,19 +478,24 @@ def solve_batch(pa, f, charges, t, alpha, w, refs, use_ref, n_angles, maxit, dua
 
 
 @numba.njit(cache=True)
+def scaled_point_form(pa, f, charges, t, alpha, w):
+    """The quadratic forms at ``pa`` scaled to unit max and the force to a unit
+    direction: returns (M / s, s, F/|F|, √(|F|/s)) — u = fac · u_unit (|F| > 0)."""
+    mq = np.empty((3, t.shape[1], t.shape[1]))
+    quadratic_form_point(pa, charges, t, alpha, w, mq)
+    sc = np.max(np.abs(mq))
+    fn = np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+    return mq / sc, sc, f / fn, np.sqrt(fn / sc)
+
+
+@numba.njit(cache=True)
 def solve_warm(pa, f, charges, t, alpha, w, u_prev, lam_prev, maxit):
     """One point, Newton on the KKT system from the previous solution (local, fast).
 
     Returns (u, λ, residual); the caller falls back to the global solve when the
     residual is not small.
     """
-    mq = np.empty((3, t.shape[1], t.shape[1]))
-    quadratic_form_point(pa, charges, t, alpha, w, mq)
-    sc = np.max(np.abs(mq))
-    ms = mq / sc
-    fn = np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
-    d = f / fn
-    fac = np.sqrt(fn / sc)
+    ms, sc, d, fac = scaled_point_form(pa, f, charges, t, alpha, w)
     u0 = u_prev / fac
     lam0 = lam_prev * sc
     u, lam, res = kkt_newton(ms, d, u0, lam0, maxit)
@@ -509,13 +514,7 @@ def track_step(pa, f, charges, t, alpha, w, cu, cl, count, maxit):
     (row 0) did not converge.
     """
     nu = t.shape[1]
-    mq = np.empty((3, nu, nu))
-    quadratic_form_point(pa, charges, t, alpha, w, mq)
-    sc = np.max(np.abs(mq))
-    ms = mq / sc
-    fn = np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
-    d = f / fn
-    fac = np.sqrt(fn / sc)
+    ms, sc, d, fac = scaled_point_form(pa, f, charges, t, alpha, w)
     kc = cu.shape[0]
     nu_ = np.zeros((kc, nu))
     nl = np.zeros((kc, 3))
@@ -905,12 +904,7 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
         ts[TS_HAVE_U] = 1
         ts[TS_COUNT] = 0
         return TRACK_OK
-    mq = np.empty((3, nu, nu))
-    quadratic_form_point(pa, charges, t, alpha, w, mq)
-    sc = np.max(np.abs(mq))
-    ms = mq / sc
-    d = f / fn
-    fac = np.sqrt(fn / sc)
+    ms, sc, d, fac = scaled_point_form(pa, f, charges, t, alpha, w)
     count = ts[TS_COUNT]
     smooth = False
     if count > 0 and ts[TS_HAVE_LAST] == 1:
