@@ -1,7 +1,7 @@
 """Shared fixtures of the test suite (tests/ mirrors the package: tests/twin/ for
 magprobe.twin, tests/control/ for magprobe.control, ...; root-level modules are tested
-at the top level), and the hypothesis profiles (few examples by default, many with
-``HYPOTHESIS_PROFILE=slow``)."""
+at the top level), and the hypothesis profiles (few, fixed examples by default, many
+fresh ones with ``HYPOTHESIS_PROFILE=slow``)."""
 
 import os
 
@@ -33,7 +33,9 @@ def fast_twin_config():
 
 
 _QUIET = [HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
-settings.register_profile("default", max_examples=25, deadline=None,
+# default: derandomized, so that a CI run is reproducible (the same examples every run);
+# the slow profile searches afresh each time
+settings.register_profile("default", max_examples=25, deadline=None, derandomize=True,
                           suppress_health_check=_QUIET)
 settings.register_profile("slow", max_examples=400, deadline=None,
                           suppress_health_check=_QUIET)

@@ -173,7 +173,8 @@ class ForceModel:
         pa = self.check_position(p)
         phi = self.flux(u)
         b = fk.field(pa, self._charges, phi)
-        return b @ self._rot.T if self.frame == "measurement" else b
+        b = b @ self._rot.T if self.frame == "measurement" else b
+        return self._finite(b, u, "field")
 
     def field_jacobian(self, p, u):
         """∂B/∂p (..., 3, 3), T/m, in the model frame."""
@@ -204,7 +205,15 @@ class ForceModel:
         ff = np.ascontiguousarray(np.broadcast_to(phi, shape + (n,)).reshape(-1, n))
         fa = fk.force_batch_compiled(pf, self._charges, ff, alpha, ms, a,
                                      not self.linear).reshape(shape + (3,))
-        return self._out(fa)
+        return self._finite(self._out(fa), u, "force")
+
+    def _finite(self, out, u, what):
+        """``out`` unless finite inputs overflowed float64 on the way (then ValueError)."""
+        if not np.all(np.isfinite(out)):
+            big = float(np.max(np.abs(np.asarray(u, dtype=float))))
+            raise ValueError(f"u: inputs too large: the {what} overflows float64 (max |u| = "
+                             f"{big:.3g} {self.input_unit})")
+        return out
 
     def quadratic_form(self, p):
         """M_k (..., 3, n, n) with F_k = uᵀ M_k u for the linear bead (model frame, gain in).

@@ -10,7 +10,7 @@ import warnings
 import hypothesis.extra.numpy as hnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from magprobe import (
@@ -64,6 +64,7 @@ def check(call, names):
 
 
 @given(p=vectors(3), u=vectors(6))
+@example(p=np.zeros(3), u=np.full(6, 1e300))     # overflowed to -inf once (CI, 2026-12-15)
 def test_force_model_evaluation(p, u):
     check(lambda: MODEL.force(p, u), ("p", "u"))
     check(lambda: MODEL.field(p, u), ("p", "u"))

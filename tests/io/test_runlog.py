@@ -200,3 +200,95 @@ def test_parameters_are_json(tmp_path):
         assert json.loads(f.attrs["parameters"]) == {"a": 1}
         assert f.attrs["magprobe_version"] == magprobe.__version__
     assert len(RunLog.load(path)) == 0
+
+
+@pytest.mark.parametrize("stage", ["flush", "resize"])
+def test_a_write_cut_short_is_rolled_back_not_repeated(tmp_path, monkeypatch, stage):
+    """An exception part way through writing a block (here at the file flush that ends
+    it, or at the resize of a later field) leaves the file as before that block: the
+    close that follows writes the block once, and the residual-coded fields decode."""
+    path = tmp_path / "cut.h5"
+    calls = {"n": 0}
+    real = getattr(h5py.File if stage == "flush" else h5py.Dataset, stage)
+
+    def failing(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == (3 if stage == "flush" else 8 + 3):   # the second block's write
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    with pytest.raises(KeyboardInterrupt):
+        with RunLog.create(path, attrs={"rate": 1000.0}, flush_every=0.01) as log:
+            monkeypatch.setattr(h5py.File if stage == "flush" else h5py.Dataset, stage,
+                                failing)
+            for i in range(100):
+                log.append(**make_row(i))
+    monkeypatch.undo()
+    with pytest.warns(magprobe.io.RunLogWarning, match="interrupted at t = "):
+        data = RunLog.load(path)
+    n = len(data)
+    assert n > 11 and data.attrs["last_time"] == data.time[-1]
+    for k in DEFAULT_FIELDS:
+        want = stored(k, [make_row(i)[k] for i in range(n)])
+        if k == "flags":
+            want = want.astype(np.int64)
+            want[-1] |= int(Flags.INTERRUPTED)
+        np.testing.assert_array_equal(data[k], want, err_msg=k)
+
+
+STRESS = textwrap.dedent('''
+    import signal, sys
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_runlog import make_row
+    from magprobe.io import RunLog
+
+    class Stop(BaseException):
+        pass
+
+    hit = [False]
+
+    def raise_stop(signum, frame):
+        hit[0] = True
+        raise Stop
+
+    signal.signal(signal.SIGALRM, raise_stop)
+    rng = np.random.default_rng(3)
+    for trial in range({trials}):
+        hit[0] = False
+        try:
+            with RunLog.create({folder!r} + f"/t{{trial}}.h5", flush_every=0.002,
+                               buffer_rows=4) as log:
+                signal.setitimer(signal.ITIMER_REAL, rng.uniform(0.002, 0.03))
+                for i in range(10**6):
+                    if hit[0]:      # the raise was swallowed (e.g. in a weakref callback)
+                        raise Stop
+                    log.append(**make_row(i))
+        except Stop:
+            pass
+''')
+
+
+def test_stop_signals_at_random_moments_never_corrupt_a_log(tmp_path):
+    """SIGALRM whose handler raises, at a random moment of a writer that flushes every
+    few rows (most of its time is spent writing blocks): every log reads back as
+    interrupted, its rows exactly the samples 0..n-1 (before the fix ~1 in 10 logs
+    repeated a block and read as non-monotonic time)."""
+    trials = 60
+    src = STRESS.format(tests=str(Path(__file__).parent), folder=str(tmp_path), trials=trials)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2] / "src"),
+                                         env.get("PYTHONPATH", "")])
+    proc = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    for trial in range(trials):
+        with pytest.warns(magprobe.io.RunLogWarning, match="interrupted at t = "):
+            data = RunLog.load(tmp_path / f"t{trial}.h5")
+        n = len(data)
+        np.testing.assert_array_equal(data.time, stored("time", np.arange(n) / 1000.0))
+        np.testing.assert_array_equal(data["position_measured"],
+                                      stored("position_measured",
+                                             [make_row(i)["position_measured"]
+                                              for i in range(n)]))
+        assert data.attrs["last_time"] == data.time[-1]

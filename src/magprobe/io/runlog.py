@@ -30,7 +30,11 @@ are buffered and appended + flushed at least once per ``flush_every`` seconds of
 (``libver="latest"``, ``swmr_mode=True``): a crash or ``kill -9`` leaves a readable file
 lacking at most the rows since the last flush. A log left by an exception (``with``
 block) is closed with status ``"interrupted"`` (KeyboardInterrupt, a stop signal) or
-``"failed"``, its last row flagged ``INTERRUPTED``.
+``"failed"``, its last row flagged ``INTERRUPTED``.  A write is a transaction: the
+stop signals (SIGINT, SIGTERM, SIGALRM, SIGHUP) are held back while a block of rows
+goes to the file and the writer's position moves (their Python handlers run right
+after), and a write that fails part way is rolled back, so an interruption never
+writes a block twice or leaves a residual-coded field off by a block.
 
 Reading never hangs: the superblock is checked against the file size first (a
 truncated copy is reported as such), SWMR mode is used only when the file says a SWMR
@@ -45,11 +49,14 @@ vector fields as ``name_0, name_1, ...``; optional leading comment lines
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
 import re
+import signal
 import struct
+import threading
 import warnings
 from dataclasses import dataclass
 
@@ -123,6 +130,31 @@ def _version():
     return __version__
 
 
+#: Signals whose Python handlers may raise (Ctrl-C, a stop request, the pipeline's
+#: re-raise timer): held back while a block of rows or the closing status is written.
+_STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGALRM", "SIGHUP")
+                      if hasattr(signal, n))
+
+
+@contextlib.contextmanager
+def _stop_signals_deferred():
+    """Hold back the stop signals for the block (their handlers run right after it).
+
+    Python runs signal handlers in the main thread only, between bytecodes, so an
+    exception from a handler could otherwise land between two steps of a write.  Off
+    the main thread, or without ``pthread_sigmask`` (Windows), this does nothing.
+    """
+    if not hasattr(signal, "pthread_sigmask") or \
+            threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def _is_interruption(exc) -> bool:
     """True when ``exc`` or an exception it was raised from is not an ``Exception``
     (KeyboardInterrupt, a stop signal): a raise inside compiled code comes back as a
@@ -181,6 +213,7 @@ class RunLog:
         self._nbuf = 0
         self._rows = 0  # rows written to the file
         self._last_time = -np.inf
+        self._written_time = np.nan  # time of the last row in the file
         self._flush_time = None
         self._closed = False
         self.path = file.filename
@@ -382,33 +415,53 @@ class RunLog:
             self._last_time = float(t[-1])
             self._flush_time = float(t[-1])
 
-    def _write(self, cols, n):
+    def _write(self, cols, n, from_buffer=False):
+        """Append rows ``[0, n)`` of ``cols`` as one transaction: the stop signals are
+        deferred while it runs, and on failure the datasets are cut back to the rows
+        already committed (the buffer is kept), so a retry writes the block once."""
         if n == 0:
             return
         codes = {k: fxp.encode(cols[k][:n], per, dtype)
                  for k, (per, dtype, _) in self._codecs.items()}
+        with _stop_signals_deferred():
+            try:
+                for k in self._specs:
+                    ds = self._file[k]
+                    ds.resize(self._rows + n, axis=0)
+                    if k in codes:
+                        ref = self._codecs[k][2]
+                        stored = codes[k] if ref is None else fxp.residual(
+                            codes[k], codes[ref], self._last_codes[ref])
+                    else:
+                        stored = cols[k][:n]
+                    ds[self._rows:self._rows + n] = stored
+                self._file.flush()
+            except BaseException:
+                self._roll_back()
+                raise
+            for k, c in codes.items():         # commit
+                self._last_codes[k] = c[-1]
+            self._rows += n
+            self._written_time = float(cols["time"][n - 1])
+            if from_buffer:
+                self._nbuf = 0
+
+    def _roll_back(self):
+        """Cut every dataset back to the committed rows (after a failed write)."""
         for k in self._specs:
-            ds = self._file[k]
-            ds.resize(self._rows + n, axis=0)
-            if k in codes:
-                ref = self._codecs[k][2]
-                stored = codes[k] if ref is None else fxp.residual(
-                    codes[k], codes[ref], self._last_codes[ref])
-            else:
-                stored = cols[k][:n]
-            ds[self._rows:self._rows + n] = stored
-        for k, c in codes.items():
-            self._last_codes[k] = c[-1]
-        self._rows += n
-        self._file.flush()
+            try:
+                ds = self._file[k]
+                if ds.shape[0] != self._rows:
+                    ds.resize(self._rows, axis=0)
+            except Exception:      # noqa: BLE001 - the original error is the one to report
+                pass
 
     def flush(self):
         """Append the buffered rows to the file and flush it (readers see them now)."""
         if self._closed:
             return
         if self._nbuf:
-            self._write(self._buf, self._nbuf)
-            self._nbuf = 0
+            self._write(self._buf, self._nbuf, from_buffer=True)
         else:
             self._file.flush()
         self._flush_time = self._last_time if np.isfinite(self._last_time) else None
@@ -424,6 +477,10 @@ class RunLog:
             raise ValueError(f"status: expected one of {list(STATUSES[1:])}, got {status!r}")
         if self._closed:
             return
+        with _stop_signals_deferred():      # a second Ctrl-C must not cut the status write
+            self._close(status)
+
+    def _close(self, status):
         try:
             self.flush()
         finally:
@@ -431,7 +488,7 @@ class RunLog:
             self._closed = True
         import h5py
 
-        last = self._last_time if self._rows else np.nan
+        last = self._written_time if self._rows else np.nan
         if "time" in self._codecs and self._rows:      # as the readers will see it
             per, dtype, _ = self._codecs["time"]
             last = float(fxp.decode(fxp.encode(last, per, dtype), per))
@@ -451,7 +508,8 @@ class RunLog:
             status = "complete"
         else:
             status = "interrupted" if _is_interruption(exc) else "failed"
-        self.close(status)
+        with _stop_signals_deferred():     # a repeated stop request lands after the close
+            self.close(status)
         return False
 
 
