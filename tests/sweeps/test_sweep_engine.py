@@ -11,6 +11,7 @@ import pytest
 import magprobe as mp
 from magprobe.sweeps import make_grid, open_sweep, point_rng
 from magprobe.sweeps.engine import batch_size
+from magprobe.sweeps.store import fn_identity
 
 GRID = {"a": [0.5, 1.0, 2.0], "b": [1, 2, 3, 4], "c": ["u", "v"]}
 
@@ -24,9 +25,12 @@ def noisy(point, rng):
 
 @dataclass(frozen=True)
 class FailAt:
-    """Raises at flat point index ``at`` (an interrupted run)."""
+    """Raises at flat point index ``at`` (an interrupted run of ``noisy``)."""
 
     at: int
+
+    def sweep_identity(self):              # the computation it stands for: noisy's
+        return fn_identity(noisy)
 
     def __call__(self, point, rng):
         out = noisy(point, rng)
@@ -170,6 +174,60 @@ def test_store_of_another_sweep_is_refused(tmp_path):
     with pytest.raises(ValueError, match="different sweep"):
         mp.sweep(noisy, {**GRID, "b": [1, 2]}, backend="serial", store=path, seed=2,
                  progress=False)
+    with pytest.raises(ValueError, match=r"different sweep \(study .*noisy there"):
+        mp.sweep(lambda p, r: noisy(p, r), GRID, backend="serial", store=path, seed=2,
+                 progress=False)
+    with pytest.raises(ValueError, match=r"different sweep \(study .*noisy there"):
+        mp.sweep(Scaled(1.0), GRID, backend="serial", store=path, seed=2, progress=False)
+
+
+@dataclass(frozen=True)
+class Scaled:
+    """``noisy`` with its mean scaled (a study with an option)."""
+
+    k: float
+    label: str = "a"
+
+    def __call__(self, point, rng):
+        out = noisy(point, rng)
+        return {**out, "mean": out["mean"] * self.k}
+
+
+def test_store_of_other_study_options_is_refused(tmp_path):
+    """A store records the study's options: resuming with others is refused (it would
+    mix two computations); an equal instance resumes, and a changed calibration file
+    (an option naming a file) counts as another option."""
+    path = tmp_path / "s.h5"
+    mp.sweep(Scaled(2.0), GRID, backend="serial", store=path, seed=2, max_points=5,
+             progress=False)
+    with pytest.raises(ValueError, match=r"study options k \(2.0 there, 3.0 here\)"):
+        mp.sweep(Scaled(3.0), GRID, backend="serial", store=path, seed=2, progress=False)
+    again = mp.sweep(Scaled(2.0), GRID, backend="serial", store=path, seed=2,
+                     progress=False)
+    assert again.timing["skipped"] == 5 and again.complete
+    cal = tmp_path / "cal.json"
+    cal.write_text("{}")
+    fpath = tmp_path / "f.h5"
+    mp.sweep(Scaled(1.0, label=str(cal)), GRID, backend="serial", store=fpath, seed=2,
+             max_points=3, progress=False)
+    cal.write_text('{"changed": 1}')
+    with pytest.raises(ValueError, match="study options label"):
+        mp.sweep(Scaled(1.0, label=str(cal)), GRID, backend="serial", store=fpath, seed=2,
+                 progress=False)
+
+
+def test_stability_map_store_remembers_its_settings(tmp_path):
+    """The defect: a settings="nominal" store resumed with "psd" mixed the two."""
+    from magprobe.sweeps.studies import StabilityMap
+    grid = {"kp_fraction": [0.5], "delay_samples": [1], "camera_rate": [400.0]}
+    path = tmp_path / "map.h5"
+    with pytest.raises(ValueError, match="no point computed"):   # creates the store only
+        mp.sweep(StabilityMap(settings="nominal"), grid, backend="serial", store=path,
+                 max_points=0, progress=False)
+    with pytest.raises(ValueError, match=r"study options settings \(\"nominal\" there, "
+                                         r"\"psd\" here\)"):
+        mp.sweep(StabilityMap(settings="psd"), grid, backend="serial", store=path,
+                 max_points=0, progress=False)
 
 
 def test_list_grid_store(tmp_path):

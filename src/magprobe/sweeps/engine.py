@@ -214,8 +214,9 @@ def sweep(fn, grid, *, backend="dask", address=None, workers=None, store=None, s
     store : path, optional
         A netCDF-4/HDF5 file the results stream into (xarray-readable, the grid as
         coordinates).  If it exists and holds the same grid and seed, its finished
-        points are kept and only the rest computed (resume); a different sweep there is
-        a ValueError.
+        points are kept and only the rest computed (resume); a different sweep there
+        (grid, seed, ``fn``'s qualified name, or a dataclass study's options: see
+        :func:`magprobe.sweeps.store.fn_identity`) is a ValueError naming what differs.
     seed : int
         Root seed: point ``i`` gets ``default_rng(SeedSequence(seed, spawn_key=(i,)))``.
     batch : int, optional
@@ -252,7 +253,7 @@ def sweep(fn, grid, *, backend="dask", address=None, workers=None, store=None, s
     if max_points is not None:
         max_points = as_int(max_points, "max_points", minimum=0)
     t_start = time.perf_counter()
-    st = open_store(store, g, seed)
+    st = open_store(store, g, seed, fn)
     runner = None
     timing = {"backend": backend, "skipped": int(st.done.sum()), "computed": 0, "tasks": 0,
               "batch": batch, "first_point_s": float("nan")}

@@ -4,15 +4,21 @@ The file holds the grid as coordinates (a product grid: one dimension per parame
 list grid: a ``point`` dimension with the parameters as variables on it), one variable
 per output of ``fn`` with dimensions ``(*grid dims, <output>_0, <output>_1, ...)``, and
 ``_done`` (1 where the point has been written).  Its ``magprobe_sweep`` attribute
-(JSON: grid and seed) identifies the sweep, so a re-run resumes only the same sweep.
+(JSON: grid, seed and the study — ``fn``'s qualified name and, for a dataclass study,
+its options; see :func:`fn_identity`) identifies the sweep, so a re-run resumes only the
+same sweep: another grid, seed, study or option is refused.
 Open it with ``xarray.open_dataset(path, engine="h5netcdf")`` or
 :func:`magprobe.sweeps.open_sweep`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
+import os
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +35,85 @@ def output_dims(name: str, shape: tuple) -> tuple:
     return tuple(f"{name}_{k}" for k in range(len(shape)))
 
 
-def fingerprint(grid: Grid, seed: int) -> str:
-    return json.dumps({"grid": grid.describe(), "seed": seed}, sort_keys=True)
+def _option(value):
+    """JSON form of one study option; a path to an existing file also gives its content's
+    SHA-256 (a calibration file changed in place is another study)."""
+    from ..results import to_jsonable
+    if isinstance(value, (str, os.PathLike)) and os.path.isfile(value):
+        digest = hashlib.sha256(Path(value).read_bytes()).hexdigest()
+        return {"path": os.fspath(value), "sha256": digest}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type) \
+            and not hasattr(value, "to_dict"):
+        return {f.name: _option(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    try:
+        return to_jsonable(value)
+    except TypeError:
+        return repr(value)
+
+
+def fn_identity(fn) -> dict:
+    """What a store records of the swept callable: ``{"fn": qualified name, "options":
+    ...}``.
+
+    A dataclass instance (the built-in studies) gives its class and fields (so
+    ``StabilityMap(settings="nominal")`` and ``StabilityMap(settings="psd")`` differ, and
+    two equal instances agree); a function or another object gives its qualified name.
+    An object may declare the computation it stands for with a ``sweep_identity``
+    attribute (a dict, or a method returning one), e.g. a wrapper that adds logging.
+    """
+    ident = getattr(fn, "sweep_identity", None)
+    if ident is not None:
+        ident = ident() if callable(ident) else ident
+        if not isinstance(ident, dict):
+            raise TypeError(f"fn.sweep_identity: expected a dict, got {type(ident).__name__}")
+        return json.loads(json.dumps(_option(ident), sort_keys=True))
+    target = fn if hasattr(fn, "__qualname__") else type(fn)
+    name = f"{getattr(target, '__module__', '?')}.{getattr(target, '__qualname__', '?')}"
+    options = None
+    if dataclasses.is_dataclass(fn) and not isinstance(fn, type):
+        options = {f.name: _option(getattr(fn, f.name)) for f in dataclasses.fields(fn)}
+    return json.loads(json.dumps({"fn": name, "options": options}, sort_keys=True))
+
+
+def fingerprint(grid: Grid, seed: int, fn=None) -> str:
+    """The store's identity: grid, seed and (unless None) :func:`fn_identity` of ``fn``."""
+    d = {"grid": grid.describe(), "seed": seed}
+    if fn is not None:
+        d["study"] = fn_identity(fn)
+    return json.dumps(d, sort_keys=True)
+
+
+def _check_fingerprint(path, got, expected):
+    """Refuse a store of another sweep, naming what differs."""
+    if got is None:
+        raise ValueError(f"store: {path} is not a magprobe sweep store (no "
+                         f"{FINGERPRINT} attribute); pass a new path")
+    try:
+        have = json.loads(got)
+    except (TypeError, ValueError):
+        raise ValueError(f"store: {path} has an unreadable {FINGERPRINT} attribute; "
+                         f"pass a new path") from None
+    want = json.loads(expected)
+    diff = [k for k in ("grid", "seed") if have.get(k) != want.get(k)]
+    if "study" in want:
+        if "study" not in have:
+            if not diff:
+                warnings.warn(f"store: {path} was written before stores recorded their "
+                              f"study; resuming it without checking the study and its "
+                              f"options", UserWarning, stacklevel=4)
+        elif have["study"].get("fn") != want["study"].get("fn"):
+            diff.append(f"study ({have['study'].get('fn')} there, "
+                        f"{want['study'].get('fn')} here)")
+        elif have["study"] != want["study"]:
+            ho, wo = have["study"].get("options") or {}, want["study"].get("options") or {}
+            keys = sorted(k for k in set(ho) | set(wo) if ho.get(k) != wo.get(k))
+            diff.append("study options " + ", ".join(
+                f"{k} ({json.dumps(ho.get(k))[:80]} there, {json.dumps(wo.get(k))[:80]} "
+                f"here)" for k in keys))
+    if diff:
+        raise ValueError(f"store: {path} holds a different sweep ({'; '.join(diff)}); "
+                         f"pass a new path, or the same grid, seed, study and options "
+                         f"to resume it")
 
 
 def _fill(dtype):
@@ -40,7 +123,7 @@ def _fill(dtype):
 class MemoryStore:
     """Results kept in numpy arrays (``store=None``)."""
 
-    def __init__(self, grid: Grid, seed: int):
+    def __init__(self, grid: Grid, seed: int, fn=None):
         self.grid = grid
         self.done = np.zeros(grid.size, dtype=bool)
         self.outputs: dict[str, np.ndarray] = {}
@@ -94,19 +177,19 @@ class H5Store(MemoryStore):
     _dirty = False
     _flushed = 0.0
 
-    def __init__(self, path, grid: Grid, seed: int):
+    def __init__(self, path, grid: Grid, seed: int, fn=None):
         import h5netcdf
         super().__init__(grid, seed)
         self._flushed = time.perf_counter()
         self.path = Path(path)
-        fp = fingerprint(grid, seed)
+        fp = fingerprint(grid, seed, fn)
         if self.path.exists():
             self._f = h5netcdf.File(self.path, "a")
-            got = self._f.attrs.get(FINGERPRINT)
-            if got is None or json.loads(got) != json.loads(fp):
+            try:
+                _check_fingerprint(self.path, self._f.attrs.get(FINGERPRINT), fp)
+            except BaseException:
                 self._f.close()
-                raise ValueError(f"store: {self.path} holds a different sweep (grid or seed); "
-                                 f"expected {fp[:200]}, got {str(got)[:200]}; pass a new path")
+                raise
             self.done[:] = np.asarray(self._f.variables[DONE][...]).reshape(-1) != 0
             for name, var in self._f.variables.items():
                 if name in self.grid.dims or name in self.grid.names or name == DONE:
@@ -181,11 +264,12 @@ def _coord_array(values):
     return {"data": np.asarray(values)}
 
 
-def open_store(store, grid: Grid, seed: int) -> MemoryStore:
-    """A :class:`MemoryStore` (``store=None``) or an :class:`H5Store` at ``store``."""
+def open_store(store, grid: Grid, seed: int, fn=None) -> MemoryStore:
+    """A :class:`MemoryStore` (``store=None``) or an :class:`H5Store` at ``store``
+    (identified by the grid, the seed and :func:`fn_identity` of ``fn``)."""
     if store is None:
         return MemoryStore(grid, seed)
     if not isinstance(store, (str, Path)):
         raise TypeError(f"store: expected a path (str or Path) or None, "
                         f"got {type(store).__name__}")
-    return H5Store(store, grid, seed)
+    return H5Store(store, grid, seed, fn)
