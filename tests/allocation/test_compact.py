@@ -159,6 +159,12 @@ def test_switch_mask_hands_misses_to_the_exact_solver(tmp_path, model, coarse):
     # the mask survives save/load; a table without one loads with nothing flagged
     back = CompactAllocator.load(comp.save(tmp_path / "t.npz"), model=model)
     np.testing.assert_array_equal(back.mask, comp.mask)
+    # without the model the flagged blocks could only take the table's estimate: an
+    # error naming model= (the defect: it loaded silently with flagged="accept")
+    with pytest.raises(ValueError, match=r"model: .* flags \d+\.\d% of its blocks"):
+        CompactAllocator.load(tmp_path / "t.npz")
+    bare = CompactAllocator.load(tmp_path / "t.npz", flagged="accept")
+    assert bare.flagged == "accept" and bare.flagged_fraction == comp.flagged_fraction
     np.savez(tmp_path / "old.npz", coef=comp.coef, meta=np.array(
         '{"half_width": 4.5e-05, "basis": "quadratic", "method": "ls", "limit": 3.0, '
         '"meta": {}, "format": "magprobe-compact-1"}'))

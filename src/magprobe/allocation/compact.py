@@ -478,7 +478,12 @@ class CompactAllocator:
              flagged: str | None = None) -> CompactAllocator:
         """Read a table written by :meth:`save` (pass ``model`` for full_output,
         ``outside="exact"`` or ``flagged="exact"``, the default with a model).  Tables
-        of format 1 (before the switch-region mask) load with nothing flagged."""
+        of format 1 (before the switch-region mask) load with nothing flagged.
+
+        A table with flagged blocks needs the model (its switch regions are solved
+        exactly): without ``model`` it is a ValueError unless ``flagged="accept"`` says
+        the compact estimate (force errors above the table's ``flag_tolerance``) is
+        wanted there."""
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"path: expected an existing .npz file, got {str(path)!r}")
@@ -488,6 +493,14 @@ class CompactAllocator:
             meta = json.loads(str(z["meta"]))
         if meta.get("format") not in ("magprobe-compact-1", "magprobe-compact-2"):
             raise ValueError(f"path: not a magprobe compact table ({path})")
+        if model is None and flagged is None and mask is not None and np.any(mask):
+            frac = float(np.unpackbits(np.ascontiguousarray(mask).view(np.uint8)).mean())
+            tol = meta.get("meta", {}).get("flag_tolerance")
+            raise ValueError(
+                f"model: the table {path} flags {frac:.1%} of its blocks (switch regions "
+                f"where its force error exceeds {tol}): pass model= (the ForceModel it was "
+                f"fitted to) so they are solved exactly, or flagged='accept' to keep the "
+                f"table's estimate there")
         return cls(coef, meta["half_width"], basis=meta["basis"], method=meta["method"],
                    limit=meta["limit"], meta=meta["meta"], model=model, outside=outside,
                    mask=mask, flagged=flagged)
