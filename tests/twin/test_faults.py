@@ -164,9 +164,27 @@ def test_open_coil_detected_under_hall_drive():
     assert not res.stopped and not np.any(res.flags & int(Flags.COIL_FAULT))
     res, mon, plant, k0 = run_hall_drive([OpenCoil(pole=1, start=ONSET)], 0.45)
     k = first(res, Flags.COIL_FAULT)
-    assert k == judged_detection(res, mon, k0, pole=1, threshold=mon.hall_min)
+    # the CUSUM needs coil_samples capped samples after the first judged one; small
+    # set-points take longer (4-11 samples over seeds 0-4 and every pole)
+    assert k0 + mon.coil_samples < k <= k0 + HALL_OPEN_BOUND
     assert_stopped_safely(res, plant, Flags.COIL_FAULT, k)
     assert "coil(s) [1] give no flux" in res.stop_reason
+
+
+#: Samples to detection of an open coil in Hall drive the tests allow (measured 4-11).
+HALL_OPEN_BOUND = 12
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("pole", range(6))
+def test_open_coil_under_hall_drive_every_pole(pole):
+    """Seed 1 left pole 1's set-points small: the former rule (|set-point| >= 0.04 V)
+    took 182 samples there; the CUSUM finds every pole within HALL_OPEN_BOUND."""
+    res, mon, plant, k0 = run_hall_drive([OpenCoil(pole=pole, start=ONSET)], 0.3, seed=1)
+    k = first(res, Flags.COIL_FAULT)
+    assert k is not None and k <= k0 + HALL_OPEN_BOUND
+    assert_stopped_safely(res, plant, Flags.COIL_FAULT, k)
+    assert f"coil(s) [{pole}] give no flux" in res.stop_reason
 
 
 def test_amplifier_saturation_detected():

@@ -28,12 +28,14 @@ open coil          a coil commanded above ``coil_min`` A gives      yes   ``coil
 amplifier          a coil gives clearly less than commanded (not    yes   one sample later)
 saturation         ~0) for ``coil_samples`` samples
                    (``COIL_FAULT | SATURATED``)
-open coil,         a pole whose Hall set-point is at least          yes   ``coil_samples``
-Hall drive         ``hall_min`` V reads less than ``hall_follow``        judged samples
-                   of it (its flux does not follow its input) for        (+1, as above)
-                   ``coil_samples`` such samples (``COIL_FAULT``;
-                   ``COIL_FAULT | SATURATED`` when it reads some but
-                   too little flux: saturation or a failing coil)
+open coil,         a CUSUM per pole of the log-likelihood ratio     yes   ``coil_samples``
+Hall drive         "reads no flux" against "follows its set-point"       for a set-point
+                   (Hall noise ``hall_noise`` V, gain error              ≥ ~4·``hall_noise``,
+                   ``hall_gain_error``; each sample's term capped at     more for smaller
+                   ``hall_cusum / coil_samples``) reaches                ones (+1, as
+                   ``hall_cusum`` (``COIL_FAULT``; ``COIL_FAULT |        above)
+                   SATURATED`` when the pole reads some but too
+                   little flux: saturation or a failing coil)
 drag jump          the mean square of the error increments          no    ~``drag_window``
                    (EWMA over ``drag_window`` samples) leaves                (≈ 1.4 windows
                    [1/``drag_ratio``, ``drag_ratio``] × its                  for a ×3 jump)
@@ -47,12 +49,27 @@ non-finite         a NaN/inf position or error (``LOST``)           yes   1
 
 A set-point jump (the target moves more than ``max_step`` in one sample) restarts the
 drag and oscillation statistics, so that the approach transient is not taken for a
-fault.  The coil check compares the measured currents with the commanded ones in current
-drive, and the Hall voltages with their set-points in Hall drive (the inner loop settles
-within a camera period, so a live pole reads ≥ 0.6 of a set-point ≥ ``hall_min``: the
-seed twin's worst case at 0.04 V); it judges only once some coil has followed a command
-(a plant that measures nothing is not judged); a Hall sensor is judged stuck only after
-it varied.
+fault; a turn of the target (its per-sample step changes by more than ``turn_step``: a
+steered line's end) holds the drag statistics for ``drag_window`` samples, because the
+error's transient after it changes the error increments as a drag change would (the
+quick run's glycerol lines were flagged after every turn).  A target that turns all the
+time is not judged for drag.
+
+The coil check compares the measured currents with the commanded ones in current drive,
+and the Hall voltages with their set-points in Hall drive; it judges only once some coil
+has followed a command (a plant that measures nothing is not judged); a Hall
+sensor is judged stuck only after it varied.
+
+In Hall drive each Hall reading answers the set-point of the sample before while the
+inner loop is still settling from the one before that, so a live pole reads about the
+one of the two nearer zero, m (nothing is judged when they differ in sign), within its
+noise and a gain error: σ² = ``hall_noise``² + (``hall_gain_error``·m)².  An open coil
+reads ~0.  The per-sample log-likelihood ratio of the two, m(m − 2h)/(2σ²) (> 0 when
+h < m/2: ``hall_follow`` = 1/2), is capped at ``hall_cusum / coil_samples`` (one
+outlier cannot trip it; a large set-point trips in ``coil_samples`` samples) and summed
+in a CUSUM (floored at 0); it trips at ``hall_cusum``.  Small set-points add evidence
+slowly instead of not at all: the former rule (|set-point| ≥ 0.04 V read below half of
+it for 3 samples) took up to 182 samples when a pole's set-points stayed small.
 The monitor imports nothing from the twin: it works on any plant.
 """
 
@@ -112,14 +129,29 @@ class SafetyMonitor:
     coil_samples : int
         Faulty coil samples (without a good one in between) before tripping.
     hall_min : float, V
-        Hall drive: set-points below this are not used to judge a coil.
+        Hall drive: a pole reading at least ``hall_follow`` of a set-point this large
+        shows that the plant measures its flux (before that no coil is judged).
     hall_follow : float
-        Hall drive: a pole reading less than this fraction of its set-point is faulty.
+        Hall drive: a pole reading at least this fraction of its set-point follows it.
+    hall_noise : float, V
+        Hall drive: the Hall noise the CUSUM assumes (default 1e-3 V; the seed twin's is
+        0.7e-3 V).
+    hall_gain_error : float
+        Hall drive: relative shortfall of a live pole's reading the CUSUM allows for
+        (default 0.15; the seed twin's inner loop reads ≥ 0.83 of a settled set-point).
+    hall_cusum : float
+        Hall drive: CUSUM threshold (log-likelihood ratio) that trips the coil check.
     drag_window, drag_settle, drag_reference : int
         EWMA length of the drag detector, samples ignored at the start, and samples
         that form its reference level (also after each detected jump).
     drag_ratio : float
         Factor of change of the mean square error increment that counts as a jump.
+    turn_step : float, m
+        Largest change of the target's per-sample step that is not a turn (default
+        0.1 nm: 0.16 µm/s of speed at 1606 Hz).  A larger one — a steered line's end, a
+        start from rest — changes the error increments for a few trap times; it holds the
+        drag statistics for ``drag_window`` samples (and restarts a reference that was
+        still being formed).
     osc_window : int
         EWMA length of the oscillation detector, samples.
     max_std : float, m
@@ -140,17 +172,21 @@ class SafetyMonitor:
     coil_samples: int = 3
     hall_min: float = 0.04
     hall_follow: float = 0.5
+    hall_noise: float = 1e-3
+    hall_gain_error: float = 0.15
+    hall_cusum: float = 30.0
     drag_window: int = 100
     drag_settle: int = 400
     drag_reference: int = 400
     drag_ratio: float = 2.0
+    turn_step: float = 0.1e-9
     osc_window: int = 256
     max_std: float = 250e-9
     stop_flags: int = DEFAULT_STOP_FLAGS
 
     def __post_init__(self):
         for name in ("max_radius", "max_error", "max_step", "coil_min", "max_std",
-                     "hall_min"):
+                     "turn_step", "hall_min", "hall_noise", "hall_gain_error", "hall_cusum"):
             setattr(self, name, as_positive(getattr(self, name), name))
         for name in ("error_samples", "max_lost_frames", "stuck_samples", "coil_samples",
                      "drag_window", "drag_reference", "osc_window"):
@@ -177,6 +213,10 @@ class SafetyMonitor:
         self._hall_alive = None
         self._coil_alive = False
         self._coil_bad = None
+        self._hall_prev_sp = None
+        self._cusum = None
+        self._cusum_hm = None
+        self._cusum_mm = None
         self._k = 0
         self._last_err = None
         self._drag_ref_sum, self._drag_ref_n = 0.0, 0
@@ -187,6 +227,7 @@ class SafetyMonitor:
         self._osc_m2 = None
         self._osc_restart(0)
         self._last_target = None
+        self._last_step = None
         self.tripped = 0
         self.reason = ""
         self.detected = {}
@@ -248,24 +289,53 @@ class SafetyMonitor:
         return bad if np.any(bad) else None
 
     def _hall_coils(self, setpoints, hall):
-        """Hall drive: each pole's Hall voltage must follow its set-point."""
+        """Hall drive: each pole's Hall voltage must follow its set-point (a CUSUM of
+        the log-likelihood ratio "no flux" : "follows", see the module docstring)."""
         v = np.asarray(setpoints, dtype=float)
         h = np.asarray(hall, dtype=float)
-        if v.shape != h.shape or not np.all(np.isfinite(h)):
+        prev, self._hall_prev_sp = self._hall_prev_sp, v.copy()
+        if v.shape != h.shape or not np.all(np.isfinite(h)) or not np.all(np.isfinite(v)):
             return 0, ""                        # a Hall dropout is the Hall check's
-        judged = np.abs(v) >= self.hall_min
-        follow = np.divide(h, v, out=np.ones_like(h), where=judged)
-        bad = self._count_bad(judged, judged & (follow < self.hall_follow))
-        if bad is None:
+        if self._cusum is None or self._cusum.shape != v.shape:
+            self._cusum = np.zeros(v.shape)
+            self._cusum_hm = np.zeros(v.shape)
+            self._cusum_mm = np.zeros(v.shape)
+            self._coil_alive = False
+        if not self._coil_alive:
+            # a plant whose Hall voltages never followed a set-point measures nothing
+            judged = np.abs(v) >= self.hall_min
+            self._coil_alive = bool(np.any(judged & (h * np.sign(v)
+                                                     >= self.hall_follow * np.abs(v))))
+            if not self._coil_alive:
+                return 0, ""
+        if prev is None or prev.shape != v.shape:
             return 0, ""
-        open_ = bad & (np.abs(follow) < self.coil_open_fraction)
+        # the expected live reading: the set-point of the two nearer zero (0: not judged)
+        m = np.where(np.sign(v) == np.sign(prev),
+                     np.sign(v) * np.minimum(np.abs(v), np.abs(prev)), 0.0)
+        var = self.hall_noise ** 2 + (self.hall_gain_error * m) ** 2
+        cap = self.hall_cusum / self.coil_samples
+        llr = np.clip(m * (m - 2.0 * h) / (2.0 * var), -cap, cap)
+        fresh = self._cusum <= 0                 # a new run of evidence: restart the ratio
+        self._cusum_hm = np.where(fresh, 0.0, self._cusum_hm) + h * m
+        self._cusum_mm = np.where(fresh, 0.0, self._cusum_mm) + m * m
+        self._cusum = np.maximum(self._cusum + llr, 0.0)
+        bad = self._cusum >= self.hall_cusum
+        if not np.any(bad):
+            return 0, ""
+        follow = np.divide(self._cusum_hm, self._cusum_mm, out=np.zeros_like(m),
+                           where=self._cusum_mm > 0)
+        # open: the ratio is within coil_open_fraction, or 3 of its noise σ, of zero
+        noise = 3.0 * self.hall_noise / np.sqrt(np.maximum(self._cusum_mm, 1e-300))
+        open_ = bad & (np.abs(follow) < np.maximum(self.coil_open_fraction, noise))
         if np.any(open_):
             return FLAG_COIL_FAULT, (f"coil(s) {np.flatnonzero(open_).tolist()} give no "
                                      f"flux for their Hall set-point (open coil or dead "
                                      f"amplifier)")
         return FLAG_COIL_FAULT | FLAG_SATURATED, (
             f"coil(s) {np.flatnonzero(bad).tolist()} do not follow their Hall set-points "
-            f"(amplifier saturation or a failing coil)")
+            f"(amplifier saturation or a failing coil; they read "
+            f"{np.round(follow[bad], 2).tolist()} of them)")
 
     def _drag(self, err, frame_ok):
         last = self._last_err
@@ -299,6 +369,14 @@ class SafetyMonitor:
         self._drag_skip = max(self._drag_skip, self.drag_window)
         self._last_err = None
         self._osc_restart(self.osc_window // 4)
+
+    def _drag_hold(self):
+        """After a turn of the target: skip ``drag_window`` samples of the drag statistics
+        (a reference still being formed starts again)."""
+        self._drag_skip = max(self._drag_skip, self.drag_window)
+        self._last_err = None
+        if self._drag_ref is None:
+            self._drag_ref_sum, self._drag_ref_n = 0.0, 0
 
     def _osc_restart(self, hold):
         self._osc_hold, self._osc_n = hold, 0
@@ -374,10 +452,14 @@ class SafetyMonitor:
                     flags |= FLAG_ESCAPED
                     reasons.append(f"the bead moved {away * 1e6:.2f} µm away from its "
                                    f"target in one sample (> {self.max_step * 1e6:g} µm)")
-            if (self._last_target is not None
-                    and np.linalg.norm(target - self._last_target) > self.max_step):
+            step = None if self._last_target is None else target - self._last_target
+            if step is not None and np.linalg.norm(step) > self.max_step:
                 self._settle()                  # a set-point jump: re-arm the statistics
-            self._last_target = target
+                step = None
+            elif (step is not None and self._last_step is not None
+                  and np.linalg.norm(step - self._last_step) > self.turn_step):
+                self._drag_hold()               # the target turned: its transient is no jump
+            self._last_target, self._last_step = target, step
             if frame_ok:
                 self._last_pos = p.copy()
             if np.linalg.norm(e) > self.max_error:

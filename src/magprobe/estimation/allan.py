@@ -33,17 +33,25 @@ def allan_variance(x, m) -> np.ndarray:
     Returns (len(m),) or (len(m), A), in the unit of x squared.
     """
     x = as_array(x, "x")
+    if x.ndim == 0:
+        raise ValueError("x: expected a series (n,) or (n, A), got a scalar")
     x2 = x.reshape(x.shape[0], -1)
-    m = np.atleast_1d(np.asarray(m, dtype=int))
     n = x2.shape[0]
-    if np.any(m < 1) or np.any(3 * m > n):
-        raise ValueError(f"m: expected window lengths in [1, n/3 = {n // 3}], got {m}")
+    mf = np.atleast_1d(as_array(m, "m"))
+    if mf.ndim != 1 or mf.size == 0 or np.any(mf != np.round(mf)) or np.any(mf < 1) \
+            or np.any(3 * mf > n):
+        raise ValueError(f"m: expected integer window lengths in [1, n/3 = {n // 3}], "
+                         f"got {mf if mf.size <= 8 else mf[:8]}")
+    m = mf.astype(np.int64)
     c = np.vstack([np.zeros((1, x2.shape[1])), np.cumsum(x2, axis=0)])
     out = np.empty((m.size, x2.shape[1]))
     for i, w in enumerate(m):
         means = (c[w:] - c[:-w]) / w                    # window means starting at each k
         dif = means[w:] - means[:-w]
         out[i] = 0.5 * np.mean(dif**2, axis=0)
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"x: its Allan variance overflows float64 (max |x| = "
+                         f"{np.max(np.abs(x2)):.3g}); expected values in SI units (m)")
     return out.reshape((m.size,) + x.shape[1:])
 
 
@@ -98,11 +106,21 @@ def allan_fit(residual, rate, *, max_window=None, n_windows=24):
         variance's relative error ≈ √(2/(n/m))).
     """
     r = as_array(residual, "residual")
+    if r.ndim == 0 or r.shape[0] < 6:
+        raise ValueError(f"residual: expected a series (n,) or (n, A) of n >= 6 samples, "
+                         f"got shape {r.shape}")
     n = r.shape[0]
     rate = as_positive(rate, "rate")
+    n_windows = as_int(n_windows, "n_windows", minimum=1)
+    if n_windows > 10_000:
+        raise ValueError(f"n_windows: expected at most 10000 window lengths, got {n_windows}")
     top = n // 10 if max_window is None else as_int(max_window, "max_window", minimum=2)
     m = np.unique(np.round(np.logspace(0, np.log10(max(top, 2)), n_windows)).astype(int))
     av = allan_variance(r, m).reshape(m.size, -1)
+    if np.any(av <= 0):
+        axes = np.flatnonzero(np.any(av <= 0, axis=0)).tolist()
+        raise ValueError(f"residual: axes {axes} do not vary over some window (a zero "
+                         f"Allan variance): expected a measured trajectory")
     tau = 1.0 / rate
     design = np.column_stack([tau * (2 * m**2 + 1) / (3 * m), 1.0 / m, m.astype(float)**2])
     rel = np.sqrt(2.0 * m / n)                              # relative error of each point
