@@ -118,3 +118,97 @@ def test_psd_fit_on_trapped_noise_is_finite(seed):
         x[i] = a * x[i - 1] + 1e-8 * rng.normal()
     out = check(lambda: fit_position_psd(x, 1606.0).stiffness.value, ("x",))
     assert out is None or np.all(np.asarray(out) > 0)
+
+
+# ------------------------------------------------------------- estimation (robustness sweep)
+TRAJ = np.random.default_rng(5).normal(size=(600, 3)) * 1e-8        # a valid trajectory
+
+
+def series():
+    """Mostly a valid trajectory with a few values replaced; sometimes anything."""
+    spoiled = st.tuples(st.integers(0, 599), st.integers(0, 2), FLOATS).map(
+        lambda t: _spoil(t))
+    junk = st.one_of(arrays(max_dims=2, max_side=5), st.just(np.zeros((600, 3))),
+                     st.just(TRAJ * 1e300), st.just(np.zeros((0, 3))), FLOATS)
+    return st.one_of(st.just(TRAJ), spoiled, junk)
+
+
+def _spoil(t):
+    x = TRAJ.copy()
+    x[t[0], t[1]] = t[2]
+    return x
+
+
+@settings(max_examples=25)
+@given(x=series(), m=st.one_of(FLOATS, st.lists(st.integers(-3, 400), max_size=3)))
+@example(x=np.float64(1.0), m=[1])                    # IndexError before
+@example(x=TRAJ, m=1e300)                             # OverflowError before
+@example(x=TRAJ * 1e291, m=[1, 2])                    # inf Allan variance before
+def test_allan_variance(x, m):
+    from magprobe.estimation.allan import allan_variance
+    check(lambda: allan_variance(x, m), ("x", "m"))
+
+
+@settings(max_examples=15)
+@given(r=series(), rate=FLOATS, temperature=FLOATS,
+       max_window=st.one_of(st.none(), st.integers(-2, 10**20)))
+@example(r=TRAJ, rate=1606.0, temperature=295.0, max_window=10**19)   # IndexError before
+@example(r=np.zeros((600, 3)), rate=1606.0, temperature=295.0, max_window=None)
+def test_allan_drag(r, rate, temperature, max_window):
+    from magprobe.estimation.allan import allan_drag
+
+    def call():
+        q = allan_drag(r, rate, temperature, max_window=max_window)
+        v = np.atleast_1d(q.value)
+        return v[np.isfinite(v)]          # D <= 0 on an axis is a documented NaN
+    check(call, ("residual", "rate", "temperature", "max_window", "x"))
+
+
+@settings(max_examples=15)
+@given(y=series(), rate=FLOATS, forgetting=FLOATS,
+       initial=st.one_of(st.none(), FLOATS, arrays(max_dims=1, max_side=4)))
+@example(y=np.zeros((0, 3)), rate=1606.0, forgetting=0.99, initial=None)
+@example(y=TRAJ, rate=1606.0, forgetting=0.99, initial=np.zeros((0,)))
+@example(y=np.zeros((600, 3)), rate=1606.0, forgetting=0.99, initial=None)  # inf before
+def test_thermal_variance_drag(y, rate, forgetting, initial):
+    from magprobe.estimation.thermal import thermal_variance_drag
+
+    def call():
+        out = thermal_variance_drag(y, rate, forgetting=forgetting, initial_variance=initial)
+        return out[np.isfinite(np.asarray(y, dtype=float)).reshape(out.shape)]   # NaN: skipped
+    check(call, ("innovations", "rate", "forgetting", "initial_variance"))
+
+
+@settings(max_examples=15)
+@given(x=series(), rate=FLOATS, delay=st.one_of(FLOATS, st.integers(-2, 10**20)),
+       temperature=FLOATS, drag=st.one_of(st.none(), FLOATS, vectors(3)))
+@example(x=TRAJ, rate=1606.0, delay=3, temperature=1e300, drag=None)  # ZeroDivisionError
+@example(x=TRAJ, rate=1e300, delay=3, temperature=295.0, drag=None)   # ZeroDivisionError
+@example(x=TRAJ, rate=1606.0, delay=1e300, temperature=295.0, drag=None)  # OverflowError
+@example(x=np.float64(1.0), rate=1606.0, delay=3, temperature=295.0, drag=None)
+@example(x=TRAJ, rate=1606.0, delay=3, temperature="x", drag=None)    # unnamed TypeError
+def test_offline_estimator(x, rate, delay, temperature, drag):
+    from magprobe.estimation import estimate_force_and_drag
+
+    def call():
+        f = np.zeros_like(np.asarray(x, dtype=float)) if np.ndim(x) else x
+        est = estimate_force_and_drag(x, f, rate, delay, temperature, drag=drag)
+        return np.concatenate([np.ravel(est.force), np.ravel(est.drag)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")              # nanmedian of all-NaN columns
+        check(call, ("positions", "model_forces", "rate", "delay", "temperature", "drag",
+                     "noise"))
+
+
+# Found by the sweep in files other branches own (kept as strict xfails for their owners):
+@pytest.mark.xfail(strict=True, reason="scanning/probe.py block_stderr returns NaN for an "
+                                       "empty or all-NaN series (no ValueError)")
+def test_block_stderr_never_nan():
+    from magprobe.scanning.probe import block_stderr
+    check(lambda: block_stderr(np.array([np.nan, np.nan])), ("x",))
+
+
+@pytest.mark.xfail(strict=True, reason="calibration/psd_fit: rate = 1e300 gives a LinAlgError "
+                                       "'SVD did not converge' that does not name rate")
+def test_psd_fit_huge_rate_names_rate():
+    check(lambda: fit_position_psd(TRAJ, 1e300).stiffness.value, ("rate",))

@@ -33,14 +33,15 @@ def allan_variance(x, m) -> np.ndarray:
     Returns (len(m),) or (len(m), A), in the unit of x squared.
     """
     x = as_array(x, "x")
-    if x.ndim == 0:
-        raise ValueError("x: expected a series (n,) or (n, A), got a scalar")
+    if x.ndim == 0 or x.shape[0] < 3 or x.size == 0:
+        raise ValueError(f"x: expected a series (n,) or (n, A) of n >= 3 samples, got "
+                         f"shape {x.shape}")
     x2 = x.reshape(x.shape[0], -1)
     n = x2.shape[0]
     mf = np.atleast_1d(as_array(m, "m"))
     if mf.ndim != 1 or mf.size == 0 or np.any(mf != np.round(mf)) or np.any(mf < 1) \
             or np.any(3 * mf > n):
-        raise ValueError(f"m: expected integer window lengths in [1, n/3 = {n // 3}], "
+        raise ValueError(f"m: expected window lengths (integers) in [1, n/3 = {n // 3}], "
                          f"got {mf if mf.size <= 8 else mf[:8]}")
     m = mf.astype(np.int64)
     c = np.vstack([np.zeros((1, x2.shape[1])), np.cumsum(x2, axis=0)])
@@ -115,6 +116,8 @@ def allan_fit(residual, rate, *, max_window=None, n_windows=24):
     if n_windows > 10_000:
         raise ValueError(f"n_windows: expected at most 10000 window lengths, got {n_windows}")
     top = n // 10 if max_window is None else as_int(max_window, "max_window", minimum=2)
+    if max_window is not None and 3 * top > n:
+        raise ValueError(f"max_window: expected at most n/3 = {n // 3} samples, got {top}")
     m = np.unique(np.round(np.logspace(0, np.log10(max(top, 2)), n_windows)).astype(int))
     av = allan_variance(r, m).reshape(m.size, -1)
     if np.any(av <= 0):

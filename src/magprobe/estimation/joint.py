@@ -87,6 +87,10 @@ def _per_axis(value, name, n_axes, positive=True, allow_zero=False):
     return v
 
 
+#: Longest loop delay the filter takes, samples (its input ring holds this many).
+MAX_DELAY_SAMPLES = 100_000
+
+
 def filter_setup(rate, delay, drag, temperature=ROOM_TEMPERATURE, *, n_axes=3, noise=0.0,
                  exposure=0.0, beta=DEFAULT_BETA, force_bandwidth=DEFAULT_FORCE_BANDWIDTH,
                  drag_walk=DEFAULT_DRAG_WALK, forgetting=DEFAULT_FORGETTING, adaptive=0.0,
@@ -101,8 +105,9 @@ def filter_setup(rate, delay, drag, temperature=ROOM_TEMPERATURE, *, n_axes=3, n
         raise TypeError(f"delay: expected a number of samples (int, or float for a "
                         f"fractional delay), got {type(delay).__name__}")
     delay = float(delay)
-    if not np.isfinite(delay) or delay < 0:
-        raise ValueError(f"delay: expected a number of samples >= 0, got {delay}")
+    if not np.isfinite(delay) or delay < 0 or delay > MAX_DELAY_SAMPLES:
+        raise ValueError(f"delay: expected a number of samples >= 0 (at most "
+                         f"{MAX_DELAY_SAMPLES}), got {delay}")
     d = int(np.floor(delay))
     w = delay - d
     n_axes = as_int(n_axes, "n_axes", minimum=1)
@@ -160,6 +165,14 @@ def filter_setup(rate, delay, drag, temperature=ROOM_TEMPERATURE, *, n_axes=3, n
     P = np.zeros((n_axes, 3, 3))
     P[:, 0, 0] = P[:, 1, 1] = (tau * theta0 * fu) ** 2
     P[:, 2, 2] = (du * theta0) ** 2
+    scales = np.concatenate([np.atleast_1d(v) for v in (
+        kt2, r0, qe, theta0, P[:, 0, 0], P[:, 2, 2])])
+    if not np.all(np.isfinite(scales) & (scales > 0)):
+        raise ValueError(f"rate, drag, temperature, noise: the filter's variances over- or "
+                         f"underflow float64 (rate = {rate:.3g} Hz, drag = {gamma0} N·s/m, "
+                         f"temperature = {temperature:.3g} K, noise = {sig} m, "
+                         f"force_uncertainty = {fu:.3g} N); expected SI values of a bead "
+                         f"experiment")
     settings = dict(rate=rate, delay=d + w, drag=gamma0, temperature=temperature, noise=sig,
                     exposure=exposure, beta=beta, force_bandwidth=bw, drag_walk=walk,
                     forgetting=lam, adaptive=alpha, initial_force=f0,

@@ -213,7 +213,7 @@ def estimate_force_and_drag(positions, model_forces=None, rate=None, delay=None,
     if delay is None:
         raise ValueError("delay: expected the loop delay in samples (from a PSD fit: "
                          "magprobe.estimation.delay_samples(τ_D, rate)), got None")
-    if isinstance(positions, np.ndarray) or isinstance(positions, (list, tuple)):
+    if isinstance(positions, (np.ndarray, np.generic, list, tuple, int, float)):
         x = as_array(positions, "positions", finite=False)
         if model_forces is None:
             raise ValueError("model_forces: expected an array like positions, got None")
@@ -243,8 +243,13 @@ def estimate_force_and_drag(positions, model_forces=None, rate=None, delay=None,
     f2 = np.ascontiguousarray(f.reshape(f.shape[0], -1))
     n_axes = x2.shape[1]
     if drag is None:
+        temperature = as_positive(temperature, "temperature")
         drag = _initial_drag(x2, rate, temperature, tuning.get("exposure", 0.0),
                              tuning.get("noise", 0.0))
+        if not np.all(np.isfinite(drag) & (drag > 0)):
+            raise ValueError(f"positions: their increments give no start drag ({drag} "
+                             f"N·s/m: no thermal motion, or values out of range); pass "
+                             f"drag= (N·s/m)")
     d, X, P, par, aux, settings = filter_setup(rate, delay, drag, temperature,
                                                n_axes=n_axes, **tuning)
     out = np.empty((x2.shape[0], n_axes, kn.N_OUT))

@@ -54,8 +54,9 @@ def thermal_variance_drag(innovations, rate, temperature=ROOM_TEMPERATURE, *,
         σ_T²[−1]; default: the mean square of the first 1/(1 − λ) finite innovations.
     """
     y = as_array(innovations, "innovations", finite=False)
-    if y.ndim not in (1, 2):
-        raise ValueError(f"innovations: expected shape (n,) or (n, n_axes), got {y.shape}")
+    if y.ndim not in (1, 2) or y.shape[0] == 0 or y.size == 0:
+        raise ValueError(f"innovations: expected shape (n,) or (n, n_axes) with n >= 1, "
+                         f"got {y.shape}")
     if np.any(np.isinf(y)):
         raise ValueError("innovations: expected finite values or NaN, got inf")
     rate = as_positive(rate, "rate")
@@ -72,12 +73,20 @@ def thermal_variance_drag(innovations, rate, temperature=ROOM_TEMPERATURE, *,
         if not np.all(np.isfinite(s0)):
             raise ValueError("innovations: no finite values to start the variance from")
     else:
-        s0 = np.broadcast_to(as_array(initial_variance, "initial_variance"),
-                             (y2.shape[1],)).astype(float)
+        s0 = as_array(initial_variance, "initial_variance")
+        if s0.shape not in ((), (y2.shape[1],)) or np.any(s0 < 0):
+            raise ValueError(f"initial_variance: expected a variance >= 0 (m²), scalar or "
+                             f"shape ({y2.shape[1]},), got {s0 if s0.size < 8 else s0.shape}")
+        s0 = np.broadcast_to(s0, (y2.shape[1],)).astype(float)
     out = np.empty_like(y2)
     _recursive_variance(y2, lam, np.ascontiguousarray(s0), out)
     kt2 = 2.0 * BOLTZMANN * as_positive(temperature, "temperature") / rate * (1 - e / 3)
-    return (kt2 / out).reshape(y.shape)
+    with np.errstate(divide="ignore", over="ignore"):
+        drag = kt2 / out
+    if np.any(np.isinf(drag)) or np.any(np.isnan(drag) & ~np.isnan(out)):
+        raise ValueError("innovations: their variance reaches zero or leaves float64's "
+                         "range (constant or out-of-range values); expected positions in m")
+    return drag.reshape(y.shape)
 
 
 __all__ = ["thermal_variance_drag"]
