@@ -88,6 +88,10 @@ def test_served_twin_runs_the_trap_like_the_local_twin(server):
 
 
 def test_a_server_that_stops_answering_times_out_to_a_clean_stop(server):
+    # warm the server first with a patient client: with xdist this test may meet a fresh
+    # server whose first steps load the twin's kernels, which can take > 1 s under load
+    with RemotePlant(server.ensure(), timeout=60.0) as warm:
+        assert not _loop(warm, 0.02).stopped
     plant = RemotePlant(server.ensure(), timeout=1.0)     # generous: a loaded machine
     assert not _loop(plant, 0.02).stopped
     os.kill(server.proc.pid, signal.SIGSTOP)          # alive, connected, silent
@@ -152,13 +156,18 @@ def _served_in_thread(watchdog):
     return box["address"], th
 
 
+#: The watchdog of the in-thread server, s: a loaded machine can stall the client
+#: thread between two requests for tens of ms (0.05 s zeroed the currents early).
+WATCHDOG = 0.5
+
+
 def test_server_watchdog_zeroes_a_silent_clients_currents():
-    address, th = _served_in_thread(watchdog=0.05)
+    address, th = _served_in_thread(watchdog=WATCHDOG)
     with RemotePlant(address, timeout=5.0) as plant:
         plant.apply(np.full(6, 0.2))
         plant.advance(50 * plant.camera_period)
         assert np.abs(plant.measure().currents).min() > 0.1          # on
-        time.sleep(0.3)                                               # silent > watchdog
+        time.sleep(3 * WATCHDOG)                                      # silent > watchdog
         plant.advance(50 * plant.camera_period)
         assert np.abs(plant.measure().currents).max() < 1e-9          # zeroed by the server
         plant.apply(np.full(6, 0.2))                                  # still served
