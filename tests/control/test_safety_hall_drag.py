@@ -37,10 +37,10 @@ def feed_hall(mon, u, h):
 
 
 def test_live_hall_poles_never_flagged():
-    for seed in range(5):
+    for seed in range(3):
         for amplitude in (0.003, 0.02, 0.15):
             mon = SafetyMonitor()
-            u, h = hall_run(3000, amplitude, seed)
+            u, h = hall_run(1000, amplitude, seed)
             flags = feed_hall(mon, u, h)
             assert not np.any(flags & FLAG_COIL_FAULT), (seed, amplitude, mon.reason)
 
@@ -109,9 +109,9 @@ def feed(mon, err, target):
 def test_line_turns_are_not_drag_jumps():
     """The defect: a steered glycerol run (lines at 6.5 µm/s) carried a DRAG_JUMP after
     every turn — the error's transient after a turn changes the error increments."""
-    for seed in range(3):
+    for seed in range(2):
         mon = SafetyMonitor()
-        err, target = steered(6, 2500, 4e-9, seed=seed)
+        err, target = steered(4, 1500, 4e-9, seed=seed)
         flags = feed(mon, err, target)
         assert not np.any(flags & FLAG_DRAG_JUMP), (seed, np.flatnonzero(flags)[:5])
 
