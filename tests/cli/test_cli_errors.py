@@ -244,3 +244,19 @@ def test_unexpected_errors_are_one_line_and_debug_shows_them(monkeypatch, tmp_pa
         main(["summary", "--debug"])
     with pytest.raises(CLIError):
         main(["--debug", "psd", str(tmp_path / "none.h5")])
+
+
+def test_sweep_store_of_other_options_is_one_line(tmp_path, capsys):
+    """Defect: a store written with settings = "nominal" resumed with "psd" mixed the two
+    studies' results; now the CLI refuses in one line naming the option."""
+    grid = "[grid]\nkp_fraction = [0.5]\ndelay_samples = [1]\ncamera_rate = [400.0]\n"
+    for settings in ("nominal", "psd"):
+        (tmp_path / f"{settings}.toml").write_text(
+            f'study = "stability_map"\nbackend = "serial"\nstore = "map.h5"\n{grid}'
+            f'[options]\nsettings = "{settings}"\n')
+    # --max-points 0 writes the store's identity and computes nothing (then errors)
+    one_error_line(capsys, 2, ["sweep", str(tmp_path / "nominal.toml"), "--max-points", "0",
+                               "--no-progress"], "no point computed")
+    one_error_line(capsys, 2, ["sweep", str(tmp_path / "psd.toml"), "--max-points", "0",
+                               "--no-progress"],
+                   'study options settings ("nominal" there, "psd" here)')
