@@ -90,7 +90,9 @@ def test_controller_constructor(kp):
 
 @given(kw=st.dictionaries(st.sampled_from(["max_radius", "max_error", "error_samples",
                                            "max_step", "coil_min", "drag_ratio",
-                                           "coil_tolerance", "osc_window", "max_std"]),
+                                           "coil_tolerance", "osc_window", "max_std",
+                                           "hall_noise", "hall_gain_error", "hall_cusum",
+                                           "turn_step"]),
                           st.one_of(FLOATS, st.integers(-5, 10**6), st.none()), max_size=3))
 def test_safety_monitor_constructor(kw):
     check(lambda: SafetyMonitor(**kw).max_radius, tuple(kw) or ("",))
