@@ -210,7 +210,6 @@ def test_block_stderr_never_nan():
     check(lambda: block_stderr(np.array([np.nan, np.nan])), ("x",))
 
 
-@pytest.mark.xfail(strict=True, reason="calibration/psd_fit: rate = 1e300 gives a LinAlgError "
-                                       "'SVD did not converge' that does not name rate")
 def test_psd_fit_huge_rate_names_rate():
+    """rate = 1e300 gave a LinAlgError 'SVD did not converge' that did not name rate."""
     check(lambda: fit_position_psd(TRAJ, 1e300).stiffness.value, ("rate",))

@@ -322,6 +322,11 @@ def fit_position_psd(x, rate, temperature=ROOM_TEMPERATURE, *, model="discrete",
             as_positive(p0[key], f"p0[{key!r}]")
 
     freq, pxx, nseg = _blocked_spectrum(data, rate, nperseg)
+    pos = pxx[pxx > 0]
+    if not (np.all(np.isfinite(freq)) and np.all(np.isfinite(pxx))) or \
+            (pos.size and pos.min() < np.finfo(float).tiny):
+        raise ValueError(f"rate: the spectrum of x at rate = {rate:g} Hz under- or overflows "
+                         f"float64 (expected a camera rate in Hz and positions in m)")
     keep = np.ones(freq.shape, bool)
     if fmin is not None:
         keep &= freq >= as_positive(fmin, "fmin", allow_zero=True)
