@@ -43,10 +43,14 @@ Allocation (``allocation=``):
     eigenvalue is double) the full global search runs.  ``LoopResult.extras
     ["allocation_fallbacks"]`` counts the samples that needed it.
 
-Compile cost: the block kernel takes the plant's numba kernels as arguments (control/
-imports nothing from the twin), and numba types a function argument by its dispatcher
-object, so the kernel's on-disk cache does not match in a new process: the first
-compiled run of each process compiles it (≈ 20 s on a loaded 2-core machine).
+Compile cost: control/ imports nothing from the twin, so :func:`block_kernel` reaches the
+plant's kernels through two stubs, :func:`plant_advance` and :func:`plant_measure`,
+that :func:`register_plant_kernels` overloads for the types of the hook's argument
+tuples.  The kernels are thus globals of the compiled code, not arguments (numba types
+a function argument by its dispatcher object, whose name holds an address, so a kernel
+taking kernels never matches its on-disk cache in a new process): the block kernel
+compiles once after a source change (≈ 20–40 s of CPU) and loads from numba's cache in
+every later process.
 
 Safety in the compiled path: escape (|P| > ``max_radius``, or a move of more than
 ``max_step`` away from the target between delivered frames), a non-finite measured
@@ -89,7 +93,7 @@ CERT_SLACK = 1e-9
 BLOCK = 2048
 
 # stop codes returned by the kernel
-_RUN, _TRIP, _ALLOC_FAIL, _OUTSIDE, _PLANT = 0, 1, 2, 3, 4
+_RUN, _TRIP, _ALLOC_FAIL, _OUTSIDE, _PLANT, _QUEUE_FULL = 0, 1, 2, 3, 4, 5
 
 
 @numba.njit(cache=True)
@@ -234,8 +238,61 @@ def _safety(pos, err, ok, hall, sp, ss, sf, last_pos, info):
     return fl
 
 
+def plant_advance(n_steps, adv):
+    """Advance the plant by ``n_steps`` inner steps: ``advance(n_steps, *adv)`` of the
+    plant kernels registered for the type of ``adv`` (:func:`register_plant_kernels`;
+    callable only inside compiled code)."""
+    raise TypeError("plant_advance: callable only inside compiled code, after "
+                    "register_plant_kernels")
+
+
+def plant_measure(state, meas, position):
+    """The camera position now into ``position`` (3,), and whether the frame is new:
+    ``measure(state, *meas, position)`` of the registered plant kernels (compiled code
+    only)."""
+    raise TypeError("plant_measure: callable only inside compiled code, after "
+                    "register_plant_kernels")
+
+
+_REGISTERED = set()
+
+
+def register_plant_kernels(advance, measure, adv, meas) -> bool:
+    """Teach :func:`block_kernel` a plant: its stepping and camera kernels, selected by
+    the numba types of their argument tuples (``adv``, ``meas``: values, as the hook
+    hands them over).  Returns False when that pair was registered already.
+
+    The kernels are resolved when :func:`block_kernel` is typed, as globals of the
+    implementation (never passed as values), so the compiled block kernel is a plain
+    function of arrays, records and tuples that numba's on-disk cache serves in a new
+    process.  numba checks only this file's time stamp: a plant whose kernels change
+    should flush the cache (the twin does: :mod:`magprobe.twin.loop_kernel`).
+    """
+    from numba import typeof
+    from numba.extending import overload
+    adv_t, meas_t = typeof(adv), typeof(meas)
+    key = (advance, measure, adv_t, meas_t)
+    if key in _REGISTERED:
+        return False
+
+    @overload(plant_advance)
+    def _advance(n_steps, adv_):
+        if adv_ != adv_t:
+            return None
+        return lambda n_steps, adv_: advance(n_steps, *adv_)
+
+    @overload(plant_measure)
+    def _measure(state, meas_, position):
+        if meas_ != meas_t:
+            return None
+        return lambda state, meas_, position: measure(state, *meas_, position)
+
+    _REGISTERED.add(key)
+    return True
+
+
 @numba.njit(cache=True, error_model="numpy")
-def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev, ac, fs, u_prev,
+def block_kernel(n, adv, meas, drive, ctrl, integral, sat_prev, ac, fs, u_prev,
                 lam_prev, mem, counts, max_input, sign, desired, queue, qi,
                 safety_on, sp, stop_flags, ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o,
                 cur_o, hall_o, fl_o):
@@ -243,12 +300,13 @@ def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev,
 
     ``queue`` = (due (Q,) int64 inner step, u (Q, n), flux set-point (Q, n), has flux
     set-point (Q,) bool) and ``qi`` int64 [head, count, latency in inner steps]: the
-    twin's command queue (:meth:`Twin.apply` with a command latency), as a ring.
+    twin's command queue (:meth:`Twin.apply` with a command latency), as a ring; a
+    command that finds the ring full stops the run (code ``_QUEUE_FULL``) before it
+    could overwrite one still waiting.
     """
     q_due, q_u, q_f, q_hf = queue
-    (state, params, tmat, tinv, charges, rot, drags, steps, hmap, mstate, mparams, thermal,
-     camn, halln, dropu, ring, ring_ok, wave) = adv
-    m_ring, m_ok, initial, delay = meas
+    state = adv[0]
+    tmat = adv[2]
     frame_steps, inner_dt, hall_drive, lim, dac = drive
     kp, ki, force_limit, use_pi, cdt = ctrl
     npl = tmat.shape[0]
@@ -261,7 +319,7 @@ def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev,
     cand = np.empty(3)
     st = state[0]
     for i in range(n):
-        ok = measure(state, m_ring, m_ok, initial, delay, pos)
+        ok = plant_measure(state, meas, pos)
         t_o[i] = st.inner_steps * inner_dt
         for a in range(3):
             err[a] = desired[i, a] - pos[a]
@@ -335,6 +393,9 @@ def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev,
                     s += tmat[j, k] * q[k]
                 fsp[j] = s
         if qi[2] > 0:
+            if qi[1] >= q_due.shape[0]:     # the ring is full: never overwrite a command
+                fl_o[i] = fl | FLAG_STOPPED
+                return i + 1, _QUEUE_FULL
             slot = (qi[0] + qi[1]) % q_due.shape[0]
             q_due[slot] = st.inner_steps + qi[2]
             q_hf[slot] = not hall_drive
@@ -354,8 +415,7 @@ def _loop_block(n, advance, measure, adv, meas, drive, ctrl, integral, sat_prev,
             k = left
             if qi[1] > 0:
                 k = min(left, q_due[qi[0]] - st.inner_steps)
-            advance(k, state, params, tmat, tinv, charges, rot, drags, steps, hmap,
-                    mstate, mparams, thermal, camn, halln, dropu, ring, ring_ok, wave)
+            plant_advance(k, adv)
             if st.status != 0:
                 return i + 1, _PLANT
             left -= k
@@ -520,6 +580,7 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     m = int(hook.frame_steps)
     inner_dt = float(hook.inner_period)
     stopped, reason, code, done = False, "", _RUN, 0
+    registered = False
     while done < n and code == _RUN:
         k = min(block, n - done)
         n0 = plant.inner_steps
@@ -532,8 +593,11 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
             sign = np.array([sign_of_t(t) for t in times], dtype=float)
         adv = hook.prepare(k)
         sl = slice(done, done + k)
-        w, code = _loop_block(
-            k, hook.advance, hook.measure, adv, hook.measure_args, drive, ctrl, integral,
+        if not registered:
+            register_plant_kernels(hook.advance, hook.measure, adv, hook.measure_args)
+            registered = True
+        w, code = block_kernel(
+            k, adv, hook.measure_args, drive, ctrl, integral,
             sat_prev, ac, fs, u_prev, lam_prev, mem, counts, max_input,
             sign, desired, queue, qi, bool(safety), sp, stop_flags, ss, last_pos, info, t_arr[sl],
             buf["position"][sl], buf["true_position"][sl], buf["desired_force"][sl],
@@ -558,6 +622,11 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
             stopped, reason = True, f"allocation failed: {why}"
         _log_rows(log, buf, t_arr, flags, done, done + w)
         done += w
+        if code == _QUEUE_FULL:
+            raise ValueError(f"latency: the plant's command latency of {int(qi[2])} inner "
+                             f"steps keeps more commands waiting than the command ring "
+                             f"holds ({queue[0].shape[0]}); the ring needs "
+                             f"{queue_capacity(int(qi[2]), m)} slots")
         if code == _PLANT:
             stopped = True
             bits, reason = _plant_failure(plant, "advance", failure)
@@ -581,11 +650,46 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
                       **{key: v[sl] for key, v in buf.items()})
 
 
-def _take_queue(hook, npl):
-    """The twin's command queue as the kernel's ring (see :func:`_loop_block`)."""
+def queue_capacity(latency, frame_steps, pending=0):
+    """Slots the command ring needs: one command per frame waits ``latency`` inner steps.
+
+    At a push at frame i the commands still waiting are those of frames j with
+    j·m + latency > i·m (at most ⌈latency/m⌉, the new one included), plus the
+    ``pending`` commands handed over by the plant.
+
+    Parameters
+    ----------
+    latency : int
+        Command latency, inner steps (>= 0).
+    frame_steps : int
+        Inner steps per camera frame m (>= 1).
+    pending : int
+        Commands already queued when the run starts.
+    """
+    latency, frame_steps, pending = int(latency), int(frame_steps), int(pending)
+    if latency < 0:
+        raise ValueError(f"latency: expected an integer number of inner steps >= 0, got "
+                         f"{latency}")
+    if frame_steps < 1:
+        raise ValueError(f"frame_steps: expected an integer >= 1, got {frame_steps}")
+    return pending + -(-latency // frame_steps) + 1
+
+
+def _take_queue(hook, npl, capacity=None):
+    """The twin's command queue as the kernel's ring (see :func:`block_kernel`), of
+    ``capacity`` slots (default :func:`queue_capacity`; ValueError naming ``latency``
+    when the latency needs more)."""
     lat = int(getattr(hook, "latency", 0))
+    m = int(hook.frame_steps)
+    need = queue_capacity(lat, m)       # validates latency before the queue is taken
     pending = hook.take_pending() if lat else []
-    size = len(pending) + lat // int(hook.frame_steps) + 2
+    need += len(pending)
+    size = need if capacity is None else int(capacity)
+    if size < need:
+        hook.give_pending(pending)
+        raise ValueError(f"latency: a command latency of {lat} inner steps ({m} per frame) "
+                         f"with {len(pending)} queued commands needs a command ring of "
+                         f"{need} slots, got {size}")
     due = np.zeros(size, dtype=np.int64)
     qu, qf = np.zeros((size, npl)), np.zeros((size, npl))
     hf = np.zeros(size, dtype=np.bool_)

@@ -529,7 +529,8 @@ def advance_kernel(n_steps, state, params, tmat, tinv, charges, rot, drags, step
                       thermal, camn, halln, dropu, ring, ring_ok)
 
 
-def _guard_stale_cache(kernels=None, cache_dir=None) -> bool:
+def _guard_stale_cache(kernels=None, cache_dir=None, modules=None,
+                       stamp_name="twin_kernel_deps.sha256") -> bool:
     """Flush the on-disk numba cache of the stepping kernels when a module they call changed.
 
     numba invalidates a cached function only when its own source file changes; the
@@ -545,6 +546,11 @@ def _guard_stale_cache(kernels=None, cache_dir=None) -> bool:
         Default: the three stepping kernels of this module.
     cache_dir : path, optional
         Where the digest is kept (default: numba's cache directory of this module).
+    modules : sequence of modules, optional
+        The sources whose digest is kept (default: the modules the stepping kernels
+        inline: field, dynamics, electronics, camera, magnetics, layout).
+    stamp_name : str
+        File name of the digest in ``cache_dir`` (one per set of kernels).
     """
     import hashlib
     from pathlib import Path
@@ -553,12 +559,12 @@ def _guard_stale_cache(kernels=None, cache_dir=None) -> bool:
     from . import dynamics as _dyn
     from . import layout as _layout
     from . import magnetics as _mag
-    mods = (_field, _dyn, el, cam, _mag, _layout)
+    mods = (_field, _dyn, el, cam, _mag, _layout) if modules is None else tuple(modules)
     digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
     if kernels is None:
         kernels = (advance_kernel, _advance_full, _advance_fast)
     cache_dir = Path(advance_kernel._cache._cache_path if cache_dir is None else cache_dir)
-    stamp = cache_dir / "twin_kernel_deps.sha256"
+    stamp = cache_dir / stamp_name
     try:
         if stamp.is_file() and stamp.read_text() == digest:
             return False

@@ -92,6 +92,8 @@ class CompiledStep:
     :meth:`prepare` returns the ``advance`` arguments after ``n_steps`` for the next
     ``n_frames`` frames (random streams reserved); :meth:`finish` hands the stream read
     positions back to the twin and raises like :meth:`Twin.advance` on a bad status.
+    Making one keeps the compiled loop's cached block kernel in step with these
+    kernels' sources (:mod:`.loop_kernel`).
     """
 
     def __init__(self, twin: Twin):
@@ -115,6 +117,7 @@ class CompiledStep:
         self.hall_drive = twin._drive == "hall"
         self.measure_args = (twin._ring, twin._ring_ok, twin._p0, int(twin._delay))
         self.latency = int(twin._latency)
+        from . import loop_kernel  # noqa: F401  (flushes a stale cached block kernel)
 
     def take_pending(self) -> list:
         """The twin's queued commands [(due inner step, u, flux set-point or None)],

@@ -1,0 +1,38 @@
+"""Keeps the compiled loop's cached block kernel in step with the twin's kernels.
+
+:func:`magprobe.control.fastloop.block_kernel` reaches the twin's stepping and camera
+kernels (:func:`.kernel.advance_kernel`, :func:`.plant.measure_kernel`) through the
+stubs that :func:`magprobe.control.fastloop.register_plant_kernels` overloads, so its
+compiled code (callees included) is one library that numba caches on disk and loads in
+every later process.  numba checks only fastloop.py's time stamp, not the sources the
+cached code was compiled from, so importing this module (done by
+:meth:`Twin.compiled_step`) keeps a digest of those sources beside the cache and
+flushes the block kernel's cache when they change
+(:func:`magprobe.twin.kernel._guard_stale_cache`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .. import field as _field
+from .. import schema as _schema
+from ..allocation import _kernels as _akern
+from ..allocation import _linalg as _alinalg
+from ..control import fastloop as _fastloop
+from . import camera as _camera
+from . import dynamics as _dynamics
+from . import electronics as _electronics
+from . import kernel as _kernel
+from . import layout as _layout
+from . import magnetics as _magnetics
+from . import plant as _plant
+
+#: The sources compiled into the block kernel with the twin's kernels.
+SOURCES = (_field, _schema, _akern, _alinalg, _fastloop, _camera, _dynamics, _electronics,
+           _kernel, _layout, _magnetics, _plant)
+
+#: True when this process found the sources changed and flushed the cache.
+FLUSHED = _kernel._guard_stale_cache(
+    kernels=(_fastloop.block_kernel,), modules=SOURCES, stamp_name="twin_block_kernel.sha256",
+    cache_dir=Path(_fastloop.block_kernel._cache._cache_path))
