@@ -152,7 +152,7 @@ def _preset_run(compiled, mode="fast", duration=0.08, seed=5, safety=None, **cha
     return plant, trk, res
 
 
-@pytest.mark.slow          # ~20 s: the loop kernel compiles in every process (see fastloop)
+@pytest.mark.slow
 def test_preset_latency_and_fast_tracker_equal_python_loop():
     """With the preset's command latency (the command queue) and the fast tracker (the
     same compiled decision), the compiled loop reproduces the Python loop (1e-11 of each

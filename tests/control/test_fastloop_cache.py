@@ -51,8 +51,12 @@ def test_block_kernel_loads_from_numba_cache_in_a_new_process():
     assert second["hits"] >= 1 and second["misses"] == 0, second
 
 
+def _latency_twin():
+    return Twin(TwinConfig.seed_1606().replace(mode="fast", processing_latency=1.5e-3), seed=0)
+
+
 def test_register_plant_kernels_once_per_kernel_pair_and_type():
-    hook = Twin(TwinConfig.seed_1606().replace(mode="fast"), seed=0).compiled_step()
+    hook = _latency_twin().compiled_step()
     adv = hook.prepare(1)
     fastloop.register_plant_kernels(hook.advance, hook.measure, adv, hook.measure_args)
     assert not fastloop.register_plant_kernels(hook.advance, hook.measure, adv,
@@ -77,8 +81,7 @@ def test_queue_capacity_counts_the_commands_a_latency_keeps_waiting():
 
 
 def test_a_latency_longer_than_the_ring_raises_naming_latency():
-    cfg = TwinConfig.seed_1606().replace(mode="fast", processing_latency=1.5e-3)
-    plant = Twin(cfg, seed=0)
+    plant = _latency_twin()
     plant.apply(np.zeros(plant.n_poles))             # one command queued on the twin
     hook = plant.compiled_step()
     assert hook.latency > 2 * hook.frame_steps
@@ -114,3 +117,24 @@ def test_a_full_ring_stops_instead_of_overwriting(monkeypatch):
                                    PController(TrapSettings.nominal(1606.0).kp(0.47)),
                                    OptimalAllocator(controller_model()).tracker("fast"),
                                    np.zeros(3), 0.01, safety=False)
+
+
+def test_twin_keeps_the_cached_block_kernel_in_step_with_its_sources(tmp_path):
+    from types import SimpleNamespace
+
+    from magprobe.allocation import _kernels
+    from magprobe.twin import kernel, loop_kernel, plant
+    assert {fastloop, _kernels, kernel, plant} <= set(loop_kernel.SOURCES)
+    stamp = Path(fastloop.block_kernel._cache._cache_path) / "twin_block_kernel.sha256"
+    assert stamp.is_file()
+    # a changed source flushes the kernels' cache (numba itself checks only their file)
+    src = tmp_path / "mod.py"
+    src.write_text("x = 1\n")
+    mod = SimpleNamespace(__file__=str(src))
+    flushed = []
+    k = SimpleNamespace(_cache=SimpleNamespace(flush=lambda: flushed.append(1)))
+    args = dict(kernels=(k,), modules=(mod,), cache_dir=tmp_path / "c", stamp_name="s")
+    assert kernel._guard_stale_cache(**args) and flushed == [1]
+    assert not kernel._guard_stale_cache(**args) and flushed == [1]
+    src.write_text("x = 2\n")
+    assert kernel._guard_stale_cache(**args) and flushed == [1, 1]
