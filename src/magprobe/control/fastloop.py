@@ -537,6 +537,7 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     ctrl, integral = _controller_parts(controller, dt)
     pos_of_t, sign_of_t = as_trajectory(trajectory)
     vector_traj = hasattr(trajectory, "current_sign") and reverse is None
+    fixed_point = None if callable(trajectory) else np.asarray(pos_of_t(0.0), dtype=float)
     if reverse is not None:
         fixed = -1.0 if reverse else 1.0
         sign_of_t = lambda t: fixed  # noqa: E731
@@ -580,12 +581,14 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     m = int(hook.frame_steps)
     inner_dt = float(hook.inner_period)
     stopped, reason, code, done = False, "", _RUN, 0
-    registered = False
     while done < n and code == _RUN:
         k = min(block, n - done)
         n0 = plant.inner_steps
         times = [(n0 + i * m) * inner_dt for i in range(k)]
-        if vector_traj:
+        if fixed_point is not None:             # a set-point: no Python call per sample
+            desired = np.ascontiguousarray(np.broadcast_to(fixed_point, (k, 3)))
+            sign = np.full(k, float(sign_of_t(0.0)))
+        elif vector_traj:
             desired = np.ascontiguousarray(pos_of_t(np.asarray(times)), dtype=float)
             sign = np.ascontiguousarray(trajectory.current_sign(np.asarray(times)), dtype=float)
         else:
@@ -593,9 +596,7 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
             sign = np.array([sign_of_t(t) for t in times], dtype=float)
         adv = hook.prepare(k)
         sl = slice(done, done + k)
-        if not registered:
-            register_plant_kernels(hook.advance, hook.measure, adv, hook.measure_args)
-            registered = True
+        register_plant_kernels(hook.advance, hook.measure, adv, hook.measure_args)
         w, code = block_kernel(
             k, adv, hook.measure_args, drive, ctrl, integral,
             sat_prev, ac, fs, u_prev, lam_prev, mem, counts, max_input,
