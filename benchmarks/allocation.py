@@ -17,7 +17,11 @@ trapping hold and a tracking tour (6000 samples each, ``--tracker-steps``), for 
 "fast", "warm" and "global" modes (the "global" mode is the baseline of
 ``median_speedup_vs_global``).  Latencies per call from Python: wall clock and the
 thread's CPU time (on a shared machine the wall clock adds preemption), over all
-samples and after the first 1000 (the fast tracker's memory fills there).
+samples and after the first 1000 (the fast tracker's memory fills there).  With the
+hexapole a third path, ``loop_trapping``, replays the requests of the compiled trapping
+loop itself (3 × ``--tracker-steps`` samples: a held bead's feedback force turns at
+random, so the memory fills over the first seconds); ``*_last_third`` are the
+latencies and full searches over the last third of each path.
 ``--trackers-only`` runs that section alone.
 
 ``compact``: the default ``CompactAllocator.fit(model)`` (also in --quick; or --table):
@@ -150,6 +154,24 @@ def experiment_paths(steps):
     return {"trapping": trap, "tracking": tour}
 
 
+def loop_trapping_path(steps):
+    """The allocation requests of the trapping experiment itself: (camera position,
+    desired force) of the compiled closed loop holding the bead at the centre
+    (TwinConfig.seed_1606() fast twin, seed 0, PI on the nominal model's exact
+    allocation; truth-blind gains): the feedback force of a held bead turns at random."""
+    from magprobe.control.controllers import PIController
+    from magprobe.control.fastloop import run_loop_compiled
+    from magprobe.experiments.common import controller_model
+    from magprobe.experiments.settings import TrapSettings
+    from magprobe.twin import Twin, TwinConfig
+    cfg = TwinConfig.seed_1606().replace(mode="fast")
+    kp = TrapSettings.nominal(cfg.camera_rate).kp(0.47)
+    res = run_loop_compiled(Twin(cfg, seed=0), PIController(kp, 0.2 * kp / 0.05),
+                            OptimalAllocator(controller_model()).tracker("fast"), np.zeros(3),
+                            steps / cfg.camera_rate)
+    return res.position[:steps].copy(), res.desired_force[:steps].copy()
+
+
 def tracker_runs(args, rng):
     """Latency and global rate of the trackers along the experiment paths.
 
@@ -162,9 +184,13 @@ def tracker_runs(args, rng):
     steps = 300 if args.quick else args.tracker_steps
     warm = min(WARMUP, steps // 3)
     out = {}
+    paths = experiment_paths(steps)
+    if args.actuator == "hexapole":
+        paths["loop_trapping"] = loop_trapping_path(3 * steps)
     for name, model in loop_models(args.actuator).items():
         alloc = OptimalAllocator(model)
-        for path, (pt, ft) in experiment_paths(steps).items():
+        for path, (pt, ft) in paths.items():
+            steps = len(pt)
             ref = alloc.tracker("global")
             ug = np.array([ref.solve(pt[i], ft[i]) for i in range(steps)])
             for mode in ("fast", "warm", "global"):
@@ -173,14 +199,19 @@ def tracker_runs(args, rng):
                 trk.solve(pt[1], ft[1])
                 trk.reset()
                 ls, cs, us = [], [], []
+                full_at = np.zeros(steps, dtype=bool)
                 for i in range(steps):
+                    n_full = trk.counts["full"] if mode == "fast" else 0
                     t0, c0 = time.perf_counter(), time.thread_time()
                     us.append(trk.solve(pt[i], ft[i]))
                     cs.append(time.thread_time() - c0)
                     ls.append(time.perf_counter() - t0)
+                    full_at[i] = mode == "fast" and trk.counts["full"] > n_full
                 us = np.array(us)
                 ls, cs = 1e6 * np.array(ls[1:]), 1e6 * np.array(cs[1:])
                 nu, ng = np.sum(us**2, axis=1), np.sum(ug**2, axis=1)
+                held = ng > 0                            # zero force: zero inputs
+                last = slice(2 * steps // 3, None)
                 row = {
                     "samples": steps,
                     "median_latency_us": float(np.median(ls)),
@@ -192,13 +223,16 @@ def tracker_runs(args, rng):
                     "warmup_samples": warm,
                     "global_rate": float(np.mean(nu <= ng * (1 + 1e-6))),
                     "not_global": int(np.sum(nu > ng * (1 + 1e-6))),
-                    "worst_excess": float(np.max(nu / ng) - 1.0),
+                    "worst_excess": float(np.max(nu[held] / ng[held]) - 1.0),
+                    "median_cpu_last_third_us": float(np.median(cs[last])),
+                    "p99_cpu_last_third_us": float(np.quantile(cs[last], 0.99)),
                     "sign_flips": int(np.sum(np.sum(us[1:] * us[:-1], axis=1) < 0)),
                     "worst_force_error": float(np.max(np.linalg.norm(
                         model.force(pt, us) - ft, axis=1) / np.linalg.norm(ft, axis=1)))}
                 if mode == "fast":
                     row["counts"] = dict(trk.counts)
                     row["full_search_fraction"] = trk.counts["full"] / steps
+                    row["full_searches_last_third"] = int(np.sum(full_at[last]))
                 out[f"{name}/{path}/{mode}"] = row
                 if mode == "global":
                     fast = out[f"{name}/{path}/fast"]
@@ -219,6 +253,8 @@ def _tracker_targets(trackers):
         "fast_tracker_p99_cpu_us<=60": max(r["p99_cpu_us"] for r in fast) <= 60,
         "fast_tracker_p99_after_warmup_cpu_us<=60": max(
             r["p99_after_warmup_cpu_us"] for r in fast) <= 60,
+        "fast_tracker_p99_last_third_cpu_us<=60": max(
+            r["p99_cpu_last_third_us"] for r in fast) <= 60,
         "fast_tracker_global": min(r["global_rate"] for r in fast) == 1.0,
     }
 

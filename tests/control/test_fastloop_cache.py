@@ -111,12 +111,13 @@ def test_a_full_ring_stops_instead_of_overwriting(monkeypatch):
         return (due[:1], qu[:1], qf[:1], hf[:1]), qi
 
     monkeypatch.setattr(fastloop, "_take_queue", small_ring)
-    cfg = TwinConfig.seed_1606().replace(mode="fast", processing_latency=1.5e-3)
+    plant = _latency_twin()
     with pytest.raises(ValueError, match="latency"):
-        fastloop.run_loop_compiled(Twin(cfg, seed=0),
-                                   PController(TrapSettings.nominal(1606.0).kp(0.47)),
+        fastloop.run_loop_compiled(plant, PController(TrapSettings.nominal(1606.0).kp(0.47)),
                                    OptimalAllocator(controller_model()).tracker("fast"),
                                    np.zeros(3), 0.01, safety=False)
+    np.testing.assert_array_equal(plant._st.setpoint, 0.0)      # stopped: currents zeroed
+    assert plant.inner_steps < 0.01 / plant.inner_period      # stopped early
 
 
 def test_twin_keeps_the_cached_block_kernel_in_step_with_its_sources(tmp_path):

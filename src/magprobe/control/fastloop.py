@@ -292,10 +292,9 @@ def register_plant_kernels(advance, measure, adv, meas) -> bool:
 
 
 @numba.njit(cache=True, error_model="numpy")
-def block_kernel(n, adv, meas, drive, ctrl, integral, sat_prev, ac, fs, u_prev,
-                lam_prev, mem, counts, max_input, sign, desired, queue, qi,
-                safety_on, sp, stop_flags, ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o,
-                cur_o, hall_o, fl_o):
+def block_kernel(n, adv, meas, drive, ctrl, integral, sat_prev, ac, fs, u_prev, lam_prev,
+                 mem, counts, max_input, sign, desired, queue, qi, safety_on, sp, stop_flags,
+                 ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o, cur_o, hall_o, fl_o):
     """Run up to n samples; returns (samples written, stop code).
 
     ``queue`` = (due (Q,) int64 inner step, u (Q, n), flux set-point (Q, n), has flux
@@ -624,6 +623,7 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
         _log_rows(log, buf, t_arr, flags, done, done + w)
         done += w
         if code == _QUEUE_FULL:
+            plant.zero_currents()
             raise ValueError(f"latency: the plant's command latency of {int(qi[2])} inner "
                              f"steps keeps more commands waiting than the command ring "
                              f"holds ({queue[0].shape[0]}); the ring needs "
