@@ -1034,7 +1034,8 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
                           nc_u, nc_l, cn)
         if m > 0 and ok:
             b0 = _dot(nc_u[0], cu[0])
-            if abs(b0) < 0.999 * np.sqrt(_dot(nc_u[0], nc_u[0]) * _dot(cu[0], cu[0])):
+            handover = abs(b0) < 0.999 * np.sqrt(_dot(nc_u[0], nc_u[0]) * _dot(cu[0], cu[0]))
+            if handover:
                 counts[C_HANDOVERS] += 1
             cu[:m] = nc_u[:m]
             cl[:m] = nc_l[:m]
@@ -1043,8 +1044,10 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
                 counts[C_CERTIFIED] += 1
                 done = True
             else:
+                # an uncertified handover: the branches are crossing here, and one not
+                # tracked may be below them (seen in the trapping loop) -> recheck now
                 ts[TS_SINCE] += 1
-                if ts[TS_SINCE] < tp[TP_RECHECK]:
+                if ts[TS_SINCE] < tp[TP_RECHECK] and not handover:
                     counts[C_CONTINUED] += 1
                     done = True
                 else:

@@ -278,9 +278,12 @@ class AllocationTracker:
         the certificate, or for runners-up more than ``LAZY`` above it in |u|², the
         runners-up get one Newton step only (they stay tracked as starts; none of them
         can be below a certified optimum). The full search runs again when the
-        optimum's Newton fails, when there is no previous solution, and every ``recheck``
-        uncertified calls (a branch born inside the tracked set's norm is then found); a
-        recheck that finds a smaller norm than the continued one counts as a ``switch``.
+        optimum's Newton fails, when there is no previous solution, every ``recheck``
+        uncertified calls (a branch born inside the tracked set's norm is then found),
+        and at once after an uncertified handover (branches crossing: an untracked one
+        may be lower; one such sample in 18,000 of the trapping loop with the measured
+        K_I stayed 3.7 % above the global norm before); a recheck that finds a smaller
+        norm than the continued one counts as a ``switch``.
         A step that is not smooth (the position moved more than ``STEP_RADIUS`` or the
         force turned more than ``STEP_ANGLE`` since the last call: trapping, where the
         feedback force turns at random) starts instead from the candidates of the
