@@ -125,7 +125,12 @@ def test_twin_keeps_the_cached_block_kernel_in_step_with_its_sources(tmp_path):
 
     from magprobe.allocation import _kernels
     from magprobe.twin import kernel, loop_kernel, plant
-    assert {fastloop, _kernels, kernel, plant} <= set(loop_kernel.SOURCES)
+    assert {fastloop, _kernels, kernel, plant, loop_kernel} <= set(loop_kernel.SOURCES)
+    # every cached kernel of fastloop is flushed, not only the block kernel: _allocate
+    # (cached on its own) calls the tracker kernel; a stale one was linked into a fresh
+    # block kernel after a change to allocation/_kernels.py
+    assert {fastloop.block_kernel, fastloop._allocate, fastloop._safety} <= set(
+        loop_kernel.KERNELS)
     stamp = Path(fastloop.block_kernel._cache._cache_path) / "twin_block_kernel.sha256"
     assert stamp.is_file()
     # a changed source flushes the kernels' cache (numba itself checks only their file)
