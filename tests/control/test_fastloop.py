@@ -50,8 +50,10 @@ def _assert_same(r0, r1, rtol=1e-11):
 def test_refuses_what_it_cannot_run():
     plant, ctrl, alloc = _setup()
     with pytest.raises(TypeError, match="allocator"):
-        run_loop_compiled(plant, ctrl, ConstantConstraints(controller_model()), np.zeros(3),
-                          0.01)
+        run_loop_compiled(plant, ctrl, ConstantConstraints(controller_model(), exact=True),
+                          np.zeros(3), 0.01)
+    with pytest.raises(ValueError, match="affine"):        # only for ConstantConstraints
+        run_loop_compiled(plant, ctrl, alloc, np.zeros(3), 0.01, allocation="affine")
     with pytest.raises(TypeError, match="controller"):
         run_loop_compiled(plant, object(), alloc, np.zeros(3), 0.01)
     with pytest.raises(TypeError, match="plant"):

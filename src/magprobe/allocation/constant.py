@@ -189,6 +189,24 @@ class ConstantConstraints:
     def __repr__(self):
         return f"ConstantConstraints(c0={self.c0.tolist()}, exact={self.exact})"
 
+    def affine(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The linearized allocation as an affine map, for compiled loops.
+
+        Returns ``(u0, g_f, g_p)``, shapes (n,), (n, 3), (n, 3): for a nonzero force
+        ``solve(p, F) = u0 + g_f @ F + g_p @ p`` (p in m in the model's frame, F in N;
+        zero force gives zero inputs).  Only for ``exact=False`` (the exact variant is
+        Newton's method, not affine).
+        """
+        if self.exact:
+            raise ValueError("exact: the exact constant-constraint allocation is not affine "
+                             "(got exact=True)")
+        # u = inputs_from_constraints(c0, δ), δ = J_δ⁻¹ (F − f0 − J_p p): linear in δ
+        half = np.zeros((self.model.n_poles, self.c0.size))
+        half[0::2], half[1::2] = 0.5 * np.eye(self.c0.size), -0.5 * np.eye(self.c0.size)
+        u0 = inputs_from_constraints(self.c0, -self._jd_inv @ self.f0)
+        g_f = half @ self._jd_inv
+        return u0, g_f, -g_f @ self.j_p
+
     def kappa(self) -> float:
         """κ = F_x(u = e_1)/4 at the centre, N/A² (Eq. 2.14; model frame x)."""
         return float(self.model.force(np.zeros(3), np.eye(self.model.n_poles)[0])[0] / 4.0)

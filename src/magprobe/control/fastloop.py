@@ -10,12 +10,16 @@ only:
   state tables; this module imports nothing from the twin);
 * a :class:`~magprobe.control.controllers.PController` or
   :class:`~magprobe.control.controllers.PIController`;
-* an :class:`~magprobe.allocation.OptimalAllocator` or its tracker;
+* an :class:`~magprobe.allocation.OptimalAllocator` or its tracker, or the seed's
+  linearized :class:`~magprobe.allocation.ConstantConstraints` (its affine map,
+  :meth:`~magprobe.allocation.ConstantConstraints.affine`: allocation ``"affine"``);
 * the twin's command latency (processing + magnetization lag of the presets): each
   command joins a queue and takes effect that many inner steps later, the frame's
   stepping split where one falls due, exactly as :meth:`Twin.apply`/``advance`` do
   (commands still queued at the end go back to the twin);
-* the essential trips of a :class:`~magprobe.control.safety.SafetyMonitor`.
+* the essential trips of a :class:`~magprobe.control.safety.SafetyMonitor`;
+* the simulated seconds covered, to :mod:`magprobe.progress` (once per block; the
+  planned duration counts, even after a stop, as in the Python loop).
 
 Samples are written into preallocated arrays and appended to the run log in blocks
 (``log.extend`` when the log has it).  The Python ``run_loop`` stays the loop for
@@ -65,6 +69,7 @@ import math
 import numba
 import numpy as np
 
+from .. import progress as _progress
 from .._validation import as_positive
 from ..allocation import _kernels as kern
 from ..schema import Flags, describe_flags
@@ -82,7 +87,7 @@ FLAG_INFEASIBLE = int(Flags.INFEASIBLE)
 FLAG_HALL_FAULT = int(Flags.HALL_FAULT)
 
 #: Allocation modes of the compiled loop (see the module docstring).
-ALLOCATION_MODES = {"global": 0, "certified": 1, "fast": 2}
+ALLOCATION_MODES = {"global": 0, "certified": 1, "fast": 2, "affine": 3}
 #: Relative slack of the Lagrangian certificate (|u|² global within this factor).
 CERT_SLACK = 1e-9
 #: Samples per kernel call (the log is appended once per block).
@@ -97,11 +102,13 @@ def _allocate(p, f, ac, fs, u_prev, lam_prev, mem, out_u, counts):
     """Exact allocation of force f (3,) N at camera-frame position p (3,) m into out_u.
 
     ``ac`` = (charges, t, alpha, w, arot, valid_radius, n_starts, maxit, dual_maxit,
-    mode); ``fs`` the fast tracker's state (``AllocationTracker.fast_state()``, used in
-    mode "fast"); ``mem`` int64 [have_u, have_lam]; ``counts`` int64 [global, warm].
+    mode, affine); ``affine`` (n, 7) = [u0 | ∂u/∂F | ∂u/∂p] of the constant-constraint
+    allocator (mode "affine"; ignored otherwise); ``fs`` the fast tracker's state
+    (``AllocationTracker.fast_state()``, used in mode "fast"); ``mem`` int64 [have_u,
+    have_lam]; ``counts`` int64 [global, warm].
     Returns 0, or _OUTSIDE / _ALLOC_FAIL.
     """
-    charges, t, alpha, w, arot, vr, n_starts, maxit, dual_maxit, mode = ac
+    charges, t, alpha, w, arot, vr, n_starts, maxit, dual_maxit, mode, aff = ac
     nu = t.shape[1]
     if mode == 2:
         (tp, ts, cu, cl, last, up, mem_p, mem_d, mem_u, mem_l, mem_c, mem_n,
@@ -132,6 +139,15 @@ def _allocate(p, f, ac, fs, u_prev, lam_prev, mem, out_u, counts):
             u_prev[a] = 0.0
         mem[0] = 1
         mem[1] = 0
+        return 0
+    if mode == 3:                       # ConstantConstraints.affine(): u0 + G_F F + G_p p
+        for a in range(nu):
+            s = aff[a, 0]
+            for k in range(3):
+                s += aff[a, 1 + k] * f[k] + aff[a, 4 + k] * p[k]
+            out_u[a] = s
+            u_prev[a] = s
+        mem[0] = 1
         return 0
     if mode == 1 and mem[1] == 1:
         nz = False
@@ -389,13 +405,20 @@ def _clip(f, limit):
 
 
 def _allocator_parts(allocator):
-    """(OptimalAllocator, its model) of an allocator or tracker, or TypeError."""
-    from ..allocation import OptimalAllocator
+    """(OptimalAllocator, its model, affine table or None) of an allocator or tracker,
+    or TypeError.  A linearized ConstantConstraints runs as its affine map (the
+    OptimalAllocator of its model then only fills the kernel's arguments)."""
+    from ..allocation import ConstantConstraints, OptimalAllocator
+    if isinstance(allocator, ConstantConstraints) and not allocator.exact:
+        u0, g_f, g_p = allocator.affine()
+        table = np.ascontiguousarray(np.column_stack([u0, g_f, g_p]), dtype=float)
+        return OptimalAllocator(allocator.model), allocator.model, table
     inner = getattr(allocator, "allocator", allocator)
     if not isinstance(inner, OptimalAllocator):
         raise TypeError(f"allocator: the compiled loop runs an OptimalAllocator or its "
-                        f"tracker, got {type(allocator).__name__} (use engine='python')")
-    return inner, inner.model
+                        f"tracker, or a ConstantConstraints with exact=False, got "
+                        f"{type(allocator).__name__} (use engine='python')")
+    return inner, inner.model, None
 
 
 def _controller_parts(controller, dt):
@@ -435,9 +458,10 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     Same parameters and result as :func:`magprobe.control.loop.run_loop` (no observers,
     progress bar or real-time pacing), plus:
 
-    allocation : {"fast", "certified", "global"}, optional
+    allocation : {"fast", "certified", "global", "affine"}, optional
         How the exact allocator runs per sample (module docstring).  Default "fast" for
-        an ``AllocationTracker`` in mode "fast", else "certified".  The result's
+        an ``AllocationTracker`` in mode "fast", "affine" for a ``ConstantConstraints``,
+        else "certified".  The result's
         ``extras`` hold, as 0-d int arrays, ``allocation_searches`` (samples that ran
         the global search) and ``allocation_certified`` (warm solutions certified
         global); in mode "fast" the tracker's own ``counts`` are updated instead (and
@@ -455,8 +479,13 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
                         f"twin), got {type(plant).__name__} (use engine='python')")
     fast_tracker = getattr(allocator, "mode", None) == "fast" and hasattr(allocator,
                                                                            "fast_state")
+    alloc, model, table = _allocator_parts(allocator)
     if allocation is None:
-        allocation = "fast" if fast_tracker else "certified"
+        allocation = "affine" if table is not None else "fast" if fast_tracker else "certified"
+    if (allocation == "affine") != (table is not None):
+        raise ValueError("allocation: 'affine' is the mode of a ConstantConstraints "
+                         f"(exact=False) and only of it; got {allocation!r} for "
+                         f"{type(allocator).__name__}")
     if allocation == "fast" and not fast_tracker:
         raise ValueError("allocation: 'fast' runs an OptimalAllocator's tracker('fast'), "
                          f"got {type(allocator).__name__}")
@@ -470,7 +499,6 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     dt = as_positive(plant.camera_period, "plant.camera_period")
     duration = as_positive(duration, "duration")
     npl = int(plant.n_poles)
-    alloc, model = _allocator_parts(allocator)
     if model.n_poles != npl:
         raise ValueError(f"allocator: expected a model with {npl} inputs (the plant's "
                          f"poles), got {model.n_poles}")
@@ -488,7 +516,8 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     arot = np.ascontiguousarray(model._rot if model.frame == "measurement" else np.eye(3))
     ac = (alloc._charges, alloc._t, float(alloc._alpha), alloc._w, arot,
           float(model.actuator.valid_radius), int(alloc.n_starts), int(alloc._maxit),
-          int(alloc.dual_iterations), ALLOCATION_MODES[allocation])
+          int(alloc.dual_iterations), ALLOCATION_MODES[allocation],
+          np.zeros((npl, 7)) if table is None else table)
     fs = (allocator if fast_tracker else alloc.tracker("fast")).fast_state()
     full0 = int(fs[-1][5])
     prev = allocator.previous if fast_tracker else getattr(allocator, "_u", None)
@@ -519,7 +548,7 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     buf.update({k: np.zeros((nb, npl)) for k in ("inputs", "currents", "hall_voltages")})
     m = int(hook.frame_steps)
     inner_dt = float(hook.inner_period)
-    stopped, reason, code, done = False, "", _RUN, 0
+    stopped, reason, code, done, reported = False, "", _RUN, 0, 0
     while done < n and code == _RUN:
         k = min(block, n - done)
         n0 = plant.inner_steps
@@ -558,6 +587,8 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
             stopped, reason = True, f"allocation failed: {why}"
         _log_rows(log, buf, t_arr, flags, done, done + w)
         done += w
+        _progress.advance(w * dt)
+        reported += w
         if code == _PLANT:
             stopped = True
             bits, reason = _plant_failure(plant, "advance", failure)
@@ -565,6 +596,7 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
             _stop_row(buf, {}, t_arr, flags, done, t, bits, np.asarray(pos_of_t(t), dtype=float))
             _log_rows(log, buf, t_arr, flags, done, done + 1)
             done += 1
+    _progress.advance((n - reported) * dt)      # the planned duration counts
     _give_queue(hook, queue, qi)
     if isinstance(controller, PIController):
         controller.saturated = bool(sat_prev[0])

@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control.controllers import PController
-from ..control.loop import loop_fields, run_loop
+from ..control.loop import loop_fields
 from ..control.safety import SafetyMonitor
 from ..fluid import Fluid
-from .common import config_attrs, make_allocator, maybe_log, spawn_seeds
+from .common import config_attrs, make_allocator, maybe_log, run_standard_loop, spawn_seeds
 from .settings import TrapSettings
 
 #: The seed's errors per point (pN) per study and model, docs/physics.md.
@@ -115,7 +115,7 @@ def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_di
     logged = [ob for ob in observers if not getattr(ob, "scores_only", False)]
     fields = loop_fields(config.actuator.n_poles, logged, truth=False) if observers else None
     with maybe_log(log_dir, name, attrs, seed, fields=fields) as log:
-        res = run_loop(plant, PController(kp), make_allocator("optimal", model), full,
+        res = run_standard_loop(plant, PController(kp), make_allocator("optimal", model), full,
                        path.duration + settle, log=log, observers=observers,
                        safety=SafetyMonitor(max_radius=80e-6), max_input=model.input_limit)
     if res.stopped:

@@ -32,9 +32,11 @@ def controller_model(actuator: Actuator | None = None, inputs: str = "current",
 def make_allocator(kind: str, model: ForceModel):
     """An allocator answering ``solve(p, F_d)`` for the loop.
 
-    ``"optimal"``: the exact minimum-norm allocator, warm-started along the run (a
-    consistent sign branch; for a Langevin model the Langevin-aware inverse, kept on one
-    ± branch); ``"constant"``: the seed's constant-constraint baseline.
+    ``"optimal"``: the exact minimum-norm allocator's fast tracker (``tracker("fast")``:
+    warm-started along the run, checked against a global certificate, the full search
+    when needed; the same inputs as the global search in every sample; the compiled
+    loop runs its decision); for a Langevin model the Langevin-aware inverse, kept on
+    one ± branch; ``"constant"``: the seed's constant-constraint baseline.
     """
     from ..allocation import (
         BranchTracker,
@@ -45,10 +47,44 @@ def make_allocator(kind: str, model: ForceModel):
     if kind == "optimal":
         if not model.linear:
             return BranchTracker(LangevinAllocator(model))
-        return OptimalAllocator(model).tracker()
+        return OptimalAllocator(model).tracker("fast")
     if kind == "constant":
         return ConstantConstraints(model)
     raise ValueError(f"allocator: expected one of {ALLOCATORS}, got {kind!r}")
+
+
+def loop_engine(plant, controller, allocator, observers=(), progress=False) -> str:
+    """``"compiled"`` when :func:`magprobe.control.fastloop.run_loop_compiled` runs these
+    pieces (a plant with ``compiled_step()``, i.e. the twin; a P or PI controller; an
+    optimal allocator or its tracker, or the linearized constant constraints; no
+    observers and no per-run progress bar), else ``"python"``.
+
+    The engines give the same samples to rounding (tests/control/test_fastloop.py); the
+    compiled safety runs only the stopping detectors (escape, lost frames, divergence,
+    Hall dropout), not the stuck-Hall, coil, drag-jump and oscillation flags."""
+    from ..allocation import ConstantConstraints, OptimalAllocator
+    from ..control.controllers import PController, PIController
+    inner = getattr(allocator, "allocator", allocator)
+    standard = (isinstance(inner, OptimalAllocator)
+                or (isinstance(allocator, ConstantConstraints) and not allocator.exact))
+    if (callable(getattr(plant, "compiled_step", None)) and standard and not observers
+            and not progress and type(controller) in (PController, PIController)):
+        return "compiled"
+    return "python"
+
+
+def run_standard_loop(plant, controller, allocator, trajectory, duration, *, observers=(),
+                      progress=False, **kwargs):
+    """:func:`magprobe.control.loop.run_loop` on the engine :func:`loop_engine` picks
+    (same parameters; ``desc`` is dropped on the compiled engine, which has no bar)."""
+    from ..control.loop import run_loop
+    engine = loop_engine(plant, controller, allocator, observers, progress)
+    if engine == "compiled":
+        kwargs.pop("desc", None)
+        return run_loop(plant, controller, allocator, trajectory, duration, engine=engine,
+                        **kwargs)
+    return run_loop(plant, controller, allocator, trajectory, duration, observers=observers,
+                    progress=progress, **kwargs)
 
 
 @contextlib.contextmanager

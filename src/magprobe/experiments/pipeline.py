@@ -290,9 +290,8 @@ def stage_tracking(ctx: RunContext):
 def stage_stabilization(ctx: RunContext):
     from ..report.figures import stabilization_figure
     from .tracking import stabilization_experiment
-    # the seed dwelt 10 s and analysed 7 s per point; 2 s / 1.5 s keeps the default run
-    # to a few minutes (std per point to ~4 %, the 75-point mean to < 1 %)
-    dwell, analysed = (1.5, 1.0) if ctx.quick else (2.0, 1.5)
+    # the seed dwelt 10 s and analysed 7 s per point (the default run); quick: 1.5 s / 1 s
+    dwell, analysed = (1.5, 1.0) if ctx.quick else (10.0, 7.0)
     side, layers = (3, 1) if ctx.quick else (5, 3)
     comp = stabilization_experiment(ctx.twin(1606), dwell=dwell, analysed=analysed,
                                     side=side, layers=layers, seed=ctx.seed + 13,

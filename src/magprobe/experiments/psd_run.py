@@ -20,8 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..control.controllers import PController
-from ..control.loop import run_loop
-from .common import config_attrs, make_allocator, maybe_log
+from .common import config_attrs, make_allocator, maybe_log, run_standard_loop
 from .settings import TrapSettings
 from .twin_truth import twin_truth_delay, twin_truth_drag
 
@@ -82,7 +81,7 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
     attrs = config_attrs(config, experiment="psd_calibration", kp=kp,
                          settings=settings.source)
     with maybe_log(log_dir, log_name, attrs, seed) as log:
-        res = run_loop(plant, PController(kp), alloc, np.zeros(3), duration + 0.5, log=log,
+        res = run_standard_loop(plant, PController(kp), alloc, np.zeros(3), duration + 0.5, log=log,
                        progress=progress, desc="PSD trapping run",
                        max_input=model.input_limit)
     if res.stopped:

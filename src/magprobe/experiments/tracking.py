@@ -18,9 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control.controllers import PController
-from ..control.loop import run_loop
 from ..control.safety import SafetyMonitor
-from .common import config_attrs, make_allocator, maybe_log, spawn_seeds
+from .common import config_attrs, make_allocator, maybe_log, run_standard_loop, spawn_seeds
 from .settings import TrapSettings
 
 #: The seed's tracking-error std (nm, x, y, z), §3.4.
@@ -77,7 +76,7 @@ def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp
         alloc = make_allocator(alloc_name, model)
         attrs = config_attrs(config, experiment=name, allocator=alloc_name, kp=k)
         with maybe_log(log_dir, f"{name}_{alloc_name}", attrs, s) as log:
-            res = run_loop(plant, PController(k), alloc, path, duration, log=log,
+            res = run_standard_loop(plant, PController(k), alloc, path, duration, log=log,
                            safety=SafetyMonitor(max_radius=80e-6), progress=progress,
                            desc=f"{name} ({alloc_name})", max_input=model.input_limit)
         out.results[alloc_name] = res

@@ -15,10 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control.controllers import PController, stability_limit
-from ..control.loop import run_loop
 from ..control.safety import SafetyMonitor
 from ..control.theory import optimal_trapping
-from .common import config_attrs, make_allocator, maybe_log, spawn_seeds
+from .common import config_attrs, make_allocator, maybe_log, run_standard_loop, spawn_seeds
 from .settings import TrapSettings
 from .twin_truth import twin_truth_delay, twin_truth_drag
 
@@ -134,7 +133,7 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
         attrs = config_attrs(config, experiment="trapping", kp=kp[i], fraction=fractions[i],
                              allocator=allocator)
         with maybe_log(log_dir, name, attrs, seeds[i]) as log:
-            res = run_loop(plant, ctl, alloc, np.zeros(3), settle + duration, log=log,
+            res = run_standard_loop(plant, ctl, alloc, np.zeros(3), settle + duration, log=log,
                            safety=SafetyMonitor(max_radius=20e-6, max_error=3e-6,
                                                 error_samples=50),
                            max_input=model.input_limit)
