@@ -226,6 +226,8 @@ def cmd_run(args):
     for key in ("trapping.std_nm_1606", "trapping.theory_std_nm_1606", "trapping.std_nm_200",
                 "tracking.error_std_nm_optimal", "tracking.error_std_nm_constant",
                 "tracking.error_rms_nm_optimal", "tracking.error_rms_nm_constant",
+                "stabilization.brownian_std_nm_optimal",
+                "stabilization.brownian_std_nm_constant",
                 "psd.max_relative_error", "hall.steady_error_nm_current_drive",
                 "hall.steady_error_nm_hall_loop"):
         if key in metrics:

@@ -473,7 +473,7 @@ STAGE_SIM_SECONDS = {
     ("stability_map", True): 20.5, ("calibration", True): 120.529,
     ("calibration_studies", True): 139.932,
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
-    ("stabilization", False): 663.882, ("hall", False): 18.0, ("estimation", False): 128.5,
+    ("stabilization", False): 1863.882, ("hall", False): 18.0, ("estimation", False): 128.5,
     ("stability_map", False): 95.007,
 }
 
