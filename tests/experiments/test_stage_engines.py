@@ -88,3 +88,25 @@ def test_stage_metrics_agree_between_engines(monkeypatch):
     np.testing.assert_array_equal(trap["compiled"].stable, trap["python"].stable)
     assert trap["python"].stable.tolist() == [True, False]
     np.testing.assert_allclose(trap["compiled"].std, trap["python"].std, rtol=1e-8)
+
+
+def test_oscillation_replay_equals_safety_monitor():
+    """The trapping stage's replay of the oscillation detector on the recorded error flags
+    the same samples as SafetyMonitor did live in the Python loop (a trap at 1.6 of the
+    stability limit: it oscillates)."""
+    from magprobe.control.controllers import stability_limit
+    from magprobe.experiments.trapping import oscillating_samples
+    from magprobe.schema import Flags
+    cfg = TwinConfig.seed_1606().replace(mode="fast")
+    plant = Twin(cfg, seed=6)
+    kp = 1.6 * stability_limit(cfg.true_drag, plant.effective_loop_delay())
+    mon = SafetyMonitor(max_radius=20e-6, max_error=3e-6, error_samples=50)
+    res = run_loop(plant, PController(kp), common.make_allocator("optimal", controller_model()),
+                   np.zeros(3), 2.0, safety=mon)
+    live = (res.flags & int(Flags.OSCILLATING)) != 0
+    replay = oscillating_samples(res.desired_position - res.position, mon.osc_window,
+                                 mon.max_std)
+    assert live.sum() > 100                                  # it did oscillate
+    assert np.count_nonzero(live != replay) <= 2             # rounding at the threshold
+    quiet = oscillating_samples(np.zeros((600, 3)))
+    assert not quiet.any()

@@ -638,10 +638,14 @@ def _give_queue(hook, queue, qi):
 
 
 def _log_rows(log, buf, t_arr, flags, start, stop):
-    """Append rows start:stop to the log (one ``extend`` when it has one)."""
+    """Append rows start:stop to the log (one ``extend`` when it has one); the twin's
+    ``position_true`` only when the log has that field (as in the Python loop)."""
     if log is None or stop <= start:
         return
-    cols = {LOG_NAMES[key]: v[start:stop] for key, v in buf.items()}
+    truth = LOG_NAMES["true_position"]
+    keep = truth in getattr(log, "fields", (truth,))
+    cols = {LOG_NAMES[key]: v[start:stop] for key, v in buf.items()
+            if key != "true_position" or keep}
     cols |= {"time": t_arr[start:stop], "flags": flags[start:stop]}
     if hasattr(log, "extend"):
         log.extend(**cols)

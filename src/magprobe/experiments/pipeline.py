@@ -193,6 +193,11 @@ def _trapping(ctx: RunContext, rate):
             seed_note="seed: unstable above the limit (Fig. 3.17), no number",
             note="every K_p above the twin's true πγ/(2τ_D) on some axis went "
                  "unstable (None: none was tried)"),
+        f"trapping.oscillating_fractions_{rate}": _m(
+            sw.fractions[sw.oscillating].tolist(), "1",
+            seed_note="seed: unstable above the limit (Fig. 3.17), no number",
+            note="K_p fractions of πγ̂/(2τ̂_D) where the safety monitor's oscillation "
+                 "detector fired (replayed on the recorded error)"),
     }
     return sw, metrics
 

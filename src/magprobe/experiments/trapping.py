@@ -56,6 +56,9 @@ class TrappingSweep:
     theory_opt_kp: np.ndarray
     stop_reasons: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
+    #: (k,) bool — the safety monitor's oscillation detector fired in the run (replayed on
+    #: the recorded error by :func:`oscillating_samples`: the compiled loop does not run it)
+    oscillating: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     @property
     def min_std(self) -> np.ndarray:
@@ -79,7 +82,38 @@ class TrappingSweep:
                 "delay_s": self.delay, "theory_std_m": self.theory_std.tolist(),
                 "theory_min_std_m": self.theory_min_std.tolist(),
                 "min_std_m": self.min_std.tolist(), "stop_reasons": self.stop_reasons,
-                "settings": self.settings}
+                "oscillating": self.oscillating.tolist(), "settings": self.settings}
+
+
+def oscillating_samples(error, osc_window=256, max_std=250e-9) -> np.ndarray:
+    """Per sample, whether :class:`~magprobe.control.safety.SafetyMonitor`'s oscillation
+    detector flags ``OSCILLATING`` for this error record (a fixed set-point).
+
+    The detector's arithmetic, vectorized: the mean of the first ``osc_window`` samples
+    of e and e², then EWMAs of weight 1/``osc_window``; flagged where the largest
+    per-axis variance exceeds ``max_std``² (m).  For runs on the compiled loop, which
+    does not run that detector.
+
+    Parameters
+    ----------
+    error : (n, 3) m — desired minus measured position per sample.
+    osc_window : int, samples; max_std : float, m (the monitor's thresholds)
+    """
+    from scipy.signal import lfilter
+    e = np.asarray(error, dtype=float)
+    out = np.zeros(len(e), dtype=bool)
+    w = int(osc_window)
+    if len(e) < w:
+        return out
+    a = 1.0 / w
+    moments = []
+    for x in (e, e * e):
+        m0 = x[:w].mean(axis=0)
+        m = lfilter([a], [1.0, a - 1.0], x[w:], axis=0, zi=((1.0 - a) * m0)[None, :])[0]
+        moments.append(np.vstack([m0[None, :], m]))
+    var = np.max(moments[1] - moments[0] ** 2, axis=1)
+    out[w - 1:] = var > float(max_std) ** 2
+    return out
 
 
 def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, settle=0.5,
@@ -119,6 +153,7 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
     from ..control.theory import closed_loop_variance
     kopt, smin = optimal_trapping(drag, delay, temp)
     reasons = []
+    oscillating = np.zeros(fractions.size, dtype=bool)
     it = range(fractions.size)
     if progress:
         from tqdm.auto import tqdm
@@ -132,11 +167,12 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
                 f"_f{fractions[i]:.2f}")
         attrs = config_attrs(config, experiment="trapping", kp=kp[i], fraction=fractions[i],
                              allocator=allocator)
+        monitor = SafetyMonitor(max_radius=20e-6, max_error=3e-6, error_samples=50)
         with maybe_log(log_dir, name, attrs, seeds[i]) as log:
-            res = run_standard_loop(plant, ctl, alloc, np.zeros(3), settle + duration, log=log,
-                           safety=SafetyMonitor(max_radius=20e-6, max_error=3e-6,
-                                                error_samples=50),
-                           max_input=model.input_limit)
+            res = run_standard_loop(plant, ctl, alloc, np.zeros(3), settle + duration,
+                                    log=log, safety=monitor, max_input=model.input_limit)
+        oscillating[i] = bool(np.any(oscillating_samples(
+            res.desired_position - res.position, monitor.osc_window, monitor.max_std)))
         var = closed_loop_variance(kp[i], drag, delay, temp)     # inf beyond the true limit
         theory[i] = np.where(np.isfinite(var), np.sqrt(var), np.nan)
         reasons.append(res.stop_reason)
@@ -150,4 +186,5 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
                          stable=stable, drag=drag, delay=delay, theory_std=theory,
                          theory_min_std=np.asarray(smin, float),
                          theory_opt_kp=np.asarray(kopt, float), stop_reasons=reasons,
+                         oscillating=oscillating,
                          settings=settings.to_dict())
