@@ -18,7 +18,8 @@ from magprobe.experiments.common import controller_model, loop_engine
 from magprobe.twin import Twin, TwinConfig
 
 
-def test_loop_engine_picks_compiled_only_for_standard_pieces():
+def test_loop_engine_picks_compiled_only_for_standard_pieces(monkeypatch):
+    monkeypatch.setenv(common.ENGINE_ENV, "auto")
     plant = Twin(TwinConfig.seed_1606().replace(mode="fast"), seed=0)
     model = controller_model()
     ctl = PController(np.full(3, 1e-6))
@@ -28,6 +29,11 @@ def test_loop_engine_picks_compiled_only_for_standard_pieces():
     assert loop_engine(plant, ctl, OptimalAllocator(model), observers=[object()]) == "python"
     assert loop_engine(plant, ctl, OptimalAllocator(model), progress=True) == "python"
     assert loop_engine(object(), ctl, OptimalAllocator(model)) == "python"
+    monkeypatch.setenv(common.ENGINE_ENV, "python")
+    assert loop_engine(plant, ctl, ConstantConstraints(model)) == "python"
+    monkeypatch.setenv(common.ENGINE_ENV, "numba")
+    with pytest.raises(ValueError, match="MAGPROBE_LOOP_ENGINE"):
+        loop_engine(plant, ctl, ConstantConstraints(model))
 
 
 def _constant_run(engine, duration=0.15):
@@ -70,10 +76,10 @@ def test_stage_metrics_agree_between_engines(monkeypatch):
     cfg = TwinConfig.seed_1606().replace(mode="fast")
 
     def both(fn):
+        monkeypatch.setenv(common.ENGINE_ENV, "auto")
         out = {"compiled": fn()}
-        monkeypatch.setattr(common, "loop_engine", lambda *a, **k: "python")
+        monkeypatch.setenv(common.ENGINE_ENV, "python")
         out["python"] = fn()
-        monkeypatch.undo()
         return out
 
     stab = both(lambda: stabilization_experiment(cfg, dwell=0.3, analysed=0.2, side=2,

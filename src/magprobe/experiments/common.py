@@ -9,6 +9,7 @@ a Langevin bead and hysteretic poles.
 from __future__ import annotations
 
 import contextlib
+import os
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,10 @@ def make_allocator(kind: str, model: ForceModel):
     raise ValueError(f"allocator: expected one of {ALLOCATORS}, got {kind!r}")
 
 
+#: Environment variable overriding :func:`loop_engine` (``auto`` or ``python``).
+ENGINE_ENV = "MAGPROBE_LOOP_ENGINE"
+
+
 def loop_engine(plant, controller, allocator, observers=(), progress=False) -> str:
     """``"compiled"`` when :func:`magprobe.control.fastloop.run_loop_compiled` runs these
     pieces (a plant with ``compiled_step()``, i.e. the twin; a P or PI controller; an
@@ -61,9 +66,18 @@ def loop_engine(plant, controller, allocator, observers=(), progress=False) -> s
 
     The engines give the same samples to rounding (tests/control/test_fastloop.py); the
     compiled safety runs only the stopping detectors (escape, lost frames, divergence,
-    Hall dropout), not the stuck-Hall, coil, drag-jump and oscillation flags."""
+    Hall dropout), not the stuck-Hall, coil, drag-jump and oscillation flags.
+
+    The environment variable ``MAGPROBE_LOOP_ENGINE`` = ``python`` keeps every run on
+    the Python loop (the default test suite sets it: the compiled loop kernel compiles
+    in each process, ~20 s); ``auto`` (or unset) is the choice above."""
     from ..allocation import ConstantConstraints, OptimalAllocator
     from ..control.controllers import PController, PIController
+    choice = os.environ.get(ENGINE_ENV, "auto")
+    if choice not in ("auto", "python"):
+        raise ValueError(f"{ENGINE_ENV}: expected 'auto' or 'python', got {choice!r}")
+    if choice == "python":
+        return "python"
     inner = getattr(allocator, "allocator", allocator)
     standard = (isinstance(inner, OptimalAllocator)
                 or (isinstance(allocator, ConstantConstraints) and not allocator.exact))
