@@ -316,7 +316,8 @@ def stage_stabilization(ctx: RunContext):
                      "figures": [(stabilization_figure(comp), "Brownian std per grid point "
                                                               "and current norms")],
                      "text": f"{side}×{side} points in {layers} layer(s), 10 µm apart, 5 µm/s "
-                             f"moves (the seed dwelt 10 s and analysed 7 s)."}
+                             f"moves, {dwell:g} s dwells of which the last {analysed:g} s "
+                             f"are analysed (the seed: 5×5×3, 10 s and 7 s)."}
 
 
 def stage_hall(ctx: RunContext):
