@@ -116,3 +116,18 @@ def test_oscillation_replay_equals_safety_monitor():
     assert np.count_nonzero(live != replay) <= 2             # rounding at the threshold
     quiet = oscillating_samples(np.zeros((600, 3)))
     assert not quiet.any()
+
+
+def test_fast_tracker_starts_on_the_global_trackers_branch():
+    """The stages' allocator (the fast tracker) starts with the sign the global search
+    gives (largest |u_i| positive): with remanent iron, +u and −u pull differently, and
+    a run that began on the other branch changed the magnetized-pole results (the
+    estimation stage's current-model drag error, 0.018 → 0.346 in x)."""
+    model = controller_model()
+    rng = np.random.default_rng(7)
+    for _ in range(6):
+        p, f = rng.uniform(-20e-6, 20e-6, 3), rng.normal(size=3) * 20e-12
+        g = OptimalAllocator(model).tracker("global").solve(p, f)
+        u = common.make_allocator("optimal", model).solve(p, f)
+        np.testing.assert_allclose(u, g, rtol=1e-9, atol=1e-12)
+        assert u[np.argmax(np.abs(u))] > 0

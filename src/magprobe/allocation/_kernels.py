@@ -1079,11 +1079,12 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
         cl[:] = fl_
         ts[TS_COUNT] = fcount
         ts[TS_SINCE] = 0
-    s = 1.0
-    if have_u and _dot(cu[0], u_prev) < 0.0:
-        s = -1.0
+    # the ± branch: along the previous inputs; on the first sample the global search's
+    # convention (largest |u_i| positive), so that the run starts on the branch the
+    # global tracker takes (with remanent iron the two branches differ physically)
+    uo = _orient(cu[0], u_prev, have_u)
     for a in range(nu):
-        out[a] = s * cu[0, a]
+        out[a] = uo[a]
         u_prev[a] = out[a]
     ts[TS_HAVE_U] = 1
     return TRACK_OK
