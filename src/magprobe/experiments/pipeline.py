@@ -479,8 +479,9 @@ STAGE_SIM_SECONDS = {
     ("stability_map", True): 20.5, ("calibration", True): 120.529,
     ("calibration_studies", True): 139.932,
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
-    ("stabilization", False): 1863.882, ("hall", False): 18.0, ("estimation", False): 128.5,
-    ("stability_map", False): 95.007,
+    ("stabilization", False): 1863.882, ("hall", False): 27.0, ("estimation", False): 128.5,
+    ("stability_map", False): 95.507, ("calibration", False): 338.98,
+    ("calibration_studies", False): 447.681,
 }
 
 #: Per-stage bar layout.  ``{total_fmt}`` (a string), not ``{total:.1f}``: tqdm passes
