@@ -193,6 +193,11 @@ def _trapping(ctx: RunContext, rate):
             seed_note="seed: unstable above the limit (Fig. 3.17), no number",
             note="every K_p above the twin's true πγ/(2τ_D) on some axis went "
                  "unstable (None: none was tried)"),
+        f"trapping.oscillating_fractions_{rate}": _m(
+            sw.fractions[sw.oscillating].tolist(), "1",
+            seed_note="seed: unstable above the limit (Fig. 3.17), no number",
+            note="K_p fractions of πγ̂/(2τ̂_D) where the safety monitor's oscillation "
+                 "detector fired (replayed on the recorded error)"),
     }
     return sw, metrics
 
@@ -290,9 +295,8 @@ def stage_tracking(ctx: RunContext):
 def stage_stabilization(ctx: RunContext):
     from ..report.figures import stabilization_figure
     from .tracking import stabilization_experiment
-    # the seed dwelt 10 s and analysed 7 s per point; 2 s / 1.5 s keeps the default run
-    # to a few minutes (std per point to ~4 %, the 75-point mean to < 1 %)
-    dwell, analysed = (1.5, 1.0) if ctx.quick else (2.0, 1.5)
+    # the seed dwelt 10 s and analysed 7 s per point (the default run); quick: 1.5 s / 1 s
+    dwell, analysed = (1.5, 1.0) if ctx.quick else (10.0, 7.0)
     side, layers = (3, 1) if ctx.quick else (5, 3)
     comp = stabilization_experiment(ctx.twin(1606), dwell=dwell, analysed=analysed,
                                     side=side, layers=layers, seed=ctx.seed + 13,
@@ -312,7 +316,8 @@ def stage_stabilization(ctx: RunContext):
                      "figures": [(stabilization_figure(comp), "Brownian std per grid point "
                                                               "and current norms")],
                      "text": f"{side}×{side} points in {layers} layer(s), 10 µm apart, 5 µm/s "
-                             f"moves (the seed dwelt 10 s and analysed 7 s)."}
+                             f"moves, {dwell:g} s dwells of which the last {analysed:g} s "
+                             f"are analysed (the seed: 5×5×3, 10 s and 7 s)."}
 
 
 def stage_hall(ctx: RunContext):
@@ -474,8 +479,9 @@ STAGE_SIM_SECONDS = {
     ("stability_map", True): 20.5, ("calibration", True): 120.529,
     ("calibration_studies", True): 139.932,
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
-    ("stabilization", False): 663.882, ("hall", False): 18.0, ("estimation", False): 128.5,
-    ("stability_map", False): 95.007,
+    ("stabilization", False): 1863.882, ("hall", False): 27.0, ("estimation", False): 128.5,
+    ("stability_map", False): 95.507, ("calibration", False): 338.98,
+    ("calibration_studies", False): 447.681,
 }
 
 #: Per-stage bar layout.  ``{total_fmt}`` (a string), not ``{total:.1f}``: tqdm passes
