@@ -802,9 +802,11 @@ def build_parser():
                    "(default: PSD + a short steered tour on the twin's data), psd (PSD "
                    "only, nominal model) or nominal priors")
     c.add_argument("--adaptive", action="store_true", help="adaptive (gradient) scan")
-    c.add_argument("--wall-drag", action="store_true",
-                   help="near-wall drag in the twin (the gap then relaxes in ~0.6 s)")
-    c.add_argument("--quick", action="store_true", help="short dwell per pixel")
+    c.add_argument("--wall-drag", action=argparse.BooleanOptionalAction, default=True,
+                   help="near-wall (Faxén/Brenner) drag in the twin, the realistic "
+                   "condition (default); --no-wall-drag: the idealised wall")
+    c.add_argument("--quick", action="store_true", help="short dwell per pixel "
+                   "(settle + dwell 0.75 instead of 2 relaxation times r·γ0/F)")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", default="scan_out", help="output folder (default scan_out)")
     c.set_defaults(func=cmd_scan)

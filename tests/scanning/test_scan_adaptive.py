@@ -1,14 +1,14 @@
 """The adaptive (gradient) scan against the raster on a stub probe whose heights are the
 known surface plus the contact physics (an exponential thermal gap of mean k_BT/F and
 Gaussian camera noise): the scan logic alone, fast and seeded (pixel heights by the
-Boltzmann estimate ⟨z⟩ − r − k_BT/F, exact for the stub; the twin scans use the edge
-fit)."""
+Boltzmann estimate ⟨z⟩ − r − k_BT/F, exact for the stub; the twin scans read the gap
+from the wall-slowed diffusion, or the lower edge without wall drag)."""
 
 import numpy as np
 
 from magprobe.constants import BOLTZMANN, ROOM_TEMPERATURE
 from magprobe.scanning import adaptive_scan, raster_scan, step_heights
-from magprobe.scanning.probe import Samples
+from magprobe.scanning.probe import Samples, contact_height
 from magprobe.twin.surfaces import Surface
 
 RADIUS = 2.25e-6
@@ -41,6 +41,10 @@ class StubProbe:
         if move_to is None:
             self.visits.append((x, y))
         return Samples(t, pos, np.tile(self.setpoint, (n, 1)), force, pos, force)
+
+    def height(self, samples, radius, method=None):
+        return contact_height(samples.position[:, 2], samples.force[:, 2], radius,
+                              self.temperature, self.kz, method=method or "boltzmann")
 
 
 def _scan(fn, **kw):

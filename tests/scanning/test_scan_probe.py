@@ -12,24 +12,31 @@ BASE = -3.5e-6
 @pytest.fixture(scope="module")
 def settings():
     """Truth-blind probe settings: the quick calibration made from the data of the
-    twin with the Stokes (bulk) drag that the near-wall factors multiply; the step scan
-    below runs on the twin with the seed's drags and no wall drag, as scan_twin does by
-    default (the same settings serve both: the heights do not need the drag)."""
+    twin with the Stokes (bulk) drag that the near-wall factors multiply (the default,
+    realistic condition); the idealised runs without wall drag use them too."""
     return probe_settings("quick", probe_config(wall=True), seed=11)
 
 
-@pytest.fixture(scope="module")
-def touched(settings):
+def touch(settings, wall):
     surf = Surface.flat(10e-6, base=BASE)
-    probe, _ = twin_probe(surf, settings=settings, seed=3, wall=True)
+    probe, _ = twin_probe(surf, settings=settings, seed=3, wall=wall)
     probe.run(0.2)
     td = probe.approach(speed=1e-6, force_set=0.15e-12, dwell=1.5)
     return probe, td
 
 
+@pytest.fixture(scope="module")
+def touched(settings):
+    return touch(settings, True)
+
+
 @pytest.mark.slow
-def test_touchdown_flat_within_uncertainty(touched):
-    _, td = touched
+@pytest.mark.parametrize("wall", [True, False])
+def test_touchdown_flat_within_uncertainty(settings, touched, wall):
+    """Both conditions: near-wall drag (height from the wall-slowed diffusion) and the
+    idealised wall (lower edge of the heights, corrected for the exposure blur, which
+    lifted it by 1.3 nm against a 0.09 nm statistical error before)."""
+    _, td = touched if wall else touch(settings, False)
     assert 0 < td.stderr < 10e-9
     assert abs(td.height - BASE) < 3 * td.stderr, td.report()
     assert td.mean_force == pytest.approx(0.15e-12, rel=0.2)
@@ -77,9 +84,34 @@ def test_bad_scan_options():
 
 
 @pytest.mark.slow
+def test_scan_recovers_step_heights_with_wall_drag(settings):
+    """The default condition: a 6 × 6 raster of 20/50/100 nm steps with the near-wall
+    drag, settle and dwell from the gap's relaxation time (as scan_twin), truth-blind
+    (the lower-edge heights at 2.7 s per pixel read 14 nm RMSE, steps 2.2/−0.2/−7.7 nm)."""
+    from magprobe.scanning.run import DWELL_TAUS
+    heights = (20e-9, 50e-9, 100e-9)
+    surf = Surface.steps(8e-6, heights=heights, base=BASE)
+    probe, _ = twin_probe(surf, settings=settings, seed=5)
+    probe.setpoint[:2] = (-4e-6, -4e-6)
+    probe.run(0.2)
+    probe.approach(speed=1e-6, force_set=0.15e-12, dwell=0.5)
+    tau = probe.relaxation_time(0.15e-12)
+    assert 0.4 < tau < 0.9                              # r γ0/F ≈ 0.6 s
+    settle, dwell = (k * tau for k in DWELL_TAUS["full"])
+    sc = raster_scan(probe, pixels=6, extent=8e-6, dwell=dwell, settle=settle, speed=4e-6,
+                     surface=surf)
+    err = step_heights(sc, heights) - np.array(heights)
+    assert np.all(np.abs(err) < 5e-9), err              # the issue's goal
+    assert sc.height_rmse() < 10e-9, sc.report()        # edge pixels included
+    assert np.nanmean(sc.force) < 0.16e-12
+    assert np.mean(sc.measured) > 0.9
+
+
+@pytest.mark.slow
 def test_scan_recovers_step_heights(settings):
-    """The 8 × 8 raster of 20/50/100 nm steps on the hard wall, truth-blind (the sticky
-    penalty contact of before read 5/14/22 nm step errors and 9–28 nm edge pixels)."""
+    """The idealised wall (no near-wall drag): the 8 × 8 raster of 20/50/100 nm steps,
+    truth-blind (the sticky penalty contact of before read 5/14/22 nm step errors and
+    9–28 nm edge pixels)."""
     heights = (20e-9, 50e-9, 100e-9)
     surf = Surface.steps(8e-6, heights=heights, base=BASE)
     probe, _ = twin_probe(surf, settings=settings, seed=5, wall=False)

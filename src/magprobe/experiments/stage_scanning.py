@@ -4,8 +4,8 @@ from __future__ import annotations
 
 
 def stage_scanning(ctx):
-    """Touchdown and a raster scan of 20/50/100 nm steps on the fast twin at 0.14 pN
-    (the optical probe's contact force)."""
+    """Touchdown and a raster scan of 20/50/100 nm steps on the fast twin with the
+    near-wall drag at 0.14 pN (the optical probe's contact force)."""
     from ..scanning.run import scan_twin
     from .pipeline import _m
     pixels = 6 if ctx.quick else 12
@@ -23,16 +23,21 @@ def stage_scanning(ctx):
         "scan.seconds_per_pixel": ("s", "instrument (simulated) time per pixel"),
         "scan.touchdown_height_nm": ("nm", "surface under the bead at touchdown; true "
                                      "−3500 nm"),
-        "scan.touchdown_stderr_nm": ("nm", "statistical standard error"),
+        "scan.touchdown_stderr_nm": ("nm", "standard error (block spread)"),
+        "scan.relaxation_time_s": ("s", "the gap's relaxation time r·γ0/F (calibrated γ0) "
+                                   "that sets the settle and dwell per pixel"),
+        "scan.wall_drag": ("", "near-wall drag in the twin (the realistic condition)"),
         "scan.step_height_error_nm": ("nm", "terrace height − truth (20, 50, 100 nm); goal "
                                       "within 5 nm"),
     }
-    metrics = {k: _m(v, *notes[k]) for k, v in raw.items()}
+    metrics = {k: _m(v, notes[k][0], note=notes[k][1]) for k, v in raw.items()}
     text = (f"{td.report()}. {sc.report()}. The bead (radius 2.25 µm) is pressed on the "
             "sample by an integral force loop around a soft vertical position loop, "
-            "using the joint Kalman estimate of the external force; each pixel's height "
-            "is the lower edge of the bead's thermal height distribution (an exponentially "
-            "modified Gaussian fit, minus the radius). The probe's drag, loop delay and force "
+            "using the joint Kalman estimate of the external force; the twin's drag grows "
+            "near the sample (Faxén/Brenner), and each pixel's height is the mean bead "
+            "height minus the radius and the mean gap, read from the wall-slowed vertical "
+            "diffusion (the MSD slope through Brenner's law), over a dwell set from the "
+            "gap's relaxation time r·γ0/F. The probe's drag, loop delay and force "
             f"model: {source} (the calibration stage's files); truth scores only.")
     return metrics, {"title": "Scanning probe: force-clamped topography",
                      "figures": [(sc.plot(), "Truth, measured height, error and contact "

@@ -19,12 +19,13 @@ needs a dwell of several of those for an unbiased edge.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import as_array, as_positive
+from .._validation import as_array, as_int, as_positive
 from ..constants import BOLTZMANN, ROOM_TEMPERATURE
 from ..results import FitResult
 
@@ -74,21 +75,114 @@ def _edge(z):
     return loc, k * scale
 
 
-def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0,
-                   method="edge", blocks=4):
-    """Surface height (m) under the bead and its standard error from the centre heights
-    ``z`` (m) and estimated contact forces ``force`` (N) of one clamped dwell.
+#: Frames averaged for the blur extrapolation of the edge method (see contact_height).
+BLUR_FRAMES = 4
 
-    ``method="edge"`` (default): z = H + r + g + n with the thermal gap g ≥ 0
-    exponential (Boltzmann for a constant push) and n Gaussian (camera noise, exposure
-    blur), i.e. an exponentially modified Gaussian whose location is H + r
-    (``scipy.stats.exponnorm`` fit); the lower edge of the distribution fixes the wall
-    whatever the push.  ``method="boltzmann"``: ⟨z⟩ − r − :func:`mean_gap` (needs the
-    true contact force and an exactly Boltzmann gap).  The standard error is the spread
-    of ``blocks`` block estimates / √blocks.
+
+def msd_diffusivity(z, dt, lags=5) -> float:
+    """Diffusivity (m²/s) from the slope of the mean squared displacement of the
+    sampled heights ``z`` (m, NaN for dropped frames) over lags 1..``lags`` × ``dt`` (s).
+
+    A frame that averages the position over its exposure and white camera noise only
+    shift the MSD by a constant (2σ² − 2D·t_exposure/3 for lags ≥ the exposure), so the
+    slope 2D is free of both; the lags stay far below the gap's relaxation time.
     """
     z = np.asarray(z, dtype=float)
-    z = z[np.isfinite(z)]
+    dt = as_positive(dt, "dt")
+    k = np.arange(1, as_int(lags, "lags", minimum=2) + 1)
+    if z.size < 4 * k[-1]:
+        raise ValueError(f"z: expected at least {4 * k[-1]} samples, got {z.size}")
+    msd = np.array([np.nanmean((z[j:] - z[:-j]) ** 2) for j in k])
+    slope = np.polyfit(k * dt, msd, 1)[0]
+    return float(slope / 2)
+
+
+def gap_from_diffusivity(diffusivity, radius, drag, temperature=ROOM_TEMPERATURE,
+                         roughness=1e-8) -> float:
+    """Mean gap (m) of a bead above a hard wall whose measured perpendicular
+    diffusivity is ``diffusivity`` (m²/s): D⊥(g) = k_BT/(γ0 f⊥(r + max(g, roughness)))
+    with Brenner's exact series f⊥ (:func:`magprobe.fluid.brenner_factor`), ``drag`` γ0
+    the bulk drag (N·s/m, calibrated) and ``roughness`` (m) the gap below which the
+    lubrication drag stops growing (the series diverges at contact).
+
+    1/f⊥ is nearly linear in g (2 % off at g = 27 nm), so the mean D over a dwell fixes
+    the mean gap whatever its distribution, except below the floor: there the gap is
+    taken as exponential (Boltzmann at a constant push, memoryless), E[1/f⊥] =
+    (1 − e^{−m/λ})/f⊥(r + m) + e^{−m/λ} E[1/f⊥(r + m + λX)], X ~ Exp(1), solved for
+    the mean gap λ.  Returns inf when D reaches the bulk value (no wall in reach).
+    """
+    from scipy.optimize import brentq
+    r = as_positive(radius, "radius")
+    g0 = as_positive(drag, "drag")
+    m = as_positive(roughness, "roughness", allow_zero=True)
+    kt = BOLTZMANN * as_positive(temperature, "temperature")
+    d = float(diffusivity)
+    if not np.isfinite(d):
+        raise ValueError(f"diffusivity: expected a finite value, got {d}")
+    psi = d * g0 / kt                     # the measured γ0/γ⊥ = E[1/f⊥]
+    x, w, log_s, log_inv = _brenner_table()
+
+    def inv(g):                           # 1/f⊥ at gap g (log–log table)
+        return np.exp(np.interp(np.log(g / r), log_s, log_inv))
+
+    def mean_inv(lam):
+        tail = np.sum(w * inv(m + lam * x))
+        if m == 0:
+            return tail
+        q = np.exp(-m / lam)
+        return (1 - q) * inv(m) + q * tail
+    lo, hi = 1e-12, 1e-4
+    if psi <= mean_inv(lo):
+        return 0.0
+    if psi >= mean_inv(hi):
+        return math.inf
+    return float(brentq(lambda lam: mean_inv(lam) - psi, lo, hi, xtol=1e-13, rtol=1e-10))
+
+
+@functools.cache
+def _brenner_table():
+    """Gauss–Laguerre nodes and weights (40) and log(1/f⊥) of Brenner's series on a
+    grid of log(g/r) from 1e-3 to 1e3 (below: the lubrication limit 1/f⊥ → g/r;
+    interpolation error < 1e-4 relative)."""
+    from ..fluid import brenner_factor
+    x, w = np.polynomial.laguerre.laggauss(40)
+    log_s = np.linspace(np.log(1e-3), np.log(1e3), 600)
+    log_inv = -np.log(brenner_factor(1.0 + np.exp(log_s), 1.0, terms=600))
+    lim = np.log(1e-9)
+    return x, w, np.r_[lim, log_s], np.r_[lim, log_inv]
+
+
+def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0,
+                   method="edge", blocks=4, *, dt=None, drag=None, exposure=0.0,
+                   roughness=1e-8):
+    """Surface height (m) under the bead and its standard error from the centre heights
+    ``z`` (m, one per camera frame) and estimated contact forces ``force`` (N) of one
+    clamped dwell.
+
+    ``method="diffusion"`` (the near-wall drag of a real sample): the wall slows the
+    bead's vertical diffusion in proportion to the gap (Brenner: γ⊥/γ0 ≈ r/g), so the
+    slope of the MSD of z (:func:`msd_diffusivity`, frame period ``dt`` s) gives the
+    mean gap over the dwell (:func:`gap_from_diffusivity`, bulk ``drag`` γ0 N·s/m from
+    the calibration, ``roughness`` m) and H = ⟨z⟩ − r − ⟨g⟩.  The gap's slow
+    fluctuations (relaxation time r γ0/F, ≈ 0.6 s at 0.15 pN) cancel between ⟨z⟩ and
+    ⟨g⟩: the error is that of the MSD slope, independent between blocks, and the
+    dwell needs no equilibrium.
+
+    ``method="edge"`` (a wall without hydrodynamics, the twin's idealised case):
+    z = H + r + g + n with the thermal gap g ≥ 0 exponential (Boltzmann for a constant
+    push) and n Gaussian (camera noise), i.e. an exponentially modified Gaussian whose
+    location is H + r (``scipy.stats.exponnorm`` fit).  A frame averages the position
+    over its ``exposure`` (fraction of ``dt``), which lifts the edge in proportion to
+    the bead's diffusion length over the window (√window, measured on the twin); the
+    edge is refitted on means of :data:`BLUR_FRAMES` frames and extrapolated to zero
+    window, and half that correction enters the stated error as its model error.
+
+    ``method="boltzmann"``: ⟨z⟩ − r − :func:`mean_gap` (needs the true contact force
+    and an equilibrium gap).  The standard error is the spread of ``blocks`` block
+    estimates / √blocks.
+    """
+    z_all = np.asarray(z, dtype=float)
+    z = z_all[np.isfinite(z_all)]
     fm = float(np.nanmean(force))
     if not fm > 0:
         raise ValueError(f"force: expected a positive mean contact force, got {fm} N")
@@ -98,13 +192,36 @@ def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0
         ef = block_stderr(force)
         return (float(np.mean(z)) - radius - g,
                 float(np.hypot(block_stderr(z), dg / (0.01 * fm) * ef)))
-    if method != "edge":
-        raise ValueError(f"method: expected 'edge' or 'boltzmann', got {method!r}")
+    if method not in ("edge", "diffusion"):
+        raise ValueError(f"method: expected 'diffusion', 'edge' or 'boltzmann', got "
+                         f"{method!r}")
     if z.size < 8 * blocks:
         raise ValueError(f"z: expected at least {8 * blocks} finite samples, got {z.size}")
+    if method == "diffusion":
+        if dt is None or drag is None:
+            raise TypeError("contact_height: method='diffusion' needs dt and drag")
+
+        def est(zz):
+            g = gap_from_diffusivity(msd_diffusivity(zz, dt), radius, drag, temperature,
+                                     roughness)
+            if not np.isfinite(g):
+                raise ValueError("z: the bead diffuses as in bulk liquid (no contact)")
+            return float(np.nanmean(zz)) - radius - g
+        h = est(z_all)
+        parts = np.array([est(c) for c in np.array_split(z_all, blocks)])
+        return h, float(np.std(parts, ddof=1) / np.sqrt(blocks))
     loc, _ = _edge(z)
     parts = np.array([_edge(c)[0] for c in np.array_split(z, blocks)])
-    return float(loc - radius), float(np.std(parts, ddof=1) / np.sqrt(blocks))
+    err = float(np.std(parts, ddof=1) / np.sqrt(blocks))
+    e = as_positive(exposure, "exposure", allow_zero=True)
+    if e > 0 and z.size >= 8 * blocks * BLUR_FRAMES:
+        n = (z.size // BLUR_FRAMES) * BLUR_FRAMES
+        loc_w, _ = _edge(z[:n].reshape(-1, BLUR_FRAMES).mean(axis=1))
+        c = (loc_w - loc) / (np.sqrt(e + BLUR_FRAMES - 1) - np.sqrt(e))
+        bias = c * np.sqrt(e)
+        loc -= bias
+        err = float(np.hypot(err, 0.5 * bias))
+    return float(loc - radius), err
 
 
 @dataclass
@@ -146,11 +263,17 @@ class ScanProbe:
     force_bandwidth : float, Hz
         The estimator's force bandwidth.
     noise, exposure, temperature : estimator settings (m, fraction, K).
+    height_method : {"diffusion", "edge", "boltzmann"}
+        How a clamped dwell becomes a height (:func:`contact_height`): "diffusion"
+        (default; a sample with near-wall hydrodynamics) or "edge" (a wall without).
+    roughness : float, m
+        The gap below which the lubrication drag stops growing ("diffusion" method).
     """
 
     def __init__(self, plant, drag, delay, *, model=None, estimator_model=None, kp_fraction=0.3,
                  kz=1e-6, force_loop_bandwidth=1.0, force_bandwidth=4.4, noise=0.0,
-                 exposure=0.0, temperature=ROOM_TEMPERATURE):
+                 exposure=0.0, temperature=ROOM_TEMPERATURE, height_method="diffusion",
+                 roughness=1e-8):
         from ..control.controllers import PController, stability_limit
         from ..estimation.joint import JointEstimator
         from ..experiments.common import controller_model, make_allocator
@@ -172,6 +295,13 @@ class ScanProbe:
                                         model=self.model if estimator_model is None
                                         else estimator_model)
         self.temperature = temperature
+        self.drag = g
+        self.exposure = as_positive(exposure, "exposure", allow_zero=True)
+        if height_method not in ("diffusion", "edge", "boltzmann"):
+            raise ValueError(f"height_method: expected 'diffusion', 'edge' or 'boltzmann', "
+                             f"got {height_method!r}")
+        self.height_method = height_method
+        self.roughness = as_positive(roughness, "roughness", allow_zero=True)
         self.f_loop = as_positive(force_loop_bandwidth, "force_loop_bandwidth")
         self.setpoint = np.zeros(3)
         self.force = np.zeros(3)
@@ -189,6 +319,26 @@ class ScanProbe:
         rate = 1.0 / as_positive(plant.camera_period, "plant.camera_period")
         return cls(plant, settings.drag, delay_samples(settings.delay, rate),
                    model=settings.model("current"), **kwargs)
+
+    def relaxation_time(self, force_set, radius=2.25e-6) -> float:
+        """The gap's relaxation time r·γ0/F (s) at contact force ``force_set`` (N).
+
+        Near the wall γ⊥ ≈ γ0 r/g (Brenner's lubrication limit), so a gap pushed by F
+        relaxes as dg/dt = −F g/(r γ0): exponentially with τ = r γ0/F whatever the gap;
+        the thermal gap (mean k_BT/F) fluctuates on the same time (its dynamics is a
+        Cox–Ingersoll–Ross process with mean-reversion rate 1/τ).  γ0: the calibrated
+        vertical (bulk) drag.  ≈ 0.6 s at 0.15 pN for the 4.5 µm bead in water.
+        """
+        return as_positive(radius, "radius") * float(self.drag[2]) / _check_force(force_set)
+
+    def height(self, samples, radius=2.25e-6, method=None) -> tuple[float, float]:
+        """(surface height, stderr), m, of a clamped dwell (:func:`contact_height` with
+        this probe's method, frame period, calibrated drag, exposure and temperature)."""
+        return contact_height(samples.position[:, 2], samples.force[:, 2], radius,
+                              self.temperature, self.kz,
+                              method=self.height_method if method is None else method,
+                              dt=self.dt, drag=float(self.drag[2]), exposure=self.exposure,
+                              roughness=self.roughness)
 
     # ------------------------------------------------------------ one sample
     def step(self, record=None, force_set=None):
@@ -313,8 +463,8 @@ class ScanProbe:
         tc, hc, hc_err = _hinge_fit(appr.t, appr.position[:, 2], speed)
         clamp = self.run(dwell, force_set=force_set)
         half = clamp.t.size // 2
-        h, err = contact_height(clamp.position[half:, 2], clamp.force[half:, 2], radius,
-                                self.temperature, self.kz)
+        tail = Samples(**{k: getattr(clamp, k)[half:] for k in clamp.__dataclass_fields__})
+        h, err = self.height(tail, radius)
         return Touchdown(height=h, stderr=err, contact_time=tc,
                          changepoint_height=hc - radius, changepoint_stderr=hc_err,
                          mean_force=float(np.mean(clamp.force[half:, 2])),
@@ -449,7 +599,7 @@ def probe_config(config=None, wall=True):
 
 
 def twin_probe(surface, *, settings=None, config=None, seed=0, stiffness=math.inf,
-               wall=True, noise=1e-9, **kwargs):
+               wall=True, noise=1e-9, height_method=None, **kwargs):
     """A fresh twin (fast mode of the seed's 1606 Hz setup by default) with ``surface``
     (a :class:`magprobe.twin.surfaces.Surface`) as its sample, and a
     :class:`ScanProbe` on it.
@@ -466,7 +616,9 @@ def twin_probe(surface, *, settings=None, config=None, seed=0, stiffness=math.in
     exact one-sided hard wall).  ``wall``: the twin's drag grows near the sample
     (Faxén/Brenner, :meth:`magprobe.twin.surfaces.Surface.contact` with
     ``wall_drag=True``, including the Itô drift k_BT ∇·D) from the Stokes drag of its
-    fluid far away; twin physics, not part of control.  Returns (probe, twin)."""
+    fluid far away; twin physics, not part of control.  ``height_method``: the probe's
+    (default "diffusion" with the wall drag, "edge" without: the idealised twin has no
+    near-wall hydrodynamics to read the gap from).  Returns (probe, twin)."""
     from ..experiments.settings import TrapSettings
     from ..twin import Twin
     cfg = probe_config(config, wall)
@@ -476,5 +628,7 @@ def twin_probe(surface, *, settings=None, config=None, seed=0, stiffness=math.in
         settings = TrapSettings.nominal(cfg.camera_rate, fluid=cfg.fluid.medium)
     probe = ScanProbe.from_settings(twin, settings, noise=noise,
                                     exposure=cfg.camera.exposure,
-                                    temperature=cfg.temperature, **kwargs)
+                                    temperature=cfg.temperature,
+                                    height_method=height_method or ("diffusion" if wall
+                                                                    else "edge"), **kwargs)
     return probe, twin

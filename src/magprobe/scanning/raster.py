@@ -2,11 +2,12 @@
 
 Each pixel: move the lateral set-point there (in contact, at ``speed``), let the force
 loop settle for ``settle`` s, then record ``dwell`` s; the pixel height is
-:func:`magprobe.scanning.probe.contact_height` (the lower edge of the height
-distribution) with its block standard error.  ``lift`` (m) raises the bead between
-lines and re-approaches at the next line's start.  The adaptive scan measures every
-other pixel first, then only the pixels next to a coarse difference larger than
-``threshold`` (the gradient criterion) and interpolates the rest.
+:func:`magprobe.scanning.probe.contact_height` (by the probe's method: the mean height
+minus the gap read from the wall-slowed diffusion, or the lower edge of the height
+distribution without wall hydrodynamics) with its block standard error.  ``lift`` (m)
+raises the bead between lines and re-approaches at the next line's start.  The
+adaptive scan measures every other pixel first, then only the pixels next to a coarse
+difference larger than ``threshold`` (the gradient criterion) and interpolates the rest.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from .._validation import as_int, as_positive
 from ..results import FitResult
-from .probe import _check_force, contact_height
+from .probe import _check_force
 
 
 @dataclass
@@ -90,8 +91,7 @@ def _measure(probe, xy, force_set, speed, settle, dwell, radius, method):
     probe.run(travel / speed + settle, force_set=force_set, move_to=xy, speed=speed)
     s = probe.run(dwell, force_set=force_set)
     try:
-        h, err = contact_height(s.position[:, 2], s.force[:, 2], radius, probe.temperature,
-                                probe.kz, method=method)
+        h, err = probe.height(s, radius, method)
     except ValueError:      # no contact during the dwell (e.g. on a step edge): no height
         h, err = np.nan, np.nan
     return (h, err, float(np.mean(s.force[:, 2])), probe.t - t0,
@@ -100,19 +100,19 @@ def _measure(probe, xy, force_set, speed, settle, dwell, radius, method):
 
 def raster_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, settle=0.15,
                 dwell=0.3, speed=5e-6, lift=None, radius=2.25e-6, surface=None,
-                progress=False, height_method="edge") -> ScanResult:
+                progress=False, height_method=None) -> ScanResult:
     """Line-by-line scan (rows along x, serpentine) of a square ``extent`` (m) centred on
     the origin with ``pixels`` per side; the probe must be in contact (after
     :meth:`ScanProbe.approach`).  ``surface``: the twin's truth, for scoring only;
     ``height_method``: the ``method`` of :func:`~magprobe.scanning.probe.contact_height`
-    ("edge", or "boltzmann" when the contact force is known accurately)."""
+    (default: the probe's ``height_method``)."""
     return _scan(probe, _grid(pixels, extent), force_set, settle, dwell, speed, lift,
                  radius, surface, None, progress, height_method)
 
 
 def adaptive_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, threshold=10e-9,
                   settle=0.15, dwell=0.3, speed=5e-6, radius=2.25e-6, surface=None,
-                  progress=False, height_method="edge") -> ScanResult:
+                  progress=False, height_method=None) -> ScanResult:
     """Coarse scan of every other pixel, then the full-resolution pixels beside coarse
     height differences above ``threshold`` (m); each remaining pixel is the mean of the
     measured neighbour pair (left–right, up–down or diagonal) that differs least, so
@@ -124,7 +124,7 @@ def adaptive_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, threshol
 
 
 def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr, progress,
-          method="edge"):
+          method=None):
     force_set = _check_force(force_set)
     settle = as_positive(settle, "settle")
     dwell = as_positive(dwell, "dwell")

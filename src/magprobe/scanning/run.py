@@ -61,16 +61,24 @@ def _quick_model(cfg, settings, seed):
                         source="quick calibration (PSD, steered tour)")
 
 
+#: Settle and dwell per pixel in units of the gap's relaxation time r·γ0/F
+#: (:meth:`ScanProbe.relaxation_time`): full and ``quick`` scans.
+DWELL_TAUS = {"full": (0.5, 1.5), "quick": (0.25, 0.5)}
+
+
 def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
-              extent=8e-6, adaptive=False, calibration="quick", wall=False):
+              extent=8e-6, adaptive=False, calibration="quick", wall=True):
     """Approach, touchdown and a raster (or adaptive) scan of ``surface`` on the fast
     twin (hard wall) with the probe settings of :func:`probe_settings`
-    (``calibration``).  ``wall``: the twin's near-wall drag (Faxén/Brenner with the Itô
-    drift); off by default because the gap then relaxes in about r γ0/F ≈ 0.6 s at
-    0.15 pN, longer than these dwells (measured, 20/50/100 nm steps, seed 5, the
-    calibration stage's settings: 8 × 8 at 0.15 s settle + 0.4 s dwell, height RMSE
-    36 nm and step errors 9/9/49 nm, against 0.4 nm and ≤ 0.1 nm without it; 6 × 6 at
-    0.8 s + 1.5 s, 2.7 s per pixel: 14 nm, step errors 2.2/−0.2/−7.7 nm).
+    (``calibration``).
+
+    ``wall`` (default, the realistic condition): the twin's near-wall drag
+    (Faxén/Brenner with the Itô drift); the probe reads each pixel's gap from the
+    wall-slowed vertical diffusion (``contact_height(method="diffusion")``), and the
+    settle and dwell per pixel are :data:`DWELL_TAUS` × the gap's relaxation time
+    r·γ0/F (γ0 the calibrated drag; ≈ 0.6 s at 0.15 pN).  ``wall=False``: the
+    idealised twin without near-wall hydrodynamics, read from the lower edge of the
+    height distribution (``method="edge"``) at the same settle and dwell.
     Returns (ScanResult, Touchdown, metrics dict)."""
     from ..twin.surfaces import Surface, surface_by_name
     from .probe import probe_config, twin_probe
@@ -86,8 +94,9 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
     probe, _ = twin_probe(surf, settings=settings, config=cfg, seed=seed, wall=wall)
     probe.setpoint[:2] = (-extent / 2, -extent / 2)
     probe.run(0.3)
-    td = probe.approach(speed=1e-6, force_set=f, dwell=0.5)
-    dwell, settle = (0.3, 0.15) if quick else (0.6, 0.3)
+    tau = probe.relaxation_time(f)
+    settle, dwell = (tau * k for k in DWELL_TAUS["quick" if quick else "full"])
+    td = probe.approach(speed=1e-6, force_set=f, dwell=max(0.5, 2 * dwell))
     fn = adaptive_scan if adaptive else raster_scan
     sc = fn(probe, pixels=pixels, extent=extent, force_set=f, dwell=dwell, settle=settle,
             speed=4e-6, surface=surf)
@@ -99,6 +108,8 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
                "scan.seconds_per_pixel": round(d["seconds_per_pixel"], 3),
                "scan.touchdown_height_nm": round(td.height * 1e9, 1),
                "scan.touchdown_stderr_nm": round(td.stderr * 1e9, 1),
+               "scan.relaxation_time_s": round(tau, 3),
+               "scan.wall_drag": bool(wall),
                "scan.settings": settings.source}
     if surface == "steps":
         err = step_heights(sc, STEP_HEIGHTS) - np.array(STEP_HEIGHTS)
