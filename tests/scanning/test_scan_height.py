@@ -60,6 +60,12 @@ def test_msd_diffusivity_free_of_noise_and_blur():
     # noise (2 nm) is 3× the step per frame (0.7 nm): the raw MSD(1)/2dt reads 15× D
     assert np.mean((np.diff(z[0]) ** 2)) / (2 * DT) > 5 * d
     assert np.mean(est) == pytest.approx(d, rel=0.1)
+    # a slow drift (the force loop re-pressing the bead after a step, 1 µm/s decaying
+    # over 0.6 s) is taken out per segment; over the whole dwell it would read 20 % high
+    t = DT * np.arange(4000)
+    zd = z + 1e-6 * t * np.exp(-t / 0.6)
+    assert np.mean([msd_diffusivity(zi, DT) for zi in zd]) == pytest.approx(d, rel=0.1)
+    assert np.mean([msd_diffusivity(zi, DT, segment=10**6) for zi in zd]) > 1.15 * d
 
 
 def test_gap_from_diffusivity_limits():

@@ -79,21 +79,39 @@ def _edge(z):
 BLUR_FRAMES = 4
 
 
-def msd_diffusivity(z, dt, lags=5) -> float:
+def msd_diffusivity(z, dt, lags=5, segment=256) -> float:
     """Diffusivity (m²/s) from the slope of the mean squared displacement of the
     sampled heights ``z`` (m, NaN for dropped frames) over lags 1..``lags`` × ``dt`` (s).
 
     A frame that averages the position over its exposure and white camera noise only
     shift the MSD by a constant (2σ² − 2D·t_exposure/3 for lags ≥ the exposure), so the
-    slope 2D is free of both; the lags stay far below the gap's relaxation time.
+    slope 2D is free of both; the lags stay far below the gap's relaxation time.  A
+    slow vertical drift v (the force loop re-pressing the bead after a step) would add
+    v²τ² to the MSD: the lag-τ displacements are taken about their mean within each
+    ``segment`` of frames (0.16 s at 1606 Hz), which removes it (the thermal part
+    loses a fraction ≈ τ/(segment·dt) ≤ 2 %, corrected).
     """
     z = np.asarray(z, dtype=float)
     dt = as_positive(dt, "dt")
     k = np.arange(1, as_int(lags, "lags", minimum=2) + 1)
+    seg = as_int(segment, "segment", minimum=4 * k[-1])
     if z.size < 4 * k[-1]:
         raise ValueError(f"z: expected at least {4 * k[-1]} samples, got {z.size}")
-    msd = np.array([np.nanmean((z[j:] - z[:-j]) ** 2) for j in k])
-    slope = np.polyfit(k * dt, msd, 1)[0]
+    msd = []
+    for j in k:
+        num, den = 0.0, 0
+        for c in range(0, z.size - j, seg):
+            d = z[c + j:c + seg + j] - z[c:c + seg][:max(0, z.size - j - c)]
+            d = d[np.isfinite(d)]
+            if d.size > 2 * j:
+                # removing the mean of n overlapping lag-j steps removes ≈ (j/n) of
+                # their thermal variance: rescale by n/(n − j)
+                num += np.sum((d - d.mean()) ** 2) * d.size / (d.size - j)
+                den += d.size
+        if den == 0:
+            raise ValueError("z: no finite displacement at lag " + str(j))
+        msd.append(num / den)
+    slope = np.polyfit(k * dt, np.asarray(msd), 1)[0]
     return float(slope / 2)
 
 
