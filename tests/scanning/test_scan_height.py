@@ -130,3 +130,27 @@ def test_edge_height_corrects_the_exposure_blur():
     assert abs(np.mean(cor_h)) < 0.5 * np.mean(raw_h)
     for h, e in cor:
         assert abs(h) < 3 * e
+
+
+def test_push_scale_recovers_a_vertical_force_scale():
+    """Drag-referenced descents: a model that under-reads the push by 1/1.16 (the quick
+    tour's fit) is scaled back; a window without a descent is an error."""
+    from types import SimpleNamespace
+
+    from magprobe.scanning.run import push_scale
+    rng = np.random.default_rng(2)
+    t = np.arange(0, 4, DT)
+    v = -4e-6
+    z = np.where(t < 1, 0.0, v * np.clip(t - 1, 0, 2)) + 2e-9 * rng.standard_normal(t.size)
+    currents = np.zeros((t.size, 6))
+    res = SimpleNamespace(t=t, position=np.column_stack([0 * t, 0 * t, z]), currents=currents)
+
+    class Model:                        # in the descents it reports the drag force / 1.16
+        def force(self, p, u):
+            f = np.zeros(p.shape)
+            f[:, 2] = G0 * v / 1.16
+            return f
+    assert push_scale(res, [(1.0, 1.0), (2.0, 1.0)], Model(), G0) == pytest.approx(
+        1.16, rel=0.01)
+    with pytest.raises(ValueError, match="windows"):
+        push_scale(res, [(1.0, 0.05)], Model(), G0)

@@ -25,7 +25,9 @@ def probe_settings(calibration="quick", config=None, seed=0):
       ``current-scaled`` force model fitted to a short steered tour (10 µm xy circles in
       three planes and 6 µm yz/xz circles at 10 µm/s,
       :func:`magprobe.calibration.fit_force_model`) — the nominal model delivers only
-      ~40 % of a commanded vertical push, which no contact-force loop survives;
+      ~40 % of a commanded vertical push, which no contact-force loop survives — and
+      its vertical gain set from three drag-referenced 4 µm/s descents
+      (:func:`push_scale`; the tour's fit alone pushed 1.16 × the set contact force);
     * ``"psd"``: the PSD part only (nominal force model);
     * ``"nominal"``: nominal priors (Stokes drag of the stated fluid, the tracker's
       documented delay, the nominal hexapole model);
@@ -46,19 +48,72 @@ def probe_settings(calibration="quick", config=None, seed=0):
     return TrapSettings.from_calibration(Calibration.load(Path(calibration)))
 
 
+#: Vertical descents of the quick calibration: (top, bottom) z (m) about the tour's
+#: centre, descent speed (m/s; γ0·v ≈ 0.16 pN, the contact push), return speed, count.
+DESCENTS = ((2e-6, -2e-6), 4e-6, 10e-6, 3)
+
+
 def _quick_model(cfg, settings, seed):
-    """``settings`` with the current-scaled model fitted to a short steered tour."""
+    """``settings`` with the current-scaled model fitted to a short steered tour, its
+    vertical gain then set by drag-referenced descents (:func:`push_scale`)."""
     from ..calibration import fit_force_model
     from ..control import trajectories as tj
     from ..experiments.calibration_studies import TAU, _recording, steer
     from ..experiments.settings import TrapSettings
-    path = tj.tracking_tour(speed=10e-6, diameter=10e-6, layer_spacing=2e-6,
+    from ..force import ForceModel
+    tour = tj.tracking_tour(speed=10e-6, diameter=10e-6, layer_spacing=2e-6,
                             small_diameter=6e-6, small_centers=[(0, 0, 0)])
+    (top, bottom), v_down, v_up, count = DESCENTS
+    pts = [tour.end]
+    for _ in range(count):
+        pts += [(0.0, 0.0, top), (0.0, 0.0, bottom)]
+    speeds = [v_up] + [v_down, v_up] * count
+    legs = [tj.Line(a, b, v) for a, b, v in zip(pts[:-1], pts[1:], speeds[:-1], strict=True)]
+    path = tj.Sequence([tour, *legs])
     res, t0 = steer(cfg, path, settings, seed=seed, name="scan_calibration")
     fit = fit_force_model([_recording(res, t0)], "current-scaled", drag=settings.drag,
                           delay=settings.delay, tau=TAU)
-    return TrapSettings(settings.drag, settings.delay, fit.model, settings.hall_model,
-                        source="quick calibration (PSD, steered tour)")
+    start = t0 + tour.duration + legs[0].duration
+    windows = [(start + k * (legs[1].duration + legs[2].duration), legs[1].duration)
+               for k in range(count)]
+    scale = push_scale(res, windows, fit.model, float(np.atleast_1d(settings.drag)[-1]))
+    m = fit.model
+    gain = m.gain * np.array([1.0, 1.0, scale])
+    model = ForceModel(m.actuator, m.bead, m.inputs, m.magnetization, gain=gain, frame=m.frame)
+    return TrapSettings(settings.drag, settings.delay, model, settings.hall_model,
+                        source="quick calibration (PSD, steered tour, drag-referenced "
+                               "descents)")
+
+
+def push_scale(res, windows, model, drag, skip=0.1) -> float:
+    """Vertical force scale of ``model`` from steady descents of a steered run ``res``
+    (a :class:`~magprobe.control.loop.LoopResult`) in bulk liquid: in each window
+    (start s, length s; the first ``skip`` s dropped) the bead moves at a constant
+    velocity v (a line fitted to the measured z), so the magnetic push is the drag γ0 v
+    (``drag`` γ0: the PSD fit, N·s/m); returns γ0 v / ⟨F_model,z⟩ over the windows.
+
+    Why: the current-scaled model (linear bead, lower-pole rows × c) does not hold the
+    twin's vertical force in both directions (its Langevin bead and shifted poles): the
+    tour's fit, dominated by the lateral circles, gave the downward push 1.16 × the
+    model's and the upward 1.06 ×; the scan presses down at about this force level.
+    """
+    num, den = 0.0, 0.0
+    for a, length in windows:
+        w = (res.t >= a + skip) & (res.t <= a + length)
+        if np.count_nonzero(w) < 20:
+            raise ValueError(f"windows: expected a descent of at least 20 samples, got "
+                             f"{np.count_nonzero(w)} in [{a}, {a + length}] s")
+        t, z = res.t[w], res.position[w, 2]
+        ok = np.isfinite(z)
+        v = np.polyfit(t[ok], z[ok], 1)[0]
+        f = np.asarray(model.force(res.position[w], res.currents[w]), dtype=float)[..., 2]
+        num += drag * v * np.count_nonzero(w)
+        den += float(np.nansum(f))
+    scale = num / den
+    if not 0.5 < scale < 2.0:
+        raise ValueError(f"push_scale: the descents give a vertical force scale {scale:.3g}, "
+                         f"expected within 0.5..2 (a failed descent?)")
+    return float(scale)
 
 
 #: Settle and dwell per pixel in units of the gap's relaxation time r·γ0/F
