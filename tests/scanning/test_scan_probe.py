@@ -50,12 +50,10 @@ def test_force_clamp_holds_and_steps(touched):
     # the set force within the estimate's noise (standard error of the mean of a
     # 4.4 Hz-bandwidth estimate over 1.2 s is about std/4)
     assert abs(mean - 0.3e-12) < std
-    # the true push: within the quick calibration's vertical force-scale error, which
-    # is larger than the estimate's noise (its current-scaled model delivered 1.10 of a
-    # commanded 0.15 pN push at the surface and, measured here, 1.23 of 0.3 pN: 0.369 pN;
-    # with the twin's true model the push read within 2 std + 0.03 pN).  The bound is
-    # that measured scale error plus a small margin, not a noise bound.
-    assert abs(true - 0.3e-12) < 0.25 * 0.3e-12
+    # the true push: the bound that the twin's own model met (2 std + 0.03 pN); the
+    # quick calibration's vertical gain now comes from drag-referenced descents (before:
+    # the tour's fit alone pushed 0.369 pN when 0.3 pN was set, 1.23 ×)
+    assert abs(true - 0.3e-12) < 2 * std + 0.03e-12, (true, std)
     s = fc.samples
     before = s.force[(s.t > s.t[0] + 0.2) & (s.t < fc.step_time), 2]
     assert abs(before.mean() - 0.15e-12) < before.std()

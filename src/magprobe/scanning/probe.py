@@ -358,6 +358,33 @@ class ScanProbe:
                               dt=self.dt, drag=float(self.drag[2]), exposure=self.exposure,
                               roughness=self.roughness)
 
+    def gap(self, samples, radius=2.25e-6) -> float:
+        """Mean gap (m) below the bead over ``samples``, read from its vertical
+        diffusion (:func:`msd_diffusivity`, :func:`gap_from_diffusivity`; inf when it
+        diffuses as in bulk liquid)."""
+        z = samples.position[:, 2]
+        return gap_from_diffusivity(msd_diffusivity(z, self.dt, segment=z.size), radius,
+                                    float(self.drag[2]), self.temperature, self.roughness)
+
+    def settle_contact(self, force_set, max_wait, chunk=0.1, gaps=4.0,
+                       radius=2.25e-6) -> float:
+        """Hold the contact force until the bead is back in contact: until the gap read
+        from a ``chunk`` s of its diffusion (:meth:`gap`) is below ``gaps`` × k_BT/F, or
+        ``max_wait`` s.  A bead climbing a step flies off it by up to ~0.25 µm and comes
+        back in about a second; its height then reads with an error ∝ the gap.  Only
+        for the "diffusion" height method (returns 0 otherwise); returns the time
+        waited, s."""
+        if self.height_method != "diffusion":
+            return 0.0
+        limit = gaps * BOLTZMANN * self.temperature / _check_force(force_set)
+        waited = 0.0
+        while waited < max_wait:
+            s = self.run(chunk, force_set=force_set)
+            waited += chunk
+            if self.gap(s, radius) < limit:
+                break
+        return waited
+
     # ------------------------------------------------------------ one sample
     def step(self, record=None, force_set=None):
         """One camera sample; with ``force_set`` (N, upward contact force) the force loop

@@ -1,7 +1,9 @@
 """Raster and adaptive topography scans with the force-clamped bead.
 
 Each pixel: move the lateral set-point there (in contact, at ``speed``), let the force
-loop settle for ``settle`` s, then record ``dwell`` s; the pixel height is
+loop settle for ``settle`` s and, with the diffusion height method, until the bead is
+back in contact (:meth:`~magprobe.scanning.probe.ScanProbe.settle_contact`: after a
+climb it flies off the step), then record ``dwell`` s; the pixel height is
 :func:`magprobe.scanning.probe.contact_height` (by the probe's method: the mean height
 minus the gap read from the wall-slowed diffusion, or the lower edge of the height
 distribution without wall hydrodynamics) with its block standard error.  ``lift`` (m)
@@ -89,6 +91,9 @@ def _measure(probe, xy, force_set, speed, settle, dwell, radius, method):
     t0 = probe.t
     travel = float(np.hypot(*(np.asarray(xy) - probe.setpoint[:2])))
     probe.run(travel / speed + settle, force_set=force_set, move_to=xy, speed=speed)
+    if hasattr(probe, "settle_contact"):
+        probe.settle_contact(force_set, 3 * probe.relaxation_time(force_set, radius),
+                             radius=radius)
     s = probe.run(dwell, force_set=force_set)
     try:
         h, err = probe.height(s, radius, method)
