@@ -381,8 +381,11 @@ class ScanProbe:
         while waited < max_wait:
             s = self.run(chunk, force_set=force_set)
             waited += chunk
-            if self.gap(s, radius) < limit:
-                break
+            try:
+                if self.gap(s, radius) < limit:
+                    break
+            except ValueError:          # too few finite frames in the chunk: wait on
+                continue
         return waited
 
     # ------------------------------------------------------------ one sample
