@@ -184,7 +184,8 @@ def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0
     the calibration, ``roughness`` m) and H = ⟨z⟩ − r − ⟨g⟩.  The gap's slow
     fluctuations (relaxation time r γ0/F, ≈ 0.6 s at 0.15 pN) cancel between ⟨z⟩ and
     ⟨g⟩: the error is that of the MSD slope, independent between blocks, and the
-    dwell needs no equilibrium.
+    dwell needs no equilibrium; the stated error adds the slow error of the floor
+    correction (the floor correction × √(2τ/T), τ = r γ0/F̂, T the dwell).
 
     ``method="edge"`` (a wall without hydrodynamics, the twin's idealised case):
     z = H + r + g + n with the thermal gap g ≥ 0 exponential (Boltzmann for a constant
@@ -227,7 +228,15 @@ def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0
             return float(np.nanmean(zz)) - radius - g
         h = est(z_all)
         parts = np.array([est(c) for c in np.array_split(z_all, blocks)])
-        return h, float(np.std(parts, ddof=1) / np.sqrt(blocks))
+        # the floor's share of the gap (how long the bead spends below the roughness)
+        # drifts with the gap itself, on the relaxation time r γ0/F: a slow error
+        # common to the blocks; taken as the floor correction × √(2τ/T)
+        d_all = msd_diffusivity(z_all, dt)
+        floor = abs(gap_from_diffusivity(d_all, radius, drag, temperature, roughness)
+                    - gap_from_diffusivity(d_all, radius, drag, temperature, 0.0))
+        tau = radius * drag / fm
+        slow = floor * min(1.0, np.sqrt(2 * tau / (z_all.size * dt)))
+        return h, float(np.hypot(np.std(parts, ddof=1) / np.sqrt(blocks), slow))
     loc, _ = _edge(z)
     parts = np.array([_edge(c)[0] for c in np.array_split(z, blocks)])
     err = float(np.std(parts, ddof=1) / np.sqrt(blocks))
@@ -366,7 +375,7 @@ class ScanProbe:
         return gap_from_diffusivity(msd_diffusivity(z, self.dt, segment=z.size), radius,
                                     float(self.drag[2]), self.temperature, self.roughness)
 
-    def settle_contact(self, force_set, max_wait, chunk=0.1, gaps=4.0,
+    def settle_contact(self, force_set, max_wait, chunk=0.1, gaps=2.5,
                        radius=2.25e-6) -> float:
         """Hold the contact force until the bead is back in contact: until the gap read
         from a ``chunk`` s of its diffusion (:meth:`gap`) is below ``gaps`` × k_BT/F, or
