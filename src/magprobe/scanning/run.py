@@ -135,7 +135,7 @@ def scan_twin(surface="steps", pixels=12, force_pN=0.15, quick=False, seed=0,
     idealised twin without near-wall hydrodynamics, read from the lower edge of the
     height distribution (``method="edge"``) at the same settle and dwell.
     Measured with wall drag (20/50/100 nm steps, 6 × 6, seed 5, quick calibration,
-    0.15 pN): full dwell 4.2 nm RMSE, step errors −0.7/−2.2/0.4 nm, 1.7 s per pixel;
+    0.15 pN): full dwell 3.8 nm RMSE, step errors 0.7/−2.8/−1.5 nm, 1.75 s per pixel;
     ``quick`` 7.5 nm, −0.8/−3.2/2.0 nm, 1.0 s per pixel (the lower-edge heights read
     36 nm at 0.55 s and 14 nm at 2.7 s per pixel).
     Returns (ScanResult, Touchdown, metrics dict)."""
