@@ -3,13 +3,26 @@
 from __future__ import annotations
 
 
+def scan_settings(base, seed):
+    """The calibration stage's settings ``base`` (loop delay, force models) with the
+    drag of a 5 s PSD of the bead in the scan's liquid: the gap is read from the
+    diffusion relative to that bulk drag, and the calibration stage's twin (the seed's
+    drags, measured near its surface) is not the scan's bulk (truth-blind: data only)."""
+    from ..scanning.probe import probe_config
+    from .calibration_studies import psd_settings
+    from .settings import TrapSettings
+    psd = psd_settings(probe_config(wall=True), seed=seed, duration=5.0)[0]
+    return TrapSettings(psd.drag, base.delay, base.current_model, base.hall_model,
+                        source=f"{base.source}; drag from a PSD in the scan's liquid")
+
+
 def stage_scanning(ctx):
     """Touchdown and a raster scan of 20/50/100 nm steps on the fast twin with the
     near-wall drag at 0.14 pN (the optical probe's contact force)."""
     from ..scanning.run import scan_twin
     from .pipeline import _m
     pixels = 6 if ctx.quick else 12
-    settings = ctx.settings(1606)           # the calibration stage's files (truth-blind)
+    settings = scan_settings(ctx.settings(1606), ctx.seed + 42)
     sc, td, raw = scan_twin("steps", pixels=pixels, force_pN=0.14, quick=ctx.quick,
                             seed=ctx.seed + 41, calibration=settings)
     source = raw.pop("scan.settings")
