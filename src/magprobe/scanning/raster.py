@@ -1,12 +1,15 @@
 """Raster and adaptive topography scans with the force-clamped bead.
 
 Each pixel: move the lateral set-point there (in contact, at ``speed``), let the force
-loop settle for ``settle`` s, then record ``dwell`` s; the pixel height is
-:func:`magprobe.scanning.probe.contact_height` (the lower edge of the height
-distribution) with its block standard error.  ``lift`` (m) raises the bead between
-lines and re-approaches at the next line's start.  The adaptive scan measures every
-other pixel first, then only the pixels next to a coarse difference larger than
-``threshold`` (the gradient criterion) and interpolates the rest.
+loop settle for ``settle`` s and, with the diffusion height method, until the bead is
+back in contact (:meth:`~magprobe.scanning.probe.ScanProbe.settle_contact`: after a
+climb it flies off the step), then record ``dwell`` s; the pixel height is
+:func:`magprobe.scanning.probe.contact_height` (by the probe's method: the mean height
+minus the gap read from the wall-slowed diffusion, or the lower edge of the height
+distribution without wall hydrodynamics) with its block standard error.  ``lift`` (m)
+raises the bead between lines and re-approaches at the next line's start.  The
+adaptive scan measures every other pixel first, then only the pixels next to a coarse
+difference larger than ``threshold`` (the gradient criterion) and interpolates the rest.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 
 from .._validation import as_int, as_positive
 from ..results import FitResult
-from .probe import _check_force, contact_height
+from .probe import _check_force
 
 
 @dataclass
@@ -88,10 +91,12 @@ def _measure(probe, xy, force_set, speed, settle, dwell, radius, method):
     t0 = probe.t
     travel = float(np.hypot(*(np.asarray(xy) - probe.setpoint[:2])))
     probe.run(travel / speed + settle, force_set=force_set, move_to=xy, speed=speed)
+    if hasattr(probe, "settle_contact"):
+        probe.settle_contact(force_set, 3 * probe.relaxation_time(force_set, radius),
+                             radius=radius)
     s = probe.run(dwell, force_set=force_set)
     try:
-        h, err = contact_height(s.position[:, 2], s.force[:, 2], radius, probe.temperature,
-                                probe.kz, method=method)
+        h, err = probe.height(s, radius, method)
     except ValueError:      # no contact during the dwell (e.g. on a step edge): no height
         h, err = np.nan, np.nan
     return (h, err, float(np.mean(s.force[:, 2])), probe.t - t0,
@@ -100,19 +105,19 @@ def _measure(probe, xy, force_set, speed, settle, dwell, radius, method):
 
 def raster_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, settle=0.15,
                 dwell=0.3, speed=5e-6, lift=None, radius=2.25e-6, surface=None,
-                progress=False, height_method="edge") -> ScanResult:
+                progress=False, height_method=None) -> ScanResult:
     """Line-by-line scan (rows along x, serpentine) of a square ``extent`` (m) centred on
     the origin with ``pixels`` per side; the probe must be in contact (after
     :meth:`ScanProbe.approach`).  ``surface``: the twin's truth, for scoring only;
     ``height_method``: the ``method`` of :func:`~magprobe.scanning.probe.contact_height`
-    ("edge", or "boltzmann" when the contact force is known accurately)."""
+    (default: the probe's ``height_method``)."""
     return _scan(probe, _grid(pixels, extent), force_set, settle, dwell, speed, lift,
                  radius, surface, None, progress, height_method)
 
 
 def adaptive_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, threshold=10e-9,
                   settle=0.15, dwell=0.3, speed=5e-6, radius=2.25e-6, surface=None,
-                  progress=False, height_method="edge") -> ScanResult:
+                  progress=False, height_method=None) -> ScanResult:
     """Coarse scan of every other pixel, then the full-resolution pixels beside coarse
     height differences above ``threshold`` (m); each remaining pixel is the mean of the
     measured neighbour pair (left–right, up–down or diagonal) that differs least, so
@@ -124,7 +129,7 @@ def adaptive_scan(probe, pixels=16, extent=8e-6, force_set=0.15e-12, *, threshol
 
 
 def _scan(probe, x, force_set, settle, dwell, speed, lift, radius, surface, thr, progress,
-          method="edge"):
+          method=None):
     force_set = _check_force(force_set)
     settle = as_positive(settle, "settle")
     dwell = as_positive(dwell, "dwell")
