@@ -324,13 +324,15 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
 
     ``info["hysteresis_budget"]`` (twin truth, scores only; see
     :func:`~magprobe.experiments.twin_truth.hysteresis_force_budget`) says why the check
-    does or does not pass.  After the twin's ideal degauss the currents (≈ 0.07 A rms)
-    stay in the Rayleigh region of the Preisach poles, whose symmetric state makes the
-    reversed run an exact mirror: the true-K_I current model is off by only 0.009 pN
-    after the low-pass (quick, seed 1), under the thermal floor (0.061 pN), and both
-    models read 0.0605 pN.  With ``HysteresisParams(degauss_residual=1)`` (the remanence the
-    dissertation's curves show, Fig. 4.5 and 4.25) the quick study gives hall 0.0615
-    vs current-scaled 0.1229 pN (ratio 2.00; seed 2.06).
+    does or does not pass.  The twin's default degauss leaves the remanence of a
+    full-amplitude pulse (``HysteresisParams.degauss_residual = 1``, the remanence the
+    dissertation's curves show, Fig. 4.5 and 4.25), which does not reverse with the
+    currents: the quick study (seed 1) gives hall 0.0615 vs current-scaled 0.1229 pN
+    (ratio 2.00; seed 2.06), the true-K_I current model off by 0.27 pN after the
+    low-pass.  After the ideal degauss (``degauss_residual=0``) the currents (≈ 0.07 A
+    rms) stay in the Rayleigh region of the Preisach poles, whose symmetric state makes
+    the reversed run an exact mirror: the true-K_I current model is off by only
+    0.009 pN, under the thermal floor (0.061 pN), and both models read 0.0605 pN.
 
     ``fit_bias`` (default False): in water the forces (≈ 0.4 pN) leave the charge bias
     undetermined (measured: stderr ≈ 20 µm per component against a true bias of ~2 µm,
