@@ -170,12 +170,17 @@ def test_water_circles_after_the_default_degauss_show_the_hall_advantage(water_s
 
 XFAIL_TWO = ("on the default twin the ratio is 2.00 (quick, seed 1: hall 0.0615 vs "
              "current-scaled 0.1229 pN; seed 0.087 vs 0.179, 2.06): the check misses 2x by "
-             "1e-4 pN, well inside the ratio's spread over seeds (see the docstring)")
+             "1e-4 pN, inside the ratio's spread (block bootstrap ±0.06; seed 2: 2.13)")
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=XFAIL_TWO)
 def test_water_circles_hall_beats_current_based_by_two(water_study):
+    """The issue's check on seed 1 of the default twin.  Measured (quick): current-scaled
+    / hall = 1.998 on seed 1 and 2.134 on seed 2, each ±0.06 (block bootstrap of the
+    residuals, 0.5 s blocks, the same blocks for both models); the seed's 2.06 lies
+    within the spread, and seed 1 sits on the 2× line, so this test stays a strict
+    xfail with that number rather than a pass bought by choosing a seed."""
     ok, text = water_study.checks["Hall ≥ 2× better than current-based"]
     assert ok, text
 

@@ -22,8 +22,9 @@ def test_psd_fitted_delay_matches_the_seed_at_200_hz():
     """One pass at the nominal prior (isotropic bulk drag) runs z at 0.13 of its
     stability limit (x, y 0.32): z's delay is the least determined (measured, fast mode,
     60 s, seeds 1–5: z 12.77 ± 1.07, 11.35 ± 1.06, 11.05 ± 0.90, 12.47 ± 1.29,
-    12.35 ± 1.13 ms, mean 12.00, std 0.75 ms, against x, y ±0.29–0.40 ms; the twin's 11.97 ms), so a per-axis 5 % check on it is a coin toss
-    at 1σ ≈ 9 %.  The stderr-weighted delay of that pass (what the calibration stage
+    12.35 ± 1.13 ms, mean 12.00, std 0.75 ms, against x, y ±0.29–0.40 ms; the twin's
+    latency sources sum to 11.97 ms), so a per-axis 5 % check on it is a coin toss at
+    1σ ≈ 9 %.  The stderr-weighted delay of that pass (what the calibration stage
     uses) is within 5 %; a second pass at the same fraction of each axis' measured
     limit determines every axis to ≈ 2 % (the seed calibrated its 12 ms in x, Fig. 3.15).
 
