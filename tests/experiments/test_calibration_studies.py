@@ -170,17 +170,20 @@ def test_water_circles_after_the_default_degauss_show_the_hall_advantage(water_s
 
 XFAIL_TWO = ("on the default twin the ratio is 2.00 (quick, seed 1: hall 0.0615 vs "
              "current-scaled 0.1229 pN; seed 0.087 vs 0.179, 2.06): the check misses 2x by "
-             "1e-4 pN, inside the ratio's spread (block bootstrap ±0.06; seed 2: 2.13)")
+             "1e-4 pN, inside the ratio's spread (seeds 1-5: 2.046 ± 0.030, each seed "
+             "±0.06 by block bootstrap; 3 of 5 seeds pass)")
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=XFAIL_TWO)
 def test_water_circles_hall_beats_current_based_by_two(water_study):
     """The issue's check on seed 1 of the default twin.  Measured (quick): current-scaled
-    / hall = 1.998 on seed 1 and 2.134 on seed 2, each ±0.06 (block bootstrap of the
-    residuals, 0.5 s blocks, the same blocks for both models); the seed's 2.06 lies
-    within the spread, and seed 1 sits on the 2× line, so this test stays a strict
-    xfail with that number rather than a pass bought by choosing a seed."""
+    / hall = 1.998, 2.134, 2.102, 2.017, 1.980 on seeds 1–5 (mean 2.046, standard error
+    0.030, std 0.068), each ±0.05–0.06 (block bootstrap of the residuals, 0.5 s blocks,
+    the same blocks for both models); hall 0.0608 ± 0.0009 pN, current-scaled
+    0.1245 ± 0.0047 pN over the seeds.  The seed's 2.06 lies within the spread; seed 1
+    sits on the 2× line, so this test stays a strict xfail with that number rather than
+    a pass bought by choosing a seed."""
     ok, text = water_study.checks["Hall ≥ 2× better than current-based"]
     assert ok, text
 
