@@ -330,10 +330,11 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
     currents: the quick study (seed 1) gives hall 0.0615 vs current-scaled 0.1229 pN
     (ratio 2.00; seed 2.06), the true-K_I current model off by 0.27 pN after the
     low-pass; over seeds 1–5 the ratio is 2.046 ± 0.030 (std 0.068; 1.98–2.13, the
-    2× check passing in 3 of 5).  After the ideal degauss (``degauss_residual=0``) the currents (≈ 0.07 A
-    rms) stay in the Rayleigh region of the Preisach poles, whose symmetric state makes
-    the reversed run an exact mirror: the true-K_I current model is off by only
-    0.009 pN, under the thermal floor (0.061 pN), and both models read 0.0605 pN.
+    2× check passing in 3 of 5).  After the ideal degauss (``degauss_residual=0``) the
+    currents (≈ 0.07 A rms) stay in the Rayleigh region of the Preisach poles, whose
+    symmetric state makes the reversed run an exact mirror: the true-K_I current model
+    is off by only 0.009 pN, under the thermal floor (0.061 pN), and both models read
+    0.0605 pN.
 
     ``fit_bias`` (default False): in water the forces (≈ 0.4 pN) leave the charge bias
     undetermined (measured: stderr ≈ 20 µm per component against a true bias of ~2 µm,
