@@ -42,3 +42,9 @@ def test_psd_fitted_delay_matches_the_seed_at_200_hz():
     np.testing.assert_allclose(fitted, 12e-3, rtol=0.05)
     assert np.all(np.atleast_1d(second.fit.delay.stderr) < 0.5 * e[2])
     assert settings.delay == pytest.approx(12e-3, rel=0.05)
+
+
+@pytest.mark.parametrize("bad", [0, 1.5])
+def test_psd_settings_rejects_a_bad_pass_count(bad):
+    with pytest.raises((ValueError, TypeError), match="passes"):
+        psd_settings(TwinConfig.seed_200(mode="fast"), passes=bad)
