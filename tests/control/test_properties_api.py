@@ -202,12 +202,14 @@ def test_offline_estimator(x, rate, delay, temperature, drag):
                      "noise"))
 
 
-# Found by the sweep in files other branches own (kept as strict xfails for their owners):
-@pytest.mark.xfail(strict=True, reason="scanning/probe.py block_stderr returns NaN for an "
-                                       "empty or all-NaN series (no ValueError)")
+# Found by the sweep (fixed: block_stderr returned NaN for an empty or all-NaN series)
 def test_block_stderr_never_nan():
-    from magprobe.scanning.probe import block_stderr
+    from magprobe.scanning.probe import block_stderr, contact_height
     check(lambda: block_stderr(np.array([np.nan, np.nan])), ("x",))
+    check(lambda: block_stderr(np.array([])), ("x",))
+    z, f = np.full(64, 1e-6), np.full(64, 1e-13)
+    check(lambda: contact_height(z, f, np.nan)[0], ("radius",))
+    check(lambda: contact_height(np.full(64, np.nan), f, 2.25e-6)[0], ("z",))
 
 
 def test_psd_fit_huge_rate_names_rate():

@@ -34,6 +34,8 @@ def block_stderr(x, blocks=8) -> float:
     """Standard error of the mean of a correlated series from ``blocks`` block means."""
     x = np.asarray(x, dtype=float)
     x = x[np.isfinite(x)]
+    if x.size < 2:
+        raise ValueError(f"x: expected at least 2 finite samples, got {x.size}")
     b = max(2, min(blocks, x.size // 4))
     if x.size < 2 * b:
         return float(np.std(x) / np.sqrt(max(x.size - 1, 1)))
@@ -202,6 +204,12 @@ def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0
     """
     z_all = np.asarray(z, dtype=float)
     z = z_all[np.isfinite(z_all)]
+    if z.size < 8:
+        raise ValueError(f"z: expected at least 8 finite heights of the dwell, got {z.size}")
+    radius = as_positive(radius, "radius")
+    force = np.asarray(force, dtype=float)
+    if not np.any(np.isfinite(force)):
+        raise ValueError("force: expected finite contact forces, got none")
     fm = float(np.nanmean(force))
     if not fm > 0:
         raise ValueError(f"force: expected a positive mean contact force, got {fm} N")
