@@ -11,7 +11,8 @@ from hypothesis import HealthCheck, settings
 import magprobe as mp
 
 # The stages pick the compiled loop (magprobe.experiments.common.loop_engine), whose kernel
-# compiles in every process (~20 s): the default suite keeps them on the Python loop; the
+# takes tens of seconds to compile on a fresh machine (then numba's cache serves it): the
+# default suite keeps them on the Python loop; the
 # slow tests in tests/experiments/test_stage_engines.py run both engines.
 os.environ.setdefault("MAGPROBE_LOOP_ENGINE", "python")
 

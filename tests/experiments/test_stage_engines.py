@@ -46,7 +46,7 @@ def _constant_run(engine, duration=0.15):
                     safety=SafetyMonitor(max_radius=80e-6), engine=engine)
 
 
-@pytest.mark.slow           # the compiled loop kernel compiles in every process (~20 s)
+@pytest.mark.slow           # the compiled loop kernel compiles (tens of s) on a fresh machine
 def test_constant_constraints_compiled_equals_python_loop():
     """The affine allocation mode reproduces ConstantConstraints in the Python loop (a
     set-point step: nonzero forces off the centre), and the compiled loop reports the
@@ -116,6 +116,16 @@ def test_oscillation_replay_equals_safety_monitor():
     assert np.count_nonzero(live != replay) <= 2             # rounding at the threshold
     quiet = oscillating_samples(np.zeros((600, 3)))
     assert not quiet.any()
+    # a lost frame (NaN error) is skipped, as the monitor skips it; it no longer
+    # un-flags every later sample (an lfilter through NaN did)
+    err = res.desired_position - res.position
+    lost = err.copy()
+    lost[700] = np.nan
+    skipped = oscillating_samples(lost, mon.osc_window, mon.max_std)
+    assert not skipped[700]
+    np.testing.assert_array_equal(np.delete(skipped, 700), oscillating_samples(
+        np.delete(err, 700, axis=0), mon.osc_window, mon.max_std))
+    assert skipped[701:].sum() > 100
 
 
 def test_fast_tracker_starts_on_the_global_trackers_branch():

@@ -259,11 +259,14 @@ STRESS = textwrap.dedent('''
         try:
             with RunLog.create({folder!r} + f"/t{{trial}}.h5", flush_every=0.002,
                                buffer_rows=4) as log:
-                signal.setitimer(signal.ITIMER_REAL, rng.uniform(0.002, 0.03))
+                delay = rng.uniform(0.002, 0.03)
                 for i in range(10**6):
                     if hit[0]:      # the raise was swallowed (e.g. in a weakref callback)
                         raise Stop
                     log.append(**make_row(i))
+                    if i == 0:      # armed once a row exists (a loaded machine is slow)
+                        log.flush()
+                        signal.setitimer(signal.ITIMER_REAL, delay)
         except Stop:
             pass
 ''')

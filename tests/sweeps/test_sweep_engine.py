@@ -289,3 +289,27 @@ def test_store_flush_is_throttled_and_close_writes_everything(tmp_path, monkeypa
     np.testing.assert_array_equal(np.asarray(ds["x"].values).reshape(res.outputs["x"].shape),
                                   res.outputs["x"])
     ds.close()
+
+
+def test_identity_of_partials_and_objects_without_json():
+    """A functools.partial is its function plus what is bound (two partials that bind
+    different values are two studies); an option without a JSON form enters by its
+    repr without the memory address (the same in another process)."""
+    import functools
+    a, b = functools.partial(noisy, scale=1.0), functools.partial(noisy, scale=2.0)
+    assert fn_identity(a) != fn_identity(b)
+    assert fn_identity(a) == fn_identity(functools.partial(noisy, scale=1.0))
+    assert fn_identity(a)["fn"] == fn_identity(noisy)
+
+    class Opaque:
+        pass
+
+    @dataclass
+    class Study:
+        thing: object
+
+        def __call__(self, point, rng):
+            return {}
+
+    ident = fn_identity(Study(Opaque()))
+    assert "0x" not in str(ident) and ident == fn_identity(Study(Opaque()))

@@ -30,7 +30,7 @@ saturation         ~0) for ``coil_samples`` samples
                    (``COIL_FAULT | SATURATED``)
 open coil,         a CUSUM per pole of the log-likelihood ratio     yes   ``coil_samples``
 Hall drive         "reads no flux" against "follows its set-point"       for a set-point
-                   (Hall noise ``hall_noise`` V, gain error              ≥ ~4·``hall_noise``,
+                   (Hall noise ``hall_noise`` V, gain error              ≥ ~6·``hall_noise``,
                    ``hall_gain_error``; each sample's term capped at     more for smaller
                    ``hall_cusum / coil_samples``) reaches                ones (+1, as
                    ``hall_cusum`` (``COIL_FAULT``; ``COIL_FAULT |        above)

@@ -69,8 +69,9 @@ def loop_engine(plant, controller, allocator, observers=(), progress=False) -> s
     Hall dropout), not the stuck-Hall, coil, drag-jump and oscillation flags.
 
     The environment variable ``MAGPROBE_LOOP_ENGINE`` = ``python`` keeps every run on
-    the Python loop (the default test suite sets it: the compiled loop kernel compiles
-    in each process, ~20 s); ``auto`` (or unset) is the choice above."""
+    the Python loop (the default test suite sets it: the first compile of the loop
+    kernel on a fresh machine takes tens of seconds; later processes load it from
+    numba's cache); ``auto`` (or unset) is the choice above."""
     from ..allocation import ConstantConstraints, OptimalAllocator
     from ..control.controllers import PController, PIController
     choice = os.environ.get(ENGINE_ENV, "auto")

@@ -51,7 +51,8 @@ def stage_scanning(ctx):
             "height minus the radius and the mean gap, read from the wall-slowed vertical "
             "diffusion (the MSD slope through Brenner's law), over a dwell set from the "
             "gap's relaxation time r·γ0/F. The probe's drag, loop delay and force "
-            f"model: {source} (the calibration stage's files); truth scores only.")
+            f"model: {source} (delay and force model from the calibration stage's files, the "
+            "bulk drag from a PSD in the scan's liquid); truth scores only.")
     return metrics, {"title": "Scanning probe: force-clamped topography",
                      "figures": [(sc.plot(), "Truth, measured height, error and contact "
                                              "force of the step sample")],

@@ -92,7 +92,8 @@ def oscillating_samples(error, osc_window=256, max_std=250e-9) -> np.ndarray:
     The detector's arithmetic, vectorized: the mean of the first ``osc_window`` samples
     of e and e², then EWMAs of weight 1/``osc_window``; flagged where the largest
     per-axis variance exceeds ``max_std``² (m).  For runs on the compiled loop, which
-    does not run that detector.
+    does not run that detector.  Non-finite samples (lost frames) are skipped, as the
+    monitor skips them, and are not flagged.
 
     Parameters
     ----------
@@ -102,6 +103,10 @@ def oscillating_samples(error, osc_window=256, max_std=250e-9) -> np.ndarray:
     from scipy.signal import lfilter
     e = np.asarray(error, dtype=float)
     out = np.zeros(len(e), dtype=bool)
+    ok = np.all(np.isfinite(e.reshape(len(e), -1)), axis=1)
+    if not ok.all():            # the monitor skips a lost frame (flagged LOST, not this)
+        out[ok] = oscillating_samples(e[ok], osc_window, max_std)
+        return out
     w = int(osc_window)
     if len(e) < w:
         return out

@@ -14,9 +14,11 @@ Open it with ``xarray.open_dataset(path, engine="h5netcdf")`` or
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
+import re
 import time
 import warnings
 from pathlib import Path
@@ -47,8 +49,8 @@ def _option(value):
         return {f.name: _option(getattr(value, f.name)) for f in dataclasses.fields(value)}
     try:
         return to_jsonable(value)
-    except TypeError:
-        return repr(value)
+    except TypeError:           # no JSON form: its repr without the memory address
+        return re.sub(r" at 0x[0-9a-fA-F]+", "", repr(value))
 
 
 def fn_identity(fn) -> dict:
@@ -67,6 +69,9 @@ def fn_identity(fn) -> dict:
         if not isinstance(ident, dict):
             raise TypeError(f"fn.sweep_identity: expected a dict, got {type(ident).__name__}")
         return json.loads(json.dumps(_option(ident), sort_keys=True))
+    if isinstance(fn, functools.partial):        # the function and what is bound to it
+        return json.loads(json.dumps({"fn": fn_identity(fn.func), "args": _option(
+            list(fn.args)), "keywords": _option(dict(fn.keywords))}, sort_keys=True))
     target = fn if hasattr(fn, "__qualname__") else type(fn)
     name = f"{getattr(target, '__module__', '?')}.{getattr(target, '__qualname__', '?')}"
     options = None
