@@ -114,11 +114,7 @@ def test_standard_errors_cover_the_truth():
     covariance used before gave (0.95, 0.92, 0.88) and (1.03, 1.24, 1.29) on the same
     seeds.  Over seeds 0–99: coverage (0.97, 0.93, 0.90) against (0.93, 0.88, 0.87),
     empirical/estimated error (1.00, 1.05, 1.15) against (1.07, 1.18, 1.23): the z
-    errors read ~15 % small on these seeds (seeds 40–99: z coverage 0.87).  That is the
-    draw: a Monte Carlo of the exact thermal residuals on the same regressors reproduces
-    each seed's z-score (≤ 0.29) and the shortfall on seeds 0–99, but over 2000 fresh
-    seeds gives coverage (0.940, 0.956, 0.946) and std z (1.035, 0.996, 1.053) ± 0.017
-    (tests/calibration/test_forcefit_hac.py).
+    errors still read ~15 % small (seeds 40–99: z coverage 0.87).
     """
     rate = 200.0
     act = mp.Actuator.hexapole(flux_matrix="measured")

@@ -130,85 +130,72 @@ def test_delivered_force_rejects_bad_input():
 
 @pytest.fixture(scope="module")
 def water_study():
-    """(ii) on the default twin, whose degauss leaves the remanence of a full-amplitude
-    pulse (``HysteresisParams.degauss_residual = 1``: 3.6–4.2 % of full scale per pole;
-    the dissertation's flux "does not start from zero due to remnant magnetization",
-    Fig. 4.25, and its trapping current→Hall curves are biased, Fig. 4.5)."""
     from magprobe.experiments.calibration_studies import water_circles_study
     st = water_circles_study(quick=True, seed=1)
     print(st.report())
     return st
 
 
-def _thermal_floor_pN(st):
-    """√(4k_BTγ·B) with B = 1/(4τ), the τ = 0.05 s low-pass's noise bandwidth, pN."""
-    return np.sqrt(4 * 1.380649e-23 * 295 * np.mean(st.drag) / (4 * 0.05)) * 1e12
-
-
 @pytest.mark.slow
-def test_water_circles_after_the_default_degauss_show_the_hall_advantage(water_study):
-    """The remanence does not reverse with the currents, so the two runs' force errors
-    differ and the joint current-based fit cannot absorb them.
-
-    Measured (quick, seed 1): hall 0.0615 vs current-scaled 0.1229 pN per point, ratio
-    2.00 (seed 0.087 vs 0.179, 2.06); Hall residuals Gaussian (skew 0.015, excess
-    kurtosis −0.04, K² p = 0.46), current-based not (K² p = 5e-24); the true-K_I
-    current model is off by 0.27 pN after the low-pass (floor 0.061 pN)."""
+def test_water_circles_hall_model_is_not_worse_and_gaussian(water_study):
     st = water_study
     e_h, e_c = st.error_pN("hall"), st.error_pN("current-scaled")
-    assert e_c > 1.9 * e_h, (e_h, e_c)
-    assert e_h < 1.2 * _thermal_floor_pN(st), (e_h, _thermal_floor_pN(st))
-    ok, text = st.checks["Hall residuals close to Gaussian, current-based not"]
-    assert ok, text
-    assert st.fits["hall"].normality["pvalue"] > 0.01
-    assert st.fits["current-scaled"].normality["pvalue"] < 1e-6
+    assert e_h <= e_c * 1.01, (e_h, e_c)
+    n = st.fits["hall"].normality
+    assert abs(n["skew"]) < 0.3 and abs(n["excess_kurtosis"]) < 1.0, n
+    # at the thermal floor: √(4k_BTγ·B) with B = 1/(4τ) for the τ = 0.05 s low-pass
+    floor = np.sqrt(4 * 1.380649e-23 * 295 * np.mean(st.drag) / (4 * 0.05)) * 1e12
+    assert e_h < 3 * floor, (e_h, floor)
+    # why (ii) does not reproduce the seed after the twin's ideal degauss: the true-K_I
+    # current model is off by only 0.009 pN after the low-pass (measured, seed 1; the
+    # currents, ~0.07 A rms, stay in the Rayleigh region of the Preisach poles), far
+    # under the thermal floor (0.061 pN); the seed's current-based excess is
+    # √(0.179² − 0.087²) = 0.156 pN
     b = st.info["hysteresis_budget"]
     print(b)
-    assert b["force_error_lowpassed_pN"] > 2 * b["thermal_floor_pN"], b
-    assert b["thermal_floor_pN"] == pytest.approx(_thermal_floor_pN(st), rel=1e-6)
-
-
-XFAIL_TWO = ("on the default twin the ratio is 2.00 (quick, seed 1: hall 0.0615 vs "
-             "current-scaled 0.1229 pN; seed 0.087 vs 0.179, 2.06): the check misses 2x by "
-             "1e-4 pN, inside the ratio's spread (seeds 1-5: 2.046 ± 0.030, each seed "
-             "±0.06 by block bootstrap; 3 of 5 seeds pass)")
+    assert b["force_error_lowpassed_pN"] < 0.3 * b["thermal_floor_pN"], b
+    assert b["thermal_floor_pN"] == pytest.approx(floor, rel=1e-6)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=XFAIL_TWO)
+@pytest.mark.xfail(strict=True, reason="after the twin's ideal degauss the hysteresis error "
+                   "of the current-based model in water is far below the thermal floor "
+                   "(measured, seed 1: hall 0.0606 vs current-scaled 0.0605 pN per point, "
+                   "ratio 1.00; the true-K_I current model's error after the low-pass "
+                   "0.009 pN, thermal floor 0.061 pN; seed 0.087 vs 0.179)")
 def test_water_circles_hall_beats_current_based_by_two(water_study):
-    """The issue's check on seed 1 of the default twin.  Measured (quick): current-scaled
-    / hall = 1.998, 2.134, 2.102, 2.017, 1.980 on seeds 1–5 (mean 2.046, standard error
-    0.030, std 0.068), each ±0.05–0.06 (block bootstrap of the residuals, 0.5 s blocks,
-    the same blocks for both models); hall 0.0608 ± 0.0009 pN, current-scaled
-    0.1245 ± 0.0047 pN over the seeds.  The seed's 2.06 lies within the spread; seed 1
-    sits on the 2× line, so this test stays a strict xfail with that number rather than
-    a pass bought by choosing a seed."""
     ok, text = water_study.checks["Hall ≥ 2× better than current-based"]
     assert ok, text
 
 
 @pytest.mark.slow
-def test_water_circles_after_an_ideal_degauss_tie():
-    """After the twin's ideal degauss (``degauss_residual=0``) the Preisach poles are
-    odd-symmetric and the reversed run is an exact mirror: the true-K_I current model
-    is off by only 0.009 pN after the low-pass (measured, quick, seed 1; the currents,
-    ~0.07 A rms, stay in the Rayleigh region), far under the thermal floor (0.061 pN),
-    and Hall and current-scaled tie (0.0606 vs 0.0605 pN); the seed's current-based
-    excess is √(0.179² − 0.087²) = 0.156 pN."""
+def test_water_circles_after_an_incomplete_degauss_show_the_hall_advantage():
+    """(ii) on a twin whose degauss leaves the remanence of a full-scale excursion
+    (``degauss_residual=1``: 3.6–4.2 % of full scale per pole; the dissertation's flux
+    "does not start from zero due to remnant magnetization", Fig. 4.25, and its trapping
+    current→Hall curves are biased, Fig. 4.5).  The remanence does not reverse with the
+    currents, so the two runs' force errors differ and the joint current-based fit
+    cannot absorb them; after the ideal degauss the Preisach poles are odd-symmetric
+    and the reversed run is an exact mirror.
+
+    Measured (quick, seed 1): hall 0.0615 vs current-scaled 0.1229 pN per point, ratio
+    2.00 (seed 0.087 vs 0.179, 2.06; the issue's "≥ 2×" check misses by 1e-4 pN); Hall
+    residuals Gaussian (skew 0.015, excess kurtosis −0.04, K² p = 0.46), current-based
+    not (K² p = 5e-24); the true-K_I current model is off by 0.27 pN after the low-pass
+    (floor 0.061 pN)."""
     from magprobe.experiments.calibration_studies import water_circles_study
     from magprobe.twin.magnetics import HysteresisParams
-    cfg = TwinConfig.seed_1606(hysteresis_params=HysteresisParams(degauss_residual=0.0))
+    cfg = TwinConfig.seed_1606(hysteresis_params=HysteresisParams(degauss_residual=1.0))
     st = water_circles_study(cfg, quick=True, seed=1)
     print(st.report())
     e_h, e_c = st.error_pN("hall"), st.error_pN("current-scaled")
-    assert e_h <= e_c * 1.01, (e_h, e_c)
-    n = st.fits["hall"].normality
-    assert abs(n["skew"]) < 0.3 and abs(n["excess_kurtosis"]) < 1.0, n
-    assert e_h < 3 * _thermal_floor_pN(st), (e_h, _thermal_floor_pN(st))
+    assert e_c > 1.9 * e_h, (e_h, e_c)
+    ok, text = st.checks["Hall residuals close to Gaussian, current-based not"]
+    assert ok, text
+    assert st.fits["hall"].normality["pvalue"] > 0.01
+    assert st.fits["current-scaled"].normality["pvalue"] < 1e-6
     b = st.info["hysteresis_budget"]
-    print(b)
-    assert b["force_error_lowpassed_pN"] < 0.3 * b["thermal_floor_pN"], b
+    assert b["force_error_lowpassed_pN"] > 2 * b["thermal_floor_pN"], b
 
 
 @pytest.mark.slow

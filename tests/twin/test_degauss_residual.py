@@ -2,8 +2,7 @@
 
 Long 2016 §4.5.2 (Fig. 4.25) notes the flux does not start from zero "due to remnant
 magnetization", §4.4.1 (Fig. 4.5) that most current→Hall curves are biased; the ideal
-degauss (``degauss_residual=0``) leaves < 0.1 % of full scale, the default (1) leaves
-the remanence of one full-amplitude pulse.
+degauss of the twin leaves < 0.1 % of full scale, ``degauss_residual`` leaves more.
 """
 
 import numpy as np
@@ -50,4 +49,4 @@ def test_degauss_residual_outside_unit_interval_is_rejected(bad):
 def test_degauss_residual_round_trips():
     p = HysteresisParams(degauss_residual=0.4)
     assert HysteresisParams.from_dict(p.to_dict()) == p
-    assert HysteresisParams().degauss_residual == 1.0
+    assert HysteresisParams().degauss_residual == 0.0

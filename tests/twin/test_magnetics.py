@@ -123,11 +123,10 @@ def test_flux_steps_not_proportional_to_current_steps(actuator):
 
 
 # ------------------------------------------------------------------ degauss
-def test_ideal_degauss_removes_remanence(actuator):
-    """After loops of every coil (each pole ≥ 1 % FS remanent), the ideal degauss
-    (3 A, 40 cycles at 100 Hz, linear decay, ``degauss_residual=0``) leaves < 5 % of
-    each pole's remanence."""
-    pm = PoleMagnetics(actuator, HysteresisParams(degauss_residual=0.0))
+def test_degauss_removes_remanence(actuator):
+    """After loops of every coil (each pole ≥ 1 % FS remanent), the default degauss
+    (3 A, 40 cycles at 100 Hz, linear decay) leaves < 5 % of each pole's remanence."""
+    pm = PoleMagnetics(actuator)
     fs = pm.full_scale_flux
     for pole in (0, 3, 4, 1):
         pm.simulate(own_coil_loop(pole, frequency=50.0), DT)
@@ -138,25 +137,6 @@ def test_ideal_degauss_removes_remanence(actuator):
     ratio = np.abs(after) / np.abs(before)
     assert np.all(ratio < 0.05), ratio
     assert pm.overflows == 0
-
-
-def test_default_degauss_leaves_the_same_remanence_whatever_the_history(actuator):
-    """The default degauss (``degauss_residual=1``) wipes the history like the ideal
-    one, then its last full-amplitude pulse leaves that pulse's remanence: 3–5 % of
-    full scale per pole in the degauss pattern's signs, the same after any history
-    (the full-amplitude start erases every reversal point, return-point memory; measured:
-    equal to 2.2e-6 relative, the trace the smooth switching-field tails keep)."""
-    assert HysteresisParams().degauss_residual == 1.0
-    fresh, used = PoleMagnetics(actuator), PoleMagnetics(actuator)
-    for pole in (0, 3, 4, 1):
-        used.simulate(own_coil_loop(pole, frequency=50.0), DT)
-    rem = []
-    for pm in (fresh, used):
-        pm.degauss()
-        rem.append(pm.simulate(np.zeros((100, 6)), DT)[-1] / pm.full_scale_flux)
-    assert np.all(np.sign(rem[0]) == [1, -1, 1, -1, 1, -1]), rem[0]
-    assert np.all((np.abs(rem[0]) > 0.03) & (np.abs(rem[0]) < 0.05)), rem[0]
-    np.testing.assert_allclose(rem[1], rem[0], rtol=2e-5)
 
 
 def test_degauss_waveform_shape():

@@ -131,11 +131,8 @@ def test_effective_loop_delay():
     assert Twin(TwinConfig.seed_200()).effective_loop_delay() == pytest.approx(12e-3, rel=0.01)
 
 
-def test_ideal_degauss_removes_remanence():
-    """``degauss_residual=0``: the ideal degauss (the default leaves one pulse's
-    remanence, tests/twin/test_degauss_residual.py)."""
-    plant = Twin(TwinConfig.seed_1606(
-        hysteresis_params=HysteresisParams(degauss_residual=0.0)), seed=3)
+def test_degauss_removes_remanence():
+    plant = Twin(TwinConfig.seed_1606(), seed=3)
     plant.apply([3.0, 0, 0, 0, 0, 0])
     plant.advance(5 * plant.camera_period)
     plant.apply(np.zeros(6))

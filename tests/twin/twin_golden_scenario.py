@@ -8,13 +8,7 @@ Langevin slopes became the values the dissertation prints (227.8 -> 227.8125 1/T
 nominal, 244.2 -> 244.234 1/T recalibrated): only the bead-dependent fields moved
 (position and true_position by <= 7.1e-5, true_force by <= 1.4e-4 of their largest
 value); t, frame_index, flags, hall_voltages, currents, emf and true_flux stayed
-byte-identical.  It was regenerated a second time (issue 10) when the default degauss
-became the lab's incomplete one (``HysteresisParams.degauss_residual`` 0 -> 1): only the
-five rows after the full-mode cases' degauss moved (t and frame_index by one period of
-the final pulse, 3.4 % / 1.2 % of their last value at 1606 / 200 Hz; the fluxes and Hall
-voltages by up to 0.91 of their largest value: the pulse's remanence replaces zero);
-every fast-mode case and every row before the degauss stayed byte-identical.
-``test_twin_golden.py`` replays the same scenario and requires the same
+byte-identical.  ``test_twin_golden.py`` replays the same scenario and requires the same
 bytes.  Only the public Twin API is used, so the scenario runs on both versions.
 """
 

@@ -49,16 +49,7 @@ correlation 0.82 at 100 points/s): the scores are prewhitened by an AR(1) and th
 rest is taken with a Parzen window of 2τ (Andrews & Monahan 1992).  On 100 seeds of
 synthetic thermal data this brought the 2σ coverage from (0.93, 0.88, 0.87) with
 Newey–West over 20τ to (0.97, 0.93, 0.90), std of the z-scores (1.15, 1.31, 1.36) →
-(1.01, 1.09, 1.19).  The remaining z shortfall on those 100 seeds is their draw, not
-the covariance: a Monte Carlo of the exact thermal residuals (the low-passed Brownian
-force on fixed regressors; the model is linear in its gains) reproduces each seed's
-z-score and the shortfall on the same seeds, and over 2000 fresh seeds gives coverage
-(0.940, 0.956, 0.946) and std of the z-scores (1.035, 0.996, 1.053) ± 0.017.  The
-same Monte Carlo rules out the candidate causes: the AR(1) coefficient per score
-component is the pooled one (0.815–0.817), longer windows (4τ–32τ) shrink the errors
-instead of growing them, the mean z-score is 0 (no bias), and the regressors of the
-thermal path equal those of the noise-free one (no feedback of the Brownian motion
-through the force's position dependence).
+(1.01, 1.09, 1.19).
 """
 
 from __future__ import annotations

@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validation import as_int
 from ..control.controllers import PController
 from ..control.loop import loop_fields
 from ..control.safety import SafetyMonitor
@@ -62,7 +61,7 @@ def liquid_config(config=None, fluid=CALIBRATION_LIQUID, **changes):
 
 
 def psd_settings(config, seed=0, duration=10.0, kp_fraction=0.3, prior=None,
-                 log_dir=None, log_name="psd_low_kp", passes=1):
+                 log_dir=None, log_name="psd_low_kp"):
     """Drag per axis and loop delay from the PSD of a bead trapped at a low K_p.
 
     The trap uses the ``prior`` settings (default: nominal priors for the camera rate
@@ -70,40 +69,24 @@ def psd_settings(config, seed=0, duration=10.0, kp_fraction=0.3, prior=None,
     stability limit; :func:`~magprobe.calibration.fit_position_psd` then gives γ̂ per
     axis and τ̂_D (the stderr-weighted mean over the axes).
 
-    ``passes`` (default 1): each further pass traps at ``kp_fraction`` of the limit
-    πγ̂/(2τ̂_D) the previous pass measured, so every axis runs at the same fraction of
-    its own limit.  The nominal prior's drag is isotropic (bulk Stokes), which puts an
-    axis with a larger drag (z near the wall, 2.4× x at 200 Hz) at a smaller fraction,
-    with a weaker resonance and a less determined delay: measured at 200 Hz (60 s,
-    fraction 0.45, seed 1) z ran at 0.13 of its limit and x, y at 0.32, τ̂_D =
-    11.67 ± 0.29, 12.02 ± 0.29, 12.77 ± 1.07 ms (stderr-weighted 11.87 ms); with
-    ``passes=2`` the second pass gave 12.17 ± 0.25, 12.37 ± 0.28, 12.45 ± 0.33 ms
-    (the twin's latency sources sum to 11.97 ms).  The passes after the first use
-    seeds spawned from ``seed`` and log as ``{log_name}_pass{k}``.
-
     Returns
     -------
     (TrapSettings, PSDRun)
-        Settings with the fitted drag and delay and the prior's controller models; the
-        last pass's run.
+        Settings with the fitted drag and delay and the prior's controller models.
     """
     from .psd_run import psd_calibration_run
-    passes = as_int(passes, "passes", minimum=1)
     if prior is None:
         prior = TrapSettings.nominal(config.camera_rate, fluid=config.fluid.medium)
-    seeds = [seed] + (spawn_seeds(seed, passes - 1) if passes > 1 else [])
-    for k, s in enumerate(seeds):
-        run = psd_calibration_run(config, duration=duration, kp_fraction=kp_fraction, seed=s,
-                                  settings=prior, log_dir=log_dir,
-                                  log_name=log_name if k == 0 else f"{log_name}_pass{k + 1}")
-        fit = run.fit
-        drag = np.atleast_1d(fit.drag.value).astype(float)
-        d, e = np.atleast_1d(fit.delay.value), np.atleast_1d(fit.delay.stderr)
-        w = 1.0 / np.where(np.isfinite(e) & (e > 0), e, np.inf) ** 2
-        delay = float(np.sum(w * d) / np.sum(w)) if np.sum(w) > 0 else float(np.mean(d))
-        prior = TrapSettings(drag=drag, delay=delay, current_model=prior.current_model,
-                             hall_model=prior.hall_model, source="PSD fit")
-    return prior, run
+    run = psd_calibration_run(config, duration=duration, kp_fraction=kp_fraction, seed=seed,
+                              settings=prior, log_dir=log_dir, log_name=log_name)
+    fit = run.fit
+    drag = np.atleast_1d(fit.drag.value).astype(float)
+    d, e = np.atleast_1d(fit.delay.value), np.atleast_1d(fit.delay.stderr)
+    w = 1.0 / np.where(np.isfinite(e) & (e > 0), e, np.inf) ** 2
+    delay = float(np.sum(w * d) / np.sum(w)) if np.sum(w) > 0 else float(np.mean(d))
+    st = TrapSettings(drag=drag, delay=delay, current_model=prior.current_model,
+                      hall_model=prior.hall_model, source="PSD fit")
+    return st, run
 
 
 def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_dir=None,
@@ -324,17 +307,13 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
 
     ``info["hysteresis_budget"]`` (twin truth, scores only; see
     :func:`~magprobe.experiments.twin_truth.hysteresis_force_budget`) says why the check
-    does or does not pass.  The twin's default degauss leaves the remanence of a
-    full-amplitude pulse (``HysteresisParams.degauss_residual = 1``, the remanence the
-    dissertation's curves show, Fig. 4.5 and 4.25), which does not reverse with the
-    currents: the quick study (seed 1) gives hall 0.0615 vs current-scaled 0.1229 pN
-    (ratio 2.00; seed 2.06), the true-K_I current model off by 0.27 pN after the
-    low-pass; over seeds 1–5 the ratio is 2.046 ± 0.030 (std 0.068; 1.98–2.13, the
-    2× check passing in 3 of 5).  After the ideal degauss (``degauss_residual=0``) the
-    currents (≈ 0.07 A rms) stay in the Rayleigh region of the Preisach poles, whose
-    symmetric state makes the reversed run an exact mirror: the true-K_I current model
-    is off by only 0.009 pN, under the thermal floor (0.061 pN), and both models read
-    0.0605 pN.
+    does or does not pass.  After the twin's ideal degauss the currents (≈ 0.07 A rms)
+    stay in the Rayleigh region of the Preisach poles, whose symmetric state makes the
+    reversed run an exact mirror: the true-K_I current model is off by only 0.009 pN
+    after the low-pass (quick, seed 1), under the thermal floor (0.061 pN), and both
+    models read 0.0605 pN.  With ``HysteresisParams(degauss_residual=1)`` (the remanence the
+    dissertation's curves show, Fig. 4.5 and 4.25) the quick study gives hall 0.0615
+    vs current-scaled 0.1229 pN (ratio 2.00; seed 2.06).
 
     ``fit_bias`` (default False): in water the forces (≈ 0.4 pN) leave the charge bias
     undetermined (measured: stderr ≈ 20 µm per component against a true bias of ~2 µm,

@@ -116,8 +116,8 @@ def design_hall_pi(model: HallPlantModel, tau_c=None):
     return kp, kp / ti
 
 
-def _mean_hall(plant, duration):
-    """Mean Hall voltages (n,) V over ``duration`` s at zero current."""
+def estimate_hall_offsets(plant, duration=0.05):
+    """Mean Hall voltages (6,) V at zero current after a degauss: the sensor offsets."""
     plant.zero_currents()
     n = max(1, int(round(duration / plant.camera_period)))
     vals = []
@@ -125,31 +125,6 @@ def _mean_hall(plant, duration):
         plant.advance(plant.camera_period)
         vals.append(plant.measure().hall_voltages)
     return np.mean(vals, axis=0)
-
-
-def estimate_hall_offsets(plant, duration=0.05, symmetric=True):
-    """Hall sensor offsets (n,) V: zero-current readings after two degausses of
-    opposite final polarity, averaged.
-
-    A degauss leaves the remanence of its last pulse (the twin's default,
-    ``HysteresisParams.degauss_residual``: 3–5 % of full scale, ~0.1–0.17 V of Hall
-    voltage against offsets of a few mV), which a Hall sensor cannot tell from its
-    offset at zero current.  After a full-amplitude degauss the iron's state has no
-    memory of what came before and is odd in the currents, so a degauss with the
-    pattern negated leaves the opposite remanence and the mean of the two readings is
-    the sensor offsets alone (measured on the twin: within 0.2 mV, noise 1 mV per
-    sample over ``duration`` = 0.05 s).  The plant is left degaussed with its default
-    pattern.  ``symmetric=False`` (or a plant without ``degauss``): one reading in the
-    present state.
-    """
-    if not symmetric or not hasattr(plant, "degauss"):
-        return _mean_hall(plant, duration)
-    from ..twin.magnetics import degauss_pattern
-    pattern = degauss_pattern(plant.n_poles)
-    plant.degauss(pattern=-pattern)
-    v_neg = _mean_hall(plant, duration)
-    plant.degauss(pattern=pattern)
-    return 0.5 * (v_neg + _mean_hall(plant, duration))
 
 
 def magnetize(plant, pattern=None, amplitude=2.0, duration=0.05):
@@ -183,8 +158,8 @@ class HallComparison:
     full_scale_flux: float             # Wb
     kp: np.ndarray
     results: dict = field(default_factory=dict, repr=False)
-    #: (k, 3) m: current drive after the twin's ideal degauss (no remanence): the offset
-    #: of the flux-matrix (model) error alone
+    #: (k, 3) m: current drive from the degaussed state (no remanence): the offset of the
+    #: flux-matrix (model) error alone
     offset_model: np.ndarray = None
     hall_kp: np.ndarray = None         # (6,) A/V, designed Hall PI gains
     hall_ki: np.ndarray = None         # (6,) A/(V·s)
@@ -252,10 +227,6 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
         plant = Twin(config, seed=seed)
         plant.degauss()
         hall_offsets = estimate_hall_offsets(plant)
-        if run == "model":
-            # the twin's ideal degauss (no remanence): the flux-matrix error alone (the
-            # lab's degauss leaves a remanence, HysteresisParams.degauss_residual)
-            plant.degauss(residual=0.0)
         if run != "model":
             magnetize(plant)
         if remanent is None:

@@ -155,28 +155,22 @@ class HysteresisParams:
     stack_depth : int, default 128
         Maximum number of reversal points kept per pole (≥ 2·24 + 8 = 56; the
         demagnetised start state uses 49).
-    degauss_residual : float, default 1.0
+    degauss_residual : float, default 0.0
         Incomplete degauss, in [0, 1]: the degauss ends with one half-sine pulse of
         this fraction of its amplitude in the degauss pattern, leaving the remanence
         of that excursion (measured with the defaults: 1 leaves 3.6–4.2 % of full
         scale in every pole, 0.33 leaves 1.6–2.9 %; 0: the ideal degauss, < 0.1 %).
-        The default 1 is the remanence of one full-scale excursion, the same order as
-        the major-loop remanence (3.2–3.3 %, Notes): the lab's degauss leaves one, the
-        flux "does not start from zero due to remnant magnetization" (Long 2016
-        §4.5.2, Fig. 4.25) and most current→Hall curves are biased during trapping
-        (§4.4.1, Fig. 4.5).  The dissertation prints no magnitude, so the value is
-        the twin's calibration of a plausible one, not a fit to a seed number; after
-        the ideal degauss (0) the reversed-current study (ii) cannot tell Hall from
-        current models (the Preisach state is odd-symmetric, the reversed run an
-        exact mirror).
+        Long 2016 §4.5.2 (Fig. 4.25: the flux does not start from zero "due to
+        remnant magnetization")
+        and §4.4.1 (Fig. 4.5: most current→Hall curves biased during trapping).
 
     Notes
     -----
     Measured with the defaults, the measured K_I and a ±3 A 10 Hz loop of one pole's
     own coil: remanent flux 3.2–3.3 % of full scale, coercive current ≈ 0.08 A, largest
     deviation from the linear model 4.8 % of full scale; incremental gain on 0.5 A
-    steps 0.94–1.09 of the linear gain.  The ideal degauss (``degauss_residual=0``)
-    leaves < 0.1 % of the remanence; the default one leaves 3.6–4.2 % of full scale.
+    steps 0.94–1.09 of the linear gain.  The default degauss leaves < 0.1 % of the
+    remanence.
     """
 
     weight: float | tuple = 0.06
@@ -186,7 +180,7 @@ class HysteresisParams:
     distribution: str = "logistic"
     eddy_time_constant: float = 30e-6
     stack_depth: int = 128
-    degauss_residual: float = 1.0
+    degauss_residual: float = 0.0
 
     def __post_init__(self):
         for name in _PER_POLE:
