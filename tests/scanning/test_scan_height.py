@@ -154,3 +154,13 @@ def test_push_scale_recovers_a_vertical_force_scale():
         1.16, rel=0.01)
     with pytest.raises(ValueError, match="windows"):
         push_scale(res, [(1.0, 0.05)], Model(), G0)
+
+
+@pytest.mark.parametrize("n", [32, 79])
+def test_diffusion_height_on_a_short_dwell_names_z(n):
+    # too few samples for blocks × the MSD's lags: one ValueError naming z and the need
+    z = -3.5e-6 + 2.25e-6 + 20e-9 + 5e-9 * np.random.default_rng(n).standard_normal(n)
+    with pytest.raises(ValueError, match=r"^z: method='diffusion' with blocks=4 expected "
+                                         r"at least 80 samples .* got " + str(n)):
+        contact_height(z, np.full(n, 0.15e-12), 2.25e-6, method="diffusion", dt=1 / 1606,
+                       drag=4.2e-8)

@@ -80,8 +80,11 @@ def _edge(z):
 #: Frames averaged for the blur extrapolation of the edge method (see contact_height).
 BLUR_FRAMES = 4
 
+#: Lags (frames) of the MSD slope in :func:`msd_diffusivity`.
+MSD_LAGS = 5
 
-def msd_diffusivity(z, dt, lags=5, segment=256) -> float:
+
+def msd_diffusivity(z, dt, lags=MSD_LAGS, segment=256) -> float:
     """Diffusivity (m²/s) from the slope of the mean squared displacement of the
     sampled heights ``z`` (m, NaN for dropped frames) over lags 1..``lags`` × ``dt`` (s).
 
@@ -227,6 +230,11 @@ def contact_height(z, force, radius, temperature=ROOM_TEMPERATURE, stiffness=0.0
     if method == "diffusion":
         if dt is None or drag is None:
             raise TypeError("contact_height: method='diffusion' needs dt and drag")
+        need = blocks * 4 * MSD_LAGS   # each block feeds msd_diffusivity
+        if z_all.size < need:
+            raise ValueError(f"z: method='diffusion' with blocks={blocks} expected at least "
+                             f"{need} samples (each block needs {4 * MSD_LAGS} for "
+                             f"its MSD over {MSD_LAGS} lags), got {z_all.size}")
 
         def est(zz):
             g = gap_from_diffusivity(msd_diffusivity(zz, dt), radius, drag, temperature,
