@@ -1,4 +1,12 @@
-"""The twin gives the same bytes as before its refactor (a stored golden file)."""
+"""The twin gives the same bytes as before its refactor (a stored golden file).
+
+Bit for bit, except where a value passes through LAPACK: the Hall drive's currents in
+fast mode go through T_I⁻¹ (``numpy.linalg.inv``), whose last bits depend on the BLAS /
+LAPACK build numpy ships with (a numpy 2.4.6 wheel moved 6–31 of 450 current samples by
+1–4 ulp; nothing else).  Those are compared in units in the last place (≤ 8 ulp); that
+the twin itself is deterministic — the same seed gives the same bytes in one environment —
+is checked separately by running a case twice.
+"""
 
 import importlib.util
 from pathlib import Path
@@ -15,11 +23,32 @@ FIELDS, GOLDEN, cases, run_case = (_scenario.FIELDS, _scenario.GOLDEN, _scenario
 
 CASES = cases()
 
+#: Fields computed through a LAPACK factorization (see the module docstring) → the
+#: largest difference from the golden file accepted, in units in the last place.
+LAPACK_ULP = {"currents": 8}
+
 
 @pytest.mark.parametrize("name,cfg,faults", CASES, ids=[c[0] for c in CASES])
-def test_measurements_bit_identical_to_golden(name, cfg, faults):
+def test_measurements_match_golden(name, cfg, faults):
     stored = np.load(GOLDEN)
     got = run_case(cfg, faults)
     for field in FIELDS:
-        np.testing.assert_array_equal(got[field], stored[f"{name}/{field}"],
-                                      err_msg=f"{name}: {field}")
+        want = stored[f"{name}/{field}"]
+        if field in LAPACK_ULP:
+            # same NaN pattern and shape, then at most LAPACK_ULP ulp apart
+            np.testing.assert_array_equal(np.isnan(got[field]), np.isnan(want),
+                                          err_msg=f"{name}: {field} (NaN pattern)")
+            ok = ~np.isnan(want)
+            np.testing.assert_array_max_ulp(got[field][ok], want[ok],
+                                            maxulp=LAPACK_ULP[field])
+        else:
+            np.testing.assert_array_equal(got[field], want, err_msg=f"{name}: {field}")
+
+
+@pytest.mark.parametrize("index", [0, 3])
+def test_same_seed_same_bytes(index):
+    name, cfg, faults = CASES[index]
+    a, b = run_case(cfg, faults), run_case(cfg, faults)
+    for field in FIELDS:
+        assert np.asarray(a[field]).tobytes() == np.asarray(b[field]).tobytes(), \
+            f"{name}: {field} differs between two runs with the same seed"
