@@ -1,6 +1,7 @@
 """Fixed-point run-log storage: exact integer codec, error far below each channel's noise
 floor, PSD fits unchanged, the size it saves, old float64 logs still read."""
 
+import json
 import warnings
 
 import h5py
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from magprobe.calibration import fit_log_psd
-from magprobe.io import RunLog
+from magprobe.io import RunLog, RunLogError
 from magprobe.io import fixedpoint as fxp
 from magprobe.schema import QUANTA, FieldSpec
 
@@ -182,3 +183,103 @@ def test_pipeline_logs_leave_out_the_truth(tmp_path, fast_twin_config,
     assert res.has_truth and "position_true" not in data and len(data) == len(res)
     np.testing.assert_allclose(data.position_measured, res.position, rtol=0, atol=0.5e-11)
     np.testing.assert_allclose(data.current_commanded, res.inputs, rtol=0, atol=0.5e-4)
+
+
+def _quantized(k, v):
+    per = fxp.codes_per_unit(QUANTA[k])
+    return fxp.decode(fxp.encode(v, per, "int64" if k == "time" else "int32"), per)
+
+
+def _loop_like(n, seed=0):
+    """_noisy_columns with a P controller's force (from the measured position) and a
+    Hall voltage that follows the currents: what the linear predictors are for."""
+    cols = _noisy_columns(n, seed)
+    cols["position_desired"] = np.repeat([[12e-6, -3e-6, 0.0]], n, axis=0)
+    cols["position_measured"] = cols["position_measured"] + cols["position_desired"]
+    cols["force_desired"] = 1.2e-5 * (cols["position_desired"] - cols["position_measured"])
+    return cols
+
+
+def test_linear_predictors_decode_exactly_whatever_the_data(tmp_path):
+    """Schema 3's linear predictors and zigzag residuals are exact: any values (NaN,
+    ±inf, beyond the integer range, jumps) in the targets or their regressors, written
+    in blocks of any size, read back as the values rounded to the step."""
+    n = 3000
+    cols = _loop_like(n, seed=4)
+    rng = np.random.default_rng(5)
+    for k in ("position_measured", "force_desired", "current_actual", "hall_voltage"):
+        a = cols[k]
+        idx = rng.integers(0, n, size=40)
+        a[idx, rng.integers(0, a.shape[1], size=40)] = rng.choice(
+            [np.nan, np.inf, -np.inf, 1e3, -1e3], size=40)
+        a[1500:1510] += rng.normal(size=(10, a.shape[1])) * 1e-3 * np.abs(a).max()
+    cols["position_measured"][2000:] += 5e-6                 # a jump of the regressor
+    edges = [0, 1, 4, 41, 700, 1999, 2000, 2001, 2600, n]
+    with RunLog.create(tmp_path / "lin.h5") as log:
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            log.extend(**{k: v[a:b] for k, v in cols.items()})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        data = RunLog.load(tmp_path / "lin.h5")
+    assert data.attrs["schema_version"] == 3
+    for k, v in cols.items():
+        want = v if k == "flags" else _quantized(k, v)
+        np.testing.assert_array_equal(data[k], want, err_msg=k)
+    with h5py.File(tmp_path / "lin.h5") as f:
+        assert json.loads(f["force_desired"].attrs["linear_predictor"])["regressors"] == [
+            "position_measured", "position_desired"]
+        assert f["hall_voltage"].attrs["zigzag"] and "predictor" not in f["hall_voltage"].attrs
+        assert f[fxp.coef_name("hall_voltage")].shape == (len(edges) - 1, 2 + 7 * 6)
+
+
+def test_layout_3_is_smaller_than_2_and_both_read(tmp_path):
+    """The linear predictors shrink the fields they predict; a schema-2 log (written by
+    the layout it had) still reads, to the same values."""
+    n = 8000
+    cols = _loop_like(n, seed=6)
+    sizes, data = {}, {}
+    for layout in (2, 3):
+        p = tmp_path / f"v{layout}.h5"
+        with RunLog.create(p, layout=layout) as log:
+            for a in range(0, n, 2048):
+                log.extend(**{k: v[a:a + 2048] for k, v in cols.items()})
+        with h5py.File(p) as f:
+            assert f.attrs["schema_version"] == layout
+            sizes[layout] = {k: f[k].id.get_storage_size() / n for k in f}
+            assert (fxp.coef_name("force_desired") in f) == (layout == 3)
+        data[layout] = RunLog.load(p)
+    for k in cols:
+        np.testing.assert_array_equal(data[2][k], data[3][k], err_msg=k)
+    v2, v3 = sizes[2], sizes[3]
+    assert v3["force_desired"] < 0.25 * v2["force_desired"], (v2, v3)
+    assert v3["hall_voltage"] < 0.8 * v2["hall_voltage"], (v2, v3)
+    assert sum(v3.values()) < 0.8 * sum(v2.values()), (v2, v3)
+    for bad in (1, 4, True, "3"):
+        with pytest.raises(ValueError, match="layout"):
+            RunLog.create(tmp_path / "bad.h5", layout=bad)
+
+
+def test_a_side_table_cut_short_trims_the_rows_it_no_longer_covers(tmp_path):
+    """A kill between writing a block's side-table row and its fields, or a damaged
+    table: the reader keeps the rows the tables cover, or names the broken table."""
+    n = 5000
+    cols = _loop_like(n, seed=7)
+    p = tmp_path / "t.h5"
+    with RunLog.create(p) as log:
+        for a in range(0, n, 2048):
+            log.extend(**{k: v[a:a + 2048] for k, v in cols.items()})
+    name = fxp.coef_name("hall_voltage")
+    with h5py.File(p, "r+") as f:
+        f[name].resize(2, axis=0)                        # the last block's row is gone
+    data = RunLog.load(p)
+    assert len(data) == 4096
+    np.testing.assert_array_equal(data.hall_voltage, _quantized("hall_voltage",
+                                                                cols["hall_voltage"][:4096]))
+    with h5py.File(p, "r+") as f:
+        f[name][1, 0] += 1                               # blocks no longer follow
+    with pytest.raises(RunLogError, match="do not follow"):
+        RunLog.load(p)
+    with h5py.File(p, "r+") as f:
+        del f[name]
+    with pytest.raises(RunLogError, match="missing or malformed"):
+        RunLog.load(p)

@@ -213,12 +213,15 @@ def test_a_write_cut_short_is_rolled_back_not_repeated(tmp_path, monkeypatch, st
 
     def failing(self, *a, **k):
         calls["n"] += 1
-        if calls["n"] == (3 if stage == "flush" else 8 + 3):   # the second block's write
+        # the second block's write (a block resizes every dataset: fields, side tables)
+        if calls["n"] == (3 if stage == "flush" else calls["per_block"] + 3):
             raise KeyboardInterrupt
         return real(self, *a, **k)
 
     with pytest.raises(KeyboardInterrupt):
         with RunLog.create(path, attrs={"rate": 1000.0}, flush_every=0.01) as log:
+            with h5py.File(path, "r", libver="latest", swmr=True) as f:
+                calls["per_block"] = len(f)
             monkeypatch.setattr(h5py.File if stage == "flush" else h5py.Dataset, stage,
                                 failing)
             for i in range(100):

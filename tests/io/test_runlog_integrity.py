@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from magprobe.io import RunLog, RunLogError, RunLogWarning, load_csv, nan_runs
+from magprobe.io import fixedpoint as fxp
 from magprobe.schema import QUANTA, Flags
 
 N = 3000
@@ -77,7 +78,7 @@ def test_truncated_and_corrupt_files_are_named(tmp_path):
 def test_missing_field_and_bad_time(tmp_path):
     p = write(tmp_path / "fx.h5")       # fixed point: time stored as residual counts
     with h5py.File(p, "r+") as f:
-        f["time"][100] = -10 ** 12      # a step of -1 s
+        f["time"][100] = fxp.zigzag(np.array([-10 ** 12]))[0]     # a step of -1 s
     with pytest.raises(RunLogError, match="non-monotonic time: sample 100"):
         RunLog.load(p)
     p = write(tmp_path / "a.h5", quantize=False)

@@ -1,6 +1,6 @@
 """Run log: every control sample written to HDF5 as it happens (SWMR, chunked, flushed).
 
-Schema (``schema = "magprobe-runlog"``, ``schema_version = 2``)::
+Schema (``schema = "magprobe-runlog"``, ``schema_version = 3``)::
 
     /                       attrs: parameters (JSON), seed, magprobe_version, schema,
                                    schema_version, flag_bits (JSON), flush_every (s),
@@ -15,12 +15,17 @@ Schema (``schema = "magprobe-runlog"``, ``schema_version = 2``)::
     /hall_voltage           (n, 6)  V
     /flags                  (n,)    int32 bitfield (:class:`Flags`)
     /<extra>                any extra field declared at creation
+    /_predictor_<field>     (blocks, w) int64: a linear predictor's coefficients per block
 
 Standard fields are stored in fixed point (:mod:`magprobe.io.fixedpoint`): integer
 counts of a step far below the channel's noise floor (dataset attributes ``quantum``,
-``counts_per_unit``, the reserved ``nan_code``/``posinf_code``/``neginf_code``, and
-``predictor`` when the counts are stored as the residual from a field's previous row);
-readers return float64.  Version-1 logs (float64 datasets) read as before.
+``counts_per_unit``, the reserved ``nan_code``/``posinf_code``/``neginf_code``,
+``predictor`` when the counts are stored as the residual from a field's previous row,
+``linear_predictor`` (JSON) when they are the residual from a per-block integer linear
+map of other fields (its coefficients in the side table ``_predictor_<field>``), and
+``zigzag`` when the residuals are zigzag-mapped); readers return float64.  Version-1
+logs (float64 datasets) and version-2 logs (fixed point, previous-row predictors only,
+no zigzag) read as before.
 
 Every dataset is chunked and resizable along its first axis, compressed losslessly (byte
 shuffle + gzip, with a Fletcher-32 checksum per chunk so that a damaged block is
@@ -68,7 +73,7 @@ from ..schema import DEFAULT_FIELDS, FieldSpec, Flags, default_fields  # noqa: F
 from . import fixedpoint as fxp
 
 SCHEMA = "magprobe-runlog"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 STATUSES = ("running", "complete", "interrupted", "failed")
 
 
@@ -168,9 +173,11 @@ def _is_interruption(exc) -> bool:
     return False
 
 
-def _codecs(specs):
+def _codecs(specs, layout=None):
     """Fixed-point fields of a new log: name → (counts per unit, storage dtype,
-    predictor field or None)."""
+    previous-row predictor field or None, linear predictor (regressors, delta) or None,
+    zigzag) for schema version ``layout`` (2 or 3, default the current one)."""
+    layout = SCHEMA_VERSION if layout is None else layout
     out = {}
     for k, s in specs.items():
         if s.quantum is None:
@@ -181,12 +188,23 @@ def _codecs(specs):
         if s.stored_as not in fxp.STORAGE_TYPES:
             raise ValueError(f"fields[{k!r}].stored_as: expected one of "
                              f"{list(fxp.STORAGE_TYPES)}, got {s.stored_as!r}")
-        out[k] = [fxp.codes_per_unit(s.quantum, f"fields[{k!r}].quantum"), s.stored_as, None]
+        out[k] = [fxp.codes_per_unit(s.quantum, f"fields[{k!r}].quantum"), s.stored_as, None,
+                  None]
+    previous = fxp.PREDICTORS if layout >= 3 else fxp.PREDICTORS_V2
     for k, c in out.items():
-        ref = fxp.PREDICTORS.get(k)
+        lin = fxp.LINEAR.get(k) if layout >= 3 else None
+        if lin is not None and all(r in out and r != k for r in lin[0]):
+            c[3] = (tuple(lin[0]), bool(lin[1]))
+            continue
+        ref = previous.get(k)
         if ref in out and out[ref][:2] == c[:2] and specs[ref].shape == specs[k].shape:
             c[2] = ref
-    return {k: tuple(c) for k, c in out.items()}
+    return {k: (*c, layout >= 3 and (c[2] is not None or c[3] is not None))
+            for k, c in out.items()}
+
+
+def _width(specs, names):
+    return sum(int(np.prod(specs[r].shape, dtype=int)) for r in names)
 
 
 class RunLog:
@@ -212,6 +230,7 @@ class RunLog:
                      specs.items()}
         self._nbuf = 0
         self._rows = 0  # rows written to the file
+        self._blocks = 0  # rows of the linear predictors' side tables
         self._last_time = -np.inf
         self._written_time = np.nan  # time of the last row in the file
         self._flush_time = None
@@ -221,8 +240,8 @@ class RunLog:
     # ------------------------------------------------------------------ creation
     @classmethod
     def create(cls, path, fields=None, attrs=None, seed=None, flush_every=1.0, *,
-               extra_fields=None, buffer_rows=4096, chunk_rows=128, overwrite=True,
-               compression="gzip", quantize=True):
+               extra_fields=None, buffer_rows=4096, chunk_rows=512, overwrite=True,
+               compression="gzip", quantize=True, layout=SCHEMA_VERSION):
         """Open a new log for writing.
 
         Parameters
@@ -244,10 +263,13 @@ class RunLog:
         buffer_rows : int
             Rows buffered in memory between writes (also written when full).
         chunk_rows : int
-            HDF5 chunk length along the time axis.  Small (128) on purpose: each flush
-            rewrites the last, partial chunk, and HDF5 stores a rewritten compressed
-            chunk in new space; 128 rows keep that waste near 4 % of the file (1024 rows:
-            ~30 %, which ate the whole gain of compression).
+            HDF5 chunk length along the time axis.  512 rows: a compiled loop's blocks
+            (2048 rows) fill whole chunks, and a 1-s flush at 1606 Hz, which rewrites
+            its last, partial chunk in new space, wastes about as much as 128-row chunks
+            did (1024-row chunks: a file 35 % above its data), while longer chunks
+            compress better and need fewer index entries (a stabilization log: 23.3 B
+            per sample against 26.3 at 128 rows in 2048-row blocks, 26.8 against 27.4
+            in 1606-row blocks).
         overwrite : bool
             Replace an existing file (otherwise raise FileExistsError).
         compression : {"gzip", "lzf", None}
@@ -258,6 +280,10 @@ class RunLog:
             counts of it (fixed point, some as residuals from a predictor; see
             :mod:`magprobe.io.fixedpoint`); readers return float64 rounded to the
             step.  False: every field as given (float64, bit-exact).
+        layout : {3, 2}
+            Schema version of the fixed-point layout: 3 (default: linear predictors and
+            zigzag residuals, :mod:`magprobe.io.fixedpoint`) or 2 (the previous layout,
+            kept to compare sizes and to test that its files still read).
         """
         if compression not in ("gzip", "lzf", None):
             raise ValueError(f"compression: expected 'gzip', 'lzf' or None, got {compression!r}")
@@ -278,7 +304,9 @@ class RunLog:
             if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", k):
                 raise ValueError(f"fields: expected names of letters, digits and _, got {k!r}")
             np.dtype(s.dtype)
-        codecs = _codecs(specs) if quantize else {}
+        if isinstance(layout, bool) or layout not in (2, SCHEMA_VERSION):
+            raise ValueError(f"layout: expected 2 or {SCHEMA_VERSION}, got {layout!r}")
+        codecs = _codecs(specs, layout) if quantize else {}
         params = json.dumps(to_jsonable(attrs or {}, "attrs"), sort_keys=True)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise TypeError(f"seed: expected an int or None, got {type(seed).__name__}")
@@ -289,7 +317,7 @@ class RunLog:
         f = h5py.File(path, "w", libver="latest")
         try:
             f.attrs["schema"] = SCHEMA
-            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["schema_version"] = int(layout)
             f.attrs["parameters"] = params
             f.attrs["seed"] = -1 if seed is None else int(seed)
             f.attrs["magprobe_version"] = _version()
@@ -311,13 +339,29 @@ class RunLog:
                 ds.attrs["unit"] = s.unit
                 ds.attrs["description"] = s.description
                 if codec is not None:
-                    per, dtype, ref = codec
+                    per, dtype, ref, lin, zz = codec
                     ds.attrs["quantum"] = float(s.quantum)
                     ds.attrs["counts_per_unit"] = np.int64(per)
                     for name, code in fxp.reserved(dtype).items():
                         ds.attrs[f"{name}_code"] = np.dtype(dtype).type(code)
                     if ref is not None:
                         ds.attrs["predictor"] = ref
+                    if zz:
+                        ds.attrs["zigzag"] = True
+                    if lin is not None:
+                        width = 2 + (_width(specs, lin[0]) + 1) * _width(specs, [k])
+                        ds.attrs["linear_predictor"] = json.dumps(
+                            {"regressors": list(lin[0]), "delta": lin[1],
+                             "shift": fxp.SHIFT, "table": fxp.coef_name(k)})
+                        tab = f.create_dataset(fxp.coef_name(k), shape=(0, width),
+                                               maxshape=(None, width), chunks=(1, width),
+                                               dtype=np.int64, track_times=False, **filt)
+                        tab.attrs["unit"] = ""
+                        tab.attrs["description"] = (
+                            f"linear predictor of {k!r} per written block: first row, "
+                            f"rows, then the int64 coefficients ((regressor columns + 1) x "
+                            f"{_width(specs, [k])}, the intercept last) of "
+                            f"(X @ C + c0) >> {fxp.SHIFT}")
             f.swmr_mode = True
         except BaseException:
             f.close()
@@ -421,20 +465,18 @@ class RunLog:
         already committed (the buffer is kept), so a retry writes the block once."""
         if n == 0:
             return
-        codes = {k: fxp.encode(cols[k][:n], per, dtype)
-                 for k, (per, dtype, _) in self._codecs.items()}
+        codes, stored, tables = self._encode(cols, n)
         with _stop_signals_deferred():
             try:
+                # the side tables first: a reader trims the rows to what they cover
+                for k, row in tables.items():
+                    ds = self._file[fxp.coef_name(k)]
+                    ds.resize(self._blocks + 1, axis=0)
+                    ds[self._blocks] = row
                 for k in self._specs:
                     ds = self._file[k]
                     ds.resize(self._rows + n, axis=0)
-                    if k in codes:
-                        ref = self._codecs[k][2]
-                        stored = codes[k] if ref is None else fxp.residual(
-                            codes[k], codes[ref], self._last_codes[ref])
-                    else:
-                        stored = cols[k][:n]
-                    ds[self._rows:self._rows + n] = stored
+                    ds[self._rows:self._rows + n] = stored[k] if k in stored else cols[k][:n]
                 self._file.flush()
             except BaseException:
                 self._roll_back()
@@ -442,17 +484,49 @@ class RunLog:
             for k, c in codes.items():         # commit
                 self._last_codes[k] = c[-1]
             self._rows += n
+            self._blocks += bool(tables)
             self._written_time = float(cols["time"][n - 1])
             if from_buffer:
                 self._nbuf = 0
 
+    def _encode(self, cols, n):
+        """Codes of rows ``[0, n)`` of the fixed-point fields, what is stored of them
+        (residuals, zigzag-mapped) and the linear predictors' side-table rows."""
+        codes = {k: fxp.encode(cols[k][:n], c[0], c[1]) for k, c in self._codecs.items()}
+        stored, tables = {}, {}
+        for k, (_per, dtype, ref, lin, zz) in self._codecs.items():
+            if lin is not None:
+                regs, delta = lin
+                x = np.concatenate([codes[r].reshape(n, -1) for r in regs], axis=1)
+                y = codes[k].reshape(n, -1)
+                bad = fxp.is_reserved(x).any(axis=1) | fxp.is_reserved(y).any(axis=1)
+                x, y = x.astype(np.int64), y.astype(np.int64)
+                if delta:
+                    x = fxp.steps(x, np.concatenate([self._last_codes[r].ravel()
+                                                     for r in regs]))
+                    y = fxp.steps(y, self._last_codes[k].ravel())
+                    bad = bad | np.concatenate([[True], bad[:-1]])
+                coef = fxp.linear_fit(y, x, ~bad)
+                with np.errstate(over="ignore"):
+                    r = (y - fxp.linear_predict(x, coef)).astype(dtype)
+                r = r.reshape(codes[k].shape)
+                tables[k] = np.concatenate([[self._rows, n], coef.ravel()])
+            elif ref is not None:
+                r = fxp.residual(codes[k], codes[ref], self._last_codes[ref])
+            else:
+                r = codes[k]
+            stored[k] = fxp.zigzag(r) if zz else r
+        return codes, stored, tables
+
     def _roll_back(self):
         """Cut every dataset back to the committed rows (after a failed write)."""
-        for k in self._specs:
+        tables = [fxp.coef_name(k) for k, c in self._codecs.items() if c[3] is not None]
+        for k, rows in [(k, self._rows) for k in self._specs] + [(t, self._blocks)
+                                                                 for t in tables]:
             try:
                 ds = self._file[k]
-                if ds.shape[0] != self._rows:
-                    ds.resize(self._rows, axis=0)
+                if ds.shape[0] != rows:
+                    ds.resize(rows, axis=0)
             except Exception:      # noqa: BLE001 - the original error is the one to report
                 pass
 
@@ -490,7 +564,7 @@ class RunLog:
 
         last = self._written_time if self._rows else np.nan
         if "time" in self._codecs and self._rows:      # as the readers will see it
-            per, dtype, _ = self._codecs["time"]
+            per, dtype = self._codecs["time"][:2]
             last = float(fxp.decode(fxp.encode(last, per, dtype), per))
         with h5py.File(self.path, "r+", libver="latest") as f:
             f.attrs["complete"] = status == "complete"
@@ -731,7 +805,7 @@ def load_hdf5(path, *, warn=True):
             raise RunLogError(f"{path}: corrupt block in the root attributes ({exc})") from exc
         if schema not in (SCHEMA, SCHEMA.encode()):
             raise RunLogError(f"{path}: not a magprobe run log (no schema attribute)")
-        data, units, codecs = {}, {}, {}
+        data, units, codecs, tables = {}, {}, {}, {}
         n = None
         try:
             names = list(f)
@@ -741,6 +815,9 @@ def load_hdf5(path, *, warn=True):
             try:
                 ds = f[k]
                 if not isinstance(ds, h5py.Dataset):
+                    continue
+                if k.startswith("_"):          # a linear predictor's side table
+                    tables[k] = ds[()]
                     continue
                 arr = ds[()]
                 unit = str(ds.attrs.get("unit", ""))
@@ -759,9 +836,13 @@ def load_hdf5(path, *, warn=True):
             raise RunLogError(f"{path}: corrupt block in the root attributes ({exc})") from exc
     if "time" not in data:
         raise RunLogError(f"{path}: missing field 'time' (fields: {sorted(data)})")
-    # a kill between resizing two datasets can leave them one write apart: trim
+    # a kill between resizing two datasets can leave them one write apart: trim (also
+    # to the rows that the linear predictors' side tables cover)
+    for k, (_per, _ref, lin, _zz) in codecs.items():
+        if lin is not None:
+            n = min(n, _covered(tables, lin, path, k))
     data = {k: v[:n] for k, v in data.items()}
-    data.update(_decode(data, codecs, path))
+    data.update(_decode(data, codecs, tables, path))
     _check_time(data["time"], path)
     if warn:
         _warn_problems(data, attrs, path)
@@ -772,7 +853,8 @@ def load_hdf5(path, *, warn=True):
 
 
 def _stored_codec(ds, path, name):
-    """(counts per unit, predictor or None) of a fixed-point dataset, checked."""
+    """(counts per unit, previous-row predictor or None, linear predictor dict or None,
+    zigzag) of a fixed-point dataset, checked."""
     per = int(ds.attrs["counts_per_unit"])
     if ds.dtype.kind != "i" or per < 1:
         raise RunLogError(f"{path}: field {name!r}: fixed-point attributes on a "
@@ -780,10 +862,36 @@ def _stored_codec(ds, path, name):
     ref = ds.attrs.get("predictor")
     if isinstance(ref, bytes):
         ref = ref.decode()
-    return per, (str(ref) if ref is not None else None)
+    lin = ds.attrs.get("linear_predictor")
+    if lin is not None:
+        try:
+            lin = json.loads(lin.decode() if isinstance(lin, bytes) else lin)
+            lin = {"regressors": [str(r) for r in lin["regressors"]],
+                   "delta": bool(lin["delta"]), "shift": int(lin["shift"]),
+                   "table": str(lin["table"])}
+        except (TypeError, ValueError, KeyError) as exc:
+            raise RunLogError(f"{path}: field {name!r}: bad linear_predictor attribute "
+                              f"({exc})") from exc
+    return per, (str(ref) if ref is not None else None), lin, bool(ds.attrs.get("zigzag",
+                                                                               False))
 
 
-def _decode(data, codecs, path):
+def _covered(tables, lin, path, name):
+    """Rows that field ``name``'s side table covers (its blocks checked contiguous)."""
+    tab = tables.get(lin["table"])
+    if tab is None or tab.ndim != 2 or tab.shape[1] < 3:
+        raise RunLogError(f"{path}: field {name!r}: its linear predictor's table "
+                          f"{lin['table']!r} is missing or malformed")
+    if len(tab) == 0:
+        return 0
+    start, count = tab[:, 0], tab[:, 1]
+    if start[0] != 0 or np.any(count < 0) or np.any(start[1:] != start[:-1] + count[:-1]):
+        raise RunLogError(f"{path}: field {name!r}: its linear predictor's table "
+                          f"{lin['table']!r} has blocks that do not follow each other")
+    return int(start[-1] + count[-1])
+
+
+def _decode(data, codecs, tables, path):
     """Float64 values of the fixed-point fields (residuals resolved first)."""
     counts, busy = {}, set()
 
@@ -794,9 +902,12 @@ def _decode(data, codecs, path):
             raise RunLogError(f"{path}: field {k!r}: its predictor chain is broken "
                               f"(missing or circular fixed-point field)")
         busy.add(k)
-        ref = codecs[k][1]
-        stored = data[k]
-        if ref is None:
+        _per, ref, lin, zz = codecs[k]
+        stored = fxp.unzigzag(data[k]) if zz else data[k]
+        if lin is not None:
+            c = _linear(stored, [codes(r) for r in lin["regressors"]], lin,
+                        tables[lin["table"]], path, k)
+        elif ref is None:
             c = stored
         elif ref == k:
             c = fxp.unresidual(stored)
@@ -811,6 +922,37 @@ def _decode(data, codecs, path):
         return c
 
     return {k: fxp.decode(codes(k), codecs[k][0]) for k in codecs}
+
+
+def _columns(a):
+    """``a`` as (rows, columns) (also with no rows)."""
+    return a.reshape(a.shape[0], int(np.prod(a.shape[1:], dtype=int)))
+
+
+def _linear(stored, regressors, lin, table, path, name):
+    """Codes of a field stored as the residual from its linear predictor."""
+    n = stored.shape[0]
+    if lin["shift"] != fxp.SHIFT:
+        raise RunLogError(f"{path}: field {name!r}: linear predictor shift {lin['shift']} "
+                          f"(this reader knows {fxp.SHIFT})")
+    x = np.concatenate([_columns(r) for r in regressors], axis=1).astype(np.int64)
+    r = _columns(stored).astype(np.int64)
+    p, m = x.shape[1], r.shape[1]
+    if table.shape[1] != 2 + (p + 1) * m:
+        raise RunLogError(f"{path}: field {name!r}: its linear predictor's table has "
+                          f"{table.shape[1]} columns, expected {2 + (p + 1) * m}")
+    if lin["delta"]:
+        x = fxp.steps(x, np.zeros(p, np.int64))
+    y = np.empty_like(r)
+    for row in table:
+        a, b = int(row[0]), min(int(row[0] + row[1]), n)
+        if b > a:
+            with np.errstate(over="ignore"):
+                y[a:b] = r[a:b] + fxp.linear_predict(x[a:b], row[2:].reshape(p + 1, m))
+    y = y.astype(stored.dtype)
+    if lin["delta"]:
+        y = np.cumsum(y, axis=0, dtype=stored.dtype)
+    return y.reshape(stored.shape)
 
 
 _VEC = re.compile(r"^(.*)_(\d+)$")
