@@ -283,3 +283,17 @@ def test_a_side_table_cut_short_trims_the_rows_it_no_longer_covers(tmp_path):
         del f[name]
     with pytest.raises(RunLogError, match="missing or malformed"):
         RunLog.load(p)
+
+
+def test_a_log_written_by_schema_2_still_reads():
+    """tests/data/runlog_schema2.h5 was written by the schema-2 writer (magprobe at
+    4f98108) from _noisy_columns(240, seed=11), flags 3 every 50th row, in two blocks."""
+    from pathlib import Path
+    p = Path(__file__).parents[1] / "data" / "runlog_schema2.h5"
+    cols = _noisy_columns(240, seed=11)
+    cols["flags"][::50] = 3
+    data = RunLog.load(p)
+    assert data.attrs["schema_version"] == 2 and data.seed == 11 and data.complete
+    for k, v in cols.items():
+        np.testing.assert_array_equal(data[k], v if k == "flags" else _quantized(k, v),
+                                      err_msg=k)
