@@ -36,3 +36,27 @@ def test_the_predicted_bias_corrects_an_independent_run():
     # (seeds 7, 9, 11: −1.4, −1.3, −0.2 %)
     assert np.all(np.abs(corrected) < 0.04)
     assert abs(corrected.mean()) < 0.02
+
+
+def test_delayed_loop_radius_crosses_one_at_the_exact_discrete_limit():
+    from magprobe.estimation.studies import delayed_loop_radius
+    for d in (0, 1, 4):
+        g_max = 2 * np.sin(np.pi / (2 * (2 * d + 1)))    # x[k] = x[k−1] − g x[k−1−d]
+        r = delayed_loop_radius([0.5 * g_max, 0.99 * g_max, 1.01 * g_max], d)
+        assert r[0] < r[1] < 1.0 < r[2], (d, r)
+    with pytest.raises(ValueError, match="delay"):
+        delayed_loop_radius([0.1], -1)
+
+
+@pytest.mark.parametrize("factor", [0.38, 0.2, 1e-6])
+def test_an_absurd_drag_is_a_value_error_not_an_inf_simulation(factor):
+    """The trap's K_p is 0.4 of the limit for the drag G; a drag estimate below 0.4 G
+    puts it past the limit, where the simulation would diverge to inf (the failure of
+    cal10c's remanence default: γ̂ ≈ 0.5 γ in glycerol at K_p 0.6 of the limit)."""
+    with pytest.raises(ValueError, match="drag"):
+        closed_loop_drag_bias(KP, factor * G, RATE, 4, noise=NOISE, duration=2.0)
+
+
+def test_a_non_positive_drag_is_rejected():
+    with pytest.raises(ValueError, match="drag"):
+        closed_loop_drag_bias(KP, -G, RATE, 4, noise=NOISE, duration=2.0)

@@ -49,4 +49,4 @@ def test_degauss_residual_outside_unit_interval_is_rejected(bad):
 def test_degauss_residual_round_trips():
     p = HysteresisParams(degauss_residual=0.4)
     assert HysteresisParams.from_dict(p.to_dict()) == p
-    assert HysteresisParams().degauss_residual == 0.0
+    assert HysteresisParams().degauss_residual == 1.0      # the default: seed-like remanence

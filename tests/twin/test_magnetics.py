@@ -124,9 +124,11 @@ def test_flux_steps_not_proportional_to_current_steps(actuator):
 
 # ------------------------------------------------------------------ degauss
 def test_degauss_removes_remanence(actuator):
-    """After loops of every coil (each pole ≥ 1 % FS remanent), the default degauss
-    (3 A, 40 cycles at 100 Hz, linear decay) leaves < 5 % of each pole's remanence."""
-    pm = PoleMagnetics(actuator)
+    """After loops of every coil (each pole ≥ 1 % FS remanent), the ideal degauss
+    (3 A, 40 cycles at 100 Hz, linear decay, ``degauss_residual=0``; the default
+    leaves 3.6–4.2 % of full scale, tests/twin/test_degauss_residual.py) leaves < 5 %
+    of each pole's remanence."""
+    pm = PoleMagnetics(actuator, HysteresisParams(degauss_residual=0.0))
     fs = pm.full_scale_flux
     for pole in (0, 3, 4, 1):
         pm.simulate(own_coil_loop(pole, frequency=50.0), DT)

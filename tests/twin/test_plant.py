@@ -132,7 +132,11 @@ def test_effective_loop_delay():
 
 
 def test_degauss_removes_remanence():
-    plant = Twin(TwinConfig.seed_1606(), seed=3)
+    """The ideal degauss (``degauss_residual=0``; the default leaves a seed-like
+    remanence, tests/twin/test_degauss_residual.py)."""
+    from magprobe.twin.magnetics import HysteresisParams
+    plant = Twin(TwinConfig.seed_1606(hysteresis_params=HysteresisParams(
+        degauss_residual=0.0)), seed=3)
     plant.apply([3.0, 0, 0, 0, 0, 0])
     plant.advance(5 * plant.camera_period)
     plant.apply(np.zeros(6))

@@ -21,6 +21,7 @@ import numpy as np
 
 from magprobe.actuator import Actuator
 from magprobe.twin import DragSteps, SpringForce, StepForce, SurfaceContact, Twin, TwinConfig
+from magprobe.twin.magnetics import HysteresisParams
 
 GOLDEN = Path(__file__).with_name("data") / "twin_golden.npz"
 FIELDS = ("t", "frame_index", "flags", "position", "hall_voltages", "currents", "emf",
@@ -42,6 +43,11 @@ def cases():
                 # issue 10): pin the nominal gains it was made with
                 cfg = cfg.replace(actuator=cfg.actuator.replace(
                     hall_gains=Actuator.hexapole().hall_gains))
+                if mode == "full":
+                    # ... and the ideal degauss it was made with (the default became
+                    # the seed-like incomplete one, degauss_residual = 1)
+                    cfg = cfg.replace(hysteresis_params=HysteresisParams(
+                        degauss_residual=0.0))
                 out.append((f"{preset}_{mode}{'_faults' if faults else ''}", cfg, faults))
     return out
 

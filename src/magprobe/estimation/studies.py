@@ -92,8 +92,10 @@ def calibrate_settings(config, seed=0, duration=10.0, prior=None, models=True):
     study = water_circles_study(config.replace(mode="full", hysteresis=True), settings=st,
                                 quick=True, seed=seed + 1,
                                 current_model=CONTROLLER_CURRENT_MODEL)
-    cal = {k: Calibration.from_fit(study.fits[k], drag=st.drag, loop_delay=st.delay,
-                                   seed=seed) for k in (CONTROLLER_CURRENT_MODEL, "hall")}
+    # the current model fitted on I + I_r (the remanence as equivalent currents)
+    cal = {k: Calibration.from_fit(study.controller_fit(k), drag=st.drag,
+                                   loop_delay=st.delay, seed=seed)
+           for k in (CONTROLLER_CURRENT_MODEL, "hall")}
     out = TrapSettings.from_calibration(cal[CONTROLLER_CURRENT_MODEL], cal["hall"])
     return TrapSettings(out.drag, out.delay, out.current_model, out.hall_model,
                         source="calibration (PSD fit, steered water circles)")
@@ -264,17 +266,49 @@ def closed_loop_drag_bias(kp, drag, rate, delay, temperature=295.0, *, duration=
     to a user (the controller's gain, the calibrated delay, the current γ̂), so
     ``γ̂/(1 + bias)`` is a bias-corrected drag (see :mod:`magprobe.estimation.joint`
     for the cause).  The statistical error is ≈ 1 % for 30 s.
+
+    Raises ``ValueError`` (naming ``drag``) when the simulated loop x[k] = x[k−1] −
+    (K_p τ_s/γ) x[k−1−d] is unstable (a root of z^(d+1) − z^d + K_pτ_s/γ on or outside
+    the unit circle): a trapped bead cannot have that drag, and its simulation would
+    only diverge to inf.
     """
+    from .._validation import as_array
     from .simulate import simulate_trap
     d = int(round(float(delay)))
-    g = np.broadcast_to(np.asarray(drag, float), (3,))
+    g = np.broadcast_to(as_array(drag, "drag"), (3,)).astype(float)
+    if np.any(g <= 0):
+        raise ValueError(f"drag: expected positive drags (N·s/m), got {g}")
+    kpa = np.broadcast_to(as_array(kp, "kp"), (3,)).astype(float)
+    rate = float(rate)
+    radius = delayed_loop_radius(kpa / (rate * g), d)
+    if np.any(radius >= 1.0):
+        raise ValueError(
+            f"drag: {g.tolist()} N·s/m makes the trap (kp = {kpa.tolist()} N/m, delay {d} "
+            f"samples at {rate:g} Hz) unstable (spectral radius {np.round(radius, 3).tolist()},"
+            f" K_p at {np.round(kpa / (np.pi * g * rate / (2 * (d + 0.5))), 2).tolist()} of "
+            "πγ/(2τ_D)); a trapped bead cannot have this drag (a biased estimate?)")
     tune = {k: v for k, v in tuning.items() if k not in ("exposure", "adaptive")}
-    run = simulate_trap(duration, rate, g, delay=d, stiffness=kp,
+    run = simulate_trap(duration, rate, g, delay=d, stiffness=kpa,
                         noise=tune.get("noise", 0.0), temperature=temperature, seed=seed)
     est = estimate_force_and_drag(run.position, run.model_force, rate, d, temperature,
                                   drag=g, **tune)
     m = run.t >= min(2.0, duration / 4)
     return np.nanmean(est.drag[m], axis=0) / g - 1
+
+
+def delayed_loop_radius(gain, delay) -> np.ndarray:
+    """Spectral radius of x[k] = x[k−1] − g x[k−1−d] per loop gain g = K_pτ_s/γ (array),
+    ``delay`` d samples (≥ 0): the largest |root| of z^(d+1) − z^d + g (< 1: stable)."""
+    d = int(delay)
+    if d < 0:
+        raise ValueError(f"delay: expected >= 0 samples, got {delay}")
+    out = []
+    for gi in np.atleast_1d(np.asarray(gain, dtype=float)):
+        c = np.zeros(d + 2)
+        c[0], c[1] = 1.0, -1.0
+        c[-1] += gi
+        out.append(np.max(np.abs(np.roots(c))))
+    return np.asarray(out)
 
 
 def _filter_tuning(settings):
@@ -544,11 +578,13 @@ def hall_vs_current_study(config, *, settings=None, tracking_noise_m=None, durat
 
     "hall": the calibrated Hall-input model (``settings.hall_model``, with the
     :func:`estimator_model` bead) on
-    ``hall_voltages − offsets`` (offsets measured at zero current after a degauss, as
-    a user would); "current": the calibrated current-input model on the measured
-    currents (it cannot see the iron's hysteresis).  ``magnetize``: drive a current
-    excursion before the run (remanence, as in the seed's experiments between
-    calibrations).  ``settings``, ``tracking_noise_m``: as for :func:`twin_run`
+    ``hall_voltages − offsets`` (the sensor offsets from two opposite degausses,
+    :func:`~magprobe.experiments.hall.symmetric_hall_offsets`, so that the remanence the
+    degauss leaves is part of the Hall model's input); "current": the calibrated
+    current-input model on the measured currents (it cannot see the iron's
+    hysteresis).  ``magnetize``: drive a current excursion before the run
+    (remanence, as in the seed's experiments between calibrations).  ``settings``,
+    ``tracking_noise_m``: as for :func:`twin_run`
     (default :func:`calibrate_settings`: the PSD on the non-hysteretic twin, the force
     models fitted on the hysteretic one).
     """
@@ -563,8 +599,7 @@ def hall_vs_current_study(config, *, settings=None, tracking_noise_m=None, durat
 
     def prepare(plant):
         from ..experiments import hall as hx
-        plant.degauss()
-        offsets = hx.estimate_hall_offsets(plant)
+        offsets = hx.symmetric_hall_offsets(plant)       # ends degaussed
         if magnetize:
             hx.magnetize(plant)
         hx.place_bead(plant, np.zeros(3))

@@ -61,7 +61,7 @@ def liquid_config(config=None, fluid=CALIBRATION_LIQUID, **changes):
 
 
 def psd_settings(config, seed=0, duration=10.0, kp_fraction=0.3, prior=None,
-                 log_dir=None, log_name="psd_low_kp"):
+                 log_dir=None, log_name="psd_low_kp", passes=1):
     """Drag per axis and loop delay from the PSD of a bead trapped at a low K_p.
 
     The trap uses the ``prior`` settings (default: nominal priors for the camera rate
@@ -69,24 +69,43 @@ def psd_settings(config, seed=0, duration=10.0, kp_fraction=0.3, prior=None,
     stability limit; :func:`~magprobe.calibration.fit_position_psd` then gives γ̂ per
     axis and τ̂_D (the stderr-weighted mean over the axes).
 
+    ``passes=2`` traps a second time (another ``duration`` s, seed ``seed + 1``) at
+    ``kp_fraction`` of each axis' own limit πγ̂_i/(2τ̂_D) from the first pass's fit.  The
+    nominal prior states one Stokes drag for every axis, so an axis whose drag is
+    larger (z, near the wall: 6.4e-8 against 3.7e-8 N·s/m) is trapped at a smaller
+    fraction of its own limit, where the spectrum's delay resonance is weaker and the
+    fitted τ_D drifts (200 Hz z: 12.77 ms, +6.4 % against the seed's 12 ms, with one
+    pass).  The returned fit is the second pass's.
+
     Returns
     -------
     (TrapSettings, PSDRun)
         Settings with the fitted drag and delay and the prior's controller models.
     """
+    from .._validation import as_int
     from .psd_run import psd_calibration_run
+    passes = as_int(passes, "passes", minimum=1)
+    if passes > 2:
+        raise ValueError(f"passes: expected 1 or 2, got {passes}")
     if prior is None:
         prior = TrapSettings.nominal(config.camera_rate, fluid=config.fluid.medium)
-    run = psd_calibration_run(config, duration=duration, kp_fraction=kp_fraction, seed=seed,
-                              settings=prior, log_dir=log_dir, log_name=log_name)
-    fit = run.fit
-    drag = np.atleast_1d(fit.drag.value).astype(float)
+    st, run = prior, None
+    for k in range(passes):
+        run = psd_calibration_run(config, duration=duration, kp_fraction=kp_fraction,
+                                  seed=seed + k, settings=st, log_dir=log_dir,
+                                  log_name=log_name if k == 0 else f"{log_name}_pass{k + 1}")
+        st = TrapSettings(drag=np.atleast_1d(run.fit.drag.value).astype(float),
+                          delay=_pooled_delay(run.fit), current_model=prior.current_model,
+                          hall_model=prior.hall_model,
+                          source="PSD fit" if passes == 1 else f"PSD fit ({passes} passes)")
+    return st, run
+
+
+def _pooled_delay(fit) -> float:
+    """The stderr-weighted mean τ̂_D over the axes of a PSD fit, s."""
     d, e = np.atleast_1d(fit.delay.value), np.atleast_1d(fit.delay.stderr)
     w = 1.0 / np.where(np.isfinite(e) & (e > 0), e, np.inf) ** 2
-    delay = float(np.sum(w * d) / np.sum(w)) if np.sum(w) > 0 else float(np.mean(d))
-    st = TrapSettings(drag=drag, delay=delay, current_model=prior.current_model,
-                      hall_model=prior.hall_model, source="PSD fit")
-    return st, run
+    return float(np.sum(w * d) / np.sum(w)) if np.sum(w) > 0 else float(np.mean(d))
 
 
 def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_dir=None,
@@ -146,6 +165,15 @@ class CalibrationStudy:
     seed_errors: dict = field(default_factory=dict)
     recordings: list = field(default_factory=list, repr=False)
     settings: TrapSettings | None = field(default=None, repr=False)
+    #: name -> ForceModelFit of a current model fitted on I + I_r (the runs' remanence
+    #: as equivalent currents, :func:`remanence_current`); study (ii) only
+    remanence_fits: dict = field(default_factory=dict)
+
+    def controller_fit(self, name):
+        """The fit a controller should use for ``name``: the remanence-aware one if the
+        study made it (its gains are not shrunk by the unmodelled remanent force),
+        else ``fits[name]``."""
+        return self.remanence_fits.get(name, self.fits[name])
 
     def error_pN(self, name) -> float:
         """Error per point of the fit ``name``, pN."""
@@ -161,6 +189,10 @@ class CalibrationStudy:
             seed = self.seed_errors.get(k)
             lines.append(f"  {k:24s} error per point {self.error_pN(k):8.4f} pN"
                          + (f"   (seed {seed} pN)" if seed is not None else ""))
+        for k, f in self.remanence_fits.items():
+            lines.append(f"  {k + ' on I + I_r':24s} error per point "
+                         f"{float(f.error_per_point * 1e12):8.4f} pN   (gains "
+                         f"{np.round(f.model.gain, 3).tolist()}; controller model)")
         for k in self.predictions:
             lines.append(f"  prediction {k:13s} error per point {self.prediction_pN(k):8.4f} pN")
         for k, (ok, text) in self.checks.items():
@@ -173,6 +205,8 @@ class CalibrationStudy:
                 "error_per_point_N": {k: float(f.error_per_point) for k, f in self.fits.items()},
                 "prediction_error_per_point_N": {k: float(p.error_per_point)
                                                  for k, p in self.predictions.items()},
+                "remanence_error_per_point_N": {k: float(f.error_per_point)
+                                                for k, f in self.remanence_fits.items()},
                 "checks": {k: [bool(ok), t] for k, (ok, t) in self.checks.items()},
                 "info": self.info}
 
@@ -238,6 +272,41 @@ def hall_actuator(recordings, actuator=None):
     if not np.all(np.isfinite(dh) & (dh > 0)):
         raise ValueError(f"recordings: Hall gains from the V/I slopes are not positive: {dh}")
     return act.replace(hall_gains=dh)
+
+
+def remanence_current(recording, hall_offsets, actuator) -> np.ndarray:
+    """The mean remanent flux of a run as equivalent coil currents I_r (n,), A.
+
+    The Hall sensors read the pole flux Φ = d_H (V_H − V_0) (``hall_offsets`` V_0 from
+    :func:`~magprobe.experiments.hall.symmetric_hall_offsets`, so the remanence is not
+    taken for an offset); the coils alone would give Φ = (N_c/ℜ_a) K̂_I I.  I_r is the
+    mean over the finite samples of (N_c/ℜ_a K̂_I)⁻¹ Φ − I: the currents that would
+    make the flux the iron holds.  ``actuator``: the measured K̂_I and the Hall gains
+    from the V/I slopes (:func:`hall_actuator`).  Measured on the default twin (quick
+    water circles, seed 12): 0.026, −0.051, 0.025, −0.050, 0.051, −0.047 A (the
+    degauss's remanence, about 3 % of full scale, partly undone by the run's minor
+    loops: right after the degauss it reads ≈ 0.1 A).
+    """
+    from ..actuator import MEASURED_FLUX_MATRIX
+    if recording.hall_voltages is None:
+        raise ValueError("recording: expected Hall voltages to measure the remanence")
+    off = np.asarray(hall_offsets, dtype=float)
+    cur, hv = recording.currents, recording.hall_voltages
+    ok = np.all(np.isfinite(cur), axis=1) & np.all(np.isfinite(hv), axis=1)
+    if not np.any(ok):
+        raise ValueError("recording: no sample with finite currents and Hall voltages")
+    flux = (hv[ok] - off) * actuator.hall_gains
+    k = actuator.mmf_gain * MEASURED_FLUX_MATRIX
+    return np.mean(np.linalg.solve(k, flux.T).T - cur[ok], axis=0)
+
+
+def with_current_offset(recording, offset):
+    """``recording`` with ``offset`` (n,) A added to every sample's currents."""
+    from ..io import Recording
+    rec = recording
+    return Recording.from_arrays(rec.time, rec.position, rec.currents + np.asarray(offset),
+                                 rec.hall_voltages, rec.temperature, attrs=dict(rec.attrs),
+                                 max_nan_run=len(rec))
 
 
 _BIASED = ("current-parametric", "hall", "hall-langevin")
@@ -307,13 +376,25 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
 
     ``info["hysteresis_budget"]`` (twin truth, scores only; see
     :func:`~magprobe.experiments.twin_truth.hysteresis_force_budget`) says why the check
-    does or does not pass.  After the twin's ideal degauss the currents (≈ 0.07 A rms)
-    stay in the Rayleigh region of the Preisach poles, whose symmetric state makes the
-    reversed run an exact mirror: the true-K_I current model is off by only 0.009 pN
-    after the low-pass (quick, seed 1), under the thermal floor (0.061 pN), and both
-    models read 0.0605 pN.  With ``HysteresisParams(degauss_residual=1)`` (the remanence the
-    dissertation's curves show, Fig. 4.5 and 4.25) the quick study gives hall 0.0615
-    vs current-scaled 0.1229 pN (ratio 2.00; seed 2.06).
+    does or does not pass.  The twin's default degauss is incomplete
+    (``HysteresisParams.degauss_residual = 1``: 3.6–4.2 % of full scale left in every
+    pole, the remanence of the dissertation's Fig. 4.5 and 4.25); measured, quick, seed
+    12 after a two-pass PSD at 1606 Hz: hall 0.0605 vs current-scaled 0.1201 pN (ratio
+    1.98; seed 2.06).  (With the ideal degauss, ``degauss_residual=0``, the currents
+    ≈ 0.07 A rms stay in the Rayleigh region of the symmetric Preisach state, the
+    reversed run is an exact mirror and both models read ≈ 0.0605 pN.)
+
+    The remanent flux exerts ≈ 0.3 pN at the centre with no current (as large as the
+    10 µm/s drag force) and its cross terms with the coils' field are linear in the
+    currents.  A current model cannot represent it, the controller's currents partly
+    cancel it, and least squares shrinks the current model's gains (measured: 0.59,
+    0.67, 0.53 per axis, delivered force 1.7–2.5× the commanded one on a twin without
+    remanence; the joint Kalman drag then read 0.4–0.6 γ).  ``remanence_fits`` holds
+    the same current model fitted on I + I_r, I_r per run the remanence as equivalent
+    currents read by the Hall sensors (:func:`remanence_current`, sensor offsets from
+    two opposite degausses): gains 0.96, 0.99, 1.00, error 0.070 pN; it is the
+    controller's model (:meth:`CalibrationStudy.controller_fit`).  The study's check
+    compares the plain current model, as the seed did.
 
     ``fit_bias`` (default False): in water the forces (≈ 0.4 pN) leave the charge bias
     undetermined (measured: stderr ≈ 20 µm per component against a true bias of ~2 µm,
@@ -325,10 +406,13 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
     config = TwinConfig.seed_1606() if config is None else config
     if not config.hysteresis:
         raise ValueError("config: expected hysteresis on for the reversed-current study")
-    s_psd, s1, s2 = spawn_seeds(seed, 3)
+    from ..twin import Twin
+    from .hall import symmetric_hall_offsets
+    s_psd, s1, s2, s_off = spawn_seeds(seed, 4)
     if settings is None:
         settings, _ = psd_settings(config, seed=s_psd, duration=10.0 if quick else 30.0,
                                    log_dir=log_dir, log_name="psd_water")
+    hall_offsets = symmetric_hall_offsets(Twin(config, seed=s_off))
     if quick:
         path = tj.tracking_tour(speed=10e-6, diameter=20e-6, small_centers=[(0, 0, 0)])
     else:
@@ -340,11 +424,18 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
                         log_dir=log_dir, observers=(TwinTruthObserver(),))
         recs.append(_recording(res, t0))
         runs.append((res, t0))
+    hact = hall_actuator(recs)
     fits = _fit_all(recs, (current_model, "hall", "hall-langevin"), settings.drag,
-                    settings.delay, fit_bias=fit_bias, hall_actuator=hall_actuator(recs))
+                    settings.delay, fit_bias=fit_bias, hall_actuator=hact)
+    rem = [remanence_current(r, hall_offsets, hact) for r in recs]
+    shifted = [with_current_offset(r, i_r) for r, i_r in zip(recs, rem, strict=True)]
     st = CalibrationStudy("(ii) water, circles at 10 µm/s, reversed currents", fits=fits,
                           drag=settings.drag, seed_errors={
-                              "hall": 0.087, current_model: 0.179})
+                              "hall": 0.087, current_model: 0.179},
+                          remanence_fits=_fit_all(shifted, (current_model,), settings.drag,
+                                                  settings.delay))
+    st.info["hall_offsets_V"] = hall_offsets.tolist()
+    st.info["remanence_current_A"] = [np.round(i_r, 6).tolist() for i_r in rem]
     e_c, e_h = st.error_pN(current_model), st.error_pN("hall")
     # twin truth (scores only): how large the hysteresis error of a current model is
     budget = hysteresis_force_budget(config, runs, tau=TAU, drag=settings.drag)

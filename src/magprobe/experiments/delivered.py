@@ -66,15 +66,16 @@ def delivered_force(config, model, force=1e-12, label="model", hold=0.02, seed=0
     config : TwinConfig
     model : ForceModel
         The controller's model (camera frame; current or Hall inputs — a Hall model
-        drives the twin's Hall inner loop, set-points offset by the Hall offsets read at
-        zero current after the degauss).
+        drives the twin's Hall inner loop, set-points offset by the Hall sensor offsets
+        from two opposite degausses,
+        :func:`~magprobe.experiments.hall.symmetric_hall_offsets`).
     force : float, N
     hold : float, s
         Time the inputs are held before the force is read (bead pinned at the centre).
     seed : int
     """
     from ..twin import Twin
-    from .hall import estimate_hall_offsets
+    from .hall import symmetric_hall_offsets
     force = as_positive(force, "force")
     hold = as_positive(hold, "hold")
     unknown = [d for d in directions if d not in DIRECTIONS]
@@ -84,8 +85,11 @@ def delivered_force(config, model, force=1e-12, label="model", hold=0.02, seed=0
     delivered = np.zeros((len(directions), 3))
     for i, (name, s) in enumerate(zip(directions, seeds, strict=True)):
         plant = Twin(config, seed=s)
-        plant.degauss()
-        offsets = estimate_hall_offsets(plant) if model.inputs == "hall" else 0.0
+        if model.inputs == "hall":
+            offsets = symmetric_hall_offsets(plant)        # ends degaussed
+        else:
+            plant.degauss()
+            offsets = 0.0
         f_cmd = force * np.asarray(DIRECTIONS[name])
         u = np.asarray(make_allocator("optimal", model).solve(np.zeros(3), f_cmd), float)
         if model.inputs == "hall":

@@ -5,8 +5,9 @@ trap carries a force offset and the bead sits off its set-point (a steady error
 ΔF/K_p).  With the Hall inner loop the electronics drive each pole's Hall voltage
 (hence its flux) to the set-point of a Hall-based allocator, which removes the offset.
 
-Protocol of :func:`hall_vs_current_trapping`: degauss, estimate the Hall offsets at
-zero current, magnetize the iron with a current excursion (as an earlier experiment
+Protocol of :func:`hall_vs_current_trapping`: estimate the Hall sensor offsets from
+two opposite degausses (:func:`symmetric_hall_offsets`: the remanence an incomplete
+degauss leaves cancels), magnetize the iron with a current excursion (as an earlier experiment
 would), put the bead at the centre, then trap at a few set-points with current drive;
 repeat from the same magnetized state with the Hall inner loop; and once more with
 current drive from the degaussed state (no remanence), which leaves only the offset of
@@ -127,6 +128,29 @@ def estimate_hall_offsets(plant, duration=0.05):
     return np.mean(vals, axis=0)
 
 
+def symmetric_hall_offsets(plant, duration=0.05):
+    """Hall sensor offsets (n,) V from two opposite degausses, robust to the remanence.
+
+    An incomplete degauss leaves remanent flux (``HysteresisParams.degauss_residual``;
+    the seed's Fig. 4.5 and 4.25), which the Hall sensors read on top of their offsets,
+    so the zero-current voltages after one degauss are offset + remanence.  The
+    degauss is run with the opposite pattern (every pole's sign flipped: the mirrored
+    remanence), the zero-current voltages read, then the default degauss again and
+    read; the mean of the two cancels the remanence (exactly for a symmetric
+    hysteresis, to the sensor noise otherwise).  The plant ends degaussed with the
+    default pattern, at zero current, in current drive.  Measured on the default twin
+    (seed 0): 1.92, −1.42, 0.93, −2.50, 0.53, 1.62 mV against the configured 2.0, −1.5,
+    1.0, −2.5, 0.5, 1.5 mV, where one degauss reads 108, −158, 115, −152, 166, −101 mV.
+    In fast mode (no hysteresis) the degauss only zeroes the currents and this is
+    :func:`estimate_hall_offsets` twice.
+    """
+    from ..twin.magnetics import degauss_pattern
+    plant.degauss(pattern=-degauss_pattern(plant.config.n_poles))
+    mirrored = estimate_hall_offsets(plant, duration)
+    plant.degauss()
+    return 0.5 * (mirrored + estimate_hall_offsets(plant, duration))
+
+
 def magnetize(plant, pattern=None, amplitude=2.0, duration=0.05):
     """Drive a current excursion and return to zero current (leaves remanence)."""
     if pattern is None:
@@ -225,8 +249,7 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
     for run in ("current", "hall", "model"):
         drive = "hall" if run == "hall" else "current"
         plant = Twin(config, seed=seed)
-        plant.degauss()
-        hall_offsets = estimate_hall_offsets(plant)
+        hall_offsets = symmetric_hall_offsets(plant)      # ends degaussed
         if run != "model":
             magnetize(plant)
         if remanent is None:

@@ -78,14 +78,16 @@ def stage_calibration(ctx):
     s16, s2, s_ii, s_del = spawn_seeds(ctx.seed + 23, 4)
     out = Path(ctx.calibration_dir or ctx.out)
     out.mkdir(parents=True, exist_ok=True)
+    # two passes: the second traps every axis at the same fraction of its own limit
     set16, run16 = psd_settings(ctx.twin(1606), seed=s16, duration=10.0 if ctx.quick else 30.0,
-                                log_dir=ctx.log_dir, log_name="calibration_psd_1606Hz")
+                                log_dir=ctx.log_dir, log_name="calibration_psd_1606Hz",
+                                passes=2)
     set2, run2 = psd_settings(ctx.twin(200), seed=s2, duration=30.0 if ctx.quick else 60.0,
-                              log_dir=ctx.log_dir, log_name="calibration_psd_200Hz")
+                              log_dir=ctx.log_dir, log_name="calibration_psd_200Hz", passes=2)
     study = water_circles_study(ctx.twin(1606), settings=set16, quick=ctx.quick, seed=s_ii,
                                 log_dir=ctx.log_dir, current_model=CONTROLLER_CURRENT_MODEL)
     sources = ["logs/water_circles_0.h5", "logs/water_circles_1.h5"]
-    cur = study.fits[CONTROLLER_CURRENT_MODEL]
+    cur = study.controller_fit(CONTROLLER_CURRENT_MODEL)      # remanence-aware gains
     _calibration(cur, set16, run16, ctx.seed, sources).save(calibration_files(out, 1606)[0])
     _calibration(study.fits["hall"], set16, run16, ctx.seed, sources).save(out / HALL_FILE)
     _calibration(cur, set2, run2, ctx.seed, sources).save(calibration_files(out, 200)[0])
@@ -109,6 +111,14 @@ def stage_calibration(ctx):
             round(study.error_pN(name), 4), "pN",
             seed={"hall": 0.087}.get(key, 0.179 if key == "current_water" else None),
             note=f"{name}, water circles at 10 µm/s, two runs with reversed currents")
+    metrics["calibration.error_pN.current_water_remanence"] = _m(
+        round(float(cur.error_per_point * 1e12), 4), "pN",
+        note=f"{CONTROLLER_CURRENT_MODEL} on I + I_r (the runs' remanence as equivalent "
+             "currents from the Hall sensors): the controllers' current model")
+    metrics["calibration.remanence_current_A"] = _m(
+        study.info["remanence_current_A"], "A",
+        note="mean remanent flux per run as equivalent coil currents (Hall sensors, "
+             "offsets from two opposite degausses)")
     for label, key in (("nominal", "nominal"), ("calibrated", "calibrated")):
         d = comp.forces[label]
         metrics[f"calibration.delivered_ratio_{key}"] = _m(

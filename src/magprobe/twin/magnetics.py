@@ -155,11 +155,15 @@ class HysteresisParams:
     stack_depth : int, default 128
         Maximum number of reversal points kept per pole (≥ 2·24 + 8 = 56; the
         demagnetised start state uses 49).
-    degauss_residual : float, default 0.0
+    degauss_residual : float, default 1.0
         Incomplete degauss, in [0, 1]: the degauss ends with one half-sine pulse of
         this fraction of its amplitude in the degauss pattern, leaving the remanence
         of that excursion (measured with the defaults: 1 leaves 3.6–4.2 % of full
         scale in every pole, 0.33 leaves 1.6–2.9 %; 0: the ideal degauss, < 0.1 %).
+        The default leaves a seed-like remanence: ≈ 0.3 pN on the bead at the centre
+        with no current (measured, measured K_I), which a current-based model cannot
+        represent; the Hall sensors see it (offsets from two opposite degausses,
+        :func:`magprobe.experiments.hall.symmetric_hall_offsets`).
         Long 2016 §4.5.2 (Fig. 4.25: the flux does not start from zero "due to
         remnant magnetization")
         and §4.4.1 (Fig. 4.5: most current→Hall curves biased during trapping).
@@ -169,8 +173,8 @@ class HysteresisParams:
     Measured with the defaults, the measured K_I and a ±3 A 10 Hz loop of one pole's
     own coil: remanent flux 3.2–3.3 % of full scale, coercive current ≈ 0.08 A, largest
     deviation from the linear model 4.8 % of full scale; incremental gain on 0.5 A
-    steps 0.94–1.09 of the linear gain.  The default degauss leaves < 0.1 % of the
-    remanence.
+    steps 0.94–1.09 of the linear gain.  The ideal degauss (``degauss_residual=0``)
+    leaves < 0.1 % of the remanence; the default one 3.6–4.2 % of full scale.
     """
 
     weight: float | tuple = 0.06
@@ -180,7 +184,7 @@ class HysteresisParams:
     distribution: str = "logistic"
     eddy_time_constant: float = 30e-6
     stack_depth: int = 128
-    degauss_residual: float = 0.0
+    degauss_residual: float = 1.0
 
     def __post_init__(self):
         for name in _PER_POLE:
