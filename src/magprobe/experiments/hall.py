@@ -10,8 +10,9 @@ two opposite degausses (:func:`symmetric_hall_offsets`: the remanence an incompl
 degauss leaves cancels), magnetize the iron with a current excursion (as an earlier experiment
 would), put the bead at the centre, then trap at a few set-points with current drive;
 repeat from the same magnetized state with the Hall inner loop; and once more with
-current drive from the degaussed state (no remanence), which leaves only the offset of
-the controller's flux-matrix (model) error, so the remanence part is the difference.
+current drive after a complete degauss (``residual=0``: no remanence; the twin's
+default degauss leaves some, as the lab's did), which leaves only the offset of the
+controller's flux-matrix (model) error, so the remanence part is the difference.
 
 The Hall loop's PI gains are designed, not configured: :func:`identify_hall_plant`
 steps each coil's current command on the twin (the inner loop's actuator path) and
@@ -182,7 +183,7 @@ class HallComparison:
     full_scale_flux: float             # Wb
     kp: np.ndarray
     results: dict = field(default_factory=dict, repr=False)
-    #: (k, 3) m: current drive from the degaussed state (no remanence): the offset of the
+    #: (k, 3) m: current drive after a complete degauss (no remanence): the offset of the
     #: flux-matrix (model) error alone
     offset_model: np.ndarray = None
     hall_kp: np.ndarray = None         # (6,) A/V, designed Hall PI gains
@@ -226,7 +227,7 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
                              ) -> HallComparison:
     """Trap at ``setpoints`` with current drive and with the Hall inner loop (designed
     gains, :func:`designed_hall_gains`), after the iron has been magnetized, and with
-    current drive from the degaussed state; return the steady errors (means over the
+    current drive after a complete degauss; return the steady errors (means over the
     last ``dwell − settle`` s of each set-point).
 
     ``settings`` (default: nominal priors) supply K_p = ``kp_fraction`` πγ̂/(2τ̂_D) and
@@ -252,6 +253,10 @@ def hall_vs_current_trapping(config=None, setpoints=SETPOINTS, dwell=3.0, settle
         hall_offsets = symmetric_hall_offsets(plant)      # ends degaussed
         if run != "model":
             magnetize(plant)
+        else:
+            # the reference: a complete degauss (no final pulse), so that only the
+            # controller model's error is left; the default degauss leaves remanence
+            plant.degauss(residual=0.0)
         if remanent is None:
             remanent = plant.measure().flux.copy()
         place_bead(plant, setpoints[0])

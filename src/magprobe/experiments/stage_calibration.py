@@ -61,13 +61,16 @@ def load_settings(folder, rate=1606) -> TrapSettings:
                                          Calibration.load(hall) if hall.exists() else None)
 
 
-def _calibration(fit, settings, psd_run, seed, sources):
+def _calibration(fit, settings, psd_run, seed, sources, remanence=None):
     from ..calibration import Calibration
     d = np.atleast_1d(psd_run.fit.drag.stderr)
+    notes = ("magprobe run: PSD at a low K_p (drag, delay), force model from steered water "
+             "circles")
+    if remanence is not None:
+        notes += ("; fitted on I + I_r, I_r the runs' remanence as equivalent currents "
+                  f"(Hall sensors): {remanence} A")
     return Calibration.from_fit(fit, drag=settings.drag, loop_delay=settings.delay,
-                                seed=seed, sources=sources, drag_stderr=d,
-                                notes="magprobe run: PSD at a low K_p (drag, delay), force "
-                                      "model from steered water circles")
+                                seed=seed, sources=sources, drag_stderr=d, notes=notes)
 
 
 def stage_calibration(ctx):
@@ -88,9 +91,12 @@ def stage_calibration(ctx):
                                 log_dir=ctx.log_dir, current_model=CONTROLLER_CURRENT_MODEL)
     sources = ["logs/water_circles_0.h5", "logs/water_circles_1.h5"]
     cur = study.controller_fit(CONTROLLER_CURRENT_MODEL)      # remanence-aware gains
-    _calibration(cur, set16, run16, ctx.seed, sources).save(calibration_files(out, 1606)[0])
+    rem = study.info["remanence_current_A"]
+    _calibration(cur, set16, run16, ctx.seed, sources, rem).save(
+        calibration_files(out, 1606)[0])
     _calibration(study.fits["hall"], set16, run16, ctx.seed, sources).save(out / HALL_FILE)
-    _calibration(cur, set2, run2, ctx.seed, sources).save(calibration_files(out, 200)[0])
+    _calibration(cur, set2, run2, ctx.seed, sources, rem).save(
+        calibration_files(out, 200)[0])
     calibrated = load_settings(out, 1606)
     comp = delivered_vs_commanded(ctx.twin(1606), {"nominal": TrapSettings.nominal(1606),
                                                    "calibrated": calibrated},
@@ -124,7 +130,9 @@ def stage_calibration(ctx):
         metrics[f"calibration.delivered_ratio_{key}"] = _m(
             dict(zip(d.directions, np.round(d.ratio, 4).tolist(), strict=True)), "",
             note=f"delivered/commanded force at the centre, {d.force * 1e12:g} pN, "
-                 f"{label} controller model (twin truth scores it)")
+                 f"{label} controller model (twin truth scores it); current drive after "
+                 "the default degauss, whose remanence (≈ 0.3 pN at zero current, and its "
+                 "cross terms with the coils' field) no current model feeds forward")
         metrics[f"calibration.stiffness_ratio_{key}"] = _m(
             np.round(comp.stiffness_ratio[label], 4).tolist(), "",
             stderr=np.round(comp.stiffness_stderr[label], 4).tolist(),
