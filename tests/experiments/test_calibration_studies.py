@@ -168,9 +168,10 @@ def test_water_circles_after_the_default_incomplete_degauss(water_study):
 def test_water_circles_remanence_aware_current_model_delivers_the_force(water_study):
     """The plain current-scaled fit under remanence has its gains shrunk (the controller's
     currents partly cancel the unmodelled remanent force): on a twin without remanence
-    it delivers 1.7–2.5× the commanded 1 pN (measured, seed 12).  Fitted on I + I_r (the
-    runs' remanence as Hall-measured equivalent currents) it is the controller's model
-    and delivers within 10 % in every direction (measured, seed 12: 0.95–1.01)."""
+    it delivers 1.75–2.73× the commanded 1 pN (measured, seed 1).  Fitted on I + I_r
+    (the runs' remanence as Hall-measured equivalent currents; error 0.0778 pN, gains
+    0.947, 0.948, 0.993) it is the controller's model and delivers within 10 % in every
+    direction (measured, seed 1: 0.955–1.025)."""
     st = water_study
     fast = TwinConfig.seed_1606(mode="fast")
     rem = st.controller_fit("current-scaled")
