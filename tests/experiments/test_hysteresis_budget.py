@@ -45,3 +45,45 @@ def test_budget_rejects_runs_without_the_truth_observer():
         hysteresis_force_budget(CFG, [])
     with pytest.raises(ValueError, match=r"runs\[0\].*twin_flux"):
         hysteresis_force_budget(CFG, [(SimpleNamespace(extras={}), 0.0)])
+
+
+def test_truth_replay_matches_the_live_observer():
+    """The compiled loop's truth (TruthReplay: the magnetics replayed on the recorded
+    currents) against the Python loop's TwinTruthObserver on the same hysteretic run."""
+    from magprobe.control import trajectories as tj
+    from magprobe.control.controllers import PController
+    from magprobe.control.loop import run_loop
+    from magprobe.experiments.common import make_allocator
+    from magprobe.experiments.settings import TrapSettings
+    from magprobe.experiments.twin_truth import TruthReplay, TwinTruthObserver
+    from magprobe.twin import Twin, TwinConfig
+    cfg = TwinConfig.seed_1606()
+    st = TrapSettings.nominal(1606)
+    path = tj.circle((0, 0, 0), 20e-6, 10e-6, "xy")
+    plant = Twin(cfg, seed=3, initial_position=np.asarray(path(0.0)))
+    plant.degauss()
+    rp = TruthReplay()
+    rp.start(plant)
+    model = st.model("current")
+    res = run_loop(plant, PController(st.kp(0.48)), make_allocator("optimal", model), path,
+                   1.5, observers=(TwinTruthObserver(),), max_input=model.input_limit,
+                   engine="python")
+    f_obs, F_obs = res.extras["twin_flux"].copy(), res.extras["twin_force"].copy()
+    b_obs = hysteresis_force_budget(cfg, [(res, 0.0)], drag=st.drag)
+    rp.replay(res)
+    f_rep = res.extras["twin_flux"]
+    lin = res.currents @ cfg.actuator.current_to_flux.T
+    hyst_err = np.sqrt(np.mean(((f_rep - lin) - (f_obs - lin)) ** 2))
+    assert hyst_err < 2e-3 * np.sqrt(np.mean((f_obs - lin) ** 2))
+    assert res.extras["twin_force"].shape == F_obs.shape
+    b_rep = hysteresis_force_budget(cfg, [(res, 0.0)], drag=st.drag)
+    for k in ("flux_error_frac", "flux_error_lowpassed_frac", "flux_offset_frac"):
+        assert b_rep[k] == pytest.approx(b_obs[k], rel=2e-3), k
+    for k in ("force_rms_pN", "force_error_lowpassed_pN"):
+        assert b_rep[k] == pytest.approx(b_obs[k], rel=0.03), k
+
+
+def test_truth_replay_needs_a_start():
+    from magprobe.experiments.twin_truth import TruthReplay
+    with pytest.raises(ValueError, match="start"):
+        TruthReplay().replay(SimpleNamespace(currents=np.zeros((2, 6))))

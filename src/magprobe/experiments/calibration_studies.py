@@ -90,18 +90,23 @@ def psd_settings(config, seed=0, duration=10.0, kp_fraction=0.3, prior=None,
 
 
 def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_dir=None,
-          drive="current", settle=0.2, observers=()):
+          drive="current", settle=0.2, observers=(), replay=None):
     """Degauss, hold ``settle`` s at the path's start, steer along ``path`` with P control.
 
     Returns ``(LoopResult, t0)``: the run (plant clock: the degauss takes time) and the
     time the path starts.  ``path.reversed_currents`` passes negate every input.
     ``drive="hall"`` uses the Hall model and the twin's Hall inner loop.  ``observers``
-    go to :func:`~magprobe.control.loop.run_loop` (their outputs in ``LoopResult.extras``).
+    go to :func:`~magprobe.control.loop.run_loop` (their outputs in ``LoopResult.extras``;
+    they keep the run on the Python loop).  ``replay``: a
+    :class:`~magprobe.experiments.twin_truth.TruthReplay` started on the degaussed plant
+    and replayed on the result (the twin's truth on the compiled loop).
     """
     from ..control import trajectories as tj
     from ..twin import Twin
     plant = Twin(config, seed=seed, initial_position=np.asarray(path(0.0), float))
     plant.degauss()
+    if replay is not None:
+        replay.start(plant)
     t0 = plant.t + settle
     full = tj.concatenate(tj.Hold(path.start, t0), path)
     model = settings.model(drive)
@@ -120,6 +125,8 @@ def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_di
                        safety=SafetyMonitor(max_radius=80e-6), max_input=model.input_limit)
     if res.stopped:
         raise RuntimeError(f"{name}: the steered run stopped: {res.stop_reason}")
+    if replay is not None:
+        replay.replay(res)
     return res, t0
 
 
@@ -333,11 +340,11 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
         path = tj.tracking_tour(speed=10e-6, diameter=20e-6, small_centers=[(0, 0, 0)])
     else:
         path = tj.tracking_tour(speed=10e-6, diameter=50e-6)
-    from .twin_truth import TwinTruthObserver, hysteresis_force_budget
+    from .twin_truth import TruthReplay, hysteresis_force_budget
     recs, runs = [], []
     for k, (p, s) in enumerate(((path, s1), (path.with_reversed_currents(True), s2))):
         res, t0 = steer(config, p, settings, seed=s, name=f"water_circles_{k}",
-                        log_dir=log_dir, observers=(TwinTruthObserver(),))
+                        log_dir=log_dir, replay=TruthReplay())
         recs.append(_recording(res, t0))
         runs.append((res, t0))
     fits = _fit_all(recs, (current_model, "hall", "hall-langevin"), settings.drag,

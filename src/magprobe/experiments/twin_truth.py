@@ -68,6 +68,49 @@ class TwinTruthObserver:
         return {"twin_flux": t.flux, "twin_force": t.force}
 
 
+class TruthReplay:
+    """The twin's true pole fluxes and force of a finished run, replayed (scores only).
+
+    A compiled loop records no observer outputs, so instead of
+    :class:`TwinTruthObserver` the pole magnetics are copied when the run starts
+    (:meth:`start`, after the degauss) and, after the run, driven through the recorded
+    coil currents (the amplifier outputs, one step per camera frame held for the
+    frame); the force is the twin's own model (true actuator and bead) at the true
+    position under those fluxes.  Differences from the live observer: the inner-rate
+    current ripple inside a frame is not replayed, and the force is taken at the frame's
+    end rather than at each bead step's start (measured against the observer in
+    tests/experiments/test_calibration_studies.py).
+
+    ``replay(res)`` returns ``res`` with ``extras["twin_flux"]`` (n,) Wb and
+    ``extras["twin_force"]`` (3,) N per sample, as the observer would have left them.
+    """
+
+    scores_only = True
+
+    def __init__(self):
+        self._mag = self._plant = None
+
+    def start(self, plant) -> None:
+        """Snapshot ``plant``'s magnetics (call right before the loop starts)."""
+        self._plant, self._mag = plant, plant.magnetics.copy()
+
+    def replay(self, res):
+        if self._mag is None:
+            raise ValueError("replay: call start(plant) before the run")
+        cur = np.asarray(res.currents, dtype=float)
+        ok = np.all(np.isfinite(cur), axis=1)
+        if not np.all(ok):                  # a row without currents holds the last ones
+            idx = np.maximum.accumulate(np.where(ok, np.arange(len(ok)), -1))
+            cur = np.where((idx >= 0)[:, None], cur[np.maximum(idx, 0)], 0.0)
+        flux = self._mag.simulate(cur, 1.0 / float(res.rate))
+        model = twin_truth_model(self._plant)
+        u_eff = flux @ np.linalg.pinv(model.input_to_flux).T
+        force = model.force(res.true_position, u_eff)
+        res.extras["twin_flux"] = flux
+        res.extras["twin_force"] = force
+        return res
+
+
 def hysteresis_force_budget(config, runs, *, tau=0.05, drag=None) -> dict:
     """How far the twin's hysteretic force is from its own linear current model (scores).
 
