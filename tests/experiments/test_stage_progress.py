@@ -125,3 +125,47 @@ def test_stage_cost_entries_end_at_the_stage_totals():
     for key, cost in STAGE_COSTS.items():
         if key in STAGE_SIM_SECONDS:
             assert cost.sim[-1] == pytest.approx(STAGE_SIM_SECONDS[key], abs=2e-3), key
+
+
+def test_stage_order_puts_the_calibration_first_then_the_longest():
+    from magprobe.experiments import pipeline
+    from magprobe.experiments.stage_costs import STAGE_COSTS
+    names = ["models", "trapping", "stabilization", "calibration", "calibration_studies"]
+    order = pipeline.stage_order(names, quick=False)
+    assert order[0] == "calibration"
+    rest = [STAGE_COSTS[(n, False)].total_cpu for n in order[1:]]
+    assert rest == sorted(rest, reverse=True)
+    # without the calibration in the run nothing waits
+    assert pipeline.ready_stages(["trapping", "models"], set(), set()) == ["trapping", "models"]
+    order = pipeline.stage_order(names, quick=False)
+    ready = pipeline.ready_stages(order, set(), set())
+    assert "trapping" not in ready and "stabilization" not in ready
+    assert ready[0] == "calibration" and "models" in ready
+    ready = pipeline.ready_stages(order, {"calibration"}, {"calibration", "models"})
+    assert ready == [n for n in order if n not in ("calibration", "models")]
+
+
+def _timed_stage(name, seconds):
+    def stage(ctx):
+        import time
+        from pathlib import Path
+        t0 = time.time()
+        time.sleep(seconds)
+        Path(ctx.out, f"{name}.times").write_text(f"{t0} {time.time()}")
+        return {f"{name}.n": {"value": 1.0, "unit": "1"}}, {"title": name, "figures": []}
+    return stage
+
+
+def test_run_all_runs_independent_stages_beside_the_calibration(tmp_path, monkeypatch):
+    """Two workers: a stage that needs no calibration starts while the calibration runs;
+    a stage that needs it starts only after it."""
+    from magprobe.experiments import pipeline
+    for name, sec in (("calibration", 1.5), ("models", 0.2), ("trapping", 0.2)):
+        monkeypatch.setitem(pipeline.STAGES, name, _timed_stage(name, sec))
+    out = tmp_path / "r"
+    pipeline.run_all(out, stages=["trapping", "models", "calibration"], workers=2,
+                     progress=False)
+    t = {n: [float(x) for x in (out / f"{n}.times").read_text().split()]
+         for n in ("calibration", "models", "trapping")}
+    assert t["models"][0] < t["calibration"][1]          # beside the calibration
+    assert t["trapping"][0] >= t["calibration"][1]       # after it

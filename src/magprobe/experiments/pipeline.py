@@ -386,13 +386,33 @@ STAGES = {"calibration": stage_calibration, "models": stage_models,
           "stabilization": stage_stabilization, "hall": stage_hall,
           "calibration_studies": stage_calibration_studies, "estimation": stage_estimation,
           "stability_map": stage_stability_map, "scanning": stage_scanning}
-#: Stages that run alone before the others (their files feed every later stage).
-FIRST = ("calibration",)
-#: Submission order for the process pool: longest stages first, so that two workers
-#: finish at about the same time (the report keeps the order of STAGES).
-_LONGEST_FIRST = ("calibration", "stabilization", "calibration_studies", "tracking",
-                  "trapping", "scanning", "estimation", "psd", "stability_map", "hall",
-                  "models")
+#: What a stage needs finished first (when it is part of the run): the stages that load
+#: the calibration stage's files (``ctx.settings``).  models, calibration_studies and
+#: stability_map need nothing and run beside the calibration.
+NEEDS = {n: ("calibration",) for n in ("trapping", "psd", "tracking", "stabilization",
+                                       "hall", "estimation", "scanning")}
+
+
+def stage_order(names, quick=False) -> list:
+    """The order in which free workers take ``names``: a stage others wait on first,
+    then the longest first by the stage's CPU cost model
+    (:data:`~magprobe.experiments.stage_costs.STAGE_COSTS`; no entry: last), so that the
+    workers finish at about the same time (the report keeps the order of STAGES)."""
+    from .stage_costs import STAGE_COSTS
+    names = list(names)
+
+    def key(n):
+        blocks = any(n in NEEDS.get(m, ()) for m in names)
+        cost = STAGE_COSTS.get((n, bool(quick)))
+        return (not blocks, -(cost.total_cpu if cost else 0.0), names.index(n))
+    return sorted(names, key=key)
+
+
+def ready_stages(order, finished, started) -> list:
+    """The stages of ``order`` not ``started`` whose needs (those in ``order``) are all
+    ``finished``, in ``order``."""
+    return [n for n in order if n not in started
+            and all(d in finished or d not in order for d in NEEDS.get(n, ()))]
 
 
 #: Files a run writes into its output folder (``--force`` removes them, and ``logs/*.h5``).
@@ -654,21 +674,31 @@ ETA_CHECK_AFTER = 60.0
 
 
 def _run_parallel(names, ctx, workers, collect, bars=None):
-    """Run stages in a process pool; on a signal cancel the queue and stop the workers."""
+    """Run stages in a process pool, at most ``workers`` at a time, each free worker
+    taking the first ready stage of :func:`stage_order` (see :data:`NEEDS`); on a
+    signal stop submitting and stop the workers."""
     import signal
     from concurrent.futures import FIRST_COMPLETED, wait
-    order = sorted(names, key=lambda n: _LONGEST_FIRST.index(n) if n in _LONGEST_FIRST
-                   else -1)
+    order = stage_order(names, ctx.quick)
     with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
-        futs = {pool.submit(_run_stage, n, ctx): n for n in order}
-        pending, forwarded = set(futs), False
+        futs, finished = {}, set()
+        pending, forwarded = set(), False
         try:
-            while pending:
+            while True:
+                if not _STOP["signum"]:
+                    for n in ready_stages(order, finished, set(futs.values()))[
+                            :max(workers - len(pending), 0)]:
+                        fut = pool.submit(_run_stage, n, ctx)
+                        futs[fut] = n
+                        pending.add(fut)
+                if not pending:
+                    break
                 done, pending = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
                 if bars is not None and ctx.progress_queue is not None:
                     bars.drain(ctx.progress_queue)
                 for fut in done:
                     collect(futs[fut], fut)
+                    finished.add(futs[fut])
                 if _STOP["signum"] and not forwarded:
                     forwarded = True
                     for fut in pending:
@@ -769,14 +799,10 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                     ctx.progress_queue = queue
                 collect(n, fut)
 
-            for n in [n for n in names if n in FIRST]:     # calibrate first, alone
-                if not _STOP["signum"]:
-                    run_here(n)
-            rest = [n for n in names if n not in FIRST]
-            if workers > 1 and len(rest) > 1 and not _STOP["signum"]:
-                _run_parallel(rest, ctx, workers, collect, bars)
+            if workers > 1 and len(names) > 1:
+                _run_parallel(names, ctx, workers, collect, bars)
             else:
-                for n in rest:
+                for n in stage_order(names, quick):     # the calibration first
                     if _STOP["signum"]:
                         break
                     run_here(n)
