@@ -89,3 +89,64 @@ def test_stretched_scales_the_simulated_segments_and_keeps_the_plateaus():
     np.testing.assert_allclose(np.diff(full.cpu), [20, 60, 30, 10])
     with pytest.raises(ValueError, match="total_sim"):
         _ref().stretched(-1.0)
+
+
+def _stream(ref, startup, speed, load, plateau_speed=None, step=0.5):
+    """A synthetic progress stream with a known answer: a run whose start-up plateau
+    costs ``startup`` CPU s (the reference: ref.span(0)[1]), whose later work costs
+    ``speed`` × the reference's (``plateau_speed`` for the later plateaus), on 1/``load``
+    of a core.  Returns [(wall, sim, cpu)] every ``step`` wall s and the total wall."""
+    s0 = ref.span(0.0)[1]
+    # the run's CPU at each reference knot after the start-up
+    knots_cpu = [0.0, startup]
+    for i in range(2, ref.sim.size):
+        d = ref.cpu[i] - ref.cpu[i - 1]
+        plateau = ref.sim[i] == ref.sim[i - 1]
+        knots_cpu.append(knots_cpu[-1] + d * (plateau_speed or speed if plateau else speed))
+    assert ref.cpu[1] == s0
+    total_cpu = knots_cpu[-1]
+    out, w = [], 0.0
+    while w / load <= total_cpu:
+        cpu = w / load
+        out.append((w, float(np.interp(cpu, knots_cpu, ref.sim)), cpu))
+        w += step
+    return out, total_cpu * load
+
+
+@pytest.mark.parametrize("startup, speed, load", [(2.0, 1.5, 2.0), (20.0, 0.7, 1.0),
+                                                  (40.0, 1.2, 3.0)])
+def test_eta_ignores_a_different_startup(startup, speed, load):
+    """A warm compile cache shortens the start-up (or a cold one lengthens it); the ETA
+    measures the run's speed after it, so it stays right once 5 % of the rest is done,
+    where the whole-CPU ratio is far off."""
+    ref = _ref()                              # 20 CPU s start-up, then 40 CPU s of work
+    samples, total_wall = _stream(ref, startup, speed, load)
+    clock = EtaClock(ref, window=10.0)
+    errs, old_errs = [], []
+    for w, s, c in samples:
+        eta = clock.update(w, s, c)
+        left = total_wall - w
+        if c > startup + 0.1 * 40 * speed and left > 5:
+            errs.append(eta / left - 1)
+            old = ref.remaining_cpu(s, c) * load           # the whole-CPU ratio
+            old_errs.append(old / left - 1)
+    assert errs and np.max(np.abs(errs)) < 0.05, np.max(np.abs(errs))
+    assert np.max(np.abs(old_errs)) > 0.3
+    assert clock.speed == pytest.approx(speed, rel=0.02)
+
+
+def test_eta_uses_the_prior_speed_until_the_stage_has_a_measure():
+    """Before 5 % of a stage's work is done its speed is the prior (the run's other
+    stages): a stage 2× slower than its reference gets a 2× longer ETA at once."""
+    ref = _ref()
+    samples, total_wall = _stream(ref, 40.0, 2.0, 1.0)
+    clock, plain = EtaClock(ref, prior=2.0), EtaClock(ref)
+    w, s, c = samples[10]                          # 5 CPU s into the 40 s start-up
+    assert s == 0.0
+    eta = clock.update(w, s, c)
+    assert eta == pytest.approx(total_wall - w, rel=0.01)
+    assert plain.update(w, s, c) == pytest.approx(60 - c)   # k = 1: the reference's CPU
+    with pytest.raises(ValueError, match="sim"):
+        StageCost([0, 1], [0, 1]).remaining_cpu(float("nan"), 1.0)
+    with pytest.raises(ValueError, match="cpu"):
+        StageCost([0, 1], [0, 1]).remaining_cpu(0.5, float("inf"))

@@ -90,6 +90,8 @@ class StageCost:
         inside a segment, the ends of the plateau at a repeated knot."""
         import numpy as np
         s, c = self.sim, self.cpu
+        if not np.isfinite(sim):
+            raise ValueError(f"sim: expected a finite number of seconds, got {sim}")
         x = min(max(float(sim), 0.0), float(s[-1]))
         i = int(np.searchsorted(s, x, "left"))
         j = int(np.searchsorted(s, x, "right"))
@@ -98,19 +100,56 @@ class StageCost:
         lo = float(c[i - 1] + (c[i] - c[i - 1]) * (x - s[i - 1]) / (s[i] - s[i - 1]))
         return lo, lo
 
-    def remaining_cpu(self, sim, cpu, min_fraction=0.05) -> float:
+    def remaining_cpu(self, sim, cpu, min_fraction=0.05, *, start_cpu=None,
+                      cpu_at_sim=None, prior=1.0) -> float:
         """CPU seconds left for a run that stands at ``sim`` after ``cpu`` CPU seconds.
 
-        The run's speed against the reference, k = ``cpu`` at this point / the reference's,
-        scales the reference's remaining CPU; k = 1 until the reference had done
-        ``min_fraction`` of its CPU (start-up noise).  Inside a plateau the run's own
-        CPU since the plateau began counts as progress, up to the plateau's length.
+        The run's speed against the reference, k, scales the reference's remaining CPU:
+        k = (run CPU − ``start_cpu``) / (reference CPU − its start-up plateau) at this
+        point, i.e. measured on the work since the start-up (imports and compiles,
+        which a warm cache shortens), or, with ``start_cpu`` None, the run's whole CPU
+        against the reference's.  Until the reference had done ``min_fraction`` of that
+        work, k = ``prior`` (e.g. the speed the run's other stages showed).  Inside a
+        plateau (work without simulated time) the run's CPU since it reached ``sim``
+        (``cpu_at_sim``; default: read from the cumulative k) counts as progress, up to
+        the plateau's length.
+
+        Parameters
+        ----------
+        sim, cpu : float, s
+            The run's simulated seconds and CPU seconds so far.
+        start_cpu : float, optional
+            The run's CPU when its simulated time left 0 (None: k from the whole CPU).
+        cpu_at_sim : float, optional
+            The run's CPU when its simulated time reached ``sim``.
+        prior : float
+            k before it is measurable.
         """
+        import numpy as np
+        if not np.isfinite(cpu):
+            raise ValueError(f"cpu: expected a finite number of seconds, got {cpu}")
         first, last = self.span(sim)
-        k = cpu / first if first >= min_fraction * self.total_cpu and cpu > 0 else 1.0
-        k = min(max(k, 0.2), 5.0)
-        done = min(max(cpu / k, first), last)
+        k = self.speed(sim, cpu if cpu_at_sim is None else cpu_at_sim, start_cpu, prior,
+                       min_fraction)
+        if cpu_at_sim is None:
+            done = min(max(cpu / k, first), last)
+        else:
+            done = min(first + max(float(cpu) - float(cpu_at_sim), 0.0) / k, last)
         return max(k * (self.total_cpu - done), 0.0)
+
+    def speed(self, sim, cpu, start_cpu=None, prior=1.0, min_fraction=0.05) -> float:
+        """The run's CPU per reference CPU, k, for a run that reached ``sim`` after
+        ``cpu`` CPU seconds (see :meth:`remaining_cpu`), clipped to [0.2, 5]."""
+        import numpy as np
+        first = self.span(sim)[0]
+        s0 = self.span(0.0)[1] if start_cpu is not None else 0.0
+        base = 0.0 if start_cpu is None else float(start_cpu)
+        ref = first - s0
+        prior = float(prior) if np.isfinite(prior) and prior > 0 else 1.0
+        ok = sim > 0 and ref > 0 and ref >= min_fraction * (self.total_cpu - s0) \
+            and cpu > base
+        k = (cpu - base) / ref if ok else prior
+        return min(max(k, 0.2), 5.0)
 
 
 class EtaClock:
@@ -118,15 +157,29 @@ class EtaClock:
     rate estimate) and the wall/CPU ratio of the last ``window`` s (the machine's
     current load: 1 on an idle core, more when cores are shared).
 
-    ``update(wall, sim, cpu)`` with the stage's elapsed wall s, simulated s and CPU s;
-    returns the ETA in s (None before any estimate)."""
+    The run's speed against the reference is measured on the work after the stage's
+    start-up (the CPU when its simulated time first left 0), so a start-up shortened by
+    a warm compile cache does not bias it; before that is measurable, ``prior`` (e.g.
+    the speed the run's other stages showed) stands in.
 
-    def __init__(self, cost=None, total_sim=None, window=30.0):
+    ``update(wall, sim, cpu)`` with the stage's elapsed wall s, simulated s and CPU s;
+    returns the ETA in s (None before any estimate).  ``speed`` holds the last k."""
+
+    def __init__(self, cost=None, total_sim=None, window=30.0, prior=1.0):
         if cost is not None and not isinstance(cost, StageCost):
             raise TypeError(f"cost: expected a StageCost or None, got {type(cost).__name__}")
-        self.cost, self.window = cost, float(window)
+        self.cost, self.window, self.prior = cost, float(window), float(prior)
         self.total_sim = cost.total_sim if total_sim is None and cost else total_sim
         self._hist = []             # (wall, sim, cpu) samples of the last 4 windows
+        self._start_cpu = None      # CPU when the simulated time left 0
+        self._at = (0.0, 0.0)       # (sim, CPU when the simulated time reached it)
+        self._last_cpu = 0.0
+        self.speed = None
+
+    @property
+    def measured(self) -> bool:
+        """Whether ``speed`` was measured on this stage (it has simulated time)."""
+        return self.speed is not None and self._at[0] > 0
 
     def wall_per_cpu(self) -> float:
         """Wall s per CPU s over the last ``window`` s (1 when not measurable yet)."""
@@ -148,7 +201,16 @@ class EtaClock:
         while len(self._hist) > 2 and self._hist[1][0] < wall - 4 * self.window:
             self._hist.pop(0)
         if cpu is not None and self.cost is not None:
-            return self.cost.remaining_cpu(sim, cpu) * self.wall_per_cpu()
+            cpu, sim = float(cpu), float(sim)
+            if sim > 0 and self._start_cpu is None:
+                self._start_cpu = self._last_cpu     # the last sample still at 0
+            if sim != self._at[0]:
+                self._at = (sim, cpu)
+            self._last_cpu = cpu
+            start = 0.0 if self._start_cpu is None else self._start_cpu
+            self.speed = self.cost.speed(sim, self._at[1], start, self.prior)
+            return self.cost.remaining_cpu(sim, cpu, start_cpu=start, cpu_at_sim=self._at[1],
+                                           prior=self.prior) * self.wall_per_cpu()
         if self.total_sim and sim > 0:
             return (self.total_sim - sim) * wall / sim
         return None

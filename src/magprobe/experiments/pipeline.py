@@ -626,7 +626,9 @@ class StageBars:
         bar = self.bars[name]
         bar.update(sim - bar.n)
         elapsed, total = now - self.start[name], bar.total
-        eta = self.clocks[name].update(elapsed, sim, cpu)
+        clock = self.clocks[name]
+        clock.prior = self.prior_speed(name)
+        eta = clock.update(elapsed, sim, cpu)
         if eta is not None:
             bar.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
         trace = self.trace.setdefault(name, [])
@@ -638,9 +640,18 @@ class StageBars:
             check = {"at_s": round(elapsed, 1), "sim_s": round(sim, 3)}
             if eta is not None:
                 check["eta_s"] = round(eta, 1)
+            if clock.speed is not None:
+                check["speed"] = round(clock.speed, 3)
             if total and sim > 0:
                 check["rate_eta_s"] = round((total - sim) * elapsed / sim, 1)
             self.eta_check[name] = check
+
+    def prior_speed(self, name) -> float:
+        """The run's speed against the cost models so far: the median k of the other
+        stages that have simulated time (1 when none has)."""
+        ks = [c.speed for n, c in self.clocks.items()
+              if n != name and c.measured]
+        return float(np.median(ks)) if ks else 1.0
 
     def done(self, name):
         if name in self.bars:
