@@ -150,3 +150,22 @@ def test_eta_uses_the_prior_speed_until_the_stage_has_a_measure():
         StageCost([0, 1], [0, 1]).remaining_cpu(float("nan"), 1.0)
     with pytest.raises(ValueError, match="cpu"):
         StageCost([0, 1], [0, 1]).remaining_cpu(0.5, float("inf"))
+
+
+def test_makespan_schedules_like_the_pipeline():
+    from magprobe.progress import makespan
+    rem = {"cal": 100.0, "studies": 80.0, "map": 60.0, "stab": 200.0, "track": 60.0}
+    needs = {"stab": ("cal",), "track": ("cal",)}
+    order = ["cal", "stab", "studies", "track", "map"]
+    # cal 0-100 | studies 0-80, map 80-140, track 140-200; stab 100-300
+    assert makespan(rem, order, 2, needs) == 300.0
+    # one worker: everything in a row
+    assert makespan(rem, order, 1, needs) == 500.0
+    # running: cal has 30 s left, studies 50 s: stab 30-230, track 50-110, map 110-170
+    rem = {"cal": 30.0, "studies": 50.0, "map": 60.0, "stab": 200.0, "track": 60.0}
+    assert makespan(rem, ["stab", "track", "map"], 2, needs, running=("cal", "studies")) \
+        == 230.0
+    # without the calibration in the run nothing waits
+    assert makespan({"stab": 10.0, "track": 5.0}, ["stab", "track"], 2, needs) == 10.0
+    with pytest.raises(ValueError, match="workers"):
+        makespan(rem, order, 0)

@@ -175,6 +175,7 @@ class EtaClock:
         self._at = (0.0, 0.0)       # (sim, CPU when the simulated time reached it)
         self._last_cpu = 0.0
         self.speed = None
+        self.remaining_cpu = None   # CPU s left at the last update (None: no estimate)
 
     @property
     def measured(self) -> bool:
@@ -209,8 +210,62 @@ class EtaClock:
             self._last_cpu = cpu
             start = 0.0 if self._start_cpu is None else self._start_cpu
             self.speed = self.cost.speed(sim, self._at[1], start, self.prior)
-            return self.cost.remaining_cpu(sim, cpu, start_cpu=start, cpu_at_sim=self._at[1],
-                                           prior=self.prior) * self.wall_per_cpu()
+            self.remaining_cpu = self.cost.remaining_cpu(sim, cpu, start_cpu=start,
+                                                         cpu_at_sim=self._at[1],
+                                                         prior=self.prior)
+            return self.remaining_cpu * self.wall_per_cpu()
         if self.total_sim and sim > 0:
-            return (self.total_sim - sim) * wall / sim
+            eta = (self.total_sim - sim) * wall / sim
+            self.remaining_cpu = eta / self.wall_per_cpu()
+            return eta
         return None
+
+
+def makespan(remaining, order, workers, needs=None, running=()) -> float:
+    """CPU seconds until the last of ``remaining``'s stages ends on ``workers`` workers.
+
+    The stages in ``running`` hold a worker each from now; the others start, in
+    ``order``, on the first free worker once the stages they ``need`` (name -> names;
+    only those in ``remaining`` wait) have ended — the list scheduling of
+    :func:`magprobe.experiments.pipeline._run_parallel`.
+
+    Parameters
+    ----------
+    remaining : dict name -> float
+        CPU seconds left per stage (running or not started).
+    order : sequence of str
+        Start order of the stages not running (names missing from ``remaining`` are
+        skipped).
+    workers : int
+    needs : dict name -> sequence of str, optional
+    running : collection of str
+    """
+    import heapq
+    workers = int(workers)
+    if workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, got {workers}")
+    needs = {} if needs is None else needs
+    end = {n: float(remaining[n]) for n in running if n in remaining}
+    free = sorted(end.values())[-workers:] if len(end) > workers else sorted(end.values())
+    free += [0.0] * (workers - len(free))
+    heapq.heapify(free)
+    queue = [n for n in order if n in remaining and n not in end]
+    last = max(free)
+    while queue:
+        t = heapq.heappop(free)
+        known = [n for n in queue
+                 if all(d in end or d not in remaining for d in needs.get(n, ()))]
+        if not known:                   # a need that is never scheduled: start at once
+            known = queue[:1]
+        ready_at = {n: max([end.get(d, 0.0) for d in needs.get(n, ())] + [0.0])
+                    for n in known}
+        now = [n for n in known if ready_at[n] <= t]
+        if not now:
+            t = min(ready_at.values())
+            now = [n for n in known if ready_at[n] <= t]
+        n = now[0]
+        queue.remove(n)
+        end[n] = t + float(remaining[n])
+        last = max(last, end[n])
+        heapq.heappush(free, end[n])
+    return max([last] + list(end.values()))

@@ -169,3 +169,32 @@ def test_run_all_runs_independent_stages_beside_the_calibration(tmp_path, monkey
          for n in ("calibration", "models", "trapping")}
     assert t["models"][0] < t["calibration"][1]          # beside the calibration
     assert t["trapping"][0] >= t["calibration"][1]       # after it
+
+
+def test_the_run_eta_counts_the_stages_not_started(monkeypatch):
+    """Three stages of 10 reference CPU s on two workers, the run 2× slower than the
+    reference on idle cores: 10 s in, a and b are half done (10 s left each) and c,
+    not started, costs 2 × 10 s after them: 30 s left, as the run then takes."""
+    from magprobe.experiments import pipeline, stage_costs
+    from magprobe.progress import StageCost
+    clock = {"t": 0.0}
+    monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=lambda: clock["t"]))
+    for n in "abc":
+        monkeypatch.setitem(stage_costs.STAGE_COSTS, (n, False),
+                            StageCost([0, 10], [0, 10], "test"))
+        monkeypatch.setitem(pipeline.STAGE_SIM_SECONDS, (n, False), 10.0)
+    bars = pipeline.StageBars(quick=False, enabled=False, names=list("abc"), workers=2)
+    for w in range(0, 11):
+        clock["t"] = float(w)
+        for n in "ab":
+            bars.update(n, w / 2, float(w))
+    assert bars.run_eta() == pytest.approx(30.0)
+    # at 20 s a and b end; c starts with the prior speed 2 (the finished stages')
+    clock["t"] = 20.0
+    for n in "ab":
+        bars.update(n, 10.0, 20.0)
+        bars.done(n)
+    assert bars.run_eta() == pytest.approx(20.0)
+    clock["t"] = 21.0
+    bars.update("c", 0.0, 0.0)
+    assert bars.clocks["c"].prior == pytest.approx(2.0)

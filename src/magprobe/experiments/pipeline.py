@@ -599,12 +599,22 @@ class StageBars:
     :class:`magprobe.progress.EtaClock`; the plain rate estimate for a stage without
     one); ``eta_check`` keeps, per stage, the ETA shown once the stage had run
     :data:`ETA_CHECK_AFTER` s (and the rate estimate) and the time it then really took
-    (``run.json``: the ETA's error on that run); ``trace`` the (wall, sim, CPU) samples."""
+    (``run.json``: the ETA's error on that run); ``trace`` the (wall, sim, CPU) samples.
 
-    def __init__(self, quick, enabled=True):
+    The run's ETA (:meth:`run_eta`, on ``main``, the run's bar, when set): the stages
+    of ``names`` left, each running one at its clock's CPU left and each not started at
+    its cost model's CPU × the run's speed so far (:meth:`prior_speed`), scheduled on
+    ``workers`` workers as :func:`_run_parallel` does (:func:`magprobe.progress.makespan`),
+    times the running stages' wall/CPU ratio; ``run_check`` keeps it at
+    :data:`ETA_CHECK_AFTER` s into the run and, after :meth:`finish`, its error."""
+
+    def __init__(self, quick, enabled=True, names=(), workers=1):
         self.quick, self.enabled = bool(quick), bool(enabled)
         self.bars, self.start, self.slots, self.eta_check = {}, {}, {}, {}
         self.trace, self.clocks = {}, {}
+        self.names, self.workers = list(names), int(workers)
+        self.finished, self.main, self.run_check = set(), None, {}
+        self.t0 = time.perf_counter()
 
     def update(self, name, sim, cpu=None):
         from tqdm.auto import tqdm
@@ -635,6 +645,7 @@ class StageBars:
         if not trace or sim != trace[-1][1] or elapsed - trace[-1][0] >= 5.0:
             trace.append([round(elapsed, 2), round(sim, 4),
                           None if cpu is None else round(cpu, 2)])
+        self._update_run(now)
         if (sim > 0 or eta is not None) and elapsed >= ETA_CHECK_AFTER \
                 and name not in self.eta_check:
             check = {"at_s": round(elapsed, 1), "sim_s": round(sim, 3)}
@@ -646,6 +657,49 @@ class StageBars:
                 check["rate_eta_s"] = round((total - sim) * elapsed / sim, 1)
             self.eta_check[name] = check
 
+    def run_eta(self):
+        """Wall seconds left of the whole run (None: no stage of ``names`` left with a
+        cost model or a running clock)."""
+        from ..progress import makespan
+        from .stage_costs import STAGE_COSTS
+        left = [n for n in self.names if n not in self.finished]
+        running = [n for n in left if n in self.bars]
+        rem, wpc = {}, []
+        for n in left:
+            if n in running:
+                c = self.clocks[n]
+                if c.remaining_cpu is None:
+                    continue
+                rem[n] = c.remaining_cpu
+                wpc.append(c.wall_per_cpu())
+            elif (n, self.quick) in STAGE_COSTS:
+                rem[n] = STAGE_COSTS[(n, self.quick)].total_cpu * self.prior_speed(n)
+        if not rem:
+            return None
+        order = stage_order(left, self.quick)
+        span = makespan(rem, order, self.workers, NEEDS, [n for n in running if n in rem])
+        return span * (float(np.mean(wpc)) if wpc else 1.0)
+
+    def _update_run(self, now):
+        if not self.names:
+            return
+        eta = self.run_eta()
+        if eta is None:
+            return
+        if self.main is not None:
+            self.main.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
+        at = now - self.t0
+        if at >= ETA_CHECK_AFTER and not self.run_check:
+            self.run_check = {"at_s": round(at, 1), "eta_s": round(eta, 1)}
+
+    def finish(self):
+        """Record the run ETA's error (call when the run ends)."""
+        c = self.run_check
+        if c and "actual_s" not in c:
+            c["actual_s"] = round(time.perf_counter() - self.t0 - c["at_s"], 1)
+            if c["actual_s"] > 0:
+                c["error"] = round(c["eta_s"] / c["actual_s"] - 1, 3)
+
     def prior_speed(self, name) -> float:
         """The run's speed against the cost models so far: the median k of the other
         stages that have simulated time (1 when none has)."""
@@ -654,6 +708,7 @@ class StageBars:
         return float(np.median(ks)) if ks else 1.0
 
     def done(self, name):
+        self.finished.add(name)
         if name in self.bars:
             self.bars.pop(name).close()
             self.slots.pop(name, None)
@@ -760,7 +815,8 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                      actuator_path=actuator_path, progress=False,
                      calibration_dir=str(out))
     results, interrupted, sims = {}, [], {}
-    bars = StageBars(quick, enabled=progress)
+    bars = StageBars(quick, enabled=progress, names=names,
+                     workers=workers if len(names) > 1 else 1)
     manager = None
     if progress and workers > 1 and len(names) > 1:
         from multiprocessing.managers import SyncManager
@@ -779,6 +835,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     try:
         with tqdm(total=len(names), desc="magprobe run", unit="stage",
                   disable=None if progress else True) as bar:
+            bars.main = bar
             def collect(name, fut):
                 try:
                     _, metrics, section, dt, sims[name] = fut.result()
@@ -818,6 +875,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                         break
                     run_here(n)
     finally:
+        bars.finish()
         bars.close()
         if manager is not None:
             manager.shutdown()
@@ -868,7 +926,8 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
          "status": status, "seconds": round(time.perf_counter() - t0, 1),
          "stage_seconds": {n: round(results[n][2], 1) for n in finished},
          "stage_sim_seconds": {n: round(sims[n], 3) for n in finished},
-         "eta_check": bars.eta_check, "stage_trace": bars.trace}, indent=2))
+         "eta_check": bars.eta_check, "run_eta_check": bars.run_check,
+         "stage_trace": bars.trace}, indent=2))
     if signum:
         raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics
