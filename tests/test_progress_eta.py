@@ -169,3 +169,29 @@ def test_makespan_schedules_like_the_pipeline():
     assert makespan({"stab": 10.0, "track": 5.0}, ["stab", "track"], 2, needs) == 10.0
     with pytest.raises(ValueError, match="workers"):
         makespan(rem, order, 0)
+
+
+@pytest.mark.parametrize("first_block_cpu", [2.0, 50.0])
+def test_eta_ignores_the_compile_in_the_first_block(first_block_cpu):
+    """The reference compiled inside its first loop block (24 CPU s for the first 1 sim
+    s, then 1 CPU s per sim s for 99 s); this run loads a warm cache (2 CPU s) or
+    compiles cold (50), then runs 1.3× slower on a half core.  After 5 % of the rest the
+    ETA is within 2 %; the whole-CPU ratio misses by > 30 %."""
+    ref = StageCost([0, 1, 100], [0, 24, 123], "synthetic")
+    clock = EtaClock(ref, window=10.0)
+    speed, load = 1.3, 2.0
+    total_cpu = first_block_cpu + 99 * speed
+    errs, old = [], []
+    for i in range(1, 400):
+        cpu = min(i * 0.5, total_cpu)
+        sim = 1.0 + (cpu - first_block_cpu) / speed if cpu >= first_block_cpu else 0.0
+        w = cpu * load
+        eta = clock.update(w, sim, cpu)
+        left = total_cpu * load - w
+        if sim > 1 + 0.05 * 99 and left > 2:
+            errs.append(eta / left - 1)
+            old.append(ref.remaining_cpu(sim, cpu) * load / left - 1)
+        if cpu >= total_cpu:
+            break
+    assert errs and np.max(np.abs(errs)) < 0.02, np.max(np.abs(errs))
+    assert np.max(np.abs(old)) > 0.3

@@ -100,26 +100,22 @@ class StageCost:
         lo = float(c[i - 1] + (c[i] - c[i - 1]) * (x - s[i - 1]) / (s[i] - s[i - 1]))
         return lo, lo
 
-    def remaining_cpu(self, sim, cpu, min_fraction=0.05, *, start_cpu=None,
-                      cpu_at_sim=None, prior=1.0) -> float:
+    def remaining_cpu(self, sim, cpu, min_fraction=0.05, *, start=None, cpu_at_sim=None,
+                      prior=1.0) -> float:
         """CPU seconds left for a run that stands at ``sim`` after ``cpu`` CPU seconds.
 
-        The run's speed against the reference, k, scales the reference's remaining CPU:
-        k = (run CPU − ``start_cpu``) / (reference CPU − its start-up plateau) at this
-        point, i.e. measured on the work since the start-up (imports and compiles,
-        which a warm cache shortens), or, with ``start_cpu`` None, the run's whole CPU
-        against the reference's.  Until the reference had done ``min_fraction`` of that
-        work, k = ``prior`` (e.g. the speed the run's other stages showed).  Inside a
-        plateau (work without simulated time) the run's CPU since it reached ``sim``
-        (``cpu_at_sim``; default: read from the cumulative k) counts as progress, up to
-        the plateau's length.
+        The run's speed against the reference, k (:meth:`speed`), scales the
+        reference's remaining CPU.  Inside a plateau (work without simulated time) the
+        run's CPU since it reached ``sim`` (``cpu_at_sim``; default: read from the
+        cumulative k) counts as progress, up to the plateau's length.
 
         Parameters
         ----------
         sim, cpu : float, s
             The run's simulated seconds and CPU seconds so far.
-        start_cpu : float, optional
-            The run's CPU when its simulated time left 0 (None: k from the whole CPU).
+        start : (float, float), optional
+            The run's (simulated s, CPU s) at its first report with simulated time: k is
+            measured on the work after it (None: on the whole CPU).
         cpu_at_sim : float, optional
             The run's CPU when its simulated time reached ``sim``.
         prior : float
@@ -129,7 +125,7 @@ class StageCost:
         if not np.isfinite(cpu):
             raise ValueError(f"cpu: expected a finite number of seconds, got {cpu}")
         first, last = self.span(sim)
-        k = self.speed(sim, cpu if cpu_at_sim is None else cpu_at_sim, start_cpu, prior,
+        k = self.speed(sim, cpu if cpu_at_sim is None else cpu_at_sim, start, prior,
                        min_fraction)
         if cpu_at_sim is None:
             done = min(max(cpu / k, first), last)
@@ -137,13 +133,19 @@ class StageCost:
             done = min(first + max(float(cpu) - float(cpu_at_sim), 0.0) / k, last)
         return max(k * (self.total_cpu - done), 0.0)
 
-    def speed(self, sim, cpu, start_cpu=None, prior=1.0, min_fraction=0.05) -> float:
+    def speed(self, sim, cpu, start=None, prior=1.0, min_fraction=0.05) -> float:
         """The run's CPU per reference CPU, k, for a run that reached ``sim`` after
-        ``cpu`` CPU seconds (see :meth:`remaining_cpu`), clipped to [0.2, 5]."""
+        ``cpu`` CPU seconds, clipped to [0.2, 5].
+
+        With ``start`` = (simulated s, CPU s) of the run's first report with simulated
+        time, k is measured on the work since then: a stage's first loop block carries
+        its start-up (imports, numba compiles or cache loads), which a warm or cold
+        cache changes many-fold.  Without ``start``, on the whole CPU.  Until the
+        reference had done ``min_fraction`` of the work after that point, k =
+        ``prior`` (e.g. the speed the run's other stages showed)."""
         import numpy as np
         first = self.span(sim)[0]
-        s0 = self.span(0.0)[1] if start_cpu is not None else 0.0
-        base = 0.0 if start_cpu is None else float(start_cpu)
+        s0, base = (0.0, 0.0) if start is None else (self.span(start[0])[0], float(start[1]))
         ref = first - s0
         prior = float(prior) if np.isfinite(prior) and prior > 0 else 1.0
         ok = sim > 0 and ref > 0 and ref >= min_fraction * (self.total_cpu - s0) \
@@ -158,9 +160,9 @@ class EtaClock:
     current load: 1 on an idle core, more when cores are shared).
 
     The run's speed against the reference is measured on the work after the stage's
-    start-up (the CPU when its simulated time first left 0), so a start-up shortened by
-    a warm compile cache does not bias it; before that is measurable, ``prior`` (e.g.
-    the speed the run's other stages showed) stands in.
+    first report with simulated time (its start-up and first loop block, where numba
+    compiles or loads its cache), so a warm or cold cache does not bias it; before that
+    is measurable, ``prior`` (e.g. the speed the run's other stages showed) stands in.
 
     ``update(wall, sim, cpu)`` with the stage's elapsed wall s, simulated s and CPU s;
     returns the ETA in s (None before any estimate).  ``speed`` holds the last k."""
@@ -171,9 +173,8 @@ class EtaClock:
         self.cost, self.window, self.prior = cost, float(window), float(prior)
         self.total_sim = cost.total_sim if total_sim is None and cost else total_sim
         self._hist = []             # (wall, sim, cpu) samples of the last 4 windows
-        self._start_cpu = None      # CPU when the simulated time left 0
+        self._start = None          # (sim, CPU) of the first report with simulated time
         self._at = (0.0, 0.0)       # (sim, CPU when the simulated time reached it)
-        self._last_cpu = 0.0
         self.speed = None
         self.remaining_cpu = None   # CPU s left at the last update (None: no estimate)
 
@@ -203,14 +204,13 @@ class EtaClock:
             self._hist.pop(0)
         if cpu is not None and self.cost is not None:
             cpu, sim = float(cpu), float(sim)
-            if sim > 0 and self._start_cpu is None:
-                self._start_cpu = self._last_cpu     # the last sample still at 0
+            if sim > 0 and self._start is None:
+                self._start = (sim, cpu)             # the first report with sim time
             if sim != self._at[0]:
                 self._at = (sim, cpu)
-            self._last_cpu = cpu
-            start = 0.0 if self._start_cpu is None else self._start_cpu
+            start = (0.0, 0.0) if self._start is None else self._start
             self.speed = self.cost.speed(sim, self._at[1], start, self.prior)
-            self.remaining_cpu = self.cost.remaining_cpu(sim, cpu, start_cpu=start,
+            self.remaining_cpu = self.cost.remaining_cpu(sim, cpu, start=start,
                                                          cpu_at_sim=self._at[1],
                                                          prior=self.prior)
             return self.remaining_cpu * self.wall_per_cpu()

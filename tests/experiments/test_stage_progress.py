@@ -71,8 +71,10 @@ def test_stage_bars_use_the_stage_cost_model(monkeypatch):
     # at 60 s: CPU 30 = reference 20 (end of start-up), sim 0 → k = 1 until 5 % is done:
     # 50 CPU s × 2; the rate estimate has nothing (sim 0)
     assert check["eta_s"] == pytest.approx(100.0)
+    clock["t"] = 66.0
+    bars.update("fake2", (33 / 1.5) - 20, 33.0)     # the first report with sim time
     clock["t"] = 90.0
-    bars.update("fake2", (45 / 1.5) - 20, 45.0)     # sim 10, CPU 45: k = 1.5 now
+    bars.update("fake2", (45 / 1.5) - 20, 45.0)     # sim 10, CPU 45: k = 1.5 since
     eta = bars.clocks["fake2"].update(90.0, 10.0, 45.0)
     assert eta == pytest.approx(2 * 1.5 * (70 - 30))    # exact: 120 s left
     clock["t"] = 210.0

@@ -28,6 +28,11 @@ SOURCE = ("magprobe run --quick, seed 0, 2026-12-15, x86_64 with 2 cores shared 
 SOURCE_FULL = ("magprobe run, seed 0, 2026-12-15, x86_64 with 2 cores shared by ~10 jobs "
                "(load average 10-15), 2 workers; 886 CPU s in all")
 
+#: Where the full calibration entry was measured (its water circles on the compiled loop).
+SOURCE_CAL = ("magprobe run --stages calibration, seed 0, 2026-12-22, x86_64 with 2 cores "
+              "shared by ~4 jobs (load average 3-6), numba cache cold in its first loop "
+              "block; 168 CPU s")
+
 #: (stage, quick) -> StageCost, measured on the runs of ``SOURCE`` and ``SOURCE_FULL``;
 #: a full entry missing here is the quick one stretched to the full run's simulated
 #: totals (an estimate: see :meth:`magprobe.progress.StageCost.stretched`).
@@ -77,10 +82,9 @@ STAGE_COSTS: dict = {
         [0.0, 0.0],
         [0.0, 12.45], SOURCE),
     ('calibration', False): StageCost(
-        [0.0, 1.275, 93.232, 109.331, 125.909, 142.009, 160.978, 182.178, 200.59, 219.08,
-         236.136, 254.786, 274.233, 279.255, 338.98],
-        [0.0, 24.16, 41.58, 58.94, 76.32, 93.64, 110.93, 128.29, 145.64, 162.97, 180.34,
-         197.63, 214.99, 267.68, 276.06], SOURCE_FULL),
+        [0.0, 1.275, 92.275, 126.706, 166.238, 203.618, 238.049, 276.306, 279.255, 338.98],
+        [0.0, 49.61, 64.77, 75.28, 86.01, 96.67, 107.38, 118.31, 158.95, 168.11],
+        SOURCE_CAL),
     ('stabilization', False): StageCost(
         [0.0, 84.164, 174.705, 265.245, 344.309, 431.024, 515.188, 601.903, 677.141,
          763.856, 850.57, 930.909, 1148.728, 1368.065, 1600.155, 1830.969, 1863.882],
