@@ -54,6 +54,8 @@ Newey–West over 20τ to (0.97, 0.93, 0.90), std of the z-scores (1.15, 1.31, 1
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -217,15 +219,29 @@ class Variant:
         return ForceModel(act, bead, inputs=self.inputs, magnetization=self.magnetization,
                           gain=g, frame="measurement")
 
-    def evaluate(self, theta, pa, u, want_jac=True):
-        """Force (n, 3) in {m}, N, and ∂F/∂θ (n, 3, P) for positions pa (n, 3) in {a}."""
+    def geometry(self, pa):
+        """The field's distribution matrix (n, 3, 6) and its Jacobian (n, 3, 3, 6) at
+        positions pa (n, 3) in {a} for the fixed charges (a variant without bias
+        parameters): :meth:`evaluate`'s ``geometry``, the same in every iteration."""
+        if self.n_bias:
+            raise ValueError("geometry: the charges move with the bias parameters; "
+                             "evaluate computes it per θ")
+        charges = self.actuator.rho * self.actuator.directions + self.actuator.bias
+        return fk.distribution_matrix(pa, charges), fk.distribution_jacobian(pa, charges)
+
+    def evaluate(self, theta, pa, u, want_jac=True, geometry=None):
+        """Force (n, 3) in {m}, N, and ∂F/∂θ (n, 3, P) for positions pa (n, 3) in {a};
+        ``geometry``: :meth:`geometry` of pa (a variant without bias parameters)."""
         g, flux, a, bias = self.split(theta)
         bead = self.bead
         t = self.transfer(flux)
         charges = self.actuator.rho * self.actuator.directions + bias
         phi = u @ t.T
-        s = fk.distribution_matrix(pa, charges)                       # (n,3,6)
-        ds = fk.distribution_jacobian(pa, charges)                    # (n,3,3,6)
+        if geometry is not None and not self.n_bias:
+            s, ds = geometry
+        else:
+            s = fk.distribution_matrix(pa, charges)                   # (n,3,6)
+            ds = fk.distribution_jacobian(pa, charges)                # (n,3,3,6)
         b = np.einsum("nai,ni->na", s, phi)
         jac = np.einsum("nabi,ni->nab", ds, phi)
         jb = np.einsum("nab,nb->na", jac, b)
@@ -424,11 +440,20 @@ def make_variant(name, actuator=None, bead=None, *, flux_matrix=None, fit_bias=N
 # ============================================================================ data
 
 def lowpass_filters(tau, rate):
-    """Discrete (b, a) of 1/(τs+1) and s/(τs+1) at ``rate`` Hz (bilinear transform)."""
+    """Discrete (b, a) of 1/(τs+1) and s/(τs+1) at ``rate`` Hz (bilinear transform;
+    read-only arrays, computed once per (τ, rate))."""
+    return _lowpass_filters(float(tau), float(rate))
+
+
+@functools.lru_cache(maxsize=64)
+def _lowpass_filters(tau, rate):
     from scipy.signal import bilinear
-    lp = bilinear([1.0], [tau, 1.0], fs=rate)
-    dlp = bilinear([1.0, 0.0], [tau, 1.0], fs=rate)
-    return lp, dlp
+    out = []
+    for num in ([1.0], [1.0, 0.0]):
+        b, a = bilinear(num, [tau, 1.0], fs=rate)
+        b.flags.writeable = a.flags.writeable = False
+        out.append((b, a))
+    return tuple(out)
 
 
 def _filt(ba, x):
@@ -527,6 +552,7 @@ class _Problem:
         self.chunk = chunk
         self.measured = np.concatenate([s.measured for s in segs])
         self._cache = (None, None, None)
+        self._geometry = {}     # (segment, chunk start) -> the variant's fixed geometry
 
     def _eval(self, theta, want_jac):
         key = (theta.tobytes(), want_jac)
@@ -534,7 +560,7 @@ class _Problem:
             return self._cache[1], self._cache[2]
         from scipy.signal import lfilter, lfilter_zi
         fs, js = [], []
-        for s, rate in zip(self.segs, self.rates, strict=True):
+        for i, (s, rate) in enumerate(zip(self.segs, self.rates, strict=True)):
             lp, _ = lowpass_filters(self.tau, rate)
             b, a = lp
             zi0 = lfilter_zi(b, a)
@@ -544,7 +570,13 @@ class _Problem:
             jk_out = None
             for c0 in range(0, n, self.chunk):
                 c1 = min(n, c0 + self.chunk)
-                f, j = self.variant.evaluate(theta, s.pa[c0:c1], s.u[c0:c1], want_jac)
+                geo = None
+                if getattr(self.variant, "n_bias", 1) == 0:   # fixed charges: once
+                    geo = self._geometry.get((i, c0))
+                    if geo is None:
+                        geo = self._geometry[(i, c0)] = self.variant.geometry(s.pa[c0:c1])
+                kw = {} if geo is None else {"geometry": geo}
+                f, j = self.variant.evaluate(theta, s.pa[c0:c1], s.u[c0:c1], want_jac, **kw)
                 if zf is None:      # at rest before the segment, as the measured side
                     zf = np.zeros((len(zi0),) + f.shape[1:])
                 ff, zf = lfilter(b, a, f, axis=0, zi=zf)
