@@ -614,6 +614,7 @@ class StageBars:
         self.trace, self.clocks = {}, {}
         self.names, self.workers = list(names), int(workers)
         self.finished, self.main, self.run_check = set(), None, {}
+        self.eta_trace = {}         # name (or "run") -> [[elapsed s, ETA s], ...] every 5 s
         self.t0 = time.perf_counter()
 
     def update(self, name, sim, cpu=None):
@@ -645,6 +646,9 @@ class StageBars:
         if not trace or sim != trace[-1][1] or elapsed - trace[-1][0] >= 5.0:
             trace.append([round(elapsed, 2), round(sim, 4),
                           None if cpu is None else round(cpu, 2)])
+        etas = self.eta_trace.setdefault(name, [])
+        if eta is not None and (not etas or elapsed - etas[-1][0] >= 5.0):
+            etas.append([round(elapsed, 1), round(eta, 1)])
         self._update_run(now)
         if (sim > 0 or eta is not None) and elapsed >= ETA_CHECK_AFTER \
                 and name not in self.eta_check:
@@ -689,6 +693,9 @@ class StageBars:
         if self.main is not None:
             self.main.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
         at = now - self.t0
+        etas = self.eta_trace.setdefault("run", [])
+        if not etas or at - etas[-1][0] >= 5.0:
+            etas.append([round(at, 1), round(eta, 1)])
         if at >= ETA_CHECK_AFTER and not self.run_check:
             self.run_check = {"at_s": round(at, 1), "eta_s": round(eta, 1)}
 
@@ -927,6 +934,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
          "stage_seconds": {n: round(results[n][2], 1) for n in finished},
          "stage_sim_seconds": {n: round(sims[n], 3) for n in finished},
          "eta_check": bars.eta_check, "run_eta_check": bars.run_check,
+         "eta_trace": bars.eta_trace,
          "stage_trace": bars.trace}, indent=2))
     if signum:
         raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
