@@ -228,3 +228,17 @@ def test_hessian_contraction_equals_the_field_kernel():
     b = rng.normal(0, 1e-2, (4, 3))
     ref = np.einsum("nakli,na->nkil", fk.distribution_hessian(p, c), b)
     np.testing.assert_allclose(_hessian_dot(p, c, b), ref, rtol=1e-12, atol=0)
+
+
+def test_fixed_geometry_cache_gives_the_same_fit(monkeypatch):
+    """A variant without bias parameters reuses its field geometry across iterations;
+    the fit is bit-identical to computing it per θ."""
+    from magprobe.calibration import forcefit as ff
+    rec = _recording("hall", seconds=3.0)[0]
+    cached = {n: mp.fit_force_model(rec, n, drag=DRAG) for n in ("current-scaled", "hall")}
+    monkeypatch.setattr(ff.Variant, "geometry", lambda self, pa: None)
+    for n, fit in cached.items():
+        ref = mp.fit_force_model(rec, n, drag=DRAG)
+        assert fit.error_per_point == ref.error_per_point
+        assert {k: getattr(v, "value", v) for k, v in fit.params.items()} == \
+            {k: getattr(v, "value", v) for k, v in ref.params.items()}
