@@ -89,3 +89,109 @@ def test_stretched_scales_the_simulated_segments_and_keeps_the_plateaus():
     np.testing.assert_allclose(np.diff(full.cpu), [20, 60, 30, 10])
     with pytest.raises(ValueError, match="total_sim"):
         _ref().stretched(-1.0)
+
+
+def _stream(ref, startup, speed, load, plateau_speed=None, step=0.5):
+    """A synthetic progress stream with a known answer: a run whose start-up plateau
+    costs ``startup`` CPU s (the reference: ref.span(0)[1]), whose later work costs
+    ``speed`` × the reference's (``plateau_speed`` for the later plateaus), on 1/``load``
+    of a core.  Returns [(wall, sim, cpu)] every ``step`` wall s and the total wall."""
+    s0 = ref.span(0.0)[1]
+    # the run's CPU at each reference knot after the start-up
+    knots_cpu = [0.0, startup]
+    for i in range(2, ref.sim.size):
+        d = ref.cpu[i] - ref.cpu[i - 1]
+        plateau = ref.sim[i] == ref.sim[i - 1]
+        knots_cpu.append(knots_cpu[-1] + d * (plateau_speed or speed if plateau else speed))
+    assert ref.cpu[1] == s0
+    total_cpu = knots_cpu[-1]
+    out, w = [], 0.0
+    while w / load <= total_cpu:
+        cpu = w / load
+        out.append((w, float(np.interp(cpu, knots_cpu, ref.sim)), cpu))
+        w += step
+    return out, total_cpu * load
+
+
+@pytest.mark.parametrize("startup, speed, load", [(2.0, 1.5, 2.0), (20.0, 0.7, 1.0),
+                                                  (40.0, 1.2, 3.0)])
+def test_eta_ignores_a_different_startup(startup, speed, load):
+    """A warm compile cache shortens the start-up (or a cold one lengthens it); the ETA
+    measures the run's speed after it, so it stays right once 5 % of the rest is done,
+    where the whole-CPU ratio is far off."""
+    ref = _ref()                              # 20 CPU s start-up, then 40 CPU s of work
+    samples, total_wall = _stream(ref, startup, speed, load)
+    clock = EtaClock(ref, window=10.0)
+    errs, old_errs = [], []
+    for w, s, c in samples:
+        eta = clock.update(w, s, c)
+        left = total_wall - w
+        if c > startup + 0.1 * 40 * speed and left > 5:
+            errs.append(eta / left - 1)
+            old = ref.remaining_cpu(s, c) * load           # the whole-CPU ratio
+            old_errs.append(old / left - 1)
+    assert errs and np.max(np.abs(errs)) < 0.05, np.max(np.abs(errs))
+    assert np.max(np.abs(old_errs)) > 0.3
+    assert clock.speed == pytest.approx(speed, rel=0.02)
+
+
+def test_eta_uses_the_prior_speed_until_the_stage_has_a_measure():
+    """Before 5 % of a stage's work is done its speed is the prior (the run's other
+    stages): a stage 2× slower than its reference gets a 2× longer ETA at once."""
+    ref = _ref()
+    samples, total_wall = _stream(ref, 40.0, 2.0, 1.0)
+    clock, plain = EtaClock(ref, prior=2.0), EtaClock(ref)
+    w, s, c = samples[10]                          # 5 CPU s into the 40 s start-up
+    assert s == 0.0
+    eta = clock.update(w, s, c)
+    assert eta == pytest.approx(total_wall - w, rel=0.01)
+    assert plain.update(w, s, c) == pytest.approx(60 - c)   # k = 1: the reference's CPU
+    with pytest.raises(ValueError, match="sim"):
+        StageCost([0, 1], [0, 1]).remaining_cpu(float("nan"), 1.0)
+    with pytest.raises(ValueError, match="cpu"):
+        StageCost([0, 1], [0, 1]).remaining_cpu(0.5, float("inf"))
+
+
+def test_makespan_schedules_like_the_pipeline():
+    from magprobe.progress import makespan
+    rem = {"cal": 100.0, "studies": 80.0, "map": 60.0, "stab": 200.0, "track": 60.0}
+    needs = {"stab": ("cal",), "track": ("cal",)}
+    order = ["cal", "stab", "studies", "track", "map"]
+    # cal 0-100 | studies 0-80, map 80-140, track 140-200; stab 100-300
+    assert makespan(rem, order, 2, needs) == 300.0
+    # one worker: everything in a row
+    assert makespan(rem, order, 1, needs) == 500.0
+    # running: cal has 30 s left, studies 50 s: stab 30-230, track 50-110, map 110-170
+    rem = {"cal": 30.0, "studies": 50.0, "map": 60.0, "stab": 200.0, "track": 60.0}
+    assert makespan(rem, ["stab", "track", "map"], 2, needs, running=("cal", "studies")) \
+        == 230.0
+    # without the calibration in the run nothing waits
+    assert makespan({"stab": 10.0, "track": 5.0}, ["stab", "track"], 2, needs) == 10.0
+    with pytest.raises(ValueError, match="workers"):
+        makespan(rem, order, 0)
+
+
+@pytest.mark.parametrize("first_block_cpu", [2.0, 50.0])
+def test_eta_ignores_the_compile_in_the_first_block(first_block_cpu):
+    """The reference compiled inside its first loop block (24 CPU s for the first 1 sim
+    s, then 1 CPU s per sim s for 99 s); this run loads a warm cache (2 CPU s) or
+    compiles cold (50), then runs 1.3× slower on a half core.  After 5 % of the rest the
+    ETA is within 2 %; the whole-CPU ratio misses by > 30 %."""
+    ref = StageCost([0, 1, 100], [0, 24, 123], "synthetic")
+    clock = EtaClock(ref, window=10.0)
+    speed, load = 1.3, 2.0
+    total_cpu = first_block_cpu + 99 * speed
+    errs, old = [], []
+    for i in range(1, 400):
+        cpu = min(i * 0.5, total_cpu)
+        sim = 1.0 + (cpu - first_block_cpu) / speed if cpu >= first_block_cpu else 0.0
+        w = cpu * load
+        eta = clock.update(w, sim, cpu)
+        left = total_cpu * load - w
+        if sim > 1 + 0.05 * 99 and left > 2:
+            errs.append(eta / left - 1)
+            old.append(ref.remaining_cpu(sim, cpu) * load / left - 1)
+        if cpu >= total_cpu:
+            break
+    assert errs and np.max(np.abs(errs)) < 0.02, np.max(np.abs(errs))
+    assert np.max(np.abs(old)) > 0.3

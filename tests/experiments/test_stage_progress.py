@@ -71,8 +71,10 @@ def test_stage_bars_use_the_stage_cost_model(monkeypatch):
     # at 60 s: CPU 30 = reference 20 (end of start-up), sim 0 → k = 1 until 5 % is done:
     # 50 CPU s × 2; the rate estimate has nothing (sim 0)
     assert check["eta_s"] == pytest.approx(100.0)
+    clock["t"] = 66.0
+    bars.update("fake2", (33 / 1.5) - 20, 33.0)     # the first report with sim time
     clock["t"] = 90.0
-    bars.update("fake2", (45 / 1.5) - 20, 45.0)     # sim 10, CPU 45: k = 1.5 now
+    bars.update("fake2", (45 / 1.5) - 20, 45.0)     # sim 10, CPU 45: k = 1.5 since
     eta = bars.clocks["fake2"].update(90.0, 10.0, 45.0)
     assert eta == pytest.approx(2 * 1.5 * (70 - 30))    # exact: 120 s left
     clock["t"] = 210.0
@@ -125,3 +127,76 @@ def test_stage_cost_entries_end_at_the_stage_totals():
     for key, cost in STAGE_COSTS.items():
         if key in STAGE_SIM_SECONDS:
             assert cost.sim[-1] == pytest.approx(STAGE_SIM_SECONDS[key], abs=2e-3), key
+
+
+def test_stage_order_puts_the_calibration_first_then_the_longest():
+    from magprobe.experiments import pipeline
+    from magprobe.experiments.stage_costs import STAGE_COSTS
+    names = ["models", "trapping", "stabilization", "calibration", "calibration_studies"]
+    order = pipeline.stage_order(names, quick=False)
+    assert order[0] == "calibration"
+    rest = [STAGE_COSTS[(n, False)].total_cpu for n in order[1:]]
+    assert rest == sorted(rest, reverse=True)
+    # without the calibration in the run nothing waits
+    assert pipeline.ready_stages(["trapping", "models"], set(), set()) == ["trapping", "models"]
+    order = pipeline.stage_order(names, quick=False)
+    ready = pipeline.ready_stages(order, set(), set())
+    assert "trapping" not in ready and "stabilization" not in ready
+    assert ready[0] == "calibration" and "models" in ready
+    ready = pipeline.ready_stages(order, {"calibration"}, {"calibration", "models"})
+    assert ready == [n for n in order if n not in ("calibration", "models")]
+
+
+def _timed_stage(name, seconds):
+    def stage(ctx):
+        import time
+        from pathlib import Path
+        t0 = time.time()
+        time.sleep(seconds)
+        Path(ctx.out, f"{name}.times").write_text(f"{t0} {time.time()}")
+        return {f"{name}.n": {"value": 1.0, "unit": "1"}}, {"title": name, "figures": []}
+    return stage
+
+
+def test_run_all_runs_independent_stages_beside_the_calibration(tmp_path, monkeypatch):
+    """Two workers: a stage that needs no calibration starts while the calibration runs;
+    a stage that needs it starts only after it."""
+    from magprobe.experiments import pipeline
+    for name, sec in (("calibration", 1.5), ("models", 0.2), ("trapping", 0.2)):
+        monkeypatch.setitem(pipeline.STAGES, name, _timed_stage(name, sec))
+    out = tmp_path / "r"
+    pipeline.run_all(out, stages=["trapping", "models", "calibration"], workers=2,
+                     progress=False)
+    t = {n: [float(x) for x in (out / f"{n}.times").read_text().split()]
+         for n in ("calibration", "models", "trapping")}
+    assert t["models"][0] < t["calibration"][1]          # beside the calibration
+    assert t["trapping"][0] >= t["calibration"][1]       # after it
+
+
+def test_the_run_eta_counts_the_stages_not_started(monkeypatch):
+    """Three stages of 10 reference CPU s on two workers, the run 2× slower than the
+    reference on idle cores: 10 s in, a and b are half done (10 s left each) and c,
+    not started, costs 2 × 10 s after them: 30 s left, as the run then takes."""
+    from magprobe.experiments import pipeline, stage_costs
+    from magprobe.progress import StageCost
+    clock = {"t": 0.0}
+    monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=lambda: clock["t"]))
+    for n in "abc":
+        monkeypatch.setitem(stage_costs.STAGE_COSTS, (n, False),
+                            StageCost([0, 10], [0, 10], "test"))
+        monkeypatch.setitem(pipeline.STAGE_SIM_SECONDS, (n, False), 10.0)
+    bars = pipeline.StageBars(quick=False, enabled=False, names=list("abc"), workers=2)
+    for w in range(0, 11):
+        clock["t"] = float(w)
+        for n in "ab":
+            bars.update(n, w / 2, float(w))
+    assert bars.run_eta() == pytest.approx(30.0)
+    # at 20 s a and b end; c starts with the prior speed 2 (the finished stages')
+    clock["t"] = 20.0
+    for n in "ab":
+        bars.update(n, 10.0, 20.0)
+        bars.done(n)
+    assert bars.run_eta() == pytest.approx(20.0)
+    clock["t"] = 21.0
+    bars.update("c", 0.0, 0.0)
+    assert bars.clocks["c"].prior == pytest.approx(2.0)

@@ -386,13 +386,33 @@ STAGES = {"calibration": stage_calibration, "models": stage_models,
           "stabilization": stage_stabilization, "hall": stage_hall,
           "calibration_studies": stage_calibration_studies, "estimation": stage_estimation,
           "stability_map": stage_stability_map, "scanning": stage_scanning}
-#: Stages that run alone before the others (their files feed every later stage).
-FIRST = ("calibration",)
-#: Submission order for the process pool: longest stages first, so that two workers
-#: finish at about the same time (the report keeps the order of STAGES).
-_LONGEST_FIRST = ("calibration", "stabilization", "calibration_studies", "tracking",
-                  "trapping", "scanning", "estimation", "psd", "stability_map", "hall",
-                  "models")
+#: What a stage needs finished first (when it is part of the run): the stages that load
+#: the calibration stage's files (``ctx.settings``).  models, calibration_studies and
+#: stability_map need nothing and run beside the calibration.
+NEEDS = {n: ("calibration",) for n in ("trapping", "psd", "tracking", "stabilization",
+                                       "hall", "estimation", "scanning")}
+
+
+def stage_order(names, quick=False) -> list:
+    """The order in which free workers take ``names``: a stage others wait on first,
+    then the longest first by the stage's CPU cost model
+    (:data:`~magprobe.experiments.stage_costs.STAGE_COSTS`; no entry: last), so that the
+    workers finish at about the same time (the report keeps the order of STAGES)."""
+    from .stage_costs import STAGE_COSTS
+    names = list(names)
+
+    def key(n):
+        blocks = any(n in NEEDS.get(m, ()) for m in names)
+        cost = STAGE_COSTS.get((n, bool(quick)))
+        return (not blocks, -(cost.total_cpu if cost else 0.0), names.index(n))
+    return sorted(names, key=key)
+
+
+def ready_stages(order, finished, started) -> list:
+    """The stages of ``order`` not ``started`` whose needs (those in ``order``) are all
+    ``finished``, in ``order``."""
+    return [n for n in order if n not in started
+            and all(d in finished or d not in order for d in NEEDS.get(n, ()))]
 
 
 #: Files a run writes into its output folder (``--force`` removes them, and ``logs/*.h5``).
@@ -481,7 +501,7 @@ STAGE_SIM_SECONDS = {
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
     ("stabilization", False): 1863.882, ("hall", False): 27.0, ("estimation", False): 128.5,
     ("stability_map", False): 95.507, ("calibration", False): 338.98,
-    ("calibration_studies", False): 447.681,
+    ("calibration_studies", False): 447.681, ("scanning", False): 5.5,
 }
 
 #: Per-stage bar layout.  ``{total_fmt}`` (a string), not ``{total:.1f}``: tqdm passes
@@ -579,12 +599,23 @@ class StageBars:
     :class:`magprobe.progress.EtaClock`; the plain rate estimate for a stage without
     one); ``eta_check`` keeps, per stage, the ETA shown once the stage had run
     :data:`ETA_CHECK_AFTER` s (and the rate estimate) and the time it then really took
-    (``run.json``: the ETA's error on that run); ``trace`` the (wall, sim, CPU) samples."""
+    (``run.json``: the ETA's error on that run); ``trace`` the (wall, sim, CPU) samples.
 
-    def __init__(self, quick, enabled=True):
+    The run's ETA (:meth:`run_eta`, on ``main``, the run's bar, when set): the stages
+    of ``names`` left, each running one at its clock's CPU left and each not started at
+    its cost model's CPU × the run's speed so far (:meth:`prior_speed`), scheduled on
+    ``workers`` workers as :func:`_run_parallel` does (:func:`magprobe.progress.makespan`),
+    times the running stages' wall/CPU ratio; ``run_check`` keeps it at
+    :data:`ETA_CHECK_AFTER` s into the run and, after :meth:`finish`, its error."""
+
+    def __init__(self, quick, enabled=True, names=(), workers=1):
         self.quick, self.enabled = bool(quick), bool(enabled)
         self.bars, self.start, self.slots, self.eta_check = {}, {}, {}, {}
         self.trace, self.clocks = {}, {}
+        self.names, self.workers = list(names), int(workers)
+        self.finished, self.main, self.run_check = set(), None, {}
+        self.eta_trace = {}         # name (or "run") -> [[elapsed s, ETA s], ...] every 5 s
+        self.t0 = time.perf_counter()
 
     def update(self, name, sim, cpu=None):
         from tqdm.auto import tqdm
@@ -606,23 +637,85 @@ class StageBars:
         bar = self.bars[name]
         bar.update(sim - bar.n)
         elapsed, total = now - self.start[name], bar.total
-        eta = self.clocks[name].update(elapsed, sim, cpu)
+        clock = self.clocks[name]
+        clock.prior = self.prior_speed(name)
+        eta = clock.update(elapsed, sim, cpu)
         if eta is not None:
             bar.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
         trace = self.trace.setdefault(name, [])
         if not trace or sim != trace[-1][1] or elapsed - trace[-1][0] >= 5.0:
             trace.append([round(elapsed, 2), round(sim, 4),
                           None if cpu is None else round(cpu, 2)])
+        etas = self.eta_trace.setdefault(name, [])
+        if eta is not None and (not etas or elapsed - etas[-1][0] >= 5.0):
+            etas.append([round(elapsed, 1), round(eta, 1)])
+        self._update_run(now)
         if (sim > 0 or eta is not None) and elapsed >= ETA_CHECK_AFTER \
                 and name not in self.eta_check:
             check = {"at_s": round(elapsed, 1), "sim_s": round(sim, 3)}
             if eta is not None:
                 check["eta_s"] = round(eta, 1)
+            if clock.speed is not None:
+                check["speed"] = round(clock.speed, 3)
             if total and sim > 0:
                 check["rate_eta_s"] = round((total - sim) * elapsed / sim, 1)
             self.eta_check[name] = check
 
+    def run_eta(self):
+        """Wall seconds left of the whole run (None: no stage of ``names`` left with a
+        cost model or a running clock)."""
+        from ..progress import makespan
+        from .stage_costs import STAGE_COSTS
+        left = [n for n in self.names if n not in self.finished]
+        running = [n for n in left if n in self.bars]
+        rem, wpc = {}, []
+        for n in left:
+            if n in running:
+                c = self.clocks[n]
+                if c.remaining_cpu is None:
+                    continue
+                rem[n] = c.remaining_cpu
+                wpc.append(c.wall_per_cpu())
+            elif (n, self.quick) in STAGE_COSTS:
+                rem[n] = STAGE_COSTS[(n, self.quick)].total_cpu * self.prior_speed(n)
+        if not rem:
+            return None
+        order = stage_order(left, self.quick)
+        span = makespan(rem, order, self.workers, NEEDS, [n for n in running if n in rem])
+        return span * (float(np.mean(wpc)) if wpc else 1.0)
+
+    def _update_run(self, now):
+        if not self.names:
+            return
+        eta = self.run_eta()
+        if eta is None:
+            return
+        if self.main is not None:
+            self.main.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
+        at = now - self.t0
+        etas = self.eta_trace.setdefault("run", [])
+        if not etas or at - etas[-1][0] >= 5.0:
+            etas.append([round(at, 1), round(eta, 1)])
+        if at >= ETA_CHECK_AFTER and not self.run_check:
+            self.run_check = {"at_s": round(at, 1), "eta_s": round(eta, 1)}
+
+    def finish(self):
+        """Record the run ETA's error (call when the run ends)."""
+        c = self.run_check
+        if c and "actual_s" not in c:
+            c["actual_s"] = round(time.perf_counter() - self.t0 - c["at_s"], 1)
+            if c["actual_s"] > 0:
+                c["error"] = round(c["eta_s"] / c["actual_s"] - 1, 3)
+
+    def prior_speed(self, name) -> float:
+        """The run's speed against the cost models so far: the median k of the other
+        stages that have simulated time (1 when none has)."""
+        ks = [c.speed for n, c in self.clocks.items()
+              if n != name and c.measured]
+        return float(np.median(ks)) if ks else 1.0
+
     def done(self, name):
+        self.finished.add(name)
         if name in self.bars:
             self.bars.pop(name).close()
             self.slots.pop(name, None)
@@ -654,21 +747,31 @@ ETA_CHECK_AFTER = 60.0
 
 
 def _run_parallel(names, ctx, workers, collect, bars=None):
-    """Run stages in a process pool; on a signal cancel the queue and stop the workers."""
+    """Run stages in a process pool, at most ``workers`` at a time, each free worker
+    taking the first ready stage of :func:`stage_order` (see :data:`NEEDS`); on a
+    signal stop submitting and stop the workers."""
     import signal
     from concurrent.futures import FIRST_COMPLETED, wait
-    order = sorted(names, key=lambda n: _LONGEST_FIRST.index(n) if n in _LONGEST_FIRST
-                   else -1)
+    order = stage_order(names, ctx.quick)
     with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
-        futs = {pool.submit(_run_stage, n, ctx): n for n in order}
-        pending, forwarded = set(futs), False
+        futs, finished = {}, set()
+        pending, forwarded = set(), False
         try:
-            while pending:
+            while True:
+                if not _STOP["signum"]:
+                    for n in ready_stages(order, finished, set(futs.values()))[
+                            :max(workers - len(pending), 0)]:
+                        fut = pool.submit(_run_stage, n, ctx)
+                        futs[fut] = n
+                        pending.add(fut)
+                if not pending:
+                    break
                 done, pending = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
                 if bars is not None and ctx.progress_queue is not None:
                     bars.drain(ctx.progress_queue)
                 for fut in done:
                     collect(futs[fut], fut)
+                    finished.add(futs[fut])
                 if _STOP["signum"] and not forwarded:
                     forwarded = True
                     for fut in pending:
@@ -719,7 +822,8 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                      actuator_path=actuator_path, progress=False,
                      calibration_dir=str(out))
     results, interrupted, sims = {}, [], {}
-    bars = StageBars(quick, enabled=progress)
+    bars = StageBars(quick, enabled=progress, names=names,
+                     workers=workers if len(names) > 1 else 1)
     manager = None
     if progress and workers > 1 and len(names) > 1:
         from multiprocessing.managers import SyncManager
@@ -738,6 +842,7 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
     try:
         with tqdm(total=len(names), desc="magprobe run", unit="stage",
                   disable=None if progress else True) as bar:
+            bars.main = bar
             def collect(name, fut):
                 try:
                     _, metrics, section, dt, sims[name] = fut.result()
@@ -769,18 +874,15 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
                     ctx.progress_queue = queue
                 collect(n, fut)
 
-            for n in [n for n in names if n in FIRST]:     # calibrate first, alone
-                if not _STOP["signum"]:
-                    run_here(n)
-            rest = [n for n in names if n not in FIRST]
-            if workers > 1 and len(rest) > 1 and not _STOP["signum"]:
-                _run_parallel(rest, ctx, workers, collect, bars)
+            if workers > 1 and len(names) > 1:
+                _run_parallel(names, ctx, workers, collect, bars)
             else:
-                for n in rest:
+                for n in stage_order(names, quick):     # the calibration first
                     if _STOP["signum"]:
                         break
                     run_here(n)
     finally:
+        bars.finish()
         bars.close()
         if manager is not None:
             manager.shutdown()
@@ -831,7 +933,9 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
          "status": status, "seconds": round(time.perf_counter() - t0, 1),
          "stage_seconds": {n: round(results[n][2], 1) for n in finished},
          "stage_sim_seconds": {n: round(sims[n], 3) for n in finished},
-         "eta_check": bars.eta_check, "stage_trace": bars.trace}, indent=2))
+         "eta_check": bars.eta_check, "run_eta_check": bars.run_check,
+         "eta_trace": bars.eta_trace,
+         "stage_trace": bars.trace}, indent=2))
     if signum:
         raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics
