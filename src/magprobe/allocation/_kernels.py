@@ -780,7 +780,7 @@ TP_SIZE = 14
 #: tracker_solve: a widening start this aligned with a point already found is skipped
 WIDEN_COS = 0.995
 #: tracker_solve return codes
-TRACK_OK, TRACK_FAILED, TRACK_OUTSIDE = 0, 1, 2
+TRACK_OK, TRACK_FAILED, TRACK_OUTSIDE, TRACK_NONFINITE = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
@@ -879,11 +879,15 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
     unit solutions (|F| = 1 N), ``mem_l`` (MM, K, 3), ``mem_c`` (MM,) counts, ``mem_n``
     (MM,) the optimum's |u|²/|F|; ``counts`` (C_*); ``tp`` parameters (TP_*).
 
-    Returns TRACK_OK, TRACK_FAILED (the full search found no KKT point) or
-    TRACK_OUTSIDE (p outside the valid radius).
+    Returns TRACK_OK, TRACK_FAILED (the full search found no KKT point),
+    TRACK_OUTSIDE (p outside the valid radius) or TRACK_NONFINITE (p or f has a NaN or
+    inf; nothing is counted or changed).
     """
     nu = t.shape[1]
     kc = cu.shape[0]
+    for a in range(3):
+        if not (np.isfinite(p[a]) and np.isfinite(f[a])):
+            return TRACK_NONFINITE
     counts[C_CALLS] += 1
     pa = np.empty(3)
     r2 = 0.0

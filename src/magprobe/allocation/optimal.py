@@ -369,6 +369,11 @@ class AllocationTracker:
                      np.zeros((mm, kk, 3)), np.zeros(mm, dtype=np.int64), np.zeros(mm))
         self._counts = np.zeros(len(self.COUNT_NAMES), dtype=np.int64)
         self._out = np.zeros(k)
+        a = self.allocator
+        # the compiled decision's arguments after (p, f), built once (per-call Python
+        # overhead of solve() in mode "fast": ~2 µs instead of ~8 µs)
+        self._fast_args = (a._charges, a._t, a._alpha, a._w, self._arot, *self.fast_state(),
+                           self._out)
 
     @property
     def counts(self) -> dict:
@@ -399,10 +404,11 @@ class AllocationTracker:
         return u.copy()
 
     def _fast(self, p, f):
-        a = self.allocator
-        code = kern.tracker_solve(p, f, a._charges, a._t, a._alpha, a._w, self._arot,
-                                  *self.fast_state(), self._out)
+        code = kern.tracker_solve(p, f, *self._fast_args)
         if code != kern.TRACK_OK:
+            if code == kern.TRACK_NONFINITE:
+                raise ValueError("p, F_d: expected finite values, got NaN/inf")
+            a = self.allocator
             pa = a.model.check_position(p)             # raises outside the valid region
             a._raise_failed(pa.reshape(1, 3), f.reshape(1, 3), 1)
         return self._out.copy()
@@ -414,10 +420,10 @@ class AllocationTracker:
         f = np.asarray(F_d, dtype=float)
         if p.shape != (3,) or f.shape != (3,):
             raise ValueError(f"p, F_d: expected shapes (3,) and (3,), got {p.shape} and {f.shape}")
+        if self.mode == "fast":                 # the kernel checks finiteness (cheaper)
+            return self._fast(p, f)
         if not (np.isfinite(p).all() and np.isfinite(f).all()):
             raise ValueError("p, F_d: expected finite values, got NaN/inf")
-        if self.mode == "fast":
-            return self._fast(p, f)
         pa = a.model.check_position(p)
         k = a.model.n_poles
         self._counts[0] += 1
