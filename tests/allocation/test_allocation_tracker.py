@@ -80,3 +80,45 @@ def test_fast_tracker_global_while_trapping(measured):
     np.testing.assert_allclose(nf, ng, rtol=1e-8)
     c = fast.counts
     assert c["remembered"] + c["certified"] > 0 and c["full"] < n
+
+
+@pytest.mark.parametrize("bad", ["p", "F_d"])
+def test_fast_tracker_rejects_non_finite_without_counting(measured, bad):
+    """The compiled decision checks finiteness itself (solve() leaves it the check):
+    a NaN in p or F_d is a ValueError naming them, and changes no state."""
+    trk = measured.tracker("fast")
+    trk.solve(np.array([1e-6, 0.0, 0.0]), np.array([0.0, 0.0, 5e-12]))
+    before = (trk.counts, trk.previous)
+    p, f = np.array([1e-6, 0.0, 0.0]), np.array([0.0, 0.0, 5e-12])
+    (p if bad == "p" else f)[1] = np.nan
+    with pytest.raises(ValueError, match="p, F_d"):
+        trk.solve(p, f)
+    assert trk.counts == before[0]
+    np.testing.assert_array_equal(trk.previous, before[1])
+
+
+def test_newton_workspace_reuse_leaves_no_trace(measured):
+    """The multi-start loops reuse one Newton workspace over many starts: a solve on a
+    workspace left dirty by another solve gives the bits of one on a fresh workspace
+    (kkt_newton), from random starts, with and without regularization."""
+    from magprobe.allocation import _kernels as kern
+    a = measured
+    rng = np.random.default_rng(7)
+    n = a._t.shape[1]
+    dirty = kern.newton_workspace(n)
+    for _ in range(20):
+        pa = rng.uniform(-30e-6, 30e-6, 3)
+        f = rng.normal(size=3) * 1e-11
+        ms, sc, d, fac = kern.scaled_point_form(pa, f, a._charges, a._t, a._alpha, a._w)
+        u0 = rng.normal(size=n)
+        lam0 = rng.normal(size=3)
+        for reg in (0.0, 1e-12):
+            u, lam, res = kern.kkt_newton(ms, d, u0, lam0, 30, reg)
+            dirty[0][:] = u0
+            dirty[1][:] = lam0
+            res2 = kern.kkt_newton_into(ms, d, 30, reg, dirty)
+            assert res2 == res or (np.isnan(res) and np.isnan(res2))
+            np.testing.assert_array_equal(dirty[0], u)
+            np.testing.assert_array_equal(dirty[1], lam)
+            for w in dirty[2:]:                    # leave garbage for the next solve
+                w[...] = rng.normal(size=w.shape)

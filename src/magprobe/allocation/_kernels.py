@@ -195,26 +195,23 @@ def _kkt_residual_into(m, f, u, lam, r, mu):
 
 
 @numba.njit(cache=True)
-def kkt_newton(m, f, u0, lam0, maxit, reg=0.0):
-    """Damped Newton on the KKT system; returns (u, λ, residual).
+def newton_workspace(n):
+    """Work arrays of :func:`kkt_newton_into` for n inputs: (u (n,), λ (3,), r, mu, jac,
+    r2, mu2, step, un, ln); allocated once and reused over many solves."""
+    return (np.empty(n), np.empty(3), np.empty(n + 3), np.empty((3, n)),
+            np.empty((n + 3, n + 3)), np.empty(n + 3), np.empty((3, n)), np.empty(n + 3),
+            np.empty(n), np.empty(3))
 
-    ``reg`` > 0 puts −reg on the multiplier block of the Newton matrix, so that a
-    constraint with M_k = 0 (a quadrupole's M_z in its plane) leaves the step defined;
-    the residual and hence the solution are those of the unregularized system.
-    Work arrays are allocated once per call (the loop allocates nothing).
-    """
-    n = u0.shape[0]
-    u = u0.copy()
-    lam = lam0.copy()
-    r = np.empty(n + 3)
-    mu = np.empty((3, n))
+
+@numba.njit(cache=True)
+def kkt_newton_into(m, f, maxit, reg, ws):
+    """:func:`kkt_newton` on preallocated work arrays ``ws`` (:func:`newton_workspace`):
+    the start is read from, and the solution written to, ``ws[0]`` (u) and ``ws[1]``
+    (λ); returns the residual.  The same arithmetic as :func:`kkt_newton`, without its
+    ten allocations per call (most of a converged start's cost)."""
+    u, lam, r, mu, jac, r2, mu2, step, un, ln = ws
+    n = u.shape[0]
     nr = _kkt_residual_into(m, f, u, lam, r, mu)
-    jac = np.empty((n + 3, n + 3))
-    r2 = np.empty(n + 3)
-    mu2 = np.empty((3, n))
-    step = np.empty(n + 3)
-    un = np.empty(n)
-    ln = np.empty(3)
     for _ in range(maxit):
         if nr < _KKT_TOL:
             break
@@ -264,7 +261,35 @@ def kkt_newton(m, f, u0, lam0, maxit, reg=0.0):
         nr = nrn
         mu[:, :] = mu2
         r[:] = r2
-    return u, lam, nr
+    return nr
+
+
+@numba.njit(cache=True)
+def kkt_newton(m, f, u0, lam0, maxit, reg=0.0):
+    """Damped Newton on the KKT system; returns (u, λ, residual).
+
+    ``reg`` > 0 puts −reg on the multiplier block of the Newton matrix, so that a
+    constraint with M_k = 0 (a quadrupole's M_z in its plane) leaves the step defined;
+    the residual and hence the solution are those of the unregularized system.
+    Work arrays are allocated once per call (the loop allocates nothing; loops over
+    many starts use :func:`kkt_newton_into` and allocate nothing per start).
+    """
+    ws = newton_workspace(u0.shape[0])
+    ws[0][:] = u0
+    ws[1][:] = lam0
+    nr = kkt_newton_into(m, f, maxit, reg, ws)
+    return ws[0], ws[1], nr
+
+
+@numba.njit(cache=True)
+def _start(ws, v, s, lam0):
+    """Put the Newton start u = v / s, λ = λ0 into the workspace (as ``v / s``)."""
+    u = ws[0]
+    lam = ws[1]
+    for a in range(u.shape[0]):
+        u[a] = v[a] / s
+    for k in range(3):
+        lam[k] = lam0[k]
 
 
 @numba.njit(cache=True)
@@ -328,12 +353,16 @@ def solve_unit_candidates(m, d, n_angles, maxit, dual_maxit, sheet_rings, sheet_
     cn = np.full(n_keep, np.inf)
     cr = np.full(n_keep, np.inf)
     gap = w[n - 1] - w[n - 2]
+    ws = newton_workspace(n)
+    u = ws[0]
+    lam = ws[1]
     if gnorm < _CERT_GRAD and gap > _CERT_GAP:
         top = v[:, n - 1].copy()
         tv = 0.0
         for k in range(3):
             tv += d[k] * _quad(top, m[k])
-        u, lam, res = kkt_newton(m, d, top / np.sqrt(tv), lam0, maxit)
+        _start(ws, top, np.sqrt(tv), lam0)
+        res = kkt_newton_into(m, d, maxit, 0.0, ws)
         if res < 1e-10:
             nn = _dot(u, u)
             _keep(cu, cl, cn, cr, u, lam, nn, res)
@@ -347,7 +376,8 @@ def solve_unit_candidates(m, d, n_angles, maxit, dual_maxit, sheet_rings, sheet_
             tv += d[k] * _quad(vs, m[k])
         if tv <= 1e-12:
             continue
-        u, lam, res = kkt_newton(m, d, vs / np.sqrt(tv), lam0, maxit)
+        _start(ws, vs, np.sqrt(tv), lam0)
+        res = kkt_newton_into(m, d, maxit, 0.0, ws)
         if res < 1e-10:
             _keep(cu, cl, cn, cr, u, lam, _dot(u, u), res)
     if cn[0] == np.inf:
@@ -364,7 +394,8 @@ def solve_unit_candidates(m, d, n_angles, maxit, dual_maxit, sheet_rings, sheet_
                         tv += d[k] * _quad(vs, m[k])
                     if tv <= 1e-12:
                         continue
-                    u, lam, res = kkt_newton(m, d, vs / np.sqrt(tv), lam0, maxit, _REG)
+                    _start(ws, vs, np.sqrt(tv), lam0)
+                    res = kkt_newton_into(m, d, maxit, _REG, ws)
                     if res < 1e-10:
                         _keep(cu, cl, cn, cr, u, lam, _dot(u, u), res)
     if sheet_rings > 0:
@@ -394,6 +425,9 @@ def sheet_search(m, d, e1, e2, n_rings, n_phi, maxit, cu, cl, cn, cr):
     n1 = _combine(m, e1)
     n2 = _combine(m, e2)
     lam0 = np.empty(3)
+    nws = newton_workspace(n)
+    u = nws[0]
+    lam = nws[1]
     for ir in range(n_rings + 1):
         th = SHEET_THETA_MAX * ir / n_rings
         nph = 1 if ir == 0 else n_phi
@@ -414,7 +448,8 @@ def sheet_search(m, d, e1, e2, n_rings, n_phi, maxit, cu, cl, cn, cr):
                     continue
                 for k in range(3):
                     lam0[k] = (c0 * d[k] + c1 * e1[k] + c2 * e2[k]) / sj
-                u, lam, res = kkt_newton(m, d, v / np.sqrt(tv), lam0, maxit)
+                _start(nws, v, np.sqrt(tv), lam0)
+                res = kkt_newton_into(m, d, maxit, 0.0, nws)
                 if res < 1e-10:
                     _keep(cu, cl, cn, cr, u, lam, _dot(u, u), res)
 
@@ -813,6 +848,13 @@ def certified_psd(ms, lam, slack):
 
 
 @numba.njit(cache=True)
+def _negate(u):
+    """u ← −u in place (as ``-u``: exact)."""
+    for a in range(u.shape[0]):
+        u[a] = -u[a]
+
+
+@numba.njit(cache=True)
 def _continue(ms, d, fac, sc, su, sl, count, maxit, lazy, cu, cl, cn):
     """KKT Newton from ``count`` starts (su (·, n) inputs, sl (·, 3) multipliers, model
     units, norm-sorted); the points go norm-sorted and deduplicated into cu, cl (model
@@ -833,23 +875,34 @@ def _continue(ms, d, fac, sc, su, sl, count, maxit, lazy, cu, cl, cn):
     wr = np.full(kc, np.inf)
     for i in range(kc):
         cn[i] = np.inf
+    ws = newton_workspace(nu)
+    u = ws[0]
+    lam = ws[1]
     n0 = _dot(su[0], su[0]) / (fac * fac)
-    u, lam, res = kkt_newton(ms, d, su[0] / fac, sl[0] * sc, maxit)
+    for a in range(nu):
+        u[a] = su[0, a] / fac
+    for k in range(3):
+        lam[k] = sl[0, k] * sc
+    res = kkt_newton_into(ms, d, maxit, 0.0, ws)
     first_ok = res < 1e-10
     cert = False
     ref = n0
     if first_ok:
         if _dot(u, su[0]) < 0.0:
-            u = -u
+            _negate(u)
         ref = _dot(u, u)
         _keep(wu, wl, cn, wr, u, lam, ref, res)
         cert = certified_psd(ms, lam, 1e-9)
     for i in range(1, count):
         far = cert or _dot(su[i], su[i]) / (fac * fac) > (1.0 + lazy) * n0
-        u, lam, res = kkt_newton(ms, d, su[i] / fac, sl[i] * sc, 1 if far else maxit)
+        for a in range(nu):
+            u[a] = su[i, a] / fac
+        for k in range(3):
+            lam[k] = sl[i, k] * sc
+        res = kkt_newton_into(ms, d, 1 if far else maxit, 0.0, ws)
         if res < 1e-10 or (far and np.isfinite(res)):
             if _dot(u, su[i]) < 0.0:
-                u = -u
+                _negate(u)
             nn = _dot(u, u)
             if far:
                 nn = max(nn, (1.0 + lazy) * ref)      # stays behind the converged ones
