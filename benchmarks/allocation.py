@@ -22,6 +22,11 @@ hexapole a third path, ``loop_trapping``, replays the requests of the compiled t
 loop itself (3 × ``--tracker-steps`` samples: a held bead's feedback force turns at
 random, so the memory fills over the first seconds); ``*_last_third`` are the
 latencies and full searches over the last third of each path.
+``in_kernel_cpu_us_per_call``: the fast tracker's mean CPU per call when compiled code
+calls it along the path (no Python per call: what the compiled loop pays).
+``full_search_cpu_us``: the full search (the fast tracker's fallback) per call in
+compiled code, and its parts (dual Newton; + the starts in its top eigenspace; + the
+sheet search), at held-bead positions.
 ``--trackers-only`` runs that section alone.
 
 ``compact``: the default ``CompactAllocator.fit(model)`` (also in --quick; or --table):
@@ -43,11 +48,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy.optimize import minimize
 
 import magprobe as mp
 from magprobe.allocation import CompactAllocator, OptimalAllocator
+from magprobe.allocation import _kernels as _kern
 
 DRIVER = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -230,6 +237,7 @@ def tracker_runs(args, rng):
                     "worst_force_error": float(np.max(np.linalg.norm(
                         model.force(pt, us) - ft, axis=1) / np.linalg.norm(ft, axis=1)))}
                 if mode == "fast":
+                    row["in_kernel_cpu_us_per_call"] = _in_kernel_us(alloc, pt, ft)
                     row["counts"] = dict(trk.counts)
                     row["full_search_fraction"] = trk.counts["full"] / steps
                     row["full_searches_last_third"] = int(np.sum(full_at[last]))
@@ -241,6 +249,74 @@ def tracker_runs(args, rng):
                     fast["median_cpu_speedup_vs_global"] = (row["median_cpu_us"]
                                                             / fast["median_cpu_us"])
     return out
+
+
+@numba.njit
+def _replay(p, f, charges, t, alpha, w, arot, st, out):
+    """The fast tracker's compiled decision over a path, in compiled code (as the
+    compiled loop calls it: no Python per sample).  Returns the failed calls."""
+    bad = 0
+    for i in range(p.shape[0]):
+        if _kern.tracker_solve(p[i], f[i], charges, t, alpha, w, arot, *st, out) != 0:
+            bad += 1
+    return bad
+
+
+def _in_kernel_us(alloc, pt, ft):
+    """Mean CPU µs per call of the fast tracker's decision called from compiled code
+    along the path (a fresh tracker; what the compiled loop pays per sample)."""
+    trk = alloc.tracker("fast")
+    pt, ft = np.ascontiguousarray(pt), np.ascontiguousarray(ft)
+    a = alloc
+    _replay(pt[:2], ft[:2], a._charges, a._t, a._alpha, a._w, trk._arot, trk.fast_state(),
+            trk._out)
+    trk.reset()
+    c0 = time.process_time()
+    bad = _replay(pt, ft, a._charges, a._t, a._alpha, a._w, trk._arot, trk.fast_state(),
+                  trk._out)
+    cpu = time.process_time() - c0
+    if bad:
+        raise RuntimeError(f"fast tracker replay: {bad} calls failed")
+    return 1e6 * cpu / len(pt)
+
+
+def full_search_parts(model, n=200, seed=0):
+    """CPU µs per call of the full search (the fast tracker's fallback) and its parts, in
+    compiled code, at held-bead positions (±50 nm) with random directions (seeded):
+    ``dual`` (the dual Newton: λ_max minimization), ``dual_and_angle_starts`` (+ KKT
+    Newton from the starts in the dual's top eigenspace), ``full`` (+ the sheet search,
+    the rest)."""
+    alloc = OptimalAllocator(model)
+    rng = np.random.default_rng(seed)
+    pa = rng.normal(scale=50e-9, size=(n, 3)) @ np.asarray(
+        model._rot if model.frame == "measurement" else np.eye(3))
+    f = rng.normal(size=(n, 3)) * 3e-12
+    a = alloc
+    out = {}
+    for name, rings in (("dual", -1), ("dual_and_angle_starts", 0),
+                        ("full", int(a.sheet_rings))):
+        _parts(pa[:2], f[:2], a._charges, a._t, a._alpha, a._w, int(a.n_starts),
+               int(a._maxit), int(a.dual_iterations), rings, int(a.sheet_phi))
+        c0 = time.process_time()
+        _parts(pa, f, a._charges, a._t, a._alpha, a._w, int(a.n_starts), int(a._maxit),
+               int(a.dual_iterations), rings, int(a.sheet_phi))
+        out[name] = 1e6 * (time.process_time() - c0) / n
+    return out
+
+
+@numba.njit
+def _parts(pa, f, charges, t, alpha, w, n_starts, maxit, dual_maxit, rings, phi):
+    acc = 0.0
+    for i in range(pa.shape[0]):
+        ms, sc, d, fac = _kern.scaled_point_form(pa[i], f[i], charges, t, alpha, w)
+        if rings < 0:
+            mu, ww, v, g, e1, e2 = _kern.dual_newton(ms, d, dual_maxit)
+            acc += g
+        else:
+            cu, cl, cn, cr, c, b = _kern.solve_unit_candidates(ms, d, n_starts, maxit,
+                                                                dual_maxit, rings, phi, 4)
+            acc += cn[0]
+    return acc
 
 
 def _tracker_targets(trackers):
@@ -325,7 +401,9 @@ def main(argv=None):
     ap.add_argument("--compact-only", action="store_true", help="only the compact section")
     args = ap.parse_args(argv)
     if args.trackers_only:
-        out = {"trackers": tracker_runs(args, None), "targets": {}}
+        out = {"trackers": tracker_runs(args, None), "targets": {},
+               "full_search_cpu_us": {k: full_search_parts(m) for k, m in
+                                      loop_models(args.actuator).items()}}
         out["targets"] = _tracker_targets(out["trackers"])
         print(json.dumps(out, indent=2))
         return out
@@ -414,6 +492,8 @@ def main(argv=None):
 
     # ---------------------------------------------------------------- in-loop trackers
     out["trackers"] = tracker_runs(args, rng)
+    out["full_search_cpu_us"] = {k: full_search_parts(m)
+                                 for k, m in loop_models(args.actuator).items()}
 
     # ---------------------------------------------------------------- compact
     out.update(compact_run(args, model, rng, exact_rate=out["exact"]["solves_per_s_batch"]))

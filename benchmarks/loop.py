@@ -15,8 +15,13 @@ force model):
   controller, exact allocator and twin in one numba kernel per block): ``fast`` (the
   fast tracker's compiled decision, the same as the Python fast tracker's), ``certified``
   (certified warm starts, the global search as fallback) and ``global`` (the global
-  search every sample), with the allocation counts;
-* ``plant_only_*``: the twin's stepping kernel alone per frame (the ceiling);
+  search every sample) and ``affine`` (the constant-constraint baseline's affine map:
+  the same loop without the exact allocation's cost), with the allocation counts;
+* ``plant_only_*``: the twin's stepping kernel alone per frame (the ceiling), from
+  Python and in compiled code (``kernel_*``), and its random draws per frame;
+* ``profile_*``: a compiled fast-tracker sample's CPU split into plant kernel, random
+  draws, the rest of the loop, allocation, and the full searches' share of it, against
+  the 20.8 µs a sample may take at the target;
 * ``segments_*``: the compiled loop with the fast tracker run on for ``--segments``
   successive 5 s segments with one twin and one tracker: steps/s and full searches per
   segment (the tracker's memory of full searches fills in the first segment: a held
@@ -40,6 +45,7 @@ import argparse
 import os
 import time
 
+import numba
 import numpy as np
 from _util import emit
 
@@ -85,17 +91,52 @@ def one(mode, allocator, seconds, engine="python", allocation=None):
     return out
 
 
+@numba.njit
+def _frames(advance, n_frames, m, split, args):
+    """n_frames camera frames of m inner steps in compiled code, each split in two
+    advance calls at ``split`` (0: one call), as a command latency splits them."""
+    for _ in range(n_frames):
+        if split > 0:
+            advance(split, *args)
+            advance(m - split, *args)
+        else:
+            advance(m, *args)
+
+
 def plant_only(mode, frames=2000):
-    """The twin's stepping kernel alone, one camera frame per call (CPU s per frame):
-    the ceiling of any loop on this twin mode (includes ~1 µs of Python call)."""
-    hook = Twin(TwinConfig.seed_1606().replace(mode=mode), seed=0).compiled_step()
+    """The twin's stepping kernel alone (CPU s per frame): the ceiling of any loop on this
+    twin mode.  ``cpu_s_per_frame``: one Python call per frame (~1 µs of call overhead
+    included); ``kernel_cpu_s_per_frame``: frames stepped in a compiled loop, each split
+    where the preset's command latency splits it in the closed loop, with the coils held
+    at a set-point; ``draw_cpu_s_per_frame``: drawing the frame's random tables
+    (``prepare``: thermal, camera and one Hall-noise normal per pole and inner step),
+    which the closed loop pays too, outside the kernel."""
+    cfg = TwinConfig.seed_1606().replace(mode=mode)
+    twin = Twin(cfg, seed=0)
+    hook = twin.compiled_step()
     args = hook.prepare(frames + 1)
     hook.advance(hook.frame_steps, *args)
     c0 = time.process_time()
     for _ in range(frames):
         hook.advance(hook.frame_steps, *args)
     per = (time.process_time() - c0) / frames
-    return {"cpu_s_per_frame": per, "steps_per_cpu_second": 1.0 / per}
+    hook.finish()
+    twin = Twin(cfg, seed=0)
+    twin.apply(np.array([0.5, -0.3, 0.2, 0.1, -0.4, 0.3])[:twin.n_poles])
+    hook = twin.compiled_step()
+    m = int(hook.frame_steps)
+    split = int(getattr(hook, "latency", 0)) % m
+    c0 = time.process_time()
+    args = hook.prepare(frames + 2)
+    draw = (time.process_time() - c0) / (frames + 2)
+    _frames(hook.advance, 1, m, split, args)
+    c0 = time.process_time()
+    _frames(hook.advance, frames, m, split, args)
+    kper = (time.process_time() - c0) / frames
+    hook.finish()
+    return {"cpu_s_per_frame": per, "steps_per_cpu_second": 1.0 / per,
+            "kernel_cpu_s_per_frame": kper, "kernel_steps_per_cpu_second": 1.0 / kper,
+            "draw_cpu_s_per_frame": draw, "split_at_inner_step": split}
 
 
 def segments(mode, n_segments, seconds=5.0):
@@ -114,6 +155,46 @@ def segments(mode, n_segments, seconds=5.0):
                     "full_searches": trk.counts["full"] - full})
         full = trk.counts["full"]
     return out
+
+
+def profile(cases, mode):
+    """Where a compiled fast-tracker sample's CPU goes (µs per sample, this run):
+    ``plant_kernel`` (the stepping kernel in compiled code, split as the latency splits
+    the frame), ``random_draws`` (its random tables), ``loop_rest`` (camera read-out,
+    safety, controller, command queue, output arrays, the per-block Python: the affine
+    loop minus the two), ``allocation`` (the fast tracker: the fast loop minus the affine
+    loop, whose allocation is a 6 × 7 affine map) and ``full_searches`` (the fast loop's
+    full searches at the full search's cost, ``full_search_us``, measured here in
+    compiled code at the loop's first positions)."""
+    fast, aff = cases[f"compiled_{mode}_fast"], cases[f"compiled_{mode}_affine"]
+    pl = cases[f"plant_only_{mode}"]
+    us = lambda c: 1e6 / c["steps_per_cpu_second"]   # noqa: E731
+    plant, draws = 1e6 * pl["kernel_cpu_s_per_frame"], 1e6 * pl["draw_cpu_s_per_frame"]
+    full_us = _full_search_us()
+    full = fast["allocation_searches"] * full_us / fast["steps"]
+    return {"total_fast": us(fast), "total_affine": us(aff), "plant_kernel": plant,
+            "random_draws": draws, "loop_rest": us(aff) - plant - draws,
+            "allocation": us(fast) - us(aff), "full_searches": full,
+            "full_search_us": full_us,
+            "budget_at_target": 1e6 / TARGET}
+
+
+def _full_search_us(n=100):
+    """CPU µs of one full search (the tracker's fallback) in compiled code, at held-bead
+    positions near the centre with random force directions (seeded)."""
+    from magprobe.allocation import _kernels as kern
+    alloc = OptimalAllocator(controller_model())
+    rng = np.random.default_rng(0)
+    pa = rng.normal(scale=50e-9, size=(n, 3))
+    f = rng.normal(size=(n, 3)) * 3e-12
+    args = (alloc._charges, alloc._t, alloc._alpha, alloc._w, int(alloc.n_starts),
+            int(alloc._maxit), int(alloc.dual_iterations), int(alloc.sheet_rings),
+            int(alloc.sheet_phi), 4)
+    kern.solve_candidates_point(pa[0], f[0], *args)
+    c0 = time.process_time()
+    for i in range(n):
+        kern.solve_candidates_point(pa[i], f[i], *args)
+    return 1e6 * (time.process_time() - c0) / n
 
 
 _CHILD = """
@@ -168,15 +249,16 @@ def main(argv=None):
         cases[f"plant_only_{mode}"] = plant_only(mode)
         base = cases[f"python_{mode}_optimal"]
         base_fast = cases[f"python_{mode}_fast"]
-        for allocation in ("fast", "certified", "global"):
-            c = one(mode, "fast" if allocation == "fast" else "optimal", secs, "compiled",
-                    allocation)
+        for allocation in ("fast", "certified", "global", "affine"):
+            alloc = {"fast": "fast", "affine": "constant"}.get(allocation, "optimal")
+            c = one(mode, alloc, secs, "compiled", allocation)
             c["vs_python"] = c["steps_per_second"] / base["steps_per_second"]
             c["vs_python_cpu"] = c["steps_per_cpu_second"] / base["steps_per_cpu_second"]
             c["vs_python_fast_cpu"] = (c["steps_per_cpu_second"]
                                        / base_fast["steps_per_cpu_second"])
             c["meets_target"] = c["steps_per_cpu_second"] >= TARGET
             cases[f"compiled_{mode}_{allocation}"] = c
+        cases[f"profile_{mode}"] = profile(cases, mode)
         seg = segments(mode, 1 if args.quick else args.segments)
         for r in seg:
             r["meets_target"] = r["steps_per_cpu_second"] >= TARGET
