@@ -157,8 +157,11 @@ def segments(mode, n_segments, seconds=5.0):
     return out
 
 
-def profile(cases, mode):
-    """Where a compiled fast-tracker sample's CPU goes (µs per sample, this run):
+def profile(cases, mode, secs, repeats=3):
+    """Where a compiled fast-tracker sample's CPU goes (µs per sample, this run; the
+    plant kernel, its draws and the affine loop are re-measured ``repeats`` times in
+    turn and the least of each is kept, since on a shared machine contention inflates
+    CPU time too):
     ``plant_kernel`` (the stepping kernel in compiled code, split as the latency splits
     the frame), ``random_draws`` (its random tables), ``loop_rest`` (camera read-out,
     safety, controller, command queue, output arrays, the per-block Python: the affine
@@ -166,15 +169,20 @@ def profile(cases, mode):
     loop, whose allocation is a 6 × 7 affine map) and ``full_searches`` (the fast loop's
     full searches at the full search's cost, ``full_search_us``, measured here in
     compiled code at the loop's first positions)."""
-    fast, aff = cases[f"compiled_{mode}_fast"], cases[f"compiled_{mode}_affine"]
-    pl = cases[f"plant_only_{mode}"]
+    fast = cases[f"compiled_{mode}_fast"]
     us = lambda c: 1e6 / c["steps_per_cpu_second"]   # noqa: E731
-    plant, draws = 1e6 * pl["kernel_cpu_s_per_frame"], 1e6 * pl["draw_cpu_s_per_frame"]
+    plant, draws, affine = [], [], []
+    for _ in range(repeats):
+        pl = plant_only(mode)
+        plant.append(1e6 * pl["kernel_cpu_s_per_frame"])
+        draws.append(1e6 * pl["draw_cpu_s_per_frame"])
+        affine.append(us(one(mode, "constant", secs, "compiled", "affine")))
+    plant, draws, aff_us = min(plant), min(draws), min(affine)
     full_us = _full_search_us()
     full = fast["allocation_searches"] * full_us / fast["steps"]
-    return {"total_fast": us(fast), "total_affine": us(aff), "plant_kernel": plant,
-            "random_draws": draws, "loop_rest": us(aff) - plant - draws,
-            "allocation": us(fast) - us(aff), "full_searches": full,
+    return {"total_fast": us(fast), "total_affine": aff_us, "plant_kernel": plant,
+            "random_draws": draws, "loop_rest": aff_us - plant - draws,
+            "allocation": us(fast) - aff_us, "full_searches": full,
             "full_search_us": full_us,
             "budget_at_target": 1e6 / TARGET}
 
@@ -258,7 +266,7 @@ def main(argv=None):
                                        / base_fast["steps_per_cpu_second"])
             c["meets_target"] = c["steps_per_cpu_second"] >= TARGET
             cases[f"compiled_{mode}_{allocation}"] = c
-        cases[f"profile_{mode}"] = profile(cases, mode)
+        cases[f"profile_{mode}"] = profile(cases, mode, secs)
         seg = segments(mode, 1 if args.quick else args.segments)
         for r in seg:
             r["meets_target"] = r["steps_per_cpu_second"] >= TARGET
