@@ -24,8 +24,11 @@ FIELDS, GOLDEN, cases, run_case = (_scenario.FIELDS, _scenario.GOLDEN, _scenario
 CASES = cases()
 
 #: Fields computed through a LAPACK factorization (see the module docstring) → the
-#: largest difference from the golden file accepted, in units in the last place.
+#: largest difference from the golden file accepted, in units in the last place; only
+#: in the fast-mode cases and from the first Hall-drive row on (the scenario drives
+#: currents for its first HALL_START rows); everything else is compared bit for bit.
 LAPACK_ULP = {"currents": 8}
+HALL_START = 40
 
 
 @pytest.mark.parametrize("name,cfg,faults", CASES, ids=[c[0] for c in CASES])
@@ -34,13 +37,16 @@ def test_measurements_match_golden(name, cfg, faults):
     got = run_case(cfg, faults)
     for field in FIELDS:
         want = stored[f"{name}/{field}"]
-        if field in LAPACK_ULP:
-            # same NaN pattern and shape, then at most LAPACK_ULP ulp apart
-            np.testing.assert_array_equal(np.isnan(got[field]), np.isnan(want),
+        if field in LAPACK_ULP and cfg.mode == "fast":
+            g, w = np.asarray(got[field]), want
+            np.testing.assert_array_equal(g[:HALL_START], w[:HALL_START],
+                                          err_msg=f"{name}: {field} (current drive)")
+            # Hall drive: same NaN pattern, then at most LAPACK_ULP ulp apart
+            g, w = g[HALL_START:], w[HALL_START:]
+            np.testing.assert_array_equal(np.isnan(g), np.isnan(w),
                                           err_msg=f"{name}: {field} (NaN pattern)")
-            ok = ~np.isnan(want)
-            np.testing.assert_array_max_ulp(got[field][ok], want[ok],
-                                            maxulp=LAPACK_ULP[field])
+            ok = ~np.isnan(w)
+            np.testing.assert_array_max_ulp(g[ok], w[ok], maxulp=LAPACK_ULP[field])
         else:
             np.testing.assert_array_equal(got[field], want, err_msg=f"{name}: {field}")
 

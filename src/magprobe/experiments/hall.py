@@ -119,7 +119,11 @@ def design_hall_pi(model: HallPlantModel, tau_c=None):
 
 
 def estimate_hall_offsets(plant, duration=0.05):
-    """Mean Hall voltages (6,) V at zero current after a degauss: the sensor offsets."""
+    """Mean Hall voltages (n,) V read at zero current: the sensor offsets plus what the
+    remanence leaves after the last degauss (with the twin's default incomplete degauss
+    0.1–0.17 V, against offsets of a few mV; :func:`symmetric_hall_offsets` separates
+    them).  Used as the Hall drive's starting set-point, where holding the present flux
+    is what is wanted."""
     plant.zero_currents()
     n = max(1, int(round(duration / plant.camera_period)))
     vals = []
@@ -370,6 +374,8 @@ def hall_step_response(config=None, step=None, duration=3e-3, seed=0,
         gains = {"kp": kp, "ki": ki}
     plant = Twin(config, seed=seed)
     plant.degauss()
+    # the zero-current reading (offsets + remanence): the step is taken from the flux
+    # the poles hold, so the remanence does not enter the response
     offsets = estimate_hall_offsets(plant, duration=0.01)
     if step is None:
         act = config.actuator

@@ -79,7 +79,7 @@ class TruthReplay:
     position under those fluxes.  Differences from the live observer: the inner-rate
     current ripple inside a frame is not replayed, and the force is taken at the frame's
     end rather than at each bead step's start (measured against the observer in
-    tests/experiments/test_calibration_studies.py).
+    tests/experiments/test_hysteresis_budget.py::test_truth_replay_matches_the_live_observer).
 
     ``replay(res)`` returns ``res`` with ``extras["twin_flux"]`` (n,) Wb and
     ``extras["twin_force"]`` (3,) N per sample, as the observer would have left them.
