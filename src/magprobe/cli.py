@@ -338,12 +338,13 @@ def _loop_parts(actuator, drive, allocator, trajectory, settings=None):
     from .control import trajectories as tj
     from .experiments.common import controller_model, make_allocator
     inputs = "hall" if drive == "hall" else "current"
+    offset = None
     if settings is not None and actuator is None:
-        model = settings.model(inputs)
+        model, offset = settings.model(inputs), settings.input_offset(inputs)
     else:
         model = controller_model(actuator, inputs=inputs)
     try:
-        alloc = make_allocator(allocator, model)
+        alloc = make_allocator(allocator, model, offset=offset)
     except ValueError as exc:
         raise CLIError(f"--allocator: {exc}") from exc
     if trajectory == "hold":

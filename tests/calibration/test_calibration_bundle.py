@@ -69,3 +69,51 @@ def test_drag_and_delay_from_a_psd_fit(fit):
     np.testing.assert_array_equal(cal.drag_stderr, [1e-9, 1e-9, 2e-9])
     with pytest.raises(TypeError, match="psd"):
         mp.Calibration.from_fit(fit, psd=object())
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".json"])
+def test_remanence_current_round_trip_and_settings(tmp_path, fit, suffix):
+    """The remanence as equivalent currents travels: file → Calibration → TrapSettings,
+    fed forward (−I_r) only when asked."""
+    from magprobe.allocation import OffsetAllocator
+    from magprobe.experiments.settings import TrapSettings
+    i_r = np.array([0.03, -0.049, 0.03, -0.046, 0.054, -0.047])
+    cal = mp.Calibration.from_fit(fit, drag=8.5e-6, loop_delay=2.9e-3, remanence_current=i_r)
+    back = mp.Calibration.load(cal.save(tmp_path / f"cal{suffix}"))
+    np.testing.assert_array_equal(back.remanence_current, i_r)
+    assert back.to_dict() == cal.to_dict() and "remanence as currents" in back.report()
+    assert mp.Calibration.load(mp.Calibration.from_fit(fit).save(
+        tmp_path / f"plain{suffix}")).remanence_current is None       # optional
+    plain = TrapSettings.from_calibration(back)
+    np.testing.assert_array_equal(plain.remanence_current, i_r)
+    assert plain.input_offset() is None and not isinstance(plain.allocator(),
+                                                           OffsetAllocator)
+    ff = TrapSettings.from_calibration(back, feed_forward=True)
+    np.testing.assert_array_equal(ff.input_offset("current"), -i_r)
+    assert ff.input_offset("hall") is None
+    alloc = ff.allocator()
+    assert isinstance(alloc, OffsetAllocator)
+    p, f = np.zeros(3), np.array([0.0, 0.0, 1e-12])
+    np.testing.assert_allclose(alloc.solve(p, f),
+                               plain.allocator().solve(p, f) - i_r, rtol=0, atol=1e-12)
+    assert ff.with_models(hall_model=ff.hall_model).feed_forward
+    assert ff.with_models(current_model=ff.current_model).input_offset() is None
+    assert ff.to_dict()["remanence_current_A"] == i_r.tolist()
+
+
+def test_remanence_current_validation(fit):
+    from magprobe.experiments.settings import TrapSettings
+    with pytest.raises(ValueError, match="remanence_current"):
+        mp.Calibration.from_fit(fit, remanence_current=[0.1, 0.2])
+    hall_like = mp.Calibration.from_fit(fit).to_dict()
+    with pytest.raises(ValueError, match="unknown keys"):
+        mp.Calibration.from_dict(hall_like | {"remanence": [0.0] * 6})
+    st = TrapSettings.nominal()
+    with pytest.raises(ValueError, match="feed_forward"):
+        TrapSettings(st.drag, st.delay, st.current_model, st.hall_model, feed_forward=True)
+    with pytest.raises(TypeError, match="feed_forward"):
+        TrapSettings(st.drag, st.delay, st.current_model, st.hall_model,
+                     remanence_current=np.zeros(6), feed_forward=1)
+    with pytest.raises(ValueError, match="remanence_current"):
+        TrapSettings(st.drag, st.delay, st.current_model, st.hall_model,
+                     remanence_current=np.zeros(4))

@@ -11,7 +11,8 @@ one sample).  One rule, used everywhere:
 * :func:`solve_along` — a sweep of forces at one position, each on the previous branch.
 
 :class:`OffsetAllocator` adds fixed offsets to an allocator's outputs (the Hall sensor
-offsets at zero flux, for Hall-voltage set-points).
+offsets at zero flux, for Hall-voltage set-points; minus the remanence as equivalent
+currents, for current drive).
 """
 
 from __future__ import annotations
@@ -81,7 +82,11 @@ class OffsetAllocator:
     """Adds fixed ``offsets`` (n_poles,) to the outputs of an allocator.
 
     Used for Hall-voltage set-points: a Hall-based allocator gives the voltages of the
-    flux it wants, the sensors read ``offsets`` (V) at zero flux.
+    flux it wants, the sensors read ``offsets`` (V) at zero flux; and for current drive
+    with a remanence-aware model: the allocator gives the total equivalent currents
+    u = I + I_r of the flux it wants, the coils get I = u − I_r (``offsets`` = −I_r, A).
+    The loops (Python and compiled) add the offsets before the saturation and the
+    trajectory's current sign, so a reversed-current pass reverses them too.
     """
 
     def __init__(self, inner, offsets):

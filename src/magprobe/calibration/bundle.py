@@ -2,7 +2,8 @@
 
 A :class:`Calibration` holds the drag per camera axis (N·s/m), the loop delay (s),
 the force-model variant with its fitted parameters (and standard errors), the Hall
-gains (Wb/V) and offsets (V), the date, the seed and the source files.  It round-trips
+gains (Wb/V) and offsets (V), the remanence as equivalent coil currents (A, when the
+current model was fitted on I + I_r), the date, the seed and the source files.  It round-trips
 through TOML (``[calibration]`` table) and JSON, and :meth:`Calibration.force_model`
 rebuilds the calibrated :class:`~magprobe.force.ForceModel` a controller uses.
 """
@@ -66,6 +67,11 @@ class Calibration:
     sources : list of str — recordings used
     drag_stderr : ndarray (3,) or None, N·s/m; loop_delay_stderr : float or None, s
     notes : str
+    remanence_current : ndarray (n_poles,) or None, A
+        The remanent flux as equivalent coil currents I_r, when the (current) model was
+        fitted on I + I_r: a controller solves the model for u = I + I_r and drives
+        I = u − I_r (:meth:`TrapSettings.input_offset
+        <magprobe.experiments.settings.TrapSettings.input_offset>`).
     """
 
     drag: np.ndarray
@@ -85,6 +91,7 @@ class Calibration:
     drag_stderr: np.ndarray | None = None
     loop_delay_stderr: float | None = None
     notes: str = ""
+    remanence_current: np.ndarray | None = None
 
     def __post_init__(self):
         from .forcefit import VARIANTS
@@ -114,6 +121,12 @@ class Calibration:
         if self.drag_stderr is not None:
             self.drag_stderr = np.broadcast_to(as_array(self.drag_stderr, "drag_stderr"),
                                                (3,)).astype(float).copy()
+        if self.remanence_current is not None:
+            self.remanence_current = as_array(self.remanence_current, "remanence_current",
+                                              shape=(self.actuator.n_poles,))
+            if self.inputs != "current":
+                raise ValueError(f"remanence_current: only for a current model, got the "
+                                 f"{self.force_model_name!r} model")
         self.sources = [str(s) for s in self.sources]
 
     # ------------------------------------------------------------------ constructors
@@ -136,7 +149,8 @@ class Calibration:
         seed : int, optional
         sources : sequence of str
         **kwargs
-            Other fields (drag_stderr, loop_delay_stderr, notes, hall_offsets).
+            Other fields (drag_stderr, loop_delay_stderr, notes, hall_offsets,
+            remanence_current).
         """
         from .forcefit import ForceModelFit
         if not isinstance(fit, ForceModelFit):
@@ -202,6 +216,9 @@ class Calibration:
         for k, v in shown.items():
             e = self.stderr.get(k, float("nan"))
             lines.append(f"  {k:10s} = {v:.6g} ± {e:.3g}")
+        if self.remanence_current is not None:
+            lines.append("  remanence as currents: "
+                         f"{', '.join(f'{i:.4g}' for i in self.remanence_current)} A")
         lines.append(f"  Hall gains: {', '.join(f'{d:.4g}' for d in self.hall_gains)} Wb/V")
         if self.sources:
             lines.append(f"  sources: {', '.join(self.sources)}")
@@ -224,6 +241,8 @@ class Calibration:
              "hall_offsets": None if self.hall_offsets is None else self.hall_offsets.tolist(),
              "params": dict(self.params), "stderr": dict(self.stderr),
              "flux_matrix": None if self.flux_matrix is None else self.flux_matrix.tolist(),
+             "remanence_current": None if self.remanence_current is None
+             else self.remanence_current.tolist(),
              "actuator": self.actuator.to_dict(), "bead": _bead_dict(self.bead)}
         return _drop_none(json.loads(dumps(d)))
 
@@ -239,7 +258,8 @@ class Calibration:
         d.pop("schema_version", None)
         known = {"force_model", "date", "seed", "sources", "notes", "drag", "drag_stderr",
                  "loop_delay", "loop_delay_stderr", "error_per_point", "hall_gains",
-                 "hall_offsets", "params", "stderr", "flux_matrix", "actuator", "bead"}
+                 "hall_offsets", "params", "stderr", "flux_matrix", "actuator", "bead",
+                 "remanence_current"}
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"calibration: unknown keys {sorted(unknown)}; expected a subset "
@@ -266,7 +286,8 @@ class Calibration:
             write_text_atomic(path, self.to_json())
         elif suffix == ".toml":
             header = ("# magprobe calibration (SI: drag N·s/m, loop_delay s, hall_gains Wb/V,\n"
-                      "# hall_offsets V, error_per_point N; params as named by the model)\n")
+                      "# hall_offsets V, remanence_current A, error_per_point N; params as\n"
+                      "# named by the model)\n")
             write_text_atomic(path, header + tomli_w.dumps({"calibration": self.to_dict()}))
         else:
             raise ValueError(f"path: expected a .toml or .json file name, got {str(path)!r}")

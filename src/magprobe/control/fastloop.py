@@ -310,8 +310,13 @@ def register_plant_kernels(advance, measure, adv, meas) -> bool:
 @numba.njit(cache=True, error_model="numpy")
 def block_kernel(n, adv, meas, drive, ctrl, integral, sat_prev, ac, fs, u_prev, lam_prev,
                  mem, counts, max_input, sign, desired, queue, qi, safety_on, sp, stop_flags,
-                 ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o, cur_o, hall_o, fl_o):
+                 ss, last_pos, info, t_o, pos_o, true_o, fd_o, u_o, cur_o, hall_o, fl_o,
+                 u_offset):
     """Run up to n samples; returns (samples written, stop code).
+
+    ``u_offset`` (n,): added to every allocation (an :class:`OffsetAllocator`'s
+    offsets; zeros for none), before the saturation and the current sign, as in
+    :func:`~magprobe.control.loop.run_loop`.
 
     ``queue`` = (due (Q,) int64 inner step, u (Q, n), flux set-point (Q, n), has flux
     set-point (Q,) bool) and ``qi`` int64 [head, count, latency in inner steps]: the
@@ -377,6 +382,8 @@ def block_kernel(n, adv, meas, drive, ctrl, integral, sat_prev, ac, fs, u_prev, 
             for j in range(npl):
                 u_o[i, j] = 0.0
             return i + 1, code
+        for j in range(npl):
+            u[j] += u_offset[j]
         peak = 0.0
         for j in range(npl):
             if abs(u[j]) > peak:
@@ -463,6 +470,14 @@ def _clip(f, limit):
     return False
 
 
+def _split_offset(allocator):
+    """(output offsets, inner allocator) of an :class:`OffsetAllocator`, else (None, it)."""
+    from ..allocation import OffsetAllocator
+    if isinstance(allocator, OffsetAllocator):
+        return allocator.offsets, allocator.inner
+    return None, allocator
+
+
 def _allocator_parts(allocator):
     """(OptimalAllocator, its model, affine table or None) of an allocator or tracker,
     or TypeError.  A linearized ConstantConstraints runs as its affine map (the
@@ -536,6 +551,7 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     if not callable(hook_fn):
         raise TypeError(f"plant: the compiled loop needs a plant with compiled_step() (the "
                         f"twin), got {type(plant).__name__} (use engine='python')")
+    u_offset, allocator = _split_offset(allocator)
     fast_tracker = getattr(allocator, "mode", None) == "fast" and hasattr(allocator,
                                                                            "fast_state")
     alloc, model, table = _allocator_parts(allocator)
@@ -561,6 +577,10 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
     if model.n_poles != npl:
         raise ValueError(f"allocator: expected a model with {npl} inputs (the plant's "
                          f"poles), got {model.n_poles}")
+    u_offset = np.zeros(npl) if u_offset is None else np.array(u_offset, dtype=float)
+    if u_offset.shape != (npl,):
+        raise ValueError(f"allocator: expected {npl} offsets (the plant's poles), got "
+                         f"shape {u_offset.shape}")
     ctrl, integral = _controller_parts(controller, dt)
     pos_of_t, sign_of_t = as_trajectory(trajectory)
     vector_traj = hasattr(trajectory, "current_sign") and reverse is None
@@ -630,7 +650,8 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
             sat_prev, ac, fs, u_prev, lam_prev, mem, counts, max_input,
             sign, desired, queue, qi, bool(safety), sp, stop_flags, ss, last_pos, info, t_arr[sl],
             buf["position"][sl], buf["true_position"][sl], buf["desired_force"][sl],
-            buf["inputs"][sl], buf["currents"][sl], buf["hall_voltages"][sl], flags[sl])
+            buf["inputs"][sl], buf["currents"][sl], buf["hall_voltages"][sl], flags[sl],
+            u_offset)
         buf["desired_position"][sl][:w] = desired[:w]
         failure = None
         try:

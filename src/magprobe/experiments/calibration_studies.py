@@ -134,9 +134,11 @@ def steer(config, path, settings, seed=0, kp_fraction=0.48, name="steer", log_di
     logged = [ob for ob in observers if not getattr(ob, "scores_only", False)]
     fields = loop_fields(config.actuator.n_poles, logged, truth=False) if observers else None
     with maybe_log(log_dir, name, attrs, seed, fields=fields) as log:
-        res = run_standard_loop(plant, PController(kp), make_allocator("optimal", model), full,
-                       path.duration + settle, log=log, observers=observers,
-                       safety=SafetyMonitor(max_radius=80e-6), max_input=model.input_limit)
+        alloc = make_allocator("optimal", model, offset=settings.input_offset(drive))
+        res = run_standard_loop(plant, PController(kp), alloc, full, path.duration + settle,
+                                log=log, observers=observers,
+                                safety=SafetyMonitor(max_radius=80e-6),
+                                max_input=model.input_limit)
     if res.stopped:
         raise RuntimeError(f"{name}: the steered run stopped: {res.stop_reason}")
     return res, t0

@@ -30,8 +30,13 @@ def controller_model(actuator: Actuator | None = None, inputs: str = "current",
                       magnetization="linear", frame="measurement")
 
 
-def make_allocator(kind: str, model: ForceModel):
+def make_allocator(kind: str, model: ForceModel, offset=None):
     """An allocator answering ``solve(p, F_d)`` for the loop.
+
+    ``offset`` (n_poles,), optional: added to the inputs
+    (:class:`~magprobe.allocation.OffsetAllocator`), e.g.
+    :meth:`TrapSettings.input_offset <magprobe.experiments.settings.TrapSettings.input_offset>`
+    (minus the calibrated remanence as equivalent currents, for current drive).
 
     ``"optimal"``: the exact minimum-norm allocator's fast tracker (``tracker("fast")``:
     warm-started along the run, checked against a global certificate, the full search
@@ -43,15 +48,23 @@ def make_allocator(kind: str, model: ForceModel):
         BranchTracker,
         ConstantConstraints,
         LangevinAllocator,
+        OffsetAllocator,
         OptimalAllocator,
     )
     if kind == "optimal":
-        if not model.linear:
-            return BranchTracker(LangevinAllocator(model))
-        return OptimalAllocator(model).tracker("fast")
-    if kind == "constant":
-        return ConstantConstraints(model)
-    raise ValueError(f"allocator: expected one of {ALLOCATORS}, got {kind!r}")
+        alloc = (BranchTracker(LangevinAllocator(model)) if not model.linear
+                 else OptimalAllocator(model).tracker("fast"))
+    elif kind == "constant":
+        alloc = ConstantConstraints(model)
+    else:
+        raise ValueError(f"allocator: expected one of {ALLOCATORS}, got {kind!r}")
+    if offset is None:
+        return alloc
+    wrapped = OffsetAllocator(alloc, offset)
+    if wrapped.offsets.shape != (model.n_poles,):
+        raise ValueError(f"offset: expected shape ({model.n_poles},), got "
+                         f"{wrapped.offsets.shape}")
+    return wrapped
 
 
 #: Environment variable overriding :func:`loop_engine` (``auto`` or ``python``).
@@ -61,7 +74,8 @@ ENGINE_ENV = "MAGPROBE_LOOP_ENGINE"
 def loop_engine(plant, controller, allocator, observers=(), progress=False) -> str:
     """``"compiled"`` when :func:`magprobe.control.fastloop.run_loop_compiled` runs these
     pieces (a plant with ``compiled_step()``, i.e. the twin; a P or PI controller; an
-    optimal allocator or its tracker, or the linearized constant constraints; no
+    optimal allocator or its tracker, or the linearized constant constraints, either
+    optionally inside an :class:`~magprobe.allocation.OffsetAllocator`; no
     observers and no per-run progress bar), else ``"python"``.
 
     The engines give the same samples to rounding (tests/control/test_fastloop.py); the
@@ -79,6 +93,9 @@ def loop_engine(plant, controller, allocator, observers=(), progress=False) -> s
         raise ValueError(f"{ENGINE_ENV}: expected 'auto' or 'python', got {choice!r}")
     if choice == "python":
         return "python"
+    from ..allocation import OffsetAllocator
+    if isinstance(allocator, OffsetAllocator):      # the compiled loop adds the offsets
+        allocator = allocator.inner
     inner = getattr(allocator, "allocator", allocator)
     standard = (isinstance(inner, OptimalAllocator)
                 or (isinstance(allocator, ConstantConstraints) and not allocator.exact))

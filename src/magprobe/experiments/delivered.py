@@ -58,7 +58,7 @@ class DeliveredForce:
 
 
 def delivered_force(config, model, force=1e-12, label="model", hold=0.02, seed=0,
-                    directions=tuple(DIRECTIONS)) -> DeliveredForce:
+                    directions=tuple(DIRECTIONS), offset=None) -> DeliveredForce:
     """Command ``force`` (N) along each direction at the centre and read the true force.
 
     Parameters
@@ -73,6 +73,10 @@ def delivered_force(config, model, force=1e-12, label="model", hold=0.02, seed=0
     hold : float, s
         Time the inputs are held before the force is read (bead pinned at the centre).
     seed : int
+    offset : array (n_poles,), optional
+        Added to the allocated inputs, as the loop's allocator does
+        (:meth:`TrapSettings.input_offset <magprobe.experiments.settings.TrapSettings.
+        input_offset>`: −I_r, the calibrated remanence fed forward in current drive).
     """
     from ..twin import Twin
     from .hall import symmetric_hall_offsets
@@ -91,7 +95,8 @@ def delivered_force(config, model, force=1e-12, label="model", hold=0.02, seed=0
             plant.degauss()
             offsets = 0.0
         f_cmd = force * np.asarray(DIRECTIONS[name])
-        u = np.asarray(make_allocator("optimal", model).solve(np.zeros(3), f_cmd), float)
+        u = np.asarray(make_allocator("optimal", model, offset=offset).solve(np.zeros(3), f_cmd),
+                       float)
         if model.inputs == "hall":
             plant.set_drive("hall")
         plant.apply(u + offsets)
@@ -140,7 +145,8 @@ def delivered_vs_commanded(config, settings: dict, force=1e-12, psd_duration=20.
     out = DeliveredComparison()
     for k, (label, st) in enumerate(settings.items()):
         out.forces[label] = delivered_force(config, st.current_model, force=force,
-                                            label=label, seed=seed + k)
+                                            label=label, seed=seed + k,
+                                            offset=st.input_offset())
         if psd_duration > 0:
             run = psd_calibration_run(config, duration=psd_duration, kp_fraction=kp_fraction,
                                       seed=seed + 100 + k, settings=st, log_dir=log_dir,

@@ -77,7 +77,7 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
     kp = settings.kp(kp_fraction) if kp is None else np.broadcast_to(
         np.asarray(kp, float), (3,)).copy()
     model = settings.current_model
-    alloc = make_allocator("optimal", model)
+    alloc = make_allocator("optimal", model, offset=settings.input_offset())
     attrs = config_attrs(config, experiment="psd_calibration", kp=kp,
                          settings=settings.source)
     with maybe_log(log_dir, log_name, attrs, seed) as log:

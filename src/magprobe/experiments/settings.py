@@ -58,6 +58,18 @@ class TrapSettings:
         Hall-voltage-input model in the camera frame (for the Hall inner loop).
     source : str
         Where the values come from ("nominal" or "calibration …").
+    remanence_current : array (n_poles,), A, optional
+        The calibrated remanence as equivalent coil currents I_r (the current model was
+        fitted on I + I_r).
+    feed_forward : bool
+        With ``remanence_current``: current drive solves the model for u = I + I_r and
+        applies I = u − I_r (:meth:`input_offset`, :meth:`allocator`).  Default False:
+        measured on the default (remanent) twin, feeding the calibrated I_r forward
+        halves the PSD stiffness on x and z (0.50, 0.71, 0.51 of K_p against 1.01,
+        1.02, 0.92 without) and leaves the delivered/commanded force at the centre at
+        0.94–1.52: the remanence follows the applied currents (the Hall-read I_r of a
+        trapping run is ≈ 0 without the offset and ≈ −I_r with it), so a constant
+        offset is not the remanence of the run it is applied in.
     """
 
     drag: np.ndarray
@@ -65,6 +77,8 @@ class TrapSettings:
     current_model: ForceModel
     hall_model: ForceModel
     source: str = "nominal"
+    remanence_current: np.ndarray | None = None
+    feed_forward: bool = False
 
     def __post_init__(self):
         drag = as_array(self.drag, "drag", shape=(3,))
@@ -79,6 +93,15 @@ class TrapSettings:
             if m.inputs != inputs or m.frame != "measurement":
                 raise ValueError(f"{name}: expected inputs={inputs!r} in the camera frame, "
                                  f"got inputs={m.inputs!r}, frame={m.frame!r}")
+        if self.remanence_current is not None:
+            object.__setattr__(self, "remanence_current", as_array(
+                self.remanence_current, "remanence_current",
+                shape=(self.current_model.n_poles,)).copy())
+        if not isinstance(self.feed_forward, bool):
+            raise TypeError(f"feed_forward: expected a bool, got "
+                            f"{type(self.feed_forward).__name__}")
+        if self.feed_forward and self.remanence_current is None:
+            raise ValueError("feed_forward: expected a remanence_current to feed forward")
 
     @classmethod
     def nominal(cls, rate=1606.0, fluid: Fluid | None = None, delay_samples=None,
@@ -92,10 +115,13 @@ class TrapSettings:
                    hall_model=controller_model(inputs="hall"), source="nominal")
 
     @classmethod
-    def from_calibration(cls, calibration, hall_calibration=None) -> TrapSettings:
+    def from_calibration(cls, calibration, hall_calibration=None,
+                         feed_forward=False) -> TrapSettings:
         """Settings from a :class:`magprobe.calibration.Calibration` (drag, delay, force
-        model); ``hall_calibration`` supplies the Hall model when the first is current-
-        based (else the nominal Hall model is kept)."""
+        model, remanence as currents); ``hall_calibration`` supplies the Hall model when
+        the first is current-based (else the nominal Hall model is kept);
+        ``feed_forward``: feed the calibration's ``remanence_current`` forward in
+        current drive (see the class)."""
         cal_model = calibration.force_model()
         models = {"current": controller_model(inputs="current"),
                   "hall": controller_model(inputs="hall")}
@@ -103,15 +129,34 @@ class TrapSettings:
         if hall_calibration is not None:
             hm = hall_calibration.force_model()
             models[hm.inputs] = hm
+        rem = calibration.remanence_current if cal_model.inputs == "current" else None
         return cls(drag=np.broadcast_to(np.asarray(calibration.drag, float), (3,)),
                    delay=float(calibration.loop_delay), current_model=models["current"],
-                   hall_model=models["hall"], source="calibration")
+                   hall_model=models["hall"], source="calibration", remanence_current=rem,
+                   feed_forward=bool(feed_forward) and rem is not None)
 
     def with_models(self, current_model=None, hall_model=None) -> TrapSettings:
-        """A copy with one or both controller models replaced."""
+        """A copy with one or both controller models replaced (a new current model
+        drops the remanence feed-forward, which belongs to the calibrated one)."""
         return TrapSettings(self.drag, self.delay,
                             self.current_model if current_model is None else current_model,
-                            self.hall_model if hall_model is None else hall_model, self.source)
+                            self.hall_model if hall_model is None else hall_model, self.source,
+                            *((self.remanence_current, self.feed_forward)
+                              if current_model is None else ()))
+
+    def input_offset(self, inputs="current"):
+        """What the allocator adds to the model's inputs: −I_r (A) for current drive
+        with the remanence fed forward (:attr:`feed_forward`), else None."""
+        inputs = as_choice(inputs, "inputs", ("current", "hall"))
+        if inputs == "hall" or not self.feed_forward:
+            return None
+        return -self.remanence_current
+
+    def allocator(self, kind="optimal", inputs="current"):
+        """The loop's allocator for ``inputs`` drive (:func:`~magprobe.experiments.common.
+        make_allocator` of :meth:`model`, offset by :meth:`input_offset`)."""
+        from .common import make_allocator
+        return make_allocator(kind, self.model(inputs), offset=self.input_offset(inputs))
 
     def model(self, inputs="current") -> ForceModel:
         """The controller model for ``inputs`` ("current" or "hall")."""
@@ -131,7 +176,11 @@ class TrapSettings:
         return f * self.stability_limit
 
     def to_dict(self) -> dict:
-        return {"source": self.source, "drag_Ns_per_m": self.drag.tolist(),
-                "delay_s": self.delay, "current_model": repr(self.current_model),
-                "hall_model": repr(self.hall_model)}
+        d = {"source": self.source, "drag_Ns_per_m": self.drag.tolist(),
+             "delay_s": self.delay, "current_model": repr(self.current_model),
+             "hall_model": repr(self.hall_model)}
+        if self.remanence_current is not None:
+            d["remanence_current_A"] = self.remanence_current.tolist()
+            d["feed_forward"] = self.feed_forward
+        return d
 

@@ -66,11 +66,14 @@ def _calibration(fit, settings, psd_run, seed, sources, remanence=None):
     d = np.atleast_1d(psd_run.fit.drag.stderr)
     notes = ("magprobe run: PSD at a low K_p (drag, delay), force model from steered water "
              "circles")
+    i_r = None
     if remanence is not None:
+        i_r = np.mean(np.asarray(remanence, dtype=float), axis=0)
         notes += ("; fitted on I + I_r, I_r the runs' remanence as equivalent currents "
-                  f"(Hall sensors): {remanence} A")
+                  f"(Hall sensors): {remanence} A; remanence_current: their mean")
     return Calibration.from_fit(fit, drag=settings.drag, loop_delay=settings.delay,
-                                seed=seed, sources=sources, drag_stderr=d, notes=notes)
+                                seed=seed, sources=sources, drag_stderr=d, notes=notes,
+                                remanence_current=i_r)
 
 
 def stage_calibration(ctx):
@@ -132,7 +135,9 @@ def stage_calibration(ctx):
             note=f"delivered/commanded force at the centre, {d.force * 1e12:g} pN, "
                  f"{label} controller model (twin truth scores it); current drive after "
                  "the default degauss, whose remanence (≈ 0.3 pN at zero current, and its "
-                 "cross terms with the coils' field) no current model feeds forward")
+                 "cross terms with the coils' field) no controller feeds forward (the "
+                 "calibration's remanence_current fed forward measured worse: "
+                 "TrapSettings.feed_forward)")
         metrics[f"calibration.stiffness_ratio_{key}"] = _m(
             np.round(comp.stiffness_ratio[label], 4).tolist(), "",
             stderr=np.round(comp.stiffness_stderr[label], 4).tolist(),

@@ -73,7 +73,7 @@ def compare_allocators(path, config=None, allocators=("optimal", "constant"), kp
     for alloc_name, s in zip(allocators, seeds, strict=True):
         plant = Twin(config, seed=s, initial_position=start)
         k = settings.kp(DEFAULT_KP_FRACTION) if kp is None else kp
-        alloc = make_allocator(alloc_name, model)
+        alloc = make_allocator(alloc_name, model, offset=settings.input_offset())
         attrs = config_attrs(config, experiment=name, allocator=alloc_name, kp=k)
         with maybe_log(log_dir, f"{name}_{alloc_name}", attrs, s) as log:
             res = run_standard_loop(plant, PController(k), alloc, path, duration, log=log,

@@ -166,7 +166,7 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
     for i in it:
         plant = Twin(config, seed=seeds[i])
         ctl = PController(kp[i])
-        alloc = make_allocator(allocator, model)
+        alloc = make_allocator(allocator, model, offset=settings.input_offset())
         # the file name carries K_p's value: mean over the axes, pN/µm, and the fraction
         name = (f"trapping_{config.camera_rate:.0f}Hz_kp{np.mean(kp[i]) * 1e6:.3g}pN_um"
                 f"_f{fractions[i]:.2f}")
