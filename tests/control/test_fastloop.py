@@ -193,3 +193,34 @@ def test_preset_latency_full_twin_equals_python_loop():
     _, t1, r1 = _preset_run(True, mode="full", duration=0.06)
     _assert_same(r0, r1)
     assert t1.counts == t0.counts
+
+
+@pytest.mark.slow
+def test_offset_allocator_equals_python_loop():
+    """An OffsetAllocator (−I_r, the remanence fed forward in current drive) around the
+    fast tracker: the compiled loop adds the offsets as the Python loop does."""
+    from magprobe.allocation import OffsetAllocator
+    offsets = np.array([-0.03, 0.049, -0.03, 0.046, -0.054, 0.047])
+    target = lambda t: np.array([0.0, 1e-6, 0.0]) * (t > 0.03)  # noqa: E731
+    p0, c0, a0 = _setup()
+    r0 = run_loop(p0, c0, OffsetAllocator(a0, offsets), target, 0.08)
+    p1, c1, a1 = _setup()
+    r1 = run_loop_compiled(p1, c1, OffsetAllocator(a1, offsets), target, 0.08, block=37)
+    _assert_same(r0, r1)
+    p2, c2, a2 = _setup()
+    plain = run_loop_compiled(p2, c2, a2, target, 0.08, block=37)
+    assert not np.any(r1.desired_force[0])            # no frame yet: F_d = 0, u = offsets
+    assert np.max(np.abs(r1.inputs[0] - offsets)) < 1e-12
+    assert np.max(np.abs(r1.inputs - plain.inputs)) > 0.01    # the offsets act
+    with pytest.raises(ValueError, match="offsets"):
+        run_loop_compiled(*_setup()[:2], OffsetAllocator(_setup()[2], np.zeros(4)),
+                          np.zeros(3), 0.01)
+
+
+def test_loop_engine_runs_an_offset_allocator_compiled(monkeypatch):
+    from magprobe.allocation import OffsetAllocator
+    from magprobe.experiments.common import loop_engine
+    monkeypatch.setenv("MAGPROBE_LOOP_ENGINE", "auto")
+    plant, ctrl, alloc = _setup()
+    assert loop_engine(plant, ctrl, OffsetAllocator(alloc, np.zeros(6))) == "compiled"
+    assert loop_engine(plant, ctrl, OffsetAllocator(object(), np.zeros(6))) == "python"
