@@ -387,21 +387,25 @@ def water_circles_study(config=None, settings=None, *, quick=False, seed=0, log_
     :func:`~magprobe.experiments.twin_truth.hysteresis_force_budget`) says why the check
     does or does not pass.  The twin's default degauss is incomplete
     (``HysteresisParams.degauss_residual = 1``: 3.6–4.2 % of full scale left in every
-    pole, the remanence of the dissertation's Fig. 4.5 and 4.25); measured, quick, seed
-    12 after a two-pass PSD at 1606 Hz: hall 0.0605 vs current-scaled 0.1201 pN (ratio
-    1.98; seed 2.06).  (With the ideal degauss, ``degauss_residual=0``, the currents
+    pole, the remanence of the dissertation's Fig. 4.5 and 4.25); measured in the
+    calibration stage of ``magprobe run --quick`` (seed 0, two-pass PSD settings): hall
+    0.0609 vs current-scaled 0.1201 pN (ratio 1.97); ``quick=True`` on the nominal PSD
+    settings, seeds 1–5: ratios 1.98–2.13, mean 2.05 (the test's check; the
+    dissertation: 2.06).  (With the ideal degauss, ``degauss_residual=0``, the currents
     ≈ 0.07 A rms stay in the Rayleigh region of the symmetric Preisach state, the
     reversed run is an exact mirror and both models read ≈ 0.0605 pN.)
 
     The remanent flux exerts ≈ 0.3 pN at the centre with no current (as large as the
     10 µm/s drag force) and its cross terms with the coils' field are linear in the
     currents.  A current model cannot represent it, the controller's currents partly
-    cancel it, and least squares shrinks the current model's gains (measured: 0.59,
-    0.67, 0.53 per axis, delivered force 1.7–2.5× the commanded one on a twin without
-    remanence; the joint Kalman drag then read 0.4–0.6 γ).  ``remanence_fits`` holds
+    cancel it, and least squares shrinks the current model's gains (measured, quick,
+    seeds 0 and 1: 0.53–0.67 per axis, delivered force 1.7–2.7× the commanded one on
+    the fast twin, which has no remanence; the joint Kalman drag on such a model read
+    0.4–0.6 γ).  ``remanence_fits`` holds
     the same current model fitted on I + I_r, I_r per run the remanence as equivalent
     currents read by the Hall sensors (:func:`remanence_current`, sensor offsets from
-    two opposite degausses): gains 0.96, 0.99, 1.00, error 0.070 pN; it is the
+    two opposite degausses): gains 0.95–1.02, error 0.069–0.078 pN (quick, seeds 0 and
+    1); it is the
     controller's model (:meth:`CalibrationStudy.controller_fit`).  The study's check
     compares the plain current model, as the seed did.
 
