@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from magprobe.calibration import fit_log_psd
-from magprobe.io import RunLog, RunLogError
+from magprobe.io import RunLog, RunLogError, RunLogWarning
 from magprobe.io import fixedpoint as fxp
 from magprobe.schema import QUANTA, FieldSpec
 
@@ -276,13 +276,52 @@ def test_a_side_table_cut_short_trims_the_rows_it_no_longer_covers(tmp_path):
     np.testing.assert_array_equal(data.hall_voltage, _quantized("hall_voltage",
                                                                 cols["hall_voltage"][:4096]))
     with h5py.File(p, "r+") as f:
-        f[name][1, 0] += 1                               # blocks no longer follow
-    with pytest.raises(RunLogError, match="do not follow"):
+        f[name][0, 0] += 1                 # the first block no longer starts at row 0
+    with pytest.raises(RunLogError, match="do not follow.*row 0 of 2"):
         RunLog.load(p)
     with h5py.File(p, "r+") as f:
         del f[name]
     with pytest.raises(RunLogError, match="missing or malformed"):
         RunLog.load(p)
+
+
+def test_an_unfinished_last_side_table_row_drops_only_that_block(tmp_path):
+    """The writer resizes a side table, writes its row, then the block's fields: a kill
+    right after the resize leaves the table's last row zero.  Made here by hand after
+    three complete blocks (600 rows): the reader keeps those 600 rows, exact, and warns;
+    the same zero row before the table's last one is corruption and raises."""
+    n, block = 600, 200
+    cols = _loop_like(n, seed=3)
+    p = tmp_path / "killed.h5"
+    with RunLog.create(p) as log:
+        for a in range(0, n, block):
+            log.extend(**{k: v[a:a + block] for k, v in cols.items()})
+    name = fxp.coef_name("hall_voltage")
+    with h5py.File(p, "r+") as f:
+        f.attrs["status"], f.attrs["complete"] = "running", False
+        f[name].resize(4, axis=0)                        # resized, its row not written
+        assert not f[name][3].any()
+        # the table written before it got its row, and the kill came before the fields:
+        # a block the fields do not hold, dropped the same way
+        fd = f[fxp.coef_name("force_desired")]
+        fd.resize(4, axis=0)
+        fd[3] = np.r_[n, block, np.ones(fd.shape[1] - 2, np.int64)]
+    with pytest.warns(RunLogWarning) as rec:
+        data = RunLog.load(p)
+    text = " | ".join(str(w.message) for w in rec)
+    assert "'hall_voltage'" in text and "'force_desired'" in text, text
+    assert "unfinished" in text and "read up to row 600" in text, text
+    assert len(data) == n
+    for k, v in cols.items():
+        np.testing.assert_array_equal(data[k], v if k == "flags" else _quantized(k, v),
+                                      err_msg=k)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                   # warn=False: silent, same rows
+        assert len(RunLog.load(p, warn=False)) == n
+    with h5py.File(p, "r+") as f:                        # a zero row in the middle
+        f[name][1] = 0
+    with pytest.raises(RunLogError, match="do not follow.*row 1 of 4"):
+        RunLog.load(p, warn=False)
 
 
 def test_a_log_written_by_schema_2_still_reads():

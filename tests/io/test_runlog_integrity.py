@@ -98,6 +98,41 @@ def test_missing_field_and_bad_time(tmp_path):
         RunLog.load(p)
 
 
+def test_newer_schema_and_unknown_coding_are_refused(tmp_path):
+    """A reader refuses what it would misread: a newer schema_version, a dataset
+    attribute it does not know (a coding it would ignore), a dataset that is neither a
+    field nor a side table; the file and the numbers are named."""
+    from magprobe.io.runlog import SCHEMA_VERSION
+
+    p = write(tmp_path / "a.h5")
+    assert len(RunLog.load(p)) == N
+    with h5py.File(p, "r+") as f:
+        f.attrs["schema_version"] = SCHEMA_VERSION + 1
+    with pytest.raises(RunLogError, match=f"{p}: schema_version {SCHEMA_VERSION + 1} is "
+                                          f"newer .*up to {SCHEMA_VERSION}"):
+        RunLog.load(p)
+    for bad in (True, "3", 0, None):
+        with h5py.File(p, "r+") as f:
+            if bad is None:
+                del f.attrs["schema_version"]
+            else:
+                f.attrs["schema_version"] = bad
+        with pytest.raises(RunLogError, match="schema_version"):
+            RunLog.load(p)
+    for name, attr in (("hall_voltage", "delta_of_delta"), ("flags", "zigzag"),
+                       ("flags", "offset"), (fxp.coef_name("hall_voltage"), "scale")):
+        p = write(tmp_path / f"{name}-{attr}.h5")
+        with h5py.File(p, "r+") as f:
+            f[name].attrs[attr] = True
+        with pytest.raises(RunLogError, match=f"{name}.*{attr}"):
+            RunLog.load(p)
+    p = write(tmp_path / "extra.h5")
+    with h5py.File(p, "r+") as f:
+        f.create_dataset("_index", data=np.arange(3))
+    with pytest.raises(RunLogError, match="unknown dataset '_index'"):
+        RunLog.load(p)
+
+
 def test_nan_bursts_warn_with_ranges(tmp_path):
     cols = columns()
     cols["hall_voltage"][10:20, 2] = np.nan

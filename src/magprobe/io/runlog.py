@@ -25,7 +25,9 @@ counts of a step far below the channel's noise floor (dataset attributes ``quant
 map of other fields (its coefficients in the side table ``_predictor_<field>``), and
 ``zigzag`` when the residuals are zigzag-mapped); readers return float64.  Version-1
 logs (float64 datasets) and version-2 logs (fixed point, previous-row predictors only,
-no zigzag) read as before.
+no zigzag) read as before.  A reader refuses (:class:`RunLogError`) a file with a newer
+``schema_version`` than :data:`SCHEMA_VERSION` and a dataset attribute it does not
+know, rather than misread them.
 
 Every dataset is chunked and resizable along its first axis, compressed losslessly (byte
 shuffle + gzip, with a Fletcher-32 checksum per chunk so that a damaged block is
@@ -75,6 +77,12 @@ from . import fixedpoint as fxp
 SCHEMA = "magprobe-runlog"
 SCHEMA_VERSION = 3
 STATUSES = ("running", "complete", "interrupted", "failed")
+TABLE_PREFIX = fxp.coef_name("")       # the linear predictors' side tables
+# the attributes a dataset may carry: how it is coded, and what it is (a reader refuses
+# any other, since it cannot tell whether it changes how the numbers are coded)
+_CODING = frozenset({"quantum", "counts_per_unit", "nan_code", "posinf_code",
+                     "neginf_code", "predictor", "linear_predictor", "zigzag"})
+_DATASET_ATTRS = _CODING | {"unit", "description"}
 
 
 class RunLogError(ValueError):
@@ -468,7 +476,9 @@ class RunLog:
         codes, stored, tables = self._encode(cols, n)
         with _stop_signals_deferred():
             try:
-                # the side tables first: a reader trims the rows to what they cover
+                # the side tables first: a kill in between leaves a table's last row
+                # resized but unwritten (zeros; the reader drops it with a warning) or
+                # the tables a block longer than the fields (it reads n = min(...) rows)
                 for k, row in tables.items():
                     ds = self._file[fxp.coef_name(k)]
                     ds.resize(self._blocks + 1, axis=0)
@@ -788,9 +798,12 @@ def load_hdf5(path, *, warn=True):
     """Read a RunLog HDF5 file (also one whose writer was killed) → :class:`RunData`.
 
     Raises :class:`RunLogError` (a ValueError) naming what is wrong: not HDF5,
-    truncated, corrupt block (checksum or decompression failure), not a run log,
-    missing ``time``, NaN or non-monotonic time.  Warns (:class:`RunLogWarning`, when
-    ``warn``) on an incomplete or interrupted log and on NaN bursts, with sample ranges.
+    truncated, corrupt block (checksum or decompression failure), not a run log, a
+    missing or newer ``schema_version``, an unknown dataset attribute or ``_`` dataset,
+    side-table blocks that do not follow each other, missing ``time``, NaN or
+    non-monotonic time.  Warns (:class:`RunLogWarning`, when ``warn``) on an incomplete
+    or interrupted log, on a side table's unfinished last row (dropped: an interrupted
+    write) and on NaN bursts, with sample ranges.
     """
     path = os.fspath(path)
     if not os.path.exists(path):
@@ -805,6 +818,7 @@ def load_hdf5(path, *, warn=True):
             raise RunLogError(f"{path}: corrupt block in the root attributes ({exc})") from exc
         if schema not in (SCHEMA, SCHEMA.encode()):
             raise RunLogError(f"{path}: not a magprobe run log (no schema attribute)")
+        _check_schema_version(f.attrs, path)
         data, units, codecs, tables = {}, {}, {}, {}
         n = None
         try:
@@ -816,13 +830,22 @@ def load_hdf5(path, *, warn=True):
                 ds = f[k]
                 if not isinstance(ds, h5py.Dataset):
                     continue
-                if k.startswith("_"):          # a linear predictor's side table
+                _check_dataset_attrs(ds, path, k)
+                if k.startswith(TABLE_PREFIX):  # a linear predictor's side table
                     tables[k] = ds[()]
                     continue
+                if k.startswith("_"):          # no field name starts with "_"
+                    raise RunLogError(f"{path}: unknown dataset {k!r} (not a field: field "
+                                      f"names start with a letter; the only other "
+                                      f"datasets are the side tables {TABLE_PREFIX}*)")
                 arr = ds[()]
                 unit = str(ds.attrs.get("unit", ""))
                 if "counts_per_unit" in ds.attrs:
                     codecs[k] = _stored_codec(ds, path, k)
+                elif _CODING.intersection(ds.attrs):
+                    raise RunLogError(f"{path}: field {k!r}: fixed-point coding attributes "
+                                      f"{sorted(_CODING.intersection(ds.attrs))} without "
+                                      f"counts_per_unit")
             except (OSError, RuntimeError, KeyError, ValueError) as exc:
                 if isinstance(exc, RunLogError):
                     raise
@@ -840,7 +863,9 @@ def load_hdf5(path, *, warn=True):
     # to the rows that the linear predictors' side tables cover)
     for k, (_per, _ref, lin, _zz) in codecs.items():
         if lin is not None:
-            n = min(n, _covered(tables, lin, path, k))
+            rows, blocks = _covered(tables, lin, path, k, n, warn)
+            tables[lin["table"]] = tables[lin["table"]][:blocks]
+            n = min(n, rows)
     data = {k: v[:n] for k, v in data.items()}
     data.update(_decode(data, codecs, tables, path))
     _check_time(data["time"], path)
@@ -850,6 +875,36 @@ def load_hdf5(path, *, warn=True):
     order += sorted(k for k in data if k not in order)
     return RunData({k: data[k] for k in order if k in data}, {k: units[k] for k in order
                                                               if k in units}, attrs)
+
+
+def _check_schema_version(attrs, path):
+    """Refuse a run log whose ``schema_version`` is missing, not an integer, or newer
+    than this reader's :data:`SCHEMA_VERSION` (a newer layout it would misread)."""
+    try:
+        v = attrs.get("schema_version")
+    except (OSError, RuntimeError, KeyError) as exc:
+        raise RunLogError(f"{path}: corrupt block in the root attributes ({exc})") from exc
+    if isinstance(v, np.ndarray) and v.shape == ():
+        v = v[()]
+    if v is None or isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+        raise RunLogError(f"{path}: schema_version: expected an integer attribute, got "
+                          f"{v!r}")
+    if v > SCHEMA_VERSION:
+        raise RunLogError(f"{path}: schema_version {int(v)} is newer than this reader "
+                          f"knows (up to {SCHEMA_VERSION}): read it with the magprobe "
+                          f"that wrote it (magprobe_version) or a newer one")
+    if v < 1:
+        raise RunLogError(f"{path}: schema_version {int(v)}: expected 1 to {SCHEMA_VERSION}")
+
+
+def _check_dataset_attrs(ds, path, name):
+    """Refuse a dataset carrying an attribute this reader does not know (a coding it
+    would ignore, returning wrong numbers)."""
+    unknown = sorted(set(ds.attrs) - _DATASET_ATTRS)
+    if unknown:
+        raise RunLogError(f"{path}: dataset {name!r}: unknown attribute"
+                          f"{'s' if len(unknown) > 1 else ''} {unknown} (this reader, "
+                          f"schema_version {SCHEMA_VERSION}, knows {sorted(_DATASET_ATTRS)})")
 
 
 def _stored_codec(ds, path, name):
@@ -876,19 +931,38 @@ def _stored_codec(ds, path, name):
                                                                                False))
 
 
-def _covered(tables, lin, path, name):
-    """Rows that field ``name``'s side table covers (its blocks checked contiguous)."""
+def _covered(tables, lin, path, name, n, warn=True):
+    """(rows covered, table rows kept) of field ``name``'s side table, whose blocks must
+    follow each other from row 0.
+
+    The writer resizes a table, then writes its row, then the block's fields: a kill in
+    between can leave the table's last row resized but unwritten (zeros) or describing
+    a block the fields do not hold yet.  The longest run of rows from the start that
+    follow each other and whose block the ``n`` rows of the fields hold is kept; when
+    only the table's last row breaks the run, it is dropped with a warning (an
+    interrupted write), and a break before the last row raises (corruption).
+    """
     tab = tables.get(lin["table"])
     if tab is None or tab.ndim != 2 or tab.shape[1] < 3:
         raise RunLogError(f"{path}: field {name!r}: its linear predictor's table "
                           f"{lin['table']!r} is missing or malformed")
-    if len(tab) == 0:
-        return 0
     start, count = tab[:, 0], tab[:, 1]
-    if start[0] != 0 or np.any(count < 0) or np.any(start[1:] != start[:-1] + count[:-1]):
+    end = np.concatenate([[0], start + count])
+    ok = (start == end[:-1]) & (count > 0) & (count <= n - start)   # no int64 wrap
+    keep = len(tab) if ok.all() else int(np.argmin(ok))
+    if keep < len(tab) - 1:
         raise RunLogError(f"{path}: field {name!r}: its linear predictor's table "
-                          f"{lin['table']!r} has blocks that do not follow each other")
-    return int(start[-1] + count[-1])
+                          f"{lin['table']!r} has blocks that do not follow each other "
+                          f"(row {keep} of {len(tab)}: first row {int(start[keep])}, "
+                          f"{int(count[keep])} rows, after the rows [0, {int(end[keep])}); "
+                          f"the fields hold {n} rows)")
+    if keep < len(tab) and warn:
+        warnings.warn(f"{path}: field {name!r}: the last row of its linear predictor's "
+                      f"table {lin['table']!r} is unfinished (an interrupted write: first "
+                      f"row {int(start[keep])}, {int(count[keep])} rows, the fields hold "
+                      f"{n}); the log is read up to row {int(end[keep])}", RunLogWarning,
+                      stacklevel=3)
+    return int(end[keep]), keep
 
 
 def _decode(data, codecs, tables, path):
