@@ -195,3 +195,41 @@ def test_eta_ignores_the_compile_in_the_first_block(first_block_cpu):
             break
     assert errs and np.max(np.abs(errs)) < 0.02, np.max(np.abs(errs))
     assert np.max(np.abs(old)) > 0.3
+
+
+def _clock_at(speed, reports):
+    """An EtaClock of :func:`_ref` fed ``reports`` (sim s) of a run ``speed`` × slower
+    than the reference after its start-up (wall = CPU)."""
+    ref = _ref()
+    clock = EtaClock(ref, prior=1.0)
+    for sim in reports:
+        cpu = ref.span(sim)[0] * speed
+        clock.update(cpu, sim, cpu)
+    return clock
+
+
+def test_measured_only_once_the_speed_has_reference_work():
+    """The first report with simulated time has no reference work after it yet: its
+    speed is the prior, not a measure; the next report (8 reference CPU s later, > 5 %
+    of what is left) measures it."""
+    clock = _clock_at(2.0, [0.0])
+    assert clock.speed == 1.0 and not clock.measured
+    clock = _clock_at(2.0, [0.0, 1.0])
+    assert clock.speed == 1.0 and not clock.measured      # sim > 0, still the prior
+    clock = _clock_at(2.0, [0.0, 1.0, 5.0])
+    assert clock.measured and clock.speed == pytest.approx(2.0)
+    plain = EtaClock(None, total_sim=10.0)
+    plain.update(1.0, 1.0, 1.0)
+    assert not plain.measured                            # no cost model: no speed
+
+
+def test_prior_speed_is_the_median_of_the_measured_stages_only():
+    from magprobe.experiments.pipeline import StageBars
+    bars = StageBars(quick=False, enabled=False)
+    bars.clocks = {"a": _clock_at(2.0, [1.0, 5.0]), "b": _clock_at(4.0, [1.0, 5.0]),
+                   "fresh": _clock_at(1.5, [1.0]), "me": _clock_at(0.5, [1.0, 5.0])}
+    assert not bars.clocks["fresh"].measured and bars.clocks["fresh"].speed == 1.0
+    assert bars.prior_speed("me") == pytest.approx(3.0)   # median of 2 and 4, not of 1, 2, 4
+    assert bars.prior_speed("a") == pytest.approx(2.25)   # median of 4 and 0.5
+    bars.clocks = {"fresh": _clock_at(1.5, [1.0])}
+    assert bars.prior_speed("x") == 1.0                  # none measured: 1

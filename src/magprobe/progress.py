@@ -143,6 +143,11 @@ class StageCost:
         cache changes many-fold.  Without ``start``, on the whole CPU.  Until the
         reference had done ``min_fraction`` of the work after that point, k =
         ``prior`` (e.g. the speed the run's other stages showed)."""
+        return self.measured_speed(sim, cpu, start, prior, min_fraction)[0]
+
+    def measured_speed(self, sim, cpu, start=None, prior=1.0,
+                       min_fraction=0.05) -> tuple[float, bool]:
+        """:meth:`speed` and whether it was measured (False: it is ``prior``)."""
         import numpy as np
         first = self.span(sim)[0]
         s0, base = (0.0, 0.0) if start is None else (self.span(start[0])[0], float(start[1]))
@@ -151,7 +156,7 @@ class StageCost:
         ok = sim > 0 and ref > 0 and ref >= min_fraction * (self.total_cpu - s0) \
             and cpu > base
         k = (cpu - base) / ref if ok else prior
-        return min(max(k, 0.2), 5.0)
+        return min(max(k, 0.2), 5.0), bool(ok)
 
 
 class EtaClock:
@@ -165,7 +170,8 @@ class EtaClock:
     is measurable, ``prior`` (e.g. the speed the run's other stages showed) stands in.
 
     ``update(wall, sim, cpu)`` with the stage's elapsed wall s, simulated s and CPU s;
-    returns the ETA in s (None before any estimate).  ``speed`` holds the last k."""
+    returns the ETA in s (None before any estimate).  ``speed`` holds the last k,
+    ``measured`` whether it was measured (not the prior)."""
 
     def __init__(self, cost=None, total_sim=None, window=30.0, prior=1.0):
         if cost is not None and not isinstance(cost, StageCost):
@@ -176,12 +182,15 @@ class EtaClock:
         self._start = None          # (sim, CPU) of the first report with simulated time
         self._at = (0.0, 0.0)       # (sim, CPU when the simulated time reached it)
         self.speed = None
+        self._measured = False      # whether the last speed was measured (not the prior)
         self.remaining_cpu = None   # CPU s left at the last update (None: no estimate)
 
     @property
     def measured(self) -> bool:
-        """Whether ``speed`` was measured on this stage (it has simulated time)."""
-        return self.speed is not None and self._at[0] > 0
+        """Whether ``speed`` was measured on this stage's work (False while it is the
+        prior: before its reference did ``min_fraction`` of the work after the first
+        report with simulated time)."""
+        return self.speed is not None and self._measured
 
     def wall_per_cpu(self) -> float:
         """Wall s per CPU s over the last ``window`` s (1 when not measurable yet)."""
@@ -209,7 +218,8 @@ class EtaClock:
             if sim != self._at[0]:
                 self._at = (sim, cpu)
             start = (0.0, 0.0) if self._start is None else self._start
-            self.speed = self.cost.speed(sim, self._at[1], start, self.prior)
+            self.speed, self._measured = self.cost.measured_speed(sim, self._at[1], start,
+                                                                  self.prior)
             self.remaining_cpu = self.cost.remaining_cpu(sim, cpu, start=start,
                                                          cpu_at_sim=self._at[1],
                                                          prior=self.prior)

@@ -51,8 +51,9 @@ def test_delayed_loop_radius_crosses_one_at_the_exact_discrete_limit():
 @pytest.mark.parametrize("factor", [0.38, 0.2, 1e-6])
 def test_an_absurd_drag_is_a_value_error_not_an_inf_simulation(factor):
     """The trap's K_p is 0.4 of the limit for the drag G; a drag estimate below 0.4 G
-    puts it past the limit, where the simulation would diverge to inf (the failure of
-    cal10c's remanence default: γ̂ ≈ 0.5 γ in glycerol at K_p 0.6 of the limit)."""
+    puts it past the limit, where the simulation would diverge to inf (as it did in the
+    glycerol drag-step study when a calibrated current model left γ̂ ≈ 0.5 γ at K_p 0.6 of
+    the limit)."""
     with pytest.raises(ValueError, match="drag"):
         closed_loop_drag_bias(KP, factor * G, RATE, 4, noise=NOISE, duration=2.0)
 
@@ -60,3 +61,35 @@ def test_an_absurd_drag_is_a_value_error_not_an_inf_simulation(factor):
 def test_a_non_positive_drag_is_rejected():
     with pytest.raises(ValueError, match="drag"):
         closed_loop_drag_bias(KP, -G, RATE, 4, noise=NOISE, duration=2.0)
+
+
+@pytest.mark.parametrize("rate,match", [(-RATE, "rate"), (0.0, "rate"), (np.nan, "rate"),
+                                        (np.inf, "rate")])
+def test_the_rate_is_validated_before_the_drag(rate, match):
+    with pytest.raises(ValueError, match=match):
+        closed_loop_drag_bias(KP, G, rate, 4, noise=NOISE, duration=2.0)
+
+
+@pytest.mark.parametrize("kp", [-KP, 0 * KP, np.array([KP[0], np.nan, KP[2]]), np.inf])
+def test_the_stiffness_is_validated_before_the_drag(kp):
+    with pytest.raises(ValueError, match="kp"):
+        closed_loop_drag_bias(kp, G, RATE, 4, noise=NOISE, duration=2.0)
+
+
+def test_a_window_whose_drag_fails_is_nan_and_recorded_not_raised():
+    """The studies' per-window bias: a window with an unstable or a NaN γ̂ gets NaN and a
+    recorded failure (window index and message); a good window still gets its bias."""
+    from magprobe.estimation.studies import _window_bias
+    failures = []
+    bad = _window_bias(2, failures, KP, 0.2 * G, RATE, 4, 295.0, seed=0, noise=NOISE,
+                       duration=2.0)
+    nan = _window_bias(3, failures, KP, np.array([G[0], np.nan, G[2]]), RATE, 4, 295.0,
+                       seed=0, noise=NOISE, duration=2.0)
+    assert np.all(np.isnan(bad)) and np.all(np.isnan(nan))
+    assert [f["window"] for f in failures] == [2, 3]
+    assert "unstable" in failures[0]["error"] and "drag" in failures[1]["error"]
+    good = _window_bias(4, failures, KP, G, RATE, 4, 295.0, seed=0, noise=NOISE,
+                        duration=2.0)
+    assert np.all(np.isfinite(good)) and len(failures) == 2
+    with pytest.raises(ValueError, match="rate"):    # a caller's bug is not a window's
+        _window_bias(5, failures, KP, G, 0.0, 4, 295.0, seed=0, noise=NOISE, duration=2.0)

@@ -267,19 +267,19 @@ def closed_loop_drag_bias(kp, drag, rate, delay, temperature=295.0, *, duration=
     ``γ̂/(1 + bias)`` is a bias-corrected drag (see :mod:`magprobe.estimation.joint`
     for the cause).  The statistical error is ≈ 1 % for 30 s.
 
-    Raises ``ValueError`` (naming ``drag``) when the simulated loop x[k] = x[k−1] −
-    (K_p τ_s/γ) x[k−1−d] is unstable (a root of z^(d+1) − z^d + K_pτ_s/γ on or outside
-    the unit circle): a trapped bead cannot have that drag, and its simulation would
-    only diverge to inf.
+    Raises ``ValueError`` naming ``rate`` (not finite and > 0) or ``kp`` (not finite
+    and > 0 per axis) first, then naming ``drag`` when a drag is not finite and > 0 or
+    when the simulated loop x[k] = x[k−1] − (K_p τ_s/γ) x[k−1−d] is unstable (a root of
+    z^(d+1) − z^d + K_pτ_s/γ on or outside the unit circle): a trapped bead cannot
+    have that drag, and its simulation would only diverge to inf.
     """
     from .._validation import as_array
     from .simulate import simulate_trap
+    kpa, rate = _trap_gains(kp, rate)
     d = int(round(float(delay)))
     g = np.broadcast_to(as_array(drag, "drag"), (3,)).astype(float)
     if np.any(g <= 0):
         raise ValueError(f"drag: expected positive drags (N·s/m), got {g}")
-    kpa = np.broadcast_to(as_array(kp, "kp"), (3,)).astype(float)
-    rate = float(rate)
     radius = delayed_loop_radius(kpa / (rate * g), d)
     if np.any(radius >= 1.0):
         raise ValueError(
@@ -294,6 +294,33 @@ def closed_loop_drag_bias(kp, drag, rate, delay, temperature=295.0, *, duration=
                                   drag=g, **tune)
     m = run.t >= min(2.0, duration / 4)
     return np.nanmean(est.drag[m], axis=0) / g - 1
+
+
+def _trap_gains(kp, rate):
+    """``kp`` (3,) N/m and ``rate`` Hz checked finite and > 0 (ValueError naming them)."""
+    from .._validation import as_array, as_positive
+    rate = as_positive(rate, "rate")
+    kpa = np.broadcast_to(as_array(kp, "kp"), (3,)).astype(float)
+    if np.any(kpa <= 0):
+        raise ValueError(f"kp: expected positive stiffnesses (N/m), got {kpa.tolist()}")
+    return kpa, rate
+
+
+def _window_bias(window, failures, kp, drag, rate, delay, temperature, *, seed, **tuning):
+    """:func:`closed_loop_drag_bias` for one study window, NaN (3,) when it fails.
+
+    A window whose γ̂ is not a drag a trapped bead can have (NaN, or one that makes the
+    trap unstable) raises ``ValueError`` there; the study goes on, and the failure is
+    appended to ``failures`` as ``{"window": window, "error": message}``.  A bad ``kp``
+    or ``rate`` is the caller's, not the window's: it raises.
+    """
+    _trap_gains(kp, rate)
+    try:
+        return closed_loop_drag_bias(kp, drag, rate, delay, temperature, seed=seed,
+                                     **tuning)
+    except ValueError as exc:
+        failures.append({"window": int(window), "error": str(exc)})
+        return np.full(3, np.nan)
 
 
 def delayed_loop_radius(gain, delay) -> np.ndarray:
@@ -372,6 +399,10 @@ class DragStepStudy:
     #: (n_steps, 3) closed-loop bias expected at each level (:func:`closed_loop_drag_bias`
     #: at the controller's K_p and the level's γ̂); relative["kalman_corrected"] uses it
     predicted_bias: np.ndarray | None = None
+    #: steps whose bias could not be simulated (their γ̂ NaN or making the trap
+    #: unstable): ``{"window": step index, "error": message}``; their predicted_bias and
+    #: relative["kalman_corrected"] rows are NaN
+    bias_failures: list = field(default_factory=list)
 
     def plot(self):
         from .figures import drag_steps_figure
@@ -414,14 +445,13 @@ def drag_step_study(config, *, settings=None, liquid="water", period=10.0,
                       tracking_noise_m=tracking_noise_m, drag_schedule=sched, seed=seed,
                       progress=progress)
     rel = {k: [] for k in ("kalman", "thermal", "allan", "kalman_corrected")}
-    bias = []
+    bias, failures = [], []
     for i in range(factors.size):
         sub = _window_run(run, i * period + settle, (i + 1) * period)
         est = _drag_estimates(sub, sub.t[0])
-        bias.append(closed_loop_drag_bias(run.extras["kp"], est["kalman"], run.rate,
-                                          run.extras["loop_delay"], run.temperature,
-                                          seed=seed + 100 + i,
-                                          **_filter_tuning(run.settings)))
+        bias.append(_window_bias(i, failures, run.extras["kp"], est["kalman"], run.rate,
+                                 run.extras["loop_delay"], run.temperature,
+                                 seed=seed + 100 + i, **_filter_tuning(run.settings)))
         est["kalman_corrected"] = est["kalman"] / (1 + bias[-1])
         for k in rel:
             rel[k].append(est[k] / est["true"] - 1)
@@ -431,7 +461,8 @@ def drag_step_study(config, *, settings=None, liquid="water", period=10.0,
         bw, _, se = first_order_bandwidth(run.t, rel_drag, period, 0.9 * period)
     return DragStepStudy(run=run, liquid=liquid, period=period, factors=factors,
                          relative={k: np.array(v) for k, v in rel.items()},
-                         bandwidth=bw, bandwidth_stderr=se, predicted_bias=np.array(bias))
+                         bandwidth=bw, bandwidth_stderr=se, predicted_bias=np.array(bias),
+                         bias_failures=failures)
 
 
 def _window_run(run, start, stop):
@@ -466,6 +497,10 @@ class ForceDragStudy:
     #: (3,) closed-loop bias expected after the step (:func:`closed_loop_drag_bias`)
     drag_rel_error_corrected: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     #: (3,) drag_rel_error of γ̂/(1 + predicted bias)
+    bias_failures: list = field(default_factory=list)
+    #: the bias simulation's failure after the step (γ̂ NaN or making the trap unstable):
+    #: ``[{"window": 1, "error": message}]`` (window 1: after the step), else empty;
+    #: drag_bias_predicted and drag_rel_error_corrected are then NaN
 
     def plot(self):
         from .figures import force_drag_figure
@@ -526,9 +561,10 @@ def force_drag_step_study(config, *, settings=None, tracking_noise_m=None, durat
     nis_steady = nis_in_band_fraction(run.nis[steady], window=100)
     after = run.t >= step_time + settle_d
     g_after = np.nanmean(run.drag[after], axis=0)
-    bias = closed_loop_drag_bias(run.extras["kp"], g_after, run.rate, run.extras["loop_delay"],
-                                 run.temperature, seed=seed + 100,
-                                 **_filter_tuning(run.settings))
+    failures = []
+    bias = _window_bias(1, failures, run.extras["kp"], g_after, run.rate,
+                        run.extras["loop_delay"], run.temperature, seed=seed + 100,
+                        **_filter_tuning(run.settings))
     corrected = (1 + derr) / (1 + bias) - 1
     st = run.settings
     tuning = {k: st[k] for k in ("noise", "exposure", "beta", "force_bandwidth",
@@ -553,6 +589,7 @@ def force_drag_step_study(config, *, settings=None, tracking_noise_m=None, durat
                           noise_to_thermal_limit=ratio, nis_in_band_fraction=nis,
                           adaptive=adaptive_out, nis_steady=nis_steady,
                           drag_bias_predicted=bias, drag_rel_error_corrected=corrected,
+                          bias_failures=failures,
                           innovation_lag1=_lag1(run.extras.get("kalman_innovation"),
                                                 steady))
 

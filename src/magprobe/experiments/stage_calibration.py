@@ -34,6 +34,11 @@ RATE_FILE = "calibration_{rate}Hz.toml"
 #: The current-based model the controllers use after calibration.
 CONTROLLER_CURRENT_MODEL = "current-scaled"
 
+#: The PSD calibration's K_p as a fraction of the stability limit, and its passes (the
+#: second traps every axis at that fraction of its own limit, from the first pass's fit).
+PSD_KP_FRACTION = 0.3
+PSD_PASSES = 2
+
 
 def _m(value, unit, seed=None, true=None, stderr=None, note=None) -> dict:
     from .pipeline import _m as metric
@@ -84,9 +89,10 @@ def stage_calibration(ctx):
     # two passes: the second traps every axis at the same fraction of its own limit
     set16, run16 = psd_settings(ctx.twin(1606), seed=s16, duration=10.0 if ctx.quick else 30.0,
                                 log_dir=ctx.log_dir, log_name="calibration_psd_1606Hz",
-                                passes=2)
+                                kp_fraction=PSD_KP_FRACTION, passes=PSD_PASSES)
     set2, run2 = psd_settings(ctx.twin(200), seed=s2, duration=30.0 if ctx.quick else 60.0,
-                              log_dir=ctx.log_dir, log_name="calibration_psd_200Hz", passes=2)
+                              log_dir=ctx.log_dir, log_name="calibration_psd_200Hz",
+                              kp_fraction=PSD_KP_FRACTION, passes=PSD_PASSES)
     study = water_circles_study(ctx.twin(1606), settings=set16, quick=ctx.quick, seed=s_ii,
                                 log_dir=ctx.log_dir, current_model=CONTROLLER_CURRENT_MODEL)
     sources = ["logs/water_circles_0.h5", "logs/water_circles_1.h5"]
