@@ -231,14 +231,29 @@ def test_hessian_contraction_equals_the_field_kernel():
 
 
 def test_fixed_geometry_cache_gives_the_same_fit(monkeypatch):
-    """A variant without bias parameters reuses its field geometry across iterations;
-    the fit is bit-identical to computing it per θ."""
+    """A variant without bias parameters (current-scaled; hall with fit_bias=False)
+    reuses its field geometry across iterations: the problem's cache fills, and the
+    fit is bit-identical to computing the geometry per θ."""
     from magprobe.calibration import forcefit as ff
     rec = _recording("hall", seconds=3.0)[0]
-    cached = {n: mp.fit_force_model(rec, n, drag=DRAG) for n in ("current-scaled", "hall")}
+    problems = []
+
+    class Recorded(ff._Problem):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            problems.append(self)
+
+    monkeypatch.setattr(ff, "_Problem", Recorded)
+    cases = {"current-scaled": {}, "hall": {"fit_bias": False}}
+    cached = {}
+    for n, kw in cases.items():
+        cached[n] = mp.fit_force_model(rec, n, drag=DRAG, **kw)
+        assert problems[-1].variant.n_bias == 0, n
+        assert problems[-1]._geometry, n                 # the cache was used
     monkeypatch.setattr(ff.Variant, "geometry", lambda self, pa: None)
     for n, fit in cached.items():
-        ref = mp.fit_force_model(rec, n, drag=DRAG)
+        ref = mp.fit_force_model(rec, n, drag=DRAG, **cases[n])
+        assert all(g is None for g in problems[-1]._geometry.values()), n   # not used
         assert fit.error_per_point == ref.error_per_point
         assert {k: getattr(v, "value", v) for k, v in fit.params.items()} == \
             {k: getattr(v, "value", v) for k, v in ref.params.items()}

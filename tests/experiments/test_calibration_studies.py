@@ -192,7 +192,8 @@ def test_water_circles_remanence_aware_current_model_delivers_the_force(water_st
 def test_water_circles_hall_beats_current_based_by_two_on_average(water_study):
     """The issue's check (Hall ≥ 2× better than current-based, seed 0.087 vs 0.179 pN,
     2.06) as the mean ratio over seeds 1–5: one seed's ratio scatters by ≈ 0.07
-    (cal10c measured 1.998, 2.134, 2.102, 2.017, 1.980)."""
+    (measured, quick study on the default twin — 1606 Hz, hysteresis on, current
+    drive — seeds 1–5: 1.998, 2.134, 2.102, 2.017, 1.980; mean 2.046)."""
     from magprobe.experiments.calibration_studies import water_circles_study
     ratios = [water_study.error_pN("current-scaled") / water_study.error_pN("hall")]
     for seed in (2, 3, 4, 5):
