@@ -46,7 +46,16 @@ def stage_estimation(ctx):
     def mean_rel(study, k):
         return _r(np.mean(study.relative[k], axis=0), 3)
 
+    # windows whose Kalman γ̂ made the closed-loop bias simulation fail (NaN there)
+    failures = {name: study.bias_failures for name, study in
+                (("force_step", fd), ("water", water), ("glycerol", gly),
+                 ("glycerol_no_noise", gly0)) if study.bias_failures}
     metrics = {
+        "estimation.drag_bias_failures": _m(
+            int(sum(len(v) for v in failures.values())), "windows",
+            note="closed-loop bias not predicted (NaN) for these windows: "
+                 + ("; ".join(f"{k} {f['window']}: {f['error']}" for k, v in failures.items()
+                              for f in v) if failures else "none")),
         "estimation.drag_rel_error": _m(_r(fd.drag_rel_error, 4), "",
                                         note="Kalman γ̂/γ − 1 per axis, ≥ 3 s after the "
                                              "drag step (calibrated current model, "
