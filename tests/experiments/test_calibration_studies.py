@@ -12,7 +12,7 @@ import pytest
 
 import magprobe.estimation.studies as estimation_studies
 import magprobe.experiments as experiments_pkg
-from magprobe.experiments.delivered import delivered_force
+from magprobe.experiments.delivered import STATES, delivered_force
 from magprobe.experiments.settings import TrapSettings, pipeline_delay
 from magprobe.experiments.twin_truth import twin_truth_settings
 from magprobe.twin import TwinConfig
@@ -107,14 +107,42 @@ def test_delivered_force_of_the_twins_own_model_is_the_commanded_one():
     """Without hysteresis the twin's own model delivers exactly what it commands (an
     identity check of the computation); the nominal model does not (issue: −z ≈ 0.39,
     −x ≈ 1.13, +x ≈ 0.81)."""
-    cfg = TwinConfig.seed_1606(hysteresis=False)
-    own = delivered_force(cfg, twin_truth_settings(cfg).current_model, force=1e-12)
+    cfg = TwinConfig.seed_1606(hysteresis=False)       # no remanence: any state will do
+    own = delivered_force(cfg, twin_truth_settings(cfg).current_model, force=1e-12,
+                          state="degaussed")
     np.testing.assert_allclose(own.ratio, 1.0, atol=2e-3)
     assert np.all(own.cross < 2e-3)
-    nom = delivered_force(cfg, TrapSettings.nominal().current_model, force=1e-12)
+    nom = delivered_force(cfg, TrapSettings.nominal().current_model, force=1e-12,
+                          state="degaussed")
     r = dict(zip(nom.directions, nom.ratio, strict=True))
     assert r["-z"] < 0.6 and r["-x"] > 1.05 and r["+x"] < 0.9, r
     assert nom.max_deviation > 0.3
+
+
+def test_delivered_force_in_the_trapping_state_sees_no_remanence():
+    """The operating state (the twin's demagnetised start, a 1.5 s trap with the
+    controller) against the state right after the default incomplete degauss: the
+    Hall-read remanence is ≈ 0 while trapping and ≈ 0.3 A after the degauss (a trap
+    after the degauss does not undo it), and the nominal model delivers in the trapping
+    state what it delivers on the twin without hysteresis, not the degaussed ratios.
+    Measured (seed 0): trapping +x 0.81, −x 1.12, +z 0.93 (no hysteresis 0.81, 1.13,
+    0.94); degaussed 1.46, 0.37, 2.58; remanence max 0.021 / 0.309 A (degauss then trap:
+    0.258 A)."""
+    cfg = TwinConfig.seed_1606()
+    st = TrapSettings.nominal(1606)
+    dirs = ("+x", "-x", "+z")
+    res = {s: delivered_force(cfg, st.current_model, directions=dirs, state=s, settings=st)
+           for s in STATES}
+    ref = delivered_force(cfg.replace(hysteresis=False), st.current_model, directions=dirs,
+                          state="degaussed")
+    rem = {s: np.max(np.abs(r.remanence)) for s, r in res.items()}
+    print({s: r.ratio for s, r in res.items()}, ref.ratio, rem)
+    assert rem["trapping"] < 0.05 and rem["degaussed"] > 0.15, rem
+    assert rem["degaussed-trapping"] > 3 * rem["trapping"], rem
+    assert all(r.state == s for s, r in res.items())
+    trap, deg = res["trapping"].ratio - ref.ratio, res["degaussed"].ratio - ref.ratio
+    assert np.max(np.abs(trap)) < 0.1, trap
+    assert np.max(np.abs(deg)) > 0.3 and np.max(np.abs(deg)) > 4 * np.max(np.abs(trap))
 
 
 def test_delivered_force_rejects_bad_input():
@@ -124,6 +152,10 @@ def test_delivered_force_rejects_bad_input():
         delivered_force(cfg, model, force=-1e-12)
     with pytest.raises(ValueError, match="directions"):
         delivered_force(cfg, model, directions=("+w",))
+    with pytest.raises(ValueError, match="state"):
+        delivered_force(cfg, model, state="warm")
+    with pytest.raises(ValueError, match="pretrap"):
+        delivered_force(cfg, model, pretrap=0.0)
 
 
 # ----------------------------------------------------------------------------- studies

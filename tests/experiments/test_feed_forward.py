@@ -38,9 +38,10 @@ def test_delivered_force_applies_the_offset():
 
 
 def test_remanence_follows_the_applied_currents():
-    """Why the feed-forward is off by default: in a trapping run after the default
-    degauss the Hall-read remanence is small without the offset (the run's currents
-    undo the degauss's remanence) and moves far from I_r with it (the iron follows the
+    """Why the feed-forward is off by default: in a trapping run from the twin's
+    demagnetised start (no degauss, as the pipeline's trapping runs) the Hall-read
+    remanence is small without the offset (after a degauss the trap does not undo the
+    degauss's remanence: delivered.delivered_force, state="degaussed-trapping") and moves far from I_r with it (the iron follows the
     offset current), so a constant −I_r is not the remanence of the run it is applied
     in.  Measured (nominal model, K_p 0.45 of the limit, 1.5 s, seed 7): |I_r,run| ≤
     0.017 A without; with: 0.074, 0.069, 0.022, 0.054, −0.120, −0.121 A, |I_r,run − I_r|

@@ -104,7 +104,8 @@ def stage_calibration(ctx):
     comp = delivered_vs_commanded(ctx.twin(1606), {"nominal": TrapSettings.nominal(1606),
                                                    "calibrated": calibrated},
                                   psd_duration=10.0 if ctx.quick else 30.0, seed=s_del,
-                                  log_dir=ctx.log_dir)
+                                  log_dir=ctx.log_dir,
+                                  other_states=("degaussed", "degaussed-trapping"))
     metrics = {}
     for rate, st, run in ((1606, set16, run16), (200, set2, run2)):
         metrics[f"calibration.drag_{rate}"] = _m(st.drag.tolist(), "N*s/m",
@@ -128,23 +129,37 @@ def stage_calibration(ctx):
         study.info["remanence_current_A"], "A",
         note="mean remanent flux per run as equivalent coil currents (Hall sensors, "
              "offsets from two opposite degausses)")
+    state_notes = {
+        "trapping": "the operating state: the twin's demagnetised start (as the PSD and "
+                    "trapping runs), then a 1.5 s trap at the centre with the same "
+                    "controller (K_p 0.45 of its limit) before each command",
+        "degaussed": "right after the default incomplete degauss (bead pinned)",
+        "degaussed-trapping": "after the default degauss and a 1.5 s trap at the centre "
+                              "(the steering runs' state: the trap does not undo the "
+                              "degauss's remanence)"}
+
+    def _delivered(d, label, state):
+        rem = float(np.max(np.abs(d.remanence)))
+        return _m(dict(zip(d.directions, np.round(d.ratio, 4).tolist(), strict=True)), "",
+                  note=f"delivered/commanded force at the centre, {d.force * 1e12:g} pN, "
+                       f"{label} controller model (twin truth scores it), current drive, "
+                       f"{state_notes[state]}; Hall-read remanence max {rem:.3f} A "
+                       "(no controller feeds it forward: TrapSettings.feed_forward "
+                       "measured worse)")
     for label, key in (("nominal", "nominal"), ("calibrated", "calibrated")):
-        d = comp.forces[label]
-        metrics[f"calibration.delivered_ratio_{key}"] = _m(
-            dict(zip(d.directions, np.round(d.ratio, 4).tolist(), strict=True)), "",
-            note=f"delivered/commanded force at the centre, {d.force * 1e12:g} pN, "
-                 f"{label} controller model (twin truth scores it); current drive after "
-                 "the default degauss, whose remanence (≈ 0.3 pN at zero current, and its "
-                 "cross terms with the coils' field) no controller feeds forward (the "
-                 "calibration's remanence_current fed forward measured worse: "
-                 "TrapSettings.feed_forward)")
+        metrics[f"calibration.delivered_ratio_{key}"] = _delivered(comp.forces[label], label,
+                                                                   "trapping")
         metrics[f"calibration.stiffness_ratio_{key}"] = _m(
             np.round(comp.stiffness_ratio[label], 4).tolist(), "",
             stderr=np.round(comp.stiffness_stderr[label], 4).tolist(),
             note="PSD-fitted / commanded K_p per axis")
-    figs = [(comp.plot(), "Delivered / commanded force per direction and PSD-fitted / "
-                          "commanded stiffness per axis: nominal and calibrated model "
-                          "(grey: ±5 %)")]
+    for state in comp.other_states:
+        metrics[f"calibration.delivered_ratio_calibrated_{state.replace('-', '_')}"] = \
+            _delivered(comp.other_states[state]["calibrated"], "calibrated", state)
+    figs = [(comp.plot(), "Delivered / commanded force per direction (bars: in the "
+                          "trapping state; open markers: after the degauss, and after the "
+                          "degauss and a trap) and PSD-fitted / commanded stiffness per "
+                          "axis: nominal and calibrated model (grey: ±5 %)")]
     figs += study.figures()
     text = ("<pre>" + study.report() + "\n\n" + calibrated.source + ": drag "
             f"{np.round(calibrated.drag, 12).tolist()} N·s/m, delay {calibrated.delay:.4g} s"
