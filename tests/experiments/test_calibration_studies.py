@@ -12,7 +12,7 @@ import pytest
 
 import magprobe.estimation.studies as estimation_studies
 import magprobe.experiments as experiments_pkg
-from magprobe.experiments.delivered import STATES, delivered_force
+from magprobe.experiments.delivered import DIRECTIONS, STATES, delivered_force
 from magprobe.experiments.settings import TrapSettings, pipeline_delay
 from magprobe.experiments.twin_truth import twin_truth_settings
 from magprobe.twin import TwinConfig
@@ -126,8 +126,8 @@ def test_delivered_force_in_the_trapping_state_sees_no_remanence():
     after the degauss does not undo it), and the nominal model delivers in the trapping
     state what it delivers on the twin without hysteresis, not the degaussed ratios.
     Measured (seed 0): trapping +x 0.81, −x 1.12, +z 0.93 (no hysteresis 0.81, 1.13,
-    0.94); degaussed 1.46, 0.37, 2.58; remanence max 0.021 / 0.309 A (degauss then trap:
-    0.258 A)."""
+    0.94); degaussed 1.46, 0.37, 2.58; remanence max 0.032 / 0.309 A (degauss then trap:
+    0.257 A)."""
     cfg = TwinConfig.seed_1606()
     st = TrapSettings.nominal(1606)
     dirs = ("+x", "-x", "+z")
@@ -301,3 +301,25 @@ def test_simulate_uses_a_calibration_file(tmp_path, capsys):
                  str(tmp_path / "b.h5")]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--calibration" in err[0], err
+
+
+def test_delivered_figure_marks_the_other_states():
+    """The figure's bars are the operating state; each other state adds one marker set
+    per model, labelled once."""
+    import matplotlib
+    matplotlib.use("Agg")
+    from magprobe.experiments.delivered import DeliveredComparison, DeliveredForce
+
+    def df(label, state, r):
+        return DeliveredForce(label, 1e-12, list(DIRECTIONS), np.zeros((6, 3)),
+                              np.full(6, r), np.zeros(6), state)
+    comp = DeliveredComparison(
+        forces={"a": df("a", "trapping", 1.0), "b": df("b", "trapping", 0.9)},
+        other_states={"degaussed": {"a": df("a", "degaussed", 1.5),
+                                    "b": df("b", "degaussed", 0.5)}})
+    ax = comp.plot().axes[0]
+    marks = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+    assert len(marks) == 2
+    np.testing.assert_allclose(sorted(np.concatenate([m.get_ydata() for m in marks])),
+                               [0.5] * 6 + [1.5] * 6)
+    assert [t.get_text() for t in ax.get_legend().get_texts()].count("degaussed") == 1

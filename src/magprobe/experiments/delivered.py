@@ -8,8 +8,8 @@ The magnetic state the force is measured in is named by ``state``: ``"trapping"`
 ideally demagnetised start (no degauss), then a short closed-loop trap at the centre
 with the controller — and the force is commanded from there; ``"degaussed"`` commands
 right after the default incomplete degauss, with its full remanence; and
-``"degaussed-trapping"`` degausses, traps, then commands (the steering runs' state:
-the trap's minor loops reshape the degauss's remanence but do not undo it; measured in
+``"degaussed-trapping"`` degausses, traps, then commands (the steering runs also
+start after a degauss; the trap's currents reshape the degauss's remanence but do not undo it; measured in
 docs/physics.md, "Which magnetic state").  The ratio is the delivered component along
 the commanded direction over the commanded magnitude; the cross ratio is the perpendicular part.  The PSD part fits
 the position spectrum of a trapped bead and sets the fitted (delivered) stiffness
@@ -156,7 +156,7 @@ def delivered_force(config, model, force=1e-12, label="model", hold=0.02, seed=0
                                     np.zeros(3), pretrap, max_input=trap_model.input_limit)
             if res.stopped:
                 raise RuntimeError(f"delivered_force: pre-trap stopped: {res.stop_reason}")
-            w = res.window(min(0.5, 0.5 * pretrap))
+            w = res.t > res.t[-1] - min(0.5, 0.5 * pretrap)      # the last 0.5 s
             rec = SimpleNamespace(currents=res.currents[w], hall_voltages=res.hall_voltages[w])
         else:
             rec = _zero_current_reading(plant, hold)

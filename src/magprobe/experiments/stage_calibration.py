@@ -135,8 +135,8 @@ def stage_calibration(ctx):
                     "controller (K_p 0.45 of its limit) before each command",
         "degaussed": "right after the default incomplete degauss (bead pinned)",
         "degaussed-trapping": "after the default degauss and a 1.5 s trap at the centre "
-                              "(the steering runs' state: the trap does not undo the "
-                              "degauss's remanence)"}
+                              "(the steering runs also start after a degauss; the "
+                              "trap does not undo its remanence)"}
 
     def _delivered(d, label, state):
         rem = float(np.max(np.abs(d.remanence)))

@@ -14,13 +14,15 @@ def _figure(width, height):
 
 
 def delivered_figure(comparison, fig=None):
-    """Delivered/commanded force per direction (bars: the operating state; open markers:
-    the comparison's other magnetic states) and PSD/commanded stiffness per axis."""
+    """Delivered/commanded force per direction (bars: the operating state; open black
+    markers on each model's bar: the comparison's other magnetic states) and
+    PSD/commanded stiffness per axis."""
     labels = list(comparison.forces)
     fig = _figure(10, 3.6) if fig is None else fig
     ncols = 2 if comparison.stiffness_ratio else 1
     axs = fig.subplots(1, ncols, squeeze=False)[0]
     width = 0.8 / max(1, len(labels))
+    shown = set()
     for j, lab in enumerate(labels):
         d = comparison.forces[lab]
         x = np.arange(len(d.directions))
@@ -30,8 +32,9 @@ def delivered_figure(comparison, fig=None):
         for k, (state, forces) in enumerate(getattr(comparison, "other_states", {}).items()):
             if lab in forces:
                 axs[0].plot(x + (j - (len(labels) - 1) / 2) * width, forces[lab].ratio,
-                            "os^"[k % 3], mfc="none", mec=COLORS[j % len(COLORS)],
-                            label=f"{lab}, {state}")
+                            "os^"[k % 3], mfc="none", mec="k", zorder=3,
+                            label=None if state in shown else state)
+                shown.add(state)
     axs[0].axhspan(0.95, 1.05, color="0.85", zorder=0)
     axs[0].axhline(1.0, color="k", lw=0.8)
     f = next(iter(comparison.forces.values())).force if labels else 0.0
