@@ -8,12 +8,13 @@ The magnetic state the force is measured in is named by ``state``: ``"trapping"`
 ideally demagnetised start (no degauss), then a short closed-loop trap at the centre
 with the controller — and the force is commanded from there; ``"degaussed"`` commands
 right after the default incomplete degauss, with its full remanence; and
-``"degaussed-trapping"`` degausses, traps, then commands (the steering runs also
-start after a degauss; the trap's currents reshape the degauss's remanence but do not undo it; measured in
-docs/physics.md, "Which magnetic state").  The ratio is the delivered component along
-the commanded direction over the commanded magnitude; the cross ratio is the perpendicular part.  The PSD part fits
-the position spectrum of a trapped bead and sets the fitted (delivered) stiffness
-beside the commanded K_p per axis (:func:`~magprobe.experiments.psd_run.psd_calibration_run`).
+``"degaussed-trapping"`` degausses, traps, then commands (the steering runs also start
+after a degauss; the trap's currents reshape the degauss's remanence but do not undo it;
+measured in docs/physics.md, "Which magnetic state"). The ratio is the delivered
+component along the commanded direction over the commanded magnitude; the cross ratio is
+the perpendicular part. The PSD part fits the position spectrum of a trapped bead and
+sets the fitted (delivered) stiffness beside the commanded K_p per axis
+(:func:`~magprobe.experiments.psd_run.psd_calibration_run`).
 """
 
 from __future__ import annotations
