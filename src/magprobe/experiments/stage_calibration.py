@@ -136,9 +136,11 @@ def stage_calibration(ctx):
         note="mean remanent flux per run as equivalent coil currents (Hall sensors, "
              "offsets from two opposite degausses)")
     state_notes = {
-        "trapping": "the operating state: the twin's demagnetised start (as the PSD and "
-                    "trapping runs), then a 1.5 s trap at the centre with the same "
-                    "controller (K_p 0.45 of its limit) before each command",
+        "trapping": "the state the PSD and trapping stages run in — never-magnetised "
+                    "poles (a fresh twin, no degauss; on hardware: a complete degauss) — "
+                    "then a 1.5 s trap at the centre with the same controller (K_p 0.45 "
+                    "of its limit) before each command; after the lab's incomplete "
+                    "degauss see delivered_ratio_calibrated_degaussed_trapping",
         "degaussed": "right after the default incomplete degauss (bead pinned)",
         "degaussed-trapping": "after the default degauss and a 1.5 s trap at the centre "
                               "(the steering runs also start after a degauss; the "
