@@ -290,11 +290,13 @@ def remanence_current(recording, hall_offsets, actuator) -> np.ndarray:
     :func:`~magprobe.experiments.hall.symmetric_hall_offsets`, so the remanence is not
     taken for an offset); the coils alone would give Φ = (N_c/ℜ_a) K̂_I I.  I_r is the
     mean over the finite samples of (N_c/ℜ_a K̂_I)⁻¹ Φ − I: the currents that would
-    make the flux the iron holds.  ``actuator``: the measured K̂_I and the Hall gains
-    from the V/I slopes (:func:`hall_actuator`).  Measured on the default twin (quick
-    water circles, seed 12): 0.026, −0.051, 0.025, −0.050, 0.051, −0.047 A (the
-    degauss's remanence, about 3 % of full scale, partly undone by the run's minor
-    loops: right after the degauss it reads ≈ 0.1 A).
+    make the flux the iron holds.  ``actuator``: its ``mmf_gain`` and the Hall gains
+    from the V/I slopes (:func:`hall_actuator`); K̂_I is the measured flux matrix
+    (:data:`~magprobe.actuator.MEASURED_FLUX_MATRIX`, as in :func:`hall_actuator`).
+    Measured on the default twin (quick water circles, seed 12): 0.026, −0.051, 0.025,
+    −0.050, 0.051, −0.047 A (the degauss's remanence, about 3 % of full scale, reshaped
+    by the run's minor loops; read at zero current right after the degauss, largest
+    pole: 0.31 A, quick calibration seed 0, ``delivered_force(state="degaussed")``).
     """
     from ..actuator import MEASURED_FLUX_MATRIX
     if recording.hall_voltages is None:
