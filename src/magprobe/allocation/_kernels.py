@@ -799,19 +799,22 @@ def multistart_batch(pa, f, charges, t, alpha, w, n_starts, maxit, seed):
 # (magprobe.control.fastloop): the state lives in arrays owned by the tracker.
 
 #: ``ts`` (int64) slots: candidates kept, uncertified calls since the last full search,
-#: whether (last_p, last_f) is set, memory entries written, whether u_prev is set
-TS_COUNT, TS_SINCE, TS_HAVE_LAST, TS_MEM_NEXT, TS_HAVE_U = 0, 1, 2, 3, 4
-TS_SIZE = 5
+#: whether (last_p, last_f) is set, memory entries written, whether u_prev is set, the
+#: rolling search's next ray, uncertified continued calls since its last slice
+TS_COUNT, TS_SINCE, TS_HAVE_LAST, TS_MEM_NEXT, TS_HAVE_U, TS_ROLL, TS_ROLL_WAIT = range(7)
+TS_SIZE = 7
 #: ``counts`` (int64) slots, in AllocationTracker.COUNT_NAMES order
 (C_CALLS, C_CERTIFIED, C_CONTINUED, C_REMEMBERED, C_HANDOVERS, C_FULL, C_FALLBACKS,
- C_RECHECKS, C_SWITCHES) = range(9)
+ C_RECHECKS, C_SWITCHES, C_MISSES, C_RISES, C_SLICES, C_BIRTHS) = range(13)
 #: ``tp`` (float) slots: step radius (m), cos step angle, memory radius (m), cos memory
 #: angle, memory rise, recheck, n_starts, maxit, dual iterations, sheet rings, sheet phi,
 #: frame rotation flag (1: p is in the camera frame, rotate with ``arot``), valid radius
-#: (m), the lazy factor of :func:`_continue`
+#: (m), the lazy factor of :func:`_continue`, the rolling search's rays per slice (0: off,
+#: scheduled full searches instead) and uncertified continued calls per slice
 (TP_STEP_R, TP_STEP_COS, TP_MEM_R, TP_MEM_COS, TP_RISE, TP_RECHECK, TP_STARTS, TP_MAXIT,
- TP_DUAL, TP_RINGS, TP_PHI, TP_ROTATE, TP_VALID, TP_LAZY) = range(14)
-TP_SIZE = 14
+ TP_DUAL, TP_RINGS, TP_PHI, TP_ROTATE, TP_VALID, TP_LAZY, TP_ROLL_RAYS,
+ TP_ROLL_EVERY) = range(16)
+TP_SIZE = 16
 #: tracker_solve: a widening start this aligned with a point already found is skipped
 WIDEN_COS = 0.995
 #: tracker_solve return codes
@@ -920,6 +923,140 @@ def _continue(ms, d, fac, sc, su, sl, count, maxit, lazy, cu, cl, cn):
 
 
 @numba.njit(cache=True)
+def sheet_ray(d, e1, e2, n_rings, n_phi, index):
+    """Multiplier direction ω (3,) of ray ``index`` (cyclic) of :func:`sheet_search`'s
+    polar grid (0: the pole ω = d; then ring by ring, ``n_phi`` per ring, odd rings
+    offset by half a step), and the grid's ray count."""
+    total = 1 + n_rings * n_phi
+    index = index % total
+    if index == 0 or n_rings == 0:
+        ir, ip, nph = 0, 0, 1
+    else:
+        ir = 1 + (index - 1) // n_phi
+        ip = (index - 1) % n_phi
+        nph = n_phi
+    th = SHEET_THETA_MAX * ir / max(n_rings, 1)
+    ph = 2.0 * np.pi * (ip + 0.5 * (ir % 2)) / nph
+    om = np.empty(3)
+    c0 = np.cos(th)
+    c1 = np.sin(th) * np.cos(ph)
+    c2 = np.sin(th) * np.sin(ph)
+    for k in range(3):
+        om[k] = c0 * d[k] + c1 * e1[k] + c2 * e2[k]
+    return om, total
+
+
+@numba.njit(cache=True)
+def _roll(ms, d, fac, sc, start, rays, n_rings, n_phi, maxit, cu, cl, cn, count):
+    """One slice of the rolling search: the sheet search's rays ``start`` ..
+    ``start + rays − 1`` (cyclic; :func:`sheet_ray`) at this sample's problem, each
+    giving KKT Newton starts on the two outer sheets as in :func:`sheet_search`; the
+    converged points are merged into the norm-sorted candidate list (cu, cl model
+    units, cn scaled |u|², ``count`` rows used; :func:`_keep`, in place).
+
+    Returns (rows used, whether row 0 changed to a point of smaller |u|² — a branch
+    below the tracked optimum: a birth, next ray index).
+    """
+    kc = cu.shape[0]
+    nu = cu.shape[1]
+    su = np.zeros((kc, nu))
+    sl = np.zeros((kc, 3))
+    sr = np.zeros(kc)
+    for i in range(kc):
+        if i < count:
+            for a in range(nu):
+                su[i, a] = cu[i, a] / fac
+            for k in range(3):
+                sl[i, k] = cl[i, k] * sc
+        else:
+            cn[i] = np.inf
+    n0 = cn[0]
+    e1, e2 = _perp_basis(d)
+    lam0 = np.empty(3)
+    nws = newton_workspace(nu)
+    u = nws[0]
+    lam = nws[1]
+    nxt = start
+    for r in range(rays):
+        om, total = sheet_ray(d, e1, e2, n_rings, n_phi, start + r)
+        nxt = (start + r + 1) % total
+        ws, vs = eigh_jacobi(_combine(ms, om))
+        for j in range(nu - 1, nu - 3, -1):
+            sj = ws[j]
+            if sj <= 0.0:
+                continue
+            v = vs[:, j].copy()
+            tv = 0.0
+            for k in range(3):
+                tv += d[k] * _quad(v, ms[k])
+            if tv <= 1e-12:
+                continue
+            for k in range(3):
+                lam0[k] = om[k] / sj
+            _start(nws, v, np.sqrt(tv), lam0)
+            res = kkt_newton_into(ms, d, maxit, 0.0, nws)
+            if res < 1e-10:
+                _keep(su, sl, cn, sr, u, lam, _dot(u, u), res)
+    m = 0
+    for i in range(kc):
+        if cn[i] < np.inf:
+            for a in range(nu):
+                cu[m, a] = su[i, a] * fac
+            for k in range(3):
+                cl[m, k] = sl[i, k] / sc
+            cn[m] = cn[i]
+            m += 1
+    for i in range(m, kc):
+        cn[i] = np.inf
+    return m, cn[0] < n0 * (1.0 - 1e-9), nxt
+
+
+@numba.njit(cache=True)
+def _store(pa, d, fn, fu, fl, fcount, ts, mem_p, mem_d, mem_u, mem_l, mem_c, mem_n):
+    """Write a full search's candidates (fu (K, n), fl (K, 3), model units, for force
+    |F| = fn along d at pa) into the next slot of the memory ring, as unit solutions."""
+    nu = fu.shape[1]
+    i = ts[TS_MEM_NEXT] % mem_p.shape[0]
+    sf = np.sqrt(fn)
+    for a in range(3):
+        mem_p[i, a] = pa[a]
+        mem_d[i, a] = d[a]
+    for r in range(fu.shape[0]):
+        for a in range(nu):
+            mem_u[i, r, a] = fu[r, a] / sf
+        for a in range(3):
+            mem_l[i, r, a] = fl[r, a]
+    mem_c[i] = fcount
+    mem_n[i] = _dot(fu[0], fu[0]) / fn
+    ts[TS_MEM_NEXT] += 1
+
+
+@numba.njit(cache=True)
+def tracker_prime(p, dirs, charges, t, alpha, w, arot, tp, ts, mem_p, mem_d, mem_u, mem_l,
+                  mem_c, mem_n, kc):
+    """Fill the fast tracker's memory with full searches at position p (3,) m (the
+    tracker's frame) for unit forces along each of ``dirs`` (N, 3) (unit vectors).
+    Returns the number of directions where the search found no KKT point (not stored)."""
+    pa = np.empty(3)
+    for j in range(3):
+        if tp[TP_ROTATE] != 0.0:
+            pa[j] = p[0] * arot[0, j] + p[1] * arot[1, j] + p[2] * arot[2, j]
+        else:
+            pa[j] = p[j]
+    failed = 0
+    for i in range(dirs.shape[0]):
+        f = dirs[i].copy()
+        fu, fl, fcount, _ = solve_candidates_point(
+            pa, f, charges, t, alpha, w, int(tp[TP_STARTS]), int(tp[TP_MAXIT]),
+            int(tp[TP_DUAL]), int(tp[TP_RINGS]), int(tp[TP_PHI]), kc)
+        if fcount == 0:
+            failed += 1
+            continue
+        _store(pa, f, 1.0, fu, fl, fcount, ts, mem_p, mem_d, mem_u, mem_l, mem_c, mem_n)
+    return failed
+
+
+@numba.njit(cache=True)
 def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev,
                   mem_p, mem_d, mem_u, mem_l, mem_c, mem_n, counts, out):
     """One call of the fast tracker (``AllocationTracker`` mode "fast", which documents
@@ -995,7 +1132,58 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
     warm = np.zeros(nu)
     warm_set = False
     done = False
-    if not smooth:
+    redo = False
+    if smooth and nz:
+        m, ok = _continue(ms, d, fac, sc, cu, cl, count, int(tp[TP_MAXIT]), tp[TP_LAZY],
+                          nc_u, nc_l, cn)
+        if m > 0 and ok:
+            b0 = _dot(nc_u[0], cu[0])
+            handover = abs(b0) < 0.999 * np.sqrt(_dot(nc_u[0], nc_u[0]) * _dot(cu[0], cu[0]))
+            if handover:
+                counts[C_HANDOVERS] += 1
+            cu[:m] = nc_u[:m]
+            cl[:m] = nc_l[:m]
+            ts[TS_COUNT] = m
+            if certified_psd(ms, nc_l[0] * sc, 1e-9):
+                counts[C_CERTIFIED] += 1
+                done = True
+            else:
+                # an uncertified handover: the branches are crossing here, and one not
+                # tracked may be below them (seen in the trapping loop) -> recheck now
+                ts[TS_SINCE] += 1
+                rays = int(tp[TP_ROLL_RAYS])
+                if rays > 0 and handover and ts[TS_MEM_NEXT] > 0:
+                    # rolling mode: an uncertified handover is treated as a jump (the
+                    # stored searches near, the rise test) instead of a full search
+                    redo = True
+                    count = m
+                    cos_prev = 1.0
+                    warm[:] = cu[0]
+                    warm_set = True
+                elif rays > 0 and not handover:
+                    # the rolling search instead of the scheduled full search: a slice
+                    # of the sheet search's rays every TP_ROLL_EVERY such calls
+                    ts[TS_ROLL_WAIT] += 1
+                    if ts[TS_ROLL_WAIT] >= tp[TP_ROLL_EVERY]:
+                        ts[TS_ROLL_WAIT] = 0
+                        counts[C_SLICES] += 1
+                        m, born, nxt = _roll(ms, d, fac, sc, ts[TS_ROLL], rays,
+                                             int(tp[TP_RINGS]), int(tp[TP_PHI]),
+                                             int(tp[TP_MAXIT]), cu, cl, cn, m)
+                        ts[TS_ROLL] = nxt
+                        ts[TS_COUNT] = m
+                        if born:
+                            counts[C_BIRTHS] += 1
+                    counts[C_CONTINUED] += 1
+                    done = True
+                elif ts[TS_SINCE] < tp[TP_RECHECK] and not handover:
+                    counts[C_CONTINUED] += 1
+                    done = True
+                else:
+                    warm[:] = cu[0]
+                    warm_set = True
+                    counts[C_RECHECKS] += 1
+    if not smooth or redo:
         # a jump: start from the nearest stored search (or the previous candidates when
         # they are nearer in direction); no stored search near -> full search.  An
         # uncertified result is widened: the three nearest stored searches and the
@@ -1018,7 +1206,10 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
                     near[j] = i
                     near_c[j] = c
         best = near[0]
-        if best >= 0:
+        if best < 0:
+            if not redo:
+                counts[C_MISSES] += 1
+        else:
             sf = np.sqrt(fn)
             maxit = int(tp[TP_MAXIT])
             if cos_prev > near_c[0]:
@@ -1077,6 +1268,8 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
             if m > 0:
                 # the least norm is continuous in (p, F̂): far above the stored optimum
                 # next to it means the optimum's branch was not reached -> full search
+                if not (cert or cn[0] * fac * fac / fn <= tp[TP_RISE] * mem_n[best]):
+                    counts[C_RISES] += 1
                 if cert or cn[0] * fac * fac / fn <= tp[TP_RISE] * mem_n[best]:
                     cu[:m] = nc_u[:m]
                     cl[:m] = nc_l[:m]
@@ -1086,32 +1279,9 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
                     else:
                         counts[C_REMEMBERED] += 1
                     done = True
-    elif nz:
-        m, ok = _continue(ms, d, fac, sc, cu, cl, count, int(tp[TP_MAXIT]), tp[TP_LAZY],
-                          nc_u, nc_l, cn)
-        if m > 0 and ok:
-            b0 = _dot(nc_u[0], cu[0])
-            handover = abs(b0) < 0.999 * np.sqrt(_dot(nc_u[0], nc_u[0]) * _dot(cu[0], cu[0]))
-            if handover:
-                counts[C_HANDOVERS] += 1
-            cu[:m] = nc_u[:m]
-            cl[:m] = nc_l[:m]
-            ts[TS_COUNT] = m
-            if certified_psd(ms, nc_l[0] * sc, 1e-9):
-                counts[C_CERTIFIED] += 1
-                done = True
-            else:
-                # an uncertified handover: the branches are crossing here, and one not
-                # tracked may be below them (seen in the trapping loop) -> recheck now
-                ts[TS_SINCE] += 1
-                if ts[TS_SINCE] < tp[TP_RECHECK] and not handover:
-                    counts[C_CONTINUED] += 1
-                    done = True
-                else:
-                    warm[:] = cu[0]
-                    warm_set = True
-                    counts[C_RECHECKS] += 1
     if not done:
+        if redo:
+            counts[C_RECHECKS] += 1
         counts[C_FULL] += 1
         if not warm_set:
             counts[C_FALLBACKS] += 1
@@ -1122,19 +1292,7 @@ def tracker_solve(p, f, charges, t, alpha, w, arot, tp, ts, cu, cl, last, u_prev
             return TRACK_FAILED
         if warm_set and _dot(fu[0], fu[0]) < _dot(warm, warm) * (1.0 - 1e-9):
             counts[C_SWITCHES] += 1
-        i = ts[TS_MEM_NEXT] % mem_p.shape[0]
-        sf = np.sqrt(fn)
-        for a in range(3):
-            mem_p[i, a] = pa[a]
-            mem_d[i, a] = d[a]
-        for r in range(kc):
-            for a in range(nu):
-                mem_u[i, r, a] = fu[r, a] / sf
-            for a in range(3):
-                mem_l[i, r, a] = fl_[r, a]
-        mem_c[i] = fcount
-        mem_n[i] = _dot(fu[0], fu[0]) / fn
-        ts[TS_MEM_NEXT] += 1
+        _store(pa, d, fn, fu, fl_, fcount, ts, mem_p, mem_d, mem_u, mem_l, mem_c, mem_n)
         cu[:] = fu
         cl[:] = fl_
         ts[TS_COUNT] = fcount

@@ -320,7 +320,8 @@ class AllocationTracker:
     MODES = ("global", "fast", "warm")
     #: names of :attr:`counts`, in the order of the compiled counter array
     COUNT_NAMES = ("calls", "certified", "continued", "remembered", "handovers", "full",
-                   "fallbacks", "rechecks", "switches")
+                   "fallbacks", "rechecks", "switches", "misses", "rises", "slices",
+                   "births")
     #: "fast": a step counts as smooth (continue the candidates) within these, m and rad
     STEP_RADIUS, STEP_ANGLE = 0.2e-6, np.radians(3.0)
     #: "fast": stored full searches (ring buffer) and how near a jump must land to one
@@ -331,6 +332,10 @@ class AllocationTracker:
     #: "fast": runners-up more than this relative |u|² above the optimum get one Newton
     #: step per sample instead of a converged solve (see :func:`._kernels._continue`)
     LAZY = 0.25
+    #: "fast": the rolling search (see the class docstring): sheet-search rays per slice
+    #: (0 turns it off: a scheduled full search every ``recheck`` uncertified calls) and
+    #: uncertified continued calls per slice
+    ROLL_RAYS, ROLL_EVERY = 1, 2
 
     def __init__(self, allocator: OptimalAllocator, mode: str = "global", recheck: int = 100,
                  n_keep: int = 4):
@@ -347,11 +352,13 @@ class AllocationTracker:
         tp = np.zeros(kern.TP_SIZE)
         tp[[kern.TP_STEP_R, kern.TP_STEP_COS, kern.TP_MEM_R, kern.TP_MEM_COS, kern.TP_RISE,
             kern.TP_RECHECK, kern.TP_STARTS, kern.TP_MAXIT, kern.TP_DUAL, kern.TP_RINGS,
-            kern.TP_PHI, kern.TP_ROTATE, kern.TP_VALID, kern.TP_LAZY]] = (
+            kern.TP_PHI, kern.TP_ROTATE, kern.TP_VALID, kern.TP_LAZY, kern.TP_ROLL_RAYS,
+            kern.TP_ROLL_EVERY]] = (
             self.STEP_RADIUS, np.cos(self.STEP_ANGLE), self.MEMORY_RADIUS,
             np.cos(self.MEMORY_ANGLE), self.MEMORY_RISE, self.recheck, a.n_starts, a._maxit,
             a.dual_iterations, a.sheet_rings, a.sheet_phi, float(rot),
-            model.actuator.valid_radius, self.LAZY)
+            model.actuator.valid_radius, self.LAZY, self.ROLL_RAYS if a.sheet_rings else 0,
+            self.ROLL_EVERY)
         self._tp = tp
         self.reset()
 
@@ -396,6 +403,34 @@ class AllocationTracker:
         (from ``tp`` to ``counts``), for a compiled loop that calls the same decision."""
         return (self._tp, self._ts, self._cu, self._cl, self._last, self._uprev,
                 *self._mem, self._counts)
+
+    def prime(self, p, n_directions: int = 400):
+        """"fast" mode: store full searches at position ``p`` (3,) m (model frame) for
+        ``n_directions`` force directions (a Fibonacci sphere) in the memory of stored
+        searches, before the loop starts (≈ 0.5 ms CPU each).
+
+        A trap's set point is known before its loop runs: primed there, a held bead's
+        jumps (the feedback force turns at random) land next to a stored search instead
+        of starting a full search in the loop (``misses``).  Primed entries are ordinary
+        memory entries (the ring buffer overwrites them in turn); the counters are not
+        changed.  Returns ``self``.
+        """
+        if self.mode != "fast":
+            raise ValueError(f"prime: the tracker's mode must be 'fast', got {self.mode!r}")
+        n = as_int(n_directions, "n_directions", minimum=1)
+        pm = np.asarray(p, dtype=float)
+        if pm.shape != (3,) or not np.isfinite(pm).all():
+            raise ValueError(f"p: expected a finite (3,) position, got {p!r}")
+        self.allocator.model.check_position(pm)
+        k = np.arange(n) + 0.5
+        z = 1.0 - 2.0 * k / n
+        phi = np.pi * (1.0 + 5.0 ** 0.5) * k
+        r = np.sqrt(1.0 - z * z)
+        dirs = np.ascontiguousarray(np.stack([r * np.cos(phi), r * np.sin(phi), z], 1))
+        a = self.allocator
+        kern.tracker_prime(pm, dirs, a._charges, a._t, a._alpha, a._w, self._arot, self._tp,
+                           self._ts, *self._mem, self.n_keep)
+        return self
 
     def _accept(self, u, lam):
         if self._u is not None:
