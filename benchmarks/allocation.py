@@ -27,7 +27,13 @@ calls it along the path (no Python per call: what the compiled loop pays).
 ``full_search_cpu_us``: the full search (the fast tracker's fallback) per call in
 compiled code, and its parts (dual Newton; + the starts in its top eigenspace; + the
 sheet search), at held-bead positions.
-``--trackers-only`` runs that section alone.
+``in_kernel``: the fast tracker's per-call CPU time (thread clock, read in compiled
+code around each call, as the compiled loop calls it) along the same paths, for today's
+tracker (``baseline``: scheduled full searches, no priming, the same run) and the
+rolling one (primed at the trapping paths' set points; also unprimed), with the ratios,
+the counts and the non-global samples against the least of the full search and a
+64-start reference (see :func:`in_kernel_runs`).
+``--trackers-only`` runs these sections alone; ``--in-kernel-only`` just ``in_kernel``.
 
 ``compact``: the default ``CompactAllocator.fit(model)`` (also in --quick; or --table):
 raw evaluations/s of the compiled kernel and of ``solve()`` with the flagged
@@ -41,6 +47,7 @@ independent of the fit's validation cases): ``worst``/``p99`` of ``solve()``,
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import shutil
 import subprocess
@@ -319,6 +326,127 @@ def _parts(pa, f, charges, t, alpha, w, n_starts, maxit, dual_maxit, rings, phi)
     return acc
 
 
+_libc = ctypes.CDLL(None)
+_clock_gettime = _libc.clock_gettime
+_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
+_clock_gettime.restype = ctypes.c_int
+_THREAD_CPU = time.CLOCK_THREAD_CPUTIME_ID
+
+
+@numba.njit
+def _thread_ns(buf):
+    """This thread's CPU time in ns (clock_gettime; callable from compiled code)."""
+    _clock_gettime(_THREAD_CPU, buf.ctypes)
+    return buf[0] * 1e9 + buf[1]
+
+
+@numba.njit
+def _replay_timed(p, f, charges, t, alpha, w, arot, st, out, us, ns):
+    """The fast tracker's decision over a path in compiled code, each call timed in
+    thread CPU ns (``ns``; the clock's own cost, ≈ 1 µs, included), inputs into ``us``."""
+    buf = np.zeros(2, dtype=np.int64)
+    bad = 0
+    for i in range(p.shape[0]):
+        t0 = _thread_ns(buf)
+        if _kern.tracker_solve(p[i], f[i], charges, t, alpha, w, arot, *st, out) != 0:
+            bad += 1
+        ns[i] = _thread_ns(buf) - t0
+        us[i] = out
+    return bad
+
+
+#: the set points the trapping paths hold (experiment_paths, loop_trapping_path)
+SET_POINTS = {"trapping": (5e-6, -3e-6, 2e-6), "loop_trapping": (0.0, 0.0, 0.0)}
+#: force directions stored by AllocationTracker.prime at a trap's set point
+PRIME_DIRECTIONS = 1000
+#: today's tracker's lazy factor (before the rolling search: AllocationTracker.LAZY 0.25)
+BASELINE_LAZY = 0.25
+
+
+def in_kernel_runs(args):
+    """Per-call CPU time of the fast tracker's compiled decision as the compiled loop
+    calls it (no Python per call), per model and path, for today's tracker
+    (``baseline``: scheduled full searches, ``ROLL_RAYS = 0``, ``LAZY = 0.25``, no
+    priming) and the new
+    one (``rolling``: the rolling sheet search; on the trapping paths primed with
+    ``PRIME_DIRECTIONS`` stored searches at the set point before the loop, and also
+    ``rolling_unprimed``).  Each variant is replayed ``--repeats`` times on a fresh
+    tracker (the decisions are deterministic); ``*_us`` are over the per-call minimum
+    of the repeats (the machine's interference removed), ``*_us_single`` over the first
+    replay.  ``not_global``: samples whose |u|² exceeds, by more than 1e-6 relative, the
+    least of the full search at that sample and a 64-start KKT Newton reference
+    (``multistart_batch``, seed ``--seed``)."""
+    from magprobe.allocation._base import prepare
+    steps = 300 if args.quick else args.tracker_steps
+    paths = experiment_paths(steps)
+    if args.actuator == "hexapole":
+        paths["loop_trapping"] = loop_trapping_path(3 * steps)
+    out = {}
+    for name, model in loop_models(args.actuator).items():
+        a = OptimalAllocator(model)
+        for path, (pt, ft) in paths.items():
+            pt, ft = np.ascontiguousarray(pt), np.ascontiguousarray(ft)
+            n = len(pt)
+            _, pa, ff, _ = prepare(model, pt, ft)
+            ug, _, _, _ = a._run(pa, ff, None)
+            best, _, _ = _kern.multistart_batch(pa, ff, a._charges, a._t, a._alpha, a._w,
+                                                64, 30, args.seed)
+            ref = np.minimum(np.sum(ug**2, axis=1), best)
+            variants = {"baseline": (0, False), "rolling": (None, path in SET_POINTS)}
+            if path in SET_POINTS:
+                variants["rolling_unprimed"] = (None, False)
+            for var, (rays, primed) in variants.items():
+                times, row = [], {}
+                for rep in range(max(1, args.repeats)):
+                    trk = a.tracker("fast")
+                    if rays is not None:                  # today's tracker (baseline)
+                        trk._tp[_kern.TP_ROLL_RAYS] = rays
+                        trk._tp[_kern.TP_LAZY] = BASELINE_LAZY
+                    prime_cpu = 0.0
+                    if primed:
+                        c0 = time.process_time()
+                        trk.prime(np.array(SET_POINTS[path]), PRIME_DIRECTIONS)
+                        prime_cpu = time.process_time() - c0
+                    us, ns = np.zeros((n, a.model.n_poles)), np.zeros(n)
+                    if _replay_timed(pt, ft, a._charges, a._t, a._alpha, a._w, trk._arot,
+                                     trk.fast_state(), trk._out, us, ns):
+                        raise RuntimeError(f"{name}/{path}/{var}: tracker calls failed")
+                    times.append(ns / 1e3)
+                    if rep == 0:
+                        nu = np.sum(us**2, axis=1)
+                        held = ref > 0
+                        row = {"samples": n, "counts": trk.counts,
+                               "not_global": int(np.sum(nu > ref * (1 + 1e-6))),
+                               "worst_excess": float(np.max(nu[held] / ref[held]) - 1.0),
+                               "reference_below_full_search": int(np.sum(
+                                   best < np.sum(ug**2, axis=1) * (1 - 1e-6))),
+                               "prime_cpu_s": prime_cpu}
+                tmin = np.min(times, axis=0)
+                cnt = row["counts"]
+                row.update({
+                    "median_us": float(np.median(tmin)),
+                    "p99_us": float(np.quantile(tmin, 0.99)),
+                    "max_us": float(np.max(tmin)),
+                    "median_us_single": float(np.median(times[0])),
+                    "p99_us_single": float(np.quantile(times[0], 0.99)),
+                    "full_searches": cnt["full"], "fallbacks": cnt["fallbacks"],
+                    "full_search_fraction": cnt["full"] / n})
+                out[f"{name}/{path}/{var}"] = row
+            for var in list(variants)[1:]:
+                r, b = out[f"{name}/{path}/{var}"], out[f"{name}/{path}/baseline"]
+                r["median_ratio_vs_baseline"] = r["median_us"] / b["median_us"]
+                r["p99_ratio_vs_baseline"] = r["p99_us"] / b["p99_us"]
+    return out
+
+
+def in_kernel_targets(runs):
+    """Issue 12's tracker targets on the in-kernel CPU times (worst path, new tracker)."""
+    new = [v for k, v in runs.items() if k.endswith("/rolling")]
+    return {"in_kernel_median_cpu_us<=20": max(r["median_us"] for r in new) <= 20,
+            "in_kernel_p99_cpu_us<=60": max(r["p99_us"] for r in new) <= 60,
+            "in_kernel_not_global==0": sum(r["not_global"] for r in new) == 0}
+
+
 def _tracker_targets(trackers):
     """Issue 12's tracker targets (median ≤ 20 µs, p99 ≤ 60 µs, global), worst path."""
     fast = [v for k, v in trackers.items() if k.endswith("/fast")]
@@ -398,13 +526,24 @@ def main(argv=None):
                     help="samples per tracker path (default 6000; quick 300)")
     ap.add_argument("--trackers-only", action="store_true",
                     help="run only the in-loop tracker section")
+    ap.add_argument("--in-kernel-only", action="store_true",
+                    help="run only the in-kernel tracker timing (baseline vs rolling)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="replays per in-kernel variant (per-call minimum; default 3)")
     ap.add_argument("--compact-only", action="store_true", help="only the compact section")
     args = ap.parse_args(argv)
+    if args.in_kernel_only:
+        out = {"in_kernel": in_kernel_runs(args)}
+        out["targets"] = in_kernel_targets(out["in_kernel"])
+        print(json.dumps(out, indent=2))
+        return out
     if args.trackers_only:
-        out = {"trackers": tracker_runs(args, None), "targets": {},
+        out = {"in_kernel": in_kernel_runs(args), "trackers": tracker_runs(args, None),
+               "targets": {},
                "full_search_cpu_us": {k: full_search_parts(m) for k, m in
                                       loop_models(args.actuator).items()}}
-        out["targets"] = _tracker_targets(out["trackers"])
+        out["targets"] = {**_tracker_targets(out["trackers"]),
+                          **in_kernel_targets(out["in_kernel"])}
         print(json.dumps(out, indent=2))
         return out
     n = args.cases or (100 if args.quick else 1000)

@@ -122,3 +122,73 @@ def test_newton_workspace_reuse_leaves_no_trace(measured):
             np.testing.assert_array_equal(dirty[1], lam)
             for w in dirty[2:]:                    # leave garbage for the next solve
                 w[...] = rng.normal(size=w.shape)
+
+
+def _corrupt_to_runner_up(trk):
+    """Leave only the tracked runner-up (a local, non-global branch) in the fast state."""
+    from magprobe.allocation import _kernels as kern
+    assert trk._ts[kern.TS_COUNT] >= 2
+    trk._cu[0] = trk._cu[1]
+    trk._cl[0] = trk._cl[1]
+    trk._ts[kern.TS_COUNT] = 1
+    trk._uprev[:] = trk._cu[0]
+
+
+@pytest.mark.parametrize("rolling", [True, False])
+def test_rolling_search_finds_a_branch_it_does_not_track(measured, rolling):
+    """A branch below the tracked ones (as if born between searches) is found by the
+    rolling sheet search within one cycle (ROLL_EVERY × rays of the grid uncertified
+    samples), with no full search; without the rolling search (and no scheduled full
+    search) the tracker stays on the local branch: the test can fail."""
+    from magprobe.allocation import _kernels as kern
+    p, f = tour(400)
+    trk = measured.tracker("fast", recheck=10**9)
+    if not rolling:
+        trk._tp[kern.TP_ROLL_RAYS] = 0
+    glob = measured.tracker("global")
+    for i in range(20):
+        trk.solve(p[i], f[i])
+    _corrupt_to_runner_up(trk)
+    full0 = trk.counts["full"]
+    cycle = trk.ROLL_EVERY * (1 + measured.sheet_rings * measured.sheet_phi)
+    nf = np.array([np.sum(trk.solve(p[i], f[i]) ** 2) for i in range(20, 20 + cycle + 20)])
+    ng = np.array([np.sum(glob.solve(p[i], f[i]) ** 2) for i in range(20, 20 + cycle + 20)])
+    excess = nf / ng - 1.0
+    assert excess[0] > 1e-3                         # the corrupted state is not global
+    assert trk.counts["full"] == full0              # no full search did the work
+    if rolling:
+        found = np.flatnonzero(excess <= 1e-8)
+        assert found.size and found[0] < cycle
+        assert np.all(excess[found[0]:] <= 1e-8)    # and it stays on the found branch
+        assert trk.counts["births"] >= 1
+    else:
+        assert np.all(excess > 1e-3)
+
+
+def test_primed_tracker_holds_a_trap_without_full_searches(measured):
+    """prime() stores full searches at the set point before the loop: a held bead's
+    jumps then land next to a stored search (no misses, no full search in the loop),
+    global at every sample against the full search."""
+    rng = np.random.default_rng(8)
+    n = 200
+    sp = np.array([5e-6, -3e-6, 2e-6])
+    p = sp + rng.uniform(-0.3e-6, 0.3e-6, (n, 3))
+    f = 3e-12 * rng.normal(size=(n, 3))
+    fast = measured.tracker("fast").prime(sp, 1000)
+    assert fast.counts["calls"] == 0
+    glob = measured.tracker("global")
+    nf = np.array([np.sum(fast.solve(p[i], f[i]) ** 2) for i in range(n)])
+    ng = np.array([np.sum(glob.solve(p[i], f[i]) ** 2) for i in range(n)])
+    np.testing.assert_allclose(nf, ng, rtol=1e-8)
+    c = fast.counts
+    assert c["misses"] == 0
+    assert c["full"] <= 1                          # the first call (no previous inputs)
+
+
+def test_prime_rejects_bad_input(measured):
+    with pytest.raises(ValueError, match="mode"):
+        measured.tracker("global").prime(np.zeros(3))
+    with pytest.raises(ValueError, match="n_directions"):
+        measured.tracker("fast").prime(np.zeros(3), 0)
+    with pytest.raises(ValueError, match="p"):
+        measured.tracker("fast").prime(np.array([np.nan, 0.0, 0.0]))

@@ -331,11 +331,11 @@ class AllocationTracker:
     MEMORY_RISE = 1.1
     #: "fast": runners-up more than this relative |u|² above the optimum get one Newton
     #: step per sample instead of a converged solve (see :func:`._kernels._continue`)
-    LAZY = 0.25
+    LAZY = 0.1
     #: "fast": the rolling search (see the class docstring): sheet-search rays per slice
     #: (0 turns it off: a scheduled full search every ``recheck`` uncertified calls) and
     #: uncertified continued calls per slice
-    ROLL_RAYS, ROLL_EVERY = 1, 2
+    ROLL_RAYS, ROLL_EVERY = 1, 3
 
     def __init__(self, allocator: OptimalAllocator, mode: str = "global", recheck: int = 100,
                  n_keep: int = 4):
