@@ -340,19 +340,42 @@ def _thread_ns(buf):
     return buf[0] * 1e9 + buf[1]
 
 
+#: the outcome of a call (AllocationTracker.COUNT_NAMES slots), for the cost breakdown
+OUTCOMES = {"certified": _kern.C_CERTIFIED, "continued": _kern.C_CONTINUED,
+            "remembered": _kern.C_REMEMBERED, "full": _kern.C_FULL}
+
+
 @numba.njit
-def _replay_timed(p, f, charges, t, alpha, w, arot, st, out, us, ns):
+def _replay_timed(p, f, charges, t, alpha, w, arot, st, out, us, ns, delta):
     """The fast tracker's decision over a path in compiled code, each call timed in
-    thread CPU ns (``ns``; the clock's own cost, ≈ 1 µs, included), inputs into ``us``."""
+    thread CPU ns (``ns``; the clock's own cost, ≈ 1 µs, included), inputs into ``us``,
+    each call's change of the counters into ``delta`` (n, counts)."""
     buf = np.zeros(2, dtype=np.int64)
+    counts = st[-1]
     bad = 0
     for i in range(p.shape[0]):
+        before = counts.copy()
         t0 = _thread_ns(buf)
         if _kern.tracker_solve(p[i], f[i], charges, t, alpha, w, arot, *st, out) != 0:
             bad += 1
         ns[i] = _thread_ns(buf) - t0
         us[i] = out
+        delta[i] = counts - before
     return bad
+
+
+def _breakdown(tus, delta):
+    """Per-outcome share, median and p99 of the per-call CPU µs ``tus``; the rolling
+    search's slices (on continued calls) separately."""
+    out = {}
+    sl = delta[:, _kern.C_SLICES] > 0
+    for name, k in OUTCOMES.items():
+        hit = delta[:, k] > 0
+        for tag, sel in ((name, hit & ~sl), (name + "+slice", hit & sl)):
+            if np.any(sel):
+                out[tag] = {"calls": int(sel.sum()), "median_us": float(np.median(tus[sel])),
+                            "p99_us": float(np.quantile(tus[sel], 0.99))}
+    return out
 
 
 #: the set points the trapping paths hold (experiment_paths, loop_trapping_path)
@@ -408,8 +431,9 @@ def in_kernel_runs(args):
                         trk.prime(np.array(SET_POINTS[path]), PRIME_DIRECTIONS)
                         prime_cpu = time.process_time() - c0
                     us, ns = np.zeros((n, a.model.n_poles)), np.zeros(n)
+                    delta = np.zeros((n, len(trk.COUNT_NAMES)), dtype=np.int64)
                     if _replay_timed(pt, ft, a._charges, a._t, a._alpha, a._w, trk._arot,
-                                     trk.fast_state(), trk._out, us, ns):
+                                     trk.fast_state(), trk._out, us, ns, delta):
                         raise RuntimeError(f"{name}/{path}/{var}: tracker calls failed")
                     times.append(ns / 1e3)
                     if rep == 0:
@@ -430,7 +454,8 @@ def in_kernel_runs(args):
                     "median_us_single": float(np.median(times[0])),
                     "p99_us_single": float(np.quantile(times[0], 0.99)),
                     "full_searches": cnt["full"], "fallbacks": cnt["fallbacks"],
-                    "full_search_fraction": cnt["full"] / n})
+                    "full_search_fraction": cnt["full"] / n,
+                    "breakdown": _breakdown(tmin, delta)})
                 out[f"{name}/{path}/{var}"] = row
             for var in list(variants)[1:]:
                 r, b = out[f"{name}/{path}/{var}"], out[f"{name}/{path}/baseline"]

@@ -274,34 +274,56 @@ class AllocationTracker:
         its runners-up) are each continued by KKT Newton from the previous sample, the
         least-norm one is returned (so a runner-up overtaking the optimum hands over at
         once), and it is checked against the Lagrangian certificate (1 + 1e-9) E − Σλ_k
-        M_k ≻ 0 (a Cholesky factorization; certified global). When the optimum carries
-        the certificate, or for runners-up more than ``LAZY`` above it in |u|², the
-        runners-up get one Newton step only (they stay tracked as starts; none of them
-        can be below a certified optimum). The full search runs again when the
-        optimum's Newton fails, when there is no previous solution, every ``recheck``
-        uncertified calls (a branch born inside the tracked set's norm is then found),
-        and at once after an uncertified handover (branches crossing: an untracked one
-        may be lower; one such sample in 18,000 of the trapping loop with the measured
-        K_I stayed 3.7 % above the global norm before); a recheck that finds a smaller
-        norm than the continued one counts as a ``switch``.
+        M_k ≻ 0 (a Cholesky factorization).
+
+        *Certified* (proved global, weak duality): a sample whose returned point passes
+        that check (``certified``).  *Searched only* (not proved): every other sample;
+        it is the least-norm point the tracked branches, the stored searches and the
+        search below reach, validated against the full search and a 64-start
+        reference on trapping and tracking paths (benchmarks/allocation.py,
+        ``in_kernel``).
+
+        When the optimum carries the certificate, or for runners-up more than ``LAZY``
+        above it in |u|², the runners-up get one Newton step only (they stay tracked as
+        starts; none of them can be below a certified optimum).  Uncertified smooth
+        steps run the *rolling search*: every ``ROLL_EVERY``-th such call, ``ROLL_RAYS``
+        ray(s) of the full search's sheet grid (1 + ``sheet_rings`` × ``sheet_phi``
+        multiplier directions, cycled) at this sample's problem, each converged KKT
+        point merged into the tracked set (``slices``; one that undercuts the tracked
+        optimum is a ``birth`` and is returned at once).  The trade: a branch born
+        below the tracked ones between two passes over a ray is found within
+        ``ROLL_EVERY`` × (1 + rings × phi) uncertified samples (75 with the defaults),
+        for about 14 µs on one sample in ``ROLL_EVERY``, instead of a ≈ 0.5 ms full
+        search every ``recheck`` samples; the dual's eigenspace starts of the full
+        search are not repeated.  ``ROLL_RAYS = 0`` restores the scheduled full search
+        every ``recheck`` uncertified calls.  The full search still runs when the
+        optimum's Newton fails or there is no previous solution (``fallbacks``), and
+        after an uncertified handover (branches crossing: an untracked one may be
+        lower) when no stored search is near (``rechecks``; with one near, the handover
+        is treated as a jump, below); a recheck that finds a smaller norm than the
+        continued one counts as a ``switch``.
+
         A step that is not smooth (the position moved more than ``STEP_RADIUS`` or the
         force turned more than ``STEP_ANGLE`` since the last call: trapping, where the
         feedback force turns at random) starts instead from the candidates of the
         nearest stored full search in force direction (within ``MEMORY_RADIUS`` and
         ``MEMORY_ANGLE``; a ring buffer of ``MEMORY``; the unit solution depends only on
         (p, F̂) and scales as √|F|), or from the previous candidates when the previous
-        force is nearer in direction, and runs the full search when none is stored
-        near, or when the result is uncertified and its |u|²/|F| exceeds
-        ``MEMORY_RISE`` times the nearest stored optimum's.  The whole decision is one
-        compiled function, :func:`._kernels.tracker_solve`, with the state in arrays
-        (:meth:`fast_state`); the compiled loop
-        (:func:`magprobe.control.fastloop.run_loop_compiled`) calls the same function
-        on the same arrays, so both loops make the same decisions.
+        force is nearer in direction, widened to the three nearest stored searches when
+        uncertified, and runs the full search when none is stored near (``misses``),
+        or when the result is uncertified and its |u|²/|F| exceeds ``MEMORY_RISE``
+        times the nearest stored optimum's (``rises``).  :meth:`prime` stores full
+        searches at a trap's set point before the loop starts, so that a held bead's
+        jumps do not miss.  The whole decision is one compiled function,
+        :func:`._kernels.tracker_solve`, with the state in arrays (:meth:`fast_state`);
+        the compiled loop (:func:`magprobe.control.fastloop.run_loop_compiled`) calls
+        the same function on the same arrays, so both loops make the same decisions.
         ``"warm"``: Newton from the previous solution only (falls
         back to the global solve when Newton fails; it can stay on a local minimum after the
         global optimum switched branch).
     recheck : int
-        ``"fast"`` mode: uncertified calls between scheduled full searches (default 100).
+        ``"fast"`` mode with ``ROLL_RAYS = 0``: uncertified calls between scheduled full
+        searches (default 100; the rolling search replaces them otherwise).
     n_keep : int
         ``"fast"`` mode: candidates continued (default 4).
 
@@ -313,8 +335,12 @@ class AllocationTracker:
         (fast: uncertified, started from stored searches after a jump); ``handovers``
         (fast: a runner-up became the least norm); ``full`` (full searches);
         ``fallbacks`` (full searches forced by a failed Newton or no previous
-        solution); ``rechecks`` (scheduled full searches); ``switches`` (a recheck found
-        a norm smaller by more than 1e-9 relative).
+        solution); ``rechecks`` (scheduled full searches, and those after an uncertified
+        handover); ``switches`` (a recheck found a norm smaller by more than 1e-9
+        relative); ``misses`` (a jump with no stored search near: full search);
+        ``rises`` (a jump whose uncertified result failed the rise test: full search);
+        ``slices`` (rolling-search slices run); ``births`` (a slice found a point below
+        the tracked optimum).
     """
 
     MODES = ("global", "fast", "warm")
