@@ -357,7 +357,11 @@ class AllocationTracker:
     MEMORY_RISE = 1.1
     #: "fast": runners-up more than this relative |u|² above the optimum get one Newton
     #: step per sample instead of a converged solve (see :func:`._kernels._continue`)
-    LAZY = 0.1
+    LAZY = 0.25
+    #: "fast": the lazy factor after :meth:`prime` (the stored searches are then dense:
+    #: measured global on the trapping paths; 0.1 without priming gave 1–4 non-global
+    #: samples in 6000–18,000, benchmarks/allocation.py)
+    PRIMED_LAZY = 0.1
     #: "fast": the rolling search (see the class docstring): sheet-search rays per slice
     #: (0 turns it off: a scheduled full search every ``recheck`` uncertified calls) and
     #: uncertified continued calls per slice
@@ -401,6 +405,7 @@ class AllocationTracker:
         self._mem = (np.zeros((mm, 3)), np.zeros((mm, 3)), np.zeros((mm, kk, k)),
                      np.zeros((mm, kk, 3)), np.zeros(mm, dtype=np.int64), np.zeros(mm))
         self._counts = np.zeros(len(self.COUNT_NAMES), dtype=np.int64)
+        self._tp[kern.TP_LAZY] = self.LAZY                # prime() lowers it
         self._out = np.zeros(k)
         a = self.allocator
         # the compiled decision's arguments after (p, f), built once (per-call Python
@@ -439,7 +444,8 @@ class AllocationTracker:
         jumps (the feedback force turns at random) land next to a stored search instead
         of starting a full search in the loop (``misses``).  Primed entries are ordinary
         memory entries (the ring buffer overwrites them in turn); the counters are not
-        changed.  Returns ``self``.
+        changed.  The lazy factor drops to ``PRIMED_LAZY`` until :meth:`reset`.
+        Returns ``self``.
         """
         if self.mode != "fast":
             raise ValueError(f"prime: the tracker's mode must be 'fast', got {self.mode!r}")
@@ -456,6 +462,7 @@ class AllocationTracker:
         a = self.allocator
         kern.tracker_prime(pm, dirs, a._charges, a._t, a._alpha, a._w, self._arot, self._tp,
                            self._ts, *self._mem, self.n_keep)
+        self._tp[kern.TP_LAZY] = self.PRIMED_LAZY
         return self
 
     def _accept(self, u, lam):
