@@ -293,9 +293,9 @@ class AllocationTracker:
         optimum is a ``birth`` and is returned at once).  The trade: a branch born
         below the tracked ones between two passes over a ray is found within
         ``ROLL_EVERY`` × (1 + rings × phi) uncertified samples (75 with the defaults),
-        for about 14 µs on one sample in ``ROLL_EVERY``, instead of a ≈ 0.5 ms full
-        search every ``recheck`` samples; the dual's eigenspace starts of the full
-        search are not repeated.  ``ROLL_RAYS = 0`` restores the scheduled full search
+        for 15–22 µs more on one sample in ``ROLL_EVERY`` (measured), instead of a
+        ≈ 0.5 ms full search every ``recheck`` samples; the dual's eigenspace starts of
+        the full search are not repeated.  ``ROLL_RAYS = 0`` restores the scheduled full search
         every ``recheck`` uncertified calls.  The full search still runs when the
         optimum's Newton fails or there is no previous solution (``fallbacks``), and
         after an uncertified handover (branches crossing: an untracked one may be
