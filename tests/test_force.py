@@ -247,3 +247,30 @@ def test_bad_input_raises(lin):
         mp.ForceModel(lin.actuator, gain=[1.0, 2.0])
     with pytest.raises(TypeError, match="actuator"):
         mp.ForceModel("hexapole")
+
+
+@pytest.mark.parametrize("frame", ["actuation", "measurement"])
+@pytest.mark.parametrize("magnetization", ["linear", "langevin"])
+def test_single_point_fast_path_same_bits_as_batch(act, frame, magnetization):
+    """One float64 point takes the cheap path (ForceModel._force_one); it must give the
+    general path's bits for the same point (list input goes the general way), agree with
+    a batch evaluation (BLAS rounds a (k, 3) product differently: 1e-12) and raise the
+    same errors."""
+    model = mp.ForceModel(act, mp.Bead.m450(), magnetization=magnetization, frame=frame,
+                          gain=[1.0, 1.1, 0.9])
+    rng = np.random.default_rng(7)
+    p = random_points(200, rng=rng)
+    u = rng.normal(0.0, 1.5, size=(200, 6))
+    batch = model.force(p, u)
+    one = np.array([model.force(p[k], u[k]) for k in range(200)])
+    general = np.array([model.force(list(p[k]), list(u[k])) for k in range(200)])
+    np.testing.assert_array_equal(one, general)
+    np.testing.assert_allclose(one, batch, rtol=1e-12, atol=1e-12 * np.abs(batch).max())
+    strided = np.asfortranarray(p)[5]               # a non-contiguous (3,) view
+    np.testing.assert_array_equal(model.force(strided, u[5]), general[5])
+    with pytest.raises(ValueError, match="p: expected finite"):
+        model.force(np.array([np.nan, 0.0, 0.0]), u[0])
+    with pytest.raises(ValueError, match="u: expected finite"):
+        model.force(p[0], np.full(6, np.inf))
+    with pytest.raises(ValueError, match="valid region"):
+        model.force(np.array([0.8 * 900e-6, 0.0, 0.0]), u[0])

@@ -194,6 +194,12 @@ class ForceModel:
         p : array (..., 3), m
         u : array (..., n), A (currents) or V (Hall voltages)
         """
+        if (type(p) is np.ndarray and type(u) is np.ndarray and p.shape == (3,)
+                and u.shape == (self.n_poles,) and p.dtype == np.float64
+                and u.dtype == np.float64):
+            f = self._force_one(p, u)
+            if f is not None:
+                return f
         pa = self.check_position(p)
         phi = self.flux(u)
         alpha, ms, a = self._alpha_terms()
@@ -206,6 +212,25 @@ class ForceModel:
         fa = fk.force_batch_compiled(pf, self._charges, ff, alpha, ms, a,
                                      not self.linear).reshape(shape + (3,))
         return self._finite(self._out(fa), u, "force")
+
+    def _force_one(self, p, u):
+        """:meth:`force` for one float64 point (3,) and input (n,): the same arithmetic
+        (same bits) without the general path's broadcasting and validation cost, which
+        dominates a per-sample Python loop (≈ 50 of ≈ 60 µs).  Returns None whenever a
+        check might fail (non-finite value, near or outside the valid sphere): the
+        general path then raises its error or computes the result."""
+        pa = p @ self._rot if self.frame == "measurement" else p
+        r2 = pa[0] * pa[0] + pa[1] * pa[1] + pa[2] * pa[2]
+        vr = self.actuator.valid_radius
+        if not r2 < vr * vr * (1.0 - 1e-9):          # also false for NaN: general path
+            return None
+        phi = u @ self._input_to_flux.T
+        alpha, ms, a = self._alpha_terms()
+        fa = fk.force_batch_compiled(np.ascontiguousarray(pa).reshape(1, 3), self._charges, phi.reshape(1, -1),
+                                     alpha, ms, a, not self.linear).reshape(3)
+        out = self._out(fa)
+        s = out[0] + out[1] + out[2] + u.sum()
+        return out if s - s == 0.0 else None          # NaN/inf anywhere: general path
 
     def _finite(self, out, u, what):
         """``out`` unless finite inputs overflowed float64 on the way (then ValueError)."""

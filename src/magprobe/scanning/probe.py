@@ -428,7 +428,10 @@ class ScanProbe:
         f_d = self.controller.update(self.setpoint - p, self.dt)
         u = np.asarray(self.allocator.solve(p, f_d), dtype=float)
         self.plant.apply(u)
-        mf = self.estimator.model_force_of(m, self.model.force(p, u))
+        # the loop's model force only when the estimator has no model of its own (it
+        # then reads the measured currents instead): one force evaluation per sample
+        mf = self.estimator.model_force_of(
+            m, self.model.force(p, u) if self.estimator.model is None else None)
         out = self.estimator.update(m.position if m.frame_ok else np.full(3, np.nan), mf)
         f = out[:, 0]
         if np.all(np.isfinite(f)):
