@@ -185,8 +185,7 @@ def twin_run(config, duration, *, settings=None, tracking_noise_m=None, drag_sch
     Returns (StudyRun of the first estimator, LoopResult).
     """
     from ..control.controllers import PController
-    from ..control.loop import run_loop
-    from ..experiments.common import make_allocator
+    from ..experiments.common import make_allocator, run_standard_loop
     from ..experiments.twin_truth import twin_truth_drag
     from ..twin import Twin
     from ..twin.dynamics import evaluate_drag_schedule
@@ -213,10 +212,11 @@ def twin_run(config, duration, *, settings=None, tracking_noise_m=None, drag_sch
                  for name, kw in specs.items()}
     obs = [JointEstimator(**(kw | {"name": name})) for name, kw in specs.items()]
     traj = np.zeros(3) if trajectory is None else trajectory
-    res = run_loop(plant, PController(settings.kp(kp_fraction)),
-                   make_allocator(allocator, settings.current_model), traj, duration,
-                   observers=obs if online else (), progress=progress,
-                   desc="estimator study")
+    # the compiled loop when no observer runs in it (experiments.common.loop_engine)
+    res = run_standard_loop(plant, PController(settings.kp(kp_fraction)),
+                            make_allocator(allocator, settings.current_model), traj,
+                            duration, observers=obs if online else (), progress=progress,
+                            desc="estimator study")
     if res.stopped:
         raise RuntimeError(f"twin_run: the loop stopped at t = {res.t[-1]:.3f} s "
                            f"({res.stop_reason})")
