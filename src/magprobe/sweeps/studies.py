@@ -157,8 +157,8 @@ class StabilityMap:
         from ..allocation import OptimalAllocator
         from ..calibration.psd import closed_loop_variance, optimal_trapping, stability_limit
         from ..control.controllers import PController
-        from ..control.loop import run_loop
         from ..control.safety import SafetyMonitor
+        from ..experiments.common import run_standard_loop
         from ..twin import Twin
         frac = as_positive(point["kp_fraction"], "kp_fraction")
         rate = as_positive(point["camera_rate"], "camera_rate")
@@ -172,11 +172,13 @@ class StabilityMap:
         model = settings.current_model
         cfg = self.config(rate, frames)
         plant = Twin(cfg, seed=_twin_seed(rng))
-        res = run_loop(plant, PController(kp / gain), OptimalAllocator(model).tracker(),
-                       np.zeros(3), self.settle + self.duration,
-                       safety=SafetyMonitor(max_radius=20e-6, max_error=3e-6,
-                                            error_samples=50),
-                       max_input=model.input_limit)
+        # the compiled loop (experiments.common.loop_engine): same safety trips
+        res = run_standard_loop(plant, PController(kp / gain),
+                                OptimalAllocator(model).tracker(), np.zeros(3),
+                                self.settle + self.duration,
+                                safety=SafetyMonitor(max_radius=20e-6, max_error=3e-6,
+                                                     error_samples=50),
+                                max_input=model.input_limit)
         nan3 = np.full(3, np.nan)
         if res.stopped:
             std, growth = nan3, nan3
