@@ -192,3 +192,29 @@ def test_prime_rejects_bad_input(measured):
         measured.tracker("fast").prime(np.zeros(3), 0)
     with pytest.raises(ValueError, match="p"):
         measured.tracker("fast").prime(np.array([np.nan, 0.0, 0.0]))
+
+
+def test_prime_reuses_a_fresh_trackers_memory(measured, monkeypatch):
+    """A second fresh tracker primed at the same point takes the stored memory: the same
+    state arrays as a tracker primed from scratch (cache emptied), and the same inputs
+    along a held bead's path; a used tracker is primed from scratch."""
+    from magprobe.allocation import optimal
+    monkeypatch.setattr(optimal, "_PRIMED", {})
+    sp = np.array([-4e-6, 2e-6, 1e-6])
+    a = measured.tracker("fast").prime(sp, 60)
+    assert len(optimal._PRIMED) == 1
+    b = measured.tracker("fast").prime(sp, 60)          # from the stored memory
+    optimal._PRIMED.clear()
+    c = measured.tracker("fast").prime(sp, 60)          # from scratch again
+    for x, y, z in zip(a.fast_state(), b.fast_state(), c.fast_state(), strict=True):
+        np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(x, z)
+    rng = np.random.default_rng(3)
+    p = sp + rng.uniform(-0.2e-6, 0.2e-6, (50, 3))
+    f = 2e-12 * rng.normal(size=(50, 3))
+    ub = np.array([b.solve(p[i], f[i]) for i in range(50)])
+    uc = np.array([c.solve(p[i], f[i]) for i in range(50)])
+    np.testing.assert_array_equal(ub, uc)
+    n_before = len(optimal._PRIMED)
+    b.prime(sp + 1e-6, 10)                                # not fresh: not stored
+    assert len(optimal._PRIMED) == n_before

@@ -259,6 +259,12 @@ class OptimalAllocator:
         return AllocationTracker(self, mode=mode, recheck=recheck, n_keep=n_keep)
 
 
+#: Primed memories of fresh trackers (:meth:`AllocationTracker.prime`), by problem;
+#: at most ``_PRIMED_MAX`` kept (oldest dropped first), ≈ 0.2 MB each.
+_PRIMED: dict = {}
+_PRIMED_MAX = 16
+
+
 class AllocationTracker:
     """Warm-started single-point allocation along a trajectory.
 
@@ -454,14 +460,30 @@ class AllocationTracker:
         if pm.shape != (3,) or not np.isfinite(pm).all():
             raise ValueError(f"p: expected a finite (3,) position, got {p!r}")
         self.allocator.model.check_position(pm)
-        k = np.arange(n) + 0.5
-        z = 1.0 - 2.0 * k / n
-        phi = np.pi * (1.0 + 5.0 ** 0.5) * k
-        r = np.sqrt(1.0 - z * z)
-        dirs = np.ascontiguousarray(np.stack([r * np.cos(phi), r * np.sin(phi), z], 1))
         a = self.allocator
-        kern.tracker_prime(pm, dirs, a._charges, a._t, a._alpha, a._w, self._arot, self._tp,
-                           self._ts, *self._mem, self.n_keep)
+        # a fresh tracker's memory after priming is a function of the problem alone:
+        # reused within the process (a trapping stage primes every K_p run at one point)
+        fresh = not self._ts.any() and not self._counts.any()
+        key = (pm.tobytes(), n, self.n_keep, self.MEMORY, self._tp.tobytes(),
+               a._charges.tobytes(), a._t.tobytes(), np.asarray(a._alpha).tobytes(),
+               a._w.tobytes(), self._arot.tobytes())
+        hit = _PRIMED.get(key) if fresh else None
+        if hit is not None:
+            self._ts[:] = hit[0]
+            for dst, src in zip(self._mem, hit[1], strict=True):
+                dst[...] = src
+        else:
+            k = np.arange(n) + 0.5
+            z = 1.0 - 2.0 * k / n
+            phi = np.pi * (1.0 + 5.0 ** 0.5) * k
+            r = np.sqrt(1.0 - z * z)
+            dirs = np.ascontiguousarray(np.stack([r * np.cos(phi), r * np.sin(phi), z], 1))
+            kern.tracker_prime(pm, dirs, a._charges, a._t, a._alpha, a._w, self._arot,
+                               self._tp, self._ts, *self._mem, self.n_keep)
+            if fresh:
+                if len(_PRIMED) >= _PRIMED_MAX:
+                    _PRIMED.pop(next(iter(_PRIMED)))
+                _PRIMED[key] = (self._ts.copy(), tuple(m.copy() for m in self._mem))
         self._tp[kern.TP_LAZY] = self.PRIMED_LAZY
         return self
 
