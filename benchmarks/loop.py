@@ -30,6 +30,13 @@ force model):
   loop: CPU and wall time of that first run and numba's cache hits and misses of the
   block kernel (the first process may compile; the second loads it from the cache).
 
+* ``baseline_*`` (``--baseline REV``, default the commit before the plant12 change):
+  today's loop measured in the same run — this script run in a child process on that
+  commit's ``src`` (``git archive`` into ``~/.cache/magprobe-bench/<rev>``, numba cache
+  kept there), the same ``profile`` parts and compiled fast/affine loops, and the ratio
+  of this tree's steps per CPU second to it (``vs_baseline_cpu``);  ``--baseline none``
+  skips it.  ``--profile-only`` prints just those parts (what the child runs).
+
 Every compiled case reports ``vs_python`` (its steps/s over the Python loop's with the
 global tracker on the same twin mode, measured in this run), ``vs_python_fast`` (over
 the Python loop with the same fast tracker) and ``real_time_ratio`` (simulated / wall
@@ -241,14 +248,65 @@ def startup_new_process():
     return {"first_process": runs[0], "second_process": runs[1]}
 
 
+#: The loop before the plant12 change (Hall noise drawn for every ADC sample).
+BASELINE_REV = "9191d34"
+
+
+def profile_only(mode, secs, repeats=3):
+    """The profile parts of one twin mode (plant kernel, draws, affine loop, fast loop;
+    CPU µs per sample, least of ``repeats``) without the Python-loop cases."""
+    fast = one(mode, "fast", secs, "compiled")
+    prof = profile({f"compiled_{mode}_fast": fast}, mode, secs, repeats)
+    return {"compiled_fast_steps_per_cpu_second": fast["steps_per_cpu_second"],
+            "compiled_affine_steps_per_cpu_second": 1e6 / prof["total_affine"],
+            "profile": prof}
+
+
+def baseline(rev, mode, secs):
+    """:func:`profile_only` on commit ``rev``'s tree, in a child process (see the module
+    docstring), or None when ``rev`` is "none"."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+    if rev == "none":
+        return None
+    root = Path(__file__).resolve().parents[1]
+    sha = subprocess.run(["git", "rev-parse", "--short=12", rev], cwd=root, check=True,
+                         capture_output=True, text=True).stdout.strip()
+    dest = Path.home() / ".cache" / "magprobe-bench" / sha
+    if not (dest / "src" / "magprobe").is_dir():
+        dest.mkdir(parents=True, exist_ok=True)
+        arch = subprocess.run(["git", "archive", sha, "src"], cwd=root, check=True,
+                              capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=arch, check=True)
+    env = dict(os.environ, PYTHONPATH=str(dest / "src"))
+    out = subprocess.run([sys.executable, __file__, "--profile-only", "--mode", mode,
+                          "--seconds", str(secs)], capture_output=True, text=True, env=env,
+                         check=True)
+    res = json.loads(out.stdout)
+    res["rev"] = sha
+    return res
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per case")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--segments", type=int, default=4,
                     help="successive 5 s compiled segments per twin mode (segments_*)")
+    ap.add_argument("--baseline", default=BASELINE_REV,
+                    help="git revision of today's loop, measured in the same run "
+                         "(baseline_*), or 'none'")
+    ap.add_argument("--profile-only", action="store_true",
+                    help="print only the profile parts of --mode (the baseline child)")
+    ap.add_argument("--mode", default="full", choices=("full", "fast"))
     args = ap.parse_args(argv)
     secs = 1.0 if args.quick else args.seconds
+    if args.profile_only:
+        import json
+        print(json.dumps(profile_only(args.mode, secs)))
+        return
     load0 = os.getloadavg()[0]
     cases = {"startup_new_process": startup_new_process()}
     for mode in ("full", "fast"):
@@ -271,6 +329,15 @@ def main(argv=None):
         for r in seg:
             r["meets_target"] = r["steps_per_cpu_second"] >= TARGET
         cases[f"segments_{mode}"] = seg
+        base_run = baseline(args.baseline, mode, secs)
+        if base_run is not None:
+            here = cases[f"compiled_{mode}_fast"]["steps_per_cpu_second"]
+            here_aff = cases[f"compiled_{mode}_affine"]["steps_per_cpu_second"]
+            base_run["vs_baseline_cpu"] = (
+                here / base_run["compiled_fast_steps_per_cpu_second"])
+            base_run["affine_vs_baseline_cpu"] = (
+                here_aff / base_run["compiled_affine_steps_per_cpu_second"])
+            cases[f"baseline_{mode}"] = base_run
     emit("loop", {"camera_rate_Hz": 1606.0,
                   "twin": "TwinConfig.seed_1606() (command latency included), seed 0",
                   "controller": "PIController on the exact allocator (feedback linearization)",

@@ -8,7 +8,15 @@ Langevin slopes became the values the dissertation prints (227.8 -> 227.8125 1/T
 nominal, 244.2 -> 244.234 1/T recalibrated): only the bead-dependent fields moved
 (position and true_position by <= 7.1e-5, true_force by <= 1.4e-4 of their largest
 value); t, frame_index, flags, hall_voltages, currents, emf and true_flux stayed
-byte-identical.  ``test_twin_golden.py`` replays the same scenario and requires the same
+byte-identical.  It was regenerated a second time on purpose (issue 12, item 3, plant12):
+in current drive the Hall noise is now drawn only for the ADC sample that is read
+(counter-based, :func:`magprobe.twin.streams.hall_normals`) instead of one pre-drawn
+row per inner step, and Hall drive's table no longer advances during current drive.
+Measured before regenerating: with ``hall_noise = 0`` (thermal and camera noise on,
+and again with all noise off) all 8 cases gave the same bytes in every field on the
+old and new twin; with the noise on, the current-drive rows differ only in
+hall_voltages, and the Hall-drive rows (whose set-point is 1.1 × a noisy reading) in
+every field.  ``test_twin_golden.py`` replays the same scenario and requires the same
 bytes.  Only the public Twin API is used, so the scenario runs on both versions.
 """
 

@@ -6,7 +6,9 @@ number of inner steps, in one of two modes:
 * **full** — at the inner rate: the drive (current set-points, a waveform table, or
   the Hall PI), the first-order amplifiers, the pole magnetics (hysteresis + eddy lag
   via :func:`.magnetics.magnetics_step`, or Φ = T_I I), the measurement-coil EMFs and
-  the Hall sensors (first-order, offset, white noise, one ADC sample per inner step).
+  the Hall sensors (first-order, offset, white noise, one ADC sample per inner step;
+  in current drive the noise is added to the sample that is read, the last of the
+  call, :func:`.streams.hall_normals`, since nothing reads the ones between).
   Every ``block`` inner steps (and at every frame end) the bead takes one exact OU
   step under the force of the block-averaged flux (:func:`_bead_piece`).
 * **fast** — no inner loop: amplifiers and Hall sensors are first order in closed
@@ -36,6 +38,7 @@ from . import electronics as el
 from .dynamics import contact_force, ou_coefficients, ou_step, wall_factors
 from .layout import STATUS_LEFT_REGION, STATUS_NONFINITE
 from .magnetics import magnetics_step
+from .streams import hall_normals
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -345,15 +348,18 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
                 for q in range(npl):
                     s += tmat[i, q] * cur[q]
                 fnew[i] = s
-        # --- coils, Hall sensors
-        ph = st.hall_row
+        # --- coils, Hall sensors (the PI of Hall drive reads every ADC sample; in current
+        # drive only the call's last sample is read: its noise is drawn after the loop)
         for i in range(npl):
             emf[i] = emf_gain * (fnew[i] - flux[i])
             flux[i] = fnew[i]
             hall_f[i] += a_h * (fnew[i] * inv_dh[i] - hall_f[i])
-            hall_v[i] = hall_f[i] + offset[i] + hsig * halln[ph, i]
             flux_sum[i] += fnew[i]
-        st.hall_row = ph + 1
+        if hall_on:
+            ph = st.hall_row
+            for i in range(npl):
+                hall_v[i] = hall_f[i] + offset[i] + hsig * halln[ph, i]
+            st.hall_row = ph + 1
         st.inner_steps += 1
         st.frame_pos += 1
         st.block_pos += 1
@@ -371,7 +377,20 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
             _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring,
                         ring_ok, camn, dropu, pa, bb, ff, fc)
             if st.status != 0:
-                return
+                break
+    if not hall_on and n_steps > 0:
+        _hall_read(st, par, fnew)
+
+
+@numba.njit(cache=True, inline="always")
+def _hall_read(st, par, noise):
+    """The Hall readings of the present ADC sample (number ``st.inner_steps``) in current
+    drive: filtered + offset + noise, the noise from :func:`.streams.hall_normals`
+    (``noise`` (n,): scratch)."""
+    hall_normals(par.hall_key, st.inner_steps, noise)
+    hsig = par.hall_sigma
+    for i in range(noise.shape[0]):
+        st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] + hsig * noise[i]
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -468,11 +487,12 @@ def _advance_fast(n_steps, st, par, tmat, tinv, charges, rot, drags, steps, hmap
                     fnew[i] = s
             for i in range(npl):
                 st.flux[i] = fnew[i]
-        ph = st.hall_row
-        for i in range(npl):
-            st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] \
-                + par.hall_sigma * halln[ph, i]
-        st.hall_row = ph + 1
+        if par.hall_drive != 0:
+            ph = st.hall_row
+            for i in range(npl):
+                st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] \
+                    + par.hall_sigma * halln[ph, i]
+            st.hall_row = ph + 1
         st.inner_steps += k
         st.frame_pos += k
         st.block_pos += k
@@ -482,7 +502,9 @@ def _advance_fast(n_steps, st, par, tmat, tinv, charges, rot, drags, steps, hmap
         _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring,
                     ring_ok, camn, dropu, pa, bb, ff, fc)
         if st.status != 0:
-            return
+            break
+    if par.hall_drive == 0 and n_steps > 0:
+        _hall_read(st, par, fnew)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -513,7 +535,9 @@ def advance_kernel(n_steps, state, params, tmat, tinv, charges, rot, drags, step
     mstate, mparams : ndarray
         Packed pole magnetics (:meth:`.magnetics.PoleMagnetics.pack`).
     thermal, camn, halln, dropu : ndarray
-        Pre-drawn random tables: (rows, 6), (rows, 3), (rows, n) normals, (rows,) uniforms.
+        Pre-drawn random tables: (rows, 6), (rows, 3), (rows, n) normals (the Hall
+        noise of Hall drive; current drive draws its own, :func:`.streams.hall_normals`),
+        (rows,) uniforms.
     ring, ring_ok : ndarray
         Camera delivery ring (positions, m; ok flags).
     wave : ndarray (n_steps, n)

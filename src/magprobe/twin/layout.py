@@ -57,7 +57,7 @@ STATE_FIELDS = _fields("""
     inner_steps         0  i  inner steps simulated (time = inner_steps / inner_rate)
     frames              0  i  camera frames completed
     thermal_row         0  i  next row of the thermal stream
-    hall_row            0  i  next row of the Hall-noise stream
+    hall_row            0  i  next row of the Hall-noise stream (Hall drive)
     camera_row          0  i  next row of the camera-noise stream
     drop_row            0  i  next draw of the frame-drop stream
     block_pos           0  i  inner steps into the current bead step
@@ -109,6 +109,7 @@ PARAM_FIELDS = _fields("""
     frozen              0  i  1: the bead is held in place (degauss)
     wave                0  i  1: coil currents come from a waveform table
     project             0  i  1: T_I is singular; fast Hall drive uses its pseudo-inverse
+    hall_key            0  i  key of the counter-based Hall noise of current drive (streams.hall_normals)
 """)
 
 STATUS_OK, STATUS_LEFT_REGION, STATUS_NONFINITE = 0, 1, 2

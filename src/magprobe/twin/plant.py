@@ -140,7 +140,9 @@ class CompiledStep:
         ppf = tw._pieces_per_frame
         # a command falling due inside a frame splits it: at most one more bead step
         pieces = n_frames * (ppf + (1 if tw._latency else 0))
-        hall_rows = pieces if tw._fast else n_frames * tw._m
+        # Hall-noise rows only in Hall drive (current drive draws a read sample's noise
+        # itself, streams.hall_normals)
+        hall_rows = 0 if not self.hall_drive else pieces if tw._fast else n_frames * tw._m
         drops = n_frames if tw._drops_on else 0
         rs = tw._streams
         rs.reserve(pieces, hall_rows, n_frames, drops)
@@ -250,6 +252,7 @@ class Twin:
         par.drop_probability = cfg.frame_drop_probability
         self._drops_on = cfg.frame_drop_probability > 0
         par.hall_sigma = cfg.hall_noise
+        par.hall_key = self._streams.hall_key
         par.hall_gain[:] = act.hall_gains
         par.hall_offset[:] = cfg.hall_offsets
         par.valid_radius = act.valid_radius
@@ -535,7 +538,7 @@ class Twin:
         r1 = n1 % m
         pieces = c1 - c0 + (0 if (r1 == 0 or r1 % bsz == 0) else 1)
         frames = n1 // m - n0 // m
-        hall_rows = pieces if self._fast else k
+        hall_rows = 0 if self._par.hall_drive == 0 else pieces if self._fast else k
         drops = frames if self._drops_on else 0
         rs = self._streams
         th, hl, cm, dr = rs.thermal, rs.hall, rs.camera, rs.drops

@@ -27,6 +27,7 @@ def pure_python(func):
     if key in _MEMO:
         return _MEMO[key]
     f = func.py_func if isinstance(func, CPUDispatcher) else func
+    f = getattr(func, "py_reference", f)     # a Python version given by the module
     glb = dict(f.__globals__)
     new = types.FunctionType(f.__code__, glb, f.__name__, f.__defaults__, f.__closure__)
     _MEMO[key] = new
