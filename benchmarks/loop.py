@@ -65,11 +65,18 @@ from magprobe.experiments.settings import TrapSettings
 from magprobe.twin import Twin, TwinConfig
 
 TARGET = 48_000.0
+#: The controllers' model: "nominal" (K_I of Eq. 2.8) or "measured" (Eq. 2.19), --model.
+MODEL = {"kind": "nominal"}
+
+
+def _model():
+    from magprobe.actuator import Actuator
+    return controller_model(Actuator.hexapole(flux_matrix=MODEL["kind"]))
 
 
 def one(mode, allocator, seconds, engine="python", allocation=None):
     cfg = TwinConfig.seed_1606().replace(mode=mode)
-    model = controller_model()
+    model = _model()
 
     def run(duration):
         plant = Twin(cfg, seed=0)
@@ -151,7 +158,7 @@ def segments(mode, n_segments, seconds=5.0):
     cfg = TwinConfig.seed_1606().replace(mode=mode)
     kp = TrapSettings.nominal(cfg.camera_rate).kp(0.47)
     plant, ctrl = Twin(cfg, seed=0), PIController(kp, 0.2 * kp / 0.05)
-    trk = OptimalAllocator(controller_model()).tracker("fast")
+    trk = OptimalAllocator(_model()).tracker("fast")
     out, full = [], 0
     for _ in range(n_segments):
         c0, t0 = time.process_time(), time.perf_counter()
@@ -198,7 +205,7 @@ def _full_search_us(n=100):
     """CPU µs of one full search (the tracker's fallback) in compiled code, at held-bead
     positions near the centre with random force directions (seeded)."""
     from magprobe.allocation import _kernels as kern
-    alloc = OptimalAllocator(controller_model())
+    alloc = OptimalAllocator(_model())
     rng = np.random.default_rng(0)
     pa = rng.normal(scale=50e-9, size=(n, 3))
     f = rng.normal(size=(n, 3)) * 3e-12
@@ -282,7 +289,7 @@ def baseline(rev, mode, secs):
         subprocess.run(["tar", "-x", "-C", str(dest)], input=arch, check=True)
     env = dict(os.environ, PYTHONPATH=str(dest / "src"))
     out = subprocess.run([sys.executable, __file__, "--profile-only", "--mode", mode,
-                          "--seconds", str(secs)], capture_output=True, text=True, env=env,
+                          "--seconds", str(secs), "--model", MODEL["kind"]], capture_output=True, text=True, env=env,
                          check=True)
     res = json.loads(out.stdout)
     res["rev"] = sha
@@ -301,7 +308,10 @@ def main(argv=None):
     ap.add_argument("--profile-only", action="store_true",
                     help="print only the profile parts of --mode (the baseline child)")
     ap.add_argument("--mode", default="full", choices=("full", "fast"))
+    ap.add_argument("--model", default="nominal", choices=("nominal", "measured"),
+                    help="the controllers' flux matrix (the twin's truth is unchanged)")
     args = ap.parse_args(argv)
+    MODEL["kind"] = args.model
     secs = 1.0 if args.quick else args.seconds
     if args.profile_only:
         import json
@@ -341,6 +351,7 @@ def main(argv=None):
     emit("loop", {"camera_rate_Hz": 1606.0,
                   "twin": "TwinConfig.seed_1606() (command latency included), seed 0",
                   "controller": "PIController on the exact allocator (feedback linearization)",
+                  "controller_model": MODEL["kind"],
                   "baseline": "python run_loop with the optimal allocator's global tracker "
                               "(same twin mode)",
                   "target_steps_per_second": TARGET, "simulated_seconds": secs,
