@@ -1,4 +1,5 @@
-"""The Hall noise of current drive: counter-based, drawn only for the sample that is read."""
+"""The Hall noise of current drive (counter-based, drawn only for the sample that is read)
+and the cached OU coefficients of the bead step."""
 
 import numba
 import numpy as np
@@ -82,3 +83,23 @@ def test_noise_free_twin_reads_the_filtered_flux_plus_offset():
     tw.advance_steps(37)
     np.testing.assert_array_equal(tw._st.hall_voltage, tw._st.hall_filtered
                                   + np.asarray(cfg.hall_offsets))
+
+
+@pytest.mark.parametrize("mode", ["full", "fast"])
+def test_cached_ou_coefficients_give_the_recomputed_bytes(mode):
+    """The bead step's OU coefficients come from a 4-slot cache keyed by (h, drag); a
+    twin whose cache is emptied before every frame (so each length is recomputed)
+    gives the same bytes, with a command latency cutting the frames into 4 lengths."""
+    cfg = TwinConfig.seed_1606(mode=mode)
+    a, b = Twin(cfg, seed=2), Twin(cfg, seed=2)
+    for k in range(30):
+        for q in (a, b):
+            q.apply(0.2 * np.sin(np.arange(6) + k / 4.0))
+        b._st.ou_step = -1.0
+        a.advance(a.camera_period)
+        b.advance(b.camera_period)
+    for f in ("true_position", "hall_voltages", "currents"):
+        np.testing.assert_array_equal(getattr(a.measure(), f), getattr(b.measure(), f))
+    if mode == "full":
+        steps = np.sort(a._st.ou_cache_step / a._dt)
+        np.testing.assert_allclose(steps, [3, 5, 6, 8])

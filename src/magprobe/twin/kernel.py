@@ -80,10 +80,7 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
         drag, drift0, drift1, drift2 = _wall_drag(st, par, hmap, drags[di])
     if h != st.ou_step or drag[0] != st.ou_drag[0] or drag[1] != st.ou_drag[1] \
             or drag[2] != st.ou_drag[2]:
-        for a in range(3):
-            ou_coefficients(drag[a], par.spring_k[a], h, par.kt, st.ou_coef[5 * a:5 * a + 5])
-            st.ou_drag[a] = drag[a]
-        st.ou_step = h
+        _ou_lookup(st, par, drag, h)
     # free step (magnetic + held external forces, spring exact)
     for a in range(3):
         fmag = 0.0
@@ -184,6 +181,43 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
             st.force_last[a] = st.force_sum[a] / period
             st.force_sum[a] = 0.0
             st.exposure_sum[a] = 0.0
+
+
+@numba.njit(cache=True)
+def _ou_lookup(st, par, drag, h):
+    """Make ``st.ou_coef`` the free-step OU coefficients of step ``h`` and ``drag``.
+
+    A frame has up to four step lengths (whole bead steps, the frame's last piece, the
+    two pieces a command latency cuts a bead step into), so the coefficients of the
+    last four (h, drag) are kept (``ou_cache_*``) and copied back bit for bit instead of recomputed (24
+    series terms per axis when there is no spring).  ``st.ou_step < 0`` (the spring
+    changed) empties the cache."""
+    cs = st.ou_cache_step
+    cd = st.ou_cache_drag
+    cc = st.ou_cache_coef
+    slots = cs.shape[0]
+    if st.ou_step < 0.0:
+        for s in range(slots):
+            cs[s] = -1.0
+    for s in range(slots):
+        if cs[s] == h and cd[3 * s] == drag[0] and cd[3 * s + 1] == drag[1] \
+                and cd[3 * s + 2] == drag[2]:
+            for q in range(15):
+                st.ou_coef[q] = cc[15 * s + q]
+            break
+    else:
+        for a in range(3):
+            ou_coefficients(drag[a], par.spring_k[a], h, par.kt, st.ou_coef[5 * a:5 * a + 5])
+        s = st.ou_cache_next
+        st.ou_cache_next = (s + 1) % slots
+        cs[s] = h
+        for a in range(3):
+            cd[3 * s + a] = drag[a]
+        for q in range(15):
+            cc[15 * s + q] = st.ou_coef[q]
+    for a in range(3):
+        st.ou_drag[a] = drag[a]
+    st.ou_step = h
 
 
 @numba.njit(cache=True, inline="always")

@@ -48,6 +48,9 @@ STATE_FIELDS = _fields("""
     ou_drag             3  f  drags the free-step OU coefficients were computed for, N·s/m
     ou_step             0  f  step length of those coefficients, s (< 0: recompute)
     ou_coef            15  f  free-step OU coefficients, 5 per axis (see dynamics.ou_coefficients)
+    ou_cache_step       4  f  step lengths of the cached free-step OU coefficients, s (<= 0: empty)
+    ou_cache_drag      12  f  drags of the cached coefficients, 3 per slot, N·s/m
+    ou_cache_coef      60  f  cached free-step OU coefficients, 15 per slot
     last_position       3  f  last delivered camera position, m {m}
     flux_setpoint       n  f  T_I times the current set-points (fast mode), Wb
     contact_stiffness   3  f  axis stiffness of the contact-step OU coefficients, N/m
@@ -64,6 +67,7 @@ STATE_FIELDS = _fields("""
     status              0  i  STATUS_* code set by the kernel
     drag_frame0         0  i  frame index of row 0 of the drag table
     frame_pos           0  i  inner steps into the current frame
+    ou_cache_next       0  i  the cache slot the next new step length replaces
 """)
 
 #: Parameter fields, same conventions.
