@@ -123,8 +123,9 @@ def plant_only(mode, frames=2000):
     included); ``kernel_cpu_s_per_frame``: frames stepped in a compiled loop, each split
     where the preset's command latency splits it in the closed loop, with the coils held
     at a set-point; ``draw_cpu_s_per_frame``: drawing the frame's random tables
-    (``prepare``: thermal, camera and one Hall-noise normal per pole and inner step),
-    which the closed loop pays too, outside the kernel."""
+    (``prepare``: thermal and camera normals; before plant12 also one Hall-noise normal
+    per pole and inner step, which current drive now draws in the kernel only for the
+    sample that is read), which the closed loop pays too, outside the kernel."""
     cfg = TwinConfig.seed_1606().replace(mode=mode)
     twin = Twin(cfg, seed=0)
     hook = twin.compiled_step()
