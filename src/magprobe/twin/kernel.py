@@ -593,7 +593,7 @@ def _guard_stale_cache(kernels=None, cache_dir=None, modules=None,
 
     numba invalidates a cached function only when its own source file changes; the
     kernels inline code from field.py, dynamics.py, electronics.py, camera.py,
-    magnetics.py and layout.py, so a digest of those files is kept next to the cache.
+    magnetics.py, streams.py and layout.py, so a digest of those files is kept next to the cache.
     When the cache directory cannot be read or written, a ``RuntimeWarning`` says so
     (a kernel compiled from older sources could then run).  Returns True when the
     caches were flushed.
@@ -606,7 +606,7 @@ def _guard_stale_cache(kernels=None, cache_dir=None, modules=None,
         Where the digest is kept (default: numba's cache directory of this module).
     modules : sequence of modules, optional
         The sources whose digest is kept (default: the modules the stepping kernels
-        inline: field, dynamics, electronics, camera, magnetics, layout).
+        inline: field, dynamics, electronics, camera, magnetics, streams, layout).
     stamp_name : str
         File name of the digest in ``cache_dir`` (one per set of kernels).
     """
@@ -617,7 +617,9 @@ def _guard_stale_cache(kernels=None, cache_dir=None, modules=None,
     from . import dynamics as _dyn
     from . import layout as _layout
     from . import magnetics as _mag
-    mods = (_field, _dyn, el, cam, _mag, _layout) if modules is None else tuple(modules)
+    from . import streams as _streams
+    mods = ((_field, _dyn, el, cam, _mag, _streams, _layout) if modules is None
+            else tuple(modules))
     digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
     if kernels is None:
         kernels = (advance_kernel, _advance_full, _advance_fast)

@@ -30,10 +30,11 @@ from . import kernel as _kernel
 from . import layout as _layout
 from . import magnetics as _magnetics
 from . import plant as _plant
+from . import streams as _streams
 
 #: The sources compiled into the block kernel with the twin's kernels (and this file).
 SOURCES = (_field, _schema, _akern, _alinalg, _fastloop, _camera, _dynamics, _electronics,
-           _kernel, _layout, _magnetics, _plant, sys.modules[__name__])
+           _kernel, _layout, _magnetics, _plant, _streams, sys.modules[__name__])
 
 #: Every cached kernel of the compiled loop: not only the block kernel, whose callees in
 #: fastloop.py (``_allocate`` calls the allocation kernels) are cached on their own and
