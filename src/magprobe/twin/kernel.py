@@ -6,7 +6,9 @@ number of inner steps, in one of two modes:
 * **full** — at the inner rate: the drive (current set-points, a waveform table, or
   the Hall PI), the first-order amplifiers, the pole magnetics (hysteresis + eddy lag
   via :func:`.magnetics.magnetics_step`, or Φ = T_I I), the measurement-coil EMFs and
-  the Hall sensors (first-order, offset, white noise, one ADC sample per inner step).
+  the Hall sensors (first-order, offset, white noise, one ADC sample per inner step;
+  in current drive the noise is added to the sample that is read, the last of the
+  call, :func:`.streams.hall_normals`, since nothing reads the ones between).
   Every ``block`` inner steps (and at every frame end) the bead takes one exact OU
   step under the force of the block-averaged flux (:func:`_bead_piece`).
 * **fast** — no inner loop: amplifiers and Hall sensors are first order in closed
@@ -36,6 +38,7 @@ from . import electronics as el
 from .dynamics import contact_force, ou_coefficients, ou_step, wall_factors
 from .layout import STATUS_LEFT_REGION, STATUS_NONFINITE
 from .magnetics import magnetics_step
+from .streams import hall_normals
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -77,10 +80,7 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
         drag, drift0, drift1, drift2 = _wall_drag(st, par, hmap, drags[di])
     if h != st.ou_step or drag[0] != st.ou_drag[0] or drag[1] != st.ou_drag[1] \
             or drag[2] != st.ou_drag[2]:
-        for a in range(3):
-            ou_coefficients(drag[a], par.spring_k[a], h, par.kt, st.ou_coef[5 * a:5 * a + 5])
-            st.ou_drag[a] = drag[a]
-        st.ou_step = h
+        _ou_lookup(st, par, drag, h)
     # free step (magnetic + held external forces, spring exact)
     for a in range(3):
         fmag = 0.0
@@ -181,6 +181,43 @@ def _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, rin
             st.force_last[a] = st.force_sum[a] / period
             st.force_sum[a] = 0.0
             st.exposure_sum[a] = 0.0
+
+
+@numba.njit(cache=True)
+def _ou_lookup(st, par, drag, h):
+    """Make ``st.ou_coef`` the free-step OU coefficients of step ``h`` and ``drag``.
+
+    A frame has up to four step lengths (whole bead steps, the frame's last piece, the
+    two pieces a command latency cuts a bead step into), so the coefficients of the
+    last four (h, drag) are kept (``ou_cache_*``) and copied back bit for bit instead of recomputed (24
+    series terms per axis when there is no spring).  ``st.ou_step < 0`` (the spring
+    changed) empties the cache."""
+    cs = st.ou_cache_step
+    cd = st.ou_cache_drag
+    cc = st.ou_cache_coef
+    slots = cs.shape[0]
+    if st.ou_step < 0.0:
+        for s in range(slots):
+            cs[s] = -1.0
+    for s in range(slots):
+        if cs[s] == h and cd[3 * s] == drag[0] and cd[3 * s + 1] == drag[1] \
+                and cd[3 * s + 2] == drag[2]:
+            for q in range(15):
+                st.ou_coef[q] = cc[15 * s + q]
+            break
+    else:
+        for a in range(3):
+            ou_coefficients(drag[a], par.spring_k[a], h, par.kt, st.ou_coef[5 * a:5 * a + 5])
+        s = st.ou_cache_next
+        st.ou_cache_next = (s + 1) % slots
+        cs[s] = h
+        for a in range(3):
+            cd[3 * s + a] = drag[a]
+        for q in range(15):
+            cc[15 * s + q] = st.ou_coef[q]
+    for a in range(3):
+        st.ou_drag[a] = drag[a]
+    st.ou_step = h
 
 
 @numba.njit(cache=True, inline="always")
@@ -345,15 +382,18 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
                 for q in range(npl):
                     s += tmat[i, q] * cur[q]
                 fnew[i] = s
-        # --- coils, Hall sensors
-        ph = st.hall_row
+        # --- coils, Hall sensors (the PI of Hall drive reads every ADC sample; in current
+        # drive only the call's last sample is read: its noise is drawn after the loop)
         for i in range(npl):
             emf[i] = emf_gain * (fnew[i] - flux[i])
             flux[i] = fnew[i]
             hall_f[i] += a_h * (fnew[i] * inv_dh[i] - hall_f[i])
-            hall_v[i] = hall_f[i] + offset[i] + hsig * halln[ph, i]
             flux_sum[i] += fnew[i]
-        st.hall_row = ph + 1
+        if hall_on:
+            ph = st.hall_row
+            for i in range(npl):
+                hall_v[i] = hall_f[i] + offset[i] + hsig * halln[ph, i]
+            st.hall_row = ph + 1
         st.inner_steps += 1
         st.frame_pos += 1
         st.block_pos += 1
@@ -371,7 +411,20 @@ def _advance_full(n_steps, st, par, tmat, charges, rot, drags, steps, hmap, msta
             _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring,
                         ring_ok, camn, dropu, pa, bb, ff, fc)
             if st.status != 0:
-                return
+                break
+    if not hall_on and n_steps > 0:
+        _hall_read(st, par, fnew)
+
+
+@numba.njit(cache=True, inline="always")
+def _hall_read(st, par, noise):
+    """The Hall readings of the present ADC sample (number ``st.inner_steps``) in current
+    drive: filtered + offset + noise, the noise from :func:`.streams.hall_normals`
+    (``noise`` (n,): scratch)."""
+    hall_normals(par.hall_key, st.inner_steps, noise)
+    hsig = par.hall_sigma
+    for i in range(noise.shape[0]):
+        st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] + hsig * noise[i]
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -468,11 +521,12 @@ def _advance_fast(n_steps, st, par, tmat, tinv, charges, rot, drags, steps, hmap
                     fnew[i] = s
             for i in range(npl):
                 st.flux[i] = fnew[i]
-        ph = st.hall_row
-        for i in range(npl):
-            st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] \
-                + par.hall_sigma * halln[ph, i]
-        st.hall_row = ph + 1
+        if par.hall_drive != 0:
+            ph = st.hall_row
+            for i in range(npl):
+                st.hall_voltage[i] = st.hall_filtered[i] + par.hall_offset[i] \
+                    + par.hall_sigma * halln[ph, i]
+            st.hall_row = ph + 1
         st.inner_steps += k
         st.frame_pos += k
         st.block_pos += k
@@ -482,7 +536,9 @@ def _advance_fast(n_steps, st, par, tmat, tinv, charges, rot, drags, steps, hmap
         _bead_piece(k, fbar, st, par, charges, rot, drags, steps, hmap, thermal, ring,
                     ring_ok, camn, dropu, pa, bb, ff, fc)
         if st.status != 0:
-            return
+            break
+    if par.hall_drive == 0 and n_steps > 0:
+        _hall_read(st, par, fnew)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -513,7 +569,9 @@ def advance_kernel(n_steps, state, params, tmat, tinv, charges, rot, drags, step
     mstate, mparams : ndarray
         Packed pole magnetics (:meth:`.magnetics.PoleMagnetics.pack`).
     thermal, camn, halln, dropu : ndarray
-        Pre-drawn random tables: (rows, 6), (rows, 3), (rows, n) normals, (rows,) uniforms.
+        Pre-drawn random tables: (rows, 6), (rows, 3), (rows, n) normals (the Hall
+        noise of Hall drive; current drive draws its own, :func:`.streams.hall_normals`),
+        (rows,) uniforms.
     ring, ring_ok : ndarray
         Camera delivery ring (positions, m; ok flags).
     wave : ndarray (n_steps, n)
@@ -535,7 +593,7 @@ def _guard_stale_cache(kernels=None, cache_dir=None, modules=None,
 
     numba invalidates a cached function only when its own source file changes; the
     kernels inline code from field.py, dynamics.py, electronics.py, camera.py,
-    magnetics.py and layout.py, so a digest of those files is kept next to the cache.
+    magnetics.py, streams.py and layout.py, so a digest of those files is kept next to the cache.
     When the cache directory cannot be read or written, a ``RuntimeWarning`` says so
     (a kernel compiled from older sources could then run).  Returns True when the
     caches were flushed.
@@ -548,7 +606,7 @@ def _guard_stale_cache(kernels=None, cache_dir=None, modules=None,
         Where the digest is kept (default: numba's cache directory of this module).
     modules : sequence of modules, optional
         The sources whose digest is kept (default: the modules the stepping kernels
-        inline: field, dynamics, electronics, camera, magnetics, layout).
+        inline: field, dynamics, electronics, camera, magnetics, streams, layout).
     stamp_name : str
         File name of the digest in ``cache_dir`` (one per set of kernels).
     """
@@ -559,7 +617,9 @@ def _guard_stale_cache(kernels=None, cache_dir=None, modules=None,
     from . import dynamics as _dyn
     from . import layout as _layout
     from . import magnetics as _mag
-    mods = (_field, _dyn, el, cam, _mag, _layout) if modules is None else tuple(modules)
+    from . import streams as _streams
+    mods = ((_field, _dyn, el, cam, _mag, _streams, _layout) if modules is None
+            else tuple(modules))
     digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
     if kernels is None:
         kernels = (advance_kernel, _advance_full, _advance_fast)

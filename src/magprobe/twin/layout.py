@@ -48,6 +48,9 @@ STATE_FIELDS = _fields("""
     ou_drag             3  f  drags the free-step OU coefficients were computed for, N·s/m
     ou_step             0  f  step length of those coefficients, s (< 0: recompute)
     ou_coef            15  f  free-step OU coefficients, 5 per axis (see dynamics.ou_coefficients)
+    ou_cache_step       4  f  step lengths of the cached free-step OU coefficients, s (<= 0: empty)
+    ou_cache_drag      12  f  drags of the cached coefficients, 3 per slot, N·s/m
+    ou_cache_coef      60  f  cached free-step OU coefficients, 15 per slot
     last_position       3  f  last delivered camera position, m {m}
     flux_setpoint       n  f  T_I times the current set-points (fast mode), Wb
     contact_stiffness   3  f  axis stiffness of the contact-step OU coefficients, N/m
@@ -57,13 +60,14 @@ STATE_FIELDS = _fields("""
     inner_steps         0  i  inner steps simulated (time = inner_steps / inner_rate)
     frames              0  i  camera frames completed
     thermal_row         0  i  next row of the thermal stream
-    hall_row            0  i  next row of the Hall-noise stream
+    hall_row            0  i  next row of the Hall-noise stream (Hall drive)
     camera_row          0  i  next row of the camera-noise stream
     drop_row            0  i  next draw of the frame-drop stream
     block_pos           0  i  inner steps into the current bead step
     status              0  i  STATUS_* code set by the kernel
     drag_frame0         0  i  frame index of row 0 of the drag table
     frame_pos           0  i  inner steps into the current frame
+    ou_cache_next       0  i  the cache slot the next new step length replaces
 """)
 
 #: Parameter fields, same conventions.
@@ -109,6 +113,7 @@ PARAM_FIELDS = _fields("""
     frozen              0  i  1: the bead is held in place (degauss)
     wave                0  i  1: coil currents come from a waveform table
     project             0  i  1: T_I is singular; fast Hall drive uses its pseudo-inverse
+    hall_key            0  i  key of the counter-based Hall noise of current drive (streams.hall_normals)
 """)
 
 STATUS_OK, STATUS_LEFT_REGION, STATUS_NONFINITE = 0, 1, 2
