@@ -32,7 +32,9 @@ Allocation (``allocation=``):
     tracker_solve`: continued candidates, the Lagrangian certificate, the memory of
     full searches, the full search when needed) on the tracker's own state arrays: the
     same decisions as the tracker in the Python loop, and the tracker's ``counts``
-    count them (fallbacks, rechecks, switches).
+    count them (fallbacks, rechecks, switches).  For a set-point trajectory the loop
+    primes a fresh tracker there first (:meth:`~magprobe.allocation.optimal.
+    AllocationTracker.prime`: full searches stored before the first sample).
 ``"global"``
     Every sample runs the global search of the exact allocator (the compiled
     ``solve_batch``), its sign aligned with the previous inputs: the same arithmetic
@@ -598,7 +600,14 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
           float(model.actuator.valid_radius), int(alloc.n_starts), int(alloc._maxit),
           int(alloc.dual_iterations), ALLOCATION_MODES[allocation],
           np.zeros((npl, 7)) if table is None else table)
-    fs = (allocator if fast_tracker else alloc.tracker("fast")).fast_state()
+    trk = allocator if fast_tracker else alloc.tracker("fast")
+    if (allocation == "fast" and fixed_point is not None and trk.previous is None
+            and not any(trk.counts.values())):
+        # a set-point trap: store full searches there before the first sample (the
+        # tracker's prime(); in-process reuse makes it once per model and point), so a
+        # held bead's jumps need no full search inside the loop
+        trk.prime(fixed_point)
+    fs = trk.fast_state()
     full0 = int(fs[-1][5])
     prev = allocator.previous if fast_tracker else getattr(allocator, "_u", None)
     lam = None if fast_tracker else getattr(allocator, "_lam", None)
