@@ -221,6 +221,26 @@ def test_water_circles_remanence_aware_current_model_delivers_the_force(water_st
 
 
 @pytest.mark.slow
+def test_water_circles_hall_model_delivers_within_5_percent_after_the_degauss(water_study):
+    """Issue 10's goal in the lab's state: right after the default incomplete degauss
+    (hysteresis on, ≈ 0.3 A of Hall-read remanence), the Hall model fitted on the water
+    circles, driving the Hall inner loop (set-points offset by the sensor offsets from
+    two opposite degausses), delivers the commanded 1 pN within 5 % in all six
+    directions, and the remanence-aware current model does not (the remanence is not in
+    its inputs).  Both are truth-blind; the twin's true force only scores."""
+    st = water_study
+    cfg = TwinConfig.seed_1606()
+    hall = delivered_force(cfg, st.fits["hall"].model, state="degaussed", seed=3)
+    cur = delivered_force(cfg, st.controller_fit("current-scaled").model,
+                          state="degaussed", seed=3)
+    print("hall", hall.ratio, hall.cross, "current", cur.ratio, hall.remanence.max())
+    assert np.max(np.abs(hall.remanence)) > 0.15, hall.remanence
+    assert hall.max_deviation < 0.05, hall.ratio
+    assert np.all(hall.cross < 0.05), hall.cross
+    assert cur.max_deviation > 0.2, cur.ratio
+
+
+@pytest.mark.slow
 def test_water_circles_hall_beats_current_based_by_two_on_average(water_study):
     """The issue's check (Hall ≥ 2× better than current-based, seed 0.087 vs 0.179 pN,
     2.06) as the mean ratio over seeds 1–5: one seed's ratio scatters by ≈ 0.07

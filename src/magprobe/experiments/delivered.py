@@ -201,6 +201,7 @@ class DeliveredComparison:
 
     forces: dict = field(default_factory=dict)          # label -> DeliveredForce (trapping)
     other_states: dict = field(default_factory=dict)    # state -> label -> DeliveredForce
+    hall: dict = field(default_factory=dict)            # state -> label -> (Hall drive)
     stiffness_ratio: dict = field(default_factory=dict)  # label -> (3,) fitted / commanded
     stiffness_stderr: dict = field(default_factory=dict)  # label -> (3,)
 
@@ -208,6 +209,8 @@ class DeliveredComparison:
         return {"forces": {k: v.to_dict() for k, v in self.forces.items()},
                 "other_states": {s: {k: v.to_dict() for k, v in f.items()}
                                  for s, f in self.other_states.items()},
+                "hall": {s: {k: v.to_dict() for k, v in f.items()}
+                         for s, f in self.hall.items()},
                 "stiffness_ratio": {k: np.asarray(v).tolist()
                                     for k, v in self.stiffness_ratio.items()},
                 "stiffness_stderr": {k: np.asarray(v).tolist()
@@ -222,7 +225,8 @@ class DeliveredComparison:
 
 def delivered_vs_commanded(config, settings: dict, force=1e-12, psd_duration=20.0,
                            kp_fraction=0.45, seed=0, log_dir=None,
-                           other_states=("degaussed",), pretrap=1.5) -> DeliveredComparison:
+                           other_states=("degaussed",), pretrap=1.5,
+                           hall_states=()) -> DeliveredComparison:
     """Delivered/commanded force (six directions) and PSD/commanded stiffness (three
     axes) for each ``label -> TrapSettings`` of ``settings`` (e.g. nominal, calibrated).
 
@@ -230,7 +234,11 @@ def delivered_vs_commanded(config, settings: dict, force=1e-12, psd_duration=20.
     ``state="trapping"``: a ``pretrap`` s closed-loop trap with the settings' own
     controller at ``kp_fraction`` of its limit, as the PSD part traps) and in each of
     ``other_states`` (:data:`STATES`; :attr:`DeliveredComparison.other_states`).
-    ``psd_duration`` (s) of trapping per model; 0 skips the PSD part.
+    ``hall_states`` (:data:`STATES`): the same with each settings' Hall model driving
+    the twin's Hall inner loop (:attr:`DeliveredComparison.hall`; its force model reads
+    the pole flux, so the remanence is seen; in the ``*trapping`` states the pre-trap is
+    the current-drive trap, then the Hall loop takes over).  ``psd_duration`` (s) of
+    trapping per model; 0 skips the PSD part.
     """
     from .psd_run import psd_calibration_run
     out = DeliveredComparison()
@@ -245,6 +253,10 @@ def delivered_vs_commanded(config, settings: dict, force=1e-12, psd_duration=20.
                 config, st.current_model, force=force, label=label, seed=seed + k,
                 offset=st.input_offset(), state=state, settings=st, pretrap=pretrap,
                 kp_fraction=kp_fraction)
+        for state in hall_states:
+            out.hall.setdefault(state, {})[label] = delivered_force(
+                config, st.hall_model, force=force, label=label, seed=seed + k, state=state,
+                settings=st, pretrap=pretrap, kp_fraction=kp_fraction)
         if psd_duration > 0:
             run = psd_calibration_run(config, duration=psd_duration, kp_fraction=kp_fraction,
                                       seed=seed + 100 + k, settings=st, log_dir=log_dir,

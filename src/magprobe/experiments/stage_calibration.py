@@ -39,6 +39,10 @@ CONTROLLER_CURRENT_MODEL = "current-scaled"
 PSD_KP_FRACTION = 0.3
 PSD_PASSES = 2
 
+#: The magnetic states the Hall-drive delivered force is measured in (the first is the
+#: lab's: right after the incomplete degauss).
+HALL_STATES = ("degaussed", "degaussed-trapping", "trapping")
+
 
 def _m(value, unit, seed=None, true=None, stderr=None, note=None) -> dict:
     from .pipeline import _m as metric
@@ -111,7 +115,8 @@ def stage_calibration(ctx):
                                                    "calibrated": calibrated},
                                   psd_duration=10.0 if ctx.quick else 30.0, seed=s_del,
                                   log_dir=ctx.log_dir,
-                                  other_states=("degaussed", "degaussed-trapping"))
+                                  other_states=("degaussed", "degaussed-trapping"),
+                                  hall_states=HALL_STATES)
     metrics = {}
     for rate, st, run in ((1606, set16, run16), (200, set2, run2)):
         metrics[f"calibration.drag_{rate}"] = _m(st.drag.tolist(), "N*s/m",
@@ -140,20 +145,25 @@ def stage_calibration(ctx):
                     "poles (a fresh twin, no degauss; on hardware: a complete degauss) — "
                     "then a 1.5 s trap at the centre with the same controller (K_p 0.45 "
                     "of its limit) before each command; after the lab's incomplete "
-                    "degauss see delivered_ratio_calibrated_degaussed_trapping",
+                    "degauss see delivered_ratio_calibrated_degaussed_trapping (current "
+                    "drive) and delivered_ratio_calibrated_hall_degaussed (Hall drive)",
         "degaussed": "right after the default incomplete degauss (bead pinned)",
         "degaussed-trapping": "after the default degauss and a 1.5 s trap at the centre "
                               "(the steering runs also start after a degauss; the "
                               "trap does not undo its remanence)"}
 
-    def _delivered(d, label, state):
+    def _delivered(d, label, state, drive="current"):
         rem = float(np.max(np.abs(d.remanence)))
+        how = ("current drive (no controller feeds the remanence forward: "
+               "TrapSettings.feed_forward measured worse)" if drive == "current" else
+               "Hall drive: the Hall model's set-points on the Hall inner loop, which "
+               "reads the pole flux and so the remanence (the pre-trap, if any, in "
+               "current drive)")
         return _m(dict(zip(d.directions, np.round(d.ratio, 4).tolist(), strict=True)), "",
                   note=f"delivered/commanded force at the centre, {d.force * 1e12:g} pN, "
-                       f"{label} controller model (twin truth scores it), current drive, "
-                       f"{state_notes[state]}; Hall-read remanence max {rem:.3f} A "
-                       "(no controller feeds it forward: TrapSettings.feed_forward "
-                       "measured worse)")
+                       f"{label} {drive}-input controller model (twin truth scores it), "
+                       f"{how}, {state_notes[state]}; Hall-read remanence max {rem:.3f} A; "
+                       f"max |ratio − 1| {d.max_deviation:.4f} (goal ≤ 0.05)")
     for label, key in (("nominal", "nominal"), ("calibrated", "calibrated")):
         metrics[f"calibration.delivered_ratio_{key}"] = _delivered(comp.forces[label], label,
                                                                    "trapping")
@@ -164,6 +174,11 @@ def stage_calibration(ctx):
     for state in comp.other_states:
         metrics[f"calibration.delivered_ratio_calibrated_{state.replace('-', '_')}"] = \
             _delivered(comp.other_states[state]["calibrated"], "calibrated", state)
+    for state, forces in comp.hall.items():
+        tail = "" if state == "trapping" else "_" + state.replace("-", "_")
+        for label in forces:
+            metrics[f"calibration.delivered_ratio_{label}_hall{tail}"] = _delivered(
+                forces[label], label, state, drive="Hall")
     figs = [(comp.plot(), "Delivered / commanded force per direction (bars: in the "
                           "trapping state; open markers: after the degauss, and after the "
                           "degauss and a trap) and PSD-fitted / commanded stiffness per "

@@ -15,7 +15,8 @@ def _figure(width, height):
 
 def delivered_figure(comparison, fig=None):
     """Delivered/commanded force per direction (bars: the operating state; open black
-    markers on each model's bar: the comparison's other magnetic states) and
+    markers on each model's bar: the comparison's other magnetic states; crosses in the
+    model's colour: its Hall model driving the Hall loop, per state) and
     PSD/commanded stiffness per axis."""
     labels = list(comparison.forces)
     fig = _figure(10, 3.6) if fig is None else fig
@@ -35,6 +36,11 @@ def delivered_figure(comparison, fig=None):
                             "os^"[k % 3], mfc="none", mec="k", zorder=3,
                             label=None if state in shown else state)
                 shown.add(state)
+        for k, (state, forces) in enumerate(getattr(comparison, "hall", {}).items()):
+            if lab in forces:
+                axs[0].plot(x + (j - (len(labels) - 1) / 2) * width, forces[lab].ratio,
+                            "x+*"[k % 3], color=COLORS[j % len(COLORS)], mew=1.5, zorder=4,
+                            label=f"{lab}, Hall drive, {state}")
     axs[0].axhspan(0.95, 1.05, color="0.85", zorder=0)
     axs[0].axhline(1.0, color="k", lw=0.8)
     f = next(iter(comparison.forces.values())).force if labels else 0.0
