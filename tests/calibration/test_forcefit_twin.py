@@ -102,6 +102,22 @@ def test_recovery_on_twin_parametric_and_hall():
         rec, "current-nominal", drag=G, delay=delay).error_per_point
 
 
+def _gain_z_scores(seeds):
+    """(fit − truth) / stderr of the three current-measured gains, one row per seed of
+    synthetic thermal data (15 s at 200 Hz, sinusoidal currents, true gains 1.1, 0.9,
+    1.2)."""
+    rate = 200.0
+    act = mp.Actuator.hexapole(flux_matrix="measured")
+    true = mp.ForceModel(act, frame="measurement", gain=[1.1, 0.9, 1.2])
+    u = sinusoid_inputs(int(15 * rate), rate, 0.6, seed=3)
+    zs = []
+    for seed in seeds:
+        rec = synthetic_recording(true, u, 3.7e-8 * 20, rate, thermal=295.0, seed=seed)
+        fit = mp.fit_force_model(rec, "current-measured", drag=3.7e-8 * 20)
+        zs.append((fit.values() - true.gain) / fit.stderrs())
+    return np.array(zs)
+
+
 @pytest.mark.slow
 def test_standard_errors_cover_the_truth():
     """60 seeds of synthetic data with a thermal force: the fraction of |fit − truth|
@@ -116,17 +132,22 @@ def test_standard_errors_cover_the_truth():
     empirical/estimated error (1.00, 1.05, 1.15) against (1.07, 1.18, 1.23): the z
     errors still read ~15 % small (seeds 40–99: z coverage 0.87).
     """
-    rate = 200.0
-    act = mp.Actuator.hexapole(flux_matrix="measured")
-    true = mp.ForceModel(act, frame="measurement", gain=[1.1, 0.9, 1.2])
-    u = sinusoid_inputs(int(15 * rate), rate, 0.6, seed=3)
-    zs = []
-    for seed in range(60):
-        rec = synthetic_recording(true, u, 3.7e-8 * 20, rate, thermal=295.0, seed=seed)
-        fit = mp.fit_force_model(rec, "current-measured", drag=3.7e-8 * 20)
-        zs.append((fit.values() - true.gain) / fit.stderrs())
-    zs = np.array(zs)
+    zs = _gain_z_scores(range(60))
     rate_in = np.mean(np.abs(zs) < 2, axis=0)
     print("fraction within 2 stderr (x, y, z):", rate_in, "std z:", zs.std(axis=0))
     assert np.all(rate_in >= 0.88), rate_in
     assert np.all(zs.std(axis=0) < 1.25), zs.std(axis=0)
+
+
+@pytest.mark.slow
+def test_z_gain_standard_error_coverage_over_many_seeds():
+    """The z gain's standard error over SEEDS_MC seeds (about 4 min CPU): the 60-seed
+    check above cannot tell a ~15 % small z stderr from chance (binomial sd of a 95 %
+    coverage over 60 seeds: 2.8 %).  COVERAGE_NOTE"""
+    zs = _gain_z_scores(range(1000, 1000 + SEEDS_MC))
+    cover = np.mean(np.abs(zs) < 2, axis=0)
+    ratio = zs.std(axis=0)                 # empirical / estimated error
+    print("coverage (x, y, z):", cover, "std z:", ratio)
+    sd = np.sqrt(0.95 * 0.05 / SEEDS_MC)
+    assert cover[2] > 0.95 - 3 * sd - COVERAGE_SLACK, cover
+    assert abs(ratio[2] - 1) < RATIO_SLACK, ratio

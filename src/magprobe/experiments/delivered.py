@@ -30,6 +30,9 @@ from .common import make_allocator, run_standard_loop, spawn_seeds
 #: The magnetic states :func:`delivered_force` measures in.
 STATES = ("trapping", "degaussed", "degaussed-trapping")
 
+#: The other states the PSD part of :func:`delivered_vs_commanded` can trap in.
+PSD_STATES = ("degaussed", "hall-degaussed")
+
 #: The six directions (camera frame {m}).
 DIRECTIONS = {"+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0),
               "-y": (0.0, -1.0, 0.0), "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0)}
@@ -204,6 +207,9 @@ class DeliveredComparison:
     hall: dict = field(default_factory=dict)            # state -> label -> (Hall drive)
     stiffness_ratio: dict = field(default_factory=dict)  # label -> (3,) fitted / commanded
     stiffness_stderr: dict = field(default_factory=dict)  # label -> (3,)
+    #: PSD state ("degaussed": current drive after the default degauss; "hall-degaussed":
+    #: the Hall model on the Hall loop, after it) -> label -> (ratio (3,), stderr (3,))
+    stiffness_states: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {"forces": {k: v.to_dict() for k, v in self.forces.items()},
@@ -214,7 +220,10 @@ class DeliveredComparison:
                 "stiffness_ratio": {k: np.asarray(v).tolist()
                                     for k, v in self.stiffness_ratio.items()},
                 "stiffness_stderr": {k: np.asarray(v).tolist()
-                                     for k, v in self.stiffness_stderr.items()}}
+                                     for k, v in self.stiffness_stderr.items()},
+                "stiffness_states": {s: {k: [np.asarray(r).tolist(), np.asarray(e).tolist()]
+                                         for k, (r, e) in f.items()}
+                                     for s, f in self.stiffness_states.items()}}
 
     def plot(self, fig=None):
         """Bars: delivered/commanded force per direction and PSD/commanded stiffness per
@@ -226,7 +235,7 @@ class DeliveredComparison:
 def delivered_vs_commanded(config, settings: dict, force=1e-12, psd_duration=20.0,
                            kp_fraction=0.45, seed=0, log_dir=None,
                            other_states=("degaussed",), pretrap=1.5,
-                           hall_states=()) -> DeliveredComparison:
+                           hall_states=(), psd_states=()) -> DeliveredComparison:
     """Delivered/commanded force (six directions) and PSD/commanded stiffness (three
     axes) for each ``label -> TrapSettings`` of ``settings`` (e.g. nominal, calibrated).
 
@@ -238,9 +247,12 @@ def delivered_vs_commanded(config, settings: dict, force=1e-12, psd_duration=20.
     the twin's Hall inner loop (:attr:`DeliveredComparison.hall`; its force model reads
     the pole flux, so the remanence is seen; in the ``*trapping`` states the pre-trap is
     the current-drive trap, then the Hall loop takes over).  ``psd_duration`` (s) of
-    trapping per model; 0 skips the PSD part.
+    trapping per model; 0 skips the PSD part, which runs in the PSD stage's state
+    (never-magnetised poles, current drive) and in each of ``psd_states``
+    (:data:`PSD_STATES`; :attr:`DeliveredComparison.stiffness_states`).
     """
     from .psd_run import psd_calibration_run
+    psd_states = tuple(as_choice(s, "psd_states", PSD_STATES) for s in psd_states)
     out = DeliveredComparison()
     for k, (label, st) in enumerate(settings.items()):
         out.forces[label] = delivered_force(config, st.current_model, force=force,
@@ -264,4 +276,13 @@ def delivered_vs_commanded(config, settings: dict, force=1e-12, psd_duration=20.
             out.stiffness_ratio[label] = run.stiffness_ratio
             out.stiffness_stderr[label] = (np.atleast_1d(run.fit.stiffness.stderr)
                                            / run.commanded_stiffness)
+            for state in psd_states:
+                run = psd_calibration_run(
+                    config, duration=psd_duration, kp_fraction=kp_fraction,
+                    seed=seed + 100 + k, settings=st, log_dir=log_dir, degauss=True,
+                    drive="hall" if state.startswith("hall") else "current",
+                    log_name=f"psd_delivered_{label}_{state}")
+                out.stiffness_states.setdefault(state, {})[label] = (
+                    run.stiffness_ratio,
+                    np.atleast_1d(run.fit.stiffness.stderr) / run.commanded_stiffness)
     return out

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._validation import as_choice
 from ..control.controllers import PController
 from .common import config_attrs, make_allocator, maybe_log, run_standard_loop
 from .settings import TrapSettings
@@ -52,7 +53,8 @@ class PSDRun:
 
 def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
                         settings: TrapSettings | None = None, kp=None, log_dir=None,
-                        progress=False, log_name="psd_calibration", **fit_kwargs) -> PSDRun:
+                        progress=False, log_name="psd_calibration", degauss=False,
+                        drive="current", **fit_kwargs) -> PSDRun:
     """Trap, record ``duration`` s at the camera rate and fit the position PSD.
 
     Parameters
@@ -65,6 +67,14 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
         Default: nominal priors at the camera rate.
     kp : array (3,), N/m, optional
         Commanded stiffness.
+    degauss : bool
+        Start from the twin's default (incomplete) degauss, as the lab and the steering
+        runs do, instead of its never-magnetised poles (default False).
+    drive : {"current", "hall"}
+        ``"hall"``: the settings' Hall model on the twin's Hall inner loop (its configured
+        PI gains), set-points offset by the Hall sensor offsets from two opposite
+        degausses (:func:`~magprobe.experiments.hall.symmetric_hall_offsets`, which ends
+        in the default degauss: ``degauss`` is implied).
     fit_kwargs
         Passed to :func:`~magprobe.calibration.fit_position_psd`.
     """
@@ -73,17 +83,29 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
     config = TwinConfig.seed_1606() if config is None else config
     if settings is None:
         settings = TrapSettings.nominal(config.camera_rate)
+    drive = as_choice(drive, "drive", ("current", "hall"))
     plant = Twin(config, seed=seed)
     kp = settings.kp(kp_fraction) if kp is None else np.broadcast_to(
         np.asarray(kp, float), (3,)).copy()
-    model = settings.current_model
-    alloc = make_allocator("optimal", model, offset=settings.input_offset())
+    model = settings.model(drive)
+    alloc = make_allocator("optimal", model, offset=settings.input_offset(drive))
+    limit = model.input_limit
+    if drive == "hall":
+        from ..allocation import OffsetAllocator
+        from .hall import symmetric_hall_offsets
+        hall_offsets = symmetric_hall_offsets(plant)          # ends degaussed
+        plant.set_drive("hall")
+        alloc = OffsetAllocator(alloc, hall_offsets)
+        limit = limit + float(np.max(np.abs(hall_offsets)))
+    elif degauss:
+        plant.degauss()
     attrs = config_attrs(config, experiment="psd_calibration", kp=kp,
-                         settings=settings.source)
+                         settings=settings.source, drive=drive,
+                         degaussed=bool(degauss or drive == "hall"))
     with maybe_log(log_dir, log_name, attrs, seed) as log:
         res = run_standard_loop(plant, PController(kp), alloc, np.zeros(3), duration + 0.5, log=log,
                        progress=progress, desc="PSD trapping run",
-                       max_input=model.input_limit)
+                       max_input=limit)
     if res.stopped:
         raise RuntimeError(f"PSD trapping run stopped: {res.stop_reason}")
     x = res.position[res.window(0.5)]

@@ -116,7 +116,8 @@ def stage_calibration(ctx):
                                   psd_duration=10.0 if ctx.quick else 30.0, seed=s_del,
                                   log_dir=ctx.log_dir,
                                   other_states=("degaussed", "degaussed-trapping"),
-                                  hall_states=HALL_STATES)
+                                  hall_states=HALL_STATES,
+                                  psd_states=("degaussed", "hall-degaussed"))
     metrics = {}
     for rate, st, run in ((1606, set16, run16), (200, set2, run2)):
         metrics[f"calibration.drag_{rate}"] = _m(st.drag.tolist(), "N*s/m",
@@ -170,7 +171,18 @@ def stage_calibration(ctx):
         metrics[f"calibration.stiffness_ratio_{key}"] = _m(
             np.round(comp.stiffness_ratio[label], 4).tolist(), "",
             stderr=np.round(comp.stiffness_stderr[label], 4).tolist(),
-            note="PSD-fitted / commanded K_p per axis")
+            note="PSD-fitted / commanded K_p per axis, current drive, never-magnetised "
+                 "poles (the PSD stage's state)")
+    psd_notes = {"degaussed": "current drive, after the default incomplete degauss",
+                 "hall-degaussed": "Hall drive (the Hall model on the Hall inner loop), "
+                                   "after the default incomplete degauss"}
+    for state, forces in comp.stiffness_states.items():
+        for label, (r, e) in forces.items():
+            metrics[f"calibration.stiffness_ratio_{label}_{state.replace('-', '_')}"] = _m(
+                np.round(r, 4).tolist(), "", stderr=np.round(e, 4).tolist(),
+                note=f"PSD-fitted / commanded K_p per axis, {label} models, "
+                     f"{psd_notes[state]} (the PSD stage itself: never-magnetised poles, "
+                     "current drive)")
     for state in comp.other_states:
         metrics[f"calibration.delivered_ratio_calibrated_{state.replace('-', '_')}"] = \
             _delivered(comp.other_states[state]["calibrated"], "calibrated", state)
@@ -179,10 +191,13 @@ def stage_calibration(ctx):
         for label in forces:
             metrics[f"calibration.delivered_ratio_{label}_hall{tail}"] = _delivered(
                 forces[label], label, state, drive="Hall")
-    figs = [(comp.plot(), "Delivered / commanded force per direction (bars: in the "
-                          "trapping state; open markers: after the degauss, and after the "
-                          "degauss and a trap) and PSD-fitted / commanded stiffness per "
-                          "axis: nominal and calibrated model (grey: ±5 %)")]
+    figs = [(comp.plot(), "Delivered / commanded force per direction (bars: current "
+                          "drive in the trapping state; open markers: after the degauss, "
+                          "and after the degauss and a trap; crosses: the Hall model on "
+                          "the Hall loop, per state) and PSD-fitted / commanded stiffness "
+                          "per axis (bars: the PSD stage's state; open markers: after the "
+                          "degauss, current and Hall drive): nominal and calibrated "
+                          "models (grey: ±5 %)")]
     figs += study.figures()
     text = ("<pre>" + study.report() + "\n\n" + calibrated.source + ": drag "
             f"{np.round(calibrated.drag, 12).tolist()} N·s/m, delay {calibrated.delay:.4g} s"

@@ -123,7 +123,7 @@ def oscillating_samples(error, osc_window=256, max_std=250e-9) -> np.ndarray:
 
 def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, settle=0.5,
                    seed=0, allocator="optimal", log_dir=None, progress=False,
-                   settings: TrapSettings | None = None) -> TrappingSweep:
+                   settings: TrapSettings | None = None, degauss=False) -> TrappingSweep:
     """Sweep K_p (fractions of πγ/(2τ_D)) and record the Brownian std at the centre.
 
     Parameters
@@ -140,6 +140,9 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
         Write one HDF5 run log per K_p there.
     settings : TrapSettings, optional
         Drag, delay and controller model (default: nominal priors at the camera rate).
+    degauss : bool
+        Start every K_p from the twin's default (incomplete) degauss, as the lab and the
+        steering runs do, instead of its never-magnetised poles (default False).
     """
     from ..twin import Twin, TwinConfig
     config = TwinConfig.seed_1606() if config is None else config
@@ -165,6 +168,8 @@ def trapping_sweep(config=None, fractions=DEFAULT_FRACTIONS, duration=20.0, sett
         it = tqdm(it, desc=f"trapping {config.camera_rate:.0f} Hz", unit="Kp", leave=False)
     for i in it:
         plant = Twin(config, seed=seeds[i])
+        if degauss:
+            plant.degauss()
         ctl = PController(kp[i])
         alloc = make_allocator(allocator, model, offset=settings.input_offset())
         # the file name carries K_p's value: mean over the axes, pN/µm, and the fraction

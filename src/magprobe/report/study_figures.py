@@ -56,6 +56,12 @@ def delivered_figure(comparison, fig=None):
             e = np.asarray(comparison.stiffness_stderr.get(lab, np.zeros(3)))
             ax.bar(np.arange(3) + (j - (len(labs) - 1) / 2) * w, r, w, yerr=e,
                    color=COLORS[j % len(COLORS)], label=lab)
+            states = getattr(comparison, "stiffness_states", {})
+            for k, (state, runs) in enumerate(states.items()):
+                if lab in runs:
+                    ax.plot(np.arange(3) + (j - (len(labs) - 1) / 2) * w,
+                            np.asarray(runs[lab][0]), "os^"[k % 3], mfc="none", mec="k",
+                            zorder=3, label=f"{lab}, {state}")
         ax.set_xticks(np.arange(3), AXES)
         ax.axhspan(0.95, 1.05, color="0.85", zorder=0)
         ax.axhline(1.0, color="k", lw=0.8)
