@@ -102,6 +102,10 @@ def test_recovery_on_twin_parametric_and_hall():
         rec, "current-nominal", drag=G, delay=delay).error_per_point
 
 
+#: Seeds of the many-seed check (about 1.2 s CPU each).
+SEEDS_MC = 200
+
+
 def _gain_z_scores(seeds):
     """(fit − truth) / stderr of the three current-measured gains, one row per seed of
     synthetic thermal data (15 s at 200 Hz, sinusoidal currents, true gains 1.1, 0.9,
@@ -143,11 +147,17 @@ def test_standard_errors_cover_the_truth():
 def test_z_gain_standard_error_coverage_over_many_seeds():
     """The z gain's standard error over SEEDS_MC seeds (about 4 min CPU): the 60-seed
     check above cannot tell a ~15 % small z stderr from chance (binomial sd of a 95 %
-    coverage over 60 seeds: 2.8 %).  COVERAGE_NOTE"""
+    coverage over 60 seeds: 2.8 %).  Measured on seeds 1000–1199 (1.06 s CPU per seed,
+    machine under load): coverage of ±2 stderr (x, y, z) 0.955, 0.950, 0.935 against
+    0.954 for a right standard error; empirical / estimated error 0.986, 0.989, 1.065 —
+    the z stderr reads about 6 % small (±5 % at 1σ for 200 seeds), within the bounds
+    below (coverage > 0.954 − 3 binomial sd = 0.910, |std z − 1| < 3/√(2n) = 0.15)."""
     zs = _gain_z_scores(range(1000, 1000 + SEEDS_MC))
     cover = np.mean(np.abs(zs) < 2, axis=0)
     ratio = zs.std(axis=0)                 # empirical / estimated error
     print("coverage (x, y, z):", cover, "std z:", ratio)
-    sd = np.sqrt(0.95 * 0.05 / SEEDS_MC)
-    assert cover[2] > 0.95 - 3 * sd - COVERAGE_SLACK, cover
-    assert abs(ratio[2] - 1) < RATIO_SLACK, ratio
+    p = 0.9545                              # P(|z| < 2) for a right standard error
+    sd = np.sqrt(p * (1 - p) / SEEDS_MC)
+    assert cover[2] > p - 3 * sd, cover
+    # std of z is 1 for a right standard error; its sampling sd is ≈ 1/√(2 n)
+    assert abs(ratio[2] - 1) < 3 / np.sqrt(2 * SEEDS_MC), ratio
