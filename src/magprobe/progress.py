@@ -6,6 +6,31 @@ experiment.  No sink (the default): reporting costs one global lookup."""
 from __future__ import annotations
 
 _SINK = [None]
+_COMPILE = {"cpu": 0.0, "depth": 0, "t0": 0.0, "installed": False}
+
+
+def compile_cpu() -> float:
+    """Process CPU seconds spent so far in numba compiles (outermost compiles only; cache
+    loads are not compiles).  The first call installs the listener and returns 0; the
+    counter covers compiles after it."""
+    import time
+    if not _COMPILE["installed"]:
+        from numba.core import event
+
+        class _Timer(event.Listener):
+            def on_start(self, ev):
+                if _COMPILE["depth"] == 0:
+                    _COMPILE["t0"] = time.process_time()
+                _COMPILE["depth"] += 1
+
+            def on_end(self, ev):
+                _COMPILE["depth"] -= 1
+                if _COMPILE["depth"] == 0:
+                    _COMPILE["cpu"] += time.process_time() - _COMPILE["t0"]
+
+        event.register("numba:compile", _Timer())
+        _COMPILE["installed"] = True
+    return float(_COMPILE["cpu"])
 
 
 def set_sink(sink):

@@ -41,9 +41,9 @@ def test_progress_sink_throttles_and_flushes(monkeypatch):
     clock["t"] = 1.0
     sink(2.0)
     sink(4.0)
-    assert sent == [("s", 3.0, 0.0)]
+    assert sent == [("s", 3.0, 0.0, 0.0)]
     sink.flush()
-    assert sent[-1] == ("s", 7.0, 0.0)
+    assert sent[-1] == ("s", 7.0, 0.0, 0.0)
 
 
 def test_stage_bars_use_the_stage_cost_model(monkeypatch):

@@ -513,13 +513,17 @@ _PROGRESS_EVERY = 0.5
 
 
 def _progress_sink(name, put):
-    """A :mod:`magprobe.progress` sink sending ``(name, simulated s so far)`` through
-    ``put`` at most every :data:`_PROGRESS_EVERY` s; ``sink.flush()`` sends the rest."""
-    state = {"sim": 0.0, "sent": time.perf_counter(), "put": put, "cpu0": time.process_time()}
+    """A :mod:`magprobe.progress` sink sending ``(name, simulated s so far, CPU s so far,
+    numba compile CPU s so far)`` through ``put`` at most every :data:`_PROGRESS_EVERY`
+    s; ``sink.flush()`` sends the rest."""
+    from ..progress import compile_cpu
+    state = {"sim": 0.0, "sent": time.perf_counter(), "put": put, "cpu0": time.process_time(),
+             "jit0": compile_cpu()}
 
     def send():
         try:
-            state["put"]((name, state["sim"], time.process_time() - state["cpu0"]))
+            state["put"]((name, state["sim"], time.process_time() - state["cpu0"],
+                          compile_cpu() - state["jit0"]))
         except (OSError, EOFError):     # the parent's queue is gone: progress is optional
             state["put"] = lambda msg: None
 
@@ -615,9 +619,11 @@ class StageBars:
         self.names, self.workers = list(names), int(workers)
         self.finished, self.main, self.run_check = set(), None, {}
         self.eta_trace = {}         # name (or "run") -> [[elapsed s, ETA s], ...] every 5 s
+        self.stage_start = {}       # name -> wall s into the run at its first message
+        self.load_trace = []        # [[wall s into the run, 1-minute load average], ...]
         self.t0 = time.perf_counter()
 
-    def update(self, name, sim, cpu=None):
+    def update(self, name, sim, cpu=None, jit=None):
         from tqdm.auto import tqdm
 
         from ..progress import EtaClock
@@ -628,6 +634,7 @@ class StageBars:
             slot = min(set(range(1, len(self.slots) + 2)) - set(self.slots.values()))
             self.slots[name] = slot
             self.start[name] = now
+            self.stage_start[name] = round(now - self.t0, 2)
             self.clocks[name] = EtaClock(STAGE_COSTS.get(key), STAGE_SIM_SECONDS.get(key))
             self.bars[name] = tqdm(total=STAGE_SIM_SECONDS.get(key),
                                    desc=f"  {name}", unit="sim s", position=slot,
@@ -645,7 +652,8 @@ class StageBars:
         trace = self.trace.setdefault(name, [])
         if not trace or sim != trace[-1][1] or elapsed - trace[-1][0] >= 5.0:
             trace.append([round(elapsed, 2), round(sim, 4),
-                          None if cpu is None else round(cpu, 2)])
+                          None if cpu is None else round(cpu, 2),
+                          None if jit is None else round(jit, 2)])
         etas = self.eta_trace.setdefault(name, [])
         if eta is not None and (not etas or elapsed - etas[-1][0] >= 5.0):
             etas.append([round(elapsed, 1), round(eta, 1)])
@@ -693,6 +701,9 @@ class StageBars:
         if self.main is not None:
             self.main.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
         at = now - self.t0
+        if hasattr(os, "getloadavg") and (not self.load_trace
+                                          or at - self.load_trace[-1][0] >= 5.0):
+            self.load_trace.append([round(at, 1), round(os.getloadavg()[0], 2)])
         etas = self.eta_trace.setdefault("run", [])
         if not etas or at - etas[-1][0] >= 5.0:
             etas.append([round(at, 1), round(eta, 1)])
@@ -934,8 +945,8 @@ def run_all(out="magprobe-report", seed=0, quick=False, actuator_path=None, stag
          "stage_seconds": {n: round(results[n][2], 1) for n in finished},
          "stage_sim_seconds": {n: round(sims[n], 3) for n in finished},
          "eta_check": bars.eta_check, "run_eta_check": bars.run_check,
-         "eta_trace": bars.eta_trace,
-         "stage_trace": bars.trace}, indent=2))
+         "eta_trace": bars.eta_trace, "stage_start_s": bars.stage_start,
+         "load_trace": bars.load_trace, "stage_trace": bars.trace}, indent=2))
     if signum:
         raise RunInterrupted(signum, metrics, finished, interrupted, not_run, out)
     return metrics

@@ -130,9 +130,10 @@ STAGE_COSTS: dict = {
 
 
 def knots_from_trace(trace, n=16):
-    """Reduce a stage's ``[[wall, sim, cpu], ...]`` trace to about ``n`` knots (sim, cpu),
-    keeping plateaus (work without simulated time) as repeated simulated seconds."""
-    pts = [(0.0, 0.0)] + [(float(s), float(c)) for _, s, c in trace if c is not None]
+    """Reduce a stage's ``[[wall, sim, cpu(, compile cpu)], ...]`` trace to about ``n``
+    knots (sim, cpu), keeping plateaus (work without simulated time) as repeated
+    simulated seconds."""
+    pts = [(0.0, 0.0)] + [(float(r[1]), float(r[2])) for r in trace if r[2] is not None]
     total = max(c for _, c in pts)
     step = total / n if total > 0 else 1.0
     keep = [pts[0]]
@@ -150,7 +151,7 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     run = json.loads(open(argv[0], encoding="utf-8").read())
     for name, trace in run.get("stage_trace", {}).items():
-        if not any(c for _, _, c in trace):
+        if not any(r[2] for r in trace):
             continue
         sim, cpu = knots_from_trace(trace)
         wrap = functools.partial(textwrap.fill, width=92, initial_indent=" " * 8,
