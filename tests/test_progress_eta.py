@@ -233,3 +233,71 @@ def test_prior_speed_is_the_median_of_the_measured_stages_only():
     assert bars.prior_speed("a") == pytest.approx(2.25)   # median of 4 and 0.5
     bars.clocks = {"fresh": _clock_at(1.5, [1.0])}
     assert bars.prior_speed("x") == 1.0                  # none measured: 1
+
+
+def _cold_stream(speed, load, compile_cpu, compile_at, report_jit, step=0.5):
+    """A run of the reference ``StageCost([0, 1, 100], [0, 2, 101])`` (2 CPU s of
+    start-up and first block, then 1 CPU s per sim s) ``speed`` × its CPU on 1/``load``
+    of a core, with a ``compile_cpu`` CPU s numba compile starting at simulated second
+    ``compile_at``, reported as compile CPU (``report_jit``) or not.  Returns
+    [(wall, sim, cpu, jit)] and the total wall."""
+    knots_cpu = [0.0, 2.0 * speed, 101.0 * speed]
+    total = knots_cpu[-1] + compile_cpu
+    c_at = float(np.interp(compile_at, [0, 1, 100], knots_cpu))
+    out, w = [], 0.0
+    while w / load <= total:
+        cpu = w / load
+        jit = min(max(cpu - c_at, 0.0), compile_cpu)
+        sim = float(np.interp(cpu - jit, knots_cpu, [0, 1, 100]))
+        out.append((w, sim, cpu, jit if report_jit else None))
+        w += step
+    return out, total * load
+
+
+@pytest.mark.parametrize("compile_at", [0.5, 30.0])
+@pytest.mark.parametrize("speed", [0.5, 1.3])
+def test_reported_compile_cpu_is_not_progress(speed, compile_at):
+    """A cold cache compiles 40 CPU s (in the first block, or mid-stage), on a loop 2×
+    faster or 1.3× slower than the cost table, on half a core: with the compile CPU
+    reported the ETA is within 2 % once 5 % of the work is done and the compile is
+    over, and no burst is needed."""
+    ref = StageCost([0, 1, 100], [0, 2, 101], "synthetic")
+    samples, total_wall = _cold_stream(speed, 2.0, 40.0, compile_at, True)
+    clock = EtaClock(ref, window=10.0)
+    errs = []
+    for w, s, c, j in samples:
+        eta = clock.update(w, s, c, j)
+        left = total_wall - w
+        if s > 6 and j == 40.0 and left > 2:
+            errs.append(eta / left - 1)
+    assert errs and np.max(np.abs(errs)) < 0.02, np.max(np.abs(errs))
+    assert clock.bursts == 0 and clock.speed == pytest.approx(speed, rel=0.01)
+
+
+def test_an_unreported_compile_mid_stage_moves_the_origin():
+    """The same mid-stage compile, not reported: the segment that holds it is a burst,
+    the speed is measured after it, and once 5 % more work is done the ETA is within
+    2 %; the stage's whole-CPU speed (the old measure) misses by more than 30 %."""
+    ref = StageCost([0, 1, 100], [0, 2, 101], "synthetic")
+    samples, total_wall = _cold_stream(0.5, 2.0, 40.0, 30.0, False)
+    clock = EtaClock(ref, window=10.0)
+    errs, whole = [], []
+    for w, s, c, _ in samples:
+        eta = clock.update(w, s, c)
+        left = total_wall - w
+        if s > 36 and left > 2:
+            errs.append(eta / left - 1)
+            whole.append(ref.remaining_cpu(s, c, start=(1.0, 1.0)) * 2.0 / left - 1)
+    assert clock.bursts == 1
+    assert errs and np.max(np.abs(errs)) < 0.02, np.max(np.abs(errs))
+    assert np.max(np.abs(whole)) > 0.3
+
+
+def test_load_ratio_falls_back_until_measurable():
+    clock = EtaClock(_ref())
+    clock.update(0.0, 0.0, 0.0)
+    assert clock.load_ratio() is None and clock.wall_per_cpu() == 1.0
+    clock.fallback_ratio = 3.0
+    assert clock.wall_per_cpu() == 3.0
+    clock.update(10.0, 0.0, 5.0)
+    assert clock.load_ratio() == pytest.approx(2.0) and clock.wall_per_cpu() == 2.0

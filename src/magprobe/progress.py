@@ -189,26 +189,43 @@ class EtaClock:
     rate estimate) and the wall/CPU ratio of the last ``window`` s (the machine's
     current load: 1 on an idle core, more when cores are shared).
 
-    The run's speed against the reference is measured on the work after the stage's
-    first report with simulated time (its start-up and first loop block, where numba
-    compiles or loads its cache), so a warm or cold cache does not bias it; before that
-    is measurable, ``prior`` (e.g. the speed the run's other stages showed) stands in.
+    Progress is counted in the stage's *work* CPU seconds: its process CPU less the CPU
+    spent compiling (``jit``, numba compiles, when the caller reports them), so that
+    neither the machine's load nor a cold compile cache enters the stage's speed.  The
+    run's speed against the reference, k, is measured on the work since the stage's
+    start when the compile CPU is reported (else since its first report with simulated
+    time: its first loop block is where numba compiles or loads its cache).  A burst —
+    a segment between two reports that cost at least :attr:`BURST_CPU` CPU s more than
+    :attr:`BURST` × k times its reference CPU (a compile nobody reported, an import) —
+    moves that origin to its end, so that k is measured on the steady work after it.
+    Before k is measurable, ``prior`` (e.g. the speed the run's other stages showed)
+    stands in.  Only the shape of the cost model and its relative weights enter once k
+    is measured: its absolute CPU seconds cancel.
 
-    ``update(wall, sim, cpu)`` with the stage's elapsed wall s, simulated s and CPU s;
-    returns the ETA in s (None before any estimate).  ``speed`` holds the last k,
-    ``measured`` whether it was measured (not the prior)."""
+    ``update(wall, sim, cpu, jit)`` with the stage's elapsed wall s, simulated s, CPU s
+    and compile CPU s (None: not known, counted as 0); returns the ETA in s (None before
+    any estimate).  ``speed`` holds the last k, ``measured`` whether it was measured
+    (not the prior), ``remaining_cpu`` the work CPU s left."""
+
+    #: A segment costing BURST_CPU CPU s more than BURST × k × its reference CPU is a
+    #: burst.
+    BURST = 4.0
+    BURST_CPU = 3.0
 
     def __init__(self, cost=None, total_sim=None, window=30.0, prior=1.0):
         if cost is not None and not isinstance(cost, StageCost):
             raise TypeError(f"cost: expected a StageCost or None, got {type(cost).__name__}")
         self.cost, self.window, self.prior = cost, float(window), float(prior)
+        self.fallback_ratio = 1.0   # wall/CPU while this stage's own is not measurable
         self.total_sim = cost.total_sim if total_sim is None and cost else total_sim
         self._hist = []             # (wall, sim, cpu) samples of the last 4 windows
-        self._start = None          # (sim, CPU) of the first report with simulated time
-        self._at = (0.0, 0.0)       # (sim, CPU when the simulated time reached it)
+        self._start = None          # (sim, work CPU) of the origin of the speed measure
+        self._at = (0.0, 0.0)       # (sim, work CPU when the simulated time reached it)
+        self._last = None           # (sim, work CPU) of the last report with sim time
         self.speed = None
         self._measured = False      # whether the last speed was measured (not the prior)
-        self.remaining_cpu = None   # CPU s left at the last update (None: no estimate)
+        self.remaining_cpu = None   # work CPU s left at the last update (None: no estimate)
+        self.bursts = 0             # how many times the origin moved past a burst
 
     @property
     def measured(self) -> bool:
@@ -217,35 +234,63 @@ class EtaClock:
         report with simulated time)."""
         return self.speed is not None and self._measured
 
-    def wall_per_cpu(self) -> float:
-        """Wall s per CPU s over the last ``window`` s (1 when not measurable yet)."""
+    def load_ratio(self):
+        """Wall s per CPU s over the last ``window`` s (None: not measurable yet — fewer
+        than two samples with CPU, or no CPU between them)."""
         h = self._hist
         if len(h) < 2:
-            return 1.0
+            return None
         w1, _, c1 = h[-1]
         w0, _, c0 = h[0]
         for w, _, c in h:                      # the latest sample ≥ window s back
             if w1 - w >= self.window:
                 w0, c0 = w, c
         if c0 is None or c1 is None:
-            return 1.0
+            return None
         dw, dc = w1 - w0, c1 - c0
-        return dw / dc if dc > 1e-3 and dw > 0 else 1.0
+        return dw / dc if dc > 1e-3 and dw > 0 else None
 
-    def update(self, wall, sim, cpu=None):
+    def wall_per_cpu(self) -> float:
+        """:meth:`load_ratio`, or ``fallback_ratio`` (e.g. the other running stages'
+        ratio; default 1) while it is not measurable."""
+        r = self.load_ratio()
+        return self.fallback_ratio if r is None else r
+
+    def _origin(self, sim, work, jit_known):
+        """Move the speed measure's origin past a burst in the segment ending here.  With
+        the compile CPU known the origin is the stage's start (its first block's work is
+        work), else the first report with simulated time."""
+        if self._start is None:
+            if jit_known:
+                self._start, self._last = (0.0, 0.0), (0.0, 0.0)
+            elif sim > 0:
+                self._start = (sim, work)            # the first report with sim time
+                return
+            else:
+                return
+        if self._last is not None and sim > self._last[0]:
+            ref = self.cost.span(sim)[0] - self.cost.span(self._last[0])[0]
+            k = max(self.speed if self.speed is not None else self.prior, 0.2)
+            if (work - self._last[1]) - self.BURST * k * ref >= self.BURST_CPU:
+                self._start = (sim, work)
+                self.bursts += 1
+
+    def update(self, wall, sim, cpu=None, jit=None):
         self._hist.append((float(wall), float(sim), None if cpu is None else float(cpu)))
         while len(self._hist) > 2 and self._hist[1][0] < wall - 4 * self.window:
             self._hist.pop(0)
         if cpu is not None and self.cost is not None:
-            cpu, sim = float(cpu), float(sim)
-            if sim > 0 and self._start is None:
-                self._start = (sim, cpu)             # the first report with sim time
+            sim = float(sim)
+            work = float(cpu) - (0.0 if jit is None else float(jit))
+            self._origin(sim, work, jit is not None)
             if sim != self._at[0]:
-                self._at = (sim, cpu)
+                self._at = (sim, work)
+            if sim > 0 and (self._last is None or sim > self._last[0]):
+                self._last = (sim, work)
             start = (0.0, 0.0) if self._start is None else self._start
             self.speed, self._measured = self.cost.measured_speed(sim, self._at[1], start,
                                                                   self.prior)
-            self.remaining_cpu = self.cost.remaining_cpu(sim, cpu, start=start,
+            self.remaining_cpu = self.cost.remaining_cpu(sim, work, start=start,
                                                          cpu_at_sim=self._at[1],
                                                          prior=self.prior)
             return self.remaining_cpu * self.wall_per_cpu()

@@ -200,3 +200,28 @@ def test_the_run_eta_counts_the_stages_not_started(monkeypatch):
     clock["t"] = 21.0
     bars.update("c", 0.0, 0.0)
     assert bars.clocks["c"].prior == pytest.approx(2.0)
+
+
+def test_stage_bars_lend_the_load_ratio_to_a_stage_without_one(monkeypatch):
+    """A stage whose only report is its opening has no wall/CPU ratio of its own: its
+    ETA and the run's use the other running stages' (2 here), not 1; its trace rows
+    carry the compile CPU and its start time is kept."""
+    from magprobe.experiments import pipeline, stage_costs
+    from magprobe.progress import StageCost
+    clock = {"t": 0.0}
+    monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=lambda: clock["t"]))
+    for n in "ab":
+        monkeypatch.setitem(stage_costs.STAGE_COSTS, (n, False),
+                            StageCost([0, 10], [0, 10], "test"))
+        monkeypatch.setitem(pipeline.STAGE_SIM_SECONDS, (n, False), 10.0)
+    bars = pipeline.StageBars(quick=False, enabled=False, names=list("ab"), workers=2)
+    for w in range(0, 11):
+        clock["t"] = float(w)
+        bars.update("a", w / 2, w / 2, 0.0)       # 2 wall s per CPU s, k = 1
+    bars.update("b", 0.0, 0.0, 0.0)
+    assert bars.clocks["b"].load_ratio() is None
+    assert bars.clocks["b"].wall_per_cpu() == pytest.approx(2.0)
+    # a: 5 CPU s left, b: 10: the makespan on 2 workers is 10 CPU s, × 2
+    assert bars.run_eta() == pytest.approx(20.0)
+    assert bars.trace["a"][-1] == [10.0, 5.0, 5.0, 0.0]
+    assert bars.stage_start == {"a": 0.0, "b": 10.0}

@@ -646,7 +646,8 @@ class StageBars:
         elapsed, total = now - self.start[name], bar.total
         clock = self.clocks[name]
         clock.prior = self.prior_speed(name)
-        eta = clock.update(elapsed, sim, cpu)
+        clock.fallback_ratio = self.load_ratio(name)
+        eta = clock.update(elapsed, sim, cpu, jit)
         if eta is not None:
             bar.set_postfix_str(f"ETA {eta:.0f} s", refresh=False)
         trace = self.trace.setdefault(name, [])
@@ -683,7 +684,8 @@ class StageBars:
                 if c.remaining_cpu is None:
                     continue
                 rem[n] = c.remaining_cpu
-                wpc.append(c.wall_per_cpu())
+                if c.load_ratio() is not None:
+                    wpc.append(c.load_ratio())
             elif (n, self.quick) in STAGE_COSTS:
                 rem[n] = STAGE_COSTS[(n, self.quick)].total_cpu * self.prior_speed(n)
         if not rem:
@@ -718,12 +720,20 @@ class StageBars:
             if c["actual_s"] > 0:
                 c["error"] = round(c["eta_s"] / c["actual_s"] - 1, 3)
 
+    def load_ratio(self, name) -> float:
+        """The machine's wall/CPU ratio as the running stages other than ``name`` see it:
+        the mean of their measurable ratios (1 when none is)."""
+        rs = [c.load_ratio() for n, c in self.clocks.items()
+              if n != name and n in self.bars and c.load_ratio() is not None]
+        return float(sum(rs) / len(rs)) if rs else 1.0
+
     def prior_speed(self, name) -> float:
         """The run's speed against the cost models so far: the median k of the other
         stages that have simulated time (1 when none has)."""
+        import statistics
         ks = [c.speed for n, c in self.clocks.items()
               if n != name and c.measured]
-        return float(np.median(ks)) if ks else 1.0
+        return float(statistics.median(ks)) if ks else 1.0
 
     def done(self, name):
         self.finished.add(name)
