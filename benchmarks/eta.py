@@ -26,9 +26,10 @@ Scenarios (the trace transformed, the cost table unchanged):
 - ``load_2x``: ``steady``, and then the machine's load doubles 30 s into the stage (the
   run, for the run-wide ETA): wall seconds after it pass twice as fast against CPU
   seconds (one replay per stage, so that each stage's check is 30 s after its change);
-- ``fast_2x``: ``steady`` with a loop twice as fast: CPU, compile CPU and wall halved
-  everywhere (the cost table is not: its absolute costs are stale, as after a
-  speed-up).
+- ``fast_2x``: ``steady`` with a loop twice as fast: the work CPU (CPU less compile
+  CPU) halved, the compile CPU kept (a trace without compile CPU: all CPU halved), wall
+  seconds again :data:`STEADY_WALL_PER_CPU` × CPU; the cost table is not halved (its
+  absolute costs are stale, as after a speed-up).
 
 Prints JSON: per trace, scenario and estimator the error ETA / actual − 1 one minute
 into each stage (``stages``; ``cpu_error``: the CPU left it predicted against the CPU
@@ -79,6 +80,17 @@ def steady_rows(rows):
             for n, rs in rows.items()}
 
 
+def fast_rows(rows):
+    """``rows`` (steady) with the work CPU halved (see ``fast_2x``)."""
+    out = {}
+    for n, rs in rows.items():
+        out[n] = []
+        for _, s, c, j in rs:
+            c2 = 0.5 * c if j is None else 0.5 * (c - j) + j
+            out[n].append((STEADY_WALL_PER_CPU * c2, s, c2, j))
+    return out
+
+
 def stage_starts(run, rows, recorded=True):
     """Wall s into the run at which each stage's bar opened: ``stage_start_s`` when the
     run recorded it (and ``recorded``), else list scheduling of the stage durations in
@@ -112,18 +124,14 @@ def scenario_events(rows, starts, scenario, change_at=None):
     of the run under ``scenario``; ``change_at`` is the run time (s) of the load
     change for ``load_2x``."""
     def warp(t):
-        if scenario == "fast_2x":
-            return 0.5 * t
         if scenario == "load_2x" and t > change_at:
             return change_at + 2.0 * (t - change_at)
         return t
-    scale = 0.5 if scenario == "fast_2x" else 1.0
     ev = []
     for name, rs in rows.items():
         t0 = starts[name]
         for w, s, c, j in rs:
-            ev.append((warp(t0 + w), 0, name, s, None if c is None else c * scale,
-                       None if j is None else j * scale))
+            ev.append((warp(t0 + w), 0, name, s, c, j))
         ev.append((warp(t0 + rs[-1][0]), 1, name, None, None, None))
     ev.sort(key=lambda e: (e[0], e[1]))
     return ev
@@ -252,11 +260,15 @@ def main(argv=None):
         rows = _rows(run)
         starts = stage_starts(run, rows)
         steady = steady_rows(rows)
-        steady_starts = stage_starts(run, steady, recorded=False)
+        fast = fast_rows(steady)
+        variants = {"recorded": (rows, starts),
+                    "steady": (steady, stage_starts(run, steady, recorded=False)),
+                    "fast_2x": (fast, stage_starts(run, fast, recorded=False))}
+        variants["load_2x"] = variants["steady"]
         res = {"quick": run["quick"], "workers": run["workers"], "seconds": run["seconds"],
                "has_compile_cpu": any(r[3] is not None for rs in rows.values() for r in rs)}
         for sc in args.scenarios.split(","):
-            r, st = (rows, starts) if sc == "recorded" else (steady, steady_starts)
+            r, st = variants[sc]
             res[sc] = {"current": score(run, r, st, sc, StageBars, True)}
             if not args.no_baseline:
                 with baseline_estimator(args.baseline_rev) as old_bars:

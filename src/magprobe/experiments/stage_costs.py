@@ -131,9 +131,13 @@ STAGE_COSTS: dict = {
 
 def knots_from_trace(trace, n=16):
     """Reduce a stage's ``[[wall, sim, cpu(, compile cpu)], ...]`` trace to about ``n``
-    knots (sim, cpu), keeping plateaus (work without simulated time) as repeated
-    simulated seconds."""
-    pts = [(0.0, 0.0)] + [(float(r[1]), float(r[2])) for r in trace if r[2] is not None]
+    knots (sim, work CPU: CPU less the compile CPU where the trace has it), keeping
+    plateaus (work without simulated time) as repeated simulated seconds."""
+    pts = [(0.0, 0.0)] + [(float(r[1]), float(r[2]) - (float(r[3]) if len(r) > 3 and
+                                                          r[3] is not None else 0.0))
+                          for r in trace if r[2] is not None]
+    for i in range(1, len(pts)):              # work CPU never falls (rounding of the two)
+        pts[i] = (pts[i][0], max(pts[i][1], pts[i - 1][1]))
     total = max(c for _, c in pts)
     step = total / n if total > 0 else 1.0
     keep = [pts[0]]
