@@ -30,7 +30,7 @@ force model):
   loop: CPU and wall time of that first run and numba's cache hits and misses of the
   block kernel (the first process may compile; the second loads it from the cache).
 
-* ``baseline_*`` (``--baseline REV``, default the commit before the plant12 change):
+* ``baseline_*`` (``--baseline REV``, default 9191d34, the commit before the read-only Hall noise):
   today's loop measured in the same run — this script run in a child process on that
   commit's ``src`` (``git archive`` into ``~/.cache/magprobe-bench/<rev>``, numba cache
   kept there), the same ``profile`` parts and compiled fast/affine loops, and the ratio
@@ -123,7 +123,7 @@ def plant_only(mode, frames=2000):
     included); ``kernel_cpu_s_per_frame``: frames stepped in a compiled loop, each split
     where the preset's command latency splits it in the closed loop, with the coils held
     at a set-point; ``draw_cpu_s_per_frame``: drawing the frame's random tables
-    (``prepare``: thermal and camera normals; before plant12 also one Hall-noise normal
+    (``prepare``: thermal and camera normals; before 2026-12-22 (9191d34) also one Hall-noise normal
     per pole and inner step, which current drive now draws in the kernel only for the
     sample that is read), which the closed loop pays too, outside the kernel."""
     cfg = TwinConfig.seed_1606().replace(mode=mode)
@@ -256,7 +256,7 @@ def startup_new_process():
     return {"first_process": runs[0], "second_process": runs[1]}
 
 
-#: The loop before the plant12 change (Hall noise drawn for every ADC sample).
+#: The loop before the read-only Hall noise (Hall noise drawn for every ADC sample).
 BASELINE_REV = "9191d34"
 
 

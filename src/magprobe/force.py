@@ -16,6 +16,7 @@ one entry per pole: n = ``actuator.n_poles`` (:attr:`ForceModel.n_poles`).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,7 +195,8 @@ class ForceModel:
         p : array (..., 3), m
         u : array (..., n), A (currents) or V (Hall voltages)
         """
-        if (type(p) is np.ndarray and type(u) is np.ndarray and p.shape == (3,)
+        if (type(self) is ForceModel and type(p) is np.ndarray and type(u) is np.ndarray
+                and p.shape == (3,)
                 and u.shape == (self.n_poles,) and p.dtype == np.float64
                 and u.dtype == np.float64):
             f = self._force_one(p, u)
@@ -219,18 +221,21 @@ class ForceModel:
         dominates a per-sample Python loop (≈ 50 of ≈ 60 µs).  Returns None whenever a
         check might fail (non-finite value, near or outside the valid sphere): the
         general path then raises its error or computes the result."""
+        if not math.isfinite(p[0] + p[1] + p[2] + u.sum()):   # NaN/inf: general path
+            return None
         pa = p @ self._rot if self.frame == "measurement" else p
         r2 = pa[0] * pa[0] + pa[1] * pa[1] + pa[2] * pa[2]
         vr = self.actuator.valid_radius
-        if not r2 < vr * vr * (1.0 - 1e-9):          # also false for NaN: general path
+        if not r2 < vr * vr * (1.0 - 1e-9):          # near or outside: general path
             return None
         phi = u @ self._input_to_flux.T
         alpha, ms, a = self._alpha_terms()
-        fa = fk.force_batch_compiled(np.ascontiguousarray(pa).reshape(1, 3), self._charges, phi.reshape(1, -1),
-                                     alpha, ms, a, not self.linear).reshape(3)
+        fa = fk.force_batch_compiled(np.ascontiguousarray(pa).reshape(1, 3), self._charges,
+                                     phi.reshape(1, -1), alpha, ms, a,
+                                     not self.linear).reshape(3)
         out = self._out(fa)
-        s = out[0] + out[1] + out[2] + u.sum()
-        return out if s - s == 0.0 else None          # NaN/inf anywhere: general path
+        # overflow: the general path raises
+        return out if math.isfinite(out[0] + out[1] + out[2]) else None
 
     def _finite(self, out, u, what):
         """``out`` unless finite inputs overflowed float64 on the way (then ValueError)."""

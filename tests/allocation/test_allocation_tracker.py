@@ -190,7 +190,7 @@ def test_prime_rejects_bad_input(measured):
         measured.tracker("global").prime(np.zeros(3))
     with pytest.raises(ValueError, match="n_directions"):
         measured.tracker("fast").prime(np.zeros(3), 0)
-    with pytest.raises(ValueError, match="p"):
+    with pytest.raises(ValueError, match=r"^p: expected a finite"):
         measured.tracker("fast").prime(np.array([np.nan, 0.0, 0.0]))
 
 

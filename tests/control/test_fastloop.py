@@ -224,3 +224,26 @@ def test_loop_engine_runs_an_offset_allocator_compiled(monkeypatch):
     plant, ctrl, alloc = _setup()
     assert loop_engine(plant, ctrl, OffsetAllocator(alloc, np.zeros(6))) == "compiled"
     assert loop_engine(plant, ctrl, OffsetAllocator(object(), np.zeros(6))) == "python"
+
+
+def test_set_point_run_primes_the_fast_tracker_in_both_engines():
+    """A set-point run primes a fresh fast tracker (prime_for_set_point) in both engines:
+    the same samples, the same tracker decisions and counts; a used tracker is not
+    primed again, a path run is not primed."""
+    from magprobe.control.loop import prime_for_set_point
+    res, trk = [], []
+    for compiled in (False, True):
+        plant, ctrl, _ = _setup()
+        t = OptimalAllocator(controller_model()).tracker("fast")
+        run = run_loop_compiled if compiled else run_loop
+        res.append(run(plant, ctrl, t, np.zeros(3), 0.05))
+        trk.append(t)
+    _assert_same(res[0], res[1])
+    assert trk[0].counts == trk[1].counts
+    assert not trk[0].fresh and trk[0].counts["misses"] == 0
+    for x, y in zip(trk[0].fast_state(), trk[1].fast_state(), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-11)
+    assert not prime_for_set_point(trk[0], np.zeros(3))        # used: not primed again
+    fresh = OptimalAllocator(controller_model()).tracker("fast")
+    assert not prime_for_set_point(fresh, lambda t: np.zeros(3))
+    assert fresh.fresh

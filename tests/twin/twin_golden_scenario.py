@@ -8,7 +8,7 @@ Langevin slopes became the values the dissertation prints (227.8 -> 227.8125 1/T
 nominal, 244.2 -> 244.234 1/T recalibrated): only the bead-dependent fields moved
 (position and true_position by <= 7.1e-5, true_force by <= 1.4e-4 of their largest
 value); t, frame_index, flags, hall_voltages, currents, emf and true_flux stayed
-byte-identical.  It was regenerated a second time on purpose (issue 12, item 3, plant12):
+byte-identical.  It was regenerated a second time on purpose (2026-12-22, after commit 9191d34):
 in current drive the Hall noise is now drawn only for the ADC sample that is read
 (counter-based, :func:`magprobe.twin.streams.hall_normals`) instead of one pre-drawn
 row per inner step, and Hall drive's table no longer advances during current drive.

@@ -260,7 +260,7 @@ class OptimalAllocator:
 
 
 #: Primed memories of fresh trackers (:meth:`AllocationTracker.prime`), by problem;
-#: at most ``_PRIMED_MAX`` kept (oldest dropped first), ≈ 0.2 MB each.
+#: at most ``_PRIMED_MAX`` kept (oldest dropped first), ≈ 0.36 MB each.
 _PRIMED: dict = {}
 _PRIMED_MAX = 16
 
@@ -425,6 +425,13 @@ class AllocationTracker:
         return dict(zip(self.COUNT_NAMES, self._counts.tolist(), strict=True))
 
     @property
+    def fresh(self) -> bool:
+        """True until the tracker solves or is primed (after :meth:`reset` again)."""
+        if self.mode == "fast":
+            return not self._ts.any() and not self._counts.any()
+        return self._u is None and not self._counts.any()
+
+    @property
     def previous(self):
         if self.mode == "fast":
             return self._uprev.copy() if self._ts[kern.TS_HAVE_U] else None
@@ -441,7 +448,7 @@ class AllocationTracker:
         return (self._tp, self._ts, self._cu, self._cl, self._last, self._uprev,
                 *self._mem, self._counts)
 
-    def prime(self, p, n_directions: int = 400):
+    def prime(self, p, n_directions: int = 1000):
         """"fast" mode: store full searches at position ``p`` (3,) m (model frame) for
         ``n_directions`` force directions (a Fibonacci sphere) in the memory of stored
         searches, before the loop starts (≈ 0.5 ms CPU each).
@@ -450,7 +457,11 @@ class AllocationTracker:
         jumps (the feedback force turns at random) land next to a stored search instead
         of starting a full search in the loop (``misses``).  Primed entries are ordinary
         memory entries (the ring buffer overwrites them in turn); the counters are not
-        changed.  The lazy factor drops to ``PRIMED_LAZY`` until :meth:`reset`.
+        changed.  The lazy factor drops to ``PRIMED_LAZY`` until :meth:`reset` (measured
+        global with the default 1000 directions on held-bead paths; reset, or use a
+        fresh tracker, before steering away from the primed point).  Both loop
+        engines prime a fresh tracker for a set-point run
+        (:func:`magprobe.control.loop.prime_for_set_point`).
         Returns ``self``.
         """
         if self.mode != "fast":
@@ -463,8 +474,9 @@ class AllocationTracker:
         a = self.allocator
         # a fresh tracker's memory after priming is a function of the problem alone:
         # reused within the process (a trapping stage primes every K_p run at one point)
-        fresh = not self._ts.any() and not self._counts.any()
+        fresh = self.fresh
         key = (pm.tobytes(), n, self.n_keep, self.MEMORY, self._tp.tobytes(),
+               a._charges.shape, a._t.shape,
                a._charges.tobytes(), a._t.tobytes(), np.asarray(a._alpha).tobytes(),
                a._w.tobytes(), self._arot.tobytes())
         hit = _PRIMED.get(key) if fresh else None

@@ -80,7 +80,14 @@ from .._validation import as_positive
 from ..allocation import _kernels as kern
 from ..schema import Flags, describe_flags
 from .controllers import PController, PIController
-from .loop import LOG_NAMES, LoopResult, _plant_failure, _stop_row, as_trajectory
+from .loop import (
+    LOG_NAMES,
+    LoopResult,
+    _plant_failure,
+    _stop_row,
+    as_trajectory,
+    prime_for_set_point,
+)
 from .safety import SafetyMonitor
 
 FLAG_FRAME_DROPPED = int(Flags.FRAME_DROPPED)
@@ -600,14 +607,9 @@ def run_loop_compiled(plant, controller, allocator, trajectory, duration, *, log
           float(model.actuator.valid_radius), int(alloc.n_starts), int(alloc._maxit),
           int(alloc.dual_iterations), ALLOCATION_MODES[allocation],
           np.zeros((npl, 7)) if table is None else table)
-    trk = allocator if fast_tracker else alloc.tracker("fast")
-    if (allocation == "fast" and fixed_point is not None and trk.previous is None
-            and not any(trk.counts.values())):
-        # a set-point trap: store full searches there before the first sample (the
-        # tracker's prime(); in-process reuse makes it once per model and point), so a
-        # held bead's jumps need no full search inside the loop
-        trk.prime(fixed_point)
-    fs = trk.fast_state()
+    if allocation == "fast":
+        prime_for_set_point(allocator, trajectory)     # as the Python loop does
+    fs = (allocator if fast_tracker else alloc.tracker("fast")).fast_state()
     full0 = int(fs[-1][5])
     prev = allocator.previous if fast_tracker else getattr(allocator, "_u", None)
     lam = None if fast_tracker else getattr(allocator, "_lam", None)

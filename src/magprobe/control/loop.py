@@ -68,6 +68,24 @@ def as_trajectory(trajectory):
     return (lambda t: p), (lambda t: 1.0)
 
 
+def prime_for_set_point(allocator, trajectory) -> bool:
+    """Prime a fresh fast allocation tracker at a fixed set-point before a loop runs.
+
+    For a set-point ``trajectory`` (not callable) and an ``AllocationTracker`` in mode
+    "fast" (also inside an ``OffsetAllocator``) that has not run yet, calls its
+    :meth:`~magprobe.allocation.optimal.AllocationTracker.prime` at the set-point, so
+    that a held bead's jumps find stored searches instead of running full searches in
+    the loop.  Both loop engines call this, so they make the same decisions.  Returns
+    whether it primed."""
+    if callable(trajectory):
+        return False
+    trk = getattr(allocator, "inner", allocator)
+    if getattr(trk, "mode", None) != "fast" or not getattr(trk, "fresh", False):
+        return False
+    trk.prime(as_array(trajectory, "trajectory", shape=(3,)))
+    return True
+
+
 @dataclass
 class LoopResult:
     """Samples of one closed-loop run (SI; positions and forces in the plant's frame).
@@ -271,6 +289,8 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     A failed ``measure``/``advance`` adds one last row with NaN measurements and zero
     inputs carrying those flags.
     """
+    if engine not in ("python", "compiled"):
+        raise ValueError(f"engine: expected 'python' or 'compiled', got {engine!r}")
     if engine == "compiled":
         if observers or realtime or progress:
             raise ValueError("engine: the compiled loop takes no observers, realtime or "
@@ -284,6 +304,7 @@ def run_loop(plant, controller, allocator, trajectory, duration, *, log=None, sa
     duration = as_positive(duration, "duration")
     n_poles = int(getattr(plant, "n_poles", 6))
     pos_of_t, sign_of_t = as_trajectory(trajectory)
+    prime_for_set_point(allocator, trajectory)
     if reverse is not None:
         fixed = -1.0 if reverse else 1.0
         sign_of_t = lambda t: fixed  # noqa: E731

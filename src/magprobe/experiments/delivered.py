@@ -253,6 +253,7 @@ def delivered_vs_commanded(config, settings: dict, force=1e-12, psd_duration=20.
     """
     from .psd_run import psd_calibration_run
     psd_states = tuple(as_choice(s, "psd_states", PSD_STATES) for s in psd_states)
+    hall_states = tuple(as_choice(s, "hall_states", STATES) for s in hall_states)
     out = DeliveredComparison()
     for k, (label, st) in enumerate(settings.items()):
         out.forces[label] = delivered_force(config, st.current_model, force=force,

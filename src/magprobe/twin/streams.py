@@ -6,7 +6,8 @@ OU position and step average), the camera noise (three normals per frame), the H
 noise and the frame drops (one uniform per frame, drawn only when drops can occur).
 Each stream is drawn in chunks and read by row; the compiled kernel advances the read
 positions, so the values a run consumes do not depend on the chunking or on how
-``advance`` calls are split.
+``advance`` calls are split at frame (fast mode: bead-step) boundaries; a split inside
+a bead step moves the step boundaries and so the trajectory.
 
 The Hall noise (white, one normal per pole and ADC sample) comes from two sources:
 
@@ -16,7 +17,7 @@ The Hall noise (white, one normal per pole and ADC sample) comes from two source
   an ``advance``, which the camera-rate loop reads; the samples between are
   overwritten unread): :func:`hall_normals` gives sample N's normals as a pure function
   of (``hall_key``, N), counter-based splitmix64 with Box–Muller, so no table is drawn
-  and the values still do not depend on how a run is split.
+  and the values do not depend on how a run is split (also inside a frame).
 """
 
 from __future__ import annotations
