@@ -376,12 +376,18 @@ def stage_calibration(ctx: RunContext):
     return run(ctx)
 
 
+def stage_delivered(ctx: RunContext):
+    from .stage_calibration import stage_delivered as run
+    return run(ctx)
+
+
 def stage_calibration_studies(ctx: RunContext):
     from .stage_calibration import stage_calibration_studies as run
     return run(ctx)
 
 
-STAGES = {"calibration": stage_calibration, "models": stage_models,
+STAGES = {"calibration": stage_calibration, "delivered": stage_delivered,
+          "models": stage_models,
           "trapping": stage_trapping, "psd": stage_psd, "tracking": stage_tracking,
           "stabilization": stage_stabilization, "hall": stage_hall,
           "calibration_studies": stage_calibration_studies, "estimation": stage_estimation,
@@ -389,8 +395,8 @@ STAGES = {"calibration": stage_calibration, "models": stage_models,
 #: What a stage needs finished first (when it is part of the run): the stages that load
 #: the calibration stage's files (``ctx.settings``).  models, calibration_studies and
 #: stability_map need nothing and run beside the calibration.
-NEEDS = {n: ("calibration",) for n in ("trapping", "psd", "tracking", "stabilization",
-                                       "hall", "estimation", "scanning")}
+NEEDS = {n: ("calibration",) for n in ("delivered", "trapping", "psd", "tracking",
+                                       "stabilization", "hall", "estimation", "scanning")}
 
 
 def stage_order(names, quick=False) -> list:

@@ -89,8 +89,7 @@ def stage_calibration(ctx):
     """PSD → drag and delay; steered motion → force models; write the calibration files."""
     from .calibration_studies import psd_settings, water_circles_study
     from .common import spawn_seeds
-    from .delivered import delivered_vs_commanded
-    s16, s2, s_ii, s_del = spawn_seeds(ctx.seed + 23, 4)
+    s16, s2, s_ii, _s_del = spawn_seeds(ctx.seed + 23, 4)   # the 4th: stage_delivered
     out = Path(ctx.calibration_dir or ctx.out)
     out.mkdir(parents=True, exist_ok=True)
     # two passes: the second traps every axis at the same fraction of its own limit
@@ -111,13 +110,6 @@ def stage_calibration(ctx):
     _calibration(cur, set2, run2, ctx.seed, sources, rem).save(
         calibration_files(out, 200)[0])
     calibrated = load_settings(out, 1606)
-    comp = delivered_vs_commanded(ctx.twin(1606), {"nominal": TrapSettings.nominal(1606),
-                                                   "calibrated": calibrated},
-                                  psd_duration=10.0 if ctx.quick else 30.0, seed=s_del,
-                                  log_dir=ctx.log_dir,
-                                  other_states=("degaussed", "degaussed-trapping"),
-                                  hall_states=HALL_STATES,
-                                  psd_states=("degaussed", "hall-degaussed"))
     metrics = {}
     for rate, st, run in ((1606, set16, run16), (200, set2, run2)):
         metrics[f"calibration.drag_{rate}"] = _m(st.drag.tolist(), "N*s/m",
@@ -141,6 +133,33 @@ def stage_calibration(ctx):
         study.info["remanence_current_A"], "A",
         note="mean remanent flux per run as equivalent coil currents (Hall sensors, "
              "offsets from two opposite degausses)")
+    figs = study.figures()
+    text = ("<pre>" + study.report() + "\n\n" + calibrated.source + ": drag "
+            f"{np.round(calibrated.drag, 12).tolist()} N·s/m, delay {calibrated.delay:.4g} s"
+            f" (1606 Hz); files {CAL_FILE}, {HALL_FILE}, "
+            f"{RATE_FILE.format(rate=200)}</pre>")
+    return metrics, {"title": "Calibration from the twin's data (PSD, steered motion; "
+                              "seed Ch. 4.4.2)", "figures": figs, "text": text}
+
+
+def stage_delivered(ctx):
+    """Delivered / commanded force and PSD stiffness per direction with the nominal and
+    the calibration stage's models, in each magnetic state and drive (the
+    ``calibration.delivered_ratio_*`` and ``calibration.stiffness_ratio_*`` metrics).
+    Needs the calibration stage's files; nothing else waits for it, so it runs beside
+    the other experiments."""
+    from .common import spawn_seeds
+    from .delivered import delivered_vs_commanded
+    s_del = spawn_seeds(ctx.seed + 23, 4)[3]            # the calibration stage's 4th
+    calibrated = load_settings(Path(ctx.calibration_dir or ctx.out), 1606)
+    comp = delivered_vs_commanded(ctx.twin(1606), {"nominal": TrapSettings.nominal(1606),
+                                                   "calibrated": calibrated},
+                                  psd_duration=10.0 if ctx.quick else 30.0, seed=s_del,
+                                  log_dir=ctx.log_dir,
+                                  other_states=("degaussed", "degaussed-trapping"),
+                                  hall_states=HALL_STATES,
+                                  psd_states=("degaussed", "hall-degaussed"))
+    metrics = {}
     state_notes = {
         "trapping": "the state the PSD and trapping stages run in — never-magnetised "
                     "poles (a fresh twin, no degauss; on hardware: a complete degauss) — "
@@ -198,13 +217,12 @@ def stage_calibration(ctx):
                           "per axis (bars: the PSD stage's state; open markers: after the "
                           "degauss, current and Hall drive): nominal and calibrated "
                           "models (grey: ±5 %)")]
-    figs += study.figures()
-    text = ("<pre>" + study.report() + "\n\n" + calibrated.source + ": drag "
-            f"{np.round(calibrated.drag, 12).tolist()} N·s/m, delay {calibrated.delay:.4g} s"
-            f" (1606 Hz); files {CAL_FILE}, {HALL_FILE}, "
-            f"{RATE_FILE.format(rate=200)}</pre>")
-    return metrics, {"title": "Calibration from the twin's data (PSD, steered motion; "
-                              "seed Ch. 4.4.2)", "figures": figs, "text": text}
+    text = (f"Models: nominal priors and {calibrated.source} (the calibration stage's "
+            f"files {CAL_FILE}, {HALL_FILE}); the twin's truth only scores the force and "
+            "stiffness delivered.")
+    return metrics, {"title": "Delivered vs commanded force and stiffness (calibrated "
+                              "models, per magnetic state and drive)", "figures": figs,
+                     "text": text}
 
 
 def stage_calibration_studies(ctx):
