@@ -506,8 +506,9 @@ STAGE_SIM_SECONDS = {
     ("calibration_studies", True): 139.932,
     ("trapping", False): 328.0, ("psd", False): 60.5, ("tracking", False): 331.554,
     ("stabilization", False): 1863.882, ("hall", False): 27.0, ("estimation", False): 128.5,
-    ("stability_map", False): 95.507, ("calibration", False): 338.98,
-    ("calibration_studies", False): 447.681, ("scanning", False): 5.5,
+    ("stability_map", False): 95.507, ("calibration", False): 368.98,
+    ("delivered", False): 255.0,
+    ("calibration_studies", False): 447.681, ("scanning", False): 249.761,
 }
 
 #: Per-stage bar layout.  ``{total_fmt}`` (a string), not ``{total:.1f}``: tqdm passes

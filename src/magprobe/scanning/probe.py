@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import progress as sim_progress
 from .._validation import as_array, as_int, as_positive
 from ..constants import BOLTZMANN, ROOM_TEMPERATURE
 from ..results import FitResult
@@ -351,6 +352,7 @@ class ScanProbe:
         self.force_offset = np.zeros(3)
         self.position = np.zeros(3)
         self.t = 0.0
+        self._unreported = 0.0
 
     @classmethod
     def from_settings(cls, plant, settings, **kwargs) -> ScanProbe:
@@ -447,6 +449,10 @@ class ScanProbe:
             # static contact: the mean contact force balances the true magnetic push
             record["true_force"].append(-tr.force if tr is not None else np.full(3, np.nan))
         self.plant.advance(self.dt)
+        self._unreported += self.dt             # simulated seconds for the progress bars
+        if self._unreported >= 0.05:
+            sim_progress.advance(self._unreported)
+            self._unreported = 0.0
 
     def run(self, duration, force_set=None, move_to=None, speed=None) -> Samples:
         """Run ``duration`` s (clamped at ``force_set`` N when given); ``move_to`` (x, y) m
