@@ -246,4 +246,5 @@ def test_set_point_run_primes_the_fast_tracker_in_both_engines():
     assert not prime_for_set_point(trk[0], np.zeros(3))        # used: not primed again
     fresh = OptimalAllocator(controller_model()).tracker("fast")
     assert not prime_for_set_point(fresh, lambda t: np.zeros(3))
+    assert not prime_for_set_point(fresh, np.array([1e-3, 0.0, 0.0]))  # outside: unprimed
     assert fresh.fresh

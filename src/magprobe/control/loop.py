@@ -82,7 +82,10 @@ def prime_for_set_point(allocator, trajectory) -> bool:
     trk = getattr(allocator, "inner", allocator)
     if getattr(trk, "mode", None) != "fast" or not getattr(trk, "fresh", False):
         return False
-    trk.prime(as_array(trajectory, "trajectory", shape=(3,)))
+    try:
+        trk.prime(as_array(trajectory, "trajectory", shape=(3,)))
+    except ValueError:          # e.g. a set-point outside the model's valid region: the
+        return False            # loop runs unprimed (it checks the bead, not the goal)
     return True
 
 
