@@ -173,19 +173,25 @@ def test_run_all_runs_independent_stages_beside_the_calibration(tmp_path, monkey
     assert t["trapping"][0] >= t["calibration"][1]       # after it
 
 
-def test_the_run_eta_counts_the_stages_not_started(monkeypatch):
-    """Three stages of 10 reference CPU s on two workers, the run 2× slower than the
-    reference on idle cores: 10 s in, a and b are half done (10 s left each) and c,
-    not started, costs 2 × 10 s after them: 30 s left, as the run then takes."""
+def _fake_bars(monkeypatch, names):
+    """StageBars over stages ``names`` of 10 reference CPU s and 10 simulated s each, two
+    workers, on a fake wall clock (returned as a dict with key "t")."""
     from magprobe.experiments import pipeline, stage_costs
     from magprobe.progress import StageCost
     clock = {"t": 0.0}
     monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=lambda: clock["t"]))
-    for n in "abc":
+    for n in names:
         monkeypatch.setitem(stage_costs.STAGE_COSTS, (n, False),
                             StageCost([0, 10], [0, 10], "test"))
         monkeypatch.setitem(pipeline.STAGE_SIM_SECONDS, (n, False), 10.0)
-    bars = pipeline.StageBars(quick=False, enabled=False, names=list("abc"), workers=2)
+    return pipeline.StageBars(quick=False, enabled=False, names=list(names), workers=2), clock
+
+
+def test_the_run_eta_counts_the_stages_not_started(monkeypatch):
+    """Three stages of 10 reference CPU s on two workers, the run 2× slower than the
+    reference on idle cores: 10 s in, a and b are half done (10 s left each) and c,
+    not started, costs 2 × 10 s after them: 30 s left, as the run then takes."""
+    bars, clock = _fake_bars(monkeypatch, "abc")
     for w in range(0, 11):
         clock["t"] = float(w)
         for n in "ab":
@@ -206,15 +212,7 @@ def test_stage_bars_lend_the_load_ratio_to_a_stage_without_one(monkeypatch):
     """A stage whose only report is its opening has no wall/CPU ratio of its own: its
     ETA and the run's use the other running stages' (2 here), not 1; its trace rows
     carry the compile CPU and its start time is kept."""
-    from magprobe.experiments import pipeline, stage_costs
-    from magprobe.progress import StageCost
-    clock = {"t": 0.0}
-    monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=lambda: clock["t"]))
-    for n in "ab":
-        monkeypatch.setitem(stage_costs.STAGE_COSTS, (n, False),
-                            StageCost([0, 10], [0, 10], "test"))
-        monkeypatch.setitem(pipeline.STAGE_SIM_SECONDS, (n, False), 10.0)
-    bars = pipeline.StageBars(quick=False, enabled=False, names=list("ab"), workers=2)
+    bars, clock = _fake_bars(monkeypatch, "ab")
     for w in range(0, 11):
         clock["t"] = float(w)
         bars.update("a", w / 2, w / 2, 0.0)       # 2 wall s per CPU s, k = 1

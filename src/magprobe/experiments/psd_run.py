@@ -88,17 +88,17 @@ def psd_calibration_run(config=None, duration=60.0, kp_fraction=0.45, seed=0,
     kp = settings.kp(kp_fraction) if kp is None else np.broadcast_to(
         np.asarray(kp, float), (3,)).copy()
     model = settings.model(drive)
-    alloc = make_allocator("optimal", model, offset=settings.input_offset(drive))
     limit = model.input_limit
-    if drive == "hall":
-        from ..allocation import OffsetAllocator
+    if drive == "hall":                  # Hall set-points offset by the sensor offsets
         from .hall import symmetric_hall_offsets
         hall_offsets = symmetric_hall_offsets(plant)          # ends degaussed
         plant.set_drive("hall")
-        alloc = OffsetAllocator(alloc, hall_offsets)
+        alloc = make_allocator("optimal", model, offset=hall_offsets)
         limit = limit + float(np.max(np.abs(hall_offsets)))
-    elif degauss:
-        plant.degauss()
+    else:
+        alloc = make_allocator("optimal", model, offset=settings.input_offset())
+        if degauss:
+            plant.degauss()
     attrs = config_attrs(config, experiment="psd_calibration", kp=kp,
                          settings=settings.source, drive=drive,
                          degaussed=bool(degauss or drive == "hall"))
